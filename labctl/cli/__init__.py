@@ -1,0 +1,66 @@
+"""The ``labctl`` command line.
+
+Each subcommand lives in its own module under ``labctl.cli`` and exposes
+``register(subparsers)``, which adds its parser and sets ``handler`` to a function
+``handler(args) -> int``. Subcommand modules must stay cheap to import: they import the
+``sim``/``hardware``/``calibration`` packages inside their handler, so ``labctl --help`` is
+instant and the core never depends on them at import time.
+
+Errors: :class:`~labctl.errors.UsageError` and :class:`~labctl.errors.ConfigError` print one
+line to stderr and exit 2; other :class:`~labctl.errors.LabctlError` exit 1; Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from labctl._version import __version__
+from labctl.errors import ConfigError, LabctlError, UsageError
+
+# Subcommand modules, in the order `labctl --help` lists them.
+SUBCOMMANDS: tuple[str, ...] = ()
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line and exit code 2 (argparse's own code)."""
+
+    def error(self, message: str) -> None:  # noqa: D401 - argparse API
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="labctl",
+        description="Controller and simulator for photo-mechanical experiments on active elastic arches.",
+    )
+    parser.add_argument("--version", action="version", version=f"labctl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in SUBCOMMANDS:
+        importlib.import_module(f"labctl.cli.{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``labctl`` console script; returns the process exit code."""
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if getattr(args, "handler", None) is None:
+            parser.print_help()
+            return 0
+        return int(args.handler(args) or 0)
+    except (UsageError, ConfigError) as exc:
+        print(f"labctl: error: {exc}", file=sys.stderr)
+        return 2
+    except LabctlError as exc:
+        print(f"labctl: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("labctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

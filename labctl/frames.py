@@ -1,0 +1,72 @@
+"""Frames as they leave the devices, before any processing.
+
+Each frame carries its image, the device's own timestamp and the device's frame counter, so
+the loop can tell a new frame from a repeated one and measure latency. Arrays are never
+copied by these types; producers hand over arrays they will not write to again.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class FfcState(enum.IntEnum):
+    """Flat-field-correction state of a thermal camera (Lepton telemetry bits 4-5)."""
+
+    NEVER = 0  # no FFC has run since start-up
+    IMMINENT = 1  # an FFC will start in about 2 s
+    IN_PROGRESS = 2  # shutter closed: the video is frozen
+    COMPLETE = 3  # the last FFC has finished
+
+
+@dataclass(frozen=True, slots=True)
+class VisibleFrame:
+    """One frame of the visible (shape-tracking) camera.
+
+    image: (H, W) uint8 or uint16 mono intensity, row 0 at the top.
+    t_device_s: device timestamp of the start of exposure, s (device clock; monotonic).
+    counter: device frame counter; increases by one per frame the device produced.
+    t_host_s: host clock time when the frame reached labctl, s (NaN if unknown).
+    """
+
+    image: np.ndarray
+    t_device_s: float
+    counter: int
+    t_host_s: float = math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class ThermalFrame:
+    """One frame of the radiometric thermal camera.
+
+    temp_c: (H, W) float32 temperature in degrees C, row 0 at the top.
+    t_device_s: device timestamp, s (device clock; monotonic).
+    counter: device frame counter; a repeated counter means a duplicated (stale) frame.
+    ffc_state: flat-field-correction state reported with the frame.
+    frozen: True when the device says the video is not updating (FFC in progress).
+    t_host_s: host clock time when the frame reached labctl, s (NaN if unknown).
+    """
+
+    temp_c: np.ndarray
+    t_device_s: float
+    counter: int
+    ffc_state: FfcState = FfcState.COMPLETE
+    frozen: bool = False
+    t_host_s: float = math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class ShownImage:
+    """What the projector reports after an image was queued for display.
+
+    t_flip_s: time at which the image reached the DMD (vblank/flip timestamp), s; NaN when
+        the output has no reliable flip timestamps (fbdev).
+    sequence: output frame (vblank) sequence number, or -1 if unknown.
+    """
+
+    t_flip_s: float
+    sequence: int

@@ -1,0 +1,83 @@
+"""The profile library: exact piece structure, normalisation, and file errors."""
+
+import numpy as np
+import pytest
+
+from labctl.errors import ConfigError
+from sim import profiles as P
+
+
+def test_top_hat_pieces_and_normalisation():
+    p = P.top_hat(0.7)
+    assert np.allclose(p.knots, [-0.5, -0.35, 0.35, 0.5])
+    assert p.is_piecewise_constant
+    assert p.ptp == 1.0
+    assert p.mean() == pytest.approx(0.7, abs=1e-15)
+    assert np.allclose(p.jumps, [-0.35, 0.35])
+    assert np.allclose(p.jump_sizes, [1.0, -1.0])
+    # right-continuous at the jumps, as H(0) = 1
+    assert p(-0.35) == 1.0 and p(0.35) == 0.0
+
+
+def test_top_hat_offset_is_clipped_to_strip():
+    p = P.top_hat(0.7, offset=0.25)
+    assert np.allclose(p.knots, [-0.5, -0.1, 0.5])
+    assert p(0.5) == 1.0
+
+
+@pytest.mark.parametrize("width", [0.0, -0.1, 1.5, float("nan")])
+def test_top_hat_rejects_bad_width(width):
+    with pytest.raises(ValueError, match="width"):
+        P.top_hat(width)
+
+
+def test_library_patterns_match_physics_md():
+    s = np.linspace(-0.5, 0.5, 10001)
+    h = lambda x: (x >= 0).astype(float)
+    assert np.array_equal(P.max_energy()(s), h(s + 0.158) - h(s - 0.293))
+    assert np.array_equal(P.min_threshold()(s), h(s + 0.311) - h(s - 0.091) + h(s - 0.446))
+    sym = h(np.abs(s) - 0.2) - h(np.abs(s) - 0.4)
+    # H(|s| - c) is left-continuous at s = -c; compare away from the jumps
+    inside = np.min(np.abs(s[:, None] - np.array([-0.4, -0.2, 0.2, 0.4])), axis=1) > 1e-9
+    assert np.array_equal(P.symmetric_snap()(s)[inside], sym[inside])
+
+
+def test_samples_are_linear_interpolant_normalised():
+    p = P.from_samples([-0.25, 0.0, 0.25], [0.0, 3.0, 0.0])
+    assert p.ptp == pytest.approx(1.0)
+    s = np.linspace(-0.5, 0.5, 101)
+    assert np.allclose(p(s), np.interp(s, [-0.25, 0.0, 0.25], [0.0, 1.0, 0.0]))
+    assert p.jumps.size == 0 and np.allclose(p.breakpoints, [-0.25, 0.0, 0.25])
+
+
+def test_mirror_reverses_pattern():
+    p = P.max_energy()
+    s = np.linspace(-0.49, 0.49, 99)
+    assert np.array_equal(p.mirrored()(s), p(-s))
+
+
+def test_function_profile_ptp_estimate():
+    f = P.FunctionProfile(lambda s: np.sin(7.3 * s) + 0.1 * s, "wiggle")
+    s = np.linspace(-0.5, 0.5, 2_000_001)
+    assert f.ptp == pytest.approx(np.ptp(f(s)), rel=1e-10)
+    assert f.normalised().ptp == pytest.approx(1.0, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "content, field",
+    [("", "file"), ("s,p\n0,1\nx,2\n", "line 3"), ("-0.5,0\n0,nan\n0.5,1\n", "p[1]"),
+     ("-0.5,0\n0.7,1\n", "s[1]"), ("0.1,0\n0.0,1\n", "s[1]")],
+)
+def test_profile_file_errors_name_file_and_field(tmp_path, content, field):
+    f = tmp_path / "prof.csv"
+    f.write_text(content)
+    with pytest.raises(ConfigError) as info:
+        P.from_file(f)
+    assert str(f) in str(info.value) and field in str(info.value)
+
+
+def test_profile_file_yaml_and_csv_agree(tmp_path):
+    (tmp_path / "a.yaml").write_text("s: [-0.5, 0.0, 0.5]\np: [0, 1, 0]\n")
+    (tmp_path / "b.csv").write_text("# comment\ns,p\n-0.5,0\n0.0,1\n0.5,0\n")
+    a, b = P.from_file(tmp_path / "a.yaml"), P.from_file(tmp_path / "b.csv")
+    assert np.array_equal(a.knots, b.knots) and np.array_equal(a.left, b.left)
