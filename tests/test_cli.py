@@ -21,10 +21,10 @@ def test_help_lists_subcommands(capsys):
     except SystemExit as exc:
         assert exc.code == 0
     out = capsys.readouterr().out
-    from labctl.cli import SUBCOMMANDS
+    from labctl.cli import _subcommand_modules
 
     assert "usage: labctl" in out
-    assert all(name in out for name in SUBCOMMANDS)
+    assert all(m.__name__.rsplit(".", 1)[1] in out for m in _subcommand_modules())
 
 
 def test_unknown_subcommand_is_one_line_exit_2(capsys):

@@ -1,8 +1,8 @@
 """The ``labctl`` command line.
 
-Each subcommand lives in its own module under ``labctl.cli`` and exposes
-``register(subparsers)``, which adds its parser and sets ``handler`` to a function
-``handler(args) -> int``. Subcommand modules must stay cheap to import: they import the
+Each subcommand lives in its own module under ``labctl.cli`` (found automatically) and
+exposes ``ORDER`` (an int: its place in ``labctl --help``) and ``register(subparsers)``, which
+adds its parser and sets ``handler`` to a function ``handler(args) -> int``. Subcommand modules must stay cheap to import: they import the
 ``sim``/``hardware``/``calibration`` packages inside their handler, so ``labctl --help`` is
 instant and the core never depends on them at import time.
 
@@ -14,13 +14,18 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import pkgutil
 import sys
 
 from labctl._version import __version__
 from labctl.errors import ConfigError, LabctlError, UsageError
 
-# Subcommand modules, in the order `labctl --help` lists them.
-SUBCOMMANDS: tuple[str, ...] = ()
+
+
+def _subcommand_modules() -> list:
+    mods = [importlib.import_module(f"{__name__}.{m.name}") for m in pkgutil.iter_modules(__path__)
+            if not m.name.startswith("_")]
+    return sorted((m for m in mods if hasattr(m, "register")), key=lambda m: (getattr(m, "ORDER", 100), m.__name__))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,8 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"labctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name in SUBCOMMANDS:
-        importlib.import_module(f"labctl.cli.{name}").register(sub)
+    for module in _subcommand_modules():
+        module.register(sub)
     return parser
 
 
