@@ -67,11 +67,12 @@ class TheoryResult:
             "eps": self.eps,
             "method": self.method,
             "profile": self.profile,
-            "threshold": None if th is None else {
-                "alpha": _num(th.alpha),
-                "alpha_per_sqrt_eps": _num(th.alpha_per_sqrt_eps),
-                "f": _num(th.f),
-                "transition": th.transition.value,
+            # No threshold keeps the same keys: nulls and transition "none".
+            "threshold": {
+                "alpha": None if th is None else _num(th.alpha),
+                "alpha_per_sqrt_eps": None if th is None else _num(th.alpha_per_sqrt_eps),
+                "f": None if th is None else _num(th.f),
+                "transition": Transition.NONE.value if th is None else th.transition.value,
             },
             "energy_release": {
                 "per_alpha2": _num(self.energy_release_per_alpha2),
