@@ -1,0 +1,383 @@
+"""Plane-to-image geometry: homographies, Brown-Conrady lens distortion, plane cameras.
+
+Pure functions and immutable types shared by the simulator (rendering, irradiance on the
+strip) and perception (tracking, visible->thermal registration, mask drawing).
+
+Conventions
+-----------
+- Points are float arrays whose last axis has length 2, shape (..., 2): (n, 2) lists or
+  (H, W, 2) grids. Every function keeps the leading shape and returns float64.
+- Pixel coordinates (u, v): u to the right (column), v down (row). The centre of pixel
+  ``image[i, j]`` is at (u, v) = (j, i) exactly and the pixel covers [j - 1/2, j + 1/2] x
+  [i - 1/2, i + 1/2]. This is OpenCV's convention (``cv2.warpPerspective``, ``remap``).
+- World coordinates on the strip's plane are in mm (x along the clamp line from the left
+  clamp, y up); a homography from world mm to pixels therefore usually flips y.
+- The distortion model is OpenCV's (``cv2.projectPoints`` / ``cv2.undistortPoints``) with
+  coefficients k1, k2, k3 (radial) and p1, p2 (tangential), expressed here as a map from
+  ideal (undistorted) pixels to distorted pixels, so a :class:`PlaneCamera` is
+  world mm --homography--> ideal px --distortion--> image px.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "as_points",
+    "Homography",
+    "BrownConrady",
+    "PlaneCamera",
+    "map_between",
+]
+
+
+def as_points(points: np.ndarray, name: str = "points") -> np.ndarray:
+    """``points`` as a float64 array of shape (..., 2); ValueError naming ``name`` otherwise."""
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.ndim == 0 or arr.shape[-1] != 2:
+        raise ValueError(f"{name}: expected an array of shape (..., 2), got shape {arr.shape}")
+    return arr
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Homography:
+    """A projective map of the plane, p' ~ M @ (x, y, 1).
+
+    matrix: (3, 3) float64, normalised so that matrix[2, 2] == 1 when that entry is
+    non-zero; read-only. Composition reads like matrix products: ``(a @ b).apply(p) ==
+    a.apply(b.apply(p))``.
+    """
+
+    matrix: np.ndarray
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.matrix, dtype=np.float64)
+        if m.shape != (3, 3):
+            raise ValueError(f"Homography.matrix: expected shape (3, 3), got {m.shape}")
+        if not np.all(np.isfinite(m)):
+            raise ValueError("Homography.matrix: entries must be finite")
+        if abs(np.linalg.det(m)) < 1e-300 or np.linalg.cond(m) > 1e15:
+            raise ValueError("Homography.matrix: the matrix is singular")
+        if m[2, 2] != 0.0:
+            m = m / m[2, 2]
+        object.__setattr__(self, "matrix", _frozen(m))
+
+    # -- construction --------------------------------------------------------------------
+    @classmethod
+    def identity(cls) -> "Homography":
+        return cls(np.eye(3))
+
+    @classmethod
+    def from_affine(cls, a: np.ndarray) -> "Homography":
+        """From a (2, 3) affine matrix [[a, b, tx], [c, d, ty]]."""
+        a = np.asarray(a, dtype=np.float64)
+        if a.shape != (2, 3):
+            raise ValueError(f"Homography.from_affine: expected shape (2, 3), got {a.shape}")
+        return cls(np.vstack([a, [0.0, 0.0, 1.0]]))
+
+    @classmethod
+    def from_quad(cls, src: np.ndarray, dst: np.ndarray) -> "Homography":
+        """The exact homography taking four points ``src`` (4, 2) to four points ``dst`` (4, 2).
+
+        No three of either set may be collinear. (An exact solve, not a least-squares fit.)
+        """
+        src = as_points(src, "src")
+        dst = as_points(dst, "dst")
+        if src.shape != (4, 2) or dst.shape != (4, 2):
+            raise ValueError(f"Homography.from_quad: expected two (4, 2) arrays, got {src.shape}, {dst.shape}")
+        a = np.zeros((8, 8))
+        b = np.zeros(8)
+        for k, ((x, y), (u, v)) in enumerate(zip(src, dst)):
+            a[2 * k] = [x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]
+            a[2 * k + 1] = [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]
+            b[2 * k] = u
+            b[2 * k + 1] = v
+        if np.linalg.cond(a) > 1e14:
+            raise ValueError("Homography.from_quad: degenerate points (three are collinear)")
+        h = np.linalg.solve(a, b)
+        return cls(np.append(h, 1.0).reshape(3, 3))
+
+    # -- algebra -------------------------------------------------------------------------
+    def inverse(self) -> "Homography":
+        return Homography(np.linalg.inv(self.matrix))
+
+    def __matmul__(self, other: "Homography") -> "Homography":
+        if not isinstance(other, Homography):
+            return NotImplemented
+        return Homography(self.matrix @ other.matrix)
+
+    def compose(self, other: "Homography") -> "Homography":
+        """``self`` after ``other``: the map p -> self(other(p))."""
+        return self @ other
+
+    # -- evaluation ----------------------------------------------------------------------
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Map points (..., 2) -> (..., 2) float64.
+
+        Points on the line at infinity of the map (w == 0) come out as +-inf/nan; callers
+        that can meet them (points behind a camera) must check ``np.isfinite``.
+        """
+        p = as_points(points)
+        m = self.matrix
+        x = p[..., 0]
+        y = p[..., 1]
+        w = m[2, 0] * x + m[2, 1] * y + m[2, 2]
+        out = np.empty(p.shape, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out[..., 0] = (m[0, 0] * x + m[0, 1] * y + m[0, 2]) / w
+            out[..., 1] = (m[1, 0] * x + m[1, 1] * y + m[1, 2]) / w
+        return out
+
+    def jacobian(self, points: np.ndarray) -> np.ndarray:
+        """Derivative of the map at ``points`` (..., 2): (..., 2, 2), J[..., i, j] = d out_i / d in_j."""
+        p = as_points(points)
+        m = self.matrix
+        x = p[..., 0]
+        y = p[..., 1]
+        w = m[2, 0] * x + m[2, 1] * y + m[2, 2]
+        u = (m[0, 0] * x + m[0, 1] * y + m[0, 2]) / w
+        v = (m[1, 0] * x + m[1, 1] * y + m[1, 2]) / w
+        jac = np.empty(p.shape[:-1] + (2, 2), dtype=np.float64)
+        jac[..., 0, 0] = (m[0, 0] - u * m[2, 0]) / w
+        jac[..., 0, 1] = (m[0, 1] - u * m[2, 1]) / w
+        jac[..., 1, 0] = (m[1, 0] - v * m[2, 0]) / w
+        jac[..., 1, 1] = (m[1, 1] - v * m[2, 1]) / w
+        return jac
+
+    def __repr__(self) -> str:
+        rows = "; ".join(" ".join(f"{v:.6g}" for v in row) for row in self.matrix)
+        return f"Homography([{rows}])"
+
+
+@dataclass(frozen=True, eq=False)
+class BrownConrady:
+    """Brown-Conrady lens distortion as a map ideal pixels -> distorted pixels (OpenCV model).
+
+    fx_px, fy_px: focal lengths in pixels; cx_px, cy_px: principal point in pixels. They only
+    normalise coordinates, x = (u - cx) / fx; the projection itself is the camera's
+    homography. k1, k2, k3: radial coefficients; p1, p2: tangential (decentring).
+
+        r2 = x^2 + y^2,  g = 1 + k1 r2 + k2 r2^2 + k3 r2^3
+        x_d = x g + 2 p1 x y + p2 (r2 + 2 x^2)
+        y_d = y g + p1 (r2 + 2 y^2) + 2 p2 x y
+
+    (identical to ``cv2.projectPoints`` with distCoeffs (k1, k2, p1, p2, k3)).
+    """
+
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    k1: float = 0.0
+    k2: float = 0.0
+    k3: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "k3", "p1", "p2"):
+            v = getattr(self, name)
+            if not np.isfinite(v):
+                raise ValueError(f"BrownConrady.{name}: must be finite, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        for name in ("fx_px", "fy_px"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"BrownConrady.{name}: must be > 0, got {getattr(self, name)!r}")
+
+    @property
+    def is_identity(self) -> bool:
+        return self.k1 == self.k2 == self.k3 == self.p1 == self.p2 == 0.0
+
+    def _normalise(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return (p[..., 0] - self.cx_px) / self.fx_px, (p[..., 1] - self.cy_px) / self.fy_px
+
+    def _distort_normalised(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r2 = x * x + y * y
+        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        xd = x * g + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x)
+        yd = y * g + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y
+        return xd, yd
+
+    def _jacobian_normalised(self, x: np.ndarray, y: np.ndarray):
+        r2 = x * x + y * y
+        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        dg_dr2 = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2)
+        # d r2 / dx = 2x, d r2 / dy = 2y
+        a = g + x * dg_dr2 * 2.0 * x + 2.0 * self.p1 * y + self.p2 * 6.0 * x  # dxd/dx
+        b = x * dg_dr2 * 2.0 * y + 2.0 * self.p1 * x + self.p2 * 2.0 * y  # dxd/dy
+        c = y * dg_dr2 * 2.0 * x + self.p1 * 2.0 * x + 2.0 * self.p2 * y  # dyd/dx
+        d = g + y * dg_dr2 * 2.0 * y + self.p1 * 6.0 * y + 2.0 * self.p2 * x  # dyd/dy
+        return a, b, c, d
+
+    def distort(self, points_px: np.ndarray) -> np.ndarray:
+        """Ideal pixel positions (..., 2) -> distorted (observed) pixel positions (..., 2)."""
+        p = as_points(points_px, "points_px")
+        x, y = self._normalise(p)
+        xd, yd = self._distort_normalised(x, y)
+        out = np.empty_like(p)
+        out[..., 0] = xd * self.fx_px + self.cx_px
+        out[..., 1] = yd * self.fy_px + self.cy_px
+        return out
+
+    def jacobian(self, points_px: np.ndarray) -> np.ndarray:
+        """Derivative of :meth:`distort` at ideal pixels (..., 2): (..., 2, 2)."""
+        p = as_points(points_px, "points_px")
+        x, y = self._normalise(p)
+        a, b, c, d = self._jacobian_normalised(x, y)
+        jac = np.empty(p.shape[:-1] + (2, 2))
+        sx = self.fx_px
+        sy = self.fy_px
+        jac[..., 0, 0] = a
+        jac[..., 0, 1] = b * sx / sy
+        jac[..., 1, 0] = c * sy / sx
+        jac[..., 1, 1] = d
+        return jac
+
+    def undistort(self, points_px: np.ndarray, tol_px: float = 1e-10, max_iter: int = 50) -> np.ndarray:
+        """Distorted pixel positions (..., 2) -> ideal pixel positions (..., 2).
+
+        Newton's method on the 2 x 2 system per point, started from the first-order
+        inverse; converges to ``tol_px`` (in pixels) in a few iterations for any distortion a
+        real lens has inside its image. Raises ValueError for points where it does not
+        converge (beyond the fold of a strongly barrel-distorted model, where the forward
+        map is not invertible).
+        """
+        p = as_points(points_px, "points_px")
+        if self.is_identity:
+            return p.copy()
+        xd, yd = self._normalise(p)
+        r2 = xd * xd + yd * yd
+        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        x = xd / g
+        y = yd / g
+        tol = tol_px / max(self.fx_px, self.fy_px)
+        for _ in range(max_iter):
+            fx, fy = self._distort_normalised(x, y)
+            rx = fx - xd
+            ry = fy - yd
+            if np.all(np.abs(rx) <= tol) and np.all(np.abs(ry) <= tol):
+                break
+            a, b, c, d = self._jacobian_normalised(x, y)
+            det = a * d - b * c
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = x - (d * rx - b * ry) / det
+                y = y - (-c * rx + a * ry) / det
+        else:
+            fx, fy = self._distort_normalised(x, y)
+            bad = ~((np.abs(fx - xd) <= tol) & (np.abs(fy - yd) <= tol))
+            worst = p[bad][0] if np.any(bad) else p.reshape(-1, 2)[0]
+            raise ValueError(
+                f"BrownConrady.undistort: no convergence for {int(np.sum(bad))} point(s), e.g. "
+                f"({worst[0]:.3f}, {worst[1]:.3f}) px: outside the invertible region of the model"
+            )
+        out = np.empty_like(p)
+        out[..., 0] = x * self.fx_px + self.cx_px
+        out[..., 1] = y * self.fy_px + self.cy_px
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneCamera:
+    """A camera (or projector) looking at the strip's plane: world mm <-> image pixels.
+
+    homography: world (x_mm, y_mm) on the plane -> ideal pixels.
+    width_px, height_px: image size; pixel centres at integer (u, v) (see the module notes).
+    distortion: lens distortion applied after the homography, or None for an ideal lens.
+
+    world_to_pixel = distortion.distort(homography.apply(p)); pixel_to_world inverts it.
+    """
+
+    homography: Homography
+    width_px: int
+    height_px: int
+    distortion: BrownConrady | None = None
+    _inverse: Homography = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.homography, Homography):
+            raise ValueError(f"PlaneCamera.homography: expected a Homography, got {type(self.homography).__name__}")
+        for name in ("width_px", "height_px"):
+            v = getattr(self, name)
+            if int(v) != v or v <= 0:
+                raise ValueError(f"PlaneCamera.{name}: must be a positive integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        if self.distortion is not None and self.distortion.is_identity:
+            object.__setattr__(self, "distortion", None)
+        object.__setattr__(self, "_inverse", self.homography.inverse())
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width) like a numpy image."""
+        return (self.height_px, self.width_px)
+
+    def world_to_ideal(self, points_mm: np.ndarray) -> np.ndarray:
+        """World mm (..., 2) -> ideal (undistorted) pixels (..., 2)."""
+        return self.homography.apply(as_points(points_mm, "points_mm"))
+
+    def world_to_pixel(self, points_mm: np.ndarray) -> np.ndarray:
+        """World mm (..., 2) -> image pixels (..., 2), distortion included."""
+        ideal = self.world_to_ideal(points_mm)
+        return ideal if self.distortion is None else self.distortion.distort(ideal)
+
+    def pixel_to_world(self, points_px: np.ndarray) -> np.ndarray:
+        """Image pixels (..., 2) -> world mm (..., 2) on the plane."""
+        p = as_points(points_px, "points_px")
+        ideal = p if self.distortion is None else self.distortion.undistort(p)
+        return self._inverse.apply(ideal)
+
+    def jacobian(self, points_mm: np.ndarray) -> np.ndarray:
+        """d pixel / d world-mm at ``points_mm`` (..., 2): (..., 2, 2), px per mm."""
+        p = as_points(points_mm, "points_mm")
+        jac = self.homography.jacobian(p)
+        if self.distortion is not None:
+            jac = self.distortion.jacobian(self.homography.apply(p)) @ jac
+        return jac
+
+    def px_per_mm(self, points_mm: np.ndarray) -> np.ndarray:
+        """Local linear scale sqrt(|det J|) at ``points_mm`` (..., 2): (...,) px per mm."""
+        return np.sqrt(np.abs(np.linalg.det(self.jacobian(points_mm))))
+
+    def contains(self, points_px: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
+        """Boolean (...,): pixel positions inside the image (pixel areas), shrunk by ``margin_px``."""
+        p = as_points(points_px, "points_px")
+        lo = -0.5 + margin_px
+        return (
+            np.isfinite(p).all(axis=-1)
+            & (p[..., 0] >= lo)
+            & (p[..., 1] >= lo)
+            & (p[..., 0] <= self.width_px - 0.5 - margin_px)
+            & (p[..., 1] <= self.height_px - 0.5 - margin_px)
+        )
+
+    def with_distortion(self, distortion: BrownConrady | None) -> "PlaneCamera":
+        return PlaneCamera(self.homography, self.width_px, self.height_px, distortion)
+
+    def resized(self, width_px: int, height_px: int) -> "PlaneCamera":
+        """The same view sampled on another pixel grid (e.g. a 640 x 480 version of a 160 x 120
+        camera): the image area is kept, pixel centres follow the half-pixel convention, and
+        the distortion's normalisation is rescaled with it."""
+        sx = width_px / self.width_px
+        sy = height_px / self.height_px
+        # u' + 1/2 = sx (u + 1/2)
+        scale = Homography(np.array([[sx, 0.0, 0.5 * (sx - 1.0)], [0.0, sy, 0.5 * (sy - 1.0)], [0.0, 0.0, 1.0]]))
+        dist = None
+        if self.distortion is not None:
+            d = self.distortion
+            dist = BrownConrady(
+                d.fx_px * sx, d.fy_px * sy, (d.cx_px + 0.5) * sx - 0.5, (d.cy_px + 0.5) * sy - 0.5,
+                d.k1, d.k2, d.k3, d.p1, d.p2,
+            )
+        return PlaneCamera(scale @ self.homography, width_px, height_px, dist)
+
+
+def map_between(src: PlaneCamera, dst: PlaneCamera, points_px: np.ndarray) -> np.ndarray:
+    """Pixels of camera ``src`` (..., 2) -> pixels of camera ``dst`` (..., 2) through the plane."""
+    return dst.world_to_pixel(src.pixel_to_world(points_px))
