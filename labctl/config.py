@@ -65,7 +65,9 @@ class Section:
 
     # -- plumbing ---------------------------------------------------------------------
     def field(self, key: str) -> str:
-        """Dotted path of ``key`` inside the file."""
+        """Dotted path of ``key`` inside the file ("" names this mapping itself)."""
+        if not key:
+            return self.path or "<top>"
         return f"{self.path}.{key}" if self.path else key
 
     def error(self, key: str, value: Any, problem: str) -> ConfigError:

@@ -1,0 +1,16 @@
+# Stimulation with the mode-1 curvature profile has no mode-0 part: the arch goes over
+# continuously, without a snap (shallow theory: alpha = 18.84 sqrt(eps) = 2.06/L at 1.2%).
+protocol: mode1-continuous
+description: Mode-1 curvature ramp through the continuous (second-order) transition and back
+bc: clamped
+eps: 0.012
+profiles:
+  - {name: mode1}
+program:
+  - {hold: 5}
+  - {ramp_to: 3.0, rate: 0.02}
+  - {hold: 10}
+  - {ramp_to: 0.0, rate: 0.02}
+  - {hold: 5}
+limits: {max_temp_c: 85}
+control: {controller: bang-bang, hysteresis_k: 0.2}

@@ -1,0 +1,75 @@
+"""Least-heating target realisation and reachability."""
+
+import numpy as np
+import pytest
+
+from labctl.targets import find_unreachable, realise
+
+S = np.linspace(-0.5, 0.5, 401)
+TOPHAT = (np.abs(S) < 0.35).astype(float)
+COLD, HOT = -5.2, -0.4
+
+
+def test_positive_alpha_heats_only_the_top_hat():
+    t = realise(2.36, TOPHAT, S, COLD, HOT)
+    assert t.reachable.all()
+    assert np.allclose(t.kbar_per_L[TOPHAT == 0], COLD)
+    assert np.allclose(t.kbar_per_L[TOPHAT == 1], COLD + 2.36)
+    assert np.allclose(t.heating_per_L, 2.36 * TOPHAT)
+
+
+def test_negative_alpha_heats_the_complement():
+    t = realise(-2.0, TOPHAT, S, COLD, HOT)
+    assert np.allclose(t.kbar_per_L[TOPHAT == 1], COLD)
+    assert np.allclose(t.kbar_per_L[TOPHAT == 0], COLD + 2.0)
+    # the kbar contrast is what was asked, whatever the base
+    assert np.ptp(t.kbar_per_L) == pytest.approx(2.0)
+
+
+def test_unreachable_when_contrast_exceeds_span():
+    t = realise(6.0, TOPHAT, S, COLD, HOT)
+    assert not t.reachable.all()
+    assert np.all(np.abs(S[~t.reachable]) < 0.35)
+
+
+def test_affine_part_reduces_heating_for_a_ramp_like_profile():
+    q = S + 0.5  # linear: fully removable by the slope
+    plain = realise(2.0, q, S, COLD, HOT)
+    tilted = realise(2.0, q, S, COLD, HOT, affine=True)
+    assert plain.heating_per_L.mean() == pytest.approx(1.0)
+    assert tilted.heating_per_L.max() == pytest.approx(0.0, abs=1e-12)
+    # kbar differs from the plain target by an affine function only
+    d = tilted.kbar_per_L - plain.kbar_per_L
+    assert np.allclose(np.diff(d, 2), 0.0, atol=1e-12)
+
+
+def test_affine_slope_is_the_brute_force_optimum():
+    rng = np.random.default_rng(3)
+    q = np.cumsum(rng.normal(size=S.size)) * 0.05
+    t = realise(1.0, q, S, COLD, HOT, affine=True)
+    slopes = np.linspace(-30, 30, 60001)
+    cost = [np.mean(q + b * S - np.min(q + b * S)) for b in slopes]
+    assert t.heating_per_L.mean() <= min(cost) + 1e-9
+
+
+def test_fixed_base_below_ambient_is_unreachable():
+    t = realise(1.0, TOPHAT, S, COLD, HOT, base=COLD - 0.5)
+    assert not t.reachable[TOPHAT == 0].any()
+
+
+def test_heating_direction_is_taken_from_the_curve():
+    # a material whose curvature falls when heated
+    t = realise(1.0, TOPHAT, S, 5.2, 0.4)
+    assert np.allclose(t.kbar_per_L[TOPHAT == 0], 5.2 - 1.0) and np.allclose(t.kbar_per_L[TOPHAT == 1], 5.2)
+    assert t.reachable.all()
+
+
+def test_find_unreachable_reports_when_and_where():
+    t = np.linspace(0, 10, 101)
+    alpha = 0.6 * t  # exceeds the span 4.8 after t = 8
+    stretches = find_unreachable(t, alpha, np.ones((t.size, 1)), TOPHAT[None, :], S, COLD, HOT)
+    assert len(stretches) == 1
+    st = stretches[0]
+    assert st.t0_s == pytest.approx(8.1) and st.t1_s == pytest.approx(10.0)
+    assert -0.35 <= st.s_lo < -0.34 and 0.34 < st.s_hi <= 0.35
+    assert st.worst_excess_per_L == pytest.approx(6.0 - 4.8)
