@@ -247,8 +247,9 @@ class BrownConrady:
         Newton's method on the 2 x 2 system per point, started from the first-order
         inverse; converges to ``tol_px`` (in pixels) in a few iterations for any distortion a
         real lens has inside its image. Raises ValueError for points where it does not
-        converge (beyond the fold of a strongly barrel-distorted model, where the forward
-        map is not invertible).
+        converge or converges onto a branch beyond the fold of a strongly distorted model
+        (the forward map is not invertible there): the result always satisfies g > 0 and
+        det(d distort / d ideal) > 0.
         """
         p = as_points(points_px, "points_px")
         if self.is_identity:
@@ -277,6 +278,18 @@ class BrownConrady:
             raise ValueError(
                 f"BrownConrady.undistort: no convergence for {int(np.sum(bad))} point(s), e.g. "
                 f"({worst[0]:.3f}, {worst[1]:.3f}) px: outside the invertible region of the model"
+            )
+        # Newton can also land on a far branch beyond the fold (the point maps through the
+        # centre, g < 0, or onto the decreasing part of the radial curve, det J < 0).
+        r2 = x * x + y * y
+        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        a, b, c, d = self._jacobian_normalised(x, y)
+        bad = ~((g > 0.0) & (a * d - b * c > 0.0))
+        if np.any(bad):
+            worst = p[bad][0]
+            raise ValueError(
+                f"BrownConrady.undistort: {int(np.sum(bad))} point(s), e.g. ({worst[0]:.3f}, {worst[1]:.3f}) px, "
+                "lie outside the invertible region of the model"
             )
         out = np.empty_like(p)
         out[..., 0] = x * self.fx_px + self.cx_px
