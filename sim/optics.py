@@ -1,0 +1,698 @@
+"""The rig's optics: camera and projector poses, the clamps, and the strip as each camera sees it.
+
+World frame (mm): x along the clamp line from the left clamp's face, y up, the strip's plane
+of bending is z = 0 and every device looks at it (the strip is seen side-on, as a band of
+apparent width ``apparent_width_mm`` around its centreline). Every device is a
+:class:`labctl.geometry.PlaneCamera` (world mm <-> its pixels); pixel centres are at
+integer coordinates.
+
+Besides the poses this module holds the geometry both renderers share:
+
+- :func:`refine_centreline` turns material stations into a dense smooth curve (cubic spline
+  in the station index, refined until linear interpolation is good to ``tol_px``);
+- :func:`band_edges_px` projects the band's two edges (the centreline offset by +-w/2 along
+  its world normal) into a camera;
+- :func:`band_coverage` rasterises a band given by its two edge curves: the exact fraction
+  of each pixel's area between the edges, for edges that are straight within each
+  (sub-)column of pixels. Optionally it also integrates a value carried along the band
+  (the strip's temperature), which is what a thermal pixel measures;
+- :func:`project_stations` is the projected ground truth: where each station lands in a
+  camera, its image tangent, apparent half-width, and whether it is in frame or behind a
+  clamp.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from labctl.geometry import BrownConrady, Homography, PlaneCamera, as_points
+
+__all__ = [
+    "CameraPose",
+    "default_visible_pose",
+    "default_thermal_pose",
+    "default_projector_pose",
+    "camera_from_pose",
+    "ClampBlock",
+    "default_clamps",
+    "RigOptics",
+    "default_rig_optics",
+    "Centreline",
+    "refinement_factor",
+    "max_px_per_mm",
+    "refine_centreline",
+    "band_edges_px",
+    "Coverage",
+    "band_coverage",
+    "rect_coverage",
+    "ProjectedStations",
+    "project_stations",
+    "PlaneRemap",
+    "DEFAULT_APPARENT_WIDTH_MM",
+]
+
+DEFAULT_APPARENT_WIDTH_MM = 0.6  # the strip's thickness, PHYSICS.md section 1
+
+
+# --------------------------------------------------------------------------------------
+# Poses
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """A pinhole device looking at the plane z = 0 from the +z side.
+
+    width_px, height_px: image size.
+    target_mm: (x, y) world point on the optical axis (it lands on the image centre).
+    px_per_mm: scale at the target for a frontal view (focal length = px_per_mm * distance).
+    distance_mm: from the centre of projection to the target.
+    yaw_deg, pitch_deg, roll_deg: rotations of the device about its own y (vertical), x
+        (horizontal) and optical axes, applied in that order after the frontal view.
+    k1, k2, k3, p1, p2: Brown-Conrady coefficients in normalised coordinates (OpenCV's),
+        normalised by the focal length about the image centre. All zero: no distortion.
+    """
+
+    width_px: int
+    height_px: int
+    target_mm: tuple[float, float]
+    px_per_mm: float
+    distance_mm: float
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+    k1: float = 0.0
+    k2: float = 0.0
+    k3: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("width_px", "height_px"):
+            v = getattr(self, name)
+            if int(v) != v or v <= 0:
+                raise ValueError(f"CameraPose.{name}: must be a positive integer, got {v!r}")
+        for name in ("px_per_mm", "distance_mm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"CameraPose.{name}: must be finite and > 0, got {v!r}")
+        for name in ("yaw_deg", "pitch_deg", "roll_deg"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and abs(v) < 60.0):
+                raise ValueError(f"CameraPose.{name}: must be within +-60 degrees, got {v!r}")
+
+    @property
+    def focal_px(self) -> float:
+        return self.px_per_mm * self.distance_mm
+
+
+def _rot(axis: int, deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    if axis == 0:
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=float)
+    if axis == 1:
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=float)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=float)
+
+
+def camera_from_pose(pose: CameraPose) -> PlaneCamera:
+    """The :class:`PlaneCamera` of a pinhole device at ``pose`` (homography K [r1 r2 t])."""
+    # Frontal view from +z: camera x = world x, camera y (down) = -world y, optical axis -z.
+    r0 = np.diag([1.0, -1.0, -1.0])
+    r = _rot(2, pose.roll_deg) @ _rot(0, pose.pitch_deg) @ _rot(1, pose.yaw_deg) @ r0
+    target = np.array([pose.target_mm[0], pose.target_mm[1], 0.0])
+    centre = target - pose.distance_mm * (r.T @ np.array([0.0, 0.0, 1.0]))
+    f = pose.focal_px
+    cx = 0.5 * (pose.width_px - 1)
+    cy = 0.5 * (pose.height_px - 1)
+    k = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+    h = k @ np.column_stack([r[:, 0], r[:, 1], -r @ centre])
+    dist = BrownConrady(f, f, cx, cy, pose.k1, pose.k2, pose.k3, pose.p1, pose.p2)
+    return PlaneCamera(Homography(h), pose.width_px, pose.height_px, dist)
+
+
+# --------------------------------------------------------------------------------------
+# Clamps and the rig
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClampBlock:
+    """A clamp seen side-on: the rectangle [x_min, x_max] x [y_min, y_max] in world mm.
+
+    It is in front of the strip (occludes it) and of the background.
+    """
+
+    x_min_mm: float
+    x_max_mm: float
+    y_min_mm: float
+    y_max_mm: float
+
+    def __post_init__(self) -> None:
+        vals = (self.x_min_mm, self.x_max_mm, self.y_min_mm, self.y_max_mm)
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"ClampBlock: coordinates must be finite, got {vals}")
+        if not (self.x_max_mm > self.x_min_mm and self.y_max_mm > self.y_min_mm):
+            raise ValueError(f"ClampBlock: need x_max > x_min and y_max > y_min, got {vals}")
+
+    def contains(self, points_mm: np.ndarray) -> np.ndarray:
+        """(...,) bool: world points (..., 2) inside the block (closed)."""
+        p = as_points(points_mm, "points_mm")
+        return (
+            (p[..., 0] >= self.x_min_mm)
+            & (p[..., 0] <= self.x_max_mm)
+            & (p[..., 1] >= self.y_min_mm)
+            & (p[..., 1] <= self.y_max_mm)
+        )
+
+
+def default_clamps(span_mm: float, length_mm: float = 5.0, height_mm: float = 4.0) -> tuple[ClampBlock, ClampBlock]:
+    """The two clamps for a strip clamped at x = 0 and x = span_mm on the line y = 0.
+
+    length_mm: extent of each block along x, away from the strip; height_mm: along y,
+    centred on the clamp line.
+    """
+    if not (span_mm > 0 and length_mm > 0 and height_mm > 0):
+        raise ValueError(f"default_clamps: span, length and height must be > 0, got {span_mm}, {length_mm}, {height_mm}")
+    h = 0.5 * height_mm
+    return (ClampBlock(-length_mm, 0.0, -h, h), ClampBlock(span_mm, span_mm + length_mm, -h, h))
+
+
+@dataclass(frozen=True)
+class RigOptics:
+    """Every device's view of the strip's plane, plus what occludes the strip.
+
+    visible, thermal: the cameras; projector: world mm <-> projector pixels (the projector
+    image's pixel (u, v) lights the world point projector.pixel_to_world((u, v))).
+    clamps: the blocks in front of the strip's ends. apparent_width_mm: the band's width.
+    span_mm: distance between the clamp faces (x of the right clamp face).
+    """
+
+    visible: PlaneCamera
+    thermal: PlaneCamera
+    projector: PlaneCamera
+    clamps: tuple[ClampBlock, ...]
+    span_mm: float
+    apparent_width_mm: float = DEFAULT_APPARENT_WIDTH_MM
+
+    def truth(self, stations_mm: np.ndarray) -> dict[str, "ProjectedStations"]:
+        """Projected ground truth of ``stations_mm`` (n, 2) in each device, keyed by name."""
+        return {
+            name: project_stations(cam, stations_mm, self.apparent_width_mm, self.clamps)
+            for name, cam in (("visible", self.visible), ("thermal", self.thermal), ("projector", self.projector))
+        }
+
+
+def default_visible_pose(span_mm: float, width_px: int = 1920, height_px: int = 1080) -> CameraPose:
+    """The visible camera: 40 px/mm at 1920 px (48 x 27 mm field), 250 mm away, slightly
+    off-frontal, mild barrel distortion (0.3 px at the corners)."""
+    scale = width_px / 1920.0
+    return CameraPose(width_px, height_px, (0.5 * span_mm, 0.0), 40.0 * scale, 250.0,
+                      yaw_deg=1.5, pitch_deg=-2.0, roll_deg=0.4, k1=-0.05)
+
+
+def default_thermal_pose(span_mm: float, width_px: int = 160, height_px: int = 120) -> CameraPose:
+    """The thermal camera: 3.5 px/mm at 160 px (a 57-degree lens 42 mm from the strip, so the
+    0.6 mm strip is ~2.1 px wide), looking in from the side (yaw 6 deg, pitch 4 deg),
+    barrel distortion k1 = -0.08 (~4 px at the corners of 160 x 120)."""
+    scale = width_px / 160.0
+    return CameraPose(width_px, height_px, (0.5 * span_mm, 0.0), 3.5 * scale, 42.0,
+                      yaw_deg=6.0, pitch_deg=4.0, roll_deg=-0.6, k1=-0.08)
+
+
+def default_projector_pose(span_mm: float) -> CameraPose:
+    """The projector: 1920 x 1080 over 40 x 22.5 mm (48 px/mm, 20.8 um/px, HARDWARE.md),
+    frontal and centred on the strip."""
+    return CameraPose(1920, 1080, (0.5 * span_mm, 0.0), 48.0, 200.0)
+
+
+def default_rig_optics(
+    strip_length_mm: float = 40.0,
+    eps: float = 0.012,
+    visible_size: tuple[int, int] = (1920, 1080),
+    thermal_size: tuple[int, int] = (160, 120),
+    apparent_width_mm: float = DEFAULT_APPARENT_WIDTH_MM,
+    clamp_length_mm: float = 5.0,
+    clamp_height_mm: float = 4.0,
+) -> RigOptics:
+    """The lab's rig (PHYSICS.md section 1): clamp faces ``strip_length_mm * (1 - eps)`` apart.
+
+    visible_size / thermal_size: (width, height); other sizes see the same field of view
+    (e.g. (640, 480) thermal at 14 px/mm).
+    """
+    if not (strip_length_mm > 0 and 0 <= eps < 1):
+        raise ValueError(f"default_rig_optics: need strip_length_mm > 0 and 0 <= eps < 1, got {strip_length_mm}, {eps}")
+    span = strip_length_mm * (1.0 - eps)
+    return RigOptics(
+        visible=camera_from_pose(default_visible_pose(span, *visible_size)),
+        thermal=camera_from_pose(default_thermal_pose(span, *thermal_size)),
+        projector=camera_from_pose(default_projector_pose(span)),
+        clamps=default_clamps(span, clamp_length_mm, clamp_height_mm),
+        span_mm=span,
+        apparent_width_mm=apparent_width_mm,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Centreline refinement and band edges
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Centreline:
+    """A dense centreline in world mm.
+
+    points_mm: (m, 2); tangent_mm: (m, 2) derivative d point / d index (not normalised; it
+    interpolates linearly between shapes, which a unit tangent does not); index: (m,)
+    fractional station index of each point (0 .. n-1 on the strip, below 0 / above n-1 on
+    the straight extensions into the clamps).
+    """
+
+    points_mm: np.ndarray
+    tangent_mm: np.ndarray
+    index: np.ndarray
+
+    def blend(self, other: "Centreline", lam: float) -> "Centreline":
+        """(1 - lam) * self + lam * other, pointwise (same refinement required)."""
+        if self.index.shape != other.index.shape:
+            raise ValueError("Centreline.blend: the two centrelines have different refinements")
+        return Centreline(
+            (1.0 - lam) * self.points_mm + lam * other.points_mm,
+            (1.0 - lam) * self.tangent_mm + lam * other.tangent_mm,
+            self.index,
+        )
+
+
+def _check_stations(stations_mm: np.ndarray, name: str = "stations_mm") -> np.ndarray:
+    p = as_points(stations_mm, name)
+    if p.ndim != 2 or p.shape[0] < 4:
+        raise ValueError(f"{name}: expected shape (n >= 4, 2), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{name}: positions must be finite")
+    if np.any(np.linalg.norm(np.diff(p, axis=0), axis=1) <= 0):
+        raise ValueError(f"{name}: consecutive stations coincide")
+    return p
+
+
+def refinement_factor(stations_mm: np.ndarray, px_per_mm: float, tol_px: float = 1e-3) -> int:
+    """Subdivisions per station interval so that chords of the refined curve deviate from
+    it by less than ``tol_px`` (sagitta ~ turn angle * chord / 8 per interval)."""
+    p = _check_stations(stations_mm)
+    chord = np.diff(p, axis=0)
+    length = np.linalg.norm(chord, axis=1)
+    ang = np.arctan2(chord[:, 1], chord[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(ang))))
+    turn = np.maximum(np.concatenate([turn[:1], turn]), np.concatenate([turn, turn[-1:]]))
+    sag_px = float(np.max(turn * length / 8.0)) * px_per_mm
+    return max(1, int(math.ceil(math.sqrt(sag_px / tol_px)))) if sag_px > tol_px else 1
+
+
+def max_px_per_mm(camera: PlaneCamera, samples: int = 9) -> float:
+    """The largest local scale (px per mm) over the camera's image, from a grid of samples;
+    an upper bound for refinement decisions."""
+    h, w = camera.shape
+    u, v = np.meshgrid(np.linspace(-0.5, w - 0.5, samples), np.linspace(-0.5, h - 0.5, samples))
+    world = camera.pixel_to_world(np.stack([u, v], axis=-1).reshape(-1, 2))
+    return float(np.max(camera.px_per_mm(world)))
+
+
+@functools.lru_cache(maxsize=8)
+def _spline_operators(n: int, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(fine index (m,), value operator (m, n), derivative operator (m, n)) of the
+    not-a-knot cubic spline through n values at the integers, evaluated ``factor`` times per
+    interval: spline(fine) = value_op @ y. Read-only; cached (the spline is linear in y)."""
+    from scipy.interpolate import CubicSpline
+
+    idx = np.arange(n, dtype=np.float64)
+    fine = np.linspace(0.0, n - 1.0, (n - 1) * factor + 1)
+    spline = CubicSpline(idx, np.eye(n), axis=0)
+    val = np.ascontiguousarray(spline(fine))
+    der = np.ascontiguousarray(spline(fine, 1))
+    for a in (fine, val, der):
+        a.setflags(write=False)
+    return fine, val, der
+
+
+def refine_centreline(
+    stations_mm: np.ndarray, factor: int, extend_mm: tuple[float, float] = (0.0, 0.0)
+) -> Centreline:
+    """Dense centreline through the stations (n, 2), ordered along the strip.
+
+    A not-a-knot cubic spline in the station index (stations are assumed roughly uniform in
+    material arc length, as the arch models give them), evaluated ``factor`` times per
+    station interval (factor = 1: the stations themselves, with the spline's tangents).
+    extend_mm: lengths of the straight continuations beyond the first and last station
+    along the end tangents (the strip's parts inside the clamps).
+    """
+    p = _check_stations(stations_mm)
+    n = p.shape[0]
+    if int(factor) != factor or factor < 1:
+        raise ValueError(f"refine_centreline: factor must be a positive integer, got {factor!r}")
+    e0, e1 = float(extend_mm[0]), float(extend_mm[1])
+    if not (e0 >= 0 and e1 >= 0):
+        raise ValueError(f"refine_centreline: extend_mm must be >= 0, got {extend_mm}")
+    fine, val, der = _spline_operators(n, int(factor))
+    pts = val @ p
+    tan = der @ p
+    if e0 > 0 or e1 > 0:
+        pieces_p, pieces_t, pieces_i = [pts], [tan], [fine]
+        if e0 > 0:
+            t0 = tan[0] / np.linalg.norm(tan[0])
+            pieces_p.insert(0, (pts[0] - e0 * t0)[None])
+            pieces_t.insert(0, tan[:1])
+            pieces_i.insert(0, np.array([-e0 / np.linalg.norm(tan[0])]))
+        if e1 > 0:
+            t1 = tan[-1] / np.linalg.norm(tan[-1])
+            pieces_p.append((pts[-1] + e1 * t1)[None])
+            pieces_t.append(tan[-1:])
+            pieces_i.append(np.array([n - 1.0 + e1 / np.linalg.norm(tan[-1])]))
+        pts = np.concatenate(pieces_p)
+        tan = np.concatenate(pieces_t)
+        fine = np.concatenate(pieces_i)
+    return Centreline(pts, tan, fine)
+
+
+def band_edges_px(camera: PlaneCamera, line: Centreline, half_width_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centre, left edge, right edge) of the band in ``camera`` pixels, each (m, 2).
+
+    The edges are the centreline offset by +-half_width_mm along its unit normal in the
+    world plane (left = +normal, i.e. to the left of increasing station index), then
+    projected (distortion included).
+    """
+    t = line.tangent_mm / np.linalg.norm(line.tangent_mm, axis=1, keepdims=True)
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1) * half_width_mm
+    world = np.concatenate([line.points_mm, line.points_mm + nrm, line.points_mm - nrm])
+    px = camera.world_to_pixel(world)
+    m = line.points_mm.shape[0]
+    return px[:m], px[m : 2 * m], px[2 * m :]
+
+
+# --------------------------------------------------------------------------------------
+# Exact area coverage of a band between two edge curves
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """A rasterised band: ``cov[i, j]`` is the covered fraction of image pixel
+    (row0 + i, col0 + j); ``weighted`` (same shape, or None) the integral over the covered
+    part of the value carried along the band, per pixel area (so weighted / cov is the mean
+    value over the covered part)."""
+
+    row0: int
+    col0: int
+    cov: np.ndarray
+    weighted: np.ndarray | None = None
+
+    @property
+    def rows(self) -> slice:
+        return slice(self.row0, self.row0 + self.cov.shape[0])
+
+    @property
+    def cols(self) -> slice:
+        return slice(self.col0, self.col0 + self.cov.shape[1])
+
+
+def _antiderivative_clip01(x: np.ndarray) -> np.ndarray:
+    """H(x) = integral_0^x clip(t, 0, 1) dt."""
+    xc = np.minimum(np.maximum(x, 0.0), 1.0)  # np.clip has a large per-call overhead
+    return 0.5 * xc * xc + np.maximum(x - 1.0, 0.0)
+
+
+def _column_coverage(
+    ea: np.ndarray, eb: np.ndarray, width: int, height: int, n_sub: int,
+    centre: np.ndarray | None, values: np.ndarray | None,
+) -> Coverage | None:
+    """Coverage of the region between edge curves ``ea`` and ``eb`` ((m, 2), u increasing),
+    each a function v(u), over pixel columns; the band is cut square (in u) where the
+    shorter edge ends. With ``values``, also integrate values (m,) given at the ``centre``
+    points (m, 2) (u increasing), taken at the centre of each of the n_sub sub-columns.
+
+    In each sub-column an edge is the chord between its positions at the sub-column's
+    boundaries; the area of a pixel cell above a chord is the mean over the sub-column of
+    clip(v_edge(u) - v_cell_top, 0, 1), which has the closed form (H(b) - H(a)) / (b - a)
+    for the chord's end heights a, b (H the antiderivative of clip(., 0, 1)).
+    """
+    u_lo = max(ea[0, 0], eb[0, 0], -0.5)
+    u_hi = min(ea[-1, 0], eb[-1, 0], width - 0.5)
+    if not u_hi > u_lo:
+        return None
+    j0 = int(math.floor(u_lo + 0.5))
+    j1 = min(int(math.floor(u_hi + 0.5)), width - 1)
+    if u_hi <= j1 - 0.5:  # ends exactly on a column boundary
+        j1 -= 1
+    ncol = j1 - j0 + 1
+    bc = np.clip((j0 - 0.5) + np.arange(ncol * n_sub + 1, dtype=np.float64) / n_sub, u_lo, u_hi)
+    w = np.diff(bc).reshape(ncol, n_sub)  # sub-column widths, px
+    # Edge heights at the sub-column boundaries; row 0 the upper (smaller v) edge.
+    edges = np.sort(np.stack([np.interp(bc, ea[:, 0], ea[:, 1]), np.interp(bc, eb[:, 0], eb[:, 1])]), axis=0)
+    e0 = edges[:, :-1].reshape(2, ncol, n_sub)
+    e1 = edges[:, 1:].reshape(2, ncol, n_sub)
+    # Rows each edge touches in each column: a window of k rows from lo[edge, column].
+    lo = np.floor(np.minimum(e0, e1).min(axis=2) + 0.5).astype(np.int64)
+    hi = np.floor(np.maximum(e0, e1).max(axis=2) + 0.5).astype(np.int64)
+    k = int((hi - lo).max()) + 1
+    row0 = int(lo[0].min())
+    nrow = int(lo.max()) + k - row0
+    if nrow >= 32767:
+        raise ValueError(f"band_coverage: the band spans {nrow} rows; at most 32766 are supported")
+    # Rows strictly between the two windows are fully covered: row - first < count, in
+    # wrapping uint16 arithmetic (a single comparison over the region).
+    first = (lo[0] + k - row0).astype(np.uint16)
+    count = np.maximum(lo[1] - lo[0] - k, 0).astype(np.uint16)
+    cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
+    wsum = w.sum(axis=1)
+    weighted = None
+    if values is not None:
+        val = np.interp(0.5 * (bc[:-1] + bc[1:]), centre[:, 0], values).reshape(ncol, n_sub)
+        wv = w * val
+        weighted = cov * wv.sum(axis=1).astype(np.float32)
+    if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
+        cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
+    # Both windows at once. rows: (window, column, row). x: height of each edge above each
+    # cell's top at both ends of each sub-column: (end, edge, window, column, row, sub-column).
+    rows = lo[:, :, None] + np.arange(k)
+    ends = np.stack([e0, e1])[:, :, None, :, None, :]
+    hx = _antiderivative_clip01(ends - (rows - 0.5)[None, None, :, :, :, None])
+    d = (e1 - e0)[:, None, :, None, :]  # chord rise per edge and sub-column
+    flat = np.abs(d) < 1e-7
+    if flat.any():
+        mid = np.clip(0.5 * (ends[0] + ends[1]) - (rows - 0.5)[None, :, :, :, None], 0.0, 1.0)
+        above = np.where(flat, mid, (hx[1] - hx[0]) / np.where(flat, 1.0, d))
+    else:
+        above = (hx[1] - hx[0]) / d
+    frac = above[1] - above[0]  # (window, column, row, sub-column): between the edges
+    idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
+    if n_sub == 1:
+        cov[idx] = frac[..., 0] * w[:, 0][:, None]
+        if weighted is not None:
+            weighted[idx] = frac[..., 0] * wv[:, 0][:, None]
+    else:
+        cov[idx] = np.matmul(frac, w[:, :, None])[..., 0]
+        if weighted is not None:
+            weighted[idx] = np.matmul(frac, wv[:, :, None])[..., 0]
+    # Crop to the image.
+    r_a = max(0, -row0)
+    r_b = min(nrow, height - row0)
+    if r_b <= r_a:
+        return None
+    cov = cov[r_a:r_b]
+    if weighted is not None:
+        weighted = weighted[r_a:r_b]
+    return Coverage(row0 + r_a, j0, cov, weighted)
+
+
+def band_coverage(
+    edge_a_px: np.ndarray,
+    edge_b_px: np.ndarray,
+    shape: tuple[int, int],
+    n_sub: int = 1,
+    centre_px: np.ndarray | None = None,
+    values: np.ndarray | None = None,
+) -> Coverage | None:
+    """Exact pixel-area coverage of the band between two edge curves in an image of ``shape``.
+
+    edge_a_px, edge_b_px: (m, 2) pixel positions of the band's two edges, ordered along the
+    band (the same ordering for both). The band must be a graph over image columns (both
+    edges monotone in u), or, failing that, over rows; ValueError otherwise.
+    shape: (height, width). n_sub: sub-columns per pixel column; coverage is exact for any
+    n_sub when the edges are straight within each sub-column (they are taken as the chords
+    between sub-column boundaries; the error for a curved edge is ~curvature * (1 / n_sub)^2 / 8
+    px of edge position, 1e-4 px for the arch at n_sub = 1), and values are integrated
+    with the midpoint rule per sub-column.
+    centre_px, values: optional (m, 2) centre curve and (m,) values on it to integrate.
+    Returns None when the band misses the image.
+    """
+    a = np.asarray(edge_a_px, dtype=np.float64)
+    b = np.asarray(edge_b_px, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1:] != (2,) or a.shape != b.shape or a.shape[0] < 2:
+        raise ValueError(f"band_coverage: edges must both be (m >= 2, 2), got {a.shape}, {b.shape}")
+    if int(n_sub) != n_sub or n_sub < 1:
+        raise ValueError(f"band_coverage: n_sub must be a positive integer, got {n_sub!r}")
+    height, width = int(shape[0]), int(shape[1])
+    curves = [a, b]
+    vals = None
+    if values is not None:
+        if centre_px is None:
+            raise ValueError("band_coverage: values need centre_px")
+        centre = np.asarray(centre_px, dtype=np.float64)
+        vals = np.asarray(values, dtype=np.float64)
+        if centre.shape != a.shape or vals.shape != (a.shape[0],):
+            raise ValueError(f"band_coverage: centre_px {centre.shape} and values {vals.shape} must match the edges {a.shape}")
+        curves.append(centre)
+    stacked = np.stack(curves)  # (curve, point, coordinate)
+    # Prefer the axis along which the band runs.
+    span_u = abs(a[-1, 0] - a[0, 0]) + abs(b[-1, 0] - b[0, 0])
+    span_v = abs(a[-1, 1] - a[0, 1]) + abs(b[-1, 1] - b[0, 1])
+    for axis in ((0, 1) if span_u >= span_v else (1, 0)):
+        step = np.diff(stacked[:, :, axis], axis=1)
+        if (step > 0).all():
+            oriented, vals_o = stacked, vals
+        elif (step < 0).all():
+            oriented, vals_o = stacked[:, ::-1], (None if vals is None else vals[::-1])
+        else:
+            continue
+        if axis == 1:
+            oriented = oriented[:, :, ::-1]
+            width_a, height_a = height, width
+        else:
+            width_a, height_a = width, height
+        res = _column_coverage(oriented[0], oriented[1], width_a, height_a, int(n_sub),
+                               oriented[2] if vals is not None else None, vals_o)
+        if res is None or axis == 0:
+            return res
+        return Coverage(res.col0, res.row0, res.cov.T.copy(),
+                        None if res.weighted is None else res.weighted.T.copy())
+    raise ValueError("band_coverage: the band folds back in both image axes; the renderer needs a band that is a "
+                     "graph over image columns or rows")
+
+
+def rect_coverage(camera: PlaneCamera, block: ClampBlock, samples_per_edge: int = 256) -> np.ndarray:
+    """(H, W) float32 coverage of ``camera``'s pixels by a world rectangle.
+
+    The product of the coverage of the band between its bottom and top edges and that of
+    the band between its left and right edges: exact on every pixel crossed by one edge,
+    approximate (a few percent of one pixel) on the four corner pixels.
+    """
+    h, w = camera.shape
+    out = np.zeros((h, w), dtype=np.float32)
+    x0, x1, y0, y1 = block.x_min_mm, block.x_max_mm, block.y_min_mm, block.y_max_mm
+    # Extend each band beyond the rectangle so its square-cut ends never matter.
+    pad_x = 0.5 * (x1 - x0) + 1.0
+    pad_y = 0.5 * (y1 - y0) + 1.0
+    xs = np.linspace(x0 - pad_x, x1 + pad_x, samples_per_edge)
+    ys = np.linspace(y0 - pad_y, y1 + pad_y, samples_per_edge)
+    horiz = band_coverage(camera.world_to_pixel(np.c_[xs, np.full_like(xs, y0)]),
+                          camera.world_to_pixel(np.c_[xs, np.full_like(xs, y1)]), (h, w))
+    vert = band_coverage(camera.world_to_pixel(np.c_[np.full_like(ys, x0), ys]),
+                         camera.world_to_pixel(np.c_[np.full_like(ys, x1), ys]), (h, w))
+    if horiz is None or vert is None:
+        return out
+    hz = np.zeros((h, w), dtype=np.float32)
+    hz[horiz.rows, horiz.cols] = horiz.cov
+    out[vert.rows, vert.cols] = vert.cov
+    out *= hz
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Ground truth
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ProjectedStations:
+    """Where the stations land in one device's image (the projected ground truth).
+
+    xy_px: (n, 2) image position of each station's centreline point (distortion included).
+    tangent_px: (n, 2) unit image tangent along increasing station index.
+    half_width_px: (n,) half the band's apparent width across its image centreline.
+    in_frame: (n,) bool, the station's whole cross-section is inside the image.
+    occluded: (n,) bool, some of the station's cross-section is behind a clamp.
+    """
+
+    xy_px: np.ndarray
+    tangent_px: np.ndarray
+    half_width_px: np.ndarray
+    in_frame: np.ndarray
+    occluded: np.ndarray
+
+    @property
+    def visible(self) -> np.ndarray:
+        """(n,) bool: in frame and not occluded."""
+        return self.in_frame & ~self.occluded
+
+
+def project_stations(
+    camera: PlaneCamera,
+    stations_mm: np.ndarray,
+    apparent_width_mm: float = DEFAULT_APPARENT_WIDTH_MM,
+    clamps: Sequence[ClampBlock] = (),
+) -> ProjectedStations:
+    """Projected truth of the stations (n, 2) world mm in ``camera`` (see :class:`ProjectedStations`).
+
+    The tangent at each station is that of the same spline the renderers draw.
+    """
+    p = _check_stations(stations_mm)
+    tan_w = refine_centreline(p, 1).tangent_mm
+    t = tan_w / np.linalg.norm(tan_w, axis=1, keepdims=True)
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    xy = camera.world_to_pixel(p)
+    jac = camera.jacobian(p)
+    jt = np.einsum("nij,nj->ni", jac, t)
+    jn = np.einsum("nij,nj->ni", jac, nrm)
+    jt_len = np.linalg.norm(jt, axis=1)
+    half = 0.5 * apparent_width_mm * np.abs(jt[:, 0] * jn[:, 1] - jt[:, 1] * jn[:, 0]) / jt_len
+    hw = 0.5 * apparent_width_mm * nrm
+    edges_w = np.concatenate([p + hw, p - hw])
+    in_frame = camera.contains(camera.world_to_pixel(edges_w)).reshape(2, -1).all(axis=0) & camera.contains(xy)
+    occluded = np.zeros(p.shape[0], dtype=bool)
+    for blk in clamps:
+        occluded |= blk.contains(edges_w).reshape(2, -1).any(axis=0) | blk.contains(p)
+    return ProjectedStations(xy, jt / jt_len[:, None], half, in_frame, occluded)
+
+
+# --------------------------------------------------------------------------------------
+# Mapping one device's image into another's
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneRemap:
+    """Resample images of device ``src`` into the pixels of device ``dst`` through the plane.
+
+    The maps (dst pixel -> src pixel, float32) are computed on first use and kept; calls on a
+    region of ``dst`` use slices of them. Bilinear sampling, zero outside ``src``.
+    """
+
+    src: PlaneCamera
+    dst: PlaneCamera
+    _maps: list = field(default_factory=list, init=False, repr=False)
+
+    def maps(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self._maps:
+            h, w = self.dst.shape
+            grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), axis=-1)
+            src_px = self.src.world_to_pixel(self.dst.pixel_to_world(grid))
+            bad = ~np.isfinite(src_px).all(axis=-1)
+            src_px[bad] = -1e6
+            self._maps.extend([src_px[..., 0].astype(np.float32), src_px[..., 1].astype(np.float32)])
+        return self._maps[0], self._maps[1]
+
+    def __call__(self, src_image: np.ndarray, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """``src_image`` (src H, W), any cv2 dtype -> float32 image over dst[rows, cols]."""
+        import cv2
+
+        img = np.asarray(src_image)
+        if img.shape[:2] != self.src.shape:
+            raise ValueError(f"PlaneRemap: source image must have shape {self.src.shape}, got {img.shape}")
+        if img.dtype == bool:
+            img = img.astype(np.uint8)
+        mx, my = self.maps()
+        return cv2.remap(img.astype(np.float32, copy=False), mx[rows, cols], my[rows, cols], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)

@@ -1,0 +1,440 @@
+"""Visible-camera frames of the simulated rig: the strip seen side-on, the clamps, the background.
+
+The scene, front to back: the clamps (blocks, occlude everything behind them), the strip (a
+band of apparent width ``apparent_width_mm`` around its centreline) and a lit, textured
+backdrop. Intensities are fractions of the sensor's full scale; the image formation is
+
+    E(u, v)        illumination: linear gradient x smooth texture x vignetting
+    scene          = clamps over (strip over backdrop), each reflectance x E, with the
+                     strip's exact pixel-area coverage (sim.optics.band_coverage), averaged
+                     over sub-exposure positions when the strip moves during the exposure
+    + stray light  projector image mapped into the camera x reflectance (optional)
+    blurred        Gaussian PSF (sigma in px)
+    + noise        shot noise (Poisson, as a Gaussian with variance = signal in electrons)
+                   and read noise, from a bank of standard normals at a random offset
+    quantised      round to integers, saturate, mono8 or mono16.
+
+Everything that does not move (backdrop, clamps, their blur, the noise's standard deviation
+there) is computed once in the constructor; a frame only works on the strip's bounding
+region (plus the stray light's), so a 1080p frame costs a few milliseconds.
+
+Anti-aliasing is exact area coverage (box filter over each pixel) for band edges that are
+straight within a pixel column; with the default settings the rendered band's
+intensity-weighted centre across the strip matches the projected truth to ~1e-3 px
+(tests/test_render.py, bench/render.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from labctl.geometry import PlaneCamera
+from sim.optics import (
+    DEFAULT_APPARENT_WIDTH_MM,
+    ClampBlock,
+    Centreline,
+    Coverage,
+    PlaneRemap,
+    band_coverage,
+    band_edges_px,
+    rect_coverage,
+    refine_centreline,
+    refinement_factor,
+    max_px_per_mm,
+)
+
+__all__ = ["VisibleSettings", "VisibleRenderer", "sub_exposure_fractions", "union_coverage"]
+
+
+@dataclass(frozen=True)
+class VisibleSettings:
+    """How the visible camera sees the scene. Levels are fractions of full scale.
+
+    dtype: "uint8" (full scale 255) or "uint16" (full scale 65535).
+    apparent_width_mm: width of the strip's band (its thickness seen side-on).
+    background_level, strip_level, clamp_level: reflectance x illumination at the frame
+        centre (the strip is dark on a bright backdrop by default; any order works).
+    gradient_x, gradient_y: relative change of illumination across the full width / height.
+    vignetting: relative fall-off of everything at the image corners (quadratic in radius).
+    texture_rms, texture_scale_px: smooth random texture of the backdrop (relative rms,
+        correlation length).
+    psf_sigma_px: Gaussian optical blur; 0 turns it off.
+    noise: add shot and read noise (False: the exact expected image, still quantised).
+    full_well_e, read_noise_e: electrons at full scale; read noise rms in electrons.
+    exposure_fraction: exposure time / frame interval; the strip moves linearly from the
+        previous shape to the current one over the interval and the exposure is its last
+        ``exposure_fraction``.
+    max_motion_step_px: largest displacement between sub-exposure positions;
+        max_sub_exposures caps their number.
+    stray_background, stray_strip: light added per unit projector level (0..1) where the
+        projector's light lands on the backdrop / on the strip, as a fraction of full scale.
+    sub_columns: sub-columns per pixel column for the coverage (1 is exact for straight
+        edges; more only helps strongly curved edges).
+    refine_tol_px: centreline refinement tolerance (chord vs curve).
+    noise_bank_margin_px: the noise bank is this much larger than the frame each way; a
+        frame reads it at a random offset (and sign), so consecutive frames' noise fields are
+        independent samples, shifted copies of one bank.
+    seed: seeds the backdrop texture and the noise bank (per-frame randomness comes from
+        the Generator passed to render()).
+    """
+
+    dtype: str = "uint8"
+    apparent_width_mm: float = DEFAULT_APPARENT_WIDTH_MM
+    background_level: float = 0.70
+    strip_level: float = 0.12
+    clamp_level: float = 0.35
+    gradient_x: float = 0.12
+    gradient_y: float = -0.06
+    vignetting: float = 0.15
+    texture_rms: float = 0.02
+    texture_scale_px: float = 40.0
+    psf_sigma_px: float = 1.0
+    noise: bool = True
+    full_well_e: float = 12000.0
+    read_noise_e: float = 12.0
+    exposure_fraction: float = 0.5
+    max_motion_step_px: float = 0.25
+    max_sub_exposures: int = 64
+    stray_background: float = 0.25
+    stray_strip: float = 0.08
+    sub_columns: int = 1
+    refine_tol_px: float = 1e-3
+    noise_bank_margin_px: int = 64
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.dtype not in ("uint8", "uint16"):
+            raise ValueError(f"VisibleSettings.dtype: expected 'uint8' or 'uint16', got {self.dtype!r}")
+        for name in ("apparent_width_mm", "full_well_e"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"VisibleSettings.{name}: must be > 0, got {getattr(self, name)!r}")
+        for name in ("background_level", "strip_level", "clamp_level", "texture_rms", "psf_sigma_px",
+                     "read_noise_e", "stray_background", "stray_strip", "vignetting"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"VisibleSettings.{name}: must be finite and >= 0, got {v!r}")
+        if not 0 < self.exposure_fraction <= 1:
+            raise ValueError(f"VisibleSettings.exposure_fraction: must be in (0, 1], got {self.exposure_fraction!r}")
+        if not self.max_motion_step_px > 0 or self.max_sub_exposures < 1:
+            raise ValueError("VisibleSettings: max_motion_step_px must be > 0 and max_sub_exposures >= 1")
+        if int(self.sub_columns) != self.sub_columns or self.sub_columns < 1:
+            raise ValueError(f"VisibleSettings.sub_columns: must be a positive integer, got {self.sub_columns!r}")
+        if not self.refine_tol_px > 0:
+            raise ValueError(f"VisibleSettings.refine_tol_px: must be > 0, got {self.refine_tol_px!r}")
+
+    @property
+    def full_scale_dn(self) -> float:
+        return 255.0 if self.dtype == "uint8" else 65535.0
+
+
+def sub_exposure_fractions(max_displacement_px: float, exposure_fraction: float, max_step_px: float,
+                           max_count: int) -> np.ndarray:
+    """Interpolation parameters lam in (1 - exposure_fraction, 1] of the sub-exposures.
+
+    The strip's shape is previous + lam (current - previous); the exposure covers lam in
+    [1 - f, 1]. The midpoints of n equal sub-intervals, with n the smallest count that keeps
+    consecutive positions within ``max_step_px`` (capped at ``max_count``).
+    """
+    f = float(exposure_fraction)
+    n = int(min(max_count, max(1, math.ceil(max_displacement_px * f / max_step_px))))
+    return 1.0 - f + f * (np.arange(n) + 0.5) / n
+
+
+def union_coverage(parts: Sequence[Coverage | None]) -> Coverage | None:
+    """The mean of several coverages (sub-exposures) on their common bounding region.
+
+    Entries that are None (a sub-exposure whose band missed the image) count as zero
+    coverage; returns None when all are None.
+    """
+    hits = [p for p in parts if p is not None]
+    if not hits:
+        return None
+    if len(hits) == 1 and len(parts) == 1:
+        return hits[0]
+    r0 = min(p.row0 for p in hits)
+    c0 = min(p.col0 for p in hits)
+    r1 = max(p.row0 + p.cov.shape[0] for p in hits)
+    c1 = max(p.col0 + p.cov.shape[1] for p in hits)
+    acc = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
+    for p in hits:
+        acc[p.row0 - r0 : p.row0 - r0 + p.cov.shape[0], p.col0 - c0 : p.col0 - c0 + p.cov.shape[1]] += p.cov
+    acc *= np.float32(1.0 / len(parts))
+    return Coverage(r0, c0, acc)
+
+
+@dataclass
+class _Static:
+    base_dn: np.ndarray  # (H, W) float32, blurred backdrop + clamps, DN
+    strip_delta_dn: np.ndarray  # (H, W) float32, (strip - backdrop) x E x (1 - clamp coverage), DN
+    vignette: np.ndarray  # (H, W) float32
+    clamp_cov: np.ndarray  # (H, W) float32
+    sigma_dn: np.ndarray  # (H, W) float32, noise std of base_dn
+    base_frame: np.ndarray  # (H, W) output dtype, quantised base_dn (noise-free)
+    bank: np.ndarray  # (H + 2m, W + 2m) float32 standard normals
+    never_negative: bool  # base_dn - sigma_dn * max|bank| >= 0 everywhere: no clipping at 0 needed
+
+
+class VisibleRenderer:
+    """Renders visible frames for one camera, one set of clamps and fixed settings.
+
+    camera: the visible camera (world mm <-> px). clamps: blocks in front of the strip's
+    ends. settings: :class:`VisibleSettings`. projector: the projector's mapping, needed
+    only for stray light.
+    The constructor precomputes the static layers (tens of ms at 1080p).
+    """
+
+    def __init__(self, camera: PlaneCamera, clamps: Sequence[ClampBlock] = (), settings: VisibleSettings | None = None,
+                 projector: PlaneCamera | None = None):
+        self.camera = camera
+        self.clamps = tuple(clamps)
+        self.settings = settings or VisibleSettings()
+        self.projector = projector
+        self._remap = PlaneRemap(projector, camera) if projector is not None else None
+        self._static = self._build_static()
+        self._px_per_mm = max_px_per_mm(camera)
+        # Length of the strip's straight continuation hidden inside each clamp.
+        self._extend_mm = tuple(max((b.x_max_mm - b.x_min_mm for b in self.clamps), default=0.0) for _ in range(2))
+
+    # -- static layers ---------------------------------------------------------------------
+    def _illumination(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        s = self.settings
+        h, w = self.camera.shape
+        u = (np.arange(w, dtype=np.float32) - 0.5 * (w - 1)) / w
+        v = (np.arange(h, dtype=np.float32) - 0.5 * (h - 1)) / h
+        light = (1.0 + s.gradient_x * u)[None, :] + (s.gradient_y * v)[:, None]
+        r2 = (u[None, :] ** 2 + (v[:, None] * h / w) ** 2) / (0.25 + 0.25 * (h / w) ** 2)
+        vignette = (1.0 - s.vignetting * r2).astype(np.float32)
+        texture = np.ones((h, w), dtype=np.float32)
+        if s.texture_rms > 0:
+            step = max(1, int(s.texture_scale_px // 4))
+            coarse = rng.standard_normal((h // step + 3, w // step + 3)).astype(np.float32)
+            coarse = cv2.GaussianBlur(coarse, (0, 0), s.texture_scale_px / step / 2.0)
+            fine = cv2.resize(coarse, ((w // step + 3) * step, (h // step + 3) * step), interpolation=cv2.INTER_CUBIC)
+            fine = fine[step : step + h, step : step + w]
+            fine = (fine - fine.mean()) / max(float(fine.std()), 1e-12)
+            texture = 1.0 + s.texture_rms * fine
+        return (light * vignette).astype(np.float32), vignette, texture.astype(np.float32)
+
+    def _build_static(self) -> _Static:
+        s = self.settings
+        rng = np.random.default_rng(s.seed)
+        h, w = self.camera.shape
+        fs = s.full_scale_dn
+        light, vignette, texture = self._illumination(rng)
+        clamp_cov = np.zeros((h, w), dtype=np.float32)
+        for blk in self.clamps:
+            clamp_cov += rect_coverage(self.camera, blk)
+        np.clip(clamp_cov, 0.0, 1.0, out=clamp_cov)
+        backdrop = light * texture * s.background_level
+        scene = backdrop * (1.0 - clamp_cov) + light * s.clamp_level * clamp_cov
+        base = self._blur(scene * fs)
+        strip_delta = (light * s.strip_level - backdrop) * (1.0 - clamp_cov) * fs
+        sigma = self._sigma_dn(base)
+        m = s.noise_bank_margin_px
+        bank = rng.standard_normal((h + 2 * m, w + 2 * m), dtype=np.float32)
+        # The bank read at any offset and sign cannot push the static scene below zero
+        # when base > sigma * max|bank| everywhere (then the full-frame clip is skipped).
+        never_negative = bool(np.all(base >= sigma * float(np.max(np.abs(bank)))))
+        return _Static(base, strip_delta.astype(np.float32), vignette, clamp_cov, sigma,
+                       self._quantise(base), bank, never_negative)
+
+    def _blur(self, img: np.ndarray) -> np.ndarray:
+        sig = self.settings.psf_sigma_px
+        img = np.asarray(img, dtype=np.float32)
+        if sig <= 0:
+            return img
+        return cv2.GaussianBlur(img, (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
+
+    def _sigma_dn(self, signal_dn: np.ndarray) -> np.ndarray:
+        s = self.settings
+        e_per_dn = s.full_well_e / s.full_scale_dn
+        var_e = np.maximum(signal_dn, 0.0) * e_per_dn + s.read_noise_e**2
+        return (np.sqrt(var_e) / e_per_dn).astype(np.float32)
+
+    def _quantise(self, img_dn: np.ndarray, non_negative: bool = False) -> np.ndarray:
+        """Round to the nearest integer and saturate to the output dtype."""
+        if self.settings.dtype == "uint8":
+            # convertScaleAbs rounds and saturates |x|: clip negatives first unless known absent.
+            return cv2.convertScaleAbs(img_dn if non_negative else cv2.max(img_dn, 0.0))
+        return np.rint(np.clip(img_dn, 0.0, 65535.0)).astype(np.uint16)
+
+    # -- the strip -------------------------------------------------------------------------
+    @property
+    def clamp_coverage(self) -> np.ndarray:
+        """(H, W) float32 fraction of each pixel covered by a clamp."""
+        return self._static.clamp_cov
+
+    def centreline(self, stations_mm: np.ndarray, factor: int | None = None) -> Centreline:
+        """The dense centreline the renderer draws for ``stations_mm`` (n, 2)."""
+        if factor is None:
+            factor = refinement_factor(stations_mm, self._px_per_mm, self.settings.refine_tol_px)
+        return refine_centreline(stations_mm, factor, self._extend_mm)
+
+    def coverage(self, stations_mm: np.ndarray, previous_mm: np.ndarray | None = None,
+                 exposure_fraction: float | None = None) -> Coverage | None:
+        """The strip's pixel coverage, averaged over the exposure when ``previous_mm`` is given.
+
+        stations_mm: (n, 2) current centreline (end of the frame interval), world mm.
+        previous_mm: (n, 2) centreline one frame interval earlier, or None (no motion).
+        exposure_fraction: overrides the settings' value for this frame.
+        """
+        s = self.settings
+        hw = 0.5 * s.apparent_width_mm
+        shape = self.camera.shape
+        cur = np.asarray(stations_mm, dtype=np.float64)
+        if previous_mm is None:
+            line = self.centreline(cur)
+            _, a, b = band_edges_px(self.camera, line, hw)
+            return band_coverage(a, b, shape, s.sub_columns)
+        prev = np.asarray(previous_mm, dtype=np.float64)
+        if prev.shape != cur.shape:
+            raise ValueError(f"previous_mm: shape {prev.shape} differs from stations_mm {cur.shape}")
+        f = s.exposure_fraction if exposure_fraction is None else float(exposure_fraction)
+        if not 0 < f <= 1:
+            raise ValueError(f"exposure_fraction: must be in (0, 1], got {f!r}")
+        ppm = self._px_per_mm
+        factor = max(refinement_factor(cur, ppm, s.refine_tol_px), refinement_factor(prev, ppm, s.refine_tol_px))
+        line_c = self.centreline(cur, factor)
+        line_p = self.centreline(prev, factor)
+        disp = float(np.max(np.linalg.norm(cur - prev, axis=1))) * ppm
+        lams = sub_exposure_fractions(disp, f, s.max_motion_step_px, s.max_sub_exposures)
+        parts = []
+        for lam in lams:
+            _, a, b = band_edges_px(self.camera, line_p.blend(line_c, float(lam)), hw)
+            parts.append(band_coverage(a, b, shape, s.sub_columns))
+        return union_coverage(parts)
+
+    # -- frames ----------------------------------------------------------------------------
+    def render(
+        self,
+        stations_mm: np.ndarray,
+        rng: np.random.Generator | None = None,
+        previous_mm: np.ndarray | None = None,
+        projector_image: np.ndarray | None = None,
+        exposure_fraction: float | None = None,
+    ) -> np.ndarray:
+        """One frame, (H, W) uint8 or uint16.
+
+        stations_mm: (n, 2) float64 centreline at the material stations, world mm (None:
+            no strip in view).
+        rng: per-frame randomness (noise offset and sign); required when settings.noise.
+        previous_mm: (n, 2) the centreline one frame interval earlier (motion blur), or None.
+        projector_image: (1080, 1920) uint8 / bool projector frame shown during the
+            exposure, for stray light (needs a projector at construction), or None.
+        exposure_fraction: overrides settings.exposure_fraction for this frame.
+        """
+        expected, roi = self._expected_roi(stations_mm, previous_mm, projector_image, exposure_fraction)
+        st = self._static
+        s = self.settings
+        if not s.noise:
+            frame = st.base_frame.copy()
+            if roi is not None:
+                frame[roi] = self._quantise(expected)
+            return frame
+        if rng is None:
+            raise ValueError("render: a numpy Generator is required when settings.noise is on")
+        h, w = self.camera.shape
+        m = s.noise_bank_margin_px
+        dy, dx = (int(x) for x in rng.integers(0, 2 * m + 1, size=2))
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        bank = st.bank[dy : dy + h, dx : dx + w]
+        noisy = cv2.multiply(st.sigma_dn, bank, scale=sign)
+        cv2.add(noisy, st.base_dn, dst=noisy)
+        frame = self._quantise(noisy, st.never_negative)
+        if roi is not None:
+            sub = cv2.multiply(self._sigma_dn(expected), np.ascontiguousarray(bank[roi]), scale=sign)
+            cv2.add(sub, expected, dst=sub)
+            frame[roi] = self._quantise(sub)
+        return frame
+
+    def render_expected(
+        self,
+        stations_mm: np.ndarray | None,
+        previous_mm: np.ndarray | None = None,
+        projector_image: np.ndarray | None = None,
+        exposure_fraction: float | None = None,
+    ) -> np.ndarray:
+        """The noise-free, unquantised frame: (H, W) float32 in DN (the mean of render())."""
+        expected, roi = self._expected_roi(stations_mm, previous_mm, projector_image, exposure_fraction)
+        out = self._static.base_dn.copy()
+        if roi is not None:
+            out[roi] = expected
+        return out
+
+    def _expected_roi(self, stations_mm, previous_mm, projector_image, exposure_fraction):
+        """(expected DN over roi, roi) for the moving part of the scene, or (None, None)."""
+        s = self.settings
+        st = self._static
+        h, w = self.camera.shape
+        cov = None
+        if stations_mm is not None:
+            cov = self.coverage(stations_mm, previous_mm, exposure_fraction)
+        light = None
+        if projector_image is not None:
+            light = self._stray_region(projector_image)
+        if cov is None and light is None:
+            return None, None
+        boxes = []
+        if cov is not None:
+            boxes.append((cov.row0, cov.row0 + cov.cov.shape[0], cov.col0, cov.col0 + cov.cov.shape[1]))
+        if light is not None:
+            boxes.append(light[0])
+        pad = int(math.ceil(4.0 * s.psf_sigma_px)) + 1 if s.psf_sigma_px > 0 else 0
+        r0 = max(0, min(b[0] for b in boxes) - pad)
+        r1 = min(h, max(b[1] for b in boxes) + pad)
+        c0 = max(0, min(b[2] for b in boxes) - pad)
+        c1 = min(w, max(b[3] for b in boxes) + pad)
+        roi = (slice(r0, r1), slice(c0, c1))
+        cov_roi = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
+        if cov is not None:
+            cov_roi[cov.row0 - r0 : cov.row0 - r0 + cov.cov.shape[0], cov.col0 - c0 : cov.col0 - c0 + cov.cov.shape[1]] = cov.cov
+        dyn = cv2.multiply(st.strip_delta_dn[roi], cov_roi)
+        if light is not None:
+            (lr0, lr1, lc0, lc1), img = light
+            # Projector light on the backdrop, on the strip (where not behind a clamp) and on
+            # the clamps (backdrop's reflectance), seen through the vignetting.
+            sl = (slice(lr0 - r0, lr1 - r0), slice(lc0 - c0, lc1 - c0))
+            strip_part = cov_roi[sl] * (1.0 - st.clamp_cov[lr0:lr1, lc0:lc1])
+            refl = s.stray_background + (s.stray_strip - s.stray_background) * strip_part
+            dyn[sl] += img * refl * st.vignette[lr0:lr1, lc0:lc1] * s.full_scale_dn
+        expected = self._blur(dyn)
+        cv2.add(expected, st.base_dn[roi], dst=expected)
+        return expected, roi
+
+    def _stray_region(self, projector_image: np.ndarray):
+        """((r0, r1, c0, c1), light in 0..1 over that camera region) or None if all dark."""
+        if self._remap is None:
+            raise ValueError("render: projector_image needs a projector mapping (VisibleRenderer(projector=...))")
+        img = np.asarray(projector_image)
+        if img.shape != self.projector.shape:
+            raise ValueError(f"projector_image: expected shape {self.projector.shape}, got {img.shape}")
+        if img.dtype == bool:
+            img = img.view(np.uint8) * np.uint8(255)
+        elif img.dtype != np.uint8:
+            raise ValueError(f"projector_image: expected uint8 or bool, got {img.dtype}")
+        x, y, bw, bh = cv2.boundingRect(img)
+        if bw == 0 or bh == 0:
+            return None
+        # The projector region's outline in the camera (edges sampled: distortion bends them).
+        t = np.linspace(0.0, 1.0, 16)
+        px0, px1, py0, py1 = x - 1.0, x + bw, y - 1.0, y + bh
+        outline = np.concatenate([
+            np.c_[px0 + (px1 - px0) * t, np.full_like(t, py0)], np.c_[px0 + (px1 - px0) * t, np.full_like(t, py1)],
+            np.c_[np.full_like(t, px0), py0 + (py1 - py0) * t], np.c_[np.full_like(t, px1), py0 + (py1 - py0) * t],
+        ])
+        cam_px = self.camera.world_to_pixel(self.projector.pixel_to_world(outline))
+        h, w = self.camera.shape
+        c0 = max(0, int(math.floor(cam_px[:, 0].min())) - 1)
+        c1 = min(w, int(math.ceil(cam_px[:, 0].max())) + 2)
+        r0 = max(0, int(math.floor(cam_px[:, 1].min())) - 1)
+        r1 = min(h, int(math.ceil(cam_px[:, 1].max())) + 2)
+        if c1 <= c0 or r1 <= r0:
+            return None
+        light = self._remap(img, slice(r0, r1), slice(c0, c1))
+        light *= np.float32(1.0 / 255.0)
+        return (r0, r1, c0, c1), light
