@@ -1,0 +1,86 @@
+"""The visible (shape-tracking) camera: a UVC camera through OpenCV's V4L2 backend.
+
+Implements :class:`labctl.devices.VisibleCamera`. Frames carry the buffer timestamp
+(``CAP_PROP_POS_MSEC``: uvcvideo stamps on CLOCK_MONOTONIC at the start of exposure, so it
+is comparable with ``time.monotonic()``) and a frame counter derived from the timestamps:
+the counter advances by the number of frame periods between consecutive buffers, so frames
+the driver dropped (a full queue, a USB hiccup) show as gaps and are counted.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hardware.uvc_capture import CaptureMode, UvcStream, normalise_fourcc
+from labctl.frames import VisibleFrame
+
+VISIBLE_FOURCCS = ("GREY", "Y16 ", "YUYV", "MJPG")
+
+
+class V4l2Camera:
+    """A mono camera at an explicit mode.
+
+    device: ``/dev/videoN``; fourcc: GREY (8-bit), Y16 (16-bit), YUYV (luma kept) or MJPG
+    (decoded to grey); width, height, fps: the mode, read back and checked at open.
+    Other keyword arguments go to :class:`hardware.uvc_capture.UvcStream` (timeouts,
+    ``capture_factory`` for tests).
+    """
+
+    def __init__(self, device: str, fourcc: str, width: int, height: int, fps: float, *, name: str = "visible",
+                 **stream_options):
+        fourcc = normalise_fourcc(fourcc)
+        if fourcc not in VISIBLE_FOURCCS:
+            raise ValueError(f"visible camera FOURCC must be one of {', '.join(f.strip() for f in VISIBLE_FOURCCS)} "
+                             f"(got {fourcc.strip()!r})")
+        self.name = name
+        self.mode = CaptureMode(fourcc, int(width), int(height), float(fps))
+        self._period_s = 1.0 / self.mode.fps
+        self._counter = -1
+        self._last_t: float | None = None
+        self.dropped_frames = 0
+        self.host_timestamped_frames = 0
+        stream_options.setdefault("stale_after_s", max(0.5, 10 * self._period_s))
+        self._stream = UvcStream(device, self.mode, self._process, name=name, **stream_options)
+
+    def _process(self, image: np.ndarray, t_device_s: float, t_host_s: float, reconnected: bool) -> VisibleFrame:
+        if math.isnan(t_device_s):  # the driver gave no timestamp: fall back on arrival time
+            t_device_s = t_host_s
+            self.host_timestamped_frames += 1
+        step = 1
+        if self._last_t is not None and not reconnected:
+            periods = round((t_device_s - self._last_t) / self._period_s)
+            if periods > 1:
+                step = periods
+                self.dropped_frames += periods - 1
+        self._counter += step
+        self._last_t = t_device_s
+        image.setflags(write=False)
+        return VisibleFrame(image=image, t_device_s=t_device_s, counter=self._counter, t_host_s=t_host_s)
+
+    @property
+    def size_px(self) -> tuple[int, int]:
+        return (self.mode.width, self.mode.height)
+
+    def latest(self, timeout_s: float) -> VisibleFrame:
+        return self._stream.latest(timeout_s)
+
+    @property
+    def unused_frames(self) -> int:
+        """Frames replaced before any ``latest`` call took them, plus frames the driver dropped."""
+        return self._stream.superseded_frames + self.dropped_frames
+
+    @property
+    def stats(self) -> dict:
+        s = self._stream
+        return {"frames_received": s.frames_received, "superseded_frames": s.superseded_frames,
+                "dropped_frames": self.dropped_frames, "bad_frames": s.bad_frames, "reconnects": s.reconnects,
+                "host_timestamped_frames": self.host_timestamped_frames}
+
+    def describe(self) -> dict:
+        return {"driver": "v4l2", "device": self._stream.device, "requested": str(self.mode),
+                "negotiated": dict(self._stream.negotiated)}
+
+    def close(self) -> None:
+        self._stream.close()

@@ -1,0 +1,94 @@
+"""A fake FLIR Lepton 3.x on a PureThermal board, as its Y16 UVC frames look: 160 x 122,
+the image in TLinear centikelvin, telemetry rows A-D at the footer (rows 120-121).
+
+Encoded here independently of hardware.lepton (the words are placed from the datasheet's
+table): 32-bit fields least-significant word first; status bits 4-5 = FFC state.
+
+Behaviour modelled: the sensor runs at ~26 Hz internally and the board forwards every third
+frame (telemetry counter +3 per UVC frame, ~8.7 Hz); UVC duplicates (the same buffer content
+twice, same counter); flat-field corrections: "imminent" for a while, then the video freezes
+(image bit-identical, counter still advancing, state "in progress"), then "complete".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FFC_NEVER, FFC_IMMINENT, FFC_IN_PROGRESS, FFC_COMPLETE = 0, 1, 2, 3
+
+
+def celsius_to_centikelvin(t_c: np.ndarray) -> np.ndarray:
+    return np.round((np.asarray(t_c, np.float64) + 273.15) * 100.0).astype(np.uint16)
+
+
+class FakeLepton:
+    def __init__(self, seed: int = 0, base_c: float = 25.0, noise_c: float = 0.05,
+                 initial_ffc_state: int = FFC_COMPLETE, telemetry: bool = True):
+        self.rng = np.random.default_rng(seed)
+        self.base_c = base_c
+        self.noise_c = noise_c
+        self.initial_state = initial_ffc_state
+        self.telemetry = telemetry
+        self.duplicates: set[int] = set()  # frame k repeats frame k-1 exactly
+        self.ffc: list[tuple[int, int, int]] = []  # (first imminent k, imminent frames, frozen frames)
+        self.truth: dict[int, dict] = {}
+        self._last: np.ndarray | None = None
+        self._frozen_image: np.ndarray | None = None
+        self._counter = 1000
+
+    def state_at(self, k: int) -> int:
+        state = self.initial_state
+        for start, n_imminent, n_frozen in self.ffc:
+            if start <= k < start + n_imminent:
+                return FFC_IMMINENT
+            if start + n_imminent <= k < start + n_imminent + n_frozen:
+                return FFC_IN_PROGRESS
+            if k >= start + n_imminent + n_frozen:
+                state = FFC_COMPLETE
+        return state
+
+    def scene_c(self) -> np.ndarray:
+        x = np.linspace(0.0, 1.0, 160)[None, :]
+        y = np.linspace(0.0, 1.0, 120)[:, None]
+        return self.base_c + 10.0 * x + 2.0 * y + self.rng.normal(0.0, self.noise_c, (120, 160))
+
+    def telemetry_rows(self, counter: int, state: int, uptime_ms: int) -> np.ndarray:
+        w = np.zeros(320, np.uint16)
+        w[0] = 0x000E  # telemetry revision
+
+        def put32(i: int, v: int) -> None:
+            w[i] = v & 0xFFFF
+            w[i + 1] = (v >> 16) & 0xFFFF
+
+        put32(1, uptime_ms)
+        put32(3, (state << 4) | (1 << 12))  # FFC state, AGC bit set (as a distractor)
+        put32(20, counter)
+        w[22] = 30000
+        w[24] = 30315  # FPA 30.00 C
+        w[29] = 30215  # FPA at last FFC 29.00 C
+        put32(30, max(0, uptime_ms - 60_000))
+        return w.reshape(2, 160)
+
+    def frame(self, k: int, mode) -> np.ndarray:
+        rows = 122 if self.telemetry else 120
+        assert (mode.fourcc, mode.width, mode.height) == ("Y16 ", 160, rows), mode
+        if k in self.duplicates and self._last is not None:
+            self.truth[k] = dict(self.truth[k - 1], duplicate=True)
+            return self._last.copy()
+        state = self.state_at(k)
+        self._counter += 3
+        if state == FFC_IN_PROGRESS:
+            if self._frozen_image is None:
+                self._frozen_image = self._last[:120].copy() if self._last is not None else \
+                    celsius_to_centikelvin(self.scene_c())
+            image = self._frozen_image
+        else:
+            self._frozen_image = None
+            image = celsius_to_centikelvin(self.scene_c())
+        out = np.empty((rows, 160), np.uint16)
+        out[:120] = image
+        if self.telemetry:
+            out[120:] = self.telemetry_rows(self._counter, state, 1_000_000 + k * 115)
+        self.truth[k] = dict(counter=self._counter, state=state, image_ck=image.copy(), duplicate=False)
+        self._last = out
+        return out.copy()
