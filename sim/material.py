@@ -21,10 +21,11 @@ the sampled curve, the same object type a measured calibration gives).
 
 Strip thermal model (:class:`StripThermal`)
 -------------------------------------------
-Geometry (PHYSICS.md): L = 40 mm free length, w = 3.5 mm wide, t = 0.6 mm thick. The cameras
-and the projector see the strip side-on, so in their images it is a band of apparent width t
-(0.6 mm, ~29 projector px) around the centreline, and the projector light enters the
-0.6 mm-wide edge face and travels across the width w.
+Geometry (PHYSICS.md, :class:`labctl.strip.StripGeometry`): L = 40 mm free length,
+w = 3.5 mm wide, t = 0.6 mm thick. The cameras and the projector see the strip side-on, so in
+their images it is a band of apparent width t (0.6 mm, ~29 projector px) around the
+centreline, and the projector light enters the 0.6 mm-wide edge face and travels across the
+width w.
 
 The heat model is 1-D along the material arc length. It lumps a layer of depth
 ``heated_depth_mm`` behind the illuminated face: heat diffuses ~0.6 mm in
@@ -32,10 +33,11 @@ d^2 / diffusivity ~ 2.3 s, so on the loop's time scale (a 111 ms tick, snaps wit
 the face the thermal camera sees is heated through that depth, not through the whole width
 (3.5 mm takes ~80 s). With the depth equal to t the model reproduces PHYSICS.md's "absorbed
 750 mW/cm^2 on a 0.6 mm strip heats it at roughly 10 K/s"; with the full width w (set
-heated_depth_mm = width_mm) the same light heats it ~6x more slowly. Per unit length:
+heated_depth_mm = geometry.width_mm) the same light heats it ~6x more slowly. Per unit length
+(b the apparent band width, t unless the geometry overrides it):
 
     heat capacity   C' = rho c_p t d                       (J / (m K))
-    absorbed power  P' = E_abs t                           (W / m, E_abs absorbed W/m^2)
+    absorbed power  P' = E_abs b                           (W / m, E_abs absorbed W/m^2)
     conduction      G' = k t d                             (W m / K)
     loss to air     H' = h p,  p = t + 2 d (+ t if d >= w)  (W / (m K))
 
@@ -69,11 +71,12 @@ Defaults and what they imply (d = t = 0.6 mm):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from labctl.kbar_curve import KbarCurve
+from labctl.strip import StripGeometry
 
 __all__ = [
     "ROOM_TEMP_C",
@@ -118,11 +121,12 @@ def default_kbar_curve(temps_c: np.ndarray | None = None, strip_id: str = "sim-d
 
 @dataclass(frozen=True)
 class StripThermal:
-    """Geometry and thermal properties of the strip (defaults and sources: module docstring).
+    """Thermal properties of the strip (defaults and sources: module docstring).
 
-    length_mm: free length between the clamps, L. width_mm: w (along the projector's light).
-    thickness_mm: t, the apparent width in the cameras' and projector's view.
-    heated_depth_mm: depth d of the layer the 1-D model lumps (<= width_mm).
+    geometry: the strip's size (:class:`labctl.strip.StripGeometry`: length L, thickness t,
+        width w, apparent width of the band the projector lights).
+    heated_depth_mm: depth d (along w, the light's direction) of the layer the 1-D model
+        lumps; <= geometry.width_mm.
     density_kg_m3, specific_heat_j_kgk, conductivity_w_mk: bulk material properties.
     absorptance: fraction of incident projector light absorbed, in [0, 1].
     loss_coefficient_w_m2k: combined convective + linearised radiative loss coefficient h.
@@ -130,9 +134,7 @@ class StripThermal:
         is held at the clamp temperature; 0: insulated end).
     """
 
-    length_mm: float = 40.0
-    width_mm: float = 3.5
-    thickness_mm: float = 0.6
+    geometry: StripGeometry = field(default_factory=StripGeometry)
     heated_depth_mm: float = 0.6
     density_kg_m3: float = 1100.0
     specific_heat_j_kgk: float = 1150.0
@@ -142,14 +144,21 @@ class StripThermal:
     clamp_conductance_w_k: float = 3.6e-3
 
     def __post_init__(self) -> None:
+        if not isinstance(self.geometry, StripGeometry):
+            raise ValueError(f"StripThermal.geometry: expected a StripGeometry, got {type(self.geometry).__name__}")
+        g = self.geometry
+        for name in ("length_mm", "thickness_mm", "width_mm", "band_width_mm"):
+            v = getattr(g, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
+                raise ValueError(f"StripThermal.geometry.{name}: must be finite and > 0, got {v!r}")
         for f in fields(self):
+            if f.name == "geometry":
+                continue
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
                 raise ValueError(f"StripThermal.{f.name}: must be a number, got {v!r}")
             object.__setattr__(self, f.name, float(v))
-        positive = ("length_mm", "width_mm", "thickness_mm", "heated_depth_mm", "density_kg_m3",
-                    "specific_heat_j_kgk", "conductivity_w_mk")
-        for name in positive:
+        for name in ("heated_depth_mm", "density_kg_m3", "specific_heat_j_kgk", "conductivity_w_mk"):
             v = getattr(self, name)
             if not (0.0 < v < math.inf):
                 raise ValueError(f"StripThermal.{name}: must be finite and > 0, got {v!r}")
@@ -161,31 +170,32 @@ class StripThermal:
         if not self.clamp_conductance_w_k >= 0.0:
             raise ValueError(f"StripThermal.clamp_conductance_w_k: must be >= 0 (inf allowed), "
                              f"got {self.clamp_conductance_w_k!r}")
-        if self.heated_depth_mm > self.width_mm:
-            raise ValueError(f"StripThermal.heated_depth_mm: must be <= width_mm ({self.width_mm!r}), "
+        if self.heated_depth_mm > g.width_mm:
+            raise ValueError(f"StripThermal.heated_depth_mm: must be <= geometry.width_mm ({g.width_mm!r}), "
                              f"got {self.heated_depth_mm!r}")
 
     # -- per unit length (SI) --------------------------------------------------------------
     @property
     def length_m(self) -> float:
-        return self.length_mm * 1e-3
+        return self.geometry.length_mm * 1e-3
 
     @property
     def band_width_m(self) -> float:
-        """Width of the band that intercepts projector light (the apparent width t), m."""
-        return self.thickness_mm * 1e-3
+        """Width of the band that intercepts projector light (the apparent width, t), m."""
+        return self.geometry.band_width_mm * 1e-3
 
     @property
     def cross_section_m2(self) -> float:
         """Cross-section of the lumped layer, t d, m^2."""
-        return self.thickness_mm * self.heated_depth_mm * 1e-6
+        return self.geometry.thickness_mm * self.heated_depth_mm * 1e-6
 
     @property
     def exposed_perimeter_m(self) -> float:
         """Air-exposed perimeter of the lumped layer per unit length, m."""
-        p = self.thickness_mm + 2.0 * self.heated_depth_mm
-        if self.heated_depth_mm >= self.width_mm:
-            p += self.thickness_mm
+        t = self.geometry.thickness_mm
+        p = t + 2.0 * self.heated_depth_mm
+        if self.heated_depth_mm >= self.geometry.width_mm:
+            p += t
         return p * 1e-3
 
     @property
