@@ -1,0 +1,315 @@
+"""Projection of a stimulation profile onto the buckling-mode curvatures (PHYSICS.md section 3).
+
+For kbar = alpha p(s) the shallow arch feels p only through its modal components
+
+    p = sum_i a_i kappa_i + p_perp,   a_i = <p kappa_i> / (2 f_i),
+
+where p_perp is the part that does not deform the arch: an affine function for clamped ends
+(span{1, s}), a multiple of (1/2 - s) for mixed ends (clamped left, pinned right), and nothing
+for pinned ends (there the kappa_i are complete: every part of kbar bends the strip).
+
+Methods, chosen by the profile type:
+
+- :class:`~sim.profiles.PiecewiseLinearProfile` (binary, piecewise-linear, sampled): closed
+  form per piece, written about the piece centre with sinc-type kernels (j0, j1), so neither a
+  discontinuity nor a very narrow piece nor a high mode costs accuracy (no differences of
+  nearly equal boundary terms).
+- :class:`~sim.profiles.FunctionProfile`: composite Gauss-Legendre, split at the profile's
+  breakpoints, panels short enough for the fastest mode.
+- arrays ``(s, p)``: their linear interpolant (:func:`sim.profiles.from_samples`), projected in
+  closed form.
+
+The static solution (the arch shape at f = 0), theta0 = sum_i a_i theta_i, is also given in
+closed form: theta0' = p - p_perp with the boundary conditions. It makes the modal sums of
+:mod:`sim.shallow` converge fast (only the force-dependent remainder is summed over modes).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sim.bc import BC
+from sim.modes import ModeTable, mode_table
+from sim.profiles import S_MAX, S_MIN, FunctionProfile, PiecewiseLinearProfile, Profile, from_samples
+
+#: Gauss-Legendre points per panel for smooth profiles, and the largest phase k * length of the
+#: fastest mode over one panel: the n-point rule's error for exp(i k s) over a panel is about
+#: (k L / 2)^(2n) / (2n)!, below 1e-16 for n = 16 and k L = 8.
+SMOOTH_QUAD_POINTS = 16
+SMOOTH_PANEL_PHASE = 8.0
+#: modes per block when evaluating kappa at quadrature nodes (bounds the temporary arrays)
+_MODE_BLOCK = 64
+#: panels per unit length at least, for the profile's own variation
+SMOOTH_MIN_PANELS = 16
+#: points per piece for the polynomial moments of piecewise-linear profiles (exact to degree 5)
+PIECEWISE_QUAD_POINTS = 3
+
+
+def as_profile(obj: Any) -> Profile:
+    """A Profile from a Profile, or from samples ``(s, p)`` (two arrays or a (2, n) array)."""
+    if isinstance(obj, (PiecewiseLinearProfile, FunctionProfile)):
+        return obj
+    if isinstance(obj, Profile):
+        return obj
+    if isinstance(obj, tuple) and len(obj) == 2:
+        return from_samples(obj[0], obj[1])
+    if isinstance(obj, np.ndarray) and obj.ndim == 2 and obj.shape[0] == 2:
+        return from_samples(obj[0], obj[1])
+    raise TypeError(f"expected a profile or samples (s, p), got {type(obj).__name__}")
+
+
+# -- kernels -------------------------------------------------------------------------------
+
+
+def _j0(x: np.ndarray) -> np.ndarray:
+    """sin(x)/x, with j0(0) = 1."""
+    return np.sinc(x / math.pi)
+
+
+def _j1(x: np.ndarray) -> np.ndarray:
+    """(sin x - x cos x) / x^2 (spherical Bessel j1), accurate for small x (series below 0.5)."""
+    x = np.asarray(x, dtype=float)
+    out = np.empty_like(x)
+    small = np.abs(x) < 0.5
+    xs = x[small]
+    x2 = xs * xs
+    # sum_{n>=1} (-1)^(n+1) 2n x^(2n-1) / (2n+1)!  (Horner, 7 terms: error < 1e-20 for x < 0.5)
+    coeffs = [(-1) ** (n + 1) * 2 * n / math.factorial(2 * n + 1) for n in range(1, 8)]
+    series = np.zeros_like(xs)
+    for c in reversed(coeffs):
+        series = series * x2 + c
+    out[small] = series * xs
+    xl = x[~small]
+    out[~small] = (np.sin(xl) - xl * np.cos(xl)) / (xl * xl)
+    return out
+
+
+# -- quadrature --------------------------------------------------------------------------
+
+
+def _smooth_edges(profile: Profile) -> np.ndarray:
+    """-1/2, the profile's breakpoints/knots, +1/2: the intervals on which p is smooth."""
+    if isinstance(profile, PiecewiseLinearProfile):
+        return np.asarray(profile.knots, dtype=float)
+    bp = np.asarray(getattr(profile, "breakpoints", np.empty(0)), dtype=float)
+    bp = bp[(bp > S_MIN) & (bp < S_MAX)]
+    return np.unique(np.concatenate([[S_MIN], bp, [S_MAX]]))
+
+
+def _panel_edges(profile: Profile, k_max: float) -> tuple[np.ndarray, int]:
+    """Panel edges for Gauss-Legendre quadrature of p times modes up to wavenumber k_max."""
+    edges = _smooth_edges(profile)
+    if isinstance(profile, PiecewiseLinearProfile):
+        return edges, PIECEWISE_QUAD_POINTS
+    max_len = min(1.0 / SMOOTH_MIN_PANELS, SMOOTH_PANEL_PHASE / max(k_max, 1.0))
+    out = [edges[:1]]
+    for a, b in zip(edges[:-1], edges[1:]):
+        n = max(1, int(math.ceil((b - a) / max_len)))
+        out.append(np.linspace(a, b, n + 1)[1:])
+    return np.concatenate(out), SMOOTH_QUAD_POINTS
+
+
+@functools.lru_cache(maxsize=16)
+def _legendre_rule(nq: int) -> tuple[np.ndarray, np.ndarray]:
+    """nq-point Gauss-Legendre nodes and weights on [-1, 1] (read-only)."""
+    xi, wi = np.polynomial.legendre.leggauss(nq)
+    xi.setflags(write=False)
+    wi.setflags(write=False)
+    return xi, wi
+
+
+def _gauss(edges: np.ndarray, nq: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights of an nq-point Gauss-Legendre rule on every panel, flattened."""
+    xi, wi = _legendre_rule(nq)
+    a, b = edges[:-1, None], edges[1:, None]
+    half = 0.5 * (b - a)
+    return (0.5 * (a + b) + half * xi).ravel(), (half * wi).ravel()
+
+
+@dataclass(frozen=True)
+class _Cumulative:
+    """Exact-to-rounding cumulative moments M0(s) = int p, M1(s) = int t p over [-1/2, s]."""
+
+    profile: Profile
+    edges: np.ndarray
+    nq: int
+    at_edges0: np.ndarray
+    at_edges1: np.ndarray
+
+    @classmethod
+    def build(cls, profile: Profile, edges: np.ndarray, nq: int) -> "_Cumulative":
+        x, w = _gauss(edges, nq)
+        px = profile(x) * w
+        i0 = px.reshape(-1, nq).sum(axis=1)
+        i1 = (px * x).reshape(-1, nq).sum(axis=1)
+        return cls(profile, edges, nq, np.concatenate([[0.0], np.cumsum(i0)]), np.concatenate([[0.0], np.cumsum(i1)]))
+
+    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = np.asarray(s, dtype=float)
+        flat = s.ravel()
+        j = np.clip(np.searchsorted(self.edges, flat, side="right") - 1, 0, self.edges.size - 2)
+        a = self.edges[j]
+        xi, wi = _legendre_rule(self.nq)
+        half = 0.5 * (flat - a)
+        x = (a + half)[:, None] + half[:, None] * xi
+        px = self.profile(x) * (half[:, None] * wi)
+        m0 = self.at_edges0[j] + px.sum(axis=1)
+        m1 = self.at_edges1[j] + (px * x).sum(axis=1)
+        return m0.reshape(s.shape), m1.reshape(s.shape)
+
+
+# -- projection ----------------------------------------------------------------------------
+
+
+def _piecewise_inner(profile: PiecewiseLinearProfile, modes: ModeTable) -> np.ndarray:
+    """<p kappa_i> for every mode, closed form per piece, shape (n_modes,)."""
+    a, b = profile.knots[:-1], profile.knots[1:]
+    c, h = 0.5 * (a + b), 0.5 * (b - a)
+    p_c = 0.5 * (profile.left + profile.right)
+    slope = (profile.right - profile.left) / (b - a)
+    k = modes.k[:, None]
+    phi = k * (c[None, :] - modes.sigma[:, None])
+    cos_c, sin_c = np.cos(phi), np.sin(phi)
+    P, Q = modes.P[:, None], modes.Q[:, None]
+    x = k * h[None, :]
+    even = (P * cos_c + Q * sin_c) * (2.0 * h * p_c) * _j0(x)
+    if profile.is_piecewise_constant:
+        return even.sum(axis=1)
+    odd = (Q * cos_c - P * sin_c) * (2.0 * h * h * slope) * _j1(x)
+    return (even + odd).sum(axis=1)
+
+
+def _smooth_inner(profile: Profile, modes: ModeTable) -> np.ndarray:
+    edges, nq = _panel_edges(profile, float(modes.k[-1]))
+    x, w = _gauss(edges, nq)
+    pw = profile(x) * w
+    out = np.empty(len(modes))
+    for lo in range(0, len(modes), _MODE_BLOCK):
+        hi = min(lo + _MODE_BLOCK, len(modes))
+        phi = modes.k[lo:hi, None] * (x[None, :] - modes.sigma[lo:hi, None])
+        out[lo:hi] = (modes.P[lo:hi, None] * np.cos(phi) + modes.Q[lo:hi, None] * np.sin(phi)) @ pw
+    return out
+
+
+@dataclass(frozen=True)
+class Projection:
+    """A profile p (normalised to peak-to-peak 1) projected onto the modes of one BC.
+
+    bc, modes: boundary condition and mode table (n = len(modes)).
+    profile: the normalised profile; ptp_original: the peak-to-peak of the profile as given
+        (the factor divided out; a constant profile is kept as it is, ptp_original = 0).
+    a: (n,) modal amplitudes per unit alpha: kbar = alpha p has alpha_i = alpha * a[i].
+    perp: coefficients of the non-deforming part: clamped (c0, c1) for c0 + c1 s; mixed (c,)
+        for c (1/2 - s); pinned ().
+    perp_norm2: <p_perp^2>; norm2: <p^2>.
+    static_norm2: S0 = <theta0^2 / 2> = sum over all modes of a_i^2 (exact, not truncated).
+    """
+
+    bc: BC
+    modes: ModeTable
+    profile: Profile
+    ptp_original: float
+    a: np.ndarray
+    perp: tuple[float, ...]
+    perp_norm2: float
+    norm2: float
+    static_norm2: float
+    _cumulative: _Cumulative
+
+    @property
+    def name(self) -> str:
+        return getattr(self.profile, "name", "profile")
+
+    def perp_part(self, s) -> np.ndarray:
+        """p_perp(s), the part of p that does not deform the arch; shape of s."""
+        s = np.asarray(s, dtype=float)
+        if self.bc is BC.CLAMPED:
+            return self.perp[0] + self.perp[1] * s
+        if self.bc is BC.MIXED:
+            return self.perp[0] * (0.5 - s)
+        return np.zeros_like(s)
+
+    def static_theta(self, s) -> np.ndarray:
+        """theta0(s): the shallow equilibrium at f = 0 per unit alpha (sum_i a_i theta_i), shape of s."""
+        s = np.asarray(s, dtype=float)
+        m0, m1 = self._cumulative(s)
+        u = s - S_MIN
+        if self.bc is BC.CLAMPED:
+            c0, c1 = self.perp
+            return m0 - c0 * u - 0.5 * c1 * (s * s - 0.25)
+        if self.bc is BC.MIXED:
+            return m0 - self.perp[0] * (u - 0.5 * u * u)
+        return m0 + self._pinned_offset()
+
+    def static_y(self, s) -> np.ndarray:
+        """y0(s) = integral of theta0 from -1/2 to s, per unit alpha, shape of s."""
+        s = np.asarray(s, dtype=float)
+        m0, m1 = self._cumulative(s)
+        p2 = s * m0 - m1
+        u = s - S_MIN
+        if self.bc is BC.CLAMPED:
+            c0, c1 = self.perp
+            return p2 - 0.5 * c0 * u * u - c1 * ((s**3 + 0.125) / 6.0 - u / 8.0)
+        if self.bc is BC.MIXED:
+            return p2 - self.perp[0] * (0.5 * u * u - u**3 / 6.0)
+        return p2 + self._pinned_offset() * u
+
+    def static_kappa(self, s) -> np.ndarray:
+        """theta0'(s) = p(s) - p_perp(s), shape of s."""
+        s = np.asarray(s, dtype=float)
+        return self.profile(s) - self.perp_part(s)
+
+    def _pinned_offset(self) -> float:
+        # <M0> = int (1/2 - t) p(t) dt; theta0 = M0 - <M0> has zero mean
+        m0, m1 = self._cumulative(np.array([S_MAX]))
+        return -float(0.5 * m0[0] - m1[0])
+
+
+def project(profile: Any, bc: BC | str, n_modes: int, *, normalise: bool = True) -> Projection:
+    """Project ``profile`` (a Profile, or samples (s, p)) onto the first ``n_modes`` modes of ``bc``.
+
+    normalise: divide the profile by its peak-to-peak first (PHYSICS.md convention: alpha is
+    the peak-to-peak amplitude of kbar). A constant profile is left as it is.
+    """
+    bc = BC.parse(bc)
+    prof = as_profile(profile)
+    ptp = float(prof.ptp)
+    if normalise and ptp > 0.0:
+        prof = prof.normalised()
+    modes = mode_table(bc, n_modes)
+    if isinstance(prof, PiecewiseLinearProfile):
+        inner = _piecewise_inner(prof, modes)
+    else:
+        inner = _smooth_inner(prof, modes)
+    a = inner / (2.0 * modes.f)
+    a.setflags(write=False)
+
+    # polynomial moments, the non-deforming part and the static solution
+    edges, nq = _panel_edges(prof, float(modes.k[-1]) if not isinstance(prof, PiecewiseLinearProfile) else 1.0)
+    cumulative = _Cumulative.build(prof, edges, nq)
+    x, w = _gauss(edges, nq)
+    px = prof(x)
+    mean_p = float(np.sum(px * w))
+    mean_sp = float(np.sum(px * x * w))
+    norm2 = float(np.sum(px * px * w))
+    if bc is BC.CLAMPED:
+        perp = (mean_p, 12.0 * mean_sp)
+        perp_norm2 = perp[0] ** 2 + perp[1] ** 2 / 12.0
+    elif bc is BC.MIXED:
+        c = 3.0 * (0.5 * mean_p - mean_sp)
+        perp = (c,)
+        perp_norm2 = c * c / 3.0
+    else:
+        perp = ()
+        perp_norm2 = 0.0
+    proj = Projection(bc, modes, prof, ptp, a, perp, perp_norm2, norm2, 0.0, cumulative)
+    # S0 = <theta0^2 / 2>: theta0 is piecewise quadratic for piecewise-linear p (3 points exact)
+    theta0 = proj.static_theta(x)
+    static_norm2 = 0.5 * float(np.sum(theta0 * theta0 * w))
+    object.__setattr__(proj, "static_norm2", static_norm2)
+    return proj

@@ -1,0 +1,237 @@
+"""The compression spectrum g(f) of a projected profile, and the threshold on it.
+
+For kbar = alpha p the shallow equilibria at force f have mode amplitudes
+c_i = alpha a_i f_i / (f_i - f), so ``sqrt(eps) / alpha = g(f)`` with
+
+    g(f)^2 = sum_i a_i^2 f_i^2 / (f - f_i)^2  (+ T, see below)
+
+(PHYSICS.md section 3). g has a pole at every excited f_i and is finite at an unexcited one
+(a "spike": there any amount of theta_i may be added).
+
+Numerics (PHYSICS.md section 6): a point of the spectrum is held as (j, r), f = F_j + r, F_j
+the nearest excited pole. Every quantity is evaluated from the ratios r / (f_i - f), which
+are bounded (the ratio for i = j is exactly -1), and the differences F_i - F_j are formed
+once, so nothing blows up or cancels at f -> F_j and alpha -> 0 keeps full relative precision
+in r. Root finding is bracketed (brentq) in r relative to the nearer pole.
+
+Tail correction: modes beyond the truncation are at forces far above f, where their
+amplitude is their static one (c_i ~ alpha a_i). Their sum of a_i^2 is known exactly,
+T = S0 - sum_{i<N} a_i^2 with S0 = <theta0^2/2> from the static solution, and is added to g^2;
+the remaining truncation error in g^2 falls as N^-5 instead of N^-3 for profiles with jumps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from sim.shallow_projection import Projection
+from sim.theory_result import Transition
+
+#: a mode counts as not excited when sqrt(2 f_i) |a_i| <= EXCITATION_RTOL * sqrt(<p^2>), i.e.
+#: it carries less than EXCITATION_RTOL^2 of the profile's mean square
+EXCITATION_RTOL = 1e-9
+
+FOLD = "fold"  # first minimum of g after f_0: symmetric snap (the base state's symmetry)
+BRANCH_POINT = "branch-point"  # unexcited mode 1: snap through mode 1 at f_1
+FLATTENING = "flattening"  # no mode-0 part: the mode-0 amplitude falls continuously to 0
+
+
+class Spectrum:
+    """g(f), its slope and the modal energy for one :class:`Projection`.
+
+    tail_correction: add T (module docstring) to g^2.
+    excitation_rtol: the relative size below which a modal amplitude counts as zero.
+    Attributes: ``excited`` (n,) bool; ``poles`` (m,) forces of the excited modes; ``tail`` T.
+    """
+
+    def __init__(self, projection: Projection, *, tail_correction: bool = True,
+                 excitation_rtol: float = EXCITATION_RTOL):
+        self.projection = projection
+        a = np.asarray(projection.a, dtype=float)
+        f = np.asarray(projection.modes.f, dtype=float)
+        # share of <p^2> carried by mode i is 2 f_i a_i^2: a mode is excited if that share
+        # exceeds excitation_rtol^2 (a measure independent of the other modes)
+        share = 2.0 * f * a * a
+        self.excited = share > (excitation_rtol**2) * projection.norm2
+        self.index = np.flatnonzero(self.excited)  # mode index of each pole
+        self.poles = f[self.index]
+        self.a_poles = a[self.index]
+        self.weights = (self.a_poles * self.poles) ** 2  # a_i^2 f_i^2
+        self.tail = max(projection.static_norm2 - float(np.sum(self.a_poles**2)), 0.0) if tail_correction else 0.0
+        self.f_modes = f
+
+    # -- points ------------------------------------------------------------------------------
+    @property
+    def n_poles(self) -> int:
+        return int(self.poles.size)
+
+    def locate(self, f: float) -> tuple[int, float]:
+        """(j, r) with f = poles[j] + r, poles[j] the nearest excited pole."""
+        if self.n_poles == 0:
+            raise ValueError("the profile excites no mode")
+        j = int(np.argmin(np.abs(self.poles - f)))
+        return j, float(f - self.poles[j])
+
+    def force(self, j: int, r: float) -> float:
+        return float(self.poles[j] + r)
+
+    def ratios(self, j: int, r: float) -> np.ndarray:
+        """r / (f_i - f) for every excited mode (exactly -1 for i = j), shape (m,)."""
+        df = (self.poles - self.poles[j]) - r
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = r / df
+        out[j] = -1.0
+        return out
+
+    # -- spectrum ------------------------------------------------------------------------------
+    def scaled_g2(self, j: int, r: float) -> float:
+        """r^2 g(f)^2, finite everywhere (= a_j^2 f_j^2 at the pole)."""
+        q = self.ratios(j, r)
+        return float(np.dot(self.weights, q * q) + r * r * self.tail)
+
+    def inv_g(self, j: int, r: float) -> float:
+        """1 / g = alpha / sqrt(eps) at f = poles[j] + r; 0 at an excited pole."""
+        if r == 0.0:
+            return 0.0
+        return abs(r) / math.sqrt(self.scaled_g2(j, r))
+
+    def slope_sign(self, j: int, r: float) -> float:
+        """A number with the sign of dg^2/df at f = poles[j] + r (r != 0); monotone on each half-interval.
+
+        dg^2/df = 2 sum w_i / (f_i - f)^3 = (2 / r^3) sum w_i (r / (f_i - f))^3.
+        """
+        q = self.ratios(j, r)
+        d = float(np.dot(self.weights, q * q * q))
+        return d if r > 0 else -d
+
+    def g(self, f) -> np.ndarray:
+        """g(f) for an array of forces (inf at an excited pole), shape of f."""
+        f = np.asarray(f, dtype=float)
+        out = np.empty(f.shape)
+        for idx, fv in np.ndenumerate(f):
+            j, r = self.locate(float(fv))
+            v = self.inv_g(j, r)
+            out[idx] = math.inf if v == 0.0 else 1.0 / v
+        return out
+
+    def amplitudes(self, j: int, r: float, eps: float, *, sign: float = 1.0) -> tuple[float, np.ndarray]:
+        """(alpha, c): the amplitude alpha = sqrt(eps) / g and mode amplitudes c_i of theta at f.
+
+        c has shape (n_modes,) (zero on unexcited modes); sum c_i^2 + alpha^2 T = eps. At an
+        excited pole (r == 0) alpha = 0 and c_j = -sign(a_j) * sign * sqrt(eps): ``sign`` picks
+        the side of the pole (+1: the limit from f > F_j, the branch that opposes a_j).
+        """
+        q = self.ratios(j, r)
+        norm = math.sqrt(float(np.dot(self.weights, q * q)) + r * r * self.tail)
+        alpha = abs(r) * math.sqrt(eps) / norm
+        side = math.copysign(1.0, r) if r != 0.0 else math.copysign(1.0, sign)
+        c = np.zeros(self.f_modes.size)
+        c[self.index] = math.sqrt(eps) * side * self.a_poles * self.poles * q / norm
+        return alpha, c
+
+    # -- energy ------------------------------------------------------------------------------
+    def energy_per_eps(self, j: int, r: float) -> float:
+        """E_modal / eps at f: f^2 sum c_i^2 / f_i over sum c_i^2 (finite at the poles)."""
+        f = self.force(j, r)
+        q2 = self.ratios(j, r) ** 2
+        return f * f * float(np.dot(self.weights / self.poles, q2)) / (float(np.dot(self.weights, q2)) + r * r * self.tail)
+
+    def energy_per_alpha2(self, j: int, r: float) -> float:
+        """E_modal / alpha^2 = sum a_i^2 f_i f^2 / (f - f_i)^2 (inf at an excited pole).
+
+        The non-deforming part adds <p_perp^2>/2, the same on every branch.
+        """
+        if r == 0.0:
+            return math.inf
+        f = self.force(j, r)
+        q2 = self.ratios(j, r) ** 2
+        return f * f * float(np.dot(self.weights / self.poles, q2)) / (r * r)
+
+    # -- roots ---------------------------------------------------------------------------------
+    def fold_between(self, j: int, hi_force: float) -> tuple[int, float]:
+        """The minimum of g on (poles[j], hi_force), given dg^2/df >= 0 at hi_force.
+
+        hi_force is the next excited pole (poles[j + 1]) or a force where g already rises.
+        Returns the point as (pole, r) relative to the nearer pole.
+        """
+        lo = float(self.poles[j])
+        mid = 0.5 * (lo + hi_force)
+        if self.slope_sign(j, mid - lo) > 0:
+            r = brentq(lambda x: self.slope_sign(j, x) if x > 0 else -1.0, 0.0, mid - lo, xtol=1e-14 * lo, rtol=1e-15)
+            return j, float(r)
+        if j + 1 < self.n_poles and hi_force == float(self.poles[j + 1]):
+            jj = j + 1
+            # relative to the upper pole: slope sign = -D(jj, r) for r < 0; D(jj, 0) = -w < 0
+            fn = lambda x: -self.slope_sign(jj, x) if x < 0 else -float(self.weights[jj])  # noqa: E731
+            r = brentq(fn, mid - hi_force, 0.0, xtol=1e-14 * hi_force, rtol=1e-15)
+            return jj, float(r)
+        r = brentq(lambda x: self.slope_sign(j, x), mid - lo, hi_force - lo, xtol=1e-14 * lo, rtol=1e-15)
+        return j, float(r)
+
+    def below_first_pole(self, target_inv_g: float) -> tuple[int, float] | None:
+        """The point f < poles[0] with 1/g = target (unique: g increases there), or None."""
+        if self.n_poles == 0 or target_inv_g <= 0.0:
+            return None
+        span = max(float(self.poles[0]), 1.0)
+        for _ in range(80):
+            if self.inv_g(0, -span) > target_inv_g:
+                break
+            span *= 2.0
+        else:
+            return None
+        r = brentq(lambda x: self.inv_g(0, x) - target_inv_g, -span, 0.0, xtol=1e-15 * span, rtol=1e-15)
+        return 0, float(r)
+
+
+@dataclass(frozen=True)
+class ThresholdPoint:
+    """Where the arch, stimulated against its state, loses it (per unit sqrt(eps)).
+
+    f: force at threshold; alpha_per_sqrt_eps: alpha_c / sqrt(eps) = 1 / g(f).
+    transition, mechanism: the character (fold -> symmetric snap, branch point -> asymmetric
+        snap, flattening -> continuous).
+    pole, offset: f = spectrum.poles[pole] + offset (the precise location).
+    opposes: the state the stimulation alpha > 0 opposes, "up" (mode 0 amplitude > 0) or
+        "down"; None for a continuous transition (both states are equivalent).
+    """
+
+    f: float
+    alpha_per_sqrt_eps: float
+    transition: Transition
+    mechanism: str
+    pole: int
+    offset: float
+    opposes: str | None
+
+
+def find_threshold(spec: Spectrum) -> ThresholdPoint | None:
+    """The threshold along the opposing branch (PHYSICS.md section 3), or None if p bends nothing.
+
+    The base state is mode 0 at f_0. Without a mode-0 part the transition is continuous at
+    f_0. Otherwise the branch leaves f_0 upwards and the arch is lost at the first of: the
+    minimum of g in (f_0, f_1) (a fold), or f_1 itself when mode 1 is not excited and g still
+    falls there (a branch point). Beyond f_1 every shallow equilibrium has at least one unstable
+    direction, so no later event can come first.
+    """
+    if spec.n_poles == 0:
+        return None
+    f = spec.f_modes
+    if not spec.excited[0]:
+        j, r = spec.locate(float(f[0]))
+        return ThresholdPoint(float(f[0]), spec.inv_g(j, r), Transition.CONTINUOUS, FLATTENING, j, r, None)
+    opposes = "up" if spec.a_poles[0] < 0 else "down"
+    if f.size < 2:
+        raise ValueError("the threshold needs at least two modes (f_0 and f_1)")
+    f1 = float(f[1])
+    if spec.excited[1]:
+        j, r = spec.fold_between(0, f1)
+        return ThresholdPoint(spec.force(j, r), spec.inv_g(j, r), Transition.SYMMETRIC_SNAP, FOLD, j, r, opposes)
+    j1, r1 = spec.locate(f1)
+    if spec.slope_sign(j1, r1) < 0:
+        return ThresholdPoint(f1, spec.inv_g(j1, r1), Transition.ASYMMETRIC_SNAP, BRANCH_POINT, j1, r1, opposes)
+    j, r = spec.fold_between(0, f1)
+    return ThresholdPoint(spec.force(j, r), spec.inv_g(j, r), Transition.SYMMETRIC_SNAP, FOLD, j, r, opposes)
