@@ -289,26 +289,23 @@ class Centreline:
 
 
 def _check_stations(stations_mm: np.ndarray, name: str = "stations_mm") -> np.ndarray:
-    p = as_points(stations_mm, name)
-    if p.ndim != 2 or p.shape[0] < 4:
+    p = np.asarray(stations_mm, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 4:
         raise ValueError(f"{name}: expected shape (n >= 4, 2), got {p.shape}")
-    if not np.all(np.isfinite(p)):
+    if not np.isfinite(p).all():
         raise ValueError(f"{name}: positions must be finite")
-    if np.any(np.linalg.norm(np.diff(p, axis=0), axis=1) <= 0):
+    if not (np.diff(p, axis=0) != 0.0).any(axis=1).all():
         raise ValueError(f"{name}: consecutive stations coincide")
     return p
 
 
 def refinement_factor(stations_mm: np.ndarray, px_per_mm: float, tol_px: float = 1e-3) -> int:
     """Subdivisions per station interval so that chords of the refined curve deviate from
-    it by less than ``tol_px`` (sagitta ~ turn angle * chord / 8 per interval)."""
+    it by less than ``tol_px``: the sagitta of an interval is ~|second difference| / 8, and
+    falls with the square of the subdivision."""
     p = _check_stations(stations_mm)
-    chord = np.diff(p, axis=0)
-    length = np.linalg.norm(chord, axis=1)
-    ang = np.arctan2(chord[:, 1], chord[:, 0])
-    turn = np.abs(np.angle(np.exp(1j * np.diff(ang))))
-    turn = np.maximum(np.concatenate([turn[:1], turn]), np.concatenate([turn, turn[-1:]]))
-    sag_px = float(np.max(turn * length / 8.0)) * px_per_mm
+    d2 = p[2:] - 2.0 * p[1:-1] + p[:-2]
+    sag_px = math.sqrt(float(np.max(np.einsum("ij,ij->i", d2, d2)))) / 8.0 * px_per_mm
     return max(1, int(math.ceil(math.sqrt(sag_px / tol_px)))) if sag_px > tol_px else 1
 
 
@@ -360,20 +357,12 @@ def refine_centreline(
     pts = val @ p
     tan = der @ p
     if e0 > 0 or e1 > 0:
-        pieces_p, pieces_t, pieces_i = [pts], [tan], [fine]
-        if e0 > 0:
-            t0 = tan[0] / np.linalg.norm(tan[0])
-            pieces_p.insert(0, (pts[0] - e0 * t0)[None])
-            pieces_t.insert(0, tan[:1])
-            pieces_i.insert(0, np.array([-e0 / np.linalg.norm(tan[0])]))
-        if e1 > 0:
-            t1 = tan[-1] / np.linalg.norm(tan[-1])
-            pieces_p.append((pts[-1] + e1 * t1)[None])
-            pieces_t.append(tan[-1:])
-            pieces_i.append(np.array([n - 1.0 + e1 / np.linalg.norm(tan[-1])]))
-        pts = np.concatenate(pieces_p)
-        tan = np.concatenate(pieces_t)
-        fine = np.concatenate(pieces_i)
+        t_end = tan[[0, -1]]
+        norm = np.sqrt(np.einsum("ij,ij->i", t_end, t_end))
+        ext = pts[[0, -1]] + (np.array([-e0, e1]) / norm)[:, None] * t_end
+        pts = np.concatenate([ext[:1], pts, ext[1:]])
+        tan = np.concatenate([t_end[:1], tan, t_end[1:]])
+        fine = np.concatenate([[-e0 / norm[0]], fine, [n - 1.0 + e1 / norm[1]]])
     return Centreline(pts, tan, fine)
 
 
@@ -418,25 +407,79 @@ class Coverage:
         return slice(self.col0, self.col0 + self.cov.shape[1])
 
 
-def _antiderivative_clip01(x: np.ndarray) -> np.ndarray:
-    """H(x) = integral_0^x clip(t, 0, 1) dt."""
+def _clip01_antiderivatives(x: np.ndarray, moments: bool):
+    """Antiderivatives of c(x) = clip(x, 0, 1) at x: H = int_0^x c (area), and with
+    ``moments`` also K = int_0^x c^2 / 2 (first moment across) and L = int_0^x H (for the
+    first moment along)."""
     xc = np.minimum(np.maximum(x, 0.0), 1.0)  # np.clip has a large per-call overhead
-    return 0.5 * xc * xc + np.maximum(x - 1.0, 0.0)
+    beyond = np.maximum(x - 1.0, 0.0)
+    xc2 = xc * xc
+    h = 0.5 * xc2 + beyond
+    if not moments:
+        return h, None, None
+    xc3 = xc2 * xc * (1.0 / 6.0)
+    return h, xc3 + 0.5 * beyond, xc3 + 0.5 * beyond * (beyond + 1.0)
+
+
+def _above_edges(e: np.ndarray, rows: np.ndarray, moments: bool):
+    """The parts of pixel cells above (smaller v than) edges, per sub-column.
+
+    e: (ne, ncol, ns + 1) edge heights at the sub-column boundaries of each pixel column;
+    rows: (ne, ncol, k) the rows evaluated for each edge. Returns, each (ne, ncol, k, ns):
+    area: mean over the sub-column of the cell's fraction above the edge; with ``moments``
+    also across: the mean first moment of that part in v from the cell's top, and along:
+    int_0^1 (t - 1/2) (fraction above at t) dt, t across the sub-column.
+
+    The edge is the chord between its boundary heights; x = edge - cell top is linear in t,
+    so each mean has a closed form through the antiderivatives, (H(x1) - H(x0)) / (x1 - x0)
+    etc. (by parts for ``along``). Near-flat chords use the limits instead of dividing by ~0.
+    """
+    x = e[:, :, None, :] - (rows - 0.5)[:, :, :, None]
+    h, kk, ll = _clip01_antiderivatives(x, moments)
+    d = np.diff(e, axis=-1)[:, :, None, :]
+    flat = np.abs(d) < 1e-7
+    any_flat = bool(flat.any())
+    dd = np.where(flat, 1.0, d) if any_flat else d
+    area = np.diff(h, axis=-1) / dd
+    if any_flat or moments:
+        xm_raw = 0.5 * (x[..., 1:] + x[..., :-1])
+        xm = np.minimum(np.maximum(xm_raw, 0.0), 1.0)
+    if any_flat:
+        area = np.where(flat, xm, area)
+    if not moments:
+        return area, None, None
+    across = np.diff(kk, axis=-1) / dd
+    # by parts: H(x1)/d - (L(x1) - L(x0))/d^2 - area/2; it cancels badly for small d, where
+    # the Taylor form d/12 [0 < x < 1] is used (error below 1e-3 d).
+    along = h[..., 1:] / dd - np.diff(ll, axis=-1) / (dd * dd) - 0.5 * area
+    small = np.abs(d) < 1e-3
+    if bool(small.any()):
+        along = np.where(small, ((xm_raw > 0.0) & (xm_raw < 1.0)) * (d * (1.0 / 12.0)), along)
+    if any_flat:
+        across = np.where(flat, 0.5 * xm * xm, across)
+    return area, across, along
 
 
 def _column_coverage(
     ea: np.ndarray, eb: np.ndarray, width: int, height: int, n_sub: int,
-    centre: np.ndarray | None, values: np.ndarray | None,
+    centre: np.ndarray | None, values: np.ndarray | None, iso: np.ndarray | None = None,
 ) -> Coverage | None:
     """Coverage of the region between edge curves ``ea`` and ``eb`` ((m, 2), u increasing),
     each a function v(u), over pixel columns; the band is cut square (in u) where the
-    shorter edge ends. With ``values``, also integrate values (m,) given at the ``centre``
-    points (m, 2) (u increasing), taken at the centre of each of the n_sub sub-columns.
+    shorter edge ends. With ``values`` (m,) given at the ``centre`` points (m, 2), u
+    increasing, also the integral of the value carried along the band; iso (m,) is the
+    slope du/dv of the value's isolines at the centre points (the chord from ``eb`` to
+    ``ea`` at the same index: the image of the world normal).
 
-    In each sub-column an edge is the chord between its positions at the sub-column's
-    boundaries; the area of a pixel cell above a chord is the mean over the sub-column of
-    clip(v_edge(u) - v_cell_top, 0, 1), which has the closed form (H(b) - H(a)) / (b - a)
-    for the chord's end heights a, b (H the antiderivative of clip(., 0, 1)).
+    In each sub-column an edge is the chord between its heights at the sub-column's
+    boundaries, and the covered area of each pixel cell is exact (see _above_edges). A value
+    carried along the band varies across it too (the material at the band's edge at column
+    u is not the material on the centreline at u): linearised within a sub-column,
+    value(u, v) = val + g (v - v_mid) + gu (u - u_mid), constant along the isolines, so
+    g = -val' q / (1 - q slope) and gu = val' - g slope (val' = d value / du along the
+    centre, slope = d v / du of the centre, q = iso), and its integral over a cell needs
+    the covered area and both first moments.
+    Exact for a straight band carrying a linear value.
     """
     u_lo = max(ea[0, 0], eb[0, 0], -0.5)
     u_hi = min(ea[-1, 0], eb[-1, 0], width - 0.5)
@@ -449,61 +492,90 @@ def _column_coverage(
     ncol = j1 - j0 + 1
     bc = np.clip((j0 - 0.5) + np.arange(ncol * n_sub + 1, dtype=np.float64) / n_sub, u_lo, u_hi)
     w = np.diff(bc).reshape(ncol, n_sub)  # sub-column widths, px
-    # Edge heights at the sub-column boundaries; row 0 the upper (smaller v) edge.
+    # Edge heights at the sub-column boundaries, (edge, column, boundary); edge 0 the upper
+    # (smaller v) one.
     edges = np.sort(np.stack([np.interp(bc, ea[:, 0], ea[:, 1]), np.interp(bc, eb[:, 0], eb[:, 1])]), axis=0)
-    e0 = edges[:, :-1].reshape(2, ncol, n_sub)
-    e1 = edges[:, 1:].reshape(2, ncol, n_sub)
-    # Rows each edge touches in each column: a window of k rows from lo[edge, column].
-    lo = np.floor(np.minimum(e0, e1).min(axis=2) + 0.5).astype(np.int64)
-    hi = np.floor(np.maximum(e0, e1).max(axis=2) + 0.5).astype(np.int64)
+    bidx = np.arange(ncol)[:, None] * n_sub + np.arange(n_sub + 1)
+    e = edges[:, bidx]
+    # Rows each edge touches in each column.
+    lo = np.floor(e.min(axis=2) + 0.5).astype(np.int64)
+    hi = np.floor(e.max(axis=2) + 0.5).astype(np.int64)
     k = int((hi - lo).max()) + 1
+    separate = bool(np.all(lo[1] >= lo[0] + k))
+    if separate:
+        # A window of k rows at each edge, fully covered rows between them.
+        rows = lo[:, :, None] + np.arange(k)
+    else:
+        # One window from the upper edge's first row to the lower edge's last.
+        rows = (lo[0][:, None] + np.arange(int((hi[1] - lo[0]).max()) + 1))[None]
     row0 = int(lo[0].min())
-    nrow = int(lo.max()) + k - row0
+    nrow = int(rows[:, :, -1].max()) + 1 - row0
     if nrow >= 32767:
         raise ValueError(f"band_coverage: the band spans {nrow} rows; at most 32766 are supported")
-    # Rows strictly between the two windows are fully covered: row - first < count, in
-    # wrapping uint16 arithmetic (a single comparison over the region).
-    first = (lo[0] + k - row0).astype(np.uint16)
-    count = np.maximum(lo[1] - lo[0] - k, 0).astype(np.uint16)
-    cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
+    if separate:
+        # row - first < count in wrapping uint16 arithmetic: one comparison over the region.
+        first = (lo[0] + k - row0).astype(np.uint16)
+        count = (lo[1] - lo[0] - k).astype(np.uint16)
+        cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
+    else:
+        cov = np.zeros((nrow, ncol), dtype=np.float32)
+    with_values = values is not None
+    if with_values:
+        mids = 0.5 * (bc[:-1] + bc[1:])
+        val_b = np.interp(bc, centre[:, 0], values)
+        vc_b = np.interp(bc, centre[:, 0], centre[:, 1])
+        val = np.interp(mids, centre[:, 0], values).reshape(ncol, n_sub)
+        v_mid = np.interp(mids, centre[:, 0], centre[:, 1]).reshape(ncol, n_sub)
+        q = np.interp(mids, centre[:, 0], iso).reshape(ncol, n_sub)
+        dw = np.maximum(w, 1e-12)
+        slope = np.diff(vc_b).reshape(ncol, n_sub) / dw
+        grad_c = np.diff(val_b).reshape(ncol, n_sub) / dw
+        # The value is constant along the projected isolines (the images of the world
+        # normals, du/dv = q), which under perspective are not the image normals.
+        g = -grad_c * q / (1.0 - q * slope)
+        grad_u = grad_c - g * slope
+        if separate:
+            # Fully covered rows r: sum over sub-columns of w (val + g (r - v_mid)).
+            base = (w * (val - g * v_mid)).sum(axis=1)
+            grad = (w * g).sum(axis=1)
+            rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
+            weighted = (cov * (base + grad * rr)).astype(np.float32)
+        else:
+            weighted = np.zeros((nrow, ncol), dtype=np.float32)
     wsum = w.sum(axis=1)
-    weighted = None
-    if values is not None:
-        val = np.interp(0.5 * (bc[:-1] + bc[1:]), centre[:, 0], values).reshape(ncol, n_sub)
-        wv = w * val
-        weighted = cov * wv.sum(axis=1).astype(np.float32)
     if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
         cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
-    # Both windows at once. rows: (window, column, row). x: height of each edge above each
-    # cell's top at both ends of each sub-column: (end, edge, window, column, row, sub-column).
-    rows = lo[:, :, None] + np.arange(k)
-    ends = np.stack([e0, e1])[:, :, None, :, None, :]
-    hx = _antiderivative_clip01(ends - (rows - 0.5)[None, None, :, :, :, None])
-    d = (e1 - e0)[:, None, :, None, :]  # chord rise per edge and sub-column
-    flat = np.abs(d) < 1e-7
-    if flat.any():
-        mid = np.clip(0.5 * (ends[0] + ends[1]) - (rows - 0.5)[None, :, :, :, None], 0.0, 1.0)
-        above = np.where(flat, mid, (hx[1] - hx[0]) / np.where(flat, 1.0, d))
+    # The covered part of each window cell, (window, column, row, sub-column).
+    if separate:
+        area, across, along = _above_edges(e, rows, with_values)
+        # upper window: the cell minus its part above the upper edge; lower: the part above.
+        frac = np.stack([1.0 - area[0], area[1]])
+        if with_values:
+            across = np.stack([0.5 - across[0], across[1]])
+            along = np.stack([-along[0], along[1]])
     else:
-        above = (hx[1] - hx[0]) / d
-    frac = above[1] - above[0]  # (window, column, row, sub-column): between the edges
+        area, across, along = _above_edges(e, np.broadcast_to(rows, (2,) + rows.shape[1:]), with_values)
+        frac = (area[1] - area[0])[None]
+        if with_values:
+            across = (across[1] - across[0])[None]
+            along = (along[1] - along[0])[None]
     idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
-    if n_sub == 1:
-        cov[idx] = frac[..., 0] * w[:, 0][:, None]
-        if weighted is not None:
-            weighted[idx] = frac[..., 0] * wv[:, 0][:, None]
-    else:
-        cov[idx] = np.matmul(frac, w[:, :, None])[..., 0]
-        if weighted is not None:
-            weighted[idx] = np.matmul(frac, wv[:, :, None])[..., 0]
+    cov[idx] = np.matmul(frac, w[:, :, None])[..., 0]
+    if with_values:
+        cell_top = (rows - 0.5)[..., None]
+        first_v = (cell_top - v_mid[:, None, :]) * frac + across
+        integrand = val[:, None, :] * frac + g[:, None, :] * first_v + grad_u[:, None, :] * along * w[:, None, :]
+        weighted[idx] = np.matmul(integrand, w[:, :, None])[..., 0]
     # Crop to the image.
     r_a = max(0, -row0)
     r_b = min(nrow, height - row0)
     if r_b <= r_a:
         return None
     cov = cov[r_a:r_b]
-    if weighted is not None:
+    if with_values:
         weighted = weighted[r_a:r_b]
+    else:
+        weighted = None
     return Coverage(row0 + r_a, j0, cov, weighted)
 
 
@@ -562,8 +634,13 @@ def band_coverage(
             width_a, height_a = height, width
         else:
             width_a, height_a = width, height
+        iso = None
+        if vals is not None:
+            # du/dv of the chords edge b -> edge a (images of the world normals)
+            chord = oriented[0] - oriented[1]
+            iso = chord[:, 0] / np.where(chord[:, 1] == 0.0, 1e-300, chord[:, 1])
         res = _column_coverage(oriented[0], oriented[1], width_a, height_a, int(n_sub),
-                               oriented[2] if vals is not None else None, vals_o)
+                               oriented[2] if vals is not None else None, vals_o, iso)
         if res is None or axis == 0:
             return res
         return Coverage(res.col0, res.row0, res.cov.T.copy(),
