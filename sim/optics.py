@@ -743,22 +743,44 @@ def project_stations(
 class PlaneRemap:
     """Resample images of device ``src`` into the pixels of device ``dst`` through the plane.
 
-    The maps (dst pixel -> src pixel, float32) are computed on first use and kept; calls on a
-    region of ``dst`` use slices of them. Bilinear sampling, zero outside ``src``.
+    The maps (dst pixel -> src pixel, float32) are computed on first use and kept. For large
+    destinations (over half a megapixel, e.g. the 1080p visible camera) they are computed
+    exactly at the centres of ``block_px`` x ``block_px`` blocks (one block beyond the image
+    all round) and bilinearly in between: 2.4e-4 px from the exact maps for the default
+    visible camera, 0.05 s instead of 4 s. Smaller destinations, or block_px = 1, are
+    computed at every pixel. Calls on a region of ``dst`` use slices of them. Bilinear
+    sampling, zero outside ``src``.
     """
 
     src: PlaneCamera
     dst: PlaneCamera
+    block_px: int = 8
     _maps: list = field(default_factory=list, init=False, repr=False)
 
     def maps(self) -> tuple[np.ndarray, np.ndarray]:
+        import cv2
+
         if not self._maps:
             h, w = self.dst.shape
-            grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), axis=-1)
+            b = int(self.block_px)
+            if b < 1 or w % b or h % b or h * w <= 500_000:
+                b = 1
+            kx, ky = w // b + 2, h // b + 2
+            # block centres, the first block one block outside the image
+            u = (np.arange(kx) + 0.5) * b - 0.5 - b
+            v = (np.arange(ky) + 0.5) * b - 0.5 - b
+            grid = np.stack(np.meshgrid(u, v), axis=-1)
             src_px = self.src.world_to_pixel(self.dst.pixel_to_world(grid))
             bad = ~np.isfinite(src_px).all(axis=-1)
             src_px[bad] = -1e6
-            self._maps.extend([src_px[..., 0].astype(np.float32), src_px[..., 1].astype(np.float32)])
+            out = []
+            for comp in (src_px[..., 0], src_px[..., 1]):
+                comp = comp.astype(np.float32)
+                if b > 1:
+                    # cv2.resize maps output x to input (x + 0.5) / b - 0.5: block centres
+                    comp = cv2.resize(comp, (kx * b, ky * b), interpolation=cv2.INTER_LINEAR)
+                out.append(np.ascontiguousarray(comp[b : b + h, b : b + w]))
+            self._maps.extend(out)
         return self._maps[0], self._maps[1]
 
     def __call__(self, src_image: np.ndarray, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:

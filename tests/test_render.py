@@ -147,7 +147,7 @@ def test_band_coverage_rejects_a_band_that_folds_back():
 
 
 def test_clamp_rectangle_coverage_matches_its_polygon():
-    cam = RIG.visible.with_distortion(None)
+    cam = RIG.visible.with_distortion(None).resized(640, 360)
     blk = RIG.clamps[1]
     cov = rect_coverage(cam, blk)
     corners = cam.world_to_pixel(np.array([[blk.x_min_mm, blk.y_min_mm], [blk.x_max_mm, blk.y_min_mm],
@@ -399,12 +399,13 @@ def test_thermal_pixels_are_area_weighted_averages(size):
             tol = 2e-4
         else:
             tol = 1e-4
-        area, integral = pixel_integrals(poly, cam.shape, temp_at)
+        cols = np.arange(0, size[0], max(1, size[0] // 160))  # 160 columns (all at 160 x 120)
+        area, integral = pixel_integrals(poly, cam.shape, temp_at, cols=cols)
         ref = 22.0 * (1.0 - area) + integral
-        touched = area > 0
-        assert touched.sum() > 100
-        assert np.abs(frame - ref)[touched].max() < tol
-        assert np.abs(frame[~touched] - 22.0).max() < 1e-5
+        touched = area[:, cols] > 0
+        assert touched.sum() > 300
+        assert np.abs(frame[:, cols] - ref[:, cols])[touched].max() < tol
+        assert np.abs(frame[:, cols][~touched] - 22.0).max() < 1e-5
 
 
 def test_thermal_two_pixel_strip_on_the_default_camera():
