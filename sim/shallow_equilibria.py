@@ -31,7 +31,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from sim.shallow_projection import Projection
-from sim.shallow_spectrum import Spectrum
+from sim.shallow_spectrum import _RTOL, _XTOL, Spectrum
 
 REGULAR = "regular"
 SPIKE = "spike"
@@ -155,7 +155,7 @@ def _solve_monotone(spec: Spectrum, target: float, f_lo: float, f_hi: float, nea
     j, _ = _point(spec, 0.5 * (f_lo + f_hi), near)
     pole = float(spec.poles[j])
     r_lo, r_hi = f_lo - pole, f_hi - pole
-    r = brentq(lambda x: spec.inv_g(j, x) - target, r_lo, r_hi, xtol=1e-15 * max(abs(r_lo), abs(r_hi), 1.0), rtol=1e-15)
+    r = brentq(lambda x: spec.inv_g(j, x) - target, r_lo, r_hi, xtol=_XTOL, rtol=_RTOL)
     return j, float(r)
 
 

@@ -66,27 +66,41 @@ def as_profile(obj: Any) -> Profile:
 # -- kernels -------------------------------------------------------------------------------
 
 
-def _j0(x: np.ndarray) -> np.ndarray:
-    """sin(x)/x, with j0(0) = 1."""
-    return np.sinc(x / math.pi)
+_J1_SERIES = [(-1) ** (n + 1) * 2 * n / math.factorial(2 * n + 1) for n in range(1, 8)]
+#: below this x, j1 comes from its series (7 terms: truncation < 1e-20); above it the direct
+#: form loses at most 3 eps / x^2 ~ 1e-15 relative to the cancellation in sin x - x cos x
+_J1_SERIES_BELOW = 0.5
 
 
-def _j1(x: np.ndarray) -> np.ndarray:
-    """(sin x - x cos x) / x^2 (spherical Bessel j1), accurate for small x (series below 0.5)."""
+def _j1_series(x: np.ndarray) -> np.ndarray:
+    x2 = x * x
+    out = np.zeros_like(x)
+    for c in reversed(_J1_SERIES):
+        out = out * x2 + c
+    return out * x
+
+
+def _j0_j1(x: np.ndarray, need_j1: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """sin(x)/x and (sin x - x cos x)/x^2 (spherical Bessel j0, j1) for x >= 0, any shape.
+
+    j0 has no cancellation (only x = 0 needs care). j1 = x/3 - x^3/30 + ... is taken from its
+    Taylor series below x = 0.5, so the cancellation in sin x - x cos x never costs precision
+    (narrow pieces and low modes make x small).
+    """
     x = np.asarray(x, dtype=float)
-    out = np.empty_like(x)
-    small = np.abs(x) < 0.5
-    xs = x[small]
-    x2 = xs * xs
-    # sum_{n>=1} (-1)^(n+1) 2n x^(2n-1) / (2n+1)!  (Horner, 7 terms: error < 1e-20 for x < 0.5)
-    coeffs = [(-1) ** (n + 1) * 2 * n / math.factorial(2 * n + 1) for n in range(1, 8)]
-    series = np.zeros_like(xs)
-    for c in reversed(coeffs):
-        series = series * x2 + c
-    out[small] = series * xs
-    xl = x[~small]
-    out[~small] = (np.sin(xl) - xl * np.cos(xl)) / (xl * xl)
-    return out
+    sx = np.sin(x)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        j0 = np.where(x == 0.0, 1.0, sx / x)
+    if not need_j1:
+        return j0, None
+    small = x < _J1_SERIES_BELOW
+    if np.all(small):
+        return j0, _j1_series(x)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        j1 = (sx - x * np.cos(x)) / (x * x)
+    if np.any(small):
+        j1[small] = _j1_series(x[small])
+    return j0, j1
 
 
 # -- quadrature --------------------------------------------------------------------------
@@ -177,11 +191,12 @@ def _piecewise_inner(profile: PiecewiseLinearProfile, modes: ModeTable) -> np.nd
     cos_c, sin_c = np.cos(phi), np.sin(phi)
     P, Q = modes.P[:, None], modes.Q[:, None]
     x = k * h[None, :]
-    even = (P * cos_c + Q * sin_c) * (2.0 * h * p_c) * _j0(x)
-    if profile.is_piecewise_constant:
-        return even.sum(axis=1)
-    odd = (Q * cos_c - P * sin_c) * (2.0 * h * h * slope) * _j1(x)
-    return (even + odd).sum(axis=1)
+    constant = profile.is_piecewise_constant
+    j0, j1 = _j0_j1(x, need_j1=not constant)
+    even = ((P * cos_c + Q * sin_c) * j0) @ (2.0 * h * p_c)
+    if constant:
+        return even
+    return even + ((Q * cos_c - P * sin_c) * j1) @ (2.0 * h * h * slope)
 
 
 def _smooth_inner(profile: Profile, modes: ModeTable) -> np.ndarray:

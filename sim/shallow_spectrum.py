@@ -35,6 +35,11 @@ from sim.theory_result import Transition
 #: it carries less than EXCITATION_RTOL^2 of the profile's mean square
 EXCITATION_RTOL = 1e-9
 
+#: root tolerances in the offset r from a pole: relative to |r| (brentq stops at
+#: xtol + rtol |r|), so tiny offsets (alpha -> 0, folds next to a pole) keep full precision
+_XTOL = 1e-300
+_RTOL = 1e-15
+
 FOLD = "fold"  # first minimum of g after f_0: symmetric snap (the base state's symmetry)
 BRANCH_POINT = "branch-point"  # unexcited mode 1: snap through mode 1 at f_1
 FLATTENING = "flattening"  # no mode-0 part: the mode-0 amplitude falls continuously to 0
@@ -161,15 +166,15 @@ class Spectrum:
         lo = float(self.poles[j])
         mid = 0.5 * (lo + hi_force)
         if self.slope_sign(j, mid - lo) > 0:
-            r = brentq(lambda x: self.slope_sign(j, x) if x > 0 else -1.0, 0.0, mid - lo, xtol=1e-14 * lo, rtol=1e-15)
+            r = brentq(lambda x: self.slope_sign(j, x) if x > 0 else -1.0, 0.0, mid - lo, xtol=_XTOL, rtol=_RTOL)
             return j, float(r)
         if j + 1 < self.n_poles and hi_force == float(self.poles[j + 1]):
             jj = j + 1
             # relative to the upper pole: slope sign = -D(jj, r) for r < 0; D(jj, 0) = -w < 0
             fn = lambda x: -self.slope_sign(jj, x) if x < 0 else -float(self.weights[jj])  # noqa: E731
-            r = brentq(fn, mid - hi_force, 0.0, xtol=1e-14 * hi_force, rtol=1e-15)
+            r = brentq(fn, mid - hi_force, 0.0, xtol=_XTOL, rtol=_RTOL)
             return jj, float(r)
-        r = brentq(lambda x: self.slope_sign(j, x), mid - lo, hi_force - lo, xtol=1e-14 * lo, rtol=1e-15)
+        r = brentq(lambda x: self.slope_sign(j, x), mid - lo, hi_force - lo, xtol=_XTOL, rtol=_RTOL)
         return j, float(r)
 
     def below_first_pole(self, target_inv_g: float) -> tuple[int, float] | None:
@@ -183,7 +188,7 @@ class Spectrum:
             span *= 2.0
         else:
             return None
-        r = brentq(lambda x: self.inv_g(0, x) - target_inv_g, -span, 0.0, xtol=1e-15 * span, rtol=1e-15)
+        r = brentq(lambda x: self.inv_g(0, x) - target_inv_g, -span, 0.0, xtol=_XTOL, rtol=_RTOL)
         return 0, float(r)
 
 

@@ -172,6 +172,19 @@ def test_closed_form_projection_matches_quadrature(bc, seed):
     assert np.allclose(proj.a, inner / (2 * proj.modes.f), rtol=0, atol=1e-13 * np.max(np.abs(proj.a)))
 
 
+def test_sinc_kernels_against_scipy_and_series():
+    from scipy.special import spherical_jn
+
+    from sim.shallow_projection import _j0_j1
+
+    x = np.concatenate([[0.0, 1e-300, 1e-12, 1e-6], np.linspace(1e-3, 0.6, 200), np.geomspace(0.6, 1e4, 200)])
+    j0, j1 = _j0_j1(x)
+    assert np.allclose(j0, spherical_jn(0, x), rtol=1e-14, atol=1e-17)
+    assert np.allclose(j1, spherical_jn(1, x), rtol=1e-13, atol=1e-17)
+    small = x[(x > 0) & (x < 0.5)]
+    assert np.allclose(_j0_j1(small)[1], small / 3 - small**3 / 30 + small**5 / 840 - small**7 / 45360, rtol=1e-15)
+
+
 @pytest.mark.parametrize("bc", ALL_BC)
 @pytest.mark.parametrize("width", [1e-3, 1e-7])
 def test_narrow_pieces_and_high_modes_keep_precision(bc, width):
@@ -326,8 +339,14 @@ def test_alpha_to_zero_keeps_full_precision(bc):
         assert len(eqs) == 2  # up and down
         for e in eqs:
             assert abs(e.c[0]) == pytest.approx(math.sqrt(eps), rel=1e-3 * alpha / 1e-3 + 1e-15)
-            # f - f_0 = -a0 f0 alpha / c0 (1 + O(alpha)): the offset, not just f, is accurate
+            # f - f_0 = -a0 f0 alpha / c0 (1 + O(alpha)), to the resolution of a float near f_0
             assert (e.f - f0) == pytest.approx(-a0 * f0 * alpha / e.c[0], rel=1e-2 * alpha / 1e-3 + 1e-7, abs=2e-14)
+            # the other amplitudes c_i = alpha a_i f_i / (f_i - f) keep full relative precision:
+            # they come from the offset to the pole, not from f
+            others = spec.index[1:]
+            f_i = spec.f_modes[others]
+            expect = alpha * model.projection.a[others] * f_i / (f_i - f0)
+            assert np.allclose(e.c[others], expect, rtol=1e-2 * alpha / 1e-3 + 1e-12, atol=0)
         assert {e.state for e in eqs} == {"up", "down"}
 
 
