@@ -9,29 +9,36 @@ pixel centres at integer (u, v), pixel ``image[i, j]`` covering [j - 1/2, j + 1/
 
 Strip cells
 -----------
-Each heat cell's footprint is the piece of the band of apparent width ``band_width_mm``
-(0.6 mm, ~29 px) around the centreline that the cell covers along it (``cell_length_mm``,
-0.2 mm = ~9.6 px at N = 200). Mapped into the projector image it is (to first order, the
-local Jacobian of the mapping) a parallelogram spanned by J t dS and J n b.
+The cells tile the band of apparent width ``band_width_mm`` (0.6 mm, ~29 px) around the
+centreline: cell i is the quadrilateral between the band's two edges at its two boundaries,
+built by :func:`labctl.mask.band_edges` from the cell centres (boundaries half-way between
+neighbouring centres, across the chord's normal; the end boundaries half a cell beyond the
+end centres), the same construction the controller uses for its masks. The quads are mapped
+corner by corner into the projector (a homography keeps straight edges straight). A cell's
+irradiance is the mean of the image's irradiance over its quad. The image is constant on
+pixels, so its integral image I(a, b) (the summed-area table, SAT) is *bilinear* inside each
+pixel: interpolating the SAT bilinearly is exact at any real-valued point. Two methods:
 
-The irradiance of a cell is the mean of the image's irradiance over that footprint, computed
-from a summed-area table (SAT) of the image:
+- ``method="boxes"`` (default, fast): each quad is split into ``tiles_along`` x
+  ``tiles_across`` tiles (default 1 x auto: square tiles, 1 x 3 of ~9.4 x 9.4 px at
+  N = 200), and each tile is integrated exactly as the axis-aligned box with the tile's
+  centre, the aspect of its bounding box and exactly its area (four SAT look-ups). When the
+  strip runs along a pixel axis the boxes are the tiles, so the result is exact for any mask
+  (an edge half-way across a cell gives exactly half); uniform light is exact for any tilt.
+  A tilted tile's box differs from it near its corners: on the default arch (tangent up to
+  0.22 rad) the worst cell is off by ~1.6% of full power for arbitrary masks, ~3.6% on a
+  0.8 rad arch; 4 x 12 tiles bring that to 0.1% / 0.8% (``bench/heat.py``). The errors move
+  light between neighbouring cells of one footprint, well inside the 1.8 mm over which
+  conduction smooths temperature.
+- ``method="exact"``: Green's theorem on the SAT. The integral over a quad is the contour
+  integral of dI/db db around it; dI/db is a pixel row's prefix sum, linear between pixel
+  columns, so each edge split at its row and column crossings is integrated exactly by the
+  midpoint rule. The cell boundaries (rungs) are shared by neighbouring cells. Exact to
+  round-off for any shape, mapping and image (tested against polygon clipping), about 3x the
+  cost of the boxes.
 
-- The image is constant on pixels, so its integral image I(a, b) is *bilinear* inside each
-  pixel, and bilinear interpolation of the SAT at real-valued corners gives the exact
-  integral of the pixelated image over any axis-aligned box, however it cuts pixels.
-- The footprint is split into ``tiles_along`` x ``tiles_across`` equal sub-parallelograms
-  (default 1 x 3: tiles of ~9.6 x 9.7 px, nearly square), and each tile is integrated as the
-  axis-aligned box with the tile's centre, the aspect of its bounding box and exactly its
-  area. When the strip runs along a pixel axis the boxes are the tiles and the result is
-  exact for any mask (a mask edge half-way across a cell gives exactly half). A tilted tile's
-  box differs from it only near its corners, and by symmetry a straight edge through a tile's
-  centre still splits the box in half; the residual error for edges elsewhere is bounded by
-  the corner area and shrinks with finer tiles (measured in ``bench/heat.py``).
-- Uniform light gives the exact value for any tilt; light outside the projector image is 0.
-
-Cost: building the SAT of a 1080p image (``cv2.integral``) ~0.4 ms once per new image;
-sampling 200 cells x 3 tiles ~0.1 ms (16 SAT look-ups per tile, vectorised).
+Cost (``bench/heat.py``): the SAT of a 1080p image (``cv2.integral``) ~0.4 ms once per new
+image; then ~0.1-0.2 ms (boxes) or ~0.4-0.6 ms (exact) per shape for 200 cells.
 
 Background
 ----------
@@ -39,9 +46,9 @@ Background
 projector blocks (default 24 x 24 px = 0.5 mm): the strip's shadow is its footprint
 rasterised with the pixel-centre rule (by :func:`labctl.mask.draw_mask`, the same footprint
 the controller's masks use), and each block keeps the exact sum of its unshadowed pixels, so
-the map is never negative. Strip light (tile boxes) and background light (shadow pixels)
-together equal the image's light up to the sub-pixel difference between the exact footprint
-and its pixel-centre rasterisation along the band's edges (measured in ``bench/heat.py``).
+the map is never negative. Strip light and background light (shadow pixels) together equal
+the image's light up to the sub-pixel difference between the exact footprint and its
+pixel-centre rasterisation along the band's edges (measured in ``bench/heat.py``).
 :meth:`BackgroundIrradiance.at_world` interpolates the block map at world points, e.g. the
 thermal renderer's pixel centres. Cost ~1-2 ms per image (a fill and a second SAT).
 
@@ -52,6 +59,7 @@ projector is assumed to be calibrated to a uniform full-power irradiance over it
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -140,6 +148,8 @@ class ProjectedImage:
             raise ValueError(f"projector image: dtype must be bool or uint8, got {img.dtype}")
         self._flat = self.sat.ravel()
         self.height_px, self.width_px = shape
+        self._hi = np.array([[shape[1]], [shape[1]], [shape[0]], [shape[0]]], dtype=np.float64)
+        self._hi_idx = (self._hi - 1).astype(np.intp)
 
     @property
     def mean_irradiance_w_m2(self) -> float:
@@ -149,26 +159,26 @@ class ProjectedImage:
     def box_integral(self, u0: np.ndarray, v0: np.ndarray, u1: np.ndarray, v1: np.ndarray) -> np.ndarray:
         """Exact integral of the image over axis-aligned boxes [u0, u1] x [v0, v1] (pixel coords).
 
-        All arguments (m,) float64 with u0 <= u1, v0 <= v1. Returns (m,) in SAT units x px^2
-        (multiply by ``w_m2_per_unit`` for W/m^2 x px^2). Parts outside the image count as dark.
+        All arguments (m,) float64 with u0 <= u1, v0 <= v1. Returns (m,) in units of
+        ``values`` x px^2 (multiply by ``w_m2_per_unit`` for W/m^2 x px^2). Parts outside the
+        image count as dark.
         """
-        w, h = self.width_px, self.height_px
-        m = u0.shape[0]
-        # SAT coordinates a = u + 1/2, b = v + 1/2 of both box edges, clipped to the image.
-        a = np.concatenate([u0, u1])
-        a += 0.5
-        np.clip(a, 0.0, float(w), out=a)
-        b = np.concatenate([v0, v1])
-        b += 0.5
-        np.clip(b, 0.0, float(h), out=b)
-        ia = a.astype(np.intp)  # a >= 0, so truncation is floor
-        np.minimum(ia, w - 1, out=ia)
-        ib = b.astype(np.intp)
-        np.minimum(ib, h - 1, out=ib)
-        fa = (a - ia).reshape(1, 2, m)
-        fb = (b - ib).reshape(2, 1, m)
-        ib *= w + 1
-        base = ib.reshape(2, 1, m) + ia.reshape(1, 2, m)  # (y edge, x edge, box)
+        return self._box_integral(np.stack([u0, u1, v0, v1]))
+
+    def _box_integral(self, edges: np.ndarray) -> np.ndarray:
+        """:meth:`box_integral` of edges (4, m) = (u0, u1, v0, v1); ``edges`` is overwritten."""
+        w = self.width_px
+        # SAT coordinates a = u + 1/2, b = v + 1/2, clipped to the image.
+        edges += 0.5
+        np.clip(edges, 0.0, self._hi, out=edges)
+        idx = edges.astype(np.intp)  # edges >= 0, so truncation is floor
+        np.minimum(idx, self._hi_idx, out=idx)
+        frac = edges - idx
+        idx[2:] *= w + 1
+        # The four corners (a0, b0), (a1, b0), (a0, b1), (a1, b1) of every box, (4, m).
+        base = idx[_CORNER_B] + idx[_CORNER_A]
+        fa = frac[_CORNER_A]
+        fb = frac[_CORNER_B]
         flat = self._flat
         s00 = flat[base]
         s01 = flat[base + 1]
@@ -178,7 +188,11 @@ class ProjectedImage:
         # The integral image is bilinear inside a pixel: interpolate it.
         top = s00 + fa * (s01 - s00)
         corner = top + fb * (s10 + fa * (s11 - s10) - top)
-        return corner[1, 1] - corner[1, 0] - corner[0, 1] + corner[0, 0]
+        return corner[3] - corner[2] - corner[1] + corner[0]
+
+
+_CORNER_A = np.array([0, 1, 0, 1])  # rows of (u0, u1, v0, v1) giving each corner's a ...
+_CORNER_B = np.array([2, 2, 3, 3])  # ... and b
 
 
 class _Mapping:
@@ -186,6 +200,9 @@ class _Mapping:
 
     def __init__(self, projector: Homography | PlaneCamera | np.ndarray):
         self.camera = projector if isinstance(projector, PlaneCamera) else None
+        if self.camera is not None and self.camera.distortion is None:
+            projector = self.camera.homography  # an ideal lens: the fast homography path
+            self.camera = None
         if self.camera is not None:
             self.homography = None
             self.to_px = projector.world_to_pixel
@@ -217,81 +234,183 @@ class StripIrradiance:
     irradiance_w_m2: (n,) mean incident irradiance over each cell's footprint, W/m^2
         (multiply by the absorptance for the heat model's absorbed irradiance).
     power_w: (n,) incident power on each cell, irradiance x footprint area, W.
-    footprint_area_mm2: (n,) cell length x band width, mm^2.
+    footprint_area_mm2: (n,) world area of each cell's footprint, mm^2 (~ cell length x band).
+    method: "boxes" or "exact"; tiles: (along, across) for "boxes", (0, 0) for "exact".
     """
 
     irradiance_w_m2: np.ndarray
     power_w: np.ndarray
     footprint_area_mm2: np.ndarray
+    method: str
+    tiles: tuple[int, int]
+
+
+def _quad_area(q0: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray) -> np.ndarray:
+    """Signed shoelace area of quads (q0, q1, q2, q3), each corner (n, 2)."""
+    return 0.5 * ((q0[:, 0] - q2[:, 0]) * (q1[:, 1] - q3[:, 1]) - (q1[:, 0] - q3[:, 0]) * (q0[:, 1] - q2[:, 1]))
 
 
 def sample_strip(image: ProjectedImage, projector: Homography | PlaneCamera | np.ndarray, centres_mm: np.ndarray,
-                 tangents: np.ndarray, cell_length_mm: float | np.ndarray, band_width_mm: float, *,
-                 tiles_along: int = 1, tiles_across: int = 3) -> StripIrradiance:
+                 band_width_mm: float, *, method: str = "boxes", tiles_along: int = 1,
+                 tiles_across: int | None = None) -> StripIrradiance:
     """Irradiance on each cell of the strip from one projector image.
 
     image: the prepared projector image. projector: world mm -> projector px.
-    centres_mm: (n, 2) world positions of the cell centres on the centreline, mm.
-    tangents: (n, 2) centreline direction at the centres (normalised here; sign irrelevant).
-    cell_length_mm: scalar or (n,) material length of each cell, mm. band_width_mm: the
-    strip's apparent width across the centreline, mm.
-    tiles_along, tiles_across: footprint subdivision (module docstring).
+    centres_mm: (n >= 2, 2) world positions of the cell centres along the centreline, in
+        order, mm (the heat cells: equal material length each).
+    band_width_mm: the strip's apparent width across the centreline, mm.
+    method: "boxes" (default, fast) or "exact" (module docstring).
+    tiles_along, tiles_across: the boxes' subdivision of each footprint; tiles_across None
+        picks the number that makes tiles square in the projector (3 at N = 200).
+
+    Footprints: the cells tile the band exactly, cell i being the quadrilateral between the
+    band's edges at its two boundaries (``labctl.mask.band_edges``: boundaries half-way
+    between neighbouring centres, across the chord's normal, the end ones half a cell beyond
+    the end centres), the same construction as the controller's masks.
     """
+    from labctl.mask import band_edges
+
+    if method not in ("boxes", "exact"):
+        raise ValueError(f"method: must be 'boxes' or 'exact', got {method!r}")
     if isinstance(tiles_along, bool) or int(tiles_along) != tiles_along or tiles_along < 1:
         raise ValueError(f"tiles_along: must be a whole number >= 1, got {tiles_along!r}")
-    if isinstance(tiles_across, bool) or int(tiles_across) != tiles_across or tiles_across < 1:
-        raise ValueError(f"tiles_across: must be a whole number >= 1, got {tiles_across!r}")
-    m_l, m_w = int(tiles_along), int(tiles_across)
+    if tiles_across is not None and (isinstance(tiles_across, bool) or int(tiles_across) != tiles_across
+                                     or tiles_across < 1):
+        raise ValueError(f"tiles_across: must be None or a whole number >= 1, got {tiles_across!r}")
     centres = as_points(centres_mm, "centres_mm")
-    tang = as_points(tangents, "tangents")
-    if centres.ndim != 2 or tang.shape != centres.shape:
-        raise ValueError(f"centres_mm and tangents: expected two (n, 2) arrays, got {centres.shape}, {tang.shape}")
-    n = centres.shape[0]
-    norm = np.hypot(tang[:, 0], tang[:, 1])
-    if not np.all(norm > 0):
-        raise ValueError("tangents: every tangent must be a non-zero vector")
-    tang = tang / norm[:, None]
-    length = np.broadcast_to(np.asarray(cell_length_mm, dtype=np.float64), (n,))
-    if not (np.all(length > 0) and band_width_mm > 0):
-        raise ValueError("cell_length_mm and band_width_mm: must be > 0")
+    if centres.ndim != 2 or centres.shape[0] < 2:
+        raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
+    if not (band_width_mm > 0 and math.isfinite(band_width_mm)):
+        raise ValueError(f"band_width_mm: must be finite and > 0, got {band_width_mm!r}")
+    if not np.all(np.isfinite(centres)) or np.any(np.all(centres[1:] == centres[:-1], axis=1)):
+        raise ValueError("centres_mm: centres must be finite and distinct neighbours")
+    plus, minus = band_edges(centres, 0.5 * band_width_mm)
+    area_mm2 = np.abs(_quad_area(minus[:-1], minus[1:], plus[1:], plus[:-1]))
     mapping = _Mapping(projector)
-    tx = tang[:, 0]
-    ty = tang[:, 1]
-    u, v, jxx, jxy, jyx, jyy = mapping.px_and_jacobian(centres[:, 0], centres[:, 1])
-    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
+    corners = mapping.to_px(np.concatenate([plus, minus]))
+    if not np.all(np.isfinite(corners)):
         raise ValueError("centres_mm: some cells map to infinity in the projector (check the mapping)")
-    # One tile's extent along the strip (J t dS / m_l) and across it (J n b / m_w), px;
-    # n = (-ty, tx).
-    la = length / m_l
-    wa = band_width_mm / m_w
-    along_u = (jxx * tx + jxy * ty) * la
-    along_v = (jyx * tx + jyy * ty) * la
-    across_u = (jxy * tx - jxx * ty) * wa
-    across_v = (jyy * tx - jyx * ty) * wa
-    area = np.abs(along_u * across_v - along_v * across_u)  # one tile, px^2
-    # Axis-aligned box of the tile's bounding-box aspect and exactly its area.
-    hx = np.abs(along_u) + np.abs(across_u)
-    hy = np.abs(along_v) + np.abs(across_v)
-    scale = np.sqrt(area / (hx * hy))
-    hx *= 0.5 * scale
-    hy *= 0.5 * scale
-    tiles = m_l * m_w
-    if tiles == 1:
-        cu, cv = u, v
+    n_b = plus.shape[0]
+    pp, mp = corners[:n_b], corners[n_b:]
+    if method == "exact":
+        integral, area_px = _exact_cells(image, pp, mp)
+        tiles = (0, 0)
     else:
-        ka = np.arange(m_l) + 0.5 - 0.5 * m_l
-        kw = np.arange(m_w) + 0.5 - 0.5 * m_w
-        off_a = np.repeat(ka, m_w)[None, :]
-        off_w = np.tile(kw, m_l)[None, :]
-        cu = (u[:, None] + off_a * along_u[:, None] + off_w * across_u[:, None]).ravel()
-        cv = (v[:, None] + off_a * along_v[:, None] + off_w * across_v[:, None]).ravel()
-        hx = np.repeat(hx, tiles)
-        hy = np.repeat(hy, tiles)
-    sums = image.box_integral(cu - hx, cv - hy, cu + hx, cv + hy)
-    per_cell = sums if tiles == 1 else sums.reshape(n, tiles).sum(axis=1)
-    irr = per_cell * (image.w_m2_per_unit / tiles) / area
-    fp_area = length * band_width_mm
-    return StripIrradiance(irr, irr * fp_area * 1e-6, fp_area)
+        integral, area_px, tiles = _box_cells(image, pp, mp, int(tiles_along), tiles_across)
+    irr = integral * image.w_m2_per_unit / area_px
+    return StripIrradiance(irr, irr * area_mm2 * 1e-6, area_mm2, method, tiles)
+
+
+@functools.lru_cache(maxsize=32)
+def _tile_weights(m_l: int, m_w: int) -> np.ndarray:
+    """(4, 3 * tiles) weights on a quad's corners (m0, m1, p0, p1) giving, per tile, its
+    centre, its along side and its across side (bilinear coordinates alpha along, beta across)."""
+    alpha = np.repeat((np.arange(m_l) + 0.5) / m_l, m_w)
+    beta = np.tile((np.arange(m_w) + 0.5) / m_w, m_l)
+    centre = np.stack([(1 - alpha) * (1 - beta), alpha * (1 - beta), (1 - alpha) * beta, alpha * beta])
+    along = np.stack([-(1 - beta), 1 - beta, -beta, beta]) / m_l
+    across = np.stack([-(1 - alpha), -alpha, 1 - alpha, alpha]) / m_w
+    out = np.concatenate([centre, along, across], axis=1)
+    out.setflags(write=False)
+    return out
+
+
+def _box_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray, m_l: int,
+               m_w: int | None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """Integral and area (px) of each cell quad (mp[i], mp[i+1], pp[i+1], pp[i]) by tile boxes."""
+    n = pp.shape[0] - 1
+    corners = np.stack([mp[:-1], mp[1:], pp[:-1], pp[1:]], axis=-1)  # (n, 2 (u, v), 4)
+    if m_w is None:
+        d = corners @ np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])  # (n, 2, [along, across])
+        ratio = np.hypot(d[:, 0, 1], d[:, 1, 1]) / np.hypot(d[:, 0, 0], d[:, 1, 0])
+        m_w = max(1, int(round(m_l * float(np.median(ratio)))))
+    tiles = m_l * m_w
+    geo = (corners.reshape(2 * n, 4) @ _tile_weights(m_l, m_w)).reshape(n, 2, 3, tiles)
+    cu, cv = geo[:, 0, 0], geo[:, 1, 0]
+    al_u, al_v = geo[:, 0, 1], geo[:, 1, 1]
+    ac_u, ac_v = np.abs(geo[:, 0, 2]), np.abs(geo[:, 1, 2])
+    area = np.abs(al_u * geo[:, 1, 2] - al_v * geo[:, 0, 2])  # (n, tiles) px^2
+    # The box: the tile's centre, the aspect of the tile's bounding box, exactly its area.
+    # (Measured against the exact method this beats a box spanning the tile's across side:
+    # 1.5% vs 2% worst cell on the default arch, bench/heat.py.)
+    bx = np.abs(al_u) + ac_u
+    by = np.abs(al_v) + ac_v
+    scale = 0.5 * np.sqrt(area / (bx * by))
+    hx = bx * scale
+    hy = by * scale
+    edges = np.empty((4, n * tiles))
+    np.subtract(cu, hx, out=edges[0].reshape(n, tiles))
+    np.add(cu, hx, out=edges[1].reshape(n, tiles))
+    np.subtract(cv, hy, out=edges[2].reshape(n, tiles))
+    np.add(cv, hy, out=edges[3].reshape(n, tiles))
+    sums = image._box_integral(edges).reshape(n, tiles)
+    return sums.sum(axis=1), area.sum(axis=1), (m_l, m_w)
+
+
+def _segment_integrals(image: ProjectedImage, a0: np.ndarray, b0: np.ndarray, a1: np.ndarray,
+                       b1: np.ndarray) -> np.ndarray:
+    """Exact line integrals of dI/db db along segments (a0, b0) -> (a1, b1) in SAT coordinates.
+
+    dI/db at (a, b) is the prefix sum of pixel row floor(b) up to a: piecewise linear in a,
+    constant in b within a row. Split at every pixel-row and pixel-column crossing, the
+    integrand is linear along each piece, so the midpoint rule is exact on each.
+    """
+    w, h = image.width_px, image.height_px
+    m = a0.size
+    da = a1 - a0
+    db = b1 - b0
+    lo_a, hi_a = np.minimum(a0, a1), np.maximum(a0, a1)
+    lo_b, hi_b = np.minimum(b0, b1), np.maximum(b0, b1)
+    ka = np.floor(lo_a) + 1.0
+    kb = np.floor(lo_b) + 1.0
+    na = max(int(np.max(np.ceil(hi_a) - ka)) + 1, 0)
+    nb = max(int(np.max(np.ceil(hi_b) - kb)) + 1, 0)
+    t = np.empty((m, na + nb + 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t[:, :na] = (ka[:, None] + np.arange(na) - a0[:, None]) / da[:, None]
+        t[:, na:na + nb] = (kb[:, None] + np.arange(nb) - b0[:, None]) / db[:, None]
+    inner = t[:, :na + nb]
+    inner[~((inner > 0.0) & (inner < 1.0))] = 1.0  # no crossing: zero-length pieces at the end
+    t[:, -2] = 0.0
+    t[:, -1] = 1.0
+    t.sort(axis=1)
+    dt = np.diff(t, axis=1)
+    tm = t[:, :-1] + 0.5 * dt
+    am = a0[:, None] + tm * da[:, None]
+    bm = b0[:, None] + tm * db[:, None]
+    np.clip(am, 0.0, float(w), out=am)
+    row = np.floor(bm)
+    valid = (row >= 0.0) & (row < h)
+    np.clip(row, 0.0, h - 1.0, out=row)
+    j = np.minimum(am.astype(np.intp), w - 1)
+    fa = am - j
+    base = row.astype(np.intp) * (w + 1) + j
+    flat = image._flat
+    s00 = flat[base]
+    s01 = flat[base + 1]
+    base += w + 1
+    s10 = flat[base]
+    s11 = flat[base + 1]
+    prefix = (s10 - s00) + fa * (s11 - s10 - s01 + s00)
+    return db * np.einsum("ij,ij->i", np.where(valid, prefix, 0.0), dt)
+
+
+def _exact_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact integral and area (px) of each cell quad, by Green's theorem on the SAT.
+
+    integral over a region = contour integral of dI/db db (I the integral image), taken
+    along the band's two edges (rails) and the boundaries between cells (rungs); each rung
+    is shared by two cells.
+    """
+    a_p, b_p = pp[:, 0] + 0.5, pp[:, 1] + 0.5
+    a_m, b_m = mp[:, 0] + 0.5, mp[:, 1] + 0.5
+    rungs = _segment_integrals(image, a_m, b_m, a_p, b_p)
+    rails = _segment_integrals(image, np.concatenate([a_m[:-1], a_p[:-1]]), np.concatenate([b_m[:-1], b_p[:-1]]),
+                               np.concatenate([a_m[1:], a_p[1:]]), np.concatenate([b_m[1:], b_p[1:]]))
+    n = pp.shape[0] - 1
+    contour = rails[:n] + rungs[1:] - rails[n:] - rungs[:-1]  # m_i -> m_i+1 -> p_i+1 -> p_i -> m_i
+    area = _quad_area(mp[:-1], mp[1:], pp[1:], pp[:-1])
+    return contour * np.sign(area), np.abs(area)
 
 
 @dataclass(frozen=True, eq=False)

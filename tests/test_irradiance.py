@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from labctl.geometry import Homography, PlaneCamera
-from labctl.mask import draw_mask
+from labctl.mask import band_edges, draw_mask
 from sim.irradiance import ProjectedImage, ProjectorLight, background_irradiance, sample_strip
 
 FULL = 7500.0
@@ -17,6 +17,7 @@ N = 200
 LENGTH_MM = 40.0
 DS_MM = LENGTH_MM / N  # 0.2 mm = 9.4 px
 BAND_MM = 0.6  # 28.2 px
+METHODS = ["boxes", "exact"]
 
 
 def _rig(offset_u: float = 19.8, offset_v: float = 540.0) -> Homography:
@@ -25,11 +26,10 @@ def _rig(offset_u: float = 19.8, offset_v: float = 540.0) -> Homography:
 
 
 def _tilted_rig() -> Homography:
-    """A mildly rotated and keystoned projector (the strip's plane seen obliquely)."""
+    """A rotated and keystoned projector (the strip's plane seen obliquely)."""
     c, s = math.cos(0.05), math.sin(0.05)
     k = 46.0
-    m = np.array([[k * c, k * s, 30.0], [k * s, -k * c, 560.0], [2e-5, 1e-5, 1.0]])
-    return Homography(m)
+    return Homography(np.array([[k * c, k * s, 30.0], [k * s, -k * c, 560.0], [2e-5, 1e-5, 1.0]]))
 
 
 def _straight(y_mm: float = 0.0):
@@ -60,96 +60,137 @@ def _placed(geometry: str):
     return c + [0.0, -5.0], t
 
 
-def _reference(image: np.ndarray, rig: Homography, centres, tangents, cells, k_along=64, k_across=192) -> np.ndarray:
-    """Brute force: the footprint parallelogram supersampled at pixel lookups (midpoint rule)."""
+def _clip(poly: list[tuple[float, float]], axis: int, bound: float, keep_above: bool) -> list[tuple[float, float]]:
+    out = []
+    for k in range(len(poly)):
+        p, q = poly[k], poly[(k + 1) % len(poly)]
+        pin = (p[axis] >= bound) if keep_above else (p[axis] <= bound)
+        qin = (q[axis] >= bound) if keep_above else (q[axis] <= bound)
+        if pin:
+            out.append(p)
+        if pin != qin:
+            t = (bound - p[axis]) / (q[axis] - p[axis])
+            out.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
+    return out
+
+
+def _polygon_area(poly) -> float:
+    return 0.5 * abs(sum(poly[k][0] * poly[(k + 1) % len(poly)][1] - poly[(k + 1) % len(poly)][0] * poly[k][1]
+                         for k in range(len(poly))))
+
+
+def _exact_reference(image: np.ndarray, rig: Homography, centres: np.ndarray, cells) -> np.ndarray:
+    """Independent exact reference: each cell's quad (same footprint construction) clipped
+    against every pixel square (Sutherland-Hodgman), area-weighted mean irradiance."""
+    plus, minus = band_edges(centres, 0.5 * BAND_MM)
     out = []
     for i in cells:
-        a = (np.arange(k_along) + 0.5) / k_along - 0.5
-        b = (np.arange(k_across) + 0.5) / k_across - 0.5
-        aa, bb = np.meshgrid(a, b, indexing="ij")
-        t = tangents[i] / np.linalg.norm(tangents[i])
-        n = np.array([-t[1], t[0]])
-        pts = centres[i] + aa[..., None] * DS_MM * t + bb[..., None] * BAND_MM * n
-        px = rig.apply(pts.reshape(-1, 2))
-        j = np.floor(px[:, 0] + 0.5).astype(int)
-        r = np.floor(px[:, 1] + 0.5).astype(int)
-        ok = (j >= 0) & (j < image.shape[1]) & (r >= 0) & (r < image.shape[0])
-        vals = np.zeros(j.size)
-        vals[ok] = image[r[ok], j[ok]]
-        out.append(vals.mean() / 255.0 * FULL)
+        quad = rig.apply(np.array([minus[i], minus[i + 1], plus[i + 1], plus[i]]))
+        poly = [tuple(p) for p in quad]
+        total = 0.0
+        for r in range(int(np.floor(quad[:, 1].min() + 0.5)), int(np.floor(quad[:, 1].max() + 0.5)) + 1):
+            band = _clip(_clip(poly, 1, r - 0.5, True), 1, r + 0.5, False)
+            if len(band) < 3:
+                continue
+            us = [p[0] for p in band]
+            for c in range(int(np.floor(min(us) + 0.5)), int(np.floor(max(us) + 0.5)) + 1):
+                if not (0 <= r < image.shape[0] and 0 <= c < image.shape[1]) or image[r, c] == 0:
+                    continue
+                piece = _clip(_clip(band, 0, c - 0.5, True), 0, c + 0.5, False)
+                if len(piece) >= 3:
+                    total += _polygon_area(piece) * float(image[r, c])
+        out.append(total / _polygon_area(poly) / 255.0 * FULL)
     return np.array(out)
 
 
-# -- uniform light -----------------------------------------------------------------------------
+# -- the exact method is exact ---------------------------------------------------------------------
+@pytest.mark.parametrize("geometry", ["straight", "arch", "steep arch"])
+def test_exact_method_matches_polygon_clipping(geometry):
+    rng = np.random.default_rng(11)
+    image = (rng.random((1080, 1920)) * 256).astype(np.uint8)
+    image[rng.random((1080, 1920)) < 0.3] = 0
+    centres, _ = _placed(geometry)
+    rig = _tilted_rig()
+    got = sample_strip(ProjectedImage(image), rig, centres, BAND_MM, method="exact").irradiance_w_m2
+    cells = [0, 37, 100, 163, 199]
+    ref = _exact_reference(image, rig, centres, cells)
+    np.testing.assert_allclose(got[cells], ref, rtol=1e-10, atol=1e-10 * FULL)
+
+
+# -- uniform light ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("geometry", ["straight", "arch", "steep arch"])
 @pytest.mark.parametrize("rig", [_rig, _tilted_rig], ids=["aligned", "keystoned"])
-def test_uniform_light_is_exact_for_any_tilt(geometry, rig):
-    centres, tangents = _placed(geometry)
+def test_uniform_light_is_exact_for_any_tilt(geometry, rig, method):
+    centres, _ = _placed(geometry)
     for image, expected in [(np.full((1080, 1920), 255, np.uint8), FULL),
                             (np.full((1080, 1920), 200, np.uint8), FULL * 200 / 255),
                             (np.ones((1080, 1920), bool), FULL)]:
-        got = sample_strip(ProjectedImage(image), rig(), centres, tangents, DS_MM, BAND_MM)
-        np.testing.assert_allclose(got.irradiance_w_m2, expected, rtol=1e-11)
-        np.testing.assert_allclose(got.power_w, expected * DS_MM * BAND_MM * 1e-6, rtol=1e-11)
+        got = sample_strip(ProjectedImage(image), rig(), centres, BAND_MM, method=method)
+        np.testing.assert_allclose(got.irradiance_w_m2, expected, rtol=1e-10)
+        np.testing.assert_allclose(got.power_w, expected * got.footprint_area_mm2 * 1e-6, rtol=1e-10)
+        # The footprints tile the band: each ~ cell length x band width.
+        np.testing.assert_allclose(got.footprint_area_mm2, DS_MM * BAND_MM, rtol=2e-3)
 
 
 def test_gamma_map_and_configurable_full_power():
     light = ProjectorLight(full_power_w_m2=5000.0, gamma=2.2)
     image = np.full((1080, 1920), 128, np.uint8)
-    centres, tangents = _arch(0.3)
-    got = sample_strip(ProjectedImage(image, light), _rig(), centres + [0, 3], tangents, DS_MM, BAND_MM)
+    centres, _ = _arch(0.3)
+    got = sample_strip(ProjectedImage(image, light), _rig(), centres + [0, 3], BAND_MM)
     np.testing.assert_allclose(got.irradiance_w_m2, 5000.0 * (128 / 255) ** 2.2, rtol=1e-11)
     assert light.irradiance_w_m2(255) == 5000.0
 
 
-def test_light_outside_the_projector_image_is_zero():
-    centres, tangents = _straight(0.0)
+@pytest.mark.parametrize("method", METHODS)
+def test_light_outside_the_projector_image_is_zero(method):
+    centres, _ = _straight(0.0)
     rig = _rig(offset_v=1079.5)  # the centreline sits on the image's bottom edge
-    got = sample_strip(ProjectedImage(np.full((1080, 1920), 255, np.uint8)), rig, centres, tangents, DS_MM, BAND_MM)
+    got = sample_strip(ProjectedImage(np.full((1080, 1920), 255, np.uint8)), rig, centres, BAND_MM, method=method)
     np.testing.assert_allclose(got.irradiance_w_m2, 0.5 * FULL, rtol=1e-11)
 
 
-# -- partial coverage ----------------------------------------------------------------------------
-def test_mask_edge_half_way_across_a_cell_gives_half_the_power():
-    centres, tangents = _straight(5.0)
+# -- partial coverage --------------------------------------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
+def test_mask_edge_half_way_across_a_cell_gives_half_the_power(method):
+    centres, _ = _straight(5.0)
     rig = _rig()  # cell 100's centre, x = 20.1 mm, lands on the pixel boundary u = 964.5
     assert rig.apply(centres[100])[0] == pytest.approx(964.5, abs=1e-12)
     image = np.zeros((1080, 1920), np.uint8)
     image[:, :965] = 255
-    got = sample_strip(ProjectedImage(image), rig, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2
+    got = sample_strip(ProjectedImage(image), rig, centres, BAND_MM, method=method).irradiance_w_m2
     # Exact up to round-off of the summed-area table (sums ~1e8, so ~1e-12 relative).
     assert got[100] == pytest.approx(0.5 * FULL, abs=1e-11 * FULL)
     np.testing.assert_allclose(got[:100], FULL, rtol=1e-11)
     np.testing.assert_allclose(got[101:], 0.0, atol=1e-11 * FULL)
 
 
-def test_partial_coverage_is_linear_in_the_edge_position():
+@pytest.mark.parametrize("method", METHODS)
+def test_partial_coverage_is_linear_in_the_edge_position(method):
     """An edge at every pixel boundary across cell 100 (9.4 px long) gives exactly the covered
     fraction of its length, and the same holds across the band (28.2 px wide)."""
-    centres, tangents = _straight(5.0)
+    centres, _ = _straight(5.0)
     rig = _rig()
     u_start = 964.5 - 4.7
     for j in range(958, 972):
         image = np.zeros((1080, 1920), np.uint8)
         image[:, :j] = 255  # lit up to u = j - 1/2
-        got = sample_strip(ProjectedImage(image), rig, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2[100]
-        expected = np.clip((j - 0.5 - u_start) / 9.4, 0.0, 1.0) * FULL
-        assert got == pytest.approx(expected, abs=1e-8)
+        got = sample_strip(ProjectedImage(image), rig, centres, BAND_MM, method=method).irradiance_w_m2[100]
+        assert got == pytest.approx(np.clip((j - 0.5 - u_start) / 9.4, 0.0, 1.0) * FULL, abs=1e-8)
     v_centre = rig.apply(centres[100])[1]  # 305.0: the band spans v in [290.9, 319.1]
     for i in range(288, 322):
         image = np.zeros((1080, 1920), np.uint8)
         image[:i] = 255  # lit above v = i - 1/2
-        got = sample_strip(ProjectedImage(image), rig, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2[100]
-        expected = np.clip((i - 0.5 - (v_centre - 14.1)) / 28.2, 0.0, 1.0) * FULL
-        assert got == pytest.approx(expected, abs=1e-8)
+        got = sample_strip(ProjectedImage(image), rig, centres, BAND_MM, method=method).irradiance_w_m2[100]
+        assert got == pytest.approx(np.clip((i - 0.5 - (v_centre - 14.1)) / 28.2, 0.0, 1.0) * FULL, abs=1e-8)
 
 
 def test_tilted_cells_half_covered_by_a_perpendicular_edge():
     """On a steep arch (tangent angles up to 0.8 rad) light only the pixels whose centres lie
-    behind the line through a cell's centre, perpendicular to the strip. The cell gets half
-    the power up to the pixelation of that line, and agrees with a brute-force integral of
-    the footprint to 1% of full power (tile boxes of tilted cells differ from the tiles only
-    at their corners)."""
+    behind the line through a cell's centre, perpendicular to the strip. The exact method
+    gives half the power up to the pixelation of that line (< 2%); the boxes agree with it
+    to 1% of full power (a tilted tile's box differs from the tile only at its corners, and a
+    straight edge through its centre halves both)."""
     centres, tangents = _placed("steep arch")
     rig = _rig()
     vv, uu = np.mgrid[0:1080, 0:1920]
@@ -157,127 +198,131 @@ def test_tilted_cells_half_covered_by_a_perpendicular_edge():
         c_px = rig.apply(centres[i])
         t_px = rig.jacobian(centres[i]) @ tangents[i]
         behind = (uu - c_px[0]) * t_px[0] + (vv - c_px[1]) * t_px[1] < 0
-        image = np.where(behind, 255, 0).astype(np.uint8)
-        got = sample_strip(ProjectedImage(image), rig, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2
-        ref = _reference(image, rig, centres, tangents, [i])[0]
-        assert got[i] == pytest.approx(ref, abs=0.01 * FULL)
-        assert got[i] == pytest.approx(0.5 * FULL, abs=0.02 * FULL)
+        proj = ProjectedImage(np.where(behind, 255, 0).astype(np.uint8))
+        exact = sample_strip(proj, rig, centres, BAND_MM, method="exact").irradiance_w_m2[i]
+        boxes = sample_strip(proj, rig, centres, BAND_MM).irradiance_w_m2[i]
+        assert exact == pytest.approx(0.5 * FULL, abs=0.02 * FULL)
+        assert boxes == pytest.approx(exact, abs=0.01 * FULL)
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("geometry, tol", [("straight", 0.054), ("arch", 0.06), ("steep arch", 0.08)])
-def test_mask_drawn_along_the_strip_lights_exactly_the_intended_cells(geometry, tol):
+def test_mask_drawn_along_the_strip_lights_exactly_the_intended_cells(geometry, tol, method):
     """The controller's mask (labctl.mask.draw_mask, pixel-centre rule) over cells 60..139,
     0.3 mm wider than the strip on each side: every cell inside the run gets full power,
     every cell more than one cell away gets none; the two cells at each end of the run are
-    off by at most the rasterisation of the run's end (half a pixel of the 9.4 px cell = 5.3%)
-    plus, on a tilted strip, the corners of the tile boxes."""
-    centres, tangents = _placed(geometry)
+    off by at most the rasterisation of the run's end (half a pixel of the 9.4 px cell =
+    5.3%) plus, for the boxes on a tilted strip, the corners of the tile boxes."""
+    centres, _ = _placed(geometry)
     rig = _rig()
     on = np.zeros(N, bool)
     on[60:140] = True
     image = np.zeros((1080, 1920), np.uint8)
     draw_mask(on, centres, 0.5 * BAND_MM + 0.3, rig.apply, image)
-    got = sample_strip(ProjectedImage(image), rig, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2 / FULL
+    got = sample_strip(ProjectedImage(image), rig, centres, BAND_MM, method=method).irradiance_w_m2 / FULL
     np.testing.assert_allclose(got[61:139], 1.0, atol=1e-9)
     np.testing.assert_allclose(got[:59], 0.0, atol=1e-9)
     np.testing.assert_allclose(got[141:], 0.0, atol=1e-9)
-    assert got[60] >= 1.0 - tol and got[139] >= 1.0 - tol
-    assert got[59] <= tol and got[140] <= tol
-    assert got.sum() == pytest.approx(80.0, abs=2 * tol)
+    end_tol = 0.054 if method == "exact" else tol
+    assert got[60] >= 1.0 - end_tol and got[139] >= 1.0 - end_tol
+    assert got[59] <= end_tol and got[140] <= end_tol
+    assert got.sum() == pytest.approx(80.0, abs=2 * end_tol)
 
 
-def test_arbitrary_mask_agrees_with_brute_force():
-    """A random binary mask of 8 x 8 px blocks on the default arch through a keystoned mapping:
-    every cell within 1.2% of full power of a supersampled integral of its exact footprint
-    (the reference itself is good to ~0.2%: 0.1 px sample spacing)."""
+@pytest.mark.parametrize("geometry, tol", [("straight", 0.005), ("arch", 0.025), ("steep arch", 0.06)])
+def test_boxes_against_exact_on_arbitrary_light(geometry, tol):
+    """Random 8 x 8 px blocks through the keystoned mapping: the boxes' worst cell, as a
+    fraction of full power (bench/heat.py tabulates this against the tile settings)."""
     rng = np.random.default_rng(5)
-    image = np.kron(rng.random((135, 240)) < 0.5, np.ones((8, 8), bool)).astype(np.uint8) * 255
-    centres, tangents = _arch(0.22)
-    centres = centres + [0.0, 2.0]
+    proj = ProjectedImage(np.kron(rng.random((135, 240)) < 0.5, np.ones((8, 8), bool)))
+    centres, _ = _placed(geometry)
     rig = _tilted_rig()
-    got = sample_strip(ProjectedImage(image), rig, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2
-    cells = np.arange(0, N, 7)
-    ref = _reference(image, rig, centres, tangents, cells, k_along=96, k_across=288)
-    assert np.max(np.abs(got[cells] - ref)) <= 0.012 * FULL
+    exact = sample_strip(proj, rig, centres, BAND_MM, method="exact").irradiance_w_m2
+    boxes = sample_strip(proj, rig, centres, BAND_MM)
+    assert boxes.tiles == (1, 3)  # square tiles at N = 200
+    assert np.max(np.abs(boxes.irradiance_w_m2 - exact)) <= tol * FULL
+    finer = sample_strip(proj, rig, centres, BAND_MM, tiles_along=4).irradiance_w_m2
+    assert np.max(np.abs(finer - exact)) <= max(0.35 * tol, 0.002) * FULL  # finer tiles converge
 
 
 def test_mapping_types_agree():
     rng = np.random.default_rng(2)
-    image = (rng.random((1080, 1920)) * 255).astype(np.uint8)
-    centres, tangents = _arch(0.22)
-    centres = centres + [0.0, 2.0]
+    proj = ProjectedImage((rng.random((1080, 1920)) * 255).astype(np.uint8))
+    centres, _ = _placed("arch")
     rig = _tilted_rig()
-    proj = ProjectedImage(image)
-    a = sample_strip(proj, rig, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2
-    b = sample_strip(proj, rig.matrix, centres, tangents, DS_MM, BAND_MM).irradiance_w_m2
-    c = sample_strip(proj, PlaneCamera(rig, 1920, 1080), centres, tangents, DS_MM, BAND_MM).irradiance_w_m2
-    np.testing.assert_allclose(b, a, rtol=1e-10)
-    np.testing.assert_allclose(c, a, rtol=1e-10)
-    finer = sample_strip(proj, rig, centres, tangents, DS_MM, BAND_MM, tiles_along=2, tiles_across=6).irradiance_w_m2
-    assert np.max(np.abs(finer - a)) < 0.02 * FULL  # a noise image: tiles change little
+    for method in METHODS:
+        a = sample_strip(proj, rig, centres, BAND_MM, method=method).irradiance_w_m2
+        b = sample_strip(proj, rig.matrix, centres, BAND_MM, method=method).irradiance_w_m2
+        c = sample_strip(proj, PlaneCamera(rig, 1920, 1080), centres, BAND_MM, method=method).irradiance_w_m2
+        np.testing.assert_allclose(b, a, rtol=1e-10)
+        np.testing.assert_allclose(c, a, rtol=1e-10)
 
 
-# -- background ------------------------------------------------------------------------------------
+# -- background ------------------------------------------------------------------------------------------
+def _budget(proj: ProjectedImage, strip, bg):
+    """(image, strip, background) light in W for the 47 px/mm rig."""
+    px_mm2 = 1e-6 / PX_PER_MM ** 2
+    total = float(proj.sat[-1, -1]) * proj.w_m2_per_unit * px_mm2
+    on_bg = float(bg.irradiance_w_m2.sum()) * 24 * 24 * px_mm2
+    return total, float(strip.power_w.sum()), on_bg
+
+
 def test_background_gets_the_light_that_misses_the_strip():
-    centres, tangents = _arch(0.22)
-    centres = centres + [0.0, 2.0]
+    centres, _ = _placed("arch")
     rig = _rig()
     image = np.zeros((1080, 1920), np.uint8)
     on = np.zeros(N, bool)
     on[30:170] = True
     draw_mask(on, centres, 0.5 * BAND_MM + 0.5, rig.apply, image)  # 0.5 mm of margin each side
     proj = ProjectedImage(image)
-    strip = sample_strip(proj, rig, centres, tangents, DS_MM, BAND_MM)
+    strip = sample_strip(proj, rig, centres, BAND_MM, method="exact")
     bg = background_irradiance(proj, rig, centres, BAND_MM)
     assert bg.irradiance_w_m2.shape == (45, 80)
     assert np.all(bg.irradiance_w_m2 >= 0.0)
     assert np.all((bg.intercepted_fraction >= 0.0) & (bg.intercepted_fraction <= 1.0))
-    total = float(image.sum()) / 255.0 * FULL / PX_PER_MM ** 2 * 1e-6  # W
-    on_strip = float(strip.power_w.sum())
-    on_background = float(bg.irradiance_w_m2.sum()) * 24 * 24 / PX_PER_MM ** 2 * 1e-6
-    # Light is conserved up to the pixel-centre rasterisation of the band's two edges:
-    # at most half a pixel each along the strip's length, 2 x 0.5 / 28.2 = 3.5% of the strip light.
+    total, on_strip, on_background = _budget(proj, strip, bg)
+    # Light is conserved up to the pixel-centre rasterisation of the shadow's two long edges:
+    # at most half a pixel each along the strip, 2 x 0.5 / 28.2 = 3.5% of the strip's light.
     assert on_strip + on_background == pytest.approx(total, abs=0.035 * on_strip)
-    assert on_background == pytest.approx(total - on_strip, abs=0.035 * on_strip)
     # Margins only: about 2 x 0.5 mm / (0.6 + 2 x 0.5 mm) of the lit area.
     assert on_background / total == pytest.approx(1.0 / 1.6, abs=0.02)
-    # Nothing lands where the mask is dark, and the blocks the strip crosses are partly shadowed.
     far = np.array([[5.0, 15.0], [35.0, -8.0], [20.0, 9.0]])
-    np.testing.assert_array_equal(bg.at_world(far), 0.0)
+    np.testing.assert_array_equal(bg.at_world(far), 0.0)  # nothing lands where the mask is dark
     assert bg.intercepted_fraction.max() > 0.3
 
 
 def test_background_of_full_light_is_full_away_from_the_strip():
-    centres, tangents = _arch(0.22)
-    centres = centres + [0.0, 2.0]
+    centres, _ = _placed("arch")
     rig = _rig()
     proj = ProjectedImage(np.full((1080, 1920), 255, np.uint8))
     bg = background_irradiance(proj, rig, centres, BAND_MM)
     far = np.array([[5.0, 10.0], [35.0, -8.0], [20.0, -3.0]])
     np.testing.assert_allclose(bg.at_world(far), FULL, rtol=1e-12)
     assert np.all(bg.at_world(np.array([[-5.0, 0.0], [20.0, 30.0]])) == 0.0)  # outside the image
-    near = bg.at_world(centres[60:140])
-    assert np.all(near < 0.8 * FULL)  # the shadow behind the strip
-    strip = sample_strip(proj, rig, centres, tangents, DS_MM, BAND_MM)
-    on_background = float(bg.irradiance_w_m2.sum()) * 24 * 24 / PX_PER_MM ** 2 * 1e-6
-    total = FULL * 1920 * 1080 / PX_PER_MM ** 2 * 1e-6
-    assert on_background + float(strip.power_w.sum()) == pytest.approx(total, abs=0.035 * float(strip.power_w.sum()))
+    assert np.all(bg.at_world(centres[60:140]) < 0.8 * FULL)  # the shadow behind the strip
+    strip = sample_strip(proj, rig, centres, BAND_MM)
+    total, on_strip, on_background = _budget(proj, strip, bg)
+    assert on_strip + on_background == pytest.approx(total, abs=0.035 * on_strip)
 
 
-# -- errors -----------------------------------------------------------------------------------------
+# -- errors -----------------------------------------------------------------------------------------------
 def test_bad_inputs_are_rejected():
-    centres, tangents = _straight(0.0)
+    centres, _ = _straight(0.0)
     with pytest.raises(ValueError, match="shape"):
         ProjectedImage(np.zeros((1080, 1919), np.uint8))
     with pytest.raises(ValueError, match="dtype"):
         ProjectedImage(np.zeros((1080, 1920), np.float32))
     proj = ProjectedImage(np.zeros((1080, 1920), bool))
     with pytest.raises(ValueError, match="tiles_across"):
-        sample_strip(proj, _rig(), centres, tangents, DS_MM, BAND_MM, tiles_across=0)
-    with pytest.raises(ValueError, match="tangents"):
-        sample_strip(proj, _rig(), centres, tangents[:-1], DS_MM, BAND_MM)
-    with pytest.raises(ValueError, match="non-zero"):
-        sample_strip(proj, _rig(), centres, np.zeros_like(tangents), DS_MM, BAND_MM)
+        sample_strip(proj, _rig(), centres, BAND_MM, tiles_across=0)
+    with pytest.raises(ValueError, match="method"):
+        sample_strip(proj, _rig(), centres, BAND_MM, method="points")
+    with pytest.raises(ValueError, match="centres_mm"):
+        sample_strip(proj, _rig(), centres[:1], BAND_MM)
+    with pytest.raises(ValueError, match="distinct"):
+        sample_strip(proj, _rig(), np.zeros((5, 2)), BAND_MM)
+    with pytest.raises(ValueError, match="band_width_mm"):
+        sample_strip(proj, _rig(), centres, 0.0)
     with pytest.raises(ValueError, match="block_px"):
         background_irradiance(proj, _rig(), centres, BAND_MM, block_px=0)
     with pytest.raises(ValueError, match="gamma"):
