@@ -1,0 +1,621 @@
+"""SessionWriter: one crash-safe HDF5 file per run.
+
+Use::
+
+    w = SessionWriter("run.h5", software_version=__version__)
+    w.declare_field("t_loop_s", (), "f8", "s", "loop clock at the start of the tick")
+    w.declare_field("temp_c", (201,), "f4", "degC", "T(S_j) at the tracked stations")
+    w.declare_stream("visible", (1080, 1920), "u1", unit="DN", description="frame the loop used")
+    w.declare_stream("visible50", (1080, 1920), "u1", mode="free", capacity_frames=32)
+    w.add_snapshot("protocol", "protocol.yaml")
+    w.start()                                  # creates every dataset, then enters SWMR mode
+    for ...:                                   # the loop, one thread
+        w.append_tick({"t_loop_s": t, "temp_c": T}, frames={"visible": vis_frame})
+    ...                                        # a camera thread: w.offer_frame("visible50", f)
+    w.close("completed")                       # or "aborted"/"failed" with a message
+
+Crash safety. The file is created with ``libver='latest'``; every dataset the run will ever
+need (per-tick fields, frame streams, commit markers, the exit status) is created before
+``swmr_mode = True``, because nothing can be created and no attribute changed once SWMR writing
+has started. A tick is committed as: write its rows and frames, ``flush``, write the commit
+markers (``/session/ticks_complete`` and each stream's ``frames_complete``), ``flush``. Rows
+beyond a marker may be torn by a crash and are ignored by the reader. ``append_tick`` first
+waits (normally not at all) until the previous tick is committed, so a SIGKILL at any moment
+loses at most the tick being appended. A power cut is not covered: nothing calls fsync.
+
+Threads. One recorder thread owns the file and performs every HDF5 call (h5py releases the GIL
+while HDF5 compresses and writes). ``append_tick`` validates and copies the small per-tick
+values, queues the tick and returns: it costs tens of microseconds on the loop's side.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import math
+import os
+import platform
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+
+from labctl.recording import schema as S
+from labctl.recording.framequeue import FrameQueue, RecorderBacklog, RecorderFailed, RecorderThread
+from labctl.recording.schema import FieldSpec, RecordingError, StreamFrame, StreamSpec
+
+
+def as_stream_frame(obj: Any, what: str) -> StreamFrame:
+    """A :class:`StreamFrame` from a StreamFrame, a :class:`labctl.frames.VisibleFrame` or
+    :class:`~labctl.frames.ThermalFrame` (anything with image/temp_c, t_device_s and counter)."""
+    if isinstance(obj, StreamFrame):
+        return obj
+    image = getattr(obj, "image", None)
+    if image is None:
+        image = getattr(obj, "temp_c", None)
+    if image is None or not hasattr(obj, "t_device_s") or not hasattr(obj, "counter"):
+        raise RecordingError(
+            f"{what}: expected a StreamFrame, VisibleFrame or ThermalFrame, got {type(obj).__name__}"
+        )
+    return StreamFrame(image, obj.t_device_s, obj.counter, getattr(obj, "t_host_s", math.nan))
+
+
+def _utc_iso(unix_s: float) -> str:
+    return _dt.datetime.fromtimestamp(unix_s, _dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _fit_utf8(text: str, n_bytes: int) -> bytes:
+    raw = text.encode("utf-8")
+    if len(raw) <= n_bytes:
+        return raw
+    return raw[:n_bytes].decode("utf-8", "ignore").encode("utf-8")
+
+
+def library_versions() -> str:
+    import h5py
+
+    parts = [
+        f"python={platform.python_version()}",
+        f"numpy={np.__version__}",
+        f"h5py={h5py.version.version}",
+        f"hdf5={h5py.version.hdf5_version}",
+    ]
+    try:
+        import hdf5plugin
+
+        parts.append(f"hdf5plugin={hdf5plugin.version}")
+    except ImportError:
+        parts.append("hdf5plugin=missing")
+    return "; ".join(parts)
+
+
+@dataclass(slots=True)
+class _TickJob:
+    index: int
+    t_append_s: float
+    values: dict[str, np.ndarray]
+    frames: dict[str, StreamFrame]
+
+
+class _H5Sink:
+    """The HDF5 side; every method runs on the recorder thread (after ``start``)."""
+
+    def __init__(self, f, fields: dict[str, FieldSpec], streams: dict[str, StreamSpec]):
+        self.f = f
+        ticks = f[S.TICKS]
+        self.tick_ds = {name: ticks[name] for name in (*S.BUILTIN_TICK_FIELDS, *fields)}
+        self.streams = streams
+        self.sg = {name: f[S.STREAMS][name] for name in streams}
+        self.stream_ds = {
+            name: {k: g[k] for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK)}
+            for name, g in self.sg.items()
+        }
+        self.n_frames = {name: 0 for name in streams}
+        self.n_dropped_rows = {name: 0 for name in streams}
+        self.last_counter: dict[str, int | None] = {name: None for name in streams}
+        self.committed_frames = {name: 0 for name in streams}
+        self.n_ticks = 0
+        sess = f[S.SESSION]
+        self.ticks_complete = sess[S.TICKS_COMPLETE]
+        self.heartbeat_ds = sess[S.HEARTBEAT]
+        self.late_ds = sess[S.LATE_COMMITS]
+        self.committed_late = 0
+
+    @staticmethod
+    def _append(ds, n: int, value) -> None:
+        ds.resize(n + 1, axis=0)
+        ds[n] = value
+
+    def _append_frame(self, stream: str, fr: StreamFrame, tick: int) -> int:
+        i = self.n_frames[stream]
+        d = self.stream_ds[stream]
+        self._append(d[S.FRAMES], i, fr.image)
+        self._append(d[S.FRAME_T_DEVICE], i, fr.t_device_s)
+        self._append(d[S.FRAME_COUNTER], i, fr.counter)
+        self._append(d[S.FRAME_T_HOST], i, fr.t_host_s)
+        self._append(d[S.FRAME_TICK], i, tick)
+        self.n_frames[stream] = i + 1
+        self.last_counter[stream] = int(fr.counter)
+        return i
+
+    def write_tick(self, job: _TickJob) -> None:
+        n = job.index
+        self._append(self.tick_ds[S.TICK_INDEX], n, n)
+        self._append(self.tick_ds[S.TICK_T_APPEND], n, job.t_append_s)
+        for name, value in job.values.items():
+            self._append(self.tick_ds[name], n, value)
+        for name, spec in self.streams.items():
+            if spec.mode != "tick":
+                continue
+            fr = job.frames.get(name)
+            if fr is None:
+                idx = -1
+            elif spec.dedupe_counter and self.last_counter[name] == int(fr.counter):
+                idx = self.n_frames[name] - 1
+            else:
+                idx = self._append_frame(name, fr, n)
+            self._append(self.sg[name][S.FRAME_OF_TICK], n, idx)
+        self.n_ticks = n + 1
+
+    def write_stream_frame(self, stream: str, item: StreamFrame) -> None:
+        self._append_frame(stream, item, -1)
+
+    def commit(self, drops: dict[str, tuple[list[int], int]], late_commits: int) -> None:
+        for name, (counters, _total) in drops.items():
+            if counters:
+                ds = self.sg[name][S.DROPPED_COUNTER]
+                k = self.n_dropped_rows[name]
+                ds.resize(k + len(counters), axis=0)
+                ds[k:] = np.asarray(counters, dtype=np.int64)
+                self.n_dropped_rows[name] = k + len(counters)
+        self.f.flush()  # every row and frame is in the file before a marker says so
+        self.ticks_complete[()] = self.n_ticks
+        for name in self.streams:
+            if self.n_frames[name] != self.committed_frames[name]:
+                self.sg[name][S.FRAMES_COMPLETE][()] = self.n_frames[name]
+                self.committed_frames[name] = self.n_frames[name]
+        for name, (_counters, total) in drops.items():
+            self.sg[name][S.DROPPED_COUNT][()] = total
+        if late_commits != self.committed_late:
+            self.late_ds[()] = late_commits
+            self.committed_late = late_commits
+        self.heartbeat_ds[()] = time.time()
+        self.f.flush()
+
+    def heartbeat(self) -> None:
+        self.heartbeat_ds[()] = time.time()
+        self.f.flush()
+
+    def finalize(self, status: str, message: str) -> None:
+        sess = self.f[S.SESSION]
+        now = time.time()
+        sess[S.EXIT_MESSAGE][()] = _fit_utf8(message, S.EXIT_MESSAGE_BYTES)
+        sess[S.END_UNIX_S][()] = now
+        sess[S.END_UTC][()] = _fit_utf8(_utc_iso(now), S.END_UTC_BYTES)
+        self.f.flush()
+        sess[S.EXIT_STATUS][()] = status.encode("ascii")  # last: its presence means "closed"
+        self.f.flush()
+
+
+class SessionWriter:
+    """Writes one session file; see the module docstring for the protocol.
+
+    path: the file to create (its directory must exist). An existing file is refused unless
+        ``overwrite`` is True: a run must never replace another run's record by accident.
+    fields, streams: declarations, or use :meth:`declare_field` / :meth:`declare_stream`.
+    snapshots: {name: path, bytes or str} of configuration files to store; see :meth:`add_snapshot`.
+    metadata: {name: str | int | float | bool} stored as attributes of ``/metadata``.
+    software_version: stored at the root; defaults to ``labctl.__version__``.
+    clock: the loop's clock, used for each tick's ``t_append_s`` (s); default time.monotonic.
+    commit_wait_s: how long ``append_tick`` waits for the previous tick to be committed before
+        giving up the "at most the last tick" guarantee for this tick (counted in
+        ``/session/late_commits``). The tick is never dropped either way.
+    max_pending_ticks, backlog_timeout_s: at most this many ticks queued; beyond, append_tick
+        blocks, and raises RecordingError after ``backlog_timeout_s``.
+    commit_interval_s: free-running stream frames are committed at least this often.
+    copy_frames: copy frame arrays on hand-over (default: no, the producer promises not to
+        write to an array after handing it over, as :mod:`labctl.frames` requires).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        fields: Iterable[FieldSpec] = (),
+        streams: Iterable[StreamSpec] = (),
+        snapshots: Mapping[str, Any] | None = None,
+        metadata: Mapping[str, Any] | None = None,
+        software_version: str | None = None,
+        overwrite: bool = False,
+        clock: Callable[[], float] = time.monotonic,
+        commit_wait_s: float = 0.05,
+        max_pending_ticks: int = 16,
+        backlog_timeout_s: float = 5.0,
+        commit_interval_s: float = 0.1,
+        copy_frames: bool = False,
+    ):
+        self.path = Path(path)
+        self._fields: dict[str, FieldSpec] = {}
+        self._streams: dict[str, StreamSpec] = {}
+        self._snapshots: dict[str, tuple[bytes, str]] = {}
+        self._metadata: dict[str, Any] = {}
+        if software_version is None:
+            from labctl import __version__ as software_version
+        self.software_version = str(software_version)
+        self._overwrite = bool(overwrite)
+        self._clock = clock
+        self._commit_wait_s = float(commit_wait_s)
+        self._max_pending = int(max_pending_ticks)
+        self._backlog_timeout_s = float(backlog_timeout_s)
+        self._commit_interval_s = float(commit_interval_s)
+        self._copy_frames = bool(copy_frames)
+        self._state = "declaring"  # -> "running" -> "closed"
+        self._file = None
+        self._sink: _H5Sink | None = None
+        self._thread: RecorderThread | None = None
+        self._queues: dict[str, FrameQueue] = {}
+        self._n_appended = 0
+        self.exit_status: str | None = None
+        self.compression_used: dict[str, str] = {}
+        for spec in fields:
+            self._add_field(spec)
+        for spec in streams:
+            self._add_stream(spec)
+        for name, source in (snapshots or {}).items():
+            self.add_snapshot(name, source)
+        for key, value in (metadata or {}).items():
+            self.set_metadata(key, value)
+
+    # -- declaration (before start) ----------------------------------------------------
+    def _require(self, state: str, action: str) -> None:
+        if self._state != state:
+            when = {"declaring": "before start()", "running": "between start() and close()"}[state]
+            raise RecordingError(f"{self.path}: {action} is only possible {when} (writer is {self._state})")
+
+    def _add_field(self, spec: FieldSpec) -> None:
+        self._require("declaring", "declaring a tick field")
+        if not isinstance(spec, FieldSpec):
+            raise RecordingError(f"{self.path}: fields must be FieldSpec, got {type(spec).__name__}")
+        if spec.name in self._fields:
+            raise RecordingError(f"{self.path}: tick field {spec.name!r} is declared twice")
+        self._fields[spec.name] = spec
+
+    def _add_stream(self, spec: StreamSpec) -> None:
+        self._require("declaring", "declaring a stream")
+        if not isinstance(spec, StreamSpec):
+            raise RecordingError(f"{self.path}: streams must be StreamSpec, got {type(spec).__name__}")
+        if spec.name in self._streams:
+            raise RecordingError(f"{self.path}: stream {spec.name!r} is declared twice")
+        self._streams[spec.name] = spec
+
+    def declare_field(self, name: str, shape: tuple[int, ...] = (), dtype: Any = "f8", unit: str = "",
+                      description: str = "") -> FieldSpec:
+        """Declare a per-tick field (see :class:`~labctl.recording.schema.FieldSpec`)."""
+        spec = FieldSpec(name, tuple(shape), dtype, unit, description)
+        self._add_field(spec)
+        return spec
+
+    def declare_stream(self, name: str, shape: tuple[int, ...], dtype: Any, *, mode: str = "tick",
+                       compression: str = S.DEFAULT_FRAME_COMPRESSION, capacity_frames: int = 32,
+                       dedupe_counter: bool = True, unit: str = "", description: str = "") -> StreamSpec:
+        """Declare a frame stream (see :class:`~labctl.recording.schema.StreamSpec`)."""
+        spec = StreamSpec(name, tuple(shape), dtype, mode, compression, capacity_frames, dedupe_counter,
+                          unit, description)
+        self._add_stream(spec)
+        return spec
+
+    def add_snapshot(self, name: str, source: str | os.PathLike | bytes, *, source_path: str | None = None) -> None:
+        """Store a configuration file's bytes as ``/config/<name>``.
+
+        source: a path (str or PathLike; the file is read now, so later edits do not change the
+            record), or the bytes themselves (e.g. a configuration after command-line overrides).
+        source_path: the path to record; defaults to the absolute path read, or "<memory>".
+        """
+        self._require("declaring", "adding a snapshot")
+        S.check_snapshot_name(name)
+        if name in self._snapshots:
+            raise RecordingError(f"{self.path}: snapshot {name!r} is added twice")
+        if isinstance(source, (bytes, bytearray, memoryview)):
+            data, where = bytes(source), source_path or "<memory>"
+        elif isinstance(source, (str, os.PathLike)):
+            p = Path(source)
+            try:
+                data = p.read_bytes()
+            except OSError as exc:
+                raise RecordingError(f"snapshot {name!r}: cannot read {p}: {exc.strerror or exc}") from None
+            where = source_path or str(p.resolve())
+        else:
+            raise RecordingError(f"snapshot {name!r}: source must be a path or bytes, got {type(source).__name__}")
+        self._snapshots[name] = (data, where)
+
+    def set_metadata(self, key: str, value: Any) -> None:
+        """Store a run attribute (str, int, float or bool) under ``/metadata``."""
+        self._require("declaring", "setting metadata")
+        if not isinstance(key, str) or not key:
+            raise RecordingError(f"{self.path}: metadata key {key!r} must be a non-empty string")
+        if not isinstance(value, (str, int, float, bool, np.integer, np.floating, np.bool_)):
+            raise RecordingError(
+                f"{self.path}: metadata {key!r}: value {value!r} must be a str, int, float or bool"
+            )
+        self._metadata[key] = value
+
+    @property
+    def fields(self) -> dict[str, FieldSpec]:
+        return dict(self._fields)
+
+    @property
+    def streams(self) -> dict[str, StreamSpec]:
+        return dict(self._streams)
+
+    # -- start -------------------------------------------------------------------------
+    def start(self) -> "SessionWriter":
+        """Create the file with every dataset, enter SWMR mode and start the recorder thread."""
+        self._require("declaring", "start()")
+        import h5py
+
+        if self.path.exists() and not self._overwrite:
+            raise RecordingError(f"{self.path}: file exists; refusing to overwrite another run's record")
+        if not self.path.parent.is_dir():
+            raise RecordingError(f"{self.path}: directory {self.path.parent} does not exist")
+        try:
+            f = h5py.File(self.path, "w", libver="latest")
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot create the session file: {exc}") from None
+        try:
+            self._create_layout(f)
+            f.flush()
+            f.swmr_mode = True
+        except BaseException:
+            f.close()
+            self.path.unlink(missing_ok=True)
+            raise
+        self._file = f
+        self._sink = _H5Sink(f, self._fields, self._streams)
+        self._thread = RecorderThread(
+            self._sink, max_pending_ticks=self._max_pending, commit_interval_s=self._commit_interval_s
+        )
+        for name, spec in self._streams.items():
+            if spec.mode == "free":
+                self._queues[name] = self._thread.make_queue(name, spec.capacity_frames)
+        self._thread.start()
+        self._state = "running"
+        return self
+
+    def _create_layout(self, f) -> None:
+        import h5py
+
+        now = time.time()
+        f.attrs[S.ATTR_FORMAT_NAME] = S.FORMAT_NAME
+        f.attrs[S.ATTR_FORMAT_VERSION] = S.format_version_string()
+        f.attrs[S.ATTR_SOFTWARE_VERSION] = self.software_version
+        f.attrs[S.ATTR_CREATED_UTC] = _utc_iso(now)
+        f.attrs[S.ATTR_CREATED_UNIX_S] = now
+        f.attrs[S.ATTR_WRITER_PID] = os.getpid()
+        f.attrs[S.ATTR_WRITER_HOST] = socket.gethostname()
+        f.attrs[S.ATTR_LIBRARY_VERSIONS] = library_versions()
+
+        cfg = f.create_group(S.CONFIG)
+        for name, (data, where) in self._snapshots.items():
+            ds = cfg.create_dataset(name, data=np.frombuffer(data, dtype=np.uint8))
+            ds.attrs["source_path"] = where
+            ds.attrs["sha256"] = hashlib.sha256(data).hexdigest()
+            ds.attrs["size_bytes"] = len(data)
+
+        meta = f.create_group(S.METADATA)
+        for key, value in self._metadata.items():
+            meta.attrs[key] = value
+
+        ticks = f.create_group(S.TICKS)
+        self._create_tick_dataset(ticks, S.TICK_INDEX, (), np.dtype("i8"), 1024, "count",
+                                  "tick index (row number), written with the row")
+        self._create_tick_dataset(ticks, S.TICK_T_APPEND, (), np.dtype("f8"), 1024, "s",
+                                  "writer clock when the loop appended the tick")
+        for name, spec in self._fields.items():
+            self._create_tick_dataset(ticks, name, spec.shape, spec.dtype, spec.chunk_rows, spec.unit,
+                                      spec.description)
+
+        streams = f.create_group(S.STREAMS)
+        for name, spec in self._streams.items():
+            g = streams.create_group(name)
+            used, kwargs = S.resolve_compression(spec.compression)
+            self.compression_used[name] = used
+            d = g.create_dataset(S.FRAMES, shape=(0, *spec.shape), maxshape=(None, *spec.shape),
+                                 chunks=(1, *spec.shape), dtype=spec.dtype, **kwargs)
+            d.attrs["unit"] = spec.unit
+            d.attrs["description"] = spec.description
+            d.attrs["compression"] = used
+            g.attrs["mode"] = spec.mode
+            g.attrs["compression_requested"] = spec.compression
+            g.attrs["compression"] = used
+            g.attrs["dedupe_counter"] = bool(spec.dedupe_counter)
+            g.attrs["capacity_frames"] = int(spec.capacity_frames)
+            for key, dt, unit, desc in (
+                (S.FRAME_T_DEVICE, "f8", "s", "device timestamp of the frame"),
+                (S.FRAME_COUNTER, "i8", "count", "device frame counter"),
+                (S.FRAME_T_HOST, "f8", "s", "host time the frame reached labctl"),
+                (S.FRAME_TICK, "i8", "count", "tick the frame was recorded with (-1: free-running)"),
+            ):
+                m = g.create_dataset(key, shape=(0,), maxshape=(None,), chunks=(S.FRAME_META_CHUNK_ROWS,),
+                                     dtype=dt, fletcher32=True)
+                m.attrs["unit"] = unit
+                m.attrs["description"] = desc
+            if spec.mode == "tick":
+                ft = g.create_dataset(S.FRAME_OF_TICK, shape=(0,), maxshape=(None,),
+                                      chunks=(S.TICK_CHUNK_MAX_ROWS,), dtype="i8", fletcher32=True)
+                ft.attrs["description"] = "index into frames of the frame each tick used; -1: none"
+            g.create_dataset(S.FRAMES_COMPLETE, data=np.int64(0))
+            g.create_dataset(S.DROPPED_COUNT, data=np.int64(0))
+            g.create_dataset(S.DROPPED_COUNTER, shape=(0,), maxshape=(None,), chunks=(S.FRAME_META_CHUNK_ROWS,),
+                             dtype="i8", fletcher32=True)
+
+        sess = f.create_group(S.SESSION)
+        sess.create_dataset(S.TICKS_COMPLETE, data=np.int64(0))
+        sess.create_dataset(S.HEARTBEAT, data=np.float64(now))
+        sess.create_dataset(S.LATE_COMMITS, data=np.int64(0))
+        sess.create_dataset(S.EXIT_STATUS, data=b"", dtype=h5py.string_dtype("ascii", S.EXIT_STATUS_BYTES))
+        sess.create_dataset(S.EXIT_MESSAGE, data=b"", dtype=h5py.string_dtype("utf-8", S.EXIT_MESSAGE_BYTES))
+        sess.create_dataset(S.END_UTC, data=b"", dtype=h5py.string_dtype("ascii", S.END_UTC_BYTES))
+        sess.create_dataset(S.END_UNIX_S, data=np.float64(np.nan))
+
+    @staticmethod
+    def _create_tick_dataset(group, name: str, shape: tuple[int, ...], dtype: np.dtype, chunk_rows: int,
+                             unit: str, description: str) -> None:
+        # fletcher32 detects corrupted rows; compression is not used: a compressed chunk that is
+        # rewritten at every flush gets a new place in the file each time (the file bloats).
+        ds = group.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), chunks=(chunk_rows, *shape),
+                                  dtype=dtype, fletcher32=True)
+        ds.attrs["unit"] = unit
+        ds.attrs["description"] = description
+
+    # -- running -----------------------------------------------------------------------
+    def _coerce_image(self, spec: StreamSpec, fr: StreamFrame) -> StreamFrame:
+        img = np.asarray(fr.image)
+        if img.shape != spec.shape:
+            raise RecordingError(
+                f"{self.path}: stream {spec.name!r}: frame shape {img.shape} is not the declared {spec.shape}"
+            )
+        if img.dtype != spec.dtype:
+            if not np.can_cast(img.dtype, spec.dtype, "same_kind"):
+                raise RecordingError(
+                    f"{self.path}: stream {spec.name!r}: frame dtype {img.dtype} cannot be stored as {spec.dtype}"
+                )
+            img = img.astype(spec.dtype)
+        elif self._copy_frames:
+            img = img.copy()
+        return StreamFrame(img, float(fr.t_device_s), int(fr.counter), float(fr.t_host_s))
+
+    def append_tick(self, values: Mapping[str, Any], frames: Mapping[str, Any] | None = None) -> int:
+        """Record one tick; returns its index (0, 1, ...). Call from one thread (the loop).
+
+        values: {field name: value} for every declared field, each of the declared shape and a
+            dtype that casts to the declared one ("same_kind": no float into an int field).
+            Values are copied, so the caller may reuse its arrays.
+        frames: {tick stream name: StreamFrame | VisibleFrame | ThermalFrame} used this tick;
+            a stream left out records -1 (no frame) for this tick.
+        """
+        self._require("running", "append_tick()")
+        rows: dict[str, np.ndarray] = {}
+        for name, spec in self._fields.items():
+            if name not in values:
+                raise RecordingError(f"{self.path}: tick {self._n_appended}: field {name!r} is missing")
+            arr = np.asarray(values[name])
+            if arr.shape != spec.shape:
+                raise RecordingError(
+                    f"{self.path}: tick field {name!r}: shape {arr.shape} is not the declared {spec.shape}"
+                )
+            if arr.dtype != spec.dtype and not np.can_cast(arr.dtype, spec.dtype, "same_kind"):
+                raise RecordingError(
+                    f"{self.path}: tick field {name!r}: dtype {arr.dtype} cannot be stored as {spec.dtype} "
+                    f"(value {values[name]!r})"
+                )
+            rows[name] = np.array(arr, dtype=spec.dtype, copy=True)
+        if len(values) != len(rows):
+            unknown = sorted(set(values) - set(self._fields))
+            raise RecordingError(f"{self.path}: tick field(s) {unknown} were not declared")
+        shown: dict[str, StreamFrame] = {}
+        for name, obj in (frames or {}).items():
+            spec = self._streams.get(name)
+            if spec is None or spec.mode != "tick":
+                raise RecordingError(f"{self.path}: {name!r} is not a declared tick stream")
+            shown[name] = self._coerce_image(spec, as_stream_frame(obj, f"stream {name!r}"))
+        job = _TickJob(self._n_appended, float(self._clock()), rows, shown)
+        try:
+            self._thread.submit_tick(job, wait_prev_s=self._commit_wait_s, backlog_timeout_s=self._backlog_timeout_s)
+        except (RecorderFailed, RecorderBacklog) as exc:
+            raise RecordingError(f"{self.path}: {exc}") from exc.__cause__
+        self._n_appended += 1
+        return job.index
+
+    def offer_frame(self, stream: str, frame: Any) -> bool:
+        """Queue a frame of a free-running stream; False if it was dropped (queue full, writer
+        closed or failed). Never blocks. Safe to call from any thread."""
+        spec = self._streams.get(stream)
+        if spec is None or spec.mode != "free":
+            raise RecordingError(f"{self.path}: {stream!r} is not a declared free-running stream")
+        if self._state != "running":
+            raise RecordingError(f"{self.path}: offer_frame() needs a started, open writer (it is {self._state})")
+        fr = self._coerce_image(spec, as_stream_frame(frame, f"stream {stream!r}"))
+        return self._queues[stream].offer(fr, fr.counter)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters for a status line: ticks appended/committed, late commits, and per stream
+        frames written, offered, dropped and the queue's high-water mark."""
+        out: dict[str, Any] = {"ticks_appended": self._n_appended, "ticks_committed": 0, "late_commits": 0,
+                               "streams": {}}
+        if self._thread is None:
+            return out
+        out["ticks_committed"] = self._thread.committed_ticks
+        out["late_commits"] = self._thread.late_commits
+        for name, spec in self._streams.items():
+            s: dict[str, Any] = {"frames_written": self._thread.frames_written.get(name, 0)}
+            if spec.mode == "free":
+                q = self._queues[name]
+                s.update(offered=q.offered, dropped=q.dropped_count, high_water=q.high_water,
+                         capacity=q.capacity)
+            else:
+                s["frames_written"] = self._sink.n_frames[name] if self._sink else 0
+            out["streams"][name] = s
+        return out
+
+    @property
+    def ticks_appended(self) -> int:
+        return self._n_appended
+
+    # -- close -------------------------------------------------------------------------
+    def close(self, status: str = "completed", message: str = "", timeout_s: float = 60.0) -> None:
+        """Write everything queued, the exit status and message, and close the file.
+
+        status: "completed", "aborted" (stopped by the operator or a safety interlock) or
+            "failed" (an error). If the recorder itself failed, "failed" is written whatever
+            ``status`` says, with the recorder's error in the message, and RecordingError is
+            raised after closing. Closing twice is a no-op.
+        """
+        if status not in S.EXIT_STATUSES:
+            raise RecordingError(f"{self.path}: exit status {status!r} is not one of {S.EXIT_STATUSES}")
+        if self._state == "closed":
+            return
+        if self._state == "declaring":
+            self._state = "closed"
+            return
+        self._state = "closed"
+        if not self._thread.stop(timeout_s):
+            raise RecordingError(
+                f"{self.path}: the recorder did not finish writing within {timeout_s:g} s; the file is "
+                "left without an exit status (it reads as crashed)"
+            )
+        error = self._thread.error
+        if error is not None:
+            status = "failed"
+            message = f"recording failed: {type(error).__name__}: {error}" + (f"; {message}" if message else "")
+        try:
+            self._sink.finalize(status, message)
+            self.exit_status = status
+        except Exception as exc:  # noqa: BLE001 - the file must still be closed
+            error = error or exc
+        finally:
+            try:
+                self._file.close()
+            except Exception as exc:  # noqa: BLE001
+                error = error or exc
+        if error is not None:
+            raise RecordingError(f"{self.path}: recording failed: {type(error).__name__}: {error}") from error
+
+    def __enter__(self) -> "SessionWriter":
+        """``with SessionWriter(...) as w:`` declare, ``w.start()``, append; the exit status is
+        written on leaving: "completed", "aborted" on KeyboardInterrupt, "failed" on an error."""
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close("completed")
+        elif issubclass(exc_type, KeyboardInterrupt):
+            self.close("aborted", "interrupted (KeyboardInterrupt)")
+        else:
+            try:
+                self.close("failed", f"{exc_type.__name__}: {exc}")
+            except RecordingError:
+                pass  # the original exception is the one to see
