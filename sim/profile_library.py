@@ -117,5 +117,5 @@ def profile_from_spec(spec: Any, *, bc: BC | str = BC.CLAMPED, file: str | None 
         return get_profile(str(name), bc=bc, path=path, **numbers)
     except ValueError as exc:
         msg = str(exc)
-        sub = "width" if msg.startswith("width") else "offset" if msg.startswith("offset") else "name"
+        sub = "width" if "width" in msg else "offset" if "offset" in msg else "name"
         raise ConfigError(file, f"{field}.{sub}", spec.get(sub, name), msg) from None

@@ -201,6 +201,7 @@ def test_profile_from_spec_names_file_and_field(tmp_path):
     proto = str(tmp_path / "protocol.yaml")
     assert profile_from_spec({"file": "p.csv"}, file=proto).name == "p"
     for spec, field in (({"name": "rect", "width": 2.0}, "profile.width"),
+                        ({"name": "rect"}, "profile.width"),
                         ({"name": "rect", "width": "wide"}, "profile.width"),
                         ({"name": "rect", "width": 0.5, "offset": 0.9}, "profile.offset"),
                         ({"name": "blob"}, "profile.name"),

@@ -46,7 +46,7 @@ def register(subparsers) -> None:
                     "ratio eps_th/eps_fab.",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--profile", choices=PROFILE_CHOICES, help="a named profile (PHYSICS.md section 5)")
+    src.add_argument("--profile", choices=PROFILE_CHOICES, help="a named profile (PHYSICS.md section 5); mode profiles are those of --bc")
     src.add_argument("--profile-file", metavar="FILE", help="samples of p(s): YAML {s: [...], p: [...]} or CSV s,p")
     p.add_argument("--width", type=float, help="top-hat width in (0, 1] (--profile rect)")
     p.add_argument("--offset", type=float, help="top-hat centre in [-0.5, 0.5] (--profile rect; default 0)")
