@@ -69,7 +69,7 @@ class ThermalSettings:
     sub_columns: int = 4
     refine_tol_px: float = 1e-3
     exposure_fraction: float = 0.1
-    max_motion_step_px: float = 0.1
+    max_motion_step_px: float = 0.5
     max_sub_exposures: int = 32
     noise_bank_margin_px: int = 32
     seed: int = 0

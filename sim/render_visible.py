@@ -70,7 +70,10 @@ class VisibleSettings:
         previous shape to the current one over the interval and the exposure is its last
         ``exposure_fraction``.
     max_motion_step_px: largest displacement between sub-exposure positions;
-        max_sub_exposures caps their number.
+        max_sub_exposures caps their number. The mean position is exact for any step (linear
+        motion, midpoint rule); the smear's profile differs from the continuous one by at
+        most 0.14 DN at 1 px steps with the 1 px PSF (0.03 DN at 0.5 px, 0.3 DN at 2 px:
+        bench/render.py), below the quantisation step. Without blur use steps < 0.5 px.
     stray_background, stray_strip: light added per unit projector level (0..1) where the
         projector's light lands on the backdrop / on the strip, as a fraction of full scale.
     sub_columns: sub-columns per pixel column for the coverage (1 is exact for straight
@@ -98,7 +101,7 @@ class VisibleSettings:
     full_well_e: float = 12000.0
     read_noise_e: float = 12.0
     exposure_fraction: float = 0.5
-    max_motion_step_px: float = 0.25
+    max_motion_step_px: float = 1.0
     max_sub_exposures: int = 64
     stray_background: float = 0.25
     stray_strip: float = 0.08

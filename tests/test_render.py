@@ -288,7 +288,7 @@ def test_visible_default_scene_centre_after_normalising_the_backdrop(visible_def
 
 def test_motion_blur_averages_the_positions_over_the_exposure():
     cam = PlaneCamera(Homography(np.array([[40.0, 0.0, 100.0], [0.0, -40.0, 540.0], [0.0, 0.0, 1.0]])), 1920, 1080)
-    r = VisibleRenderer(cam, (), VisibleSettings(noise=False, psf_sigma_px=0.0, **FLAT_LIGHT))
+    r = VisibleRenderer(cam, (), VisibleSettings(noise=False, psf_sigma_px=0.0, max_motion_step_px=0.25, **FLAT_LIGHT))
     prev = line(40, (0.0, 0.0), (40.0, 0.0))
     cur = prev + [0.0, 0.3]  # 12 px up during the frame interval
     for frac in (0.5, 1.0):
