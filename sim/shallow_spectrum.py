@@ -14,10 +14,11 @@ are bounded (the ratio for i = j is exactly -1), and the differences F_i - F_j a
 once, so nothing blows up or cancels at f -> F_j and alpha -> 0 keeps full relative precision
 in r. Root finding is bracketed (brentq) in r relative to the nearer pole.
 
-Tail correction: modes beyond the truncation are at forces far above f, where their
-amplitude is their static one (c_i ~ alpha a_i). Their sum of a_i^2 is known exactly,
-T = S0 - sum_{i<N} a_i^2 with S0 = <theta0^2/2> from the static solution, and is added to g^2;
-the remaining truncation error in g^2 falls as N^-5 instead of N^-3 for profiles with jumps.
+Tail correction: the modes beyond the truncation carry, in the static solution, the exactly
+known weight T = S0 - sum_{i<N} a_i^2 (S0 = <theta0^2/2> from the static solution). They are
+lumped into one pseudo-mode at the first omitted force f_N, adding T f_N^2 / (f_N - f)^2 to
+g^2: the static weight T for |f| << f_N, and no spurious floor as f -> -inf. The remaining
+truncation error in g^2 falls as N^-5 instead of N^-3 for profiles with jumps.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from sim.modes import mode_table
 from sim.shallow_projection import Projection
 from sim.theory_result import Transition
 
@@ -48,9 +50,10 @@ FLATTENING = "flattening"  # no mode-0 part: the mode-0 amplitude falls continuo
 class Spectrum:
     """g(f), its slope and the modal energy for one :class:`Projection`.
 
-    tail_correction: add T (module docstring) to g^2.
+    tail_correction: add the lumped tail (module docstring) to g^2.
     excitation_rtol: the relative size below which a modal amplitude counts as zero.
-    Attributes: ``excited`` (n,) bool; ``poles`` (m,) forces of the excited modes; ``tail`` T.
+    Attributes: ``excited`` (n,) bool; ``poles`` (m,) forces of the excited modes; ``tail`` T
+    and ``tail_force`` f_N of the lumped tail.
     """
 
     def __init__(self, projection: Projection, *, tail_correction: bool = True,
@@ -67,6 +70,7 @@ class Spectrum:
         self.a_poles = a[self.index]
         self.weights = (self.a_poles * self.poles) ** 2  # a_i^2 f_i^2
         self.tail = max(projection.static_norm2 - float(np.sum(self.a_poles**2)), 0.0) if tail_correction else 0.0
+        self.tail_force = float(mode_table(projection.bc, f.size + 1).f[-1])
         self.f_modes = f
 
     # -- points ------------------------------------------------------------------------------
@@ -92,11 +96,20 @@ class Spectrum:
         out[j] = -1.0
         return out
 
+    def _tail_ratio(self, j: int, r: float) -> float:
+        """r / (f_N - f) for the lumped tail."""
+        return r / ((self.tail_force - float(self.poles[j])) - r)
+
+    def tail_g2(self, j: int, r: float) -> float:
+        """The lumped tail's share of g^2 (per alpha^2): T f_N^2 / (f_N - f)^2."""
+        return self.tail * (self.tail_force / ((self.tail_force - float(self.poles[j])) - r)) ** 2
+
     # -- spectrum ------------------------------------------------------------------------------
     def scaled_g2(self, j: int, r: float) -> float:
         """r^2 g(f)^2, finite everywhere (= a_j^2 f_j^2 at the pole)."""
         q = self.ratios(j, r)
-        return float(np.dot(self.weights, q * q) + r * r * self.tail)
+        qt = self._tail_ratio(j, r)
+        return float(np.dot(self.weights, q * q)) + self.tail * (self.tail_force * qt) ** 2
 
     def inv_g(self, j: int, r: float) -> float:
         """1 / g = alpha / sqrt(eps) at f = poles[j] + r; 0 at an excited pole."""
@@ -107,10 +120,11 @@ class Spectrum:
     def slope_sign(self, j: int, r: float) -> float:
         """A number with the sign of dg^2/df at f = poles[j] + r (r != 0); monotone on each half-interval.
 
-        dg^2/df = 2 sum w_i / (f_i - f)^3 = (2 / r^3) sum w_i (r / (f_i - f))^3.
+        dg^2/df = 2 sum w_i / (f_i - f)^3 = (2 / r^3) sum w_i (r / (f_i - f))^3 (tail included).
         """
         q = self.ratios(j, r)
-        d = float(np.dot(self.weights, q * q * q))
+        qt = self._tail_ratio(j, r)
+        d = float(np.dot(self.weights, q * q * q)) + self.tail * self.tail_force**2 * qt**3
         return d if r > 0 else -d
 
     def g(self, f) -> np.ndarray:
@@ -126,12 +140,12 @@ class Spectrum:
     def amplitudes(self, j: int, r: float, eps: float, *, sign: float = 1.0) -> tuple[float, np.ndarray]:
         """(alpha, c): the amplitude alpha = sqrt(eps) / g and mode amplitudes c_i of theta at f.
 
-        c has shape (n_modes,) (zero on unexcited modes); sum c_i^2 + alpha^2 T = eps. At an
+        c has shape (n_modes,) (zero on unexcited modes); sum c_i^2 + alpha^2 tail_g2 = eps. At an
         excited pole (r == 0) alpha = 0 and c_j = -sign(a_j) * sign * sqrt(eps): ``sign`` picks
         the side of the pole (+1: the limit from f > F_j, the branch that opposes a_j).
         """
         q = self.ratios(j, r)
-        norm = math.sqrt(float(np.dot(self.weights, q * q)) + r * r * self.tail)
+        norm = math.sqrt(self.scaled_g2(j, r))
         alpha = abs(r) * math.sqrt(eps) / norm
         side = math.copysign(1.0, r) if r != 0.0 else math.copysign(1.0, sign)
         c = np.zeros(self.f_modes.size)
@@ -141,9 +155,14 @@ class Spectrum:
     # -- energy ------------------------------------------------------------------------------
     def energy_per_eps(self, j: int, r: float) -> float:
         """E_modal / eps at f: f^2 sum c_i^2 / f_i over sum c_i^2 (finite at the poles)."""
+        return self._scaled_energy(j, r) / self.scaled_g2(j, r)
+
+    def _scaled_energy(self, j: int, r: float) -> float:
+        """r^2 E_modal / alpha^2 = f^2 (sum w_i / f_i q_i^2 + T f_N q_N^2)."""
         f = self.force(j, r)
         q2 = self.ratios(j, r) ** 2
-        return f * f * float(np.dot(self.weights / self.poles, q2)) / (float(np.dot(self.weights, q2)) + r * r * self.tail)
+        qt = self._tail_ratio(j, r)
+        return f * f * (float(np.dot(self.weights / self.poles, q2)) + self.tail * self.tail_force * qt * qt)
 
     def energy_per_alpha2(self, j: int, r: float) -> float:
         """E_modal / alpha^2 = sum a_i^2 f_i f^2 / (f - f_i)^2 (inf at an excited pole).
@@ -152,9 +171,7 @@ class Spectrum:
         """
         if r == 0.0:
             return math.inf
-        f = self.force(j, r)
-        q2 = self.ratios(j, r) ** 2
-        return f * f * float(np.dot(self.weights / self.poles, q2)) / (r * r)
+        return self._scaled_energy(j, r) / (r * r)
 
     # -- roots ---------------------------------------------------------------------------------
     def fold_between(self, j: int, hi_force: float) -> tuple[int, float]:

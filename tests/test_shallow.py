@@ -318,7 +318,8 @@ def test_stable_at_and_near_every_pole(bc):
             for rel in (1e-2, 1e-5, 1e-9, 1e-13, 0.0, -1e-13, -1e-9, -1e-5):
                 eq = model.equilibrium_at(eps, fi * (1 + rel))
                 assert math.isfinite(eq.alpha) and np.all(np.isfinite(eq.c))
-                assert float(np.sum(eq.c**2)) + eq.alpha**2 * spec.tail == pytest.approx(eps, rel=1e-12)
+                jj, rr = spec.locate(eq.f)
+                assert float(np.sum(eq.c**2)) + eq.alpha**2 * spec.tail_g2(jj, rr) == pytest.approx(eps, rel=1e-12)
                 assert np.isfinite(eq.centre_height) and math.isfinite(eq.energy)
             if spec.excited[i]:
                 j = int(np.flatnonzero(spec.index == i)[0])
@@ -348,6 +349,21 @@ def test_alpha_to_zero_keeps_full_precision(bc):
             expect = alpha * model.projection.a[others] * f_i / (f_i - f0)
             assert np.allclose(e.c[others], expect, rtol=1e-2 * alpha / 1e-3 + 1e-12, atol=0)
         assert {e.state for e in eqs} == {"up", "down"}
+
+
+@pytest.mark.parametrize("bc", ALL_BC)
+def test_large_alpha_keeps_the_tension_branch(bc):
+    """Far beyond threshold (f -> -inf) the single remaining state is found: the lumped tail
+    decays like the real modes, so g -> 0 as f -> -inf and no spurious floor hides it."""
+    model = ShallowModel(P.top_hat(0.7), bc, n_modes=64)
+    for ratio in (1e2, 1e4, 1e6):
+        alpha = ratio * math.sqrt(0.012)
+        eqs = model.equilibria(0.012, alpha)
+        assert len(eqs) == 1 and eqs[0].stable and eqs[0].f < -100
+        j, r = model.spectrum.locate(eqs[0].f)
+        assert float(np.sum(eqs[0].c ** 2)) + alpha**2 * model.spectrum.tail_g2(j, r) == pytest.approx(0.012, rel=1e-12)
+        if ratio == 1e2:  # shooting is too ill-conditioned (exp(sqrt(-f))) beyond this
+            assert direct(model.projection.profile, bc, eqs[0].f, alpha)[0] == pytest.approx(0.012, rel=1e-6)
 
 
 @pytest.mark.parametrize("profile", [get_profile("mode1"), P.from_heavisides([(0.0, 1.0)]), P.top_hat(0.3, 0.25),
