@@ -1,25 +1,32 @@
 """Thermal-camera frames of the simulated rig: degrees C per pixel, as a radiometric camera reports.
 
-Each pixel integrates the scene's temperature over its area (the radiometric value of a
-mixed pixel is taken as the area-weighted mean temperature, i.e. linear in T, which is
-what the Lepton's TLinear output approximates over the tens of kelvin the rig spans):
+A microbolometer pixel integrates the in-band radiance falling on it; the camera converts
+that radiance to the temperature a uniform black body filling the pixel would have. So a
+pixel that sees strip and background reads T(mean radiance), not the mean temperature:
+half a pixel at 58 C over 23 C reads ~42 C, not 40.5 C (8-14 um band). The renderer does
+exactly that (``mixing="radiance"``, the default; ``"temperature"`` mixes temperatures
+linearly, for comparisons):
 
     scene    = clamps (their own temperature, in front)
-               over the strip (its temperature along the material, exact pixel-area
-               coverage of its band, the temperature integrated along the band with
-               ``sub_columns`` samples per pixel column)
+               over the strip (its temperature along the material; exact pixel-area
+               coverage of its band; the radiance integrated along and across the band)
                over the background temperature map (ambient, heated spots, light heating)
-    blurred  Gaussian PSF (sigma in px)
+               -- all as in-band radiance L(T) (Planck's law over ``band_um``)
+    blurred  Gaussian PSF (sigma in px) applied to the radiance
+    -> C     T = L^-1(radiance)
     + noise  white, rms = NETD, from a bank of standard normals at a random offset.
 
 For a straight strip of uniform temperature T_s over a uniform background T_b (blur and
-noise off) a pixel reads exactly T_b + c (T_s - T_b), c its covered area fraction
-(tests/test_render.py). Frame counters and flat-field-correction freezes are the device
-layer's (it decides when to call render() and what to stamp on the frame).
+noise off) a pixel reads exactly L^-1(L(T_b) + c (L(T_s) - L(T_b))), c its covered area
+fraction (tests/test_render.py). Temperatures are apparent (black-body) temperatures:
+emissivities below one belong to whoever sets them. Frame counters and flat-field-
+correction freezes are the device layer's (it decides when to call render() and what to
+stamp on the frame).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -41,7 +48,69 @@ from sim.optics import (
 )
 from sim.render_visible import sub_exposure_fractions
 
-__all__ = ["ThermalSettings", "ThermalSpot", "ThermalRenderer"]
+__all__ = ["ThermalSettings", "ThermalSpot", "ThermalRenderer", "band_radiance", "temperature_from_radiance"]
+
+_C2_UM_K = 14387.769  # second radiation constant hc/k, um K
+
+
+_T_MIN_C, _T_MAX_C, _T_STEP_K = -60.0, 600.0, 0.05
+
+
+@functools.lru_cache(maxsize=4)
+def _radiance_tables(band_um: tuple[float, float]):
+    """Uniform lookup tables for the in-band black-body radiance (relative to 0 C).
+
+    Forward: radiance on a 0.05 K grid of T from -60 to 600 C (Planck's law integrated over
+    the band with Simpson's rule on 241 wavelengths, ~1e-10 relative). Inverse: T on a grid uniform in
+    ln(radiance), 2^15 entries. Linear interpolation in either is good to ~1e-5 K.
+    Returns (t0, inv_dt, l_tab, dl_tab, lnl0, inv_dlnl, t_tab, dt_tab).
+    """
+    lo, hi = band_um
+    lam = np.linspace(lo, hi, 241)
+    temp_c = np.arange(round((_T_MAX_C - _T_MIN_C) / _T_STEP_K) + 1) * _T_STEP_K + _T_MIN_C
+    tk = temp_c + 273.15
+    w = np.ones(lam.size)
+    w[1:-1:2] = 4.0
+    w[2:-1:2] = 2.0
+    band = np.empty(temp_c.size)
+    for i in range(0, temp_c.size, 2048):  # blocks keep the (T, lambda) array small
+        t = tk[i : i + 2048, None]
+        band[i : i + 2048] = (lam**-5 / np.expm1(_C2_UM_K / (lam * t))) @ w
+    band /= np.interp(0.0, temp_c, band)
+    lnl = np.log(band)
+    grid = np.linspace(lnl[0], lnl[-1], 1 << 15)
+    t_of_lnl = np.interp(grid, lnl, temp_c)
+    return (_T_MIN_C, 1.0 / _T_STEP_K, band, np.append(np.diff(band), 0.0),
+            grid[0], 1.0 / (grid[1] - grid[0]), t_of_lnl, np.append(np.diff(t_of_lnl), 0.0))
+
+
+def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray) -> np.ndarray:
+    """Linear interpolation in a table sampled at x0 + k / inv_dx (clamped at its ends)."""
+    x = np.asarray(x, dtype=np.float64)
+    pos = np.atleast_1d((x - x0) * inv_dx)
+    np.clip(pos, 0.0, tab.size - 1.0, out=pos)
+    i = pos.astype(np.intp)
+    pos -= i
+    return (tab[i] + pos * dtab[i]).reshape(x.shape)
+
+
+def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
+    """In-band black-body radiance at ``temp_c`` (C), relative to 0 C (float64, same shape);
+    ValueError outside -60 .. 600 C."""
+    t = np.asarray(temp_c, dtype=np.float64)
+    if t.size and not (np.min(t) >= _T_MIN_C and np.max(t) <= _T_MAX_C):
+        raise ValueError(f"temperature outside {_T_MIN_C:.0f} .. {_T_MAX_C:.0f} C: {np.min(t):.2f} .. {np.max(t):.2f}")
+    t0, inv_dt, l_tab, dl_tab = _radiance_tables(tuple(band_um))[:4]
+    return _lut(t, t0, inv_dt, l_tab, dl_tab)
+
+
+def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
+    """Inverse of :func:`band_radiance`: the temperature (C) of a black body with that in-band
+    radiance (clamped to -60 .. 600 C)."""
+    lnl0, inv_dlnl, t_tab, dt_tab = _radiance_tables(tuple(band_um))[4:]
+    with np.errstate(divide="ignore"):
+        lnl = np.log(np.maximum(np.asarray(radiance, dtype=np.float64), 1e-300))
+    return _lut(lnl, lnl0, inv_dlnl, t_tab, dt_tab)
 
 
 @dataclass(frozen=True)
@@ -59,6 +128,9 @@ class ThermalSettings:
         when the previous shape is given (motion smear during a snap).
     max_motion_step_px, max_sub_exposures: sub-exposure spacing and cap.
     noise_bank_margin_px: the noise bank's margin; frames read it at a random offset and sign.
+    mixing: "radiance" (a pixel reads the temperature of its mean in-band radiance, as a
+        real radiometric camera does) or "temperature" (mean temperature; linear).
+    band_um: the camera's spectral band, um (Lepton: 8-14).
     seed: seeds the noise bank.
     """
 
@@ -72,9 +144,16 @@ class ThermalSettings:
     max_motion_step_px: float = 0.5
     max_sub_exposures: int = 32
     noise_bank_margin_px: int = 32
+    mixing: str = "radiance"
+    band_um: tuple[float, float] = (8.0, 14.0)
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.mixing not in ("radiance", "temperature"):
+            raise ValueError(f"ThermalSettings.mixing: expected 'radiance' or 'temperature', got {self.mixing!r}")
+        lo, hi = self.band_um
+        if not (0 < lo < hi < 100):
+            raise ValueError(f"ThermalSettings.band_um: expected 0 < low < high < 100 um, got {self.band_um!r}")
         if not self.apparent_width_mm > 0:
             raise ValueError(f"ThermalSettings.apparent_width_mm: must be > 0, got {self.apparent_width_mm!r}")
         for name in ("psf_sigma_px", "netd_k"):
@@ -190,7 +269,8 @@ class ThermalRenderer:
     # -- the strip -------------------------------------------------------------------------
     def coverage(self, stations_mm: np.ndarray, temp_c: np.ndarray, previous_mm: np.ndarray | None = None,
                  exposure_fraction: float | None = None) -> Coverage | None:
-        """The strip's coverage and temperature integral per pixel (Coverage.weighted),
+        """The strip's coverage and the integral per pixel (Coverage.weighted) of its
+        temperature, or of its in-band radiance with settings.mixing == "radiance",
         averaged over the sub-exposures when ``previous_mm`` is given."""
         s = self.settings
         cur = np.asarray(stations_mm, dtype=np.float64)
@@ -217,6 +297,8 @@ class ThermalRenderer:
             disp = float(np.max(np.linalg.norm(cur - prev, axis=1))) * self._px_per_mm
             lams = sub_exposure_fractions(disp, f, s.max_motion_step_px, s.max_sub_exposures)
             lines = [line_p.blend(line_c, float(lam)) for lam in lams]
+        if s.mixing == "radiance":
+            temp = band_radiance(temp, s.band_um)
         values = np.interp(lines[0].index, np.arange(cur.shape[0], dtype=np.float64), temp)
         parts = []
         for line in lines:
@@ -293,15 +375,20 @@ class ThermalRenderer:
             clamp_t = [float(bg.mean())] * len(self.clamps)
         else:
             clamp_t = np.broadcast_to(np.asarray(clamp_temp_c, dtype=np.float64), (len(self.clamps),)).tolist()
-        scene = bg.copy()
+        radiometric = self.settings.mixing == "radiance"
+        if radiometric:
+            clamp_t = band_radiance(np.asarray(clamp_t, dtype=np.float64), self.settings.band_um).tolist()
+            scene = band_radiance(bg, self.settings.band_um).astype(np.float32)
+        else:
+            scene = bg.copy()
         if stations_mm is not None:
             if temp_c is None:
                 raise ValueError("render: temp_c is required with stations_mm")
             cov = self.coverage(stations_mm, temp_c, previous_mm, exposure_fraction)
             if cov is not None:
                 roi = (cov.rows, cov.cols)
-                # strip over background: T_b (1 - c) + integral of T over the covered part
-                scene[roi] += cov.weighted - cov.cov * bg[roi]
+                # strip over background: L_b (1 - c) + integral of L over the covered part
+                scene[roi] += cov.weighted - cov.cov * scene[roi]
         if self.clamps:
             scene *= self._open
             for cc, t in zip(self._clamp_cov, clamp_t):
@@ -309,4 +396,6 @@ class ThermalRenderer:
         sig = self.settings.psf_sigma_px
         if sig > 0:
             scene = cv2.GaussianBlur(scene, (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
+        if radiometric:
+            scene = temperature_from_radiance(scene, self.settings.band_um).astype(np.float32)
         return scene

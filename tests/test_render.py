@@ -18,7 +18,7 @@ from sim.optics import (
     project_stations,
     rect_coverage,
 )
-from sim.render_thermal import ThermalRenderer, ThermalSettings, ThermalSpot
+from sim.render_thermal import ThermalRenderer, ThermalSettings, ThermalSpot, band_radiance, temperature_from_radiance
 from sim.render_visible import VisibleRenderer, VisibleSettings, sub_exposure_fractions
 
 RIG = default_rig_optics()
@@ -372,13 +372,17 @@ def _straight_strip_polygon(cam, start, end, width_mm):
     return cam.world_to_pixel(world), t
 
 
+@pytest.mark.parametrize("mixing", ["temperature", "radiance"])
 @pytest.mark.parametrize("size", [(160, 120), (640, 480)])
-def test_thermal_pixels_are_area_weighted_averages(size):
+def test_thermal_pixels_are_area_weighted_averages(size, mixing):
     """Straight strip, no blur, no noise, no distortion (lines stay straight): each pixel is
-    T_b (1 - a) + integral of T over its covered part, a its covered area, to float32
+    the area-weighted mean over its area of the temperature (mixing="temperature") or of
+    the in-band radiance (mixing="radiance", then converted back to C), to float32
     precision; also when T varies linearly along the strip."""
     cam = default_rig_optics(thermal_size=size).thermal.with_distortion(None)
-    r = ThermalRenderer(cam, (), ThermalSettings(noise=False, psf_sigma_px=0.0))
+    r = ThermalRenderer(cam, (), ThermalSettings(noise=False, psf_sigma_px=0.0, mixing=mixing))
+    to_l = (lambda t: band_radiance(t)) if mixing == "radiance" else (lambda t: np.asarray(t, float))
+    from_l = temperature_from_radiance if mixing == "radiance" else (lambda x: x)
     start, end = np.array([-9.0, -1.2]), np.array([49.0, 3.0])  # beyond the frame's edges
     st = line(120, start, end)
     poly, t = _straight_strip_polygon(cam, start, end, RIG.apparent_width_mm)
@@ -395,17 +399,31 @@ def test_thermal_pixels_are_area_weighted_averages(size):
                 w = cam.pixel_to_world(p_px[None])[0]
                 return 30.0 + 25.0 * ((w - start) @ t) / length
 
-            # perspective makes T(pixel) slightly non-linear (~1e-4 K per px^2)
+            # perspective makes T(pixel) slightly non-linear (~1e-4 K per px^2), and L(T) too
             tol = 2e-4
         else:
             tol = 1e-4
         cols = np.arange(0, size[0], max(1, size[0] // 160))  # 160 columns (all at 160 x 120)
-        area, integral = pixel_integrals(poly, cam.shape, temp_at, cols=cols)
-        ref = 22.0 * (1.0 - area) + integral
+        area, integral = pixel_integrals(poly, cam.shape, lambda p: float(to_l(temp_at(p))), cols=cols)
+        ref = from_l(to_l(22.0) * (1.0 - area) + integral)
         touched = area[:, cols] > 0
         assert touched.sum() > 300
         assert np.abs(frame[:, cols] - ref[:, cols])[touched].max() < tol
-        assert np.abs(frame[:, cols][~touched] - 22.0).max() < 1e-5
+        assert np.abs(frame[:, cols][~touched] - 22.0).max() < 1e-4
+
+
+def test_radiance_mixing_reads_above_the_mean_temperature():
+    """Half a pixel at 58 C over 23 C: the mean radiance's temperature, 41.74 C in 8-14 um
+    (Planck), not the mean temperature 40.5 C; a 3-5 um band weights the hot part more."""
+    lw = float(temperature_from_radiance(0.5 * (band_radiance(23.0) + band_radiance(58.0))))
+    mw = float(temperature_from_radiance(0.5 * (band_radiance(23.0, (3.0, 5.0)) + band_radiance(58.0, (3.0, 5.0))), (3.0, 5.0)))
+    assert 41.6 < lw < 41.9 and mw > lw + 1.0
+    # round trip and monotonicity of the table
+    t = np.linspace(-50.0, 500.0, 1001)
+    np.testing.assert_allclose(temperature_from_radiance(band_radiance(t)), t, atol=1e-4)
+    assert np.all(np.diff(band_radiance(t)) > 0)
+    with pytest.raises(ValueError, match="temperature outside"):
+        band_radiance(700.0)
 
 
 def test_thermal_two_pixel_strip_on_the_default_camera():
@@ -416,7 +434,10 @@ def test_thermal_two_pixel_strip_on_the_default_camera():
     frame = r.render(st, np.full(200, 58.0), 23.0)
     cov = r.coverage(st, np.full(200, 58.0))
     roi = frame[cov.rows, cov.cols]
-    np.testing.assert_allclose(roi, 23.0 + 35.0 * cov.cov, atol=2e-5)
+    lb, ls = band_radiance(23.0), band_radiance(58.0)
+    np.testing.assert_allclose(roi, temperature_from_radiance(lb + (ls - lb) * cov.cov), atol=1e-4)
+    linear = ThermalRenderer(RIG.thermal, (), ThermalSettings(noise=False, psf_sigma_px=0.0, mixing="temperature"))
+    np.testing.assert_allclose(linear.render(st, np.full(200, 58.0), 23.0)[cov.rows, cov.cols], 23.0 + 35.0 * cov.cov, atol=2e-5)
     widths = cov.cov.sum(axis=0)[10:-10]
     assert 1.9 < widths.min() and widths.max() < 2.4
     # coverage against the distortion-free polygon integral is within the (tiny) curvature
@@ -446,7 +467,9 @@ def test_thermal_clamps_background_spots_and_noise():
 
 
 def test_thermal_motion_smear_and_blur_conserve_the_strip():
-    r = ThermalRenderer(RIG.thermal, (), ThermalSettings(noise=False, psf_sigma_px=0.5))
+    # linear mixing, so that temperature excess is what is conserved (radiance mixing
+    # conserves radiance instead)
+    r = ThermalRenderer(RIG.thermal, (), ThermalSettings(noise=False, psf_sigma_px=0.5, mixing="temperature"))
     cur = arch(200)
     prev = arch(200, height_mm=2.0)
     temps = np.full(200, 50.0)
