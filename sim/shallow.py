@@ -26,7 +26,8 @@ from sim.shallow_spectrum import (BRANCH_POINT, EXCITATION_RTOL, FLATTENING, FOL
 from sim.theory_result import TheoryResult, Threshold, Transition
 
 #: default number of modes: with the tail correction, thresholds of profiles with jumps are
-#: converged to ~1e-7 relative (docs/theory.md has the measured table)
+#: converged to ~2e-8 relative (top-hat 0.7) and within 2e-5 for pieces as narrow as 1e-3
+#: (docs/theory.md has the measured table)
 DEFAULT_N_MODES = 48
 METHOD = "shallow"
 

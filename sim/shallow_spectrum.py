@@ -118,7 +118,7 @@ class Spectrum:
         return abs(r) / math.sqrt(self.scaled_g2(j, r))
 
     def slope_sign(self, j: int, r: float) -> float:
-        """A number with the sign of dg^2/df at f = poles[j] + r (r != 0); monotone on each half-interval.
+        """A number with the sign of dg^2/df at f = poles[j] + r (r != 0), finite at the poles.
 
         dg^2/df = 2 sum w_i / (f_i - f)^3 = (2 / r^3) sum w_i (r / (f_i - f))^3 (tail included).
         """
