@@ -179,7 +179,6 @@ class _Static:
     sigma_dn: np.ndarray  # (H, W) float32, noise std of base_dn
     base_frame: np.ndarray  # (H, W) output dtype, quantised base_dn (noise-free)
     bank: np.ndarray  # (H + 2m, W + 2m) float32 standard normals
-    never_negative: bool  # base_dn - sigma_dn * max|bank| >= 0 everywhere: no clipping at 0 needed
 
 
 class VisibleRenderer:
@@ -188,7 +187,7 @@ class VisibleRenderer:
     camera: the visible camera (world mm <-> px). clamps: blocks in front of the strip's
     ends. settings: :class:`VisibleSettings`. projector: the projector's mapping, needed
     only for stray light.
-    The constructor precomputes the static layers (tens of ms at 1080p).
+    The constructor precomputes the static layers (0.2-0.3 s at 1080p).
     """
 
     def __init__(self, camera: PlaneCamera, clamps: Sequence[ClampBlock] = (), settings: VisibleSettings | None = None,
@@ -204,7 +203,8 @@ class VisibleRenderer:
         self._extend_mm = tuple(max((b.x_max_mm - b.x_min_mm for b in self.clamps), default=0.0) for _ in range(2))
 
     # -- static layers ---------------------------------------------------------------------
-    def _illumination(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def _illumination(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(illumination incl. vignetting, vignetting, backdrop texture), each (H, W) float32."""
         s = self.settings
         h, w = self.camera.shape
         u = (np.arange(w, dtype=np.float32) - 0.5 * (w - 1)) / w
@@ -240,11 +240,8 @@ class VisibleRenderer:
         sigma = self._sigma_dn(base)
         m = s.noise_bank_margin_px
         bank = rng.standard_normal((h + 2 * m, w + 2 * m), dtype=np.float32)
-        # The bank read at any offset and sign cannot push the static scene below zero
-        # when base > sigma * max|bank| everywhere (then the full-frame clip is skipped).
-        never_negative = bool(np.all(base >= sigma * float(np.max(np.abs(bank)))))
         return _Static(base, strip_delta.astype(np.float32), vignette, clamp_cov, sigma,
-                       self._quantise(base), bank, never_negative)
+                       self._quantise(base), bank)
 
     def _blur(self, img: np.ndarray) -> np.ndarray:
         sig = self.settings.psf_sigma_px
@@ -259,12 +256,10 @@ class VisibleRenderer:
         var_e = np.maximum(signal_dn, 0.0) * e_per_dn + s.read_noise_e**2
         return (np.sqrt(var_e) / e_per_dn).astype(np.float32)
 
-    def _quantise(self, img_dn: np.ndarray, non_negative: bool = False) -> np.ndarray:
-        """Round to the nearest integer and saturate to the output dtype."""
-        if self.settings.dtype == "uint8":
-            # convertScaleAbs rounds and saturates |x|: clip negatives first unless known absent.
-            return cv2.convertScaleAbs(img_dn if non_negative else cv2.max(img_dn, 0.0))
-        return np.rint(np.clip(img_dn, 0.0, 65535.0)).astype(np.uint16)
+    def _quantise(self, img_dn: np.ndarray, plus: np.ndarray | float = 0.0) -> np.ndarray:
+        """round(img_dn + plus), saturated to the output dtype (one OpenCV pass; halves to even)."""
+        depth = cv2.CV_8U if self.settings.dtype == "uint8" else cv2.CV_16U
+        return cv2.add(img_dn, plus, dtype=depth)
 
     # -- the strip -------------------------------------------------------------------------
     @property
@@ -346,13 +341,9 @@ class VisibleRenderer:
         dy, dx = (int(x) for x in rng.integers(0, 2 * m + 1, size=2))
         sign = 1.0 if rng.random() < 0.5 else -1.0
         bank = st.bank[dy : dy + h, dx : dx + w]
-        noisy = cv2.multiply(st.sigma_dn, bank, scale=sign)
-        cv2.add(noisy, st.base_dn, dst=noisy)
-        frame = self._quantise(noisy, st.never_negative)
+        frame = self._quantise(cv2.multiply(st.sigma_dn, bank, scale=sign), st.base_dn)
         if roi is not None:
-            sub = cv2.multiply(self._sigma_dn(expected), np.ascontiguousarray(bank[roi]), scale=sign)
-            cv2.add(sub, expected, dst=sub)
-            frame[roi] = self._quantise(sub)
+            frame[roi] = self._quantise(cv2.multiply(self._sigma_dn(expected), bank[roi], scale=sign), expected)
         return frame
 
     def render_expected(
