@@ -367,10 +367,10 @@ class ThermalRenderer:
         """The noise-free frame (the mean of render()): (H, W) float32 degrees C."""
         h, w = self.camera.shape
         bg = np.asarray(background_c, dtype=np.float32)
-        if bg.ndim == 0:
-            bg = np.full((h, w), float(bg), dtype=np.float32)
-        elif bg.shape != (h, w):
+        if bg.ndim != 0 and bg.shape != (h, w):
             raise ValueError(f"background_c: expected a scalar or shape {(h, w)}, got {bg.shape}")
+        if not np.isfinite(bg).all():
+            raise ValueError("background_c: temperatures must be finite")
         if clamp_temp_c is None:
             clamp_t = [float(bg.mean())] * len(self.clamps)
         else:
@@ -378,9 +378,13 @@ class ThermalRenderer:
         radiometric = self.settings.mixing == "radiance"
         if radiometric:
             clamp_t = band_radiance(np.asarray(clamp_t, dtype=np.float64), self.settings.band_um).tolist()
-            scene = band_radiance(bg, self.settings.band_um).astype(np.float32)
+            bg_scene = band_radiance(bg, self.settings.band_um)
         else:
-            scene = bg.copy()
+            bg_scene = bg
+        if bg.ndim == 0:
+            scene = np.full((h, w), float(bg_scene), dtype=np.float32)
+        else:
+            scene = np.asarray(bg_scene, dtype=np.float32).copy()
         if stations_mm is not None:
             if temp_c is None:
                 raise ValueError("render: temp_c is required with stations_mm")
