@@ -282,14 +282,15 @@ def sample_strip(image: ProjectedImage, projector: Homography | PlaneCamera | np
         raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
     if not (band_width_mm > 0 and math.isfinite(band_width_mm)):
         raise ValueError(f"band_width_mm: must be finite and > 0, got {band_width_mm!r}")
-    if not np.all(np.isfinite(centres)) or np.any(np.all(centres[1:] == centres[:-1], axis=1)):
-        raise ValueError("centres_mm: centres must be finite and distinct neighbours")
     plus, minus = band_edges(centres, 0.5 * band_width_mm)
     area_mm2 = np.abs(_quad_area(minus[:-1], minus[1:], plus[1:], plus[:-1]))
     mapping = _Mapping(projector)
     corners = mapping.to_px(np.concatenate([plus, minus]))
-    if not np.all(np.isfinite(corners)):
-        raise ValueError("centres_mm: some cells map to infinity in the projector (check the mapping)")
+    # One check covers NaN centres, coincident neighbours (zero-area cells) and points the
+    # mapping sends to infinity; nothing non-finite may reach the table look-ups.
+    if not (np.isfinite(corners).all() and area_mm2.min() > 0.0):
+        raise ValueError("centres_mm: centres must be finite, distinct neighbours, and map to finite projector "
+                         "pixels")
     n_b = plus.shape[0]
     pp, mp = corners[:n_b], corners[n_b:]
     if method == "exact":
@@ -322,8 +323,8 @@ def _box_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray, m_l: int,
     corners = np.stack([mp[:-1], mp[1:], pp[:-1], pp[1:]], axis=-1)  # (n, 2 (u, v), 4)
     if m_w is None:
         d = corners @ np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])  # (n, 2, [along, across])
-        ratio = np.hypot(d[:, 0, 1], d[:, 1, 1]) / np.hypot(d[:, 0, 0], d[:, 1, 0])
-        m_w = max(1, int(round(m_l * float(np.median(ratio)))))
+        ratio = float(np.hypot(d[:, 0, 1], d[:, 1, 1]).sum() / np.hypot(d[:, 0, 0], d[:, 1, 0]).sum())
+        m_w = max(1, int(round(m_l * ratio)))
     tiles = m_l * m_w
     geo = (corners.reshape(2 * n, 4) @ _tile_weights(m_l, m_w)).reshape(n, 2, 3, tiles)
     cu, cv = geo[:, 0, 0], geo[:, 1, 0]

@@ -16,7 +16,7 @@ of 30-65 C) and TRANSITION_WIDTH_K = 4.375 K (so 30 C and 65 C are the midpoint 
 widths: kbar(30 C) = -5.12 /L, 98.5% of the room value, and kbar(65 C) = -0.094 /L, 1.8%).
 It is strictly increasing, so every sample is distinct. :func:`default_kbar_curve` samples it
 every 1 C from 10 C to 100 C into a :class:`~labctl.kbar_curve.KbarCurve` (the PCHIP
-interpolant of the samples is within 2e-4 /L of the formula everywhere; the simulator uses
+interpolant of the samples is within 1.3e-4 /L of the formula everywhere; the simulator uses
 the sampled curve, the same object type a measured calibration gives).
 
 Strip thermal model (:class:`StripThermal`)
