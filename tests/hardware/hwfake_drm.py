@@ -97,6 +97,7 @@ class FakeDrmCard:
         self.lock = threading.Lock()
         self.log: list[str] = []
         self.maps: list[mmap.mmap] = []
+        self.disabled_while_lit: bool | None = None
 
     # -- syscalls ------------------------------------------------------------------------
     def open(self, path, flags):
@@ -310,6 +311,10 @@ class FakeDrmCard:
 
     def _rmfb(self, buf):
         (fb_id,) = struct.unpack("<I", buf)
+        if fb_id == self.crtc["fb"]:
+            # removing the scanned-out framebuffer disables the CRTC (no signal from then on)
+            self.disabled_while_lit = bool(self._pixels(fb_id).any())
+            self.crtc.update(fb=0, mode=None)
         self.fbs.pop(fb_id, None)
         return 0
 
@@ -367,11 +372,17 @@ class FakeDrmCard:
 
     # -- what the tests look at ------------------------------------------------------------
     def scanout(self) -> np.ndarray:
-        """(H, W) uint32 XRGB8888 of the buffer the CRTC scans out, read from the file."""
+        """(H, W) uint32 XRGB8888 of the buffer the CRTC scans out, read from the file; all zero
+        when the CRTC is disabled (no signal)."""
         with self.lock:
             self._complete()
-            fb = self.fbs[self.crtc["fb"]]
-            d = self.dumbs[fb["handle"]]
+            fb_id = self.crtc["fb"]
+        if fb_id == 0:
+            return np.zeros((1080, 1920), np.uint32)
+        return self._pixels(fb_id)
+
+    def _pixels(self, fb_id: int) -> np.ndarray:
+        d = self.dumbs[self.fbs[fb_id]["handle"]]
         self.file.seek(d["offset"])
         raw = np.frombuffer(self.file.read(d["pitch"] * d["height"]), np.uint8)
         return raw.reshape(d["height"], d["pitch"])[:, :4 * d["width"]].copy().view("<u4")

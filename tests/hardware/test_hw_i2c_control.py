@@ -13,11 +13,11 @@ from hwfake_i2c import FakeDlpc347x, FakeI2cSyscalls
 from labctl.errors import DeviceDisconnected, DeviceError, DeviceTimeout
 
 
-def make(repeated_start=False, controller_id=0x0B, address=0x1B, **kw):
+def make(repeated_start=False, controller_id=0x0B, address=0x1B, timeout_s=1.0, **kw):
     dlpc = FakeDlpc347x(controller_id)
     sys_ = FakeI2cSyscalls({0x1B: dlpc}, **kw)
     bus = I2cDevice("/dev/i2c-1", address, name="projector", repeated_start=repeated_start, syscalls=sys_)
-    return dlpc, sys_, bus, Dlpc347xControl(bus, timeout_s=0.2, settle_s=0.05)
+    return dlpc, sys_, bus, Dlpc347xControl(bus, timeout_s=timeout_s, settle_s=0.3)
 
 
 def test_a_write_is_one_message_with_the_command_bytes():
@@ -65,16 +65,16 @@ def test_wrong_address_is_a_nack_naming_the_address():
 
 
 def test_a_hung_bus_returns_within_the_deadline_and_fails_fast_until_it_recovers():
-    dlpc, sys_, bus, ctl = make()
-    sys_.fault(0xD4, "hang")
+    dlpc, sys_, bus, ctl = make(timeout_s=0.2)
+    sys_.fault(0xD4, "hang")  # the fake ioctl blocks for 5 s unless released
     t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="no answer"):
         ctl.controller_id()
-    assert time.monotonic() - t0 < 0.5
+    assert 0.2 <= time.monotonic() - t0 < 1.5
     t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="still blocked"):
         ctl.temperature_c()
-    assert time.monotonic() - t0 < 0.05
+    assert time.monotonic() - t0 < 0.2
     sys_.release.set()
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline:

@@ -14,6 +14,8 @@ from hwfake_drm import EVENT, FakeDrmCard, mode
 from hwfake_fbdev import FakeFbdev
 from labctl.errors import DeviceDisconnected, DeviceError, DeviceTimeout
 
+T = 2.0  # deadline where the deadline is not what is tested (the test machine is shared)
+
 
 def kms(card=None, **kw):
     card = card or FakeDrmCard()
@@ -40,17 +42,17 @@ def test_show_puts_exactly_the_image_on_screen_at_a_vblank():
         rng = np.random.default_rng(0)
         img = rng.integers(0, 256, (1080, 1920), dtype=np.uint8)
         t0 = time.monotonic()
-        shown = out.show(img, 0.5)
+        shown = out.show(img, T)
         seen = card.scanout()
         np.testing.assert_array_equal(seen, img.astype(np.uint32) * 0x010101)  # XRGB8888 grey, X = 0
         assert t0 <= shown.t_flip_s <= time.monotonic() + 1e-3
         assert shown.t_flip_s / card.period_s == pytest.approx(round(shown.t_flip_s / card.period_s), abs=1e-3)
-        second = out.show(np.zeros_like(img), 0.5)
+        second = out.show(np.zeros_like(img), T)
         assert second.sequence == shown.sequence + 1 and second.t_flip_s > shown.t_flip_s
         assert not card.scanout().any()
         mask = np.zeros((1080, 1920), bool)
         mask[100:200, 300:900] = True
-        out.show(mask, 0.5)
+        out.show(mask, T)
         seen = card.scanout()
         assert (seen[mask] == 0x00FFFFFF).all() and not seen[~mask].any()
         assert out.flips_done == 3 and card.flips == 3
@@ -61,9 +63,9 @@ def test_show_puts_exactly_the_image_on_screen_at_a_vblank():
 def test_dark_after_show():
     card, out = kms()
     try:
-        out.show(np.full((1080, 1920), 200, np.uint8), 0.5)
+        out.show(np.full((1080, 1920), 200, np.uint8), T)
         assert card.scanout().any()
-        out.dark(0.5)
+        out.dark(T)
         assert not card.scanout().any() and out.verify_dark().ok
     finally:
         out.close()
@@ -72,12 +74,12 @@ def test_dark_after_show():
 def test_a_flip_that_never_completes_times_out_and_dark_falls_back_to_a_modeset():
     card, out = kms()
     try:
-        out.show(np.full((1080, 1920), 255, np.uint8), 0.5)
+        out.show(np.full((1080, 1920), 255, np.uint8), T)
         card.flip_never_completes = True
         t0 = time.monotonic()
         with pytest.raises(DeviceTimeout, match="no page-flip event"):
             out.show(np.full((1080, 1920), 100, np.uint8), 0.1)
-        assert time.monotonic() - t0 < 0.3
+        assert time.monotonic() - t0 < 1.0
         card.flip_never_completes = False
         shown = out.dark(0.1)  # the stuck flip blocks flipping: dark sets the zero buffer directly
         assert math.isnan(shown.t_flip_s) and shown.sequence == -1

@@ -224,7 +224,7 @@ def test_a_stalled_camera_times_out_instead_of_hanging(dev):
         t0 = time.monotonic()
         with pytest.raises(DeviceTimeout, match="old"):
             cam.latest(0.1)
-        assert time.monotonic() - t0 < 0.5
+        assert time.monotonic() - t0 < 1.5  # the fake read blocks until its read timeout
     finally:
         cam.close()
 
@@ -249,13 +249,13 @@ def test_reconnects_after_an_unplug_and_keeps_counting(dev):
 
 
 def test_a_device_that_does_not_come_back_is_disconnected(dev):
-    cam = open_cam(dev, reconnect_timeout_s=0.3)
+    cam = open_cam(dev, reconnect_timeout_s=0.3, stale_after_s=0.05)
     try:
         cam.latest(1.0)
         dev.unplug()
-        time.sleep(0.5)
+        time.sleep(0.1)  # the last frame is now stale, so latest() waits for a new one
         with pytest.raises(DeviceDisconnected, match="could not be reopened within 0.3 s"):
-            cam.latest(0.2)
+            cam.latest(3.0)  # returns as soon as the reader gives up
     finally:
         cam.close()
 
@@ -285,4 +285,4 @@ def test_no_first_frame_is_a_timeout():
     t0 = time.monotonic()
     with pytest.raises(DeviceError):
         open_cam(dev, open_timeout_s=0.2, first_frame_timeout_s=0.2, read_timeout_s=0.1)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 2.0

@@ -1,0 +1,23 @@
+# The lab bench's real rig: a UVC mono camera for the shape, a FLIR Lepton 3.5 on a
+# PureThermal board for the temperature, a DLPC3478 light engine on HDMI + I2C for the heat.
+# Check what this machine sees first:  labctl devices
+# Fields and defaults: docs/hardware.md ("Rig file").
+rig: lab-bench-1
+backend: hardware            # or: sim (then `scene: path.yaml`)
+devices:
+  visible:
+    driver: v4l2
+    device: /dev/video0
+    fourcc: GREY               # GREY, Y16, YUYV or MJPG; read back and checked at open
+    width: 1920
+    height: 1080
+    fps: 50
+  thermal:
+    driver: purethermal        # Y16 160x120 (+2 telemetry rows), T = (v - 27315) / 100
+    device: /dev/video2
+    telemetry: footer          # footer (PureThermal default), header, or off
+  projector:
+    output: {kind: kms, card: /dev/dri/card0, connector: HDMI-A-1, width: 1920, height: 1080, refresh_hz: 60}
+    control: {bus: /dev/i2c-1, address: 0x1B}
+    led_current: [0, 0, 1000]  # DAC codes R, G, B (not mA); LEDs with code 0 stay off
+calibration: {dir: calibration/}
