@@ -145,6 +145,50 @@ def snap_rows(eps: float = 0.012, duration: float = 4.0) -> list[dict]:
     return out
 
 
+def demo_rows(eps: float = 0.012, n: int = 100) -> list[dict]:
+    """The snap on both sides of threshold: kbar = alpha p ramped smoothly (smoothstep) over
+    5 T_b from the up arch, then held until settled (tol 1e-5) or 30 T_b. alpha is 0.99 and
+    1.01 times the continuation solver's threshold (sim.continuation.analyse); the symmetric
+    profile is applied as -p (the continuation solver quotes +p against the down state)."""
+    from sim.continuation import analyse
+    from sim.modes import curvature_profile
+    from sim.profiles import symmetric_snap
+
+    cases = (("top-hat 0.7", top_hat(PROFILE_WIDTH), 1.0), ("symmetric", symmetric_snap(), -1.0),
+             ("mode-1 curvature", curvature_profile(BC.CLAMPED, 1), 1.0))
+    out = []
+    for name, profile, sign in cases:
+        th = analyse(profile, BC.CLAMPED, eps, tol=1e-8).threshold
+        for factor in (0.99, 1.01, 1.3) if name.startswith("mode") else (0.99, 1.01):
+            rod = Rod.buckled(BC.CLAMPED, eps, n)
+            h0 = rod.centre_height
+            alpha = sign * factor * th.alpha
+            t0 = time.perf_counter()
+            heights, kinetic, times = [h0], [0.0], [0.0]
+            chunks = 250
+            for i in range(1, chunks + 1):
+                x = i / chunks
+                rod.advance(5.0 / chunks, kbar=profile.scaled(alpha * x * x * (3 - 2 * x)))
+                heights.append(rod.centre_height), kinetic.append(rod.kinetic_energy), times.append(rod.t)
+            while rod.t < 30.0 and not (rod.t > 5.5 and rod.is_settled(1e-5)):
+                rod.advance(0.02)
+                heights.append(rod.centre_height), kinetic.append(rod.kinetic_energy), times.append(rod.t)
+            cpu = time.perf_counter() - t0
+            h = np.array(heights)
+            below = np.flatnonzero(h < -0.5 * h0)  # gone over (half-way down)
+            out.append({
+                "profile": name,
+                "alpha/alpha_c": factor,
+                "transition": th.transition.value,
+                "t_over_Tb": float(times[below[0]]) if below.size else math.nan,
+                "max_KE": max(kinetic),
+                "h_final/h0": rod.centre_height / h0,
+                "settled_Tb": rod.t,
+                "cpu_s": cpu,
+            })
+    return out
+
+
 def _print_table(table: list[dict]) -> None:
     keys = list(table[0])
     cells = [[_fmt(r[k]) for k in keys] for r in table]
@@ -169,3 +213,5 @@ if __name__ == "__main__":
         _print_table(rows(eps))
     print("\nrod dynamics: a snap (kbar stepped to 1.1 alpha_c), 4 T_b, eps = 0.012")
     _print_table(snap_rows())
+    print("\nrod dynamics: ramp to 0.99 / 1.01 x the continuation threshold, N = 100, eps = 0.012")
+    _print_table(demo_rows())

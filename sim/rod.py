@@ -79,7 +79,7 @@ DEFAULT_IMPERFECTION = 1e-5
 _MAX_NEWTON = 12
 _MAX_SPLIT = 4
 
-KbarLike = "Callable[[np.ndarray], np.ndarray] | np.ndarray | float"
+KbarLike = Callable[[np.ndarray], np.ndarray] | np.ndarray | float
 
 
 class RodStepError(RuntimeError):

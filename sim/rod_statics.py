@@ -11,14 +11,20 @@ dynamics can be checked against them and the rod's discretisation error read off
 - :func:`stability`: the smallest eigenvalue of the Hessian of the Lagrangian restricted to
   the tangent space of the two constraints, divided by h so that it approximates the
   continuous operator's eigenvalue (mesh independent). Negative means unstable.
-- :func:`rod_threshold`: continuation of the branch that starts at the unstimulated arch,
-  parametrised by the monotone quantity q = <theta, theta_0> / <theta_0, theta_0> (the
-  base-state amplitude, 1 at alpha = 0), with alpha solved for; this passes folds without
-  special treatment (PHYSICS.md section 6). The threshold is the first zero of the
-  stability eigenvalue along the branch, located by Brent's method on q to ``xtol``; a fold
-  is told from a branch point by d alpha / d q = 0 there. It is the rod's threshold at this N
-  (its discretisation error is measured in bench/rod_rows.py); quote physical thresholds from
-  the continuation solver.
+- :func:`rod_threshold`: pseudo-arclength continuation of R(theta, f, v, alpha) = 0 from
+  the arch buckled under the base kbar, in the direction in which the stimulation raises f
+  (it opposes the state, PHYSICS.md section 3), so folds are passed without special
+  treatment (PHYSICS.md section 6). The fixed-alpha Jacobian is the bordered (KKT) matrix of
+  the constrained Hessian, so the sign of its determinant flips exactly when a constrained
+  eigenvalue crosses zero, at a fold and at a branch point alike; that sign is watched along
+  the branch and the crossing located by Brent's method on the arclength (the determinant
+  relative to the bracket start). A fold (alpha stationary along the branch there) is a
+  symmetric snap, a branch point (alpha moving) an asymmetric one; a branch whose base-state
+  amplitude q = <theta, theta_start> / <theta_start, theta_start> falls to 0 without any
+  crossing has gone over continuously. Dense (N+3)-square solves: O(N^3), about 50 ms at
+  N = 100, 0.2 s at N = 200 (bench/rod_rows.py). This is the rod's threshold at its N, to
+  measure its discretisation error (it converges at second order to the continuation
+  solver's value); quote physical thresholds from sim.continuation.
 
 Units as in :mod:`sim.rod_grid`.
 """

@@ -333,6 +333,49 @@ def test_rod_static_shapes_converge_to_the_continuation_equilibrium(continuation
     assert np.max(np.abs(raw.theta - rod.theta)) < 1e-4
 
 
+@pytest.mark.parametrize("bc", [BC.CLAMPED, BC.PINNED, BC.MIXED])
+def test_all_three_end_conditions_converge_to_the_continuation_equilibrium(bc):
+    from sim.elastica import Kbar, solve
+
+    eps, alpha, profile = 0.03, 0.8, top_hat(0.5, offset=0.1)  # off-centre: no symmetry
+    eq = None
+    for frac in np.linspace(0.2, 1.0, 5):
+        eq = solve(Kbar(profile, frac * alpha), bc, eps, guess=eq)
+    errors = {"f": [], "h": [], "v": []}
+    for n in (60, 120):
+        grid = RodGrid(n, bc)
+        st = buckled(grid, eps, alpha * grid.node_kbar(profile))
+        errors["f"].append(st.f / eq.f - 1.0)
+        errors["h"].append(grid.height_at(st.theta) / eq.centre_height - 1.0)
+        if bc is BC.PINNED:
+            assert abs(st.v) < 1e-10 and abs(eq.v) < 1e-10  # moment balance about a pin
+        else:
+            errors["v"].append(st.v / eq.v - 1.0)
+    for err in errors.values():
+        if err:
+            assert abs(err[0]) < 5.0 / 60**2 and 3.5 < err[0] / err[1] < 4.5
+            assert abs((4 * err[1] - err[0]) / 3) < 2e-6
+
+
+@pytest.mark.parametrize("bc", [BC.CLAMPED, BC.PINNED, BC.MIXED])
+def test_dynamics_relax_onto_the_static_equilibrium_for_every_end_condition(bc):
+    rod = Rod.buckled(bc, EPS, 40)
+    rod.set_kbar(top_hat(0.5, offset=0.1).scaled(0.8))
+    result = rod.relax(tol=1e-7, polish=False)
+    assert result.settled
+    static = solve_static(rod.grid, rod.kbar_nodes, EPS, rod.theta, rod.f, rod.v)
+    assert np.max(np.abs(rod.theta - static.theta)) < 1e-6
+    assert rod.f == pytest.approx(static.f, rel=1e-6)
+    moment = rod.curvature - rod.kbar_nodes
+    scale = np.max(np.abs(moment))
+    # A pin carries no moment (the interior moments extrapolate to ~0 at it); a clamp does.
+    for end, step, clamped in ((0, 1, bc.left_clamped), (-1, -1, bc.right_clamped)):
+        if clamped:
+            assert abs(moment[end]) > 0.2 * scale
+        else:
+            assert abs(2 * moment[end + step] - moment[end + 2 * step]) < 0.01 * scale
+
+
 def test_imperfection_lowers_a_branch_point_threshold_slightly():
     # It turns the branch point into a fold, lower by ~ delta^(2/3).
     grid = RodGrid(60, BC.CLAMPED)
