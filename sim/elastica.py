@@ -776,7 +776,7 @@ def _solve_from_singular_guess(system: EquilibriumSystem, xg: np.ndarray, K_old:
     theta = xg[N] + system.mesh.Q @ xg[:N] + K_old
     rs = system.residual_scale(xg, theta, eps_old)
     _, sv, vt = np.linalg.svd(J * us[None, :] / rs[:, None])
-    if sv[-1] > 1e-4 * sv[0]:
+    if sv[-1] > 1e-7 * sv[0]:
         return None
     phi = us * vt[-1]
     phi /= max(float(np.max(np.abs(phi[N] + system.mesh.Q @ phi[:N]))), 1e-300)  # unit turn of theta
@@ -896,10 +896,13 @@ class Tracked(NamedTuple):
 
     status: "on-branch" (converged near the previous state and stable), "unstable" (converged
         near it but the constrained Hessian has a negative eigenvalue: the state exists but the
-        arch will leave it), or "lost" (Newton failed from the previous state, or converged to a
-        state farther than ``max_change`` from it: the branch ended, the arch snaps).
+        arch will leave it, e.g. a symmetric arch past its branch point), or "lost" (Newton
+        failed from the previous state, or converged to a state whose theta differs from the
+        previous one by more than ``max_change`` of the previous state's RMS theta: the branch
+        ended at a fold and the arch snaps).
     equilibrium: the new state (None when lost). lambda_min: smallest eigenvalue of the
-        constrained second variation (NaN when not computed). change: RMS theta change, rad.
+        constrained second variation, 1/L^2 (NaN when not computed). change: RMS theta
+        change relative to the previous state's RMS theta (NaN when Newton failed).
     """
 
     status: str
@@ -909,17 +912,20 @@ class Tracked(NamedTuple):
 
 
 def track(kbar: Kbar | Profile | float, bc: BC | str, eps: float, previous: Equilibrium, *,
-          max_change: float = 0.25, check_stability: bool = True, mesh: MeshSpec | None = None) -> Tracked:
+          max_change: float = 0.3, check_stability: bool = True, mesh: MeshSpec | None = None) -> Tracked:
     """Follow the previous equilibrium to a slightly changed kbar (and/or eps).
 
-    A snap shows up as status "lost" (fold passed: no nearby equilibrium) or "unstable"
+    This is the simulator's per-step call (about 1 ms with the stability check on the default
+    mesh). A snap shows up as status "lost" (fold passed: no nearby equilibrium) or "unstable"
     (branch point passed: the symmetric state still exists but is unstable).
     """
     try:
         eq = solve(kbar, bc, eps, previous, mesh=mesh, max_iter=25)
     except NoEquilibrium:
         return Tracked("lost", None, math.nan, math.nan)
-    change = eq.distance(previous)
+    w = previous.system.mesh.w
+    size = max(math.sqrt(float(w @ (previous.theta * previous.theta))), math.sqrt(2.0 * previous.eps) * 1e-3)
+    change = eq.distance(previous) / size
     if change > max_change:
         return Tracked("lost", None, math.nan, change)
     lam = math.nan
