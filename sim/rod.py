@@ -352,7 +352,7 @@ class Rod:
             # The equations are linear in F and nonlinear only through dt * w, so once
             # dt * dw is below 1e-7 the residual left (quadratic in it, ~ (h/dt) (dt dw)^2)
             # is at round-off.
-            if dt * np.max(np.abs(dw)) <= 1e-7:
+            if dt * np.abs(dw).max() <= 1e-7:
                 break
         else:
             raise RodStepError(f"Newton did not converge in {_MAX_NEWTON} iterations (dt = {dt:g})")
@@ -573,19 +573,24 @@ def _second_difference(force: np.ndarray) -> np.ndarray:
 def _compatible(u: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """The node velocities nearest to u (N-1, 2) in the kinetic-energy norm that do not
     stretch any segment of the shape theta (N,): t_k . (u_{k+1} - u_k) = 0, u_0 = u_N = 0."""
-    n = theta.size
-    t = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-    full = np.zeros((n + 1, 2))
-    full[1:-1] = u
-    stretch = np.einsum("ij,ij->i", t, np.diff(full, axis=0))
-    off = -np.cos(np.diff(theta))
-    diag = np.full(n, 2.0)
+    c, s = np.cos(theta), np.sin(theta)
+    ux, uy = u[:, 0], u[:, 1]
+    # stretch_k = t_k . (u_{k+1} - u_k), with the fixed end nodes at rest
+    stretch = np.empty(theta.size)
+    stretch[1:-1] = c[1:-1] * (ux[1:] - ux[:-1]) + s[1:-1] * (uy[1:] - uy[:-1])
+    stretch[0] = c[0] * ux[0] + s[0] * uy[0]
+    stretch[-1] = -(c[-1] * ux[-1] + s[-1] * uy[-1])
+    off = -(c[1:] * c[:-1] + s[1:] * s[:-1])  # -cos(theta_{k+1} - theta_k)
+    diag = np.full(theta.size, 2.0)
     diag[0] = diag[-1] = 1.0
-    _, _, _, mu, info = lapack.dgtsv(off.copy(), diag, off.copy(), -stretch)
+    _, _, _, mu, info = lapack.dgtsv(off, diag, off.copy(), -stretch, overwrite_b=1)
     if info != 0:
         raise RodStepError(f"velocity projection failed (dgtsv info {info})")
     # u_j += (mu_{j-1} t_{j-1} - mu_j t_j) / m, with m absorbed in mu.
-    return u + mu[:-1, None] * t[:-1] - mu[1:, None] * t[1:]
+    out = np.empty_like(u)
+    out[:, 0] = ux + mu[:-1] * c[:-1] - mu[1:] * c[1:]
+    out[:, 1] = uy + mu[:-1] * s[:-1] - mu[1:] * s[1:]
+    return out
 
 
 def _sinc_and_prime(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -593,8 +598,8 @@ def _sinc_and_prime(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x2 = x * x
     sc = 1.0 - x2 * (1.0 / 6.0 - x2 / 120.0)
     scp = x * (x2 / 30.0 - 1.0 / 3.0)
-    if np.max(np.abs(x)) >= 1e-2:
-        big = np.abs(x) >= 1e-2
+    if x2.max() >= 1e-4:
+        big = x2 >= 1e-4
         xb = x[big]
         sc[big] = np.sin(xb) / xb
         scp[big] = (xb * np.cos(xb) - np.sin(xb)) / (xb * xb)
