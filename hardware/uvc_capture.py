@@ -276,6 +276,7 @@ class UvcStream:
         got_any = False
         reconnected = False
         bad_in_row = 0
+        opened_at = time.monotonic()
         try:
             while not self._stop.is_set():
                 ok, frame = cap.read()
@@ -283,15 +284,21 @@ class UvcStream:
                 if self._stop.is_set():
                     break
                 if not ok or frame is None:
-                    cap.release()
-                    cap = None
                     if not got_any:
-                        if isinstance(self.device, str) and not self._exists(self.device):
+                        gone = isinstance(self.device, str) and not self._exists(self.device)
+                        if not gone and t_host - opened_at < self._first_frame_timeout_s:
+                            time.sleep(0.02)  # a slow first exposure; ENOSPC fails every try
+                            continue
+                        cap.release()
+                        cap = None
+                        if gone:
                             self._fail(DeviceDisconnected(self.name, f"{self.device} disappeared before the "
                                                                      f"first frame"))
                         else:
                             self._fail(DeviceError(self.name, self._hint(self.device)))
                         return
+                    cap.release()
+                    cap = None
                     cap = self._reconnect(t_host)
                     if cap is None:
                         return

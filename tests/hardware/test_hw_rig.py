@@ -18,7 +18,7 @@ from labctl.devices import Projector, ThermalCamera, VisibleCamera
 from labctl.errors import ConfigError, DeviceDisconnected
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples/rigs/lab.yaml"
-FAST = {"open_timeout_s": 1.0, "first_frame_timeout_s": 1.0, "read_timeout_s": 0.1, "reconnect_timeout_s": 0.3}
+FAST = {"open_timeout_s": 1.0, "first_frame_timeout_s": 0.5, "read_timeout_s": 0.1, "reconnect_timeout_s": 0.3}
 
 
 def devices(**over):

@@ -263,8 +263,10 @@ def test_a_device_that_does_not_come_back_is_disconnected(dev):
 def test_enospc_at_stream_start_is_named():
     dev = FakeUvcDevice("/dev/video0", MODES, small_frame)
     dev.enospc = True
+    t0 = time.monotonic()
     with pytest.raises(DeviceError) as err:
-        open_cam(dev)
+        open_cam(dev, first_frame_timeout_s=0.3)
+    assert time.monotonic() - t0 >= 0.3  # retried until the first-frame deadline, not at the first failure
     assert "ENOSPC" in str(err.value) and "USB bandwidth" in str(err.value) and "/dev/video0" in str(err.value)
 
 
@@ -279,6 +281,17 @@ def test_missing_and_unopenable_devices():
         open_cam(dev)
 
 
+def test_a_slow_first_frame_is_not_mistaken_for_enospc():
+    dev = FakeUvcDevice("/dev/video0", MODES, small_frame)
+    dev.frames_at_stream_start = 0
+    threading.Timer(0.3, dev.emit).start()  # the first exposure takes 0.3 s; reads time out at 0.1 s
+    cam = open_cam(dev, first_frame_timeout_s=2.0)
+    try:
+        assert frame_k(cam.latest(1.0)) == 0
+    finally:
+        cam.close()
+
+
 def test_no_first_frame_is_a_timeout():
     dev = FakeUvcDevice("/dev/video0", MODES, small_frame)
     dev.frames_at_stream_start = 0
@@ -286,3 +299,26 @@ def test_no_first_frame_is_a_timeout():
     with pytest.raises(DeviceError):
         open_cam(dev, open_timeout_s=0.2, first_frame_timeout_s=0.2, read_timeout_s=0.1)
     assert time.monotonic() - t0 < 2.0
+
+
+def test_property_ids_match_the_installed_opencv():
+    import cv2
+
+    from hardware import uvc_capture as u
+
+    for name in ("CAP_V4L2", "CAP_PROP_POS_MSEC", "CAP_PROP_FRAME_WIDTH", "CAP_PROP_FRAME_HEIGHT", "CAP_PROP_FPS",
+                 "CAP_PROP_FOURCC", "CAP_PROP_CONVERT_RGB", "CAP_PROP_BUFFERSIZE", "CAP_PROP_READ_TIMEOUT_MSEC"):
+        assert getattr(u, name) == getattr(cv2, name), name
+
+
+def test_a_real_opencv_capture_on_a_missing_device_fails_cleanly():
+    """The real cv2.VideoCapture (no fake): a node that does not exist is a clear error."""
+    with pytest.raises(DeviceDisconnected, match="no such device /dev/video97"):
+        V4l2Camera("/dev/video97", "GREY", 640, 480, 30, open_timeout_s=1.0, first_frame_timeout_s=0.5)
+
+
+def test_a_real_opencv_capture_on_a_file_that_is_not_a_camera(tmp_path):
+    fake_node = tmp_path / "video0"
+    fake_node.write_bytes(b"\0" * 64)
+    with pytest.raises(DeviceError, match="could not open"):
+        V4l2Camera(str(fake_node), "GREY", 640, 480, 30, open_timeout_s=2.0, first_frame_timeout_s=0.5)
