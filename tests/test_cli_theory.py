@@ -210,3 +210,20 @@ def test_profile_from_spec_names_file_and_field(tmp_path):
         with pytest.raises(ConfigError) as info:
             profile_from_spec(spec, file=proto)
         assert proto in str(info.value) and field in str(info.value)
+
+
+def test_nonlinear_method_has_the_same_json_shape_and_agrees_in_the_shallow_limit(capsys):
+    argv = ("--profile", "rect", "--width", "0.7", "--eps", "1e-4", "--json")
+    _, out_s, _ = run(capsys, *argv)
+    code, out_n, err = run(capsys, *argv, "--method", "nonlinear")
+    assert code == 0 and err == ""
+    shallow, nonlinear = json.loads(out_s), json.loads(out_n)
+    assert nonlinear["method"] == "nonlinear"
+    for key in ("bc", "eps", "threshold", "energy_release", "passive"):
+        assert key in nonlinear
+        if isinstance(shallow[key], dict):
+            assert set(nonlinear[key]) == set(shallow[key])
+    assert nonlinear["threshold"]["transition"] == shallow["threshold"]["transition"] == "asymmetric-snap"
+    # eps = 1e-4: the nonlinear correction to the threshold is O(eps), i.e. ~1e-4 relative
+    assert nonlinear["threshold"]["alpha_per_sqrt_eps"] == pytest.approx(shallow["threshold"]["alpha_per_sqrt_eps"],
+                                                                         rel=3e-4)

@@ -32,8 +32,14 @@ def _run_shallow(profile: Any, bc: str, eps: float, args: argparse.Namespace):
     return analyse(profile, bc, eps, n_modes=args.modes or DEFAULT_N_MODES)
 
 
+def _run_nonlinear(profile: Any, bc: str, eps: float, args: argparse.Namespace):
+    from sim.continuation import analyse
+
+    return analyse(profile, bc, eps)
+
+
 #: method name -> runner(profile, bc, eps, args) -> sim.theory_result.TheoryResult
-METHODS: dict[str, Callable[..., Any]] = {"shallow": _run_shallow}
+METHODS: dict[str, Callable[..., Any]] = {"shallow": _run_shallow, "nonlinear": _run_nonlinear}
 
 
 def register(subparsers) -> None:
