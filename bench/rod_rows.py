@@ -15,7 +15,10 @@ The equilibrium is the up state at alpha = alpha_c / 2; err_height_rel is its ce
 against the converged reference. References (threshold and height): Richardson
 extrapolation of the rod itself at N = 200 and 400 (second-order convergence with the
 profile's jumps on nodes; the extrapolate of N = 100/200 and 200/400 agree to 2e-8), so the
-reference does not depend on any other solver. Times are medians of repeats, in ms.
+reference does not depend on any other solver. Times are CPU time of this process
+(time.process_time, medians of repeats, ms), so that other work on a shared machine
+inflates them less than wall time; run with OPENBLAS_NUM_THREADS=1 (the dense solves of the
+statics would otherwise count several threads).
 
 Run ``python bench/rod_rows.py [eps ...]`` for the table plus the dynamics table (cost and
 accuracy of a simulated snap against dt and N).
@@ -47,9 +50,9 @@ PROFILE_WIDTH = 0.7
 def _median_ms(func, repeats: int) -> tuple[float, object]:
     times, out = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = func()
-        times.append(1e3 * (time.perf_counter() - t0))
+        times.append(1e3 * (time.process_time() - t0))
     return statistics.median(times), out
 
 
@@ -121,11 +124,11 @@ def snap_rows(eps: float = 0.012, duration: float = 4.0) -> list[dict]:
             rod = Rod.buckled(BC.CLAMPED, eps, n, dt=dt)
             rod.set_kbar(top_hat(PROFILE_WIDTH).scaled(alpha))
             heights = []
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for _ in range(int(round(duration / 0.02))):
                 rod.advance(0.02)
                 heights.append(rod.centre_height)
-            return np.array(heights), 1e3 * (time.perf_counter() - t0), rod
+            return np.array(heights), 1e3 * (time.process_time() - t0), rod
 
         ref, _, rod_ref = history(1.25e-4)
         down = buckled(grid, eps, rod_ref.kbar_nodes, direction=-1)
@@ -163,7 +166,7 @@ def demo_rows(eps: float = 0.012, n: int = 100) -> list[dict]:
             rod = Rod.buckled(BC.CLAMPED, eps, n)
             h0 = rod.centre_height
             alpha = sign * factor * th.alpha
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             heights, kinetic, times = [h0], [0.0], [0.0]
             chunks = 250
             for i in range(1, chunks + 1):
@@ -173,7 +176,7 @@ def demo_rows(eps: float = 0.012, n: int = 100) -> list[dict]:
             while rod.t < 30.0 and not (rod.t > 5.5 and rod.is_settled(1e-5)):
                 rod.advance(0.02)
                 heights.append(rod.centre_height), kinetic.append(rod.kinetic_energy), times.append(rod.t)
-            cpu = time.perf_counter() - t0
+            cpu = time.process_time() - t0
             h = np.array(heights)
             below = np.flatnonzero(h < -0.5 * h0)  # gone over (half-way down)
             out.append({

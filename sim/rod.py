@@ -438,9 +438,10 @@ class Rod:
                 self._force[:] = (state.f, -state.v)
                 polished = True
         if settled:
-            self._u[:] = 0.0
-            self._accel[:] = 0.0
-            self._w[:] = 0.0
+            self._u = np.zeros_like(self._u)
+            self._accel = np.zeros_like(self._accel)
+            self._w = np.zeros_like(self._w)
+            self._last_dt = 0.0  # the predictor's history no longer applies
         return RelaxResult(self.t - t0, settled, polished)
 
     # -- state ------------------------------------------------------------------------
