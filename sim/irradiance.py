@@ -196,7 +196,12 @@ _CORNER_B = np.array([2, 2, 3, 3])  # ... and b
 
 
 class _Mapping:
-    """world mm -> projector px and its Jacobian, from a Homography, PlaneCamera or (3, 3) array."""
+    """world mm -> projector px from a Homography, a PlaneCamera or a (3, 3) array.
+
+    With lens distortion (a PlaneCamera that has one) only the footprints' corners are
+    distorted, their edges stay straight between them: a projector's distortion bends a
+    0.2 mm edge by far less than a pixel.
+    """
 
     def __init__(self, projector: Homography | PlaneCamera | np.ndarray):
         self.camera = projector if isinstance(projector, PlaneCamera) else None
@@ -210,21 +215,19 @@ class _Mapping:
             if not isinstance(projector, Homography):
                 projector = Homography(np.asarray(projector, dtype=np.float64))
             self.homography = projector
-            self.to_px = projector.apply
+            self.to_px = self._apply_homography
 
-    def px_and_jacobian(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
-        """(u, v, du/dx, du/dy, dv/dx, dv/dy) at world points x, y (n,) mm, each (n,)."""
-        if self.camera is not None:
-            p = np.stack([x, y], axis=1)
-            px = self.camera.world_to_pixel(p)
-            j = self.camera.jacobian(p)
-            return px[:, 0], px[:, 1], j[:, 0, 0], j[:, 0, 1], j[:, 1, 0], j[:, 1, 1]
+    def _apply_homography(self, points: np.ndarray) -> np.ndarray:
+        """``Homography.apply`` for an (m, 2) float64 array, in fewer array operations."""
         m = self.homography.matrix
-        rw = 1.0 / (m[2, 0] * x + m[2, 1] * y + m[2, 2])
-        u = (m[0, 0] * x + m[0, 1] * y + m[0, 2]) * rw
-        v = (m[1, 0] * x + m[1, 1] * y + m[1, 2]) * rw
-        return (u, v, (m[0, 0] - u * m[2, 0]) * rw, (m[0, 1] - u * m[2, 1]) * rw,
-                (m[1, 0] - v * m[2, 0]) * rw, (m[1, 1] - v * m[2, 1]) * rw)
+        x = points[:, 0]
+        y = points[:, 1]
+        with np.errstate(divide="ignore"):
+            rw = 1.0 / (m[2, 0] * x + m[2, 1] * y + m[2, 2])
+        out = np.empty_like(points)
+        out[:, 0] = (m[0, 0] * x + m[0, 1] * y + m[0, 2]) * rw
+        out[:, 1] = (m[1, 0] * x + m[1, 1] * y + m[1, 2]) * rw
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -243,6 +246,25 @@ class StripIrradiance:
     footprint_area_mm2: np.ndarray
     method: str
     tiles: tuple[int, int]
+
+
+def _band_edges(xy: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`labctl.mask.band_edges` for a scalar half width (the same construction, to
+    round-off; tests check it), in fewer array operations: it runs once per shape."""
+    d = np.diff(xy, axis=0)
+    bounds = np.empty((xy.shape[0] + 1, 2))
+    bounds[1:-1] = xy[:-1] + 0.5 * d
+    bounds[0] = xy[0] - 0.5 * d[0]
+    bounds[-1] = xy[-1] + 0.5 * d[-1]
+    chord = np.empty_like(bounds)
+    chord[1:-1] = d
+    chord[0] = d[0]
+    chord[-1] = d[-1]
+    scale = half_width / np.maximum(np.hypot(chord[:, 0], chord[:, 1]), 1e-12)
+    offset = np.empty_like(bounds)
+    offset[:, 0] = -chord[:, 1] * scale
+    offset[:, 1] = chord[:, 0] * scale
+    return bounds + offset, bounds - offset
 
 
 def _quad_area(q0: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray) -> np.ndarray:
@@ -268,8 +290,6 @@ def sample_strip(image: ProjectedImage, projector: Homography | PlaneCamera | np
     between neighbouring centres, across the chord's normal, the end ones half a cell beyond
     the end centres), the same construction as the controller's masks.
     """
-    from labctl.mask import band_edges
-
     if method not in ("boxes", "exact"):
         raise ValueError(f"method: must be 'boxes' or 'exact', got {method!r}")
     if isinstance(tiles_along, bool) or int(tiles_along) != tiles_along or tiles_along < 1:
@@ -282,7 +302,7 @@ def sample_strip(image: ProjectedImage, projector: Homography | PlaneCamera | np
         raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
     if not (band_width_mm > 0 and math.isfinite(band_width_mm)):
         raise ValueError(f"band_width_mm: must be finite and > 0, got {band_width_mm!r}")
-    plus, minus = band_edges(centres, 0.5 * band_width_mm)
+    plus, minus = _band_edges(centres, 0.5 * band_width_mm)
     area_mm2 = np.abs(_quad_area(minus[:-1], minus[1:], plus[1:], plus[:-1]))
     mapping = _Mapping(projector)
     corners = mapping.to_px(np.concatenate([plus, minus]))
@@ -321,10 +341,12 @@ def _box_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray, m_l: int,
     """Integral and area (px) of each cell quad (mp[i], mp[i+1], pp[i+1], pp[i]) by tile boxes."""
     n = pp.shape[0] - 1
     corners = np.stack([mp[:-1], mp[1:], pp[:-1], pp[1:]], axis=-1)  # (n, 2 (u, v), 4)
-    if m_w is None:
-        d = corners @ np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])  # (n, 2, [along, across])
-        ratio = float(np.hypot(d[:, 0, 1], d[:, 1, 1]).sum() / np.hypot(d[:, 0, 0], d[:, 1, 0]).sum())
-        m_w = max(1, int(round(m_l * ratio)))
+    if m_w is None:  # square tiles: the band's width over the cell length, at the middle cell
+        k = n // 2
+        (m0u, m0v), (m1u, m1v), (p0u, p0v), (p1u, p1v) = mp[k], mp[k + 1], pp[k], pp[k + 1]
+        across = math.hypot(p0u - m0u + p1u - m1u, p0v - m0v + p1v - m1v)
+        along = math.hypot(m1u - m0u + p1u - p0u, m1v - m0v + p1v - p0v)
+        m_w = max(1, int(round(m_l * across / along)))
     tiles = m_l * m_w
     geo = (corners.reshape(2 * n, 4) @ _tile_weights(m_l, m_w)).reshape(n, 2, 3, tiles)
     cu, cv = geo[:, 0, 0], geo[:, 1, 0]
@@ -462,7 +484,8 @@ class BackgroundIrradiance:
 
     def at_world(self, points_mm: np.ndarray) -> np.ndarray:
         """Background irradiance at world points (..., 2) mm, W/m^2."""
-        return self.at_pixels(self._mapping.to_px(as_points(points_mm, "points_mm")))
+        p = as_points(points_mm, "points_mm")
+        return self.at_pixels(self._mapping.to_px(p.reshape(-1, 2)).reshape(p.shape))
 
 
 def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCamera | np.ndarray,

@@ -103,6 +103,17 @@ def _exact_reference(image: np.ndarray, rig: Homography, centres: np.ndarray, ce
     return np.array(out)
 
 
+def test_footprints_are_the_controllers_band_edges():
+    from sim.irradiance import _band_edges
+
+    for geometry in ("straight", "arch", "steep arch"):
+        centres, _ = _placed(geometry)
+        ours = _band_edges(centres, 0.3)
+        theirs = band_edges(centres, 0.3)
+        np.testing.assert_allclose(ours[0], theirs[0], rtol=0, atol=1e-13)
+        np.testing.assert_allclose(ours[1], theirs[1], rtol=0, atol=1e-13)
+
+
 # -- the exact method is exact ---------------------------------------------------------------------
 @pytest.mark.parametrize("geometry", ["straight", "arch", "steep arch"])
 def test_exact_method_matches_polygon_clipping(geometry):
