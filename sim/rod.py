@@ -112,8 +112,9 @@ class RelaxResult:
 class Rod:
     """A damped inextensible rod of N segments, compressed by eps, with time-varying kbar.
 
-    theta: (N,) initial segment angles (rad) at the segment midpoints; projected onto the
-        end constraints (a least-change correction; ValueError if the shape is too far off).
+    theta: (N,) initial segment angles (rad) at the segment midpoints; corrected onto the
+        end constraints (the smooth correction that changes the bending least; ValueError if
+        the right end misses its clamp by more than 0.05 L).
     bc: boundary condition (BC or its name). eps: end-to-end compression, 0 < eps < 1.
     kbar: initial preferred curvature (see :meth:`set_kbar`), 1/L.
     damping: :class:`Damping` (default ``Damping.from_ratios(bc=bc)``: zeta = 0.05).
@@ -139,12 +140,13 @@ class Rod:
             raise ValueError(f"theta must be a 1-D array of segment angles, got shape {theta.shape}")
         if not np.all(np.isfinite(theta)):
             raise ValueError("theta must be finite")
-        if not (isinstance(eps, (int, float)) and 0.0 < eps < 1.0):
+        eps = _number("eps", eps)
+        if not 0.0 < eps < 1.0:
             raise ValueError(f"eps must be in (0, 1), got {eps!r}")
-        if not (isinstance(unresolved_decay_rate, (int, float)) and 0.0 <= unresolved_decay_rate <= 1e3):
+        unresolved_decay_rate = _number("unresolved_decay_rate", unresolved_decay_rate)
+        if not 0.0 <= unresolved_decay_rate <= 1e3:
             raise ValueError(f"unresolved_decay_rate must be in [0, 1000] per T_b, got {unresolved_decay_rate!r}")
-        if not (isinstance(imperfection, (int, float)) and math.isfinite(imperfection)):
-            raise ValueError(f"imperfection must be a finite number, got {imperfection!r}")
+        imperfection = _number("imperfection", imperfection)
         self.grid = RodGrid(theta.size, BC.parse(bc))
         self.bc = self.grid.bc
         self.eps = float(eps)
@@ -179,7 +181,7 @@ class Rod:
         reached from the kbar = 0 arch by continuation in the amplitude of ``kbar`` (and
         the imperfection, if any). kwargs: as for :class:`Rod`."""
         grid = RodGrid(n_segments, BC.parse(bc))
-        imperfection = float(kwargs.get("imperfection", DEFAULT_IMPERFECTION))
+        imperfection = _number("imperfection", kwargs.get("imperfection", DEFAULT_IMPERFECTION))
         kb = grid.node_kbar(kbar) + imperfection * grid.node_kbar(antisymmetric_imperfection)
         state = buckled(grid, eps, kb, direction)
         rod = cls(state.theta, bc, eps, kbar=kbar, **kwargs)
@@ -259,7 +261,8 @@ class Rod:
         kbar: if given, the preferred curvature ramps linearly in time from its current value
         to this one over the interval (it is the new value at the end); otherwise it is held.
         """
-        if not (math.isfinite(duration) and duration >= 0):
+        duration = _number("duration", duration)
+        if duration < 0:
             raise ValueError(f"duration must be a finite number >= 0, got {duration!r}")
         if duration == 0:
             if kbar is not None:
@@ -289,9 +292,10 @@ class Rod:
         return min(1.0, 0.5 + 0.25 * self.unresolved_decay_rate * dt)
 
     def _check_dt(self, dt: float) -> float:
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0.0 < dt <= DT_MAX):
+        dt = _number("dt", dt)
+        if not 0.0 < dt <= DT_MAX:
             raise ValueError(f"time step dt must be in (0, {DT_MAX}] T_b, got {dt!r}")
-        return float(dt)
+        return dt
 
     def _step(self, dt: float, kb: np.ndarray, depth: int = 0) -> None:
         try:
@@ -534,6 +538,17 @@ class Rod:
     def end_gap(self) -> np.ndarray:
         """Right end minus its prescribed position, (2,), L: the length/closure error."""
         return self.grid.end_gap(self._theta, self.eps)
+
+
+def _number(name: str, value) -> float:
+    """value as a finite float, or ValueError naming the parameter."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return out
 
 
 def _project(grid: RodGrid, theta: np.ndarray, eps: float) -> np.ndarray:

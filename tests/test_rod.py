@@ -507,3 +507,21 @@ def test_strip_material_bending_time_and_damping_ratios():
         StripMaterial(youngs_modulus_pa=-1.0)
     with pytest.raises(ValueError, match="drag"):
         Damping(drag=float("nan"))
+
+
+def test_bad_input_names_the_parameter_and_value():
+    rod = Rod.buckled(BC.CLAMPED, EPS, 40)
+    for kwargs, message in ((dict(dt=0.0), r"dt must be in \(0, 0.02\].*0.0"),
+                            (dict(dt="fast"), "dt must be a number, got 'fast'"),
+                            (dict(imperfection=float("inf")), "imperfection must be finite"),
+                            (dict(unresolved_decay_rate=-1.0), "unresolved_decay_rate must be in")):
+        with pytest.raises(ValueError, match=message):
+            Rod(rod.theta, BC.CLAMPED, EPS, **kwargs)
+    with pytest.raises(ValueError, match="duration must be a finite number >= 0, got -1.0"):
+        rod.advance(-1.0)
+    with pytest.raises(ValueError, match=r"kbar array must have shape \(41,\).*got \(12,\)"):
+        rod.set_kbar(np.zeros(12))
+    with pytest.raises(ValueError, match="unknown boundary condition 'clampd'"):
+        Rod(rod.theta, "clampd", EPS)
+    with pytest.raises(ValueError, match="n_segments must be an integer >= 4"):
+        RodGrid(3, BC.CLAMPED)
