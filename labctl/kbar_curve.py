@@ -214,13 +214,21 @@ class KbarCurve:
         # kbar(temp_max_c) is never flagged by the inverse.
         ends = (float(y_tab[0]), float(y_tab[-1]))
         object.__setattr__(self, "_kbar_lo_hi", (min(ends), max(ends)))
+        t_ends = (self.temp_min_c, self.temp_max_c) if sign > 0 else (self.temp_max_c, self.temp_min_c)
+        object.__setattr__(self, "_temp_at_lo_hi", t_ends)
+        # Per table segment j: its start t0, width, the secant's dT/dkbar for the first guess,
+        # and the cubic of its data interval re-centred on t0 (Taylor shift), so that Newton
+        # works in x = T - t0 in [0, width].
+        t0 = t_tab[:-1]
+        x = t0 - temps[seg_k]
+        c0, c1, c2, c3 = (coef[seg_k, i] for i in range(4))
+        d0 = y_tab[:-1]  # == the cubic at t0 (it was evaluated there)
+        d1 = c1 + x * (2.0 * c2 + x * 3.0 * c3)
+        d2 = c2 + x * 3.0 * c3
+        width = np.diff(t_tab)
+        inv = (t0, width, d0, width / np.diff(y_tab), d1, d2, c3, 2.0 * d2, 3.0 * c3)
         object.__setattr__(self, "_inv_y_inner", np.ascontiguousarray(ys[1:-1]))
-        object.__setattr__(self, "_inv_y0", np.ascontiguousarray(y_tab[:-1]))
-        object.__setattr__(self, "_inv_t0", np.ascontiguousarray(t_tab[:-1]))
-        object.__setattr__(self, "_inv_t1", np.ascontiguousarray(t_tab[1:]))
-        object.__setattr__(self, "_inv_dt_dy", np.ascontiguousarray(np.diff(t_tab) / np.diff(y_tab)))
-        object.__setattr__(self, "_inv_tleft", np.ascontiguousarray(temps[seg_k]))
-        object.__setattr__(self, "_inv_c", tuple(np.ascontiguousarray(coef[seg_k, i]) for i in range(4)))
+        object.__setattr__(self, "_inv", tuple(np.ascontiguousarray(a) for a in inv))
 
     # -- the calibrated range ------------------------------------------------------------
     @property
@@ -270,8 +278,7 @@ class KbarCurve:
         k = np.searchsorted(self._t_inner, tc, side="right")
         x = tc - self._t_left[k]
         value = self._c0[k] + x * (self._c1[k] + x * (self._c2[k] + x * self._c3[k]))
-        out = ~((t >= lo) & (t <= hi))
-        return CurveValues(value, out)
+        return CurveValues(value, t != tc)  # clipped, or NaN
 
     def dkbar_dtemp(self, temp_c: np.ndarray | float) -> CurveValues:
         """d kbar / dT at ``temp_c`` (any shape): (1/L per K, out_of_range).
@@ -285,8 +292,8 @@ class KbarCurve:
         k = np.searchsorted(self._t_inner, tc, side="right")
         x = tc - self._t_left[k]
         value = self._c1[k] + x * (2.0 * self._c2[k] + x * (3.0 * self._c3[k]))
-        out = ~((t >= lo) & (t <= hi))
-        value = np.where(out & ~np.isnan(t), 0.0, value)
+        out = t != tc  # clipped, or NaN
+        value = np.where(out & (tc == tc), 0.0, value)  # flat outside the range; NaN stays NaN
         return CurveValues(value, out)
 
     def temp(self, kbar_per_L: np.ndarray | float) -> CurveValues:
@@ -297,25 +304,25 @@ class KbarCurve:
         is flagged.
         """
         y = np.asarray(kbar_per_L, dtype=np.float64)
-        s = self._sign
-        lo, hi = self.kbar_range_per_L
+        lo, hi = self._kbar_lo_hi
         yc = np.clip(y, lo, hi)
-        j = np.searchsorted(self._inv_y_inner, s * yc, side="right")
-        t0 = self._inv_t0[j]
-        t1 = self._inv_t1[j]
-        t = t0 + (yc - self._inv_y0[j]) * self._inv_dt_dy[j]
-        tl = self._inv_tleft[j]
-        c0, c1, c2, c3 = (c[j] for c in self._inv_c)
-        c2x2 = 2.0 * c2
-        c3x3 = 3.0 * c3
+        j = np.searchsorted(self._inv_y_inner, yc if self._sign > 0 else -yc, side="right")
+        # Per segment: start t0, width, d0 (the cubic at t0), secant dT/dkbar, and the cubic's
+        # Taylor coefficients at t0 (with 2 d2 and 3 d3 for its slope).
+        t0, width, d0, dt_dk, d1, d2, d3, d2x2, d3x3 = (a[j] for a in self._inv)
+        target = yc - d0  # the cubic's rise from t0 that we need
+        x = target * dt_dk
         for _ in range(_NEWTON_STEPS):
-            x = t - tl
-            resid = c0 + x * (c1 + x * (c2 + x * c3)) - yc
-            slope = c1 + x * (c2x2 + x * c3x3)
-            # slope is 0 only exactly on a flat knot, where the table guess is already exact.
-            slope = np.where(slope == 0.0, 1.0, slope)
-            t = np.minimum(np.maximum(t - resid / slope, t0), t1)
-        out = ~((y >= lo) & (y <= hi))
+            resid = x * (d1 + x * (d2 + x * d3)) - target
+            slope = d1 + x * (d2x2 + x * d3x3)
+            # slope is 0 only exactly on a flat knot, where the current x is already the root.
+            step = np.divide(resid, slope, out=np.zeros_like(resid), where=slope != 0.0)
+            x = np.minimum(np.maximum(x - step, 0.0), width)
+        t = t0 + x
+        # The ends of the kbar range are the ends of the temperature range exactly (a flat end
+        # of the cubic would otherwise leave any T within an ulp of kbar there).
+        t = np.where(yc == lo, self._temp_at_lo_hi[0], np.where(yc == hi, self._temp_at_lo_hi[1], t))
+        out = y != yc  # clipped, or NaN
         return CurveValues(t, out)
 
     # -- files ---------------------------------------------------------------------------
