@@ -37,14 +37,26 @@ from sim.render_thermal import ThermalRenderer, ThermalSettings  # noqa: E402
 from sim.render_visible import VisibleRenderer, VisibleSettings  # noqa: E402
 
 
-def median_ms(fn, repeats: int) -> float:
+class Timing(float):
+    """Median time in ms (a float), with the fastest repeat kept to show what contention
+    from other processes on the machine added."""
+
+    best: float
+
+    def __format__(self, spec: str) -> str:
+        return f"{float(self):{spec}} ({self.best:{spec}})"
+
+
+def median_ms(fn, repeats: int) -> Timing:
     fn()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    t = Timing(1e3 * statistics.median(times))
+    t.best = 1e3 * min(times)
+    return t
 
 
 def shapes(span: float):
@@ -140,12 +152,12 @@ def visible_table(quick: bool) -> list[str]:
                 img = r._static.base_dn + r._blur(r._static.strip_delta_dn * full)
                 if name == "up":
                     t_cov = median_ms(lambda: fillpoly_coverage(r, st, fill), repeats)
-                    t_frame = float("nan")
+                    t_frame = "-"
             with np.errstate(invalid="ignore", divide="ignore"):
                 norm = (img - r._static.base_dn) / delta
             e = centre_errors(norm, truth, cols)
             errs[name] = (float(np.sqrt(np.mean(e**2))), float(np.abs(e).max()))
-        rows.append(f"| {label} | {t_frame:.2f} | {t_cov:.2f} | {errs['up'][0]:.4f} / {errs['up'][1]:.4f} | "
+        rows.append(f"| {label} | {t_frame if isinstance(t_frame, str) else format(t_frame, '.2f')} | {t_cov:.2f} | {errs['up'][0]:.4f} / {errs['up'][1]:.4f} | "
                     f"{errs['mid-snap'][0]:.4f} / {errs['mid-snap'][1]:.4f} |")
     # extras: motion blur and stray light on the default renderer
     r = renderers[base]
@@ -215,12 +227,16 @@ def main() -> None:
     print()
     print("Visible 1920 x 1080 mono8 (default camera: perspective + distortion; blur 1 px; noise on for timing)")
     print()
+    print("Times: median of repeats (fastest repeat in brackets), ms.")
+    print()
     print("| setting | frame ms | coverage ms | centre error px, up arch (rms / max) | mid-snap (rms / max) |")
     print("|---|---|---|---|---|")
     for row in visible_table(args.quick):
         print(row)
     print()
     print("Thermal float32 C (default camera: 2.1 px strip at 160 x 120; blur 0.5 px, NETD 0.05 K for timing)")
+    print()
+    print("Times: median of repeats (fastest repeat in brackets), ms.")
     print()
     print("| size | sub-columns | frame ms | coverage ms | pixel error K vs 32 sub-columns (rms / max) |")
     print("|---|---|---|---|---|")

@@ -294,18 +294,21 @@ def _check_stations(stations_mm: np.ndarray, name: str = "stations_mm") -> np.nd
         raise ValueError(f"{name}: expected shape (n >= 4, 2), got {p.shape}")
     if not np.isfinite(p).all():
         raise ValueError(f"{name}: positions must be finite")
-    if not (np.diff(p, axis=0) != 0.0).any(axis=1).all():
+    if not ((p[1:] - p[:-1]) != 0.0).any(axis=1).all():
         raise ValueError(f"{name}: consecutive stations coincide")
     return p
 
 
 def refinement_factor(stations_mm: np.ndarray, px_per_mm: float, tol_px: float = 1e-3) -> int:
     """Subdivisions per station interval so that chords of the refined curve deviate from
-    it by less than ``tol_px``: the sagitta of an interval is ~|second difference| / 8, and
-    falls with the square of the subdivision."""
+    it by less than ``tol_px``. The sagitta of one interval is a quarter of the distance of
+    each station from the chord of its two neighbours (a circle's sagitta grows with the
+    chord squared), whatever the spacing; it falls with the square of the subdivision."""
     p = _check_stations(stations_mm)
-    d2 = p[2:] - 2.0 * p[1:-1] + p[:-2]
-    sag_px = math.sqrt(float(np.max(np.einsum("ij,ij->i", d2, d2)))) / 8.0 * px_per_mm
+    a = p[1:-1] - p[:-2]
+    c = p[2:] - p[:-2]
+    dist = np.abs(c[:, 0] * a[:, 1] - c[:, 1] * a[:, 0]) / np.sqrt(np.einsum("ij,ij->i", c, c))
+    sag_px = 0.25 * float(dist.max()) * px_per_mm
     return max(1, int(math.ceil(math.sqrt(sag_px / tol_px)))) if sag_px > tol_px else 1
 
 
@@ -436,11 +439,11 @@ def _above_edges(e: np.ndarray, rows: np.ndarray, moments: bool):
     """
     x = e[:, :, None, :] - (rows - 0.5)[:, :, :, None]
     h, kk, ll = _clip01_antiderivatives(x, moments)
-    d = np.diff(e, axis=-1)[:, :, None, :]
+    d = (e[..., 1:] - e[..., :-1])[:, :, None, :]
     flat = np.abs(d) < 1e-7
     any_flat = bool(flat.any())
     dd = np.where(flat, 1.0, d) if any_flat else d
-    area = np.diff(h, axis=-1) / dd
+    area = (h[..., 1:] - h[..., :-1]) / dd
     if any_flat or moments:
         xm_raw = 0.5 * (x[..., 1:] + x[..., :-1])
         xm = np.minimum(np.maximum(xm_raw, 0.0), 1.0)
@@ -448,10 +451,10 @@ def _above_edges(e: np.ndarray, rows: np.ndarray, moments: bool):
         area = np.where(flat, xm, area)
     if not moments:
         return area, None, None
-    across = np.diff(kk, axis=-1) / dd
+    across = (kk[..., 1:] - kk[..., :-1]) / dd
     # by parts: H(x1)/d - (L(x1) - L(x0))/d^2 - area/2; it cancels badly for small d, where
     # the Taylor form d/12 [0 < x < 1] is used (error below 1e-3 d).
-    along = h[..., 1:] / dd - np.diff(ll, axis=-1) / (dd * dd) - 0.5 * area
+    along = h[..., 1:] / dd - (ll[..., 1:] - ll[..., :-1]) / (dd * dd) - 0.5 * area
     small = np.abs(d) < 1e-3
     if bool(small.any()):
         along = np.where(small, ((xm_raw > 0.0) & (xm_raw < 1.0)) * (d * (1.0 / 12.0)), along)
@@ -491,10 +494,14 @@ def _column_coverage(
         j1 -= 1
     ncol = j1 - j0 + 1
     bc = np.clip((j0 - 0.5) + np.arange(ncol * n_sub + 1, dtype=np.float64) / n_sub, u_lo, u_hi)
-    w = np.diff(bc).reshape(ncol, n_sub)  # sub-column widths, px
+    w = (bc[1:] - bc[:-1]).reshape(ncol, n_sub)  # sub-column widths, px
     # Edge heights at the sub-column boundaries, (edge, column, boundary); edge 0 the upper
     # (smaller v) one.
-    edges = np.sort(np.stack([np.interp(bc, ea[:, 0], ea[:, 1]), np.interp(bc, eb[:, 0], eb[:, 1])]), axis=0)
+    va = np.interp(bc, ea[:, 0], ea[:, 1])
+    vb = np.interp(bc, eb[:, 0], eb[:, 1])
+    edges = np.empty((2, bc.size))
+    np.minimum(va, vb, out=edges[0])
+    np.maximum(va, vb, out=edges[1])
     bidx = np.arange(ncol)[:, None] * n_sub + np.arange(n_sub + 1)
     e = edges[:, bidx]
     # Rows each edge touches in each column.
@@ -502,24 +509,18 @@ def _column_coverage(
     hi = np.floor(e.max(axis=2) + 0.5).astype(np.int64)
     k = int((hi - lo).max()) + 1
     separate = bool(np.all(lo[1] >= lo[0] + k))
-    if separate:
-        # A window of k rows at each edge, fully covered rows between them.
-        rows = lo[:, :, None] + np.arange(k)
-    else:
-        # One window from the upper edge's first row to the lower edge's last.
-        rows = (lo[0][:, None] + np.arange(int((hi[1] - lo[0]).max()) + 1))[None]
+    # A window of k rows at each edge: rows[edge, column, i] = lo[edge, column] + i.
+    rows = lo[:, :, None] + np.arange(k)
     row0 = int(lo[0].min())
-    nrow = int(rows[:, :, -1].max()) + 1 - row0
+    nrow = int(lo.max()) + k - row0
     if nrow >= 32767:
         raise ValueError(f"band_coverage: the band spans {nrow} rows; at most 32766 are supported")
-    if separate:
-        # row - first < count in wrapping uint16 arithmetic: one comparison over the region.
-        first = (lo[0] + k - row0).astype(np.uint16)
-        count = (lo[1] - lo[0] - k).astype(np.uint16)
-        cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
-    else:
-        cov = np.zeros((nrow, ncol), dtype=np.float32)
     with_values = values is not None
+    # Parts of each window cell above its edge, (edge, column, row in window, sub-column).
+    area, across, along = _above_edges(e, rows, with_values)
+    idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
+    wsum = w.sum(axis=1)
+    area_w = np.matmul(area, w[:, :, None])[..., 0]  # (edge, column, row): summed over sub-columns
     if with_values:
         mids = 0.5 * (bc[:-1] + bc[1:])
         val_b = np.interp(bc, centre[:, 0], values)
@@ -528,44 +529,51 @@ def _column_coverage(
         v_mid = np.interp(mids, centre[:, 0], centre[:, 1]).reshape(ncol, n_sub)
         q = np.interp(mids, centre[:, 0], iso).reshape(ncol, n_sub)
         dw = np.maximum(w, 1e-12)
-        slope = np.diff(vc_b).reshape(ncol, n_sub) / dw
-        grad_c = np.diff(val_b).reshape(ncol, n_sub) / dw
+        slope = (vc_b[1:] - vc_b[:-1]).reshape(ncol, n_sub) / dw
+        grad_c = (val_b[1:] - val_b[:-1]).reshape(ncol, n_sub) / dw
         # The value is constant along the projected isolines (the images of the world
         # normals, du/dv = q), which under perspective are not the image normals.
         g = -grad_c * q / (1.0 - q * slope)
         grad_u = grad_c - g * slope
-        if separate:
-            # Fully covered rows r: sum over sub-columns of w (val + g (r - v_mid)).
-            base = (w * (val - g * v_mid)).sum(axis=1)
-            grad = (w * g).sum(axis=1)
-            rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
-            weighted = (cov * (base + grad * rr)).astype(np.float32)
-        else:
-            weighted = np.zeros((nrow, ncol), dtype=np.float32)
-    wsum = w.sum(axis=1)
-    if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
-        cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
-    # The covered part of each window cell, (window, column, row, sub-column).
+        # Integral over the part of each window cell above its edge.
+        first_v = ((rows - 0.5)[..., None] - v_mid[:, None, :]) * area + across
+        integrand = val[:, None, :] * area + g[:, None, :] * first_v + grad_u[:, None, :] * along * w[:, None, :]
+        above_w = np.matmul(integrand, w[:, :, None])[..., 0]
+        # ... and over a whole cell of row r: sum over sub-columns of w (val + g (r - v_mid)).
+        base = (w * (val - g * v_mid)).sum(axis=1)
+        grad = (w * g).sum(axis=1)
+        rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
     if separate:
-        area, across, along = _above_edges(e, rows, with_values)
+        # Rows strictly between the windows are fully covered: row - first < count in
+        # wrapping uint16 arithmetic, one comparison over the region.
+        first = (lo[0] + k - row0).astype(np.uint16)
+        count = (lo[1] - lo[0] - k).astype(np.uint16)
+        cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
+        weighted = None
+        if with_values:
+            # base and grad already carry the columns' widths
+            weighted = (cov * (base + grad * rr)).astype(np.float32)
+            weighted[idx[0][0], idx[1][0]] = (base[:, None] + grad[:, None] * rows[0]) - above_w[0]
+            weighted[idx[0][1], idx[1][1]] = above_w[1]
+        if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
+            cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
         # upper window: the cell minus its part above the upper edge; lower: the part above.
-        frac = np.stack([1.0 - area[0], area[1]])
-        if with_values:
-            across = np.stack([0.5 - across[0], across[1]])
-            along = np.stack([-along[0], along[1]])
+        cov[idx[0][0], idx[1][0]] = wsum[:, None] - area_w[0]
+        cov[idx[0][1], idx[1][1]] = area_w[1]
     else:
-        area, across, along = _above_edges(e, np.broadcast_to(rows, (2,) + rows.shape[1:]), with_values)
-        frac = (area[1] - area[0])[None]
+        # The windows overlap (a band a few pixels wide): per edge, the part of every cell
+        # above it (whole cells above its window, none below), then their difference.
+        rr_i = np.arange(row0, row0 + nrow)[:, None]
+        above = (rr_i[None] < lo[:, None, :]).astype(np.float32)  # (edge, row, column)
+        cells = above * wsum.astype(np.float32)
+        edge_idx = (np.broadcast_to(np.arange(2)[:, None, None], rows.shape),) + idx
+        cells[edge_idx] = area_w
+        cov = cells[1] - cells[0]
+        weighted = None
         if with_values:
-            across = (across[1] - across[0])[None]
-            along = (along[1] - along[0])[None]
-    idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
-    cov[idx] = np.matmul(frac, w[:, :, None])[..., 0]
-    if with_values:
-        cell_top = (rows - 0.5)[..., None]
-        first_v = (cell_top - v_mid[:, None, :]) * frac + across
-        integrand = val[:, None, :] * frac + g[:, None, :] * first_v + grad_u[:, None, :] * along * w[:, None, :]
-        weighted[idx] = np.matmul(integrand, w[:, :, None])[..., 0]
+            integ = above * (base + grad * rr).astype(np.float32)
+            integ[edge_idx] = above_w
+            weighted = integ[1] - integ[0]
     # Crop to the image.
     r_a = max(0, -row0)
     r_b = min(nrow, height - row0)
@@ -622,7 +630,8 @@ def band_coverage(
     span_u = abs(a[-1, 0] - a[0, 0]) + abs(b[-1, 0] - b[0, 0])
     span_v = abs(a[-1, 1] - a[0, 1]) + abs(b[-1, 1] - b[0, 1])
     for axis in ((0, 1) if span_u >= span_v else (1, 0)):
-        step = np.diff(stacked[:, :, axis], axis=1)
+        coord = stacked[:, :, axis]
+        step = coord[:, 1:] - coord[:, :-1]
         if (step > 0).all():
             oriented, vals_o = stacked, vals
         elif (step < 0).all():

@@ -377,8 +377,12 @@ class ThermalRenderer:
             clamp_t = np.broadcast_to(np.asarray(clamp_temp_c, dtype=np.float64), (len(self.clamps),)).tolist()
         radiometric = self.settings.mixing == "radiance"
         if radiometric:
-            clamp_t = band_radiance(np.asarray(clamp_t, dtype=np.float64), self.settings.band_um).tolist()
-            bg_scene = band_radiance(bg, self.settings.band_um)
+            if bg.ndim == 0:  # one table lookup for the background and the clamps
+                both = band_radiance(np.array([float(bg)] + list(clamp_t)), self.settings.band_um)
+                bg_scene, clamp_t = both[0], both[1:].tolist()
+            else:
+                clamp_t = band_radiance(np.asarray(clamp_t, dtype=np.float64), self.settings.band_um).tolist()
+                bg_scene = band_radiance(bg, self.settings.band_um)
         else:
             bg_scene = bg
         if bg.ndim == 0:
