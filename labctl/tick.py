@@ -1,0 +1,54 @@
+"""What one tick decided: the record that flows from the pipeline to the projector, the
+recorder and the status line."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from labctl.track import Track
+
+#: the timed stages of the pipeline, in order (each tick records their compute time)
+STAGES = ("track", "shape", "sample", "reconstruct", "decide", "mask")
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """Everything one tick decided, for the projector, the recorder and the status line.
+
+    Arrays are per station, shape (n,), except ``mask`` (projector image (H, W) uint8, a
+    buffer the pipeline reuses: copy it to keep it) and ``mode_amplitudes`` (m,).
+    """
+
+    t_s: float
+    alpha_per_L: float
+    weights: np.ndarray
+    segment: int
+    segment_kind: str
+    events: int  # bit 1: snap-down detected this tick, bit 2: snap-up
+    track: Track
+    centre_height_L: float
+    shape_state: int
+    mode_amplitudes: np.ndarray
+    curvature_per_L: np.ndarray
+    temp_c: np.ndarray
+    temp_valid: np.ndarray
+    thermal_fresh: bool
+    registration_drift_px: float
+    kbar_per_L: np.ndarray
+    kbar_valid: np.ndarray
+    target_kbar_per_L: np.ndarray
+    target_temp_c: np.ndarray
+    reachable: np.ndarray
+    on: np.ndarray  # the controller's decision
+    lit: np.ndarray  # what was actually lit (False everywhere when the interlocks say dark)
+    safety_bits: int
+    dark: bool
+    abort: bool
+    stage_ms: dict[str, float]
+    mask: np.ndarray
+
+    @property
+    def compute_ms(self) -> float:
+        return float(sum(self.stage_ms.values()))
