@@ -105,22 +105,26 @@ class BranchState:
         return self.equilibrium.f
 
 
-_UP_MODES: dict[tuple[int, str], np.ndarray] = {}
+_UP_MODES: list[tuple[object, BC, np.ndarray]] = []
 
 
 def up_mode(mesh, bc: BC) -> np.ndarray:
     """theta_0 at the mesh nodes: the flat strip's lowest Euler mode, <theta_0^2 / 2> = 1,
-    signed so that it is the up arch (y(0) > 0)."""
-    key = (id(mesh), BC.parse(bc).value)
-    if key not in _UP_MODES:
-        from sim.elastica import _buckling_mode
+    signed so that it is the up arch (y(0) > 0). Cached for the last 16 (mesh, bc)."""
+    from sim.elastica import _buckling_mode
 
-        _, mode = _buckling_mode(mesh, BC.parse(bc))
-        mode = mode * math.sqrt(2.0)
-        if (mesh.Q @ mode)[mesh.centre] < 0:
-            mode = -mode
-        _UP_MODES[key] = mode
-    return _UP_MODES[key]
+    bc = BC.parse(bc)
+    for msh, b, mode in _UP_MODES:
+        if msh is mesh and b is bc:
+            return mode
+    _, mode = _buckling_mode(mesh, bc)
+    mode = mode * math.sqrt(2.0)
+    if (mesh.Q @ mode)[mesh.centre] < 0:
+        mode = -mode
+    mode.setflags(write=False)
+    _UP_MODES.insert(0, (mesh, bc, mode))
+    del _UP_MODES[16:]
+    return mode
 
 
 class Continuation:

@@ -46,8 +46,10 @@ Profiles with many kinks but no jumps (e.g. a kbar sampled at 100 stations and l
 interpolated) do not get an element edge at every kink (``MeshSpec.max_kinks``); their kinks
 are still integrated exactly in K, and the remaining error is third order in the element size.
 
-Public API: :class:`Kbar`, :class:`MeshSpec`, :func:`solve`, :func:`equilibrium_basic`,
-:func:`natural_state`, :func:`track`, :class:`Equilibrium`, :class:`NoEquilibrium`.
+Public API: :class:`Kbar`, :class:`MeshSpec`, :func:`solve`, :func:`track`,
+:func:`equilibrium_basic`, :func:`natural_state`, :class:`Equilibrium`, :class:`NoEquilibrium`;
+:class:`EquilibriumSystem` and :func:`system_for` are the discrete equations that
+:mod:`sim.continuation` continues. Thresholds and ``analyse``: :mod:`sim.continuation`.
 """
 
 from __future__ import annotations
@@ -72,10 +74,15 @@ __all__ = [
     "NoEquilibrium",
     "Sample",
     "Tracked",
+    "build_mesh",
     "equilibrium_basic",
+    "flipped",
+    "make_equilibrium",
     "natural_state",
     "profile_integral",
     "solve",
+    "state_on",
+    "system_for",
     "track",
 ]
 

@@ -164,7 +164,7 @@ HARD = [
 
 @pytest.fixture(scope="module")
 def hard_results():
-    return {i: nonlinear_threshold(prof, bc, eps) for i, (bc, prof, eps, _) in enumerate(HARD)}
+    return {i: nonlinear_threshold(prof, bc, eps, energy=False, passive=False) for i, (bc, prof, eps, _) in enumerate(HARD)}
 
 
 @pytest.mark.parametrize("i", range(len(HARD)), ids=[f"{b}-{p.name}-{e}" for b, p, e, _ in HARD])
@@ -222,7 +222,7 @@ def test_fold_matches_a_bisection_on_existence(hard_results):
     kb, eps = el.Kbar(res.profile, 0.0), 0.15
     lo, hi = res.alpha * (1 - 1e-3), res.alpha * (1 + 1e-3)
     guess = el.solve(kb.with_alpha(lo), "clamped", eps, res.critical.before.equilibrium)
-    for _ in range(26):
+    for _ in range(20):  # bracket 2e-3 * 2^-20 = 2e-9 relative
         mid = 0.5 * (lo + hi)
         tr = el.track(kb.with_alpha(mid), "clamped", eps, guess, check_stability=False)
         if tr.status == "lost":
