@@ -1,0 +1,249 @@
+"""Stage 4 (shape part): the track -> centre height, mode amplitudes, curvature, up/down state.
+
+Pure function of (track, geometry, visible camera, settings). Everything is computed on the
+world plane (``visible.pixel_to_world``: perspective and lens distortion undone), in units
+of the strip length L, as a function of the material arc length s in [-1/2, 1/2] (the
+track's stations):
+
+- **tangent angle and curvature**: a local polynomial (Savitzky-Golay) fit of x(s) and y(s)
+  over ``curvature_window_L`` around each station (the window slides inwards at the ends),
+  theta = atan2(y', x'), kappa = (x' y'' - y' x'') / |p'|^3 in 1/L. The window is the
+  curvature's resolution along the strip; noise falls as window^-5/2 and the bias of a
+  smooth arch's curvature as window^2 (~0.01/L for the lab's arch at the default window).
+- **centre height**: y at s = 0 (the material midpoint, as the elastica defines it) from a
+  local quadratic fit over ``centre_window_L``, in L.
+- **mode amplitudes**: the tangent angle decomposed on the flat-clamped buckling modes
+  theta_i (PHYSICS.md section 3; normalised <theta_i^2 / 2> = 1, each rising from the left
+  clamp, mode 0 the symmetric up arch), by least squares over the valid stations with
+  quadrature weights (for a complete set of valid stations, the projections
+  a_i = <theta theta_i> / 2). In the shallow limit sum a_i^2 = <theta^2 / 2> = eps.
+- **state**: +1 (up) / -1 (down) when the symmetric mode 0 carries more than
+  ``state_dead_band`` of the total amplitude sqrt(sum a_i^2), with its sign; 0 otherwise
+  (uncertain: a flat strip, a shape in the middle of a snap, too few valid stations).
+- **mid-snap**: the antisymmetric modes carry more than ``mid_snap_fraction`` of
+  sum a_i^2 (a snap through the antisymmetric mode passes through such shapes).
+
+The clamped modes are written here in closed form (labctl never imports the simulator):
+symmetric k = 2 pi m, theta = 2 (-1)^m sin(k s); antisymmetric k = 2 x_m with x_m the m-th
+positive root of tan x = x, theta = 2 (cos(k s) - cos(k/2)) / sin(k/2); ordered by k (they
+alternate, mode 0 symmetric). tests/test_shape.py checks them against sim.modes.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from labctl.geometry import PlaneCamera
+from labctl.perception.config import ShapeConfig
+from labctl.strip import StripGeometry
+from labctl.track import Track
+
+__all__ = [
+    "ShapeMeasures",
+    "measure_shape",
+    "clamped_mode_wavenumbers",
+    "clamped_mode_theta",
+    "is_antisymmetric_mode",
+]
+
+
+def _tan_root(m: int) -> float:
+    """The root of tan x = x in (m pi, m pi + pi/2), m >= 1: x = m pi + t, t = arctan(x)
+    (a contraction: the derivative 1 / (1 + x^2) < 0.1)."""
+    t = 0.5 * math.pi
+    for _ in range(200):
+        t_new = math.atan(m * math.pi + t)
+        if t_new == t:
+            break
+        t = t_new
+    return m * math.pi + t
+
+
+@functools.lru_cache(maxsize=16)
+def clamped_mode_wavenumbers(n_modes: int) -> np.ndarray:
+    """(n_modes,) wavenumbers k_i of the flat-clamped modes ordered by force f_i = k_i^2:
+    2 pi, 2 x_1, 4 pi, 2 x_2, ... (x_m: tan x = x). Read-only."""
+    if n_modes < 1:
+        raise ValueError(f"n_modes must be >= 1, got {n_modes}")
+    k = np.empty(n_modes)
+    for i in range(n_modes):
+        m = i // 2 + 1
+        k[i] = 2.0 * math.pi * m if i % 2 == 0 else 2.0 * _tan_root(m)
+    k.setflags(write=False)
+    return k
+
+
+def is_antisymmetric_mode(i: np.ndarray | int) -> np.ndarray:
+    """True for the antisymmetric modes (odd index: the arch shape y_i is odd in s)."""
+    return np.asarray(i) % 2 == 1
+
+
+def clamped_mode_theta(s: np.ndarray, n_modes: int) -> np.ndarray:
+    """theta_i(s) of the first n_modes flat-clamped modes, shape (n_modes,) + s.shape.
+
+    Normalised <theta_i^2 / 2> = 1 over s in [-1/2, 1/2]; each rises from the left clamp
+    (theta_i'(-1/2) > 0), so mode 0 = -2 sin(2 pi s) is the up arch.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    k = clamped_mode_wavenumbers(int(n_modes))
+    out = np.empty((k.size,) + s.shape)
+    for i, ki in enumerate(k):
+        if i % 2 == 0:
+            m = i // 2 + 1
+            out[i] = 2.0 * (-1.0) ** m * np.sin(ki * s)
+        else:
+            out[i] = 2.0 * (np.cos(ki * s) - math.cos(0.5 * ki)) / math.sin(0.5 * ki)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _local_poly_operators(n: int, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(value, first, second derivative) operators (n, n) of the local polynomial fit of
+    ``degree`` over 2 half + 1 uniformly spaced samples (spacing ds), the window sliding
+    inwards at the ends. Read-only; cached."""
+    size = min(2 * half + 1, n)
+    ops = np.zeros((3, n, n))
+    for i in range(n):
+        a = min(max(i - half, 0), n - size)
+        x = (np.arange(a, a + size) - i) * ds
+        vand = np.vander(x, degree + 1, increasing=True)
+        pinv = np.linalg.pinv(vand)  # (degree + 1, size)
+        ops[0, i, a:a + size] = pinv[0]
+        ops[1, i, a:a + size] = pinv[1]
+        ops[2, i, a:a + size] = 2.0 * pinv[2]
+    for op in ops:
+        op.setflags(write=False)
+    return ops[0], ops[1], ops[2]
+
+
+@functools.lru_cache(maxsize=16)
+def _basis(n: int, n_modes: int, s_key: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(theta_i at n uniform stations (m, n), Simpson / trapezoid quadrature weights (n,))."""
+    s = np.linspace(s_key[0], s_key[1], n)
+    phi = clamped_mode_theta(s, n_modes)
+    w = np.ones(n)
+    if n % 2 == 1 and n >= 3:
+        w[1:-1:2] = 4.0
+        w[2:-1:2] = 2.0
+        w *= (s[1] - s[0]) / 3.0
+    else:
+        w[[0, -1]] = 0.5
+        w *= s[1] - s[0]
+    phi.setflags(write=False)
+    w.setflags(write=False)
+    return phi, w
+
+
+@dataclass(frozen=True)
+class ShapeMeasures:
+    """The strip's shape from one track.
+
+    centre_height_L: height y(s = 0) of the material midpoint above the clamp line, L
+        (NaN when not measured).
+    mode_amplitudes: (m,) amplitudes a_i of theta on the flat-clamped modes (mode 0 the
+        symmetric arch, odd indices antisymmetric), rad.
+    curvature_per_L: (n,) curvature kappa(s_j) = d theta / ds, 1/L.
+    theta: (n,) tangent angle on the world plane, rad (0 along the clamp line, positive
+        rising to the right).
+    state: +1 up, -1 down, 0 uncertain (module docstring).
+    mid_snap: the shape is dominated by the antisymmetric modes.
+    antisymmetric_fraction: share of sum a_i^2 carried by the antisymmetric modes.
+    valid: (n,) bool, theta and curvature trusted at the station (its neighbourhood valid).
+    modal_residual_rad: RMS of theta minus its modal reconstruction over valid stations
+        (large when the basis is too small for the shape), rad.
+    flags: "no-track", "too-few-stations", "mid-snap", "flat".
+    """
+
+    centre_height_L: float
+    mode_amplitudes: np.ndarray
+    curvature_per_L: np.ndarray
+    theta: np.ndarray
+    state: int
+    mid_snap: bool
+    antisymmetric_fraction: float
+    valid: np.ndarray
+    modal_residual_rad: float
+    flags: tuple[str, ...] = ()
+
+
+def _unmeasured(n: int, m: int, flags: tuple[str, ...]) -> ShapeMeasures:
+    nan = np.full(n, np.nan)
+    return ShapeMeasures(math.nan, np.full(m, np.nan), nan, nan.copy(), 0, False, math.nan,
+                         np.zeros(n, dtype=bool), math.nan, flags)
+
+
+def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
+                  cfg: ShapeConfig | None = None) -> ShapeMeasures:
+    """Shape measures of a track (module docstring).
+
+    track: the tick's track (stations evenly spaced in s, as :func:`labctl.perception.track`
+    makes them). geometry: the strip (its length L sets the units). visible: the camera the
+    track is in. cfg: :class:`ShapeConfig`.
+    """
+    cfg = cfg or ShapeConfig()
+    n = track.n
+    m = cfg.basis_size
+    if not track.found:
+        return _unmeasured(n, m, ("no-track",))
+    valid = np.asarray(track.valid, dtype=bool)
+    if n < 5 or valid.mean() < cfg.min_valid_fraction:
+        return _unmeasured(n, m, ("too-few-stations",))
+    s = np.asarray(track.s, dtype=np.float64)
+    ds = float(s[1] - s[0])
+    if not np.allclose(np.diff(s), ds, rtol=1e-9, atol=1e-12):
+        raise ValueError("measure_shape: the track's stations must be evenly spaced in s")
+    try:
+        pts = visible.pixel_to_world(track.xy_px) / geometry.length_mm
+    except ValueError:
+        return _unmeasured(n, m, ("no-track",))
+    pts = pts - geometry.left_clamp_mm / geometry.length_mm
+    half = max(1, int(round(0.5 * cfg.curvature_window_L / ds)))
+    v_op, d1_op, d2_op = _local_poly_operators(n, half, cfg.curvature_degree, ds)
+    d1 = d1_op @ pts
+    d2 = d2_op @ pts
+    theta = np.arctan2(d1[:, 1], d1[:, 0])
+    speed2 = np.einsum("ij,ij->i", d1, d1)
+    kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(speed2, 1e-300) ** 1.5
+    # A station's theta and curvature are trusted when its window is mostly valid and its
+    # immediate neighbours are.
+    frac = (np.abs(v_op) > 0) @ valid.astype(np.float64) / np.maximum((np.abs(v_op) > 0).sum(axis=1), 1)
+    near = valid & np.r_[valid[1:], True] & np.r_[True, valid[:-1]]
+    ok = near & (frac >= 0.8)
+    # Centre height: local quadratic through the stations within the centre window.
+    sel = np.flatnonzero((np.abs(s) <= 0.5 * cfg.centre_window_L + 1e-12) & valid)
+    flags: list[str] = []
+    if sel.size >= 3:
+        vand = np.vander(s[sel], 3, increasing=True)
+        centre_h = float(np.linalg.lstsq(vand, pts[sel, 1], rcond=None)[0][0])
+    else:
+        centre_h = math.nan
+    # Mode amplitudes: weighted least squares on the valid stations.
+    phi, quad = _basis(n, m, (float(s[0]), float(s[-1])))
+    wts = quad * valid
+    a_mat = (phi * wts) @ phi.T
+    amps = np.linalg.solve(a_mat + 1e-12 * np.trace(a_mat) * np.eye(m), (phi * wts) @ theta)
+    recon = amps @ phi
+    resid = theta - recon
+    modal_res = float(np.sqrt(np.sum(wts * resid * resid) / max(np.sum(wts), 1e-300)))
+    total = float(np.sum(amps * amps))
+    anti = float(np.sum(amps[is_antisymmetric_mode(np.arange(m))] ** 2))
+    anti_frac = anti / total if total > 0 else math.nan
+    # Flat: total amplitude below a tenth of that of the nominal arch, sqrt(eps).
+    flat = total < 0.01 * max(geometry.eps, 1e-12)
+    state = 0
+    if not flat and total > 0:
+        ratio = amps[0] / math.sqrt(total)
+        if ratio >= cfg.state_dead_band:
+            state = 1
+        elif ratio <= -cfg.state_dead_band:
+            state = -1
+    mid = bool(not flat and anti_frac > cfg.mid_snap_fraction)
+    if mid:
+        flags.append("mid-snap")
+    if flat:
+        flags.append("flat")
+    return ShapeMeasures(centre_h, amps, kappa, theta, state, mid, anti_frac, ok, modal_res, tuple(flags))

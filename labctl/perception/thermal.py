@@ -1,0 +1,432 @@
+"""Stage 3 of the tick: the thermal frame + the track -> T(S_j), with freshness and a
+registration check.
+
+Pure function of (frame, track, calibration, geometry, settings, previous state); the state
+(:class:`ThermalState`) carries only what staleness detection needs.
+
+Stale frames
+------------
+A frame whose counter repeats the previous one, that the device marks frozen, or that comes
+during a flat-field correction (FFC in progress: the shutter is closed and the video frozen)
+is stale: the sample says so (``fresh`` False, ``stale_reason``) and carries the last fresh
+temperatures for display with every station invalid, so stale data is never taken as new.
+
+Sampling with partial coverage
+------------------------------
+On the lab's rig the 0.6 mm strip is ~2.1 thermal px wide, so no pixel sees only strip. A
+microbolometer pixel integrates in-band radiance, and a radiometric camera reports the
+temperature of a black body with the pixel's mean radiance: a pixel half covered by strip
+at 58 C over 23 C reads ~42 C, not 40.5 C. So the correction works on radiance
+L(T) (Planck's law integrated over ``band_um``; ``mixing="temperature"`` mixes temperatures
+linearly instead, for cameras that do). Each station is mapped visible px -> world plane ->
+thermal px through the calibration; the region of the frame the samples cover is converted
+to radiance and sampled (bilinear, ``step_px`` apart) along the image normal of the band, on
+``lines`` parallel lines spread along the strip with triangular weights. A pixel's radiance
+= background + covered fraction x (strip - background), blurred by the PSF; the blur and the
+pixel integration move radiance across the band but conserve it, so the excess over the
+background integrated across the band is exactly (L_strip - L_background) x the band's
+apparent width w (from the geometry and the thermal camera's Jacobian). Hence
+
+    L_j = B_j + integral_{|t| <= w/2 + margin} (P_j(t) - B_j(t)) dt / w,   T_j = L^-1(L_j),
+
+with the background B_j(t) a parabola (or a straight line) fitted to flanks beyond the integration range
+(interpolated under the strip: a warm spot, a background heated by the projector's light,
+a gradient). Exact for a straight band of uniform temperature over a linear background,
+whatever the band's sub-pixel position and the PSF (as long as the margin holds the PSF).
+
+Stations are invalid (never silently wrong) when: the track's station is invalid ("track");
+the sampled region leaves the frame ("out-of-frame"); the station is within
+``clamp_exclusion_px`` of a clamp point ("clamp": the clamp hides part of its pixels and a
+hot clamp's edge is in its flanks); the band is narrower than ``min_width_px`` or covers its
+best pixel less than ``min_coverage`` ("narrow": background-dominated); the background's
+deviation from a straight line, propagated to T, exceeds ``max_background_error_k``
+("background": a hot clamp, a sharp warm feature next to the strip).
+
+Registration check
+------------------
+Wherever the strip contrasts with its background (|T - B| >= registration_min_contrast_k),
+its centre across the band is found in the thermal image itself (centroid of the excess
+around its peak, within +-registration_search_px of the predicted position). The offsets
+along the normals are fitted by a rigid translation of the thermal image; the RMS normal
+offset it implies is the registration drift. Beyond ``drift_limit_px`` every station is
+invalid ("registration-drift"): the calibration no longer puts the strip on the right
+pixels. With too few contrasting stations the check is skipped ("registration-unchecked").
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from labctl.calibration_files import CalibrationSet
+from labctl.frames import FfcState, ThermalFrame
+from labctl.perception.config import ThermalConfig
+from labctl.strip import StripGeometry
+from labctl.track import Track
+
+__all__ = [
+    "ThermalSample",
+    "ThermalState",
+    "sample_temperature",
+    "peak_coverage",
+    "band_radiance",
+    "radiance_temperature",
+    "TH_TRACK",
+    "TH_OUT_OF_FRAME",
+    "TH_CLAMP",
+    "TH_NARROW",
+    "TH_BACKGROUND",
+    "TH_DRIFT",
+    "TH_STALE",
+    "thermal_reasons",
+]
+
+TH_TRACK = 1 << 0  # the visible track's station is invalid (or no track)
+TH_OUT_OF_FRAME = 1 << 1  # the sampled region leaves the thermal frame
+TH_CLAMP = 1 << 2  # too near a clamp
+TH_NARROW = 1 << 3  # band too narrow / best pixel mostly background
+TH_BACKGROUND = 1 << 4  # background not linear under the strip (hot clamp, sharp feature)
+TH_DRIFT = 1 << 5  # registration drift beyond the limit
+TH_STALE = 1 << 6  # the frame is stale
+
+_REASONS = {TH_TRACK: "track", TH_OUT_OF_FRAME: "out-of-frame", TH_CLAMP: "clamp", TH_NARROW: "narrow",
+            TH_BACKGROUND: "background", TH_DRIFT: "registration-drift", TH_STALE: "stale"}
+
+
+def thermal_reasons(bits: int) -> tuple[str, ...]:
+    """Names of the TH_* bits set in ``bits``."""
+    return tuple(name for bit, name in _REASONS.items() if bits & bit)
+
+
+@dataclass(frozen=True)
+class ThermalSample:
+    """Temperature along the strip from one thermal frame.
+
+    temp_c: (n,) float64 strip temperature at each station, C (NaN where it could not be
+        measured; for a stale frame, the last fresh values).
+    valid: (n,) bool, measured from this frame and trusted.
+    fresh: False for a stale frame (repeated counter, frozen, FFC in progress).
+    stale_reason: "repeated-counter", "frozen", "ffc-in-progress", or None when fresh.
+    registration_drift_px: RMS normal misregistration implied by the fitted translation,
+        thermal px (NaN when not checked).
+    drift_exceeded: the drift is beyond the limit (then every station is invalid).
+    coverage: (n,) largest fraction of one pixel's signal that comes from the strip (band
+        centred on a pixel, after the PSF), in [0, 1]; 0 where not sampled.
+    width_px: (n,) apparent band width across the strip, thermal px.
+    background_c: (n,) background temperature interpolated under the strip, C.
+    station_flags: (n,) uint16 TH_* bits (0: measured).
+    drift_vector_px: (2,) fitted translation (du, dv) of the strip in the thermal image
+        relative to where the calibration puts it, px (NaN when not checked).
+    registration_stations: stations that took part in the registration check.
+    counter, t_device_s: the frame's counter and device timestamp.
+    flags: short reasons ("stale", "no-track", "registration-drift",
+        "registration-unchecked", "ffc-imminent", "counter-reset").
+    """
+
+    temp_c: np.ndarray
+    valid: np.ndarray
+    fresh: bool
+    stale_reason: str | None
+    registration_drift_px: float
+    drift_exceeded: bool
+    coverage: np.ndarray
+    width_px: np.ndarray
+    background_c: np.ndarray
+    station_flags: np.ndarray
+    drift_vector_px: np.ndarray
+    registration_stations: int
+    counter: int
+    t_device_s: float
+    flags: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class ThermalState:
+    """What sampling carries from one thermal frame to the next.
+
+    last_counter, last_t_device_s: the last frame seen (fresh or not).
+    last_fresh: the last fresh sample (None before the first).
+    stale_frames: consecutive stale frames up to and including the last one.
+    """
+
+    last_counter: int | None = None
+    last_t_device_s: float = math.nan
+    last_fresh: ThermalSample | None = None
+    stale_frames: int = 0
+
+
+# -- in-band radiance ----------------------------------------------------------------------
+
+_C2_UM_K = 14387.769  # second radiation constant hc / k, um K
+_LUT_T_MIN_C, _LUT_T_MAX_C, _LUT_STEP_K = -60.0, 600.0, 0.05
+
+
+@functools.lru_cache(maxsize=4)
+def _radiance_table(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(temperatures C, in-band black-body radiance relative to 0 C) on a 0.05 K grid from
+    -60 to 600 C: Planck's law integrated over the band by Simpson's rule on 241
+    wavelengths (~1e-10 relative); linear interpolation in it is good to ~1e-5 K."""
+    lo, hi = band_um
+    lam = np.linspace(lo, hi, 241)
+    w = np.ones(lam.size)
+    w[1:-1:2] = 4.0
+    w[2:-1:2] = 2.0
+    temp_c = _LUT_T_MIN_C + _LUT_STEP_K * np.arange(int(round((_LUT_T_MAX_C - _LUT_T_MIN_C) / _LUT_STEP_K)) + 1)
+    tk = temp_c + 273.15
+    rad = np.empty(temp_c.size)
+    for i in range(0, temp_c.size, 2048):
+        rad[i:i + 2048] = (lam ** -5 / np.expm1(_C2_UM_K / (lam * tk[i:i + 2048, None]))) @ w
+    rad /= np.interp(0.0, temp_c, rad)
+    for a in (temp_c, rad):
+        a.setflags(write=False)
+    return temp_c, rad
+
+
+def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
+    """In-band black-body radiance at ``temp_c`` (any shape, C), relative to 0 C; float64.
+    Temperatures outside -60 .. 600 C take the end values."""
+    temps, rad = _radiance_table(tuple(float(b) for b in band_um))
+    pos = np.clip((np.asarray(temp_c, dtype=np.float64) - _LUT_T_MIN_C) * (1.0 / _LUT_STEP_K), 0.0, rad.size - 1.0)
+    i = np.minimum(pos.astype(np.intp), rad.size - 2)
+    f = pos - i
+    return rad[i] + f * (rad[i + 1] - rad[i])
+
+
+def radiance_temperature(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
+    """Inverse of :func:`band_radiance`: the black-body temperature (C) of an in-band
+    radiance (any shape; clamped to -60 .. 600 C)."""
+    temps, rad = _radiance_table(tuple(float(b) for b in band_um))
+    return np.interp(np.asarray(radiance, dtype=np.float64), rad, temps)
+
+
+def peak_coverage(width_px: np.ndarray, psf_sigma_px: float) -> np.ndarray:
+    """Fraction of a unit pixel's area-and-PSF-weighted view covered by a band of width
+    ``width_px`` (any shape) centred on it: integral over the pixel of the PSF-blurred band.
+    min(w, 1) without blur."""
+    w = np.asarray(width_px, dtype=np.float64)
+    if psf_sigma_px <= 0:
+        return np.minimum(w, 1.0)
+    from scipy.special import erf
+
+    sc = math.sqrt(2.0) * psf_sigma_px
+
+    def big_f(z: np.ndarray) -> np.ndarray:  # antiderivative of erf
+        return z * erf(z) + np.exp(-z * z) / math.sqrt(math.pi)
+
+    half = 0.5 * w
+    return 0.5 * sc * (big_f((0.5 + half) / sc) - big_f((-0.5 + half) / sc)
+                       - big_f((0.5 - half) / sc) + big_f((-0.5 - half) / sc))
+
+
+def _stale_reason(frame: ThermalFrame, prev: ThermalState | None) -> str | None:
+    if frame.frozen:
+        return "frozen"
+    if frame.ffc_state == FfcState.IN_PROGRESS:
+        return "ffc-in-progress"
+    if prev is not None and prev.last_counter is not None and frame.counter == prev.last_counter:
+        return "repeated-counter"
+    return None
+
+
+def _poly_fit(mask: np.ndarray, t: np.ndarray, y: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-row least-squares polynomial y ~ sum_k b_k t^k (k <= degree) over mask (n, K).
+
+    Returns (coefficients (n, degree + 1), residual rms (n,)). Rows with too few samples
+    give NaN.
+    """
+    m = mask.astype(np.float64)
+    powers = np.stack([t ** k for k in range(degree + 1)])  # (d+1, K)
+    # normal equations per row: A_ij = sum m t^(i+j), b_i = sum m y t^i
+    mom = m @ np.stack([t ** k for k in range(2 * degree + 1)]).T  # (n, 2d+1)
+    a = np.stack([mom[:, i:i + degree + 1] for i in range(degree + 1)], axis=1)  # (n, d+1, d+1)
+    b = (m * y) @ powers.T  # (n, d+1)
+    count = m.sum(axis=1)
+    ok = count > degree + 1
+    coef = np.full((y.shape[0], degree + 1), np.nan)
+    if ok.any():
+        coef[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
+    r = (y - coef @ powers) * m
+    with np.errstate(invalid="ignore"):
+        rms = np.sqrt((r * r).sum(axis=1) / np.maximum(count - degree - 1, 1.0))
+    return coef, rms
+
+
+def _empty(n: int, frame: ThermalFrame, flags: tuple[str, ...], bits: int, fresh: bool = True,
+           stale_reason: str | None = None, temp: np.ndarray | None = None) -> ThermalSample:
+    nan = np.full(n, np.nan)
+    return ThermalSample(temp_c=nan.copy() if temp is None else temp.copy(), valid=np.zeros(n, dtype=bool),
+                         fresh=fresh, stale_reason=stale_reason, registration_drift_px=math.nan, drift_exceeded=False,
+                         coverage=np.zeros(n), width_px=nan.copy(), background_c=nan.copy(),
+                         station_flags=np.full(n, bits, dtype=np.uint16), drift_vector_px=np.full(2, np.nan),
+                         registration_stations=0, counter=int(frame.counter), t_device_s=float(frame.t_device_s),
+                         flags=flags)
+
+
+def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet, geometry: StripGeometry,
+                       cfg: ThermalConfig | None = None,
+                       prev: ThermalState | None = None) -> tuple[ThermalSample, ThermalState]:
+    """T(S_j) at the track's stations from a thermal frame (module docstring).
+
+    frame: the latest thermal frame (temp_c (H, W) float32, C). track: this tick's visible
+    track. calib: the calibration set (visible and thermal plane cameras). geometry: the
+    strip and its clamps. cfg: :class:`ThermalConfig`. prev: the state returned for the
+    previous frame (None at the start).
+    Returns (sample, new state). ValueError if the frame does not match the thermal
+    camera's size.
+    """
+    cfg = cfg or ThermalConfig()
+    cam = calib.thermal
+    img = np.asarray(frame.temp_c)
+    if img.shape != cam.shape:
+        raise ValueError(f"sample_temperature: thermal frame shape {img.shape} differs from the thermal camera's "
+                         f"{cam.shape}")
+    n = track.n
+    reason = _stale_reason(frame, prev)
+    if reason is not None:
+        last = prev.last_fresh if prev is not None else None
+        temp = last.temp_c if last is not None and last.temp_c.shape == (n,) else None
+        sample = _empty(n, frame, ("stale",), TH_STALE, fresh=False, stale_reason=reason, temp=temp)
+        state = ThermalState(frame.counter, frame.t_device_s, last, (prev.stale_frames if prev else 0) + 1)
+        return sample, state
+    extra: list[str] = []
+    if frame.ffc_state == FfcState.IMMINENT:
+        extra.append("ffc-imminent")
+    if prev is not None and prev.last_counter is not None and frame.counter < prev.last_counter:
+        extra.append("counter-reset")
+
+    def done(sample: ThermalSample) -> tuple[ThermalSample, ThermalState]:
+        return sample, ThermalState(frame.counter, frame.t_device_s, sample, 0)
+
+    if not track.found:
+        return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
+    try:
+        world = calib.visible.pixel_to_world(track.xy_px)
+    except ValueError:
+        return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
+    from labctl.perception.tracking import apparent_half_width_px, unit_tangents
+
+    centre = cam.world_to_pixel(world)
+    jac = cam.jacobian(world)
+    jt = np.einsum("nij,nj->ni", jac, unit_tangents(world))
+    ut = jt / np.maximum(np.linalg.norm(jt, axis=1, keepdims=True), 1e-300)
+    normal = np.stack([-ut[:, 1], ut[:, 0]], axis=1)
+    half_w = apparent_half_width_px(cam, world, geometry.band_width_mm)
+    width = 2.0 * half_w
+    # Sample grid: lines along the strip (triangular weights), samples across.
+    nl = cfg.lines
+    if nl > 1:
+        along = np.linspace(-cfg.along_half_px, cfg.along_half_px, nl)
+        spacing = along[1] - along[0]
+        wl = (cfg.along_half_px + spacing) - np.abs(along)
+    else:
+        along = np.zeros(1)
+        wl = np.ones(1)
+    wl = wl / wl.sum()
+    r_int = half_w + cfg.integrate_margin_px  # (n,)
+    r_bg = r_int + cfg.background_px
+    r_reg = r_bg + cfg.registration_search_px
+    k_half = int(math.ceil(float(np.max(r_reg)) / cfg.step_px))
+    t = np.arange(-k_half, k_half + 1) * cfg.step_px
+    k_len = t.size
+    base = centre[:, None, :] + along[None, :, None] * ut[:, None, :]  # (n, nl, 2)
+    mx = (base[:, :, None, 0] + t[None, None, :] * normal[:, None, None, 0]).astype(np.float32)
+    my = (base[:, :, None, 1] + t[None, None, :] * normal[:, None, None, 1]).astype(np.float32)
+    h, w = cam.shape
+    ox, oy = mx[:, [0, -1], :], my[:, [0, -1], :]
+    inside = ((ox >= 0) & (ox <= w - 1) & (oy >= 0) & (oy <= h - 1)).all(axis=1)  # (n, K)
+    # The region the samples cover, in radiance (or temperature) units.
+    c0 = int(np.clip(math.floor(float(np.nanmin(ox))) - 1, 0, w - 1))
+    c1 = int(np.clip(math.ceil(float(np.nanmax(ox))) + 2, c0 + 1, w))
+    r0 = int(np.clip(math.floor(float(np.nanmin(oy))) - 1, 0, h - 1))
+    r1 = int(np.clip(math.ceil(float(np.nanmax(oy))) + 2, r0 + 1, h))
+    roi = img[r0:r1, c0:c1]
+    radiometric = cfg.mixing == "radiance"
+    band = (cfg.band_low_um, cfg.band_high_um)
+    src = (band_radiance(roi, band) if radiometric else roi).astype(np.float32)
+    mx -= np.float32(c0)
+    my -= np.float32(r0)
+    samples = cv2.remap(src, mx.reshape(n * nl, k_len), my.reshape(n * nl, k_len), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE).reshape(n, nl, k_len)
+    prof = np.einsum("l,nlk->nk", wl, samples.astype(np.float64))
+    at = np.abs(t)[None, :]
+    int_mask = at <= r_int[:, None]
+    bg_mask = (at > r_int[:, None]) & (at <= r_bg[:, None])
+    deg = 2 if cfg.background_model == "quadratic" else 1
+    coef, bg_rms = _poly_fit(bg_mask, t, prof, deg)
+    b0 = coef[:, 0]
+    excess = prof - coef @ np.stack([t ** k for k in range(deg + 1)])
+    integral = (excess * int_mask).sum(axis=1) * cfg.step_px
+    level = b0 + integral / width
+    if radiometric:
+        temp = radiance_temperature(level, band)
+        background = radiance_temperature(b0, band)
+        # K per radiance unit at the strip's temperature, to express radiance errors in K
+        dt_dl = 0.1 / np.maximum(band_radiance(temp + 0.05, band) - band_radiance(temp - 0.05, band), 1e-300)
+    else:
+        temp, background, dt_dl = level, b0, np.ones(n)
+    coverage = peak_coverage(width, cfg.psf_sigma_px)
+    bits = np.zeros(n, dtype=np.uint16)
+    bits[~track.valid] |= TH_TRACK
+    used = at <= r_bg[:, None]
+    bits[(used & ~inside).any(axis=1)] |= TH_OUT_OF_FRAME
+    clamp_px = cam.world_to_pixel(np.stack([geometry.left_clamp_mm, geometry.right_clamp_mm]))
+    d_clamp = np.min(np.linalg.norm(centre[:, None, :] - clamp_px[None, :, :], axis=2), axis=1)
+    bits[d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px] |= TH_CLAMP
+    bits[(width < cfg.min_width_px) | (coverage < cfg.min_coverage)] |= TH_NARROW
+    # The flanks' deviation from the background model, carried into T through the integral
+    # over 2 r_int (divided by w); a model that misses the background's shape under the
+    # strip shows in the flanks too.
+    bg_err = bg_rms * dt_dl * (2.0 * r_int) / width
+    bits[~(bg_err <= cfg.max_background_error_k)] |= TH_BACKGROUND
+    valid = bits == 0
+    # -- registration check --------------------------------------------------------------
+    drift_vec = np.full(2, np.nan)
+    drift = math.nan
+    exceeded = False
+    contrast = temp - background
+    reg = valid & (np.abs(contrast) >= cfg.registration_min_contrast_k) & inside.all(axis=1)
+    n_reg = int(np.count_nonzero(reg))
+    flags = list(extra)
+    if n_reg >= cfg.registration_min_stations:
+        idx = np.flatnonzero(reg)
+        outer = (at > (r_reg[idx] - cfg.background_px)[:, None]) & (at <= r_reg[idx][:, None])
+        cr, _ = _poly_fit(outer, t, prof[idx], 1)
+        e = (prof[idx] - cr[:, :1] - cr[:, 1:2] * t[None, :]) * np.sign(contrast[idx])[:, None]
+        inner = at <= (r_reg[idx] - cfg.background_px)[:, None]
+        e = np.where(inner, e, 0.0)
+        # peak of the band-wide box sum of the excess within the search range
+        box = max(1, int(round(float(np.median(width[idx])) / cfg.step_px)))
+        csum = np.concatenate([np.zeros((idx.size, 1)), np.cumsum(e, axis=1)], axis=1)
+        k = np.arange(k_len)
+        lo = np.clip(k - box // 2, 0, k_len)
+        hi = np.clip(k - box // 2 + box, 0, k_len)
+        boxed = csum[:, hi] - csum[:, lo]
+        boxed[:, np.abs(t) > cfg.registration_search_px] = -np.inf
+        peak = t[np.argmax(boxed, axis=1)]
+        win = np.abs(t[None, :] - peak[:, None]) <= r_int[idx][:, None]
+        ew = np.where(win, np.maximum(e, 0.0), 0.0)
+        mass = ew.sum(axis=1)
+        offs = (ew @ t) / np.maximum(mass, 1e-300)
+        nrm = normal[idx]
+        wts = np.abs(contrast[idx])
+        a = (nrm * wts[:, None]).T @ nrm
+        a += np.eye(2) * 1e-6 * np.trace(a)
+        drift_vec = np.linalg.solve(a, (nrm * wts[:, None]).T @ offs)
+        drift = float(np.sqrt(np.mean((nrm @ drift_vec) ** 2)))
+        exceeded = drift > cfg.drift_limit_px
+        if exceeded:
+            bits[:] |= TH_DRIFT
+            valid[:] = False
+            flags.append("registration-drift")
+    else:
+        flags.append("registration-unchecked")
+    sample = ThermalSample(temp_c=np.where(bits & TH_OUT_OF_FRAME == 0, temp, np.nan), valid=valid,
+                           fresh=True, stale_reason=None, registration_drift_px=drift, drift_exceeded=exceeded,
+                           coverage=coverage, width_px=width, background_c=background, station_flags=bits,
+                           drift_vector_px=drift_vec, registration_stations=n_reg, counter=int(frame.counter),
+                           t_device_s=float(frame.t_device_s), flags=tuple(flags))
+    return done(sample)

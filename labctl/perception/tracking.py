@@ -1,0 +1,916 @@
+"""Stage 2 of the tick: the visible frame -> the strip's centreline at material stations.
+
+Pure functions of (image, previous track, strip geometry, visible camera, settings).
+
+Following (a previous track exists)
+-----------------------------------
+Each refinement pass takes the current estimate of the centreline at the stations and
+samples thin strips of pixels across the band along its normals (``cv2.remap`` on a small
+float32 copy of the region the profiles cover: never a whole-frame filter).
+``lines_per_profile`` parallel lines per station are averaged into one profile across the
+strip. In each profile:
+
+1. the band is located by a matched edge pair: the centre c maximising
+   +-(D(c + h) - D(c - h)) within +-``search_px``, D the central-difference derivative of the
+   profile and h the band's expected apparent half-width (the geometry's band width at the
+   local scale of the camera). The sign is the polarity (dark strip on a bright backdrop, or
+   bright on dark; "auto" picks the stronger every frame);
+2. each edge is the extremum of D within +-``edge_window_px`` of c -+ h, located to sub-pixel
+   by a three-point Gaussian fit of D (exact for a Gaussian-blurred step). The fit also gives
+   the edge's step height (for the signal-to-noise test) and its spread (motion blur);
+3. the centreline point is the midpoint of the two edges. A constant or linearly varying
+   background (illumination gradient, vignetting, stray light), a different contrast on each
+   side and structure a few pixels away from the edges do not move the extrema of D.
+
+A station is measured when both edges pass the tests of :class:`TrackingConfig` (signal to
+noise, equal step heights, width, sharpness, inside the frame, not an outlier from its
+neighbours). The measured points are mapped to the world plane (``visible.pixel_to_world``,
+undoing lens distortion and perspective), joined by a C1 cubic Hermite curve anchored at the
+two clamp points with the clamps' tangent (flat clamps), and the stations are placed on it
+by arc length: s_j = S_j / L - 1/2 with S_j measured from the left clamp. When the whole strip
+was seen, arc length is normalised by the measured length (so a uniformly stretched strip
+keeps its labels); when a long part was not seen (out of frame, occluded), stations are
+placed at the nominal S_j = (s_j + 1/2) L from the better-seen clamp.
+
+Acquisition (no previous track, or the follow failed)
+-----------------------------------------------------
+The frame is halved (area average) and rectified onto a world grid between the clamps
+(columns along x, rows along y every ``acquire_step_mm``, both cached per camera and
+geometry). A box matched filter across the band (mean of the two flanks minus the band)
+gives a response per grid cell, normalised by its robust noise; dynamic programming finds the
+best path from the left clamp point to the right one with a bounded slope. Columns with a
+strong response seed the curve, which the refinement passes then take to sub-pixel
+accuracy. Cost: ~20-40 ms at 1080p (bench/perception.py).
+
+Outputs: :class:`labctl.track.Track` (what control consumes) and, from
+:func:`track_with_details`, a :class:`TrackDetails` with per-station status bits, world
+positions, per-station widths and edge figures. Flags on the track (never silent garbage):
+
+- "lost": the strip was not found (``found`` is False, nothing else is meaningful);
+- "reacquired": following failed this frame and the strip was found again from scratch;
+- "partly-out": stations outside the frame; "occluded": unmeasured stations next to a clamp;
+- "gap": a run of unmeasured stations elsewhere; "motion-blur": blurred edges;
+- "poor-fit": outliers or a residual well above the noise; "nominal-length": stations placed
+  at the nominal arc length because part of the strip was not seen.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from labctl.geometry import PlaneCamera
+from labctl.perception.config import TrackingConfig
+from labctl.strip import StripGeometry
+from labctl.track import Track
+
+__all__ = [
+    "track",
+    "track_with_details",
+    "TrackDetails",
+    "HermiteCurve",
+    "hermite_curve",
+    "ST_CLAMP",
+    "ST_OUT_OF_FRAME",
+    "ST_NO_EDGES",
+    "ST_WIDTH",
+    "ST_ASYMMETRIC",
+    "ST_BLURRED",
+    "ST_OUTLIER",
+    "ST_SEARCH_LIMIT",
+    "ST_INTERPOLATED",
+    "ST_GAP",
+    "station_reasons",
+    "unit_tangents",
+    "apparent_half_width_px",
+]
+
+# Per-station status bits (TrackDetails.station_flags). 0: measured this frame.
+ST_CLAMP = 1 << 0  # inside the clamp margin: position from the clamp anchor (valid)
+ST_OUT_OF_FRAME = 1 << 1  # the profile leaves the image
+ST_NO_EDGES = 1 << 2  # no edge pair above the noise
+ST_WIDTH = 1 << 3  # edge distance does not match the band's width
+ST_ASYMMETRIC = 1 << 4  # the two edges' step heights differ too much
+ST_BLURRED = 1 << 5  # an edge is too spread (motion blur)
+ST_OUTLIER = 1 << 6  # off the smooth curve through its neighbours
+ST_SEARCH_LIMIT = 1 << 7  # best match at the end of the search range
+ST_INTERPOLATED = 1 << 8  # not measured, bridged between measured neighbours (valid)
+ST_GAP = 1 << 9  # in a run of unmeasured stations (invalid)
+
+_REASONS = {
+    ST_CLAMP: "clamp",
+    ST_OUT_OF_FRAME: "out-of-frame",
+    ST_NO_EDGES: "no-edges",
+    ST_WIDTH: "width",
+    ST_ASYMMETRIC: "asymmetric",
+    ST_BLURRED: "blurred",
+    ST_OUTLIER: "outlier",
+    ST_SEARCH_LIMIT: "search-limit",
+    ST_INTERPOLATED: "interpolated",
+    ST_GAP: "gap",
+}
+_FAILED = ST_OUT_OF_FRAME | ST_NO_EDGES | ST_WIDTH | ST_ASYMMETRIC | ST_BLURRED | ST_OUTLIER | ST_SEARCH_LIMIT
+
+
+def station_reasons(bits: int) -> tuple[str, ...]:
+    """Names of the status bits set in ``bits``."""
+    return tuple(name for bit, name in _REASONS.items() if bits & bit)
+
+
+@dataclass(frozen=True)
+class TrackDetails:
+    """What tracking knows besides the :class:`Track`.
+
+    mode: "follow", "acquire" (no usable prior) or "reacquire" (the follow failed).
+    station_flags: (n,) uint16 status bits (ST_*; 0 = measured this frame).
+    world_mm: (n, 2) station positions on the world plane, mm.
+    length_mm: arc length of the centreline between the clamps, mm (NaN if lost).
+    labelling: "normalised" (stations by measured arc length / measured length) or
+        "nominal-left" / "nominal-right" (by nominal length from that clamp).
+    polarity: +1 dark strip on a brighter surround, -1 bright strip, 0 unknown.
+    width_px: (n,) measured edge distance per station (NaN where unmeasured), visible px.
+    expected_width_px: (n,) the band's apparent width from the geometry, visible px.
+    edge_snr: (n,) smaller edge step / profile noise. edge_spread_px: (n,) larger edge spread.
+    noise_dn: robust noise of one averaged profile sample, image units.
+    residual_px: RMS of the measured centres about the local curve through their
+        neighbours, px (NaN with fewer than 3 measured stations).
+    passes: refinement passes run.
+    """
+
+    mode: str
+    station_flags: np.ndarray
+    world_mm: np.ndarray
+    length_mm: float
+    labelling: str
+    polarity: int
+    width_px: np.ndarray
+    expected_width_px: np.ndarray
+    edge_snr: np.ndarray
+    edge_spread_px: np.ndarray
+    noise_dn: float
+    residual_px: float
+    passes: int
+
+
+# --------------------------------------------------------------------------------------
+# A smooth curve through ordered points and stations at arc lengths on it
+# --------------------------------------------------------------------------------------
+
+_GL_X = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
+_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
+
+
+@dataclass(frozen=True)
+class HermiteCurve:
+    """A C1 piecewise cubic Hermite curve in the chord-length parameter.
+
+    knots: (m, 2) points, m >= 2; h: (m-1,) chord lengths (> 0); tangents: (m, 2)
+    d point / d chord length at the knots (Bessel: the derivative of the parabola through
+    each knot and its neighbours; prescribed at the ends when given); seg_len: (m-1,) arc
+    length of each segment (3-point Gauss-Legendre); cum_len: (m,) arc length from the
+    first knot. Exact for straight lines; for smooth curves sampled every h the position
+    error is O(h^3 |kappa'|), ~1e-4 px for the arch at 8 px spacing.
+    """
+
+    knots: np.ndarray
+    h: np.ndarray
+    tangents: np.ndarray
+    seg_len: np.ndarray
+    cum_len: np.ndarray
+
+    @property
+    def length(self) -> float:
+        return float(self.cum_len[-1])
+
+    def _eval(self, k: np.ndarray, tau: np.ndarray, derivative: bool) -> np.ndarray:
+        t = tau[:, None]
+        p0 = self.knots[k]
+        p1 = self.knots[k + 1]
+        hk = self.h[k][:, None]
+        m0 = self.tangents[k] * hk
+        m1 = self.tangents[k + 1] * hk
+        t2 = t * t
+        if not derivative:
+            t3 = t2 * t
+            return (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * p1 + (t3 - t2) * m1
+        return (6 * t2 - 6 * t) * (p0 - p1) + (3 * t2 - 4 * t + 1) * m0 + (3 * t2 - 2 * t) * m1
+
+    def _partial_length(self, k: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        out = np.zeros(k.shape)
+        for x, w in zip(_GL_X, _GL_W):
+            d = self._eval(k, tau * x, True)
+            out += w * np.sqrt(np.einsum("ij,ij->i", d, d))
+        return out * tau
+
+    def at_lengths(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(points (j, 2), unit tangents (j, 2), segment index (j,)) at arc lengths (j,)
+        from the first knot (clipped to [0, length])."""
+        lengths = np.clip(np.asarray(lengths, dtype=np.float64), 0.0, self.length)
+        k = np.clip(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0, self.h.size - 1)
+        into = lengths - self.cum_len[k]
+        # Arc length is linear in tau to O(h^2 kappa^2) within a segment (chord-length
+        # parameter, Bessel tangents): 1e-6 of a segment for the arch.
+        tau = np.clip(into / np.maximum(self.seg_len[k], 1e-300), 0.0, 1.0)
+        pts = self._eval(k, tau, False)
+        d = self._eval(k, tau, True)
+        tan = d / np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-300)[:, None]
+        return pts, tan, k
+
+
+def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
+                  end_tangent: np.ndarray | None = None) -> HermiteCurve:
+    """The curve through ``knots`` (m >= 2, 2) in order; consecutive knots must differ.
+
+    start_tangent, end_tangent: unit tangents at the first / last knot, or None (one-sided
+    three-point derivative).
+    """
+    p = np.asarray(knots, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
+        raise ValueError(f"hermite_curve: knots must be (m >= 2, 2), got {p.shape}")
+    chord = np.diff(p, axis=0)
+    h = np.sqrt(np.einsum("ij,ij->i", chord, chord))
+    if not np.all(h > 0):
+        raise ValueError("hermite_curve: consecutive knots coincide")
+    delta = chord / h[:, None]
+    m = p.shape[0]
+    tan = np.empty_like(p)
+    if m == 2:
+        tan[:] = delta[0]
+    else:
+        h0, h1 = h[:-1, None], h[1:, None]
+        tan[1:-1] = (h1 * delta[:-1] + h0 * delta[1:]) / (h0 + h1)
+        tan[0] = ((2 * h[0] + h[1]) * delta[0] - h[0] * delta[1]) / (h[0] + h[1])
+        tan[-1] = ((2 * h[-1] + h[-2]) * delta[-1] - h[-1] * delta[-2]) / (h[-1] + h[-2])
+    if start_tangent is not None:
+        tan[0] = start_tangent
+    if end_tangent is not None:
+        tan[-1] = end_tangent
+    part = HermiteCurve(p, h, tan, h, np.zeros(m))
+    seg = part._partial_length(np.arange(m - 1), np.ones(m - 1))
+    return HermiteCurve(p, h, tan, seg, np.concatenate([[0.0], np.cumsum(seg)]))
+
+
+# --------------------------------------------------------------------------------------
+# Small helpers
+# --------------------------------------------------------------------------------------
+
+
+def unit_tangents(points: np.ndarray) -> np.ndarray:
+    """(n, 2) unit tangents of an ordered polyline (n >= 2, 2): central differences,
+    one-sided at the ends."""
+    d = np.gradient(points, axis=0)
+    return d / np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-300)[:, None]
+
+
+def apparent_half_width_px(camera: PlaneCamera, world_mm: np.ndarray, band_width_mm: float) -> np.ndarray:
+    """(n,) half the apparent width, in ``camera`` px across the image of the centreline,
+    of a band ``band_width_mm`` wide around the ordered world centreline (n, 2) mm."""
+    t = unit_tangents(world_mm)
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    jac = camera.jacobian(world_mm)
+    jt = np.einsum("nij,nj->ni", jac, t)
+    jn = np.einsum("nij,nj->ni", jac, nrm)
+    jt_len = np.maximum(np.sqrt(np.einsum("ij,ij->i", jt, jt)), 1e-300)
+    return 0.5 * band_width_mm * np.abs(jt[:, 0] * jn[:, 1] - jt[:, 1] * jn[:, 0]) / jt_len
+
+
+def _robust_sigma(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return math.nan
+    return 1.4826 * float(np.median(np.abs(x - np.median(x))))
+
+
+def _as_mono(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"track: image must be a (H, W) mono frame, got shape {img.shape}")
+    if img.shape != shape:
+        raise ValueError(f"track: image shape {img.shape} differs from the visible camera's {shape}")
+    if img.dtype not in (np.uint8, np.uint16, np.float32):
+        img = img.astype(np.float32)
+    return img
+
+
+# --------------------------------------------------------------------------------------
+# Edge measurement along the normals
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Profiles:
+    offset: np.ndarray  # (n,) centre offset along the normal, px
+    width: np.ndarray  # (n,) edge distance, px
+    status: np.ndarray  # (n,) uint16
+    snr: np.ndarray  # (n,)
+    spread: np.ndarray  # (n,)
+    noise: float
+    polarity: int
+    residual: float = math.nan
+
+
+def _gauss_peak(g_m: np.ndarray, g_0: np.ndarray, g_p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sub-sample peak offset, sigma and peak value of samples (g-, g0, g+) at -1, 0, +1.
+
+    Three-point Gaussian fit (exact for a sampled Gaussian); NaN where the samples are not
+    a positive peak.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lm, l0, lp = np.log(g_m), np.log(g_0), np.log(g_p)
+        denom = lm - 2.0 * l0 + lp
+        delta = 0.5 * (lm - lp) / denom
+        sigma2 = -1.0 / denom
+        peak = g_0 * np.exp(0.5 * delta * delta / sigma2)
+    bad = ~((g_m > 0) & (g_0 > 0) & (g_p > 0) & (denom < 0) & (np.abs(delta) <= 0.5))
+    delta[bad] = np.nan
+    sigma2[bad] = np.nan
+    return delta, np.sqrt(sigma2), peak
+
+
+def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
+                      search_px: float, cfg: TrackingConfig, polarity_hint: int,
+                      noise: float | None = None) -> _Profiles:
+    """Locate the band along each station's normal (module docstring, steps 1-3).
+
+    noise: the profile noise if already known (a previous pass on the same frame)."""
+    n = centres_px.shape[0]
+    height, width = img.shape
+    ew = max(1, int(math.ceil(cfg.edge_window_px)))
+    h_int = np.maximum(1, np.rint(half_w).astype(np.int64))
+    search = max(1, int(math.ceil(search_px)))
+    reach = search + int(h_int.max()) + ew + 6
+    t = np.arange(-reach, reach + 1, dtype=np.float64)
+    k_len = t.size
+    nl = cfg.lines_per_profile
+    along = (np.arange(nl) - 0.5 * (nl - 1)) * cfg.line_spacing_px
+    tang = np.stack([normals_px[:, 1], -normals_px[:, 0]], axis=1)
+    status = np.zeros(n, dtype=np.uint16)
+    nan = np.full(n, np.nan)
+    if not np.isfinite(centres_px).all() or not np.isfinite(normals_px).all():
+        status[:] = ST_OUT_OF_FRAME
+        return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
+    # Start of each sample line (n, nl, 2); sample k of a line is start + t[k] * normal.
+    base = centres_px[:, None, :] + along[None, :, None] * tang[:, None, :]
+    # Inside the image: the frame is convex, so the outer two lines decide for all lines.
+    outer = base[:, [0, -1], :]
+    ox = outer[:, :, None, 0] + t[None, None, :] * normals_px[:, None, None, 0]
+    oy = outer[:, :, None, 1] + t[None, None, :] * normals_px[:, None, None, 1]
+    inside = ((ox >= 0) & (ox <= width - 1) & (oy >= 0) & (oy <= height - 1)).all(axis=1)  # (n, K)
+    # Remap from a float32 copy of the region the samples cover only (the bounding box of
+    # the corner samples of every station's patch).
+    c0 = max(0, int(math.floor(min(ox[:, :, 0].min(), ox[:, :, -1].min()))) - 1)
+    c1 = min(width, int(math.ceil(max(ox[:, :, 0].max(), ox[:, :, -1].max()))) + 2)
+    r0 = max(0, int(math.floor(min(oy[:, :, 0].min(), oy[:, :, -1].min()))) - 1)
+    r1 = min(height, int(math.ceil(max(oy[:, :, 0].max(), oy[:, :, -1].max()))) + 2)
+    if c1 <= c0 or r1 <= r0:
+        status[:] = ST_OUT_OF_FRAME
+        return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
+    roi = img[r0:r1, c0:c1].astype(np.float32)
+    t32 = t.astype(np.float32)
+    nx = normals_px[:, None, None, 0].astype(np.float32)
+    ny = normals_px[:, None, None, 1].astype(np.float32)
+    mx = ((base[:, :, None, 0] - c0).astype(np.float32) + t32 * nx).reshape(n * nl, k_len)
+    my = ((base[:, :, None, 1] - r0).astype(np.float32) + t32 * ny).reshape(n * nl, k_len)
+    samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(n, nl, k_len)
+    prof = samples[:, 0, :].astype(np.float64)
+    for line in range(1, nl):
+        prof += samples[:, line, :]
+    prof *= 1.0 / nl
+    # Noise of one averaged profile sample, from the spread between the outer lines (they
+    # see the same band; every 4th station is enough) or, with one line, from second
+    # differences.
+    sub = slice(None, None, 4)
+    if noise is not None:
+        pass
+    elif nl >= 2:
+        diff = (samples[sub, 0, :] - samples[sub, -1, :]).astype(np.float64)
+        noise = _robust_sigma(diff[inside[sub]]) / math.sqrt(2.0) / math.sqrt(nl)
+    else:
+        d2 = prof[sub, 2:] - 2.0 * prof[sub, 1:-1] + prof[sub, :-2]
+        noise = _robust_sigma(d2[inside[sub, 1:-1]]) / math.sqrt(6.0)
+    noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
+    deriv = np.zeros_like(prof)
+    if cfg.smooth_profiles:
+        # Derivative of the profile smoothed by the binomial [1 4 6 4 1] / 16 (sigma 1 px):
+        # the central difference of it is the 6-tap [1 3 2 -2 -3 -1] / 32 filter. A
+        # near-matched filter for a ~1 px blurred edge: it halves the noise of D and keeps
+        # the edge's derivative Gaussian (the three-point fit stays exact).
+        deriv[:, 3:-3] = (prof[:, 6:] + 3.0 * prof[:, 5:-1] + 2.0 * prof[:, 4:-2] - 2.0 * prof[:, 2:-4]
+                          - 3.0 * prof[:, 1:-5] - prof[:, :-6]) * (1.0 / 32.0)
+    else:
+        deriv[:, 1:-1] = 0.5 * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
+    # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
+    centre_k = reach + np.arange(-search, search + 1)
+    lo_idx = centre_k[None, :] - h_int[:, None]
+    hi_idx = centre_k[None, :] + h_int[:, None]
+    score = np.take_along_axis(deriv, hi_idx, axis=1) - np.take_along_axis(deriv, lo_idx, axis=1)
+    if cfg.polarity == "dark":
+        pol = 1
+    elif cfg.polarity == "bright":
+        pol = -1
+    else:
+        best_dark = np.maximum(score.max(axis=1), 0.0).sum()
+        best_bright = np.maximum((-score).max(axis=1), 0.0).sum()
+        pol = 1 if best_dark >= best_bright else -1
+        if polarity_hint and best_dark == best_bright:
+            pol = polarity_hint
+    score = pol * score
+    best = np.argmax(score, axis=1)
+    at_limit = (best == 0) | (best == score.shape[1] - 1)
+    c_k = centre_k[best]
+    # 2. Each edge: extremum of the (signed) derivative near its predicted place.
+    win = np.arange(-ew, ew + 1)
+    edges = []
+    for sign, centre in ((-pol, c_k - h_int), (pol, c_k + h_int)):
+        idx = np.clip(centre[:, None] + win[None, :], 3, k_len - 4)
+        vals = sign * np.take_along_axis(deriv, idx, axis=1)
+        m = idx[np.arange(n), np.argmax(vals, axis=1)]
+        g_m = sign * deriv[np.arange(n), m - 1]
+        g_0 = sign * deriv[np.arange(n), m]
+        g_p = sign * deriv[np.arange(n), m + 1]
+        delta, sigma, peak = _gauss_peak(g_m, g_0, g_p)
+        pos = t[m] + delta
+        step = peak * math.sqrt(2.0 * math.pi) * sigma
+        edges.append((pos, step, sigma * math.sqrt(2.0 * math.pi), m))
+    (pa, ha, sa, ma), (pb, hb, sb, mb) = edges
+    offset = 0.5 * (pa + pb)
+    width_m = pb - pa
+    with np.errstate(invalid="ignore", divide="ignore"):
+        snr = np.minimum(ha, hb) / noise
+        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
+    spread = np.maximum(sa, sb)
+    # 3. Tests.
+    kk = np.arange(k_len)[None, :]
+    used = (kk >= (ma - 3)[:, None]) & (kk <= (mb + 3)[:, None])
+    out = (used & ~inside).any(axis=1) | ~inside[:, reach]
+    status[out] |= ST_OUT_OF_FRAME
+    no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
+    status[no_edges & ~out] |= ST_NO_EDGES
+    ok = ~out & ~no_edges
+    exp_w = 2.0 * half_w
+    status[ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)] |= ST_WIDTH
+    status[ok & ~(asym <= cfg.max_edge_asymmetry)] |= ST_ASYMMETRIC
+    status[ok & ~(spread <= cfg.max_edge_spread_px)] |= ST_BLURRED
+    status[ok & at_limit] |= ST_SEARCH_LIMIT
+    return _Profiles(offset, width_m, status, snr, spread, noise, pol)
+
+
+def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfig) -> tuple[np.ndarray, float]:
+    """Flag measured stations far from the median of their four nearest measured neighbours.
+
+    Returns (status, RMS residual of the kept stations about that local median, px).
+    """
+    good = np.flatnonzero(status & _FAILED == 0)
+    if good.size < 5:
+        return status, math.nan
+    d = offset_px[good]
+    # Second differences of the offsets' local trend: compare with the mean of the two
+    # neighbours on each side (robust median of four).
+    pad = np.concatenate([d[:1].repeat(2), d, d[-1:].repeat(2)])
+    neigh = np.sort(np.stack([pad[0:-4], pad[1:-3], pad[3:-1], pad[4:]], axis=1), axis=1)
+    # The linear trend through the four neighbours at the centre is their mean for uniform
+    # spacing; the median (mean of the middle two) guards against a neighbouring outlier.
+    resid = d - 0.5 * (neigh[:, 1] + neigh[:, 2])
+    sig = _robust_sigma(resid)
+    bad = (np.abs(resid) > cfg.outlier_px) & (np.abs(resid) > cfg.outlier_mad * max(sig, 1e-9))
+    status = status.copy()
+    status[good[bad]] |= ST_OUTLIER
+    kept = resid[~bad]
+    rms = float(np.sqrt(np.mean(kept * kept))) if kept.size else math.nan
+    return status, rms
+
+
+# --------------------------------------------------------------------------------------
+# Stations from measured points
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Stations:
+    world_mm: np.ndarray  # (n, 2)
+    valid: np.ndarray  # (n,) bool
+    flags: np.ndarray  # (n,) uint16 (measurement bits of the stations + ST_CLAMP/INTERPOLATED/GAP)
+    length_mm: float
+    labelling: str
+
+
+def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: np.ndarray,
+                    geometry: StripGeometry, s: np.ndarray, cfg: TrackingConfig) -> _Stations | None:
+    """Curve through the measured points (n, 2) world mm (rows with ``measured``) and the
+    clamp anchors; stations at arc lengths (module docstring). None if the points do not
+    form a curve running from clamp to clamp."""
+    n = s.size
+    left = geometry.left_clamp_mm
+    right = geometry.right_clamp_mm
+    L = geometry.length_mm
+    flags = station_flags.copy()
+    span = float(right[0] - left[0])
+    in_margin = measured & ((points_mm[:, 0] - left[0] < cfg.clamp_margin_mm)
+                            | (right[0] - points_mm[:, 0] < cfg.clamp_margin_mm))
+    use = measured & ~in_margin
+    idx = np.flatnonzero(use)
+    pts = points_mm[idx]
+    # Drop points that step backwards along the strip (profiles crossing where the strip is
+    # sharply bent, a stray match): the curve must progress from clamp to clamp.
+    knots = np.concatenate([left[None], pts, right[None]])
+    keep = np.ones(knots.shape[0], dtype=bool)
+    for _ in range(4):
+        kk = np.flatnonzero(keep)
+        kn = knots[kk]
+        chord = np.diff(kn, axis=0)
+        length = np.sqrt(np.einsum("ij,ij->i", chord, chord))
+        ref = unit_tangents(kn)
+        progress = np.einsum("ij,ij->i", chord, 0.5 * (ref[:-1] + ref[1:]))
+        bad = ~(progress > 0.25 * length) | (length <= 1e-9)
+        if not bad.any():
+            break
+        drop = kk[1:][bad]
+        drop = np.where(drop == knots.shape[0] - 1, kk[:-1][bad], drop)
+        keep[drop] = False
+        keep[0] = keep[-1] = True
+    dropped = idx[~keep[1:-1]]
+    flags[dropped] |= ST_OUTLIER
+    knots = knots[keep]
+    idx = idx[keep[1:-1]]
+    if idx.size < 2:
+        return None
+    tangent = np.array([1.0, 0.0]) if cfg.clamp_tangent else None
+    try:
+        curve = hermite_curve(knots, tangent, tangent)
+    except ValueError:
+        return None
+    total = curve.length
+    if not (0.5 * span < total < 3.0 * L):
+        return None
+    # Unobserved parts: segments longer than the gap limit. One at either end, next to a
+    # clamp that fixes the tangent, is bridged reliably when short (the strip leaves a flat
+    # clamp straight); any other is unseen, and arc length cannot be counted across it.
+    gap_len = cfg.max_gap_L * L + 2.0 * cfg.clamp_margin_mm
+    long_seg = curve.seg_len > gap_len
+    bridged = np.zeros_like(long_seg)
+    if cfg.clamp_tangent:
+        for e in (0, -1):
+            bridged[e] = long_seg[e] and curve.seg_len[e] <= cfg.clamp_bridge_L * L
+    unseen = long_seg & ~bridged
+    if not unseen.any():
+        labelling = "normalised"
+        target = (s + 0.5) * total
+        from_side = np.ones(n, dtype=bool)
+    else:
+        # Count arc length from each clamp up to the first unseen part: nominal length.
+        first = int(np.flatnonzero(unseen)[0])
+        last = int(np.flatnonzero(unseen)[-1])
+        gap_start = float(curve.cum_len[first])
+        gap_end = float(curve.cum_len[last + 1])
+        from_left_len = (s + 0.5) * L
+        from_right_len = total - (0.5 - s) * L
+        left_ok = from_left_len <= gap_start
+        right_ok = (from_right_len >= gap_end) & ~left_ok
+        from_side = left_ok | right_ok
+        target = np.where(left_ok, from_left_len, from_right_len)
+        if (~from_side).any() and from_side.any():
+            # stations in the unseen part: spread monotonically between the known ones
+            j = np.arange(n)
+            target[~from_side] = np.interp(j[~from_side], j[from_side], target[from_side])
+        labelling = ("nominal-left" if left_ok.any() else "") + ("-" if left_ok.any() and right_ok.any() else "") + (
+            "nominal-right" if right_ok.any() else "")
+        labelling = {"nominal-left-nominal-right": "nominal-both"}.get(labelling, labelling) or "nominal-left"
+    world, _, seg = curve.at_lengths(target)
+    # Validity: measured stations, isolated failures between measured neighbours, and the
+    # stations near the clamps bridged from the clamp anchors; never stations in a long gap.
+    failed = (flags & _FAILED) != 0
+    valid = ~failed | in_margin
+    is_measured = np.zeros(n, dtype=bool)
+    is_measured[idx] = True
+    # single unmeasured station between two measured ones
+    lone = ~is_measured & np.r_[False, is_measured[:-2] & is_measured[2:], False]
+    flags[lone] |= ST_INTERPOLATED
+    valid |= lone
+    near_clamp = (s - s[0] <= cfg.clamp_margin_mm / L + 1e-12) | (s[-1] - s <= cfg.clamp_margin_mm / L + 1e-12)
+    flags[near_clamp] |= ST_CLAMP
+    valid |= near_clamp
+    in_gap = (long_seg[seg] & ~near_clamp) | ~from_side
+    flags[in_gap] |= ST_GAP
+    valid &= ~in_gap
+    # stations beyond the measured curve's end (clipped targets) are extrapolated
+    beyond = (target < 0.0) | (target > total)
+    flags[beyond] |= ST_GAP
+    valid &= ~beyond
+    return _Stations(world, valid, flags, total, labelling)
+
+
+# --------------------------------------------------------------------------------------
+# Acquisition
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _AcquireGrid:
+    x_mm: np.ndarray  # (C,)
+    y_mm: np.ndarray  # (R,)
+    map_x: np.ndarray  # (R, C) float32, half-resolution image coordinates
+    map_y: np.ndarray
+    inside: np.ndarray  # (R, C) bool
+
+
+@functools.lru_cache(maxsize=8)
+def _acquire_grid(camera: PlaneCamera, geometry: StripGeometry, columns: int, step_mm: float,
+                  max_height_L: float) -> _AcquireGrid:
+    span = float(geometry.right_clamp_mm[0] - geometry.left_clamp_mm[0])
+    x = np.linspace(geometry.left_clamp_mm[0], geometry.left_clamp_mm[0] + span, columns)
+    y_max = max_height_L * geometry.length_mm
+    n_half = int(math.ceil(y_max / step_mm))
+    y = np.arange(-n_half, n_half + 1) * step_mm
+    grid = np.stack(np.meshgrid(x, y), axis=-1)  # (R, C, 2)
+    px = camera.world_to_pixel(grid)
+    h, w = camera.shape
+    inside = np.isfinite(px).all(axis=-1) & (px[..., 0] >= 0) & (px[..., 0] <= w - 1) & (px[..., 1] >= 0) & (
+        px[..., 1] <= h - 1)
+    half = (px + 0.5) / 2.0 - 0.5
+    half[~inside] = -1e4
+    return _AcquireGrid(x, y, half[..., 0].astype(np.float32), half[..., 1].astype(np.float32), inside)
+
+
+def _box_mean(cum: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mean over rows [lo, hi) of a column-wise cumulative sum (R + 1, C); lo, hi (R,)."""
+    return (cum[hi] - cum[lo]) / (hi - lo)[:, None]
+
+
+def _best_path(cost: np.ndarray, start_ok: np.ndarray, end_ok: np.ndarray, max_step: int) -> tuple[np.ndarray, float]:
+    """Row per column maximising the summed cost, |row change| <= max_step per column.
+
+    cost: (R, C); start_ok, end_ok: (R,) rows allowed in the first / last column.
+    Returns (rows (C,), total cost).
+    """
+    from scipy.ndimage import maximum_filter1d
+
+    r, c = cost.shape
+    value = np.empty((r, c))
+    value[:, 0] = np.where(start_ok, cost[:, 0], -np.inf)
+    size = 2 * max_step + 1
+    for j in range(1, c):
+        value[:, j] = cost[:, j] + maximum_filter1d(value[:, j - 1], size, mode="constant", cval=-np.inf)
+    last = np.where(end_ok, value[:, -1], -np.inf)
+    rows = np.empty(c, dtype=np.int64)
+    rows[-1] = int(np.argmax(last))
+    total = float(last[rows[-1]])
+    for j in range(c - 2, -1, -1):
+        lo = max(0, rows[j + 1] - max_step)
+        hi = min(r, rows[j + 1] + max_step + 1)
+        rows[j] = lo + int(np.argmax(value[lo:hi, j]))
+    return rows, total
+
+
+def _acquire_seed(img: np.ndarray, geometry: StripGeometry, visible: PlaneCamera, cfg: TrackingConfig,
+                  s: np.ndarray) -> tuple[np.ndarray | None, int]:
+    """A coarse centreline at the stations (n, 2) world mm, and the polarity; (None, 0) if no
+    strip-like path runs from clamp to clamp."""
+    grid = _acquire_grid(visible, geometry, cfg.acquire_columns, cfg.acquire_step_mm, cfg.acquire_max_height_L)
+    h, w = img.shape
+    half = cv2.resize(img, (w // 2, h // 2), interpolation=cv2.INTER_AREA).astype(np.float32)
+    rect = cv2.remap(half, grid.map_x, grid.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(
+        np.float64)
+    rows = rect.shape[0]
+    hb = max(1, int(round(0.5 * geometry.band_width_mm / cfg.acquire_step_mm)))
+    g = hb
+    cum = np.concatenate([np.zeros((1, rect.shape[1])), np.cumsum(rect, axis=0)])
+    cum_in = np.concatenate([np.zeros((1, rect.shape[1])), np.cumsum(grid.inside, axis=0)])
+    r = np.arange(rows)
+    lo_o = np.clip(r - hb - g, 0, rows)
+    lo_i = np.clip(r - hb, 0, rows)
+    hi_i = np.clip(r + hb + 1, 0, rows)
+    hi_o = np.clip(r + hb + g + 1, 0, rows)
+    valid_rows = (r - hb - g >= 0) & (r + hb + g + 1 <= rows)
+    def mean(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        lo = np.minimum(lo, rows - 1)
+        return _box_mean(cum, lo, np.clip(hi, lo + 1, rows))
+
+    band = mean(lo_i, hi_i)
+    flank = 0.5 * (mean(lo_o, lo_i) + mean(hi_i, hi_o))
+    full = (cum_in[hi_o] - cum_in[lo_o]) == (hi_o - lo_o)[:, None]
+    usable = full & valid_rows[:, None]
+    resp = np.where(usable, flank - band, 0.0)
+    sig = _robust_sigma(resp[usable])
+    if not (math.isfinite(sig) and sig > 0):
+        return None, 0
+    resp /= sig
+    y = grid.y_mm
+    tol = max(cfg.acquire_step_mm, 0.1)
+    start_ok = np.abs(y - geometry.left_clamp_mm[1]) <= tol
+    end_ok = np.abs(y - geometry.right_clamp_mm[1]) <= tol
+    dx = float(grid.x_mm[1] - grid.x_mm[0])
+    max_step = max(1, int(math.ceil(cfg.acquire_max_slope * dx / cfg.acquire_step_mm)))
+    cap = 4.0 * cfg.acquire_min_snr
+    choices = {"dark": (1,), "bright": (-1,), "auto": (1, -1)}[cfg.polarity]
+    best = None
+    for pol in choices:
+        # Saturating (but strictly increasing) cost: a few very strong features cannot pull
+        # the path off the strip, and the band's peak stays resolved.
+        r_pol = pol * resp
+        cost = np.where(r_pol > 0, cap * np.tanh(r_pol / cap), np.maximum(r_pol, -cfg.acquire_min_snr))
+        path, total = _best_path(cost, start_ok, end_ok, max_step)
+        if best is None or total > best[1]:
+            best = (path, total, pol)
+    path, _, pol = best
+    # The raw response's peak near the path, column by column.
+    win = np.arange(-hb, hb + 1)
+    near = np.clip(path[None, :] + win[:, None], 0, rows - 1)
+    path = near[np.argmax(pol * resp[near, np.arange(path.size)[None, :]], axis=0), np.arange(path.size)]
+    strength = pol * resp[path, np.arange(path.size)]
+    strong = strength >= cfg.acquire_min_snr
+    if strong.mean() < cfg.min_valid_fraction:
+        return None, 0
+    pts = np.stack([grid.x_mm[strong], y[path[strong]]], axis=1)
+    measured = np.ones(pts.shape[0], dtype=bool)
+    # A coarse curve through the strong columns (the anchors are added by _place_stations).
+    coarse = _place_stations(pts, measured, np.zeros(pts.shape[0], dtype=np.uint16), geometry,
+                             np.linspace(-0.5, 0.5, pts.shape[0]), _coarse_cfg(cfg))
+    if coarse is None:
+        return None, 0
+    # Re-place at the requested stations: resample the coarse polyline by arc length.
+    knots = coarse.world_mm
+    keep = np.r_[True, np.any(np.diff(knots, axis=0) != 0, axis=1)]
+    curve = hermite_curve(knots[keep])
+    world, _, _ = curve.at_lengths((s + 0.5) * curve.length)
+    return world, pol
+
+
+def _coarse_cfg(cfg: TrackingConfig) -> TrackingConfig:
+    from dataclasses import replace
+
+    return replace(cfg, max_gap_L=0.5)
+
+
+# --------------------------------------------------------------------------------------
+# Refinement passes and the public API
+# --------------------------------------------------------------------------------------
+
+
+def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visible: PlaneCamera,
+            cfg: TrackingConfig, s: np.ndarray, first_search_px: float, polarity_hint: int, min_passes: int = 1):
+    """Run the refinement passes from a prior centreline (n, 2) world mm.
+
+    min_passes: passes run even when converged earlier (2 after acquisition: the seed is
+    rough, and the last pass's residual must be about a measured curve).
+
+    Returns (stations, profiles of the last pass, half widths, passes run) or
+    (None, profiles, half widths, passes) when too few stations were measured.
+    """
+    search = first_search_px
+    stations = None
+    prof = None
+    half_w = None
+    noise = None
+    passes = 0
+    for p in range(cfg.refine_passes):
+        passes = p + 1
+        centres = visible.world_to_pixel(world_mm)
+        tang = unit_tangents(centres)
+        normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
+        if half_w is None:
+            half_w = apparent_half_width_px(visible, world_mm, geometry.band_width_mm)
+        prof = _measure_profiles(img, centres, normals, half_w, search, cfg, polarity_hint, noise)
+        status, resid = _mark_outliers(prof.offset, prof.status, cfg)
+        prof.status = status
+        prof.residual = resid
+        measured = (status & _FAILED) == 0
+        if measured.mean() < cfg.min_valid_fraction:
+            return None, prof, half_w, passes
+        points_px = centres + np.nan_to_num(prof.offset)[:, None] * normals
+        try:
+            points_mm = visible.pixel_to_world(np.where(measured[:, None], points_px, centres))
+        except ValueError:
+            return None, prof, half_w, passes
+        stations = _place_stations(points_mm, measured, status, geometry, s, cfg)
+        if stations is None:
+            return None, prof, half_w, passes
+        world_mm = stations.world_mm
+        polarity_hint = prof.polarity
+        noise = prof.noise
+        # Converged: the profiles were already centred on the band (their direction and
+        # placement no longer matter to the edge positions).
+        if passes >= min_passes and float(np.max(np.abs(prof.offset[measured]))) <= cfg.converge_px:
+            break
+        search = min(search, cfg.edge_window_px + cfg.converge_px)
+    return stations, prof, half_w, passes
+
+
+def _run_flags(bad: np.ndarray, s: np.ndarray) -> list[str]:
+    """'occluded' for runs of unmeasured stations touching the clamp zones, 'gap' elsewhere."""
+    out = []
+    if not bad.any():
+        return out
+    padded = np.concatenate([[False], bad, [False]])
+    edges = np.flatnonzero(padded[1:] != padded[:-1])
+    for a, b in zip(edges[0::2], edges[1::2]):
+        if b - a < 2:
+            continue
+        near_end = s[a] - s[0] <= 0.1 or s[-1] - s[b - 1] <= 0.1
+        out.append("occluded" if near_end else "gap")
+    return sorted(set(out))
+
+
+def _lost(n: int, s: np.ndarray, mode: str, geometry: StripGeometry, visible: PlaneCamera,
+          prof: _Profiles | None, passes: int) -> tuple[Track, TrackDetails]:
+    # Positions of a lost track: the straight line between the clamps (never used: found is False).
+    world = np.stack([np.interp(s, [-0.5, 0.5], [geometry.left_clamp_mm[0], geometry.right_clamp_mm[0]]),
+                      np.zeros(n)], axis=1)
+    xy = visible.world_to_pixel(world)
+    tang = unit_tangents(xy)
+    flags = np.full(n, ST_NO_EDGES, dtype=np.uint16) if prof is None else prof.status
+    trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=np.zeros(n, dtype=bool),
+                width_px=math.nan, quality=0.0, found=False, flags=("lost",))
+    nan = np.full(n, np.nan)
+    det = TrackDetails(mode=mode, station_flags=flags, world_mm=world, length_mm=math.nan, labelling="normalised",
+                       polarity=0 if prof is None else prof.polarity, width_px=nan, expected_width_px=nan.copy(),
+                       edge_snr=nan.copy(), edge_spread_px=nan.copy(),
+                       noise_dn=math.nan if prof is None else prof.noise, residual_px=math.nan, passes=passes)
+    return trk, det
+
+
+def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeometry, visible: PlaneCamera,
+                       cfg: TrackingConfig | None = None) -> tuple[Track, TrackDetails]:
+    """:func:`track`, also returning the :class:`TrackDetails`."""
+    cfg = cfg or TrackingConfig()
+    img = _as_mono(image, visible.shape)
+    n = cfg.n_stations
+    s = geometry.stations(n)
+    mode = "acquire"
+    result = None
+    if prev is not None and prev.found and prev.n >= 4:
+        mode = "follow"
+        try:
+            prior = visible.pixel_to_world(prev.xy_px)
+        except ValueError:
+            prior = None
+        if prior is not None:
+            if prev.n != n or not np.allclose(prev.s, s):
+                # a track with other stations: resample it by its own labels
+                prior = np.stack([np.interp(s, prev.s, prior[:, 0]), np.interp(s, prev.s, prior[:, 1])], axis=1)
+            result = _refine(img, prior, geometry, visible, cfg, s, cfg.search_px, 0)
+            if result[0] is None:
+                mode = "reacquire"
+                result = None
+    if result is None:
+        seed, pol = _acquire_seed(img, geometry, visible, cfg, s)
+        if seed is None:
+            return _lost(n, s, mode, geometry, visible, None, 0)
+        result = _refine(img, seed, geometry, visible, cfg, s, cfg.acquire_search_px, pol,
+                         min_passes=min(2, cfg.refine_passes))
+        if result[0] is None:
+            return _lost(n, s, mode, geometry, visible, result[1], result[3])
+    stations, prof, half_w, passes = result
+    xy = visible.world_to_pixel(stations.world_mm)
+    tang = unit_tangents(xy)
+    valid = stations.valid
+    flags_st = stations.flags
+    measured = (flags_st & _FAILED) == 0
+    width_meas = np.where(measured, prof.width, np.nan)
+    flags: list[str] = []
+    if mode == "reacquire":
+        flags.append("reacquired")
+    if np.any(flags_st & ST_OUT_OF_FRAME):
+        flags.append("partly-out")
+    other_bad = ((flags_st & _FAILED) != 0) & ((flags_st & ST_OUT_OF_FRAME) == 0) & ((flags_st & ST_CLAMP) == 0)
+    flags.extend(_run_flags(other_bad, s))
+    n_blur = int(np.count_nonzero(flags_st & ST_BLURRED))
+    if n_blur >= max(2, int(0.05 * n)):
+        flags.append("motion-blur")
+    n_out = int(np.count_nonzero(flags_st & ST_OUTLIER))
+    resid = prof.residual
+    if n_out >= max(2, int(0.05 * n)) or (math.isfinite(resid) and resid > 0.5 * cfg.outlier_px):
+        flags.append("poor-fit")
+    if stations.labelling != "normalised":
+        flags.append("nominal-length")
+    fit_factor = 1.0 if not math.isfinite(resid) else min(1.0, 0.25 * cfg.outlier_px / max(resid, 1e-12))
+    quality = float(np.mean(measured | ((flags_st & ST_CLAMP) != 0))) * fit_factor
+    trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=valid,
+                width_px=float(np.nanmedian(width_meas)) if np.any(measured) else math.nan,
+                quality=quality, found=True, flags=tuple(flags))
+    det = TrackDetails(mode=mode, station_flags=flags_st, world_mm=stations.world_mm, length_mm=stations.length_mm,
+                       labelling=stations.labelling, polarity=prof.polarity, width_px=width_meas,
+                       expected_width_px=2.0 * half_w, edge_snr=prof.snr, edge_spread_px=prof.spread,
+                       noise_dn=prof.noise, residual_px=resid, passes=passes)
+    return trk, det
+
+
+def track(image: np.ndarray, prev: Track | None, geometry: StripGeometry, visible: PlaneCamera,
+          cfg: TrackingConfig | None = None) -> Track:
+    """The strip's centreline at material stations in a visible frame.
+
+    image: (H, W) uint8 / uint16 / float32 mono frame of the visible camera (row 0 at the top).
+    prev: the previous tick's track (followed), or None / a track with found False (the
+        strip is acquired from scratch). A follow that fails re-acquires in the same call.
+    geometry: the clamps and the strip's size (world frame in mm). visible: the visible
+        camera's calibration (world mm <-> px). cfg: :class:`TrackingConfig`.
+    Returns a :class:`~labctl.track.Track` with ``cfg.n_stations`` stations s_j in
+    [-1/2, 1/2] (material arc length from the left clamp / L - 1/2), positions in visible px,
+    image tangent angles, per-station validity, the median measured band width, a quality
+    in [0, 1] (fraction of measured stations x a residual factor) and flags (module
+    docstring). ValueError for an image that is not a mono frame of the camera's size.
+    """
+    return track_with_details(image, prev, geometry, visible, cfg)[0]
