@@ -327,6 +327,7 @@ def test_free_stream_drops_are_counted_and_listed(tmp_path):
     queued = [w.offer_frame("v50", StreamFrame(images[c % 4], c * 0.02, c)) for c in range(300)]
     stats = w.stats()["streams"]["v50"]
     w.close()
+    assert w.offer_frame("v50", StreamFrame(images[0], 9.0, 999)) is False  # a camera racing close()
     assert stats["high_water"] <= 3 and stats["offered"] == 300
     with SessionReader(p) as r:
         dropped, listed = r.dropped("v50")
@@ -371,7 +372,7 @@ class _FakeSink:
 
 
 def test_recorder_thread_orders_ticks_and_counts_late_commits():
-    sink = _FakeSink(write_s=0.05)
+    sink = _FakeSink(write_s=0.2)
     t = RecorderThread(sink, max_pending_ticks=100)
     t.start()
     assert t.submit_tick(0, wait_prev_s=0.0, backlog_timeout_s=1)  # nothing earlier to wait for

@@ -96,7 +96,7 @@ TICK_CHUNK_MAX_ROWS = 1024
 FRAME_META_CHUNK_ROWS = 1024
 
 #: what a stream without an explicit setting uses (chosen from bench/recording.py)
-DEFAULT_FRAME_COMPRESSION = "blosc-zstd-1"
+DEFAULT_FRAME_COMPRESSION = "blosc-lz4-bitshuffle"
 
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _SNAPSHOT_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")

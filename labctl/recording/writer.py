@@ -532,12 +532,13 @@ class SessionWriter:
 
     def offer_frame(self, stream: str, frame: Any) -> bool:
         """Queue a frame of a free-running stream; False if it was dropped (queue full, writer
-        closed or failed). Never blocks. Safe to call from any thread."""
+        closing, closed or failed: a camera thread racing ``close`` is not an error). Never
+        blocks. Safe to call from any thread."""
         spec = self._streams.get(stream)
         if spec is None or spec.mode != "free":
             raise RecordingError(f"{self.path}: {stream!r} is not a declared free-running stream")
-        if self._state != "running":
-            raise RecordingError(f"{self.path}: offer_frame() needs a started, open writer (it is {self._state})")
+        if self._state == "declaring":
+            raise RecordingError(f"{self.path}: offer_frame() needs a started writer (call start() first)")
         fr = self._coerce_image(spec, as_stream_frame(frame, f"stream {stream!r}"))
         return self._queues[stream].offer(fr, fr.counter)
 
