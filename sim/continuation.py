@@ -480,9 +480,11 @@ class NonlinearThreshold:
 def _opposing_sign(up: Equilibrium, profile: Profile) -> float:
     """-1 if the profile (at positive amplitude) supports the up state, else +1.
 
+    up: the unstimulated up arch on the profile's own mesh (jumps of p on element edges).
     Uses dE_up/dalpha at alpha = 0, -int m p = -(m P)|_{+1/2} - int (f sin + v cos) P
-    (integrated by parts against the exact P, so jumps of p cost nothing): positive when the
-    stimulation opposes the state.
+    (integrated by parts against the exact P, smooth inside every element of this mesh):
+    positive when the stimulation opposes the state. To first order this is the sign of the
+    shallow theory's mode-0 amplitude a_0 (int kappa_0 p = 2 f_0 a_0).
     """
     from sim.elastica import profile_integral
 
@@ -492,6 +494,12 @@ def _opposing_sign(up: Equilibrium, profile: Profile) -> float:
     int_mp = float(up.m[-1] * P[-1] + mesh.w @ (g * P))
     scale = math.sqrt(float(mesh.w @ (up.m * up.m))) * max(float(np.max(np.abs(P))), 1e-300)
     return -1.0 if int_mp > 1e-9 * scale else 1.0
+
+
+def _on_system(system: EquilibriumSystem, eq: Equilibrium) -> Equilibrium:
+    """``eq`` (alpha = 0) transferred to ``system``'s mesh and polished by Newton there."""
+    x, its = system.newton(state_on(system, eq), 0.0, eq.eps)
+    return make_equilibrium(system, x, 0.0, eq.eps, its)
 
 
 def nonlinear_threshold(profile: Profile, bc: BC | str, eps: float, *, tol: float = 1e-6,
@@ -511,13 +519,17 @@ def nonlinear_threshold(profile: Profile, bc: BC | str, eps: float, *, tol: floa
                                   ("profile has zero peak-to-peak amplitude: nothing to normalise",))
     base_profile = profile.normalised()
     up0 = equilibrium_basic(bc, eps, up=True, mesh=mesh)
-    sign = _opposing_sign(up0, base_profile)
+    sign = _opposing_sign(_on_system(system_for(Kbar(base_profile, 0.0), bc, mesh), up0), base_profile)
     used = base_profile if sign > 0 else base_profile.scaled(-1.0, name=base_profile.name)
     system = system_for(Kbar(used, 0.0), bc, mesh)
-    start = make_equilibrium(system, state_on(system, up0), 0.0, eps)
+    start = _on_system(system, up0)
     cont = Continuation(system, start, "alpha", +1)
     alpha_max = alpha_max_per_sqrt_eps * math.sqrt(eps)
-    crit = find_critical_point(cont, p_limit=alpha_max, rtol=min(1e-3 * tol, 1e-8))
+    try:
+        crit = find_critical_point(cont, p_limit=alpha_max, rtol=min(1e-3 * tol, 1e-8))
+    except NoEquilibrium as exc:
+        return NonlinearThreshold(None, None, None, math.nan, math.nan, sign, used,
+                                  (f"branch not followed to a threshold: {exc}",))
     if crit is None:
         return NonlinearThreshold(None, None, None, math.nan, math.nan, sign, used,
                                   (f"no loss of the up state up to alpha = {alpha_max:.4g}",))
@@ -527,8 +539,7 @@ def nonlinear_threshold(profile: Profile, bc: BC | str, eps: float, *, tol: floa
     release = 0.0
     if crit.transition is not Transition.CONTINUOUS and energy:
         try:
-            down0 = flipped(up0)
-            down0 = make_equilibrium(system, state_on(system, down0), 0.0, eps)
+            down0 = _on_system(system, flipped(up0))
             down, _ = follow(down0, "alpha", alpha_th)
             release = up.energy - down.energy
             if stability(down, 1).lambda_min <= 0.0:

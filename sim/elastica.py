@@ -541,7 +541,7 @@ class EquilibriumSystem:
                 return x, it - 1
             if rnorm < best_rnorm:
                 best_rnorm, best_x, best_it = rnorm, x.copy(), it - 1
-            elif best_rnorm < 1e-9 and rnorm > 100.0 * best_rnorm:
+            elif best_rnorm < 1e-9 and rnorm > 10.0 * best_rnorm:
                 # round-off floor of a singular point (exact branch point): further steps only
                 # amplify round-off along the null direction
                 return best_x, best_it
