@@ -163,6 +163,21 @@ def test_round_trip_complete_file(tmp_path):
         assert f["ticks/temp_c"].attrs["unit"] == "degC"
 
 
+def test_declarations_in_the_constructor(tmp_path):
+    p = tmp_path / "c.h5"
+    w = SessionWriter(p, fields=[FieldSpec("alpha", (), "f8", "1", "amplitude")],
+                      streams=[StreamSpec("th", (2, 3), "f4", unit="degC")], snapshots={"scene": b"seed: 1\n"})
+    assert set(w.fields) == {"alpha"} and set(w.streams) == {"th"}
+    w.start()
+    for i in range(3):
+        w.append_tick({"alpha": 0.1 * i}, frames={"th": StreamFrame(np.full((2, 3), i, np.float32), i, i)})
+    w.close()
+    with SessionReader(p) as r:
+        np.testing.assert_allclose(r.tick_field("alpha"), [0.0, 0.1, 0.2])
+        assert r.streams["th"].unit == "degC" and r.frame("th", 2).image.sum() == 12
+        assert r.snapshot_names == ["scene"] and r.snapshots()["scene"].text == "seed: 1\n"
+
+
 @pytest.mark.parametrize("name", sorted(S.COMPRESSIONS))
 def test_every_compression_is_lossless(tmp_path, name):
     p = tmp_path / f"{name}.h5"

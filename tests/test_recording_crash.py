@@ -191,6 +191,10 @@ def test_second_process_follows_a_live_run(tmp_path):
                 seen_counts.append(n)
                 got = r.tick_field("k")
                 np.testing.assert_array_equal(got, 3 * np.arange(n))  # only whole ticks, all correct
+                if n:  # the frames of every whole tick are whole too
+                    assert np.array_equal(r.frame_at_tick("vis", n - 1).image, _funcs["vis_image"](n - 1))
+                    assert np.array_equal(r.frame_at_tick("mask", n - 1).image, _funcs["mask_image"](n - 1))
+                assert r.problems == [], r.problems
             time.sleep(0.05)
         assert child.proc.wait(30) == 0, child.proc.stderr.read()
         r.refresh()

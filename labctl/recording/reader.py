@@ -401,13 +401,17 @@ class SessionReader:
 
     def _read_markers(self) -> None:
         sess = self._f[S.SESSION]
+        # markers first, extents after: the writer flushes data before it writes a marker (and
+        # frame markers before the tick marker), so what the markers cover is already present
+        marker = int(self._scalar(sess[S.TICKS_COMPLETE], f"/{S.SESSION}/{S.TICKS_COMPLETE}"))
+        frames_done = {name: int(self._scalar(g[S.FRAMES_COMPLETE], f"/{S.STREAMS}/{name}/{S.FRAMES_COMPLETE}"))
+                       for name, g in self._streams.items()}
         if self.live:
             for ds in self._tick_ds.values():
                 ds.refresh()
             for g in self._streams.values():
                 for key in g:
                     g[key].refresh()
-        marker = int(self._scalar(sess[S.TICKS_COMPLETE], f"/{S.SESSION}/{S.TICKS_COMPLETE}"))
         rows = [(k, ds.shape[0]) for k, ds in self._tick_ds.items()]
         rows += [(f"{S.STREAMS}/{n}/{S.FRAME_OF_TICK}", g[S.FRAME_OF_TICK].shape[0])
                  for n, g in self._streams.items() if S.FRAME_OF_TICK in g]
@@ -417,7 +421,7 @@ class SessionReader:
             self._note(f"ticks_complete is {marker} but {k} has only {n} rows")
         self._n_frames: dict[str, int] = {}
         for name, g in self._streams.items():
-            done = int(self._scalar(g[S.FRAMES_COMPLETE], f"/{S.STREAMS}/{name}/{S.FRAMES_COMPLETE}"))
+            done = frames_done[name]
             have = min(g[k].shape[0] for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK))
             if have < done:
                 self._note(f"stream {name!r}: frames_complete is {done} but only {have} frames are stored")

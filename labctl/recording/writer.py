@@ -36,7 +36,6 @@ import math
 import os
 import platform
 import socket
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -173,11 +172,13 @@ class _H5Sink:
                 ds[k:] = np.asarray(counters, dtype=np.int64)
                 self.n_dropped_rows[name] = k + len(counters)
         self.f.flush()  # every row and frame is in the file before a marker says so
-        self.ticks_complete[()] = self.n_ticks
+        # frame markers before the tick marker: a live reader reads ticks_complete first, so
+        # every frame a whole tick points at is already whole when it reads frames_complete
         for name in self.streams:
             if self.n_frames[name] != self.committed_frames[name]:
                 self.sg[name][S.FRAMES_COMPLETE][()] = self.n_frames[name]
                 self.committed_frames[name] = self.n_frames[name]
+        self.ticks_complete[()] = self.n_ticks
         for name, (_counters, total) in drops.items():
             self.sg[name][S.DROPPED_COUNT][()] = total
         if late_commits != self.committed_late:
