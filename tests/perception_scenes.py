@@ -69,17 +69,19 @@ def shifted_visible(shift_mm: float, eps: float = EPS) -> PlaneCamera:
 @functools.lru_cache(maxsize=16)
 def arch(kind: str = "up", eps: float = EPS) -> Equilibrium:
     """An elastica equilibrium: "up", "down", "midsnap" (antisymmetric-dominated, up side
-    first) or "midsnap-down" (its mirror image)."""
+    first), "midsnap-down" (its mirror image) or "antisymmetric" (at the amplitude where the
+    symmetric part vanishes: centre height 0, the middle of a snap)."""
     if kind in ("up", "down"):
         eq = equilibrium_basic("clamped", eps)
         return eq if kind == "up" else flipped(eq)
-    if kind in ("midsnap", "midsnap-down"):
+    if kind in ("midsnap", "midsnap-down", "antisymmetric"):
         prof = curvature_profile("clamped", 1)
-        target = MIDSNAP_FRACTION * MODE1_ALPHA_PER_SQRT_EPS * math.sqrt(eps)
+        frac = 1.0 if kind == "antisymmetric" else MIDSNAP_FRACTION
+        target = frac * MODE1_ALPHA_PER_SQRT_EPS * math.sqrt(eps)
         eq = equilibrium_basic("clamped", eps)
         for a in np.linspace(0.0, target, 10)[1:]:
             eq = solve(Kbar(prof, float(a)), "clamped", eps, eq)
-        return eq if kind == "midsnap" else flipped(eq)
+        return flipped(eq) if kind == "midsnap-down" else eq
     raise ValueError(f"unknown arch kind {kind!r}")
 
 

@@ -39,18 +39,23 @@ the sampled region leaves the frame ("out-of-frame"); the station is within
 ``clamp_exclusion_px`` of a clamp point ("clamp": the clamp hides part of its pixels and a
 hot clamp's edge is in its flanks); the band is narrower than ``min_width_px`` or covers its
 best pixel less than ``min_coverage`` ("narrow": background-dominated); the background's
-deviation from a straight line, propagated to T, exceeds ``max_background_error_k``
-("background": a hot clamp, a sharp warm feature next to the strip).
+deviation from the background model, propagated to T, exceeds ``max_background_error_k``
+or the estimate changes by more than that between a straight-line and a parabolic
+background ("background": a hot clamp, a small warm feature or a tight heated halo next to
+the strip: the background under the strip cannot be interpolated from its flanks).
 
 Registration check
 ------------------
 Wherever the strip contrasts with its background (|T - B| >= registration_min_contrast_k),
-its centre across the band is found in the thermal image itself (centroid of the excess
-around its peak, within +-registration_search_px of the predicted position). The offsets
-along the normals are fitted by a rigid translation of the thermal image; the RMS normal
-offset it implies is the registration drift. Beyond ``drift_limit_px`` every station is
+its centre across the band is found in the thermal image itself: the peak of a band-pass
+response (blind to smooth backgrounds) within +-registration_search_px of the predicted
+position, then the centroid of the excess over a local background around that peak. The
+offsets along the normals are fitted (robustly) by a rigid translation of the thermal image;
+its size is the registration drift. Beyond ``drift_limit_px`` every station is
 invalid ("registration-drift"): the calibration no longer puts the strip on the right
 pixels. With too few contrasting stations the check is skipped ("registration-unchecked").
+The along-clamp component is seen through the arch's tilted parts; a flat strip leaves it
+unobservable (and the fit then keeps it near zero).
 """
 
 from __future__ import annotations
@@ -111,8 +116,8 @@ class ThermalSample:
     valid: (n,) bool, measured from this frame and trusted.
     fresh: False for a stale frame (repeated counter, frozen, FFC in progress).
     stale_reason: "repeated-counter", "frozen", "ffc-in-progress", or None when fresh.
-    registration_drift_px: RMS normal misregistration implied by the fitted translation,
-        thermal px (NaN when not checked).
+    registration_drift_px: size of the fitted translation of the strip in the thermal image
+        against where the calibration puts it, thermal px (NaN when not checked).
     drift_exceeded: the drift is beyond the limit (then every station is invalid).
     coverage: (n,) largest fraction of one pixel's signal that comes from the strip (band
         centred on a pixel, after the PSF), in [0, 1]; 0 where not sampled.
@@ -188,12 +193,15 @@ def _radiance_table(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarra
 
 def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
     """In-band black-body radiance at ``temp_c`` (any shape, C), relative to 0 C; float64.
-    Temperatures outside -60 .. 600 C take the end values."""
+    Temperatures outside -60 .. 600 C take the end values; NaN gives NaN."""
     temps, rad = _radiance_table(tuple(float(b) for b in band_um))
-    pos = np.clip((np.asarray(temp_c, dtype=np.float64) - _LUT_T_MIN_C) * (1.0 / _LUT_STEP_K), 0.0, rad.size - 1.0)
+    x = np.asarray(temp_c, dtype=np.float64)
+    finite = np.isfinite(x)
+    pos = np.clip((np.where(finite, x, 0.0) - _LUT_T_MIN_C) * (1.0 / _LUT_STEP_K), 0.0, rad.size - 1.0)
     i = np.minimum(pos.astype(np.intp), rad.size - 2)
     f = pos - i
-    return rad[i] + f * (rad[i + 1] - rad[i])
+    out = rad[i] + f * (rad[i + 1] - rad[i])
+    return out if finite.all() else np.where(finite, out, np.nan)
 
 
 def radiance_temperature(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
@@ -318,17 +326,20 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     width = 2.0 * half_w
     # Sample grid: lines along the strip (triangular weights), samples across.
     nl = cfg.lines
-    if nl > 1:
+    if nl > 1 and cfg.along_half_px > 0:
         along = np.linspace(-cfg.along_half_px, cfg.along_half_px, nl)
         spacing = along[1] - along[0]
         wl = (cfg.along_half_px + spacing) - np.abs(along)
     else:
+        nl = 1
         along = np.zeros(1)
         wl = np.ones(1)
     wl = wl / wl.sum()
     r_int = half_w + cfg.integrate_margin_px  # (n,)
     r_bg = r_int + cfg.background_px
-    r_reg = r_bg + cfg.registration_search_px
+    # The registration's band-pass needs the band, a gap and a band-wide box beside it on
+    # either side of any peak within the search range.
+    r_reg = np.maximum(r_bg, 1.5 * width + 2.0 * cfg.psf_sigma_px + 1.0 + cfg.step_px) + cfg.registration_search_px
     k_half = int(math.ceil(float(np.max(r_reg)) / cfg.step_px))
     t = np.arange(-k_half, k_half + 1) * cfg.step_px
     k_len = t.size
@@ -361,6 +372,13 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     excess = prof - coef @ np.stack([t ** k for k in range(deg + 1)])
     integral = (excess * int_mask).sum(axis=1) * cfg.step_px
     level = b0 + integral / width
+    # Sensitivity to the background model: the same estimate with the other model (line
+    # <-> parabola). A background curved on the scale of the flanks (a tight heated halo
+    # around the strip, a small warm feature) makes them disagree; the data cannot tell
+    # which is right, so the disagreement is part of the error.
+    alt_coef, _ = _poly_fit(bg_mask, t, prof, 3 - deg)
+    alt_excess = prof - alt_coef @ np.stack([t ** k for k in range(3 - deg + 1)])
+    alt_level = alt_coef[:, 0] + (alt_excess * int_mask).sum(axis=1) * cfg.step_px / width
     if radiometric:
         temp = radiance_temperature(level, band)
         background = radiance_temperature(b0, band)
@@ -380,43 +398,74 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     # The flanks' deviation from the background model, carried into T through the integral
     # over 2 r_int (divided by w); a model that misses the background's shape under the
     # strip shows in the flanks too.
-    bg_err = bg_rms * dt_dl * (2.0 * r_int) / width
+    bg_err = np.maximum(bg_rms * (2.0 * r_int) / width, np.abs(level - alt_level)) * dt_dl
     bits[~(bg_err <= cfg.max_background_error_k)] |= TH_BACKGROUND
     valid = bits == 0
     # -- registration check --------------------------------------------------------------
+    # On the wide profiles, independently of the sampling (whose validity depends on the
+    # registration). 1: the strip's peak within the search range, from a band-pass
+    # response (a box of the band's width minus the mean of two boxes beside it: blind to
+    # linear backgrounds, nearly blind to smooth curvature such as a warm spot). 2: around
+    # the peak, the same measurement as the sampling (quadratic background on flanks, the
+    # excess within the band's reach): its contrast, and the centroid of the excess. 3: a
+    # rigid translation fitted to the centroids along the normals, robustly.
     drift_vec = np.full(2, np.nan)
     drift = math.nan
     exceeded = False
-    contrast = temp - background
-    reg = valid & (np.abs(contrast) >= cfg.registration_min_contrast_k) & inside.all(axis=1)
-    n_reg = int(np.count_nonzero(reg))
     flags = list(extra)
-    if n_reg >= cfg.registration_min_stations:
-        idx = np.flatnonzero(reg)
-        outer = (at > (r_reg[idx] - cfg.background_px)[:, None]) & (at <= r_reg[idx][:, None])
-        cr, _ = _poly_fit(outer, t, prof[idx], 1)
-        e = (prof[idx] - cr[:, :1] - cr[:, 1:2] * t[None, :]) * np.sign(contrast[idx])[:, None]
-        inner = at <= (r_reg[idx] - cfg.background_px)[:, None]
-        e = np.where(inner, e, 0.0)
-        # peak of the band-wide box sum of the excess within the search range
+    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside.all(axis=1)
+    idx = np.flatnonzero(cand)
+    n_reg = 0
+    if idx.size >= cfg.registration_min_stations:
+        p = prof[idx]
         box = max(1, int(round(float(np.median(width[idx])) / cfg.step_px)))
-        csum = np.concatenate([np.zeros((idx.size, 1)), np.cumsum(e, axis=1)], axis=1)
+        gap = box + max(1, int(round((2.0 * cfg.psf_sigma_px + 1.0) / cfg.step_px)))
+        csum = np.concatenate([np.zeros((idx.size, 1)), np.cumsum(p, axis=1)], axis=1)
         k = np.arange(k_len)
-        lo = np.clip(k - box // 2, 0, k_len)
-        hi = np.clip(k - box // 2 + box, 0, k_len)
-        boxed = csum[:, hi] - csum[:, lo]
-        boxed[:, np.abs(t) > cfg.registration_search_px] = -np.inf
-        peak = t[np.argmax(boxed, axis=1)]
-        win = np.abs(t[None, :] - peak[:, None]) <= r_int[idx][:, None]
-        ew = np.where(win, np.maximum(e, 0.0), 0.0)
-        mass = ew.sum(axis=1)
-        offs = (ew @ t) / np.maximum(mass, 1e-300)
+
+        def box_sum(shift: int) -> np.ndarray:
+            lo = np.clip(k + shift - box // 2, 0, k_len)
+            return csum[:, np.clip(lo + box, 0, k_len)] - csum[:, lo]
+
+        resp = box_sum(0) - 0.5 * (box_sum(-gap) + box_sum(gap))
+        resp[:, np.abs(t) > cfg.registration_search_px] = 0.0
+        kp = np.argmax(np.abs(resp), axis=1)
+        peak = t[kp]
+        sign = np.sign(resp[np.arange(idx.size), kp])
+        rel = np.abs(t[None, :] - peak[:, None])
+        ri = r_int[idx][:, None]
+        flank = (rel > ri) & (rel <= ri + cfg.background_px) & inside[idx]
+        powers = np.stack([t ** q for q in range(deg + 1)])
+        cq, _ = _poly_fit(flank, t, p, deg)
+        e = (p - cq @ powers) * (rel <= ri)
+        level_excess = e.sum(axis=1) * cfg.step_px / width[idx]
+        bg_at = np.einsum("nq,nq->n", cq, np.stack([peak ** q for q in range(deg + 1)], axis=1))
+        if radiometric:
+            contrast_k = radiance_temperature(bg_at + level_excess, band) - radiance_temperature(bg_at, band)
+        else:
+            contrast_k = level_excess
+        ew = np.maximum(e * sign[:, None], 0.0)
+        offs = (ew @ t) / np.maximum(ew.sum(axis=1), 1e-300)
+        keep = ((np.abs(contrast_k) >= cfg.registration_min_contrast_k) & (np.sign(contrast_k) == sign)
+                & (np.abs(peak) < cfg.registration_search_px) & np.isfinite(offs))
+        idx, offs, contrast_k = idx[keep], offs[keep], contrast_k[keep]
+        n_reg = int(idx.size)
+    if n_reg >= cfg.registration_min_stations:
         nrm = normal[idx]
-        wts = np.abs(contrast[idx])
-        a = (nrm * wts[:, None]).T @ nrm
-        a += np.eye(2) * 1e-6 * np.trace(a)
-        drift_vec = np.linalg.solve(a, (nrm * wts[:, None]).T @ offs)
-        drift = float(np.sqrt(np.mean((nrm @ drift_vec) ** 2)))
+        wts = np.abs(contrast_k)
+        use = np.ones(n_reg, dtype=bool)
+        for _ in range(3):
+            a = (nrm[use] * wts[use, None]).T @ nrm[use]
+            a += np.eye(2) * 1e-6 * np.trace(a)
+            drift_vec = np.linalg.solve(a, (nrm[use] * wts[use, None]).T @ offs[use])
+            res = offs - nrm @ drift_vec
+            sig = 1.4826 * float(np.median(np.abs(res[use])))
+            new_use = np.abs(res) <= max(0.3, 4.0 * sig)
+            if np.array_equal(new_use, use) or new_use.sum() < cfg.registration_min_stations:
+                break
+            use = new_use
+        n_reg = int(use.sum())
+        drift = float(np.hypot(drift_vec[0], drift_vec[1]))
         exceeded = drift > cfg.drift_limit_px
         if exceeded:
             bits[:] |= TH_DRIFT

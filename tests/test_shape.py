@@ -1,0 +1,159 @@
+"""Shape measures (labctl.perception.shape): the closed-form clamped modes against sim.modes,
+the local fits on exact polynomials, and centre height / curvature / mode amplitudes /
+state measured from tracked simulator frames against the elastica's own values.
+
+Targets (issue 5, default scene): centre height <= 0.05 px, curvature <= 0.05/L RMS.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+import perception_scenes as ps
+from labctl.perception import ShapeConfig, measure_shape, track
+from labctl.perception.shape import (
+    _local_poly_operators,
+    clamped_mode_theta,
+    clamped_mode_wavenumbers,
+    is_antisymmetric_mode,
+)
+from labctl.track import Track
+from sim.modes import mode_table
+
+CFG = ShapeConfig()
+PX_PER_MM = 40.0  # the visible camera's scale at the strip
+
+
+@functools.lru_cache(maxsize=16)
+def tracked(kind: str, eps: float = ps.EPS):
+    eq = ps.arch(kind, eps)
+    trk = track(ps.render_visible(ps.stations_mm(eq), seed=21, eps=eps), None, ps.geometry(eps), ps.rig(eps).visible)
+    assert trk.found and trk.valid.all()
+    return eq, trk
+
+
+def measure(kind: str, eps: float = ps.EPS, cfg: ShapeConfig = CFG):
+    eq, trk = tracked(kind, eps)
+    return eq, trk, measure_shape(trk, ps.geometry(eps), ps.rig(eps).visible, cfg)
+
+
+# -- the mode basis and the local fits --------------------------------------------------------
+
+
+def test_clamped_modes_match_sim_modes():
+    n = 12
+    table = mode_table("clamped", n)
+    np.testing.assert_allclose(clamped_mode_wavenumbers(n), table.k, rtol=1e-14)
+    s = np.linspace(-0.5, 0.5, 2001)
+    np.testing.assert_allclose(clamped_mode_theta(s, n), table.theta(s), atol=1e-12)
+    assert [f == "antisymmetric" for f in table.family] == list(is_antisymmetric_mode(np.arange(n)))
+    # orthonormal: <theta_i theta_j> = 2 delta_ij (Simpson on 2001 points)
+    w = np.ones(s.size)
+    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+    w *= (s[1] - s[0]) / 3.0
+    phi = clamped_mode_theta(s, n)
+    np.testing.assert_allclose((phi * w) @ phi.T, 2.0 * np.eye(n), atol=1e-9)
+    # flat clamps, and mode 0 is the up arch rising from the left
+    np.testing.assert_allclose(phi[:, [0, -1]], 0.0, atol=1e-12)
+    assert phi[0, 1] > 0
+
+
+def test_local_polynomial_operators_are_exact_on_polynomials():
+    n, half, deg, ds = 41, 5, 4, 0.025
+    v, d1, d2 = _local_poly_operators(n, half, deg, ds)
+    s = np.arange(n) * ds - 0.5
+    y = 1.0 - 2.0 * s + 3.0 * s**2 - 0.7 * s**3 + 0.3 * s**4
+    np.testing.assert_allclose(v @ y, y, atol=1e-12)
+    np.testing.assert_allclose(d1 @ y, -2.0 + 6.0 * s - 2.1 * s**2 + 1.2 * s**3, atol=1e-9)
+    np.testing.assert_allclose(d2 @ y, 6.0 - 4.2 * s + 3.6 * s**2, atol=1e-7)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="curvature_degree"):
+        ShapeConfig(curvature_degree=1)
+    with pytest.raises(ValueError, match="state_dead_band"):
+        ShapeConfig(state_dead_band=1.5)
+    with pytest.raises(ValueError, match="basis_size"):
+        ShapeConfig(basis_size=0)
+
+
+# -- measured shapes ---------------------------------------------------------------------------
+
+
+def test_default_scene_meets_the_shape_targets():
+    eq, trk, sm = measure("up")
+    assert sm.valid.all() and sm.flags == ()
+    # centre height: <= 0.05 px
+    assert abs(sm.centre_height_L - eq.centre_height) * ps.L_MM * PX_PER_MM <= 0.05
+    # curvature: <= 0.05 / L RMS (every station, the clamps included)
+    truth = eq.sample(trk.s)
+    assert ps.rms(sm.curvature_per_L - truth.kappa) <= 0.05
+    assert ps.rms(sm.theta - truth.theta) <= 1e-3
+    # mode amplitudes: the projections of the true theta on the clamped modes
+    np.testing.assert_allclose(sm.mode_amplitudes, ps.truth_mode_amplitudes(eq, CFG.basis_size), atol=1e-3)
+    assert sm.mode_amplitudes[0] == pytest.approx(np.sqrt(ps.EPS), rel=0.02)  # shallow: sum a^2 = eps
+    assert sm.state == 1 and not sm.mid_snap and sm.antisymmetric_fraction < 0.01
+    assert sm.modal_residual_rad < 1e-3
+
+
+@pytest.mark.parametrize("kind,state,mid", [("down", -1, False), ("midsnap", 1, True), ("midsnap-down", -1, True),
+                                            ("antisymmetric", 0, True)])
+def test_state_and_mid_snap(kind, state, mid):
+    eq, trk, sm = measure(kind)
+    assert sm.state == state and sm.mid_snap == mid
+    assert ("mid-snap" in sm.flags) == mid
+    truth_amps = ps.truth_mode_amplitudes(eq, CFG.basis_size)
+    np.testing.assert_allclose(sm.mode_amplitudes, truth_amps, atol=1e-3)
+    truth_anti = np.sum(truth_amps[1::2] ** 2) / np.sum(truth_amps**2)
+    assert sm.antisymmetric_fraction == pytest.approx(truth_anti, abs=0.01)
+    assert abs(sm.centre_height_L - eq.centre_height) * ps.L_MM * PX_PER_MM <= 0.05
+    assert ps.rms(sm.curvature_per_L - eq.sample(trk.s).kappa) <= 0.05
+
+
+@pytest.mark.parametrize("kind", ["up", "midsnap"])
+def test_large_compression(kind):
+    """eps = 0.15 (h = 0.235 L): nonlinear arches, curvature up to ~6/L."""
+    eq, trk, sm = measure(kind, 0.15)
+    assert abs(sm.centre_height_L - eq.centre_height) * ps.L_MM * PX_PER_MM <= 0.05
+    assert ps.rms(sm.curvature_per_L - eq.sample(trk.s).kappa) <= 0.05
+    np.testing.assert_allclose(sm.mode_amplitudes, ps.truth_mode_amplitudes(eq, CFG.basis_size), atol=1e-3)
+
+
+def test_a_window_too_narrow_for_the_noise_is_worse():
+    """The curvature window trades noise for resolution: a narrow cubic fit is noise-bound."""
+    eq, trk, good = measure("up")
+    _, _, narrow = measure("up", cfg=ShapeConfig(curvature_window_L=0.04, curvature_degree=5))
+    kappa = eq.sample(trk.s).kappa
+    assert ps.rms(narrow.curvature_per_L - kappa) > 3 * ps.rms(good.curvature_per_L - kappa)
+
+
+def test_flat_strip_and_missing_tracks():
+    geo = ps.geometry()
+    cam = ps.rig().visible
+    s = geo.stations(201)
+    flat_world = np.stack([(s + 0.5) * geo.right_clamp_mm[0], np.zeros(s.size)], axis=1)
+    flat = Track(s, cam.world_to_pixel(flat_world), np.zeros(s.size), np.ones(s.size, bool), 24.0, 1.0)
+    sm = measure_shape(flat, geo, cam, CFG)
+    assert sm.state == 0 and "flat" in sm.flags and not sm.mid_snap
+    assert abs(sm.centre_height_L) < 1e-9
+    lost = Track(s, flat.xy_px, flat.tangent_rad, np.zeros(s.size, bool), np.nan, 0.0, found=False, flags=("lost",))
+    sm = measure_shape(lost, geo, cam, CFG)
+    assert sm.state == 0 and sm.flags == ("no-track",) and np.isnan(sm.centre_height_L)
+    assert not sm.valid.any() and np.all(np.isnan(sm.mode_amplitudes))
+    half = Track(s, flat.xy_px, flat.tangent_rad, s < -0.2, 24.0, 0.3)
+    sm = measure_shape(half, geo, cam, CFG)
+    assert sm.flags == ("too-few-stations",) and sm.state == 0
+
+
+def test_gaps_in_the_track_mark_the_shape_invalid_there():
+    eq, trk = tracked("up")
+    valid = trk.valid.copy()
+    valid[90:110] = False
+    sm = measure_shape(Track(trk.s, trk.xy_px, trk.tangent_rad, valid, trk.width_px, 0.9), ps.geometry(),
+                       ps.rig().visible, CFG)
+    assert not sm.valid[90:110].any() and sm.valid[:60].all()
+    # the amplitudes come from the remaining stations and stay right
+    np.testing.assert_allclose(sm.mode_amplitudes[:4], ps.truth_mode_amplitudes(eq, 4), atol=2e-3)
