@@ -61,9 +61,10 @@ def _radiance_tables(band_um: tuple[float, float]):
     """Uniform lookup tables for the in-band black-body radiance (relative to 0 C).
 
     Forward: radiance on a 0.05 K grid of T from -60 to 600 C (Planck's law integrated over
-    the band with Simpson's rule on 241 wavelengths, ~1e-10 relative). Inverse: T on a grid uniform in
-    ln(radiance), 2^15 entries. Linear interpolation in either is good to ~1e-5 K.
-    Returns (t0, inv_dt, l_tab, dl_tab, lnl0, inv_dlnl, t_tab, dt_tab).
+    the band with Simpson's rule on 241 wavelengths, ~1e-10 relative). Inverse: T on a grid
+    uniform in radiance, 2^17 entries. Linear interpolation in either is good to ~1e-5 K
+    (3e-4 K near -60 C, where T(L) bends most).
+    Returns (t0, inv_dt, l_tab, dl_tab, l0, inv_dl, t_tab, dt_tab).
     """
     lo, hi = band_um
     lam = np.linspace(lo, hi, 241)
@@ -77,11 +78,10 @@ def _radiance_tables(band_um: tuple[float, float]):
         t = tk[i : i + 2048, None]
         band[i : i + 2048] = (lam**-5 / np.expm1(_C2_UM_K / (lam * t))) @ w
     band /= np.interp(0.0, temp_c, band)
-    lnl = np.log(band)
-    grid = np.linspace(lnl[0], lnl[-1], 1 << 15)
-    t_of_lnl = np.interp(grid, lnl, temp_c)
+    grid = np.linspace(band[0], band[-1], 1 << 17)
+    t_of_l = np.interp(grid, band, temp_c)
     return (_T_MIN_C, 1.0 / _T_STEP_K, band, np.append(np.diff(band), 0.0),
-            grid[0], 1.0 / (grid[1] - grid[0]), t_of_lnl, np.append(np.diff(t_of_lnl), 0.0))
+            grid[0], 1.0 / (grid[1] - grid[0]), t_of_l, np.append(np.diff(t_of_l), 0.0))
 
 
 def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray) -> np.ndarray:
@@ -107,10 +107,8 @@ def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.
 def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
     """Inverse of :func:`band_radiance`: the temperature (C) of a black body with that in-band
     radiance (clamped to -60 .. 600 C)."""
-    lnl0, inv_dlnl, t_tab, dt_tab = _radiance_tables(tuple(band_um))[4:]
-    with np.errstate(divide="ignore"):
-        lnl = np.log(np.maximum(np.asarray(radiance, dtype=np.float64), 1e-300))
-    return _lut(lnl, lnl0, inv_dlnl, t_tab, dt_tab)
+    l0, inv_dl, t_tab, dt_tab = _radiance_tables(tuple(band_um))[4:]
+    return _lut(radiance, l0, inv_dl, t_tab, dt_tab)
 
 
 @dataclass(frozen=True)
@@ -206,6 +204,9 @@ class ThermalRenderer:
         np.clip(total, 0.0, 1.0, out=total)
         self._clamp_total = total
         self._open = (1.0 - total).astype(np.float32)  # not behind a clamp
+        touched = np.flatnonzero(total.max(axis=1) > 0)
+        # rows the clamps touch (the only rows where compositing them changes anything)
+        self._clamp_rows = slice(int(touched[0]), int(touched[-1]) + 1) if touched.size else slice(0, 0)
         self._px_per_mm = max_px_per_mm(camera)
         self._extend_mm = tuple(max((b.x_max_mm - b.x_min_mm for b in self.clamps), default=0.0) for _ in range(2))
         m = self.settings.noise_bank_margin_px
@@ -385,10 +386,12 @@ class ThermalRenderer:
                 bg_scene = band_radiance(bg, self.settings.band_um)
         else:
             bg_scene = bg
-        if bg.ndim == 0:
+        uniform = bg.ndim == 0
+        if uniform:
             scene = np.full((h, w), float(bg_scene), dtype=np.float32)
         else:
             scene = np.asarray(bg_scene, dtype=np.float32).copy()
+        busy = [self._clamp_rows] if self.clamps else []  # rows that differ from a uniform background
         if stations_mm is not None:
             if temp_c is None:
                 raise ValueError("render: temp_c is required with stations_mm")
@@ -397,13 +400,30 @@ class ThermalRenderer:
                 roi = (cov.rows, cov.cols)
                 # strip over background: L_b (1 - c) + integral of L over the covered part
                 scene[roi] += cov.weighted - cov.cov * scene[roi]
+                busy.append(cov.rows)
         if self.clamps:
-            scene *= self._open
+            rows = self._clamp_rows
+            scene[rows] *= self._open[rows]
             for cc, t in zip(self._clamp_cov, clamp_t):
-                scene += cc * np.float32(t)
+                scene[rows] += cc[rows] * np.float32(t)
         sig = self.settings.psf_sigma_px
+        if uniform:
+            # Away from the strip and the clamps the frame is the background: blur and convert
+            # only the rows that differ from it (with the blur's reach).
+            if not busy:
+                return np.full((h, w), float(bg), dtype=np.float32)
+            pad = int(math.ceil(4.0 * sig)) + 1 if sig > 0 else 0
+            r0 = max(0, min(r.start for r in busy) - pad)
+            r1 = min(h, max(r.stop for r in busy) + pad)
+            out = np.full((h, w), float(bg), dtype=np.float32)
+            part = scene[r0:r1]
+        else:
+            out, r0, r1, part = None, 0, h, scene
         if sig > 0:
-            scene = cv2.GaussianBlur(scene, (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
+            part = cv2.GaussianBlur(part, (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
         if radiometric:
-            scene = temperature_from_radiance(scene, self.settings.band_um).astype(np.float32)
-        return scene
+            part = temperature_from_radiance(part, self.settings.band_um).astype(np.float32)
+        if out is None:
+            return np.ascontiguousarray(part, dtype=np.float32)
+        out[r0:r1] = part
+        return out

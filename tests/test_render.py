@@ -507,3 +507,16 @@ def test_thermal_projector_light_is_the_footprint_mean():
     x, y = px[:, 0], px[:, 1]
     area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
     assert abs(light.sum() / area - 1.0) < 0.005
+
+
+def test_thermal_uniform_background_shortcut_matches_the_full_frame_path():
+    """A scalar background takes a shortcut (only the rows near the strip and the clamps are
+    blurred and converted); it must equal the same background given as a map."""
+    r = ThermalRenderer(RIG.thermal, RIG.clamps, ThermalSettings(noise=False))
+    st = arch(200)
+    temps = 23.0 + 30.0 * np.exp(-((np.linspace(0, 1, 200) - 0.5) / 0.2) ** 2)
+    fast = r.render(st, temps, 24.0, clamp_temp_c=(26.0, 27.0))
+    full = r.render(st, temps, np.full(RIG.thermal.shape, 24.0, np.float32), clamp_temp_c=(26.0, 27.0))
+    np.testing.assert_allclose(fast, full, atol=2e-5)
+    assert fast.max() > 45.0
+    np.testing.assert_array_equal(r.render(None, None, 24.0, clamp_temp_c=24.0), np.full(RIG.thermal.shape, 24.0, np.float32))
