@@ -519,4 +519,5 @@ def test_thermal_uniform_background_shortcut_matches_the_full_frame_path():
     full = r.render(st, temps, np.full(RIG.thermal.shape, 24.0, np.float32), clamp_temp_c=(26.0, 27.0))
     np.testing.assert_allclose(fast, full, atol=2e-5)
     assert fast.max() > 45.0
-    np.testing.assert_array_equal(r.render(None, None, 24.0, clamp_temp_c=24.0), np.full(RIG.thermal.shape, 24.0, np.float32))
+    # no strip, clamps at the background's temperature: uniform (to the radiance tables' 1e-5 K)
+    np.testing.assert_allclose(r.render(None, None, 24.0, clamp_temp_c=24.0), 24.0, atol=2e-5)
