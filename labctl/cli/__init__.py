@@ -12,10 +12,16 @@ line to stderr and exit 2; other :class:`~labctl.errors.LabctlError` exit 1; Ctr
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import pkgutil
-import sys
+import os
+
+# The solvers and the loop do many small dense solves, for which a threaded BLAS is slower
+# (3-25x under load, docs/solvers.md); pin it before any subcommand imports numpy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import pkgutil  # noqa: E402
+import sys  # noqa: E402
 
 from labctl._version import __version__
 from labctl.errors import ConfigError, LabctlError, UsageError
