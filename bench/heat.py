@@ -15,18 +15,16 @@ Prints markdown tables (medians of repeats) for docs/heat.md:
 from __future__ import annotations
 
 import argparse
-import datetime
 import itertools
 import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _common import machine, median_time  # noqa: E402
 from labctl.geometry import Homography  # noqa: E402
 from labctl.mask import draw_mask  # noqa: E402
 from sim.heat import HeatModel, Scheme  # noqa: E402
@@ -37,48 +35,10 @@ STRIP = StripThermal()
 ABSORBED = STRIP.absorptance * FULL_POWER_W_M2
 
 
-class Timing(float):
-    """Median seconds per call of process CPU time (what is printed first: least disturbed by
-    the other engineers' jobs on the shared cores), with the median wall time alongside."""
-
-    wall: float
-
-    def __new__(cls, cpu: float, wall: float) -> "Timing":
-        obj = super().__new__(cls, cpu)
-        obj.wall = wall
-        return obj
-
-    def us(self) -> str:
-        return f"{self * 1e6:.1f} / {self.wall * 1e6:.1f}"
-
-    def ms(self) -> str:
-        return f"{self * 1e3:.2f} / {self.wall * 1e3:.2f}"
 
 
-def median_time(fn, repeats: int, number: int) -> Timing:
-    """Median over ``repeats`` of the mean time of ``number`` calls (CPU and wall), seconds."""
-    cpu, wall = [], []
-    for _ in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        for _ in range(number):
-            fn()
-        cpu.append((time.process_time() - c0) / number)
-        wall.append((time.perf_counter() - t0) / number)
-    return Timing(float(np.median(cpu)), float(np.median(wall)))
 
 
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    return (f"{datetime.date.today().isoformat()}, {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"numpy {np.__version__}; load average {load} (other engineers' jobs share the cores)")
 
 
 # -- 1, 2: heat ---------------------------------------------------------------------------------
@@ -259,7 +219,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     args = parser.parse_args()
     repeats = 3 if args.quick else 9
-    print(f"Machine: {machine()}")
+    print(f"Machine: {machine()} (other engineers' jobs may share the cores)")
     bench_kbar(repeats)
     bench_heat(repeats)
     bench_irradiance(repeats)

@@ -31,9 +31,7 @@ the page cache; the fsync column shows what the disk itself then needs.
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
-import platform
 import sys
 import tempfile
 import threading
@@ -44,6 +42,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _common import machine as _machine  # noqa: E402
 from labctl.recording import SessionWriter, StreamFrame  # noqa: E402
 from labctl.recording import schema as S  # noqa: E402
 
@@ -56,20 +55,6 @@ POOL = 8
 SETTINGS = ("none", "lzf", "gzip-1", "blosc-lz4", "blosc-zstd-1", "blosc-lz4-bitshuffle", "blosc-zstd-1-bitshuffle")
 
 
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    import h5py
-
-    return (f"{datetime.date.today().isoformat()}, {cpu}, {os.cpu_count()} cores, load average {load:.1f} at start, "
-            f"Python {platform.python_version()}, h5py {h5py.version.version}, HDF5 {h5py.version.hdf5_version}")
 
 
 # -- synthetic data --------------------------------------------------------------------------
@@ -332,7 +317,7 @@ def main() -> None:
     rng = np.random.default_rng(2024)
     pools = {"vis": visible_pool(rng), "mask": mask_pool(), "th": thermal_pool(rng)}
     raw = FPS_FREE * H * W + TICK_HZ * (2 * H * W + TH_H * TH_W * 4)
-    print(f"# bench/recording.py - {machine()}")
+    print(f"# bench/recording.py - {_machine('h5py')}")
     print(f"# workload: {FPS_FREE:g} fps 1080p mono8 free stream + {TICK_HZ:g} Hz ticks (1080p visible, "
           f"1080p bool mask, {TH_W}x{TH_H} float32 thermal, 16 fields): {raw / 1e6:.0f} MB/s raw; "
           f"{args.seconds:g} s runs, median of {args.repeats}; dir {directory}\n")

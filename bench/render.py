@@ -20,8 +20,6 @@ its central 70% (a 30 K step with 0.3 mm edges), blur and noise off for the erro
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -32,6 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _common import machine  # noqa: E402
 from sim.optics import band_edges_px, default_rig_optics  # noqa: E402
 from sim.render_thermal import ThermalRenderer, ThermalSettings  # noqa: E402
 from sim.render_visible import VisibleRenderer, VisibleSettings  # noqa: E402
@@ -214,16 +213,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     args = ap.parse_args()
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    print(f"# bench/render.py  {time.strftime('%Y-%m-%d %H:%M')}  {cpu}, {os.cpu_count()} cores, "
-          f"load {os.getloadavg()[0]:.2f}, numpy {np.__version__}, opencv {cv2.__version__}")
+    print(f"# bench/render.py  {machine('cv2')}")
     print()
     print("Visible 1920 x 1080 mono8 (default camera: perspective + distortion; blur 1 px; noise on for timing)")
     print()

@@ -29,10 +29,8 @@ for these small dense systems (N ~ 60-130) a threaded BLAS competing for busy co
 from __future__ import annotations
 
 import argparse
-import datetime
 import math
 import os
-import platform
 import statistics
 import sys
 import time
@@ -58,11 +56,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
+from _common import machine  # noqa: E402
 from sim import elastica as el  # noqa: E402
 from sim import shallow  # noqa: E402
 from sim.bc import BC  # noqa: E402
 from sim.continuation import follow, nonlinear_threshold  # noqa: E402
-from sim.elastica_stability import stability  # noqa: E402
 from sim.profiles import top_hat  # noqa: E402
 
 PROFILE = top_hat(0.7)
@@ -89,20 +87,6 @@ def median_ms(fn, repeats: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    blas = os.environ.get("OPENBLAS_NUM_THREADS", "default")
-    return (f"{datetime.datetime.now().isoformat(timespec='minutes')}, {cpu}, {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, numpy {np.__version__}, OPENBLAS_NUM_THREADS={blas}, "
-            f"load average {load} (other engineers' jobs running)")
 
 
 def up_state(alpha: float, eps: float, mesh: el.MeshSpec) -> el.Equilibrium:

@@ -16,18 +16,14 @@ Prints markdown tables (medians of repeats) for docs/theory.md:
 from __future__ import annotations
 
 import argparse
-import datetime
-import math
-import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _common import machine, median_time  # noqa: E402
 from sim import profiles as P  # noqa: E402
 from sim.profile_library import get_profile  # noqa: E402
 from sim.shallow import DEFAULT_N_MODES, analyse  # noqa: E402
@@ -36,30 +32,8 @@ REFERENCE_MODES = 4096
 PHYSICS_MD = {"mode0": 26.28, "rect 0.7": 21.52, "mode1": 18.84}
 
 
-def median_time(fn, repeats: int, number: int = 1) -> float:
-    """Median over ``repeats`` of the mean time of ``number`` calls, seconds."""
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        times.append((time.perf_counter() - t0) / number)
-    return float(np.median(times))
 
 
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    return (f"{datetime.date.today().isoformat()}, {cpu}, nproc {len(os.sched_getaffinity(0))}, "
-            f"Python {platform.python_version()}, numpy {np.__version__}, load average {load} "
-            f"(other work was running)")
 
 
 def reference_profiles() -> dict[str, P.Profile]:
@@ -94,7 +68,7 @@ def speed_error_table(repeats: int) -> str:
             p = sampled(prof, opt["samples"]) if "samples" in opt else prof
             fn = lambda p=p: threshold(p, opt["n_modes"], opt.get("tail", True))  # noqa: E731
             fn()
-            t = median_time(fn, repeats)
+            t = median_time(fn, repeats).wall
             err = abs(fn() - refs[name]) / refs[name]
             cells.append(f"{t * 1e3:.3f} | {err:.1e}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
@@ -114,11 +88,11 @@ def whole_tables(repeats: int) -> str:
                           [(p, "clamped") for p in grid])):
         fn = lambda items=items: [analyse(p, bc, 0.012) for p, bc in items]  # noqa: E731
         fn()
-        t = median_time(fn, max(3, repeats // 4))
+        t = median_time(fn, max(3, repeats // 4)).wall
         rows.append(f"| {label} | {len(items)} | {t * 1e3:.1f} | {t * 1e3 / len(items):.3f} |")
     # the mode profiles are built per call (their exact peak-to-peak is cheap); include that
     build = lambda: [get_profile(n, bc=bc, **kw) for n, kw in library for bc in ("clamped", "pinned", "mixed")]  # noqa: E731
-    rows.append(f"| building the 24 library profiles | - | {median_time(build, repeats) * 1e3:.1f} | - |")
+    rows.append(f"| building the 24 library profiles | - | {median_time(build, repeats).wall * 1e3:.1f} | - |")
     return "\n".join(rows)
 
 
