@@ -81,7 +81,8 @@ class TrackingConfig:
     lines_per_profile: parallel sample lines along the tangent averaged into one profile
         across the strip (noise falls as 1/sqrt of it). line_spacing_px: their spacing.
     search_px: how far (along the normal) the strip may have moved since the previous track;
-        beyond it the follow fails and the frame is re-acquired.
+        beyond it the follow fails and the frame is re-acquired (a snap: ~100 px in a tick;
+        quasi-static driving: well under 1 px per tick at 9 Hz).
     edge_window_px: half-length of the search for each edge around its predicted position
         once the strip's centre is found (absorbs width changes and perspective).
     polarity: "dark" (strip darker than its surroundings, the rig's backdrop), "bright", or
@@ -128,7 +129,7 @@ class TrackingConfig:
     lines_per_profile: int = 3
     smooth_profiles: bool = True
     line_spacing_px: float = 1.5
-    search_px: float = 16.0
+    search_px: float = 10.0
     edge_window_px: float = 4.0
     polarity: str = "auto"
     width_tolerance: float = 0.3
@@ -236,7 +237,8 @@ class ThermalConfig:
         check the visible->thermal registration. registration_min_contrast_k: stations with a
         smaller |T_strip - T_background| do not take part; at least
         registration_min_stations of them are needed, else the check is skipped
-        ("registration-unchecked"). drift_limit_px: largest acceptable normal misregistration
+        ("registration-unchecked"); every registration_stride-th station is used (the
+        translation is an average: 2 halves the cost). drift_limit_px: largest acceptable normal misregistration
         (thermal px); beyond it every station is invalid ("registration-drift").
     """
 
@@ -257,11 +259,13 @@ class ThermalConfig:
     registration_search_px: float = 4.0
     registration_min_contrast_k: float = 1.0
     registration_min_stations: int = 10
+    registration_stride: int = 2
     drift_limit_px: float = 0.75
 
     def __post_init__(self) -> None:
         _integer(self, "lines", 1, 21)
         _integer(self, "registration_min_stations", 1)
+        _integer(self, "registration_stride", 1)
         _positive(self, "step_px", "integrate_margin_px", "background_px", "max_background_error_k",
                   "registration_search_px", "registration_min_contrast_k", "drift_limit_px")
         _non_negative(self, "psf_sigma_px", "along_half_px", "min_width_px", "clamp_exclusion_px")
@@ -298,12 +302,29 @@ class ReconstructConfig:
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    """All perception settings together."""
+    """All perception settings together. Every stage function also accepts this whole
+    object in place of its own part."""
 
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     shape: ShapeConfig = field(default_factory=ShapeConfig)
     thermal: ThermalConfig = field(default_factory=ThermalConfig)
     reconstruct: ReconstructConfig = field(default_factory=ReconstructConfig)
+
+    @property
+    def n_stations(self) -> int:
+        return self.tracking.n_stations
+
+
+def part(cfg: Any, name: str, cls: type) -> Any:
+    """The ``name`` part of ``cfg`` when it is a :class:`PerceptionConfig`, ``cfg`` itself
+    when it is a ``cls``, defaults for None; TypeError otherwise."""
+    if cfg is None:
+        return cls()
+    if isinstance(cfg, PerceptionConfig):
+        return getattr(cfg, name)
+    if isinstance(cfg, cls):
+        return cfg
+    raise TypeError(f"expected a {cls.__name__} or a PerceptionConfig, got {type(cfg).__name__}")
 
 
 def _from_section(cls: type, sec: Section) -> Any:

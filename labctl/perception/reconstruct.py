@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from labctl.kbar_curve import KbarCurve
-from labctl.perception.config import ReconstructConfig
+from labctl.perception.config import PerceptionConfig, ReconstructConfig, part
 from labctl.perception.thermal import ThermalSample
 
 __all__ = ["Reconstruction", "reconstruct_kbar"]
@@ -41,9 +41,12 @@ class Reconstruction:
     fresh: bool
 
 
-def reconstruct_kbar(sample: ThermalSample, curve: KbarCurve, cfg: ReconstructConfig | None = None) -> Reconstruction:
-    """kbar(S_j) of a thermal sample through the calibration curve (module docstring)."""
-    cfg = cfg or ReconstructConfig()
+def reconstruct_kbar(sample: ThermalSample, curve: KbarCurve,
+                     cfg: ReconstructConfig | PerceptionConfig | None = None) -> Reconstruction:
+    """kbar(S_j) of a thermal sample through the calibration curve (module docstring).
+
+    cfg: :class:`ReconstructConfig` (or a :class:`PerceptionConfig`)."""
+    cfg = part(cfg, "reconstruct", ReconstructConfig)
     temp = np.asarray(sample.temp_c, dtype=np.float64)
     known = np.isfinite(temp)
     values, out = curve.kbar(np.where(known, temp, curve.temp_min_c))

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from labctl.geometry import PlaneCamera
-from labctl.perception.config import ShapeConfig
+from labctl.perception.config import PerceptionConfig, ShapeConfig, part
+from labctl.perception.tracking import track_world_mm
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -177,14 +178,14 @@ def _unmeasured(n: int, m: int, flags: tuple[str, ...]) -> ShapeMeasures:
 
 
 def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
-                  cfg: ShapeConfig | None = None) -> ShapeMeasures:
+                  cfg: ShapeConfig | PerceptionConfig | None = None) -> ShapeMeasures:
     """Shape measures of a track (module docstring).
 
     track: the tick's track (stations evenly spaced in s, as :func:`labctl.perception.track`
     makes them). geometry: the strip (its length L sets the units). visible: the camera the
-    track is in. cfg: :class:`ShapeConfig`.
+    track is in. cfg: :class:`ShapeConfig` (or a :class:`PerceptionConfig`).
     """
-    cfg = cfg or ShapeConfig()
+    cfg = part(cfg, "shape", ShapeConfig)
     n = track.n
     m = cfg.basis_size
     if not track.found:
@@ -197,7 +198,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     if not np.allclose(np.diff(s), ds, rtol=1e-9, atol=1e-12):
         raise ValueError("measure_shape: the track's stations must be evenly spaced in s")
     try:
-        pts = visible.pixel_to_world(track.xy_px) / geometry.length_mm
+        pts = track_world_mm(track, visible) / geometry.length_mm
     except ValueError:
         return _unmeasured(n, m, ("no-track",))
     pts = pts - geometry.left_clamp_mm / geometry.length_mm

@@ -69,7 +69,7 @@ import numpy as np
 
 from labctl.calibration_files import CalibrationSet
 from labctl.frames import FfcState, ThermalFrame
-from labctl.perception.config import ThermalConfig
+from labctl.perception.config import PerceptionConfig, ThermalConfig, part
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -240,27 +240,52 @@ def _stale_reason(frame: ThermalFrame, prev: ThermalState | None) -> str | None:
     return None
 
 
-def _poly_fit(mask: np.ndarray, t: np.ndarray, y: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-row least-squares polynomial y ~ sum_k b_k t^k (k <= degree) over mask (n, K).
+@dataclass(frozen=True)
+class _Window:
+    """Linear functionals of a profile sampled at offsets t (K,) across the strip, for a
+    polynomial background of ``degree`` fitted to the flanks R_int < |t| <= R_int + bg and
+    the excess integrated over |t| <= R_int.
 
-    Returns (coefficients (n, degree + 1), residual rms (n,)). Rows with too few samples
-    give NaN.
+    base: (K,) profile -> background at t = 0. excess: (K,) profile -> integral of the
+    excess over the band's reach, per unit sample spacing. resid: (K, F) profile -> the
+    flank residuals of the fit; dof: F - degree - 1.
     """
-    m = mask.astype(np.float64)
-    powers = np.stack([t ** k for k in range(degree + 1)])  # (d+1, K)
-    # normal equations per row: A_ij = sum m t^(i+j), b_i = sum m y t^i
-    mom = m @ np.stack([t ** k for k in range(2 * degree + 1)]).T  # (n, 2d+1)
-    a = np.stack([mom[:, i:i + degree + 1] for i in range(degree + 1)], axis=1)  # (n, d+1, d+1)
-    b = (m * y) @ powers.T  # (n, d+1)
-    count = m.sum(axis=1)
-    ok = count > degree + 1
-    coef = np.full((y.shape[0], degree + 1), np.nan)
-    if ok.any():
-        coef[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
-    r = (y - coef @ powers) * m
-    with np.errstate(invalid="ignore"):
-        rms = np.sqrt((r * r).sum(axis=1) / np.maximum(count - degree - 1, 1.0))
-    return coef, rms
+
+    base: np.ndarray
+    excess: np.ndarray
+    resid: np.ndarray
+    dof: int
+
+
+def _window(t: np.ndarray, r_int: float, background_px: float, degree: int) -> _Window:
+    """The :class:`_Window` for samples t (K,) = (k - K // 2) * step (symmetric, uniform)."""
+    step = float(t[1] - t[0])
+    # the functionals depend only on which samples fall in each part
+    n_in = int(np.floor(r_int / step + 1e-9))
+    n_out = int(np.floor((r_int + background_px) / step + 1e-9))
+    return _window_cached(t.size, step, n_in, n_out, degree)
+
+
+@functools.lru_cache(maxsize=64)
+def _window_cached(k_len: int, step: float, n_in: int, n_out: int, degree: int) -> _Window:
+    offset = np.abs(np.arange(k_len) - k_len // 2)  # samples from the centre
+    t = (np.arange(k_len) - k_len // 2) * step
+    inner = offset <= n_in
+    flank = (offset > n_in) & (offset <= n_out)
+    vand = np.vander(t[flank], degree + 1, increasing=True)  # (F, d+1)
+    fit = np.linalg.pinv(vand)  # (d+1, F): polynomial coefficients from the flank samples
+    base = np.zeros(k_len)
+    base[flank] = fit[0]
+    # integral over the inner samples of (p - V c) = sum of p_inner - (sum_inner V) . c
+    s_int = np.vander(t[inner], degree + 1, increasing=True).sum(axis=0)  # (d+1,)
+    excess = inner.astype(np.float64)
+    excess[flank] -= s_int @ fit
+    n_flank = int(flank.sum())
+    resid = np.zeros((k_len, n_flank))
+    resid[flank] = np.eye(n_flank) - vand @ fit
+    for a in (base, excess, resid):
+        a.setflags(write=False)
+    return _Window(base, excess, resid, n_flank - degree - 1)
 
 
 def _empty(n: int, frame: ThermalFrame, flags: tuple[str, ...], bits: int, fresh: bool = True,
@@ -275,18 +300,19 @@ def _empty(n: int, frame: ThermalFrame, flags: tuple[str, ...], bits: int, fresh
 
 
 def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet, geometry: StripGeometry,
-                       cfg: ThermalConfig | None = None,
+                       cfg: ThermalConfig | PerceptionConfig | None = None,
                        prev: ThermalState | None = None) -> tuple[ThermalSample, ThermalState]:
     """T(S_j) at the track's stations from a thermal frame (module docstring).
 
     frame: the latest thermal frame (temp_c (H, W) float32, C). track: this tick's visible
     track. calib: the calibration set (visible and thermal plane cameras). geometry: the
-    strip and its clamps. cfg: :class:`ThermalConfig`. prev: the state returned for the
+    strip and its clamps. cfg: :class:`ThermalConfig` (or a :class:`PerceptionConfig`).
+    prev: the state returned for the
     previous frame (None at the start).
     Returns (sample, new state). ValueError if the frame does not match the thermal
     camera's size.
     """
-    cfg = cfg or ThermalConfig()
+    cfg = part(cfg, "thermal", ThermalConfig)
     cam = calib.thermal
     img = np.asarray(frame.temp_c)
     if img.shape != cam.shape:
@@ -311,19 +337,24 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
 
     if not track.found:
         return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
+    from labctl.perception.tracking import _inside_interval, track_world_mm, unit_tangents
+
     try:
-        world = calib.visible.pixel_to_world(track.xy_px)
+        world = track_world_mm(track, calib.visible)
     except ValueError:
         return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
-    from labctl.perception.tracking import apparent_half_width_px, unit_tangents
 
     centre = cam.world_to_pixel(world)
     jac = cam.jacobian(world)
-    jt = np.einsum("nij,nj->ni", jac, unit_tangents(world))
-    ut = jt / np.maximum(np.linalg.norm(jt, axis=1, keepdims=True), 1e-300)
+    tw = unit_tangents(world)
+    jt = np.einsum("nij,nj->ni", jac, tw)
+    jn = np.einsum("nij,nj->ni", jac, np.stack([-tw[:, 1], tw[:, 0]], axis=1))
+    jt_len = np.maximum(np.sqrt(np.einsum("ij,ij->i", jt, jt)), 1e-300)
+    ut = jt / jt_len[:, None]
     normal = np.stack([-ut[:, 1], ut[:, 0]], axis=1)
-    half_w = apparent_half_width_px(cam, world, geometry.band_width_mm)
-    width = 2.0 * half_w
+    # the band's apparent width across its image (as tracking.apparent_half_width_px)
+    width = geometry.band_width_mm * np.abs(jt[:, 0] * jn[:, 1] - jt[:, 1] * jn[:, 0]) / jt_len
+    half_w = 0.5 * width
     # Sample grid: lines along the strip (triangular weights), samples across.
     nl = cfg.lines
     if nl > 1 and cfg.along_half_px > 0:
@@ -344,41 +375,43 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     t = np.arange(-k_half, k_half + 1) * cfg.step_px
     k_len = t.size
     base = centre[:, None, :] + along[None, :, None] * ut[:, None, :]  # (n, nl, 2)
-    mx = (base[:, :, None, 0] + t[None, None, :] * normal[:, None, None, 0]).astype(np.float32)
-    my = (base[:, :, None, 1] + t[None, None, :] * normal[:, None, None, 1]).astype(np.float32)
     h, w = cam.shape
-    ox, oy = mx[:, [0, -1], :], my[:, [0, -1], :]
-    inside = ((ox >= 0) & (ox <= w - 1) & (oy >= 0) & (oy <= h - 1)).all(axis=1)  # (n, K)
-    # The region the samples cover, in radiance (or temperature) units.
-    c0 = int(np.clip(math.floor(float(np.nanmin(ox))) - 1, 0, w - 1))
-    c1 = int(np.clip(math.ceil(float(np.nanmax(ox))) + 2, c0 + 1, w))
-    r0 = int(np.clip(math.floor(float(np.nanmin(oy))) - 1, 0, h - 1))
-    r1 = int(np.clip(math.ceil(float(np.nanmax(oy))) + 2, r0 + 1, h))
+    if not (np.isfinite(base).all() and np.isfinite(normal).all()):
+        return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
+    t_in = _inside_interval(base[:, [0, -1], :], normal, w, h)
+    inside = (t[None, :] >= t_in[:, 0:1]) & (t[None, :] <= t_in[:, 1:2])  # (n, K)
+    # The region the samples cover (bounding box of each patch's corners), in radiance
+    # (or temperature) units.
+    corners = base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normal[:, None, None, :]
+    c0 = int(np.clip(math.floor(float(corners[..., 0].min())) - 1, 0, w - 1))
+    c1 = int(np.clip(math.ceil(float(corners[..., 0].max())) + 2, c0 + 1, w))
+    r0 = int(np.clip(math.floor(float(corners[..., 1].min())) - 1, 0, h - 1))
+    r1 = int(np.clip(math.ceil(float(corners[..., 1].max())) + 2, r0 + 1, h))
+    t32 = t.astype(np.float32)
+    mx = ((base[:, :, None, 0] - c0).astype(np.float32) + t32 * normal[:, None, None, 0].astype(np.float32))
+    my = ((base[:, :, None, 1] - r0).astype(np.float32) + t32 * normal[:, None, None, 1].astype(np.float32))
     roi = img[r0:r1, c0:c1]
     radiometric = cfg.mixing == "radiance"
     band = (cfg.band_low_um, cfg.band_high_um)
     src = (band_radiance(roi, band) if radiometric else roi).astype(np.float32)
-    mx -= np.float32(c0)
-    my -= np.float32(r0)
     samples = cv2.remap(src, mx.reshape(n * nl, k_len), my.reshape(n * nl, k_len), cv2.INTER_LINEAR,
                         borderMode=cv2.BORDER_REPLICATE).reshape(n, nl, k_len)
-    prof = np.einsum("l,nlk->nk", wl, samples.astype(np.float64))
-    at = np.abs(t)[None, :]
-    int_mask = at <= r_int[:, None]
-    bg_mask = (at > r_int[:, None]) & (at <= r_bg[:, None])
+    prof = np.tensordot(wl.astype(np.float32), samples, axes=(0, 1)).astype(np.float64)  # (n, K)
+    # One window for all stations (their widths differ by a few percent): the widest
+    # station's reach, so every band's blurred signal is inside.
     deg = 2 if cfg.background_model == "quadratic" else 1
-    coef, bg_rms = _poly_fit(bg_mask, t, prof, deg)
-    b0 = coef[:, 0]
-    excess = prof - coef @ np.stack([t ** k for k in range(deg + 1)])
-    integral = (excess * int_mask).sum(axis=1) * cfg.step_px
-    level = b0 + integral / width
+    r_int_all = float(np.max(half_w)) + cfg.integrate_margin_px
+    win = _window(t, r_int_all, cfg.background_px, deg)
+    alt = _window(t, r_int_all, cfg.background_px, 3 - deg)
+    b0 = prof @ win.base
+    level = b0 + (prof @ win.excess) * cfg.step_px / width
+    flank_res = prof @ win.resid
+    bg_rms = np.sqrt(np.einsum("ij,ij->i", flank_res, flank_res) / max(win.dof, 1))
     # Sensitivity to the background model: the same estimate with the other model (line
     # <-> parabola). A background curved on the scale of the flanks (a tight heated halo
     # around the strip, a small warm feature) makes them disagree; the data cannot tell
     # which is right, so the disagreement is part of the error.
-    alt_coef, _ = _poly_fit(bg_mask, t, prof, 3 - deg)
-    alt_excess = prof - alt_coef @ np.stack([t ** k for k in range(3 - deg + 1)])
-    alt_level = alt_coef[:, 0] + (alt_excess * int_mask).sum(axis=1) * cfg.step_px / width
+    alt_level = prof @ alt.base + (prof @ alt.excess) * cfg.step_px / width
     if radiometric:
         temp = radiance_temperature(level, band)
         background = radiance_temperature(b0, band)
@@ -389,8 +422,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     coverage = peak_coverage(width, cfg.psf_sigma_px)
     bits = np.zeros(n, dtype=np.uint16)
     bits[~track.valid] |= TH_TRACK
-    used = at <= r_bg[:, None]
-    bits[(used & ~inside).any(axis=1)] |= TH_OUT_OF_FRAME
+    used = np.abs(t) <= r_int_all + cfg.background_px
+    bits[(~inside[:, used]).any(axis=1)] |= TH_OUT_OF_FRAME
     clamp_px = cam.world_to_pixel(np.stack([geometry.left_clamp_mm, geometry.right_clamp_mm]))
     d_clamp = np.min(np.linalg.norm(centre[:, None, :] - clamp_px[None, :, :], axis=2), axis=1)
     bits[d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px] |= TH_CLAMP
@@ -398,7 +431,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     # The flanks' deviation from the background model, carried into T through the integral
     # over 2 r_int (divided by w); a model that misses the background's shape under the
     # strip shows in the flanks too.
-    bg_err = np.maximum(bg_rms * (2.0 * r_int) / width, np.abs(level - alt_level)) * dt_dl
+    bg_err = np.maximum(bg_rms * (2.0 * r_int_all) / width, np.abs(level - alt_level)) * dt_dl
     bits[~(bg_err <= cfg.max_background_error_k)] |= TH_BACKGROUND
     valid = bits == 0
     # -- registration check --------------------------------------------------------------
@@ -414,6 +447,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     exceeded = False
     flags = list(extra)
     cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside.all(axis=1)
+    cand[np.arange(n) % cfg.registration_stride != 0] = False
     idx = np.flatnonzero(cand)
     n_reg = 0
     if idx.size >= cfg.registration_min_stations:
@@ -432,20 +466,27 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         kp = np.argmax(np.abs(resp), axis=1)
         peak = t[kp]
         sign = np.sign(resp[np.arange(idx.size), kp])
-        rel = np.abs(t[None, :] - peak[:, None])
-        ri = r_int[idx][:, None]
-        flank = (rel > ri) & (rel <= ri + cfg.background_px) & inside[idx]
-        powers = np.stack([t ** q for q in range(deg + 1)])
-        cq, _ = _poly_fit(flank, t, p, deg)
-        e = (p - cq @ powers) * (rel <= ri)
-        level_excess = e.sum(axis=1) * cfg.step_px / width[idx]
-        bg_at = np.einsum("nq,nq->n", cq, np.stack([peak ** q for q in range(deg + 1)], axis=1))
+        # The same window as the sampling, centred on each peak (a gather of the samples).
+        reach = int(round((r_int_all + cfg.background_px) / cfg.step_px))
+        offs_k = np.arange(-reach, reach + 1)
+        gidx = np.clip(kp[:, None] + offs_k[None, :], 0, k_len - 1)
+        pw = np.take_along_axis(p, gidx, axis=1)
+        tw = offs_k * cfg.step_px
+        wreg = _window(tw, r_int_all, cfg.background_px, deg)
+        bg_at = pw @ wreg.base
+        level_excess = (pw @ wreg.excess) * cfg.step_px / width[idx]
         if radiometric:
             contrast_k = radiance_temperature(bg_at + level_excess, band) - radiance_temperature(bg_at, band)
         else:
             contrast_k = level_excess
-        ew = np.maximum(e * sign[:, None], 0.0)
-        offs = (ew @ t) / np.maximum(ew.sum(axis=1), 1e-300)
+        # excess over the local background inside the band's reach, and its centroid
+        inner = np.abs(tw) <= r_int_all
+        vand = np.vander(tw, deg + 1, increasing=True)
+        flank = (np.abs(tw) > r_int_all) & (np.abs(tw) <= r_int_all + cfg.background_px)
+        coef = pw[:, flank] @ np.linalg.pinv(vand[flank]).T
+        e = (pw[:, inner] - coef @ vand[inner].T) * sign[:, None]
+        ew = np.maximum(e, 0.0)
+        offs = peak + (ew @ tw[inner]) / np.maximum(ew.sum(axis=1), 1e-300)
         keep = ((np.abs(contrast_k) >= cfg.registration_min_contrast_k) & (np.sign(contrast_k) == sign)
                 & (np.abs(peak) < cfg.registration_search_px) & np.isfinite(offs))
         idx, offs, contrast_k = idx[keep], offs[keep], contrast_k[keep]

@@ -58,13 +58,14 @@ from __future__ import annotations
 
 import functools
 import math
+import weakref
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from labctl.geometry import PlaneCamera
-from labctl.perception.config import TrackingConfig
+from labctl.perception.config import PerceptionConfig, TrackingConfig, part
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -87,6 +88,7 @@ __all__ = [
     "station_reasons",
     "unit_tangents",
     "apparent_half_width_px",
+    "track_world_mm",
 ]
 
 # Per-station status bits (TrackDetails.station_flags). 0: measured this frame.
@@ -258,6 +260,29 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
 # Small helpers
 # --------------------------------------------------------------------------------------
 
+# World positions of the tracks this module made, so that the next stages (and the next
+# tick's follow) need not undo the lens distortion again: id(track) -> (weak reference to
+# the track, the camera, world_mm). A pure memo: the same (track, camera) always maps to
+# the same positions; entries go when their track does.
+_WORLD: dict[int, tuple[weakref.ref, PlaneCamera, np.ndarray]] = {}
+
+
+def _remember_world(trk: Track, camera: PlaneCamera, world_mm: np.ndarray) -> None:
+    key = id(trk)
+    world_mm = np.array(world_mm, dtype=np.float64)
+    world_mm.setflags(write=False)
+    _WORLD[key] = (weakref.ref(trk, lambda _r, key=key: _WORLD.pop(key, None)), camera, world_mm)
+
+
+def track_world_mm(trk: Track, camera: PlaneCamera) -> np.ndarray:
+    """(n, 2) world positions (mm) of a track's stations: ``camera.pixel_to_world(xy_px)``,
+    remembered for the tracks :func:`track` returns (read-only array)."""
+    hit = _WORLD.get(id(trk))
+    if hit is not None and hit[0]() is trk and hit[1] is camera:
+        return hit[2]
+    return camera.pixel_to_world(trk.xy_px)
+
+
 
 def unit_tangents(points: np.ndarray) -> np.ndarray:
     """(n, 2) unit tangents of an ordered polyline (n >= 2, 2): central differences,
@@ -331,6 +356,24 @@ def _gauss_peak(g_m: np.ndarray, g_0: np.ndarray, g_p: np.ndarray) -> tuple[np.n
     return delta, np.sqrt(sigma2), peak
 
 
+def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(n, 2) [lo, hi] of t for which start + t * direction lies in the image for every one
+    of the m starts (n, m, 2) of a station (direction (n, 2)); lo > hi when never."""
+    lo = np.full(starts.shape[:2], -np.inf)
+    hi = np.full(starts.shape[:2], np.inf)
+    for axis, size in ((0, width), (1, height)):
+        d = direction[:, None, axis]
+        p = starts[..., axis]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = (0.0 - p) / d
+            b = (size - 1.0 - p) / d
+        t0 = np.where(d > 0, a, np.where(d < 0, b, np.where((p >= 0) & (p <= size - 1), -np.inf, np.inf)))
+        t1 = np.where(d > 0, b, np.where(d < 0, a, np.where((p >= 0) & (p <= size - 1), np.inf, -np.inf)))
+        lo = np.maximum(lo, t0)
+        hi = np.minimum(hi, t1)
+    return np.stack([lo.max(axis=1), hi.min(axis=1)], axis=1)
+
+
 def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
                       search_px: float, cfg: TrackingConfig, polarity_hint: int,
                       noise: float | None = None) -> _Profiles:
@@ -355,17 +398,19 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
     # Start of each sample line (n, nl, 2); sample k of a line is start + t[k] * normal.
     base = centres_px[:, None, :] + along[None, :, None] * tang[:, None, :]
-    # Inside the image: the frame is convex, so the outer two lines decide for all lines.
-    outer = base[:, [0, -1], :]
-    ox = outer[:, :, None, 0] + t[None, None, :] * normals_px[:, None, None, 0]
-    oy = outer[:, :, None, 1] + t[None, None, :] * normals_px[:, None, None, 1]
-    inside = ((ox >= 0) & (ox <= width - 1) & (oy >= 0) & (oy <= height - 1)).all(axis=1)  # (n, K)
+    # Inside the image: the frame is convex, so the outer two lines decide for all lines;
+    # along each line the inside part is the interval of t where both coordinates are in.
+    t_in = _inside_interval(base[:, [0, -1], :], normals_px, width, height)  # (n, 2): lo, hi
+    inside = (t[None, :] >= t_in[:, 0:1]) & (t[None, :] <= t_in[:, 1:2])  # (n, K)
     # Remap from a float32 copy of the region the samples cover only (the bounding box of
     # the corner samples of every station's patch).
-    c0 = max(0, int(math.floor(min(ox[:, :, 0].min(), ox[:, :, -1].min()))) - 1)
-    c1 = min(width, int(math.ceil(max(ox[:, :, 0].max(), ox[:, :, -1].max()))) + 2)
-    r0 = max(0, int(math.floor(min(oy[:, :, 0].min(), oy[:, :, -1].min()))) - 1)
-    r1 = min(height, int(math.ceil(max(oy[:, :, 0].max(), oy[:, :, -1].max()))) + 2)
+    corners = base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normals_px[:, None, None, :]
+    cx = corners[..., 0]
+    cy = corners[..., 1]
+    c0 = max(0, int(math.floor(cx.min())) - 1)
+    c1 = min(width, int(math.ceil(cx.max())) + 2)
+    r0 = max(0, int(math.floor(cy.min())) - 1)
+    r1 = min(height, int(math.ceil(cy.max())) + 2)
     if c1 <= c0 or r1 <= r0:
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
@@ -387,8 +432,14 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     if noise is not None:
         pass
     elif nl >= 2:
-        diff = (samples[sub, 0, :] - samples[sub, -1, :]).astype(np.float64)
-        noise = _robust_sigma(diff[inside[sub]]) / math.sqrt(2.0) / math.sqrt(nl)
+        # The outer lines see the same band: their difference is noise, except at the few
+        # samples on edges (robust: the 68th percentile of |difference| is sqrt(2) sigma).
+        diff = np.abs(samples[sub, 0, :] - samples[sub, -1, :])[inside[sub]]
+        if diff.size:
+            k = int(0.6827 * (diff.size - 1))
+            noise = float(np.partition(diff, k)[k]) / math.sqrt(2.0) / math.sqrt(nl)
+        else:
+            noise = math.nan
     else:
         d2 = prof[sub, 2:] - 2.0 * prof[sub, 1:-1] + prof[sub, :-2]
         noise = _robust_sigma(d2[inside[sub, 1:-1]]) / math.sqrt(6.0)
@@ -833,9 +884,9 @@ def _lost(n: int, s: np.ndarray, mode: str, geometry: StripGeometry, visible: Pl
 
 
 def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeometry, visible: PlaneCamera,
-                       cfg: TrackingConfig | None = None) -> tuple[Track, TrackDetails]:
+                       cfg: TrackingConfig | PerceptionConfig | None = None) -> tuple[Track, TrackDetails]:
     """:func:`track`, also returning the :class:`TrackDetails`."""
-    cfg = cfg or TrackingConfig()
+    cfg = part(cfg, "tracking", TrackingConfig)
     img = _as_mono(image, visible.shape)
     n = cfg.n_stations
     s = geometry.stations(n)
@@ -844,7 +895,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     if prev is not None and prev.found and prev.n >= 4:
         mode = "follow"
         try:
-            prior = visible.pixel_to_world(prev.xy_px)
+            prior = track_world_mm(prev, visible)
         except ValueError:
             prior = None
         if prior is not None:
@@ -895,18 +946,20 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
                        labelling=stations.labelling, polarity=prof.polarity, width_px=width_meas,
                        expected_width_px=2.0 * half_w, edge_snr=prof.snr, edge_spread_px=prof.spread,
                        noise_dn=prof.noise, residual_px=resid, passes=passes)
+    _remember_world(trk, visible, stations.world_mm)
     return trk, det
 
 
 def track(image: np.ndarray, prev: Track | None, geometry: StripGeometry, visible: PlaneCamera,
-          cfg: TrackingConfig | None = None) -> Track:
+          cfg: TrackingConfig | PerceptionConfig | None = None) -> Track:
     """The strip's centreline at material stations in a visible frame.
 
     image: (H, W) uint8 / uint16 / float32 mono frame of the visible camera (row 0 at the top).
     prev: the previous tick's track (followed), or None / a track with found False (the
         strip is acquired from scratch). A follow that fails re-acquires in the same call.
     geometry: the clamps and the strip's size (world frame in mm). visible: the visible
-        camera's calibration (world mm <-> px). cfg: :class:`TrackingConfig`.
+        camera's calibration (world mm <-> px). cfg: :class:`TrackingConfig` (or a
+    :class:`PerceptionConfig`, whose ``tracking`` part is used).
     Returns a :class:`~labctl.track.Track` with ``cfg.n_stations`` stations s_j in
     [-1/2, 1/2] (material arc length from the left clamp / L - 1/2), positions in visible px,
     image tangent angles, per-station validity, the median measured band width, a quality
