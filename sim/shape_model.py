@@ -1,0 +1,733 @@
+"""The arch's shape in the simulated world: quasi-static branches, and the rod while it snaps.
+
+The world hands this module the preferred curvature after every heat step, as node values
+``v`` (1/L) of a piecewise-linear kbar(s) on fixed knots ``z`` (s in [-1/2, 1/2], the heat
+cells' centres plus the two clamp faces). A :class:`ShapeModel` keeps the shape:
+
+- quasi-statically while a stable equilibrium exists near the previous one: each step
+  solves for the equilibrium warm-started from (shallow: nearest to) the last state, so the
+  arch stays on its branch and hysteresis is real;
+- when the branch is lost (no stable equilibrium within ``branch_change`` of the previous
+  one: a fold or a branch point was passed) the discrete rod (:mod:`sim.rod`) takes over,
+  starting at rest in the last quasi-static shape, with kbar ramped over each step, until
+  it has slowed below ``settle_speed`` *and* a stable quasi-static equilibrium lies within
+  ``handback_tolerance`` of it; then quasi-static again. A rod that settles where the
+  quasi-static model has no equilibrium (the models' thresholds differ slightly) simply
+  keeps running: the more accurate model wins.
+
+Quasi-static models (``ShapeSpec.model``):
+
+``shallow`` (:class:`ShallowBranch`): the modal theory of PHYSICS.md section 3 on the
+current kbar samples. kbar is projected exactly onto the mode curvatures
+(alpha_i = <kbar kappa_i> / (2 f_i), Gauss on every piece of the interpolant), the static
+solution theta0 (f = 0) and its weight S0 = <theta0^2/2> are exact for the piecewise-linear
+kbar, and the modes beyond ``n_modes`` are lumped into one pseudo-mode at the first omitted
+force (as :mod:`sim.shallow_spectrum` does). The equilibria solve
+G(f) = sum_i (alpha_i f_i / (f - f_i))^2 + T (f_N / (f_N - f))^2 - eps = 0, written in the
+offset r from the nearest pole so that nothing cancels near f_0 (alpha_0 -> 0). The stable
+ones are at most: the unique root below the first excited pole (if f < f_0), the left root
+between f_0 and min(next excited pole, f_1) (G is convex there: the opposed state, lost at
+the minimum of G = a fold, or at f_1 = a branch point when mode 1 is not excited), and the
+two spikes +-sqrt(eps - ...) theta_0 at f_0 when mode 0 is not excited. Shapes:
+theta = theta0 + sum_i (c_i - alpha_i) theta_i, c_i = alpha_i f_i / (f_i - f); positions
+y = int theta, x = int (1 - theta^2 / 2) (the shallow constraint, so the end lands on the
+clamp). Cost: ~0.1-0.3 ms per step. Expected error: relative centre height ~ eps / 3
+against the elastica (0.4% at eps = 1.2%, 5% at 15%: PHYSICS.md section 4), threshold
+6e-4 at 1.2% (docs/sim.md has the bench).
+
+``nonlinear`` (:class:`NonlinearBranch`): :func:`sim.elastica.track` (Newton warm-started
+from the previous equilibrium, stability by the constrained second variation) on kbar as
+the same piecewise-linear profile. ~1.5 ms per step; error set by its mesh (~1e-9).
+
+``rod`` : the rod runs all the time (:class:`RodDynamics`); ~0.16 s of CPU per bending time
+at the default dt, discretisation error 1.8e-4 (100 / N)^2 in height and -4.8e-4 (100 / N)^2
+in threshold (docs/rod.md).
+
+``auto``: shallow while eps / 3 <= ``auto_tolerance``, else nonlinear.
+
+Sign conventions: mode 0 is the up arch (y > 0 at the centre, theta rises from the left
+end, :mod:`sim.modes`); positions are in units of L with x from the left clamp (0) to the
+right clamp (1 - eps).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.bc import BC
+from sim.modes import mode_table
+
+__all__ = [
+    "ShapeState", "ShallowBranch", "NonlinearBranch", "RodDynamics", "ShapeModel", "ModelReport",
+    "choose_model", "expected_error", "hermite",
+]
+
+
+
+# --------------------------------------------------------------------------------------
+# The shape as every model hands it out
+# --------------------------------------------------------------------------------------
+
+
+def hermite(grid_s: np.ndarray, p: np.ndarray, dp: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Cubic Hermite interpolation of p (with derivative dp in s) on a uniform grid at s."""
+    s = np.asarray(s, dtype=float)
+    n = grid_s.size
+    h = (grid_s[-1] - grid_s[0]) / (n - 1)
+    pos = np.clip((s - grid_s[0]) / h, 0.0, n - 1.0)
+    k = np.minimum(pos.astype(np.intp), n - 2)
+    t = pos - k
+    t2 = t * t
+    t3 = t2 * t
+    return ((2 * t3 - 3 * t2 + 1) * p[k] + (t3 - 2 * t2 + t) * h * dp[k]
+            + (-2 * t3 + 3 * t2) * p[k + 1] + (t3 - t2) * h * dp[k + 1])
+
+
+@dataclass(frozen=True, eq=False)
+class ShapeState:
+    """The strip's shape on a uniform grid of material arc length.
+
+    s: (M,) arc lengths, -1/2 .. 1/2, ends included. theta: (M,) tangent angle, rad.
+    x, y: (M,) position in L, x from the left clamp (0 .. 1 - eps), y up.
+    dx, dy: (M,) d(x, y)/ds (cos, sin theta; 1 - theta^2/2, theta for the shallow model).
+    f: compressive force F L^2 / B (NaN if unknown). model: the model that produced it.
+    """
+
+    s: np.ndarray
+    theta: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    f: float
+    model: str
+
+    def positions(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) at arc lengths s (any shape), L; cubic Hermite (fourth order in the grid step)."""
+        return hermite(self.s, self.x, self.dx, s), hermite(self.s, self.y, self.dy, s)
+
+    def theta_at(self, s: np.ndarray) -> np.ndarray:
+        """theta at arc lengths s, rad (linear between grid points)."""
+        return np.interp(np.asarray(s, dtype=float), self.s, self.theta)
+
+    @property
+    def centre_height(self) -> float:
+        """y(0), L (> 0: up)."""
+        return float(self.positions(np.array([0.0]))[1][0])
+
+    def rms_theta(self) -> float:
+        return float(math.sqrt(np.trapezoid(self.theta ** 2, self.s)))
+
+    def distance(self, other: "ShapeState") -> float:
+        """RMS theta difference on this grid, relative to this state's RMS theta."""
+        d = self.theta - other.theta_at(self.s)
+        return float(math.sqrt(np.trapezoid(d * d, self.s)) / max(self.rms_theta(), 1e-300))
+
+
+def _shallow_x(s: np.ndarray, theta: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """(x, dx/ds) of the shallow model, x = int (1 - theta^2 / 2) by the trapezoid rule on the
+    uniform grid, scaled so the end sits exactly on the clamp at 1 - eps (the rule's O(h^2)
+    error, ~1e-6 L at 401 points, is spread along the strip instead of piling up at the end)."""
+    dx = 1.0 - 0.5 * theta * theta
+    h = s[1] - s[0]
+    x = np.concatenate([[0.0], np.cumsum(0.5 * h * (dx[1:] + dx[:-1]))])
+    x *= (1.0 - eps) / x[-1]
+    return x, dx
+
+
+# --------------------------------------------------------------------------------------
+# Piecewise-linear kbar: exact integral operators
+# --------------------------------------------------------------------------------------
+
+
+def _hat_matrix(z: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """B (len(s), len(z)): B @ v is the linear interpolant of (z, v) at s."""
+    n = z.size
+    j = np.clip(np.searchsorted(z, s, side="right") - 1, 0, n - 2)
+    u = (s - z[j]) / (z[j + 1] - z[j])
+    out = np.zeros((s.size, n))
+    rows = np.arange(s.size)
+    out[rows, j] = 1.0 - u
+    out[rows, j + 1] += u
+    return out
+
+
+def _integral_operators(z: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(C1, C2), each (len(s), len(z)): C1 @ v = int_{-1/2}^s p, C2 @ v = int_{-1/2}^s int p,
+    p the linear interpolant of (z, v); exact (piecewise quadratic / cubic)."""
+    n = z.size
+    h = np.diff(z)
+    eye = np.eye(n)
+    m0 = np.zeros((n, n))  # M0 at the knots
+    m2 = np.zeros((n, n))  # M2 at the knots
+    for k in range(n - 1):
+        full1 = 0.5 * h[k] * (eye[k] + eye[k + 1])
+        full2 = m0[k] * h[k] + h[k] ** 2 * (eye[k] / 3.0 + eye[k + 1] / 6.0)
+        m0[k + 1] = m0[k] + full1
+        m2[k + 1] = m2[k] + full2
+    j = np.clip(np.searchsorted(z, s, side="right") - 1, 0, n - 2)
+    u = (s - z[j])[:, None]
+    hj = h[j][:, None]
+    ej, ej1 = eye[j], eye[j + 1]
+    c1 = m0[j] + u * ej + u * u / (2.0 * hj) * (ej1 - ej)
+    c2 = m2[j] + m0[j] * u + 0.5 * u * u * ej + u ** 3 / (6.0 * hj) * (ej1 - ej)
+    return c1, c2
+
+
+def _static_operators(bc: BC, z: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T0, Y0) at s: theta0 = T0 @ v and y0 = int theta0 = Y0 @ v, the shallow equilibrium at
+    f = 0 of the piecewise-linear kbar (sim.shallow_projection.Projection.static_theta's
+    formulas; the non-deforming part removed)."""
+    c1, c2 = _integral_operators(z, s)
+    e1, e2 = _integral_operators(z, np.array([0.5]))
+    m0e, m2e = e1[0], e2[0]
+    u = (s + 0.5)[:, None]
+    if bc is BC.CLAMPED:
+        c0 = m0e  # <p>
+        c1s = 12.0 * (0.5 * m0e - m2e)  # 12 <s p>
+        t0 = c1 - u * c0 - 0.5 * (s[:, None] ** 2 - 0.25) * c1s
+        y0 = c2 - 0.5 * u * u * c0 - ((s[:, None] ** 3 + 0.125) / 6.0 - u / 8.0) * c1s
+    elif bc is BC.MIXED:
+        c = 3.0 * m2e  # 3 (<p>/2 - <s p>)
+        t0 = c1 - (u - 0.5 * u * u) * c
+        y0 = c2 - (0.5 * u * u - u ** 3 / 6.0) * c
+    else:
+        t0 = c1 - m2e  # theta0 = M0 - <M0>
+        y0 = c2 - u * m2e
+    return t0, y0
+
+
+def _gauss_on_pieces(z: np.ndarray, nq: int) -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(nq)
+    a, b = z[:-1, None], z[1:, None]
+    return (0.5 * (a + b) + 0.5 * (b - a) * x).ravel(), (0.5 * (b - a) * w).ravel()
+
+
+# --------------------------------------------------------------------------------------
+# Shallow modal branch
+# --------------------------------------------------------------------------------------
+
+
+def _left_root(A: np.ndarray, d: np.ndarray, sgn: np.ndarray, eps: float, guess: float | None, r_safe: float,
+               r_limit: float) -> float | None:
+    """The smallest root r > 0 of G(r) = sum_i A_i / (d_i + sgn_i r)^2 - eps below r_limit.
+
+    G is convex and, left of its minimum, decreasing on the interval (every term is a convex
+    function of r there), so Newton started where G > 0 and G' < 0 climbs monotonically onto
+    the left root and never overshoots it; reaching G' >= 0 with G still > 0 means there is
+    no root (the minimum of G is above zero: a fold was passed), crossing r_limit that the root
+    lies beyond it. r_safe must have G(r_safe) > 0 (A_0 / r_safe^2 >= 4 eps, sgn_0 = +1, d_0 = 0
+    does); ``guess`` (the previous state's r) is used instead when G > 0, G' < 0 there.
+    Returns None when there is no root below r_limit. Linear convergence at an exact fold is
+    accepted after 200 iterations.
+    """
+    def g_dg(r: float) -> tuple[float, float]:
+        q = 1.0 / (d + sgn * r)
+        t = A * q * q
+        return float(t.sum()) - eps, float(-2.0 * (sgn * t) @ q)
+
+    r = None
+    if guess is not None and 0.0 < guess < r_limit:
+        g, dg = g_dg(guess)
+        if g > 0.0 and dg < 0.0:
+            r = guess
+    if r is None:
+        r = r_safe
+        if not r < r_limit:
+            return None
+        g, dg = g_dg(r)
+    for _ in range(200):
+        if g <= 0.0:
+            return r
+        if dg >= 0.0:
+            return None
+        step = -g / dg
+        r_new = r + step
+        if not r_new < r_limit:
+            return None
+        if step <= 1e-15 * r_new:
+            return r_new
+        r = r_new
+        g, dg = g_dg(r)
+    return r
+
+
+
+@dataclass(frozen=True, eq=False)
+class _ModalEq:
+    """A shallow equilibrium: kind ("natural", "opposed", "spike"), force f, mode amplitudes c
+    (theta = sum c_i theta_i), and for regular roots the pole they are measured from and the
+    offset r from it (f = pole - r natural, pole + r opposed)."""
+
+    kind: str
+    f: float
+    c: np.ndarray
+    pole: float = math.nan
+    r: float = math.nan
+
+
+class ShallowBranch:
+    """The shallow modal model of one (bc, eps) on fixed kbar knots (module docstring).
+
+    z: (n,) knots of the piecewise-linear kbar, -1/2 .. 1/2 strictly increasing.
+    grid_points: M of the output :class:`ShapeState` grid. branch_change: the largest
+    relative change of the mode amplitudes that still counts as the same branch.
+    """
+
+    name = "shallow"
+
+    def __init__(self, bc: BC | str, eps: float, z: np.ndarray, *, n_modes: int = 64, grid_points: int = 401,
+                 branch_change: float = 0.3):
+        self.bc = BC.parse(bc)
+        self.eps = float(eps)
+        self.z = np.asarray(z, dtype=float)
+        if self.z.ndim != 1 or self.z.size < 2 or abs(self.z[0] + 0.5) > 1e-12 or abs(self.z[-1] - 0.5) > 1e-12 \
+                or np.any(np.diff(self.z) <= 0):
+            raise ValueError("z: knots must increase strictly from -1/2 to +1/2")
+        self.branch_change = float(branch_change)
+        table = mode_table(self.bc, int(n_modes) + 1)
+        self.f = np.array(table.f[:-1])
+        self.f_tail = float(table.f[-1])
+        modes = mode_table(self.bc, int(n_modes))
+        self.grid = np.linspace(-0.5, 0.5, int(grid_points))
+        # alpha_i = <p kappa_i> / (2 f_i), Gauss (8 points per piece: exact to ~1e-14 for the
+        # modes kept at 200 pieces) on the linear interpolant.
+        sq, wq = _gauss_on_pieces(self.z, 8)
+        hat = _hat_matrix(self.z, sq)
+        self._A = ((modes.kappa(sq) * wq) @ hat) / (2.0 * self.f[:, None])
+        # S0 = <theta0^2 / 2>: theta0 is piecewise quadratic, 3-point Gauss is exact.
+        s3, w3 = _gauss_on_pieces(self.z, 3)
+        g3, _ = _static_operators(self.bc, self.z, s3)
+        self._S = 0.5 * (g3.T * w3) @ g3
+        self._T0, self._Y0 = _static_operators(self.bc, self.z, self.grid)
+        self._TH = modes.theta(self.grid)
+        self._YM = modes.y(self.grid)
+        w = np.full(self.grid.size, self.grid[1] - self.grid[0])
+        w[[0, -1]] *= 0.5
+        self._proj = 0.5 * self._TH * w  # c_i = <theta theta_i> / 2 by the trapezoid rule
+        self._current: _ModalEq | None = None
+        self._alpha: np.ndarray | None = None
+        self._v: np.ndarray | None = None
+        self.state: ShapeState | None = None
+
+    # -- the equilibria of one kbar -------------------------------------------------------
+    def _modal(self, v: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """(alpha, tail weight T, excited mask) of kbar node values v."""
+        alpha = self._A @ v
+        s0 = float(v @ self._S @ v)
+        tail = max(s0 - float(alpha @ alpha), 0.0)
+        scale = max(float(np.max(np.abs(v))), 1e-300)
+        excited = np.abs(alpha) > 1e-12 * scale
+        if tail <= 1e-24 * max(s0, 1e-300) or tail <= (1e-12 * scale) ** 2:
+            tail = 0.0
+        return np.where(excited, alpha, 0.0), tail, excited
+
+    def equilibria(self, v: np.ndarray) -> list[_ModalEq]:
+        """Every stable shallow equilibrium of kbar node values v (at most three)."""
+        alpha, tail, excited = self._modal(np.asarray(v, dtype=float))
+        f = self.f
+        eps = self.eps
+        out: list[_ModalEq] = []
+        idx = np.flatnonzero(excited)
+        af2 = (alpha * f) ** 2
+        ft = self.f_tail
+        # natural root: below the first excited pole F_a, in r = F_a - f > 0
+        if idx.size or tail > 0.0:
+            fa = f[idx[0]] if idx.size else ft
+            A = np.append(af2[idx], tail * ft * ft)
+            d = np.append(f[idx] - fa, ft - fa)
+            lead = math.sqrt(A[0]) if idx.size else math.sqrt(A[-1])
+            r = _left_root(A, d, np.ones_like(d), eps, self._guess("natural", fa), 0.5 * lead / math.sqrt(eps),
+                           math.inf)
+            if r is not None and fa - r < f[0]:
+                out.append(self._regular("natural", fa - r, alpha, excited, r))
+        if excited[0]:
+            # opposed root: the left root in (f_0, min(next excited pole, f_1)), r = f - f_0
+            rest = idx[1:]
+            A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
+            d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
+            sgn = np.full(d.size, -1.0)
+            sgn[0] = 1.0
+            r = _left_root(A, d, sgn, eps, self._guess("opposed", f[0]), 0.5 * math.sqrt(af2[0]) / math.sqrt(eps),
+                           f[1] - f[0])
+            if r is not None:
+                out.append(self._regular("opposed", f[0] + r, alpha, excited, r))
+        else:
+            # spikes: any amount of the unexcited mode 0 at f = f_0
+            c = np.where(excited, alpha * f / np.where(excited, f - f[0], 1.0), 0.0)
+            rest = float(c @ c) + tail * (ft / (ft - f[0])) ** 2
+            if rest < eps:
+                c0 = math.sqrt(eps - rest)
+                for sign in (1.0, -1.0):
+                    cs = c.copy()
+                    cs[0] = sign * c0
+                    out.append(_ModalEq("spike", float(f[0]), cs))
+        return out
+
+    def _guess(self, kind: str, pole: float) -> float | None:
+        """The previous state's offset from ``pole`` when it was the same kind of root."""
+        cur = self._current
+        if cur is None or cur.kind != kind or cur.pole != pole:
+            return None
+        return cur.r
+
+    def _regular(self, kind: str, fr: float, alpha: np.ndarray, excited: np.ndarray, r: float) -> _ModalEq:
+        c = np.where(excited, alpha * self.f / np.where(excited, self.f - fr, 1.0), 0.0)
+        return _ModalEq(kind, float(fr), c, self.f[0] if kind == "opposed" else float(fr + r), float(r))
+
+    # -- tracking ----------------------------------------------------------------------
+    def _shape(self, eq: _ModalEq, v: np.ndarray, alpha: np.ndarray) -> ShapeState:
+        dc = eq.c - alpha
+        theta = self._T0 @ v + dc @ self._TH
+        # y exactly (the modal integrals), x from the trapezoid of 1 - theta^2 / 2.
+        y = self._Y0 @ v + dc @ self._YM
+        x, dx = _shallow_x(self.grid, theta, self.eps)
+        return ShapeState(self.grid, theta, x, y, dx, theta, eq.f, self.name)
+
+    def _relative(self, c: np.ndarray, ref: np.ndarray) -> float:
+        return float(np.linalg.norm(c - ref) / max(float(np.linalg.norm(ref)), math.sqrt(self.eps) * 1e-3))
+
+    def start(self, v: np.ndarray, up: bool) -> ShapeState:
+        """The initial state: the stable equilibrium of v in the named state (mode-0 sign)."""
+        v = np.asarray(v, dtype=float)
+        cands = [e for e in self.equilibria(v) if (e.c[0] > 0) == up and e.c[0] != 0.0]
+        if not cands:
+            raise ValueError(f"the arch has no stable {'up' if up else 'down'} state for the initial kbar")
+        eq = max(cands, key=lambda e: abs(e.c[0]))
+        return self._accept(eq, v)
+
+    def _accept(self, eq: _ModalEq, v: np.ndarray) -> ShapeState:
+        alpha, _, _ = self._modal(v)
+        self._current = eq
+        self._v = v
+        self.state = self._shape(eq, v, alpha)
+        return self.state
+
+    def track(self, v: np.ndarray) -> ShapeState | None:
+        """The state after kbar moved to v, or None when the branch is lost (the state is kept)."""
+        v = np.asarray(v, dtype=float)
+        ref = self._current.c
+        best, change = None, math.inf
+        for eq in self.equilibria(v):
+            d = self._relative(eq.c, ref)
+            if d < change:
+                best, change = eq, d
+        if best is None or change > self.branch_change:
+            return None
+        return self._accept(best, v)
+
+    def reseed(self, v: np.ndarray, shape: ShapeState) -> tuple[ShapeState, float] | None:
+        """The stable equilibrium of v nearest ``shape`` and its relative distance (None: none)."""
+        v = np.asarray(v, dtype=float)
+        c_ref = self._proj @ shape.theta_at(self.grid)
+        cands = self.equilibria(v)
+        if not cands:
+            return None
+        eq = min(cands, key=lambda e: self._relative(e.c, c_ref))
+        alpha, _, _ = self._modal(v)
+        st = self._shape(eq, v, alpha)
+        return st, st.distance(shape)
+
+    def adopt(self, v: np.ndarray, shape: ShapeState) -> None:
+        """Make the equilibrium of v nearest ``shape`` current (after :meth:`reseed`)."""
+        v = np.asarray(v, dtype=float)
+        c_ref = self._proj @ shape.theta_at(self.grid)
+        eq = min(self.equilibria(v), key=lambda e: self._relative(e.c, c_ref))
+        self._accept(eq, v)
+
+
+# --------------------------------------------------------------------------------------
+# Nonlinear (elastica) branch
+# --------------------------------------------------------------------------------------
+
+
+class NonlinearBranch:
+    """Quasi-static elastica on the piecewise-linear kbar (sim.elastica.track per step)."""
+
+    name = "nonlinear"
+
+    def __init__(self, bc: BC | str, eps: float, z: np.ndarray, *, grid_points: int = 401,
+                 branch_change: float = 0.3):
+        self.bc = BC.parse(bc)
+        self.eps = float(eps)
+        self.z = np.asarray(z, dtype=float)
+        self.branch_change = float(branch_change)
+        self.grid = np.linspace(-0.5, 0.5, int(grid_points))
+        self.eq = None
+        self.state: ShapeState | None = None
+
+    def kbar(self, v: np.ndarray):
+        from sim.elastica import Kbar
+        from sim.profiles import PiecewiseLinearProfile
+
+        v = np.asarray(v, dtype=float)
+        return Kbar(PiecewiseLinearProfile(self.z, v[:-1], v[1:], "world-kbar"), 1.0, 0.0)
+
+    def _shape(self, eq) -> ShapeState:
+        smp = eq.sample(self.grid)
+        x = smp.x + 0.5 * (1.0 - eq.eps)
+        return ShapeState(self.grid, smp.theta, x, smp.y, np.cos(smp.theta), np.sin(smp.theta), eq.f, self.name)
+
+    def _accept(self, eq) -> ShapeState:
+        self.eq = eq
+        self.state = self._shape(eq)
+        return self.state
+
+    def start(self, v: np.ndarray, up: bool) -> ShapeState:
+        from sim.continuation import follow
+        from sim.elastica import NoEquilibrium, equilibrium_basic, make_equilibrium, solve, state_on, system_for
+        from sim.elastica_stability import stability
+
+        kb = self.kbar(v)
+        base = equilibrium_basic(self.bc, self.eps, up=up)
+        try:
+            eq = solve(kb, self.bc, self.eps, base)
+        except NoEquilibrium:
+            eq = None
+        if eq is None or (eq.centre_height > 0) != up or stability(eq, 1).lambda_min <= 0:
+            system = system_for(kb.with_alpha(0.0), self.bc)
+            start = make_equilibrium(system, state_on(system, base), 0.0, self.eps)
+            try:
+                eq, _ = follow(start, "alpha", 1.0)
+            except NoEquilibrium as exc:
+                raise ValueError(f"no {'up' if up else 'down'} equilibrium for the initial kbar: {exc}") from None
+            if stability(eq, 1).lambda_min <= 0 or (eq.centre_height > 0) != up:
+                raise ValueError(f"the arch has no stable {'up' if up else 'down'} state for the initial kbar")
+        return self._accept(eq)
+
+    def track(self, v: np.ndarray) -> ShapeState | None:
+        from sim.elastica import track
+
+        tr = track(self.kbar(v), self.bc, self.eps, self.eq, max_change=self.branch_change)
+        if tr.status != "on-branch":
+            return None
+        return self._accept(tr.equilibrium)
+
+    def _from_shape(self, v: np.ndarray, shape: ShapeState, rod_f: float, rod_v: float):
+        from sim.elastica import NoEquilibrium, make_equilibrium, system_for
+        from sim.elastica_stability import stability
+
+        kb = self.kbar(v)
+        system = system_for(kb, self.bc)
+        mesh = system.mesh
+        N = mesh.size
+        x0 = np.zeros(system.n)
+        # the moment m = theta' - kbar at the mesh nodes, from the shape's theta
+        th = shape.theta_at(mesh.s)
+        x0[:N] = mesh.derivative(th) - kb(mesh.s)
+        x0[N] = 0.0 if self.bc.left_clamped else th[0]
+        x0[N + 1] = rod_f
+        x0[N + 2] = rod_v
+        try:
+            x, its = system.newton(x0, kb.alpha, self.eps, max_iter=30)
+        except NoEquilibrium:
+            return None
+        eq = make_equilibrium(system, x, kb.alpha, self.eps, its)
+        if stability(eq, 1).lambda_min <= 0.0:
+            return None
+        return eq
+
+    def reseed(self, v: np.ndarray, shape: ShapeState, f: float = math.nan,
+               vf: float = 0.0) -> tuple[ShapeState, float] | None:
+        eq = self._from_shape(v, shape, f if math.isfinite(f) else 4.0 * math.pi ** 2, vf)
+        if eq is None:
+            return None
+        st = self._shape(eq)
+        self._pending = eq
+        return st, st.distance(shape)
+
+    def adopt(self, v: np.ndarray, shape: ShapeState) -> None:
+        self._accept(self._pending)
+
+
+# --------------------------------------------------------------------------------------
+# The rod
+# --------------------------------------------------------------------------------------
+
+
+class RodDynamics:
+    """The damped discrete rod driven by the world's kbar, in seconds.
+
+    Starts at rest in ``shape`` (any ShapeState) under kbar node values ``v``. Each
+    :meth:`advance` ramps kbar linearly to the new values over the step.
+    """
+
+    name = "rod"
+
+    def __init__(self, bc: BC | str, eps: float, z: np.ndarray, shape: ShapeState, v: np.ndarray, *,
+                 bending_time_s: float, n_segments: int = 100, dt: float = 2e-3, damping=None,
+                 grid_points: int = 401, buckled: int | None = None):
+        from sim.rod import Rod
+
+        self.bc = BC.parse(bc)
+        self.eps = float(eps)
+        self.z = np.asarray(z, dtype=float)
+        self.t_b = float(bending_time_s)
+        self.grid = np.linspace(-0.5, 0.5, int(grid_points))
+        self.elapsed_s = 0.0
+        kw = dict(dt=dt, damping=damping, imperfection=0.0)
+        if buckled is not None:
+            self.rod = Rod.buckled(self.bc, self.eps, n_segments, direction=buckled, kbar=self._profile(v), **kw)
+        else:
+            self.rod = Rod.from_shape(lambda s: shape.theta_at(s), self.bc, self.eps, n_segments=n_segments,
+                                      kbar=self._profile(v), **kw)
+        self.state = self._shape()
+
+    def _profile(self, v: np.ndarray):
+        from sim.profiles import PiecewiseLinearProfile
+
+        v = np.asarray(v, dtype=float)
+        return PiecewiseLinearProfile(self.z, v[:-1], v[1:], "world-kbar")
+
+    def _shape(self) -> ShapeState:
+        rod = self.rod
+        sn = rod.s_nodes
+        th = rod.theta_nodes
+        x, y = rod.positions()
+        x = x + 0.5 * (1.0 - self.eps)
+        c, s = np.cos(th), np.sin(th)
+        gx = hermite(sn, x, c, self.grid)
+        gy = hermite(sn, y, s, self.grid)
+        gth = np.interp(self.grid, sn, th)
+        return ShapeState(self.grid, gth, gx, gy, np.cos(gth), np.sin(gth), rod.f, self.name)
+
+    def advance(self, dt_s: float, v: np.ndarray) -> ShapeState:
+        self.rod.advance(dt_s / self.t_b, kbar=self._profile(v))
+        self.elapsed_s += dt_s
+        self.state = self._shape()
+        return self.state
+
+    def settled(self, speed: float) -> bool:
+        return self.rod.is_settled(speed)
+
+
+# --------------------------------------------------------------------------------------
+# Model choice and the orchestrator
+# --------------------------------------------------------------------------------------
+
+
+def expected_error(model: str, eps: float, rod_segments: int = 100) -> dict[str, float]:
+    """Expected relative errors of a model against the exact elastica (docs/sim.md, bench/sim.py).
+
+    centre_height: relative error of the centre height; threshold: relative error of a
+    snap threshold (top-hat 0.7). shallow: eps / 3 in height (PHYSICS.md section 4's Euler
+    table: 0.38% at 1.2%, 1.6% at 5%, 5.0% at 15%) and the measured top-hat threshold error
+    (6.1e-4 at eps = 1.2%, growing ~ eps). nonlinear: its mesh, ~1e-9. rod: docs/rod.md.
+    """
+    if model == "shallow":
+        return {"centre_height": eps / 3.0, "threshold": 0.05 * eps}
+    if model == "nonlinear":
+        return {"centre_height": 1e-9, "threshold": 1e-9}
+    if model == "rod":
+        scale = (100.0 / rod_segments) ** 2
+        return {"centre_height": 1.8e-4 * scale, "threshold": 4.8e-4 * scale}
+    raise ValueError(f"unknown shape model {model!r}")
+
+
+def choose_model(choice: str, eps: float, tolerance: float) -> str:
+    """The quasi-static model a scene's ``shape.model`` asks for ("rod": always dynamic)."""
+    if choice == "auto":
+        return "shallow" if expected_error("shallow", eps)["centre_height"] <= tolerance else "nonlinear"
+    if choice not in ("shallow", "nonlinear", "rod"):
+        raise ValueError(f"shape model must be auto, shallow, nonlinear or rod, got {choice!r}")
+    return choice
+
+
+@dataclass
+class ModelReport:
+    """What the shape model is doing, for status lines and session records.
+
+    chosen: the scene's choice resolved ("shallow", "nonlinear" or "rod"); in_use: what ran
+    the last step ("rod" during a snap); expected_error: of the chosen model (see
+    :func:`expected_error`); snaps: branch losses handed to the rod; handbacks: returns to
+    quasi-static; dynamic_s: world time spent on the rod; events: (t_s, "lost" | "handback"
+    | "continuous", centre height in L) in order.
+    """
+
+    chosen: str
+    in_use: str
+    expected_error: dict[str, float]
+    snaps: int = 0
+    handbacks: int = 0
+    dynamic_s: float = 0.0
+    events: list = field(default_factory=list)
+
+
+class ShapeModel:
+    """The world's shape: a quasi-static branch with rod dynamics while the branch is lost.
+
+    bc, eps: boundary condition and end shortening. z: (n,) knots of kbar. v0: (n,) initial
+    kbar node values. spec: :class:`sim.scene.ShapeSpec`. up: initial state.
+    bending_time_s: T_b of the strip (sim.rod_units.StripMaterial). damping: the rod's.
+    """
+
+    def __init__(self, bc: BC | str, eps: float, z: np.ndarray, v0: np.ndarray, spec, *, up: bool = True,
+                 bending_time_s: float, damping=None):
+        self.bc = BC.parse(bc)
+        self.eps = float(eps)
+        self.z = np.asarray(z, dtype=float)
+        self.spec = spec
+        self.t_b = float(bending_time_s)
+        self.damping = damping
+        chosen = choose_model(spec.model, self.eps, spec.auto_tolerance)
+        self.report = ModelReport(chosen, chosen, expected_error(chosen, self.eps, spec.rod_segments))
+        self._v = np.asarray(v0, dtype=float).copy()
+        self.qs = None
+        self.rod: RodDynamics | None = None
+        if chosen == "shallow":
+            self.qs = ShallowBranch(self.bc, self.eps, self.z, n_modes=spec.n_modes, grid_points=spec.grid_points,
+                                    branch_change=spec.branch_change)
+        elif chosen == "nonlinear":
+            self.qs = NonlinearBranch(self.bc, self.eps, self.z, grid_points=spec.grid_points,
+                                      branch_change=spec.branch_change)
+        if self.qs is not None:
+            self.state = self.qs.start(self._v, up)
+        else:
+            self.rod = RodDynamics(self.bc, self.eps, self.z, None, self._v, bending_time_s=self.t_b,
+                                   n_segments=spec.rod_segments, dt=spec.rod_dt, damping=damping,
+                                   grid_points=spec.grid_points, buckled=1 if up else -1)
+            self.state = self.rod.state
+        self.handback_tolerance = spec.handback_tolerance if spec.handback_tolerance is not None else max(
+            3.0 * self.report.expected_error["centre_height"],
+            3.0 * expected_error("rod", self.eps, spec.rod_segments)["centre_height"], 2e-3)
+
+    @property
+    def dynamic(self) -> bool:
+        """True while the rod is running."""
+        return self.rod is not None
+
+    def advance(self, v: np.ndarray, dt_s: float, t_s: float) -> ShapeState:
+        """Move to the kbar node values v at the end of a step of dt_s ending at world time t_s."""
+        v = np.asarray(v, dtype=float)
+        if self.rod is None:
+            st = self.qs.track(v)
+            if st is not None:
+                self.state = st
+                self._v = v.copy()
+                self.report.in_use = self.report.chosen
+                return st
+            self.report.snaps += 1
+            self.report.events.append((t_s - dt_s, "lost", self.state.centre_height))
+            self.rod = RodDynamics(self.bc, self.eps, self.z, self.state, self._v, bending_time_s=self.t_b,
+                                   n_segments=self.spec.rod_segments, dt=self.spec.rod_dt, damping=self.damping,
+                                   grid_points=self.spec.grid_points)
+        self.state = self.rod.advance(dt_s, v)
+        self._v = v.copy()
+        self.report.in_use = "rod"
+        self.report.dynamic_s += dt_s
+        if self.qs is not None and self.rod.settled(self.spec.settle_speed):
+            if isinstance(self.qs, NonlinearBranch):
+                found = self.qs.reseed(v, self.state, self.rod.rod.f, self.rod.rod.v)
+            else:
+                found = self.qs.reseed(v, self.state)
+            if found is not None and found[1] <= self.handback_tolerance:
+                self.qs.adopt(v, self.state)
+                self.state = self.qs.state
+                self.rod = None
+                self.report.handbacks += 1
+                self.report.in_use = self.report.chosen
+                self.report.events.append((t_s, "handback", self.state.centre_height))
+        return self.state

@@ -1,0 +1,294 @@
+"""The simulated world: the strip's temperature, preferred curvature and shape under the projector.
+
+One :class:`World` per scene. Its state is the heat model's temperature on N cells along the
+material (:class:`sim.heat.HeatModel`), the preferred curvature kbar(S) = curve(T(S)) (plus
+the scene's persistent imperfection delta sin(2 pi s)), and the shape
+(:class:`sim.shape_model.ShapeModel`). :meth:`World.advance_to` steps it, at most
+``world.max_dt_s`` per step, under the projector image currently shown:
+
+1. the heat cells' centres in world mm from the current shape;
+2. the light on each cell's footprint from the projector image (:func:`sim.irradiance.sample_strip`,
+   the image's summed-area table built once per image), times the absorptance;
+3. one heat step (TR-BDF2 by default; absorbed power, loss to air, conduction along the
+   strip and into the clamps; exact energy ledger);
+4. kbar at the knots (the two clamp faces and the cell centres) through the calibration
+   curve; the shape follows (quasi-static branch, or the rod while a snap is under way).
+
+The coupling is explicit by one step: the light of a step falls on the shape at its start
+(the shape moves ~nothing within 20 ms except during a snap, when the light misses the strip
+anyway).
+
+Time is kept as a whole number of ``world.time_quantum_s`` (default 0.1 ms), so step lengths
+come from a finite set and two runs of a scene take bit-identical steps.
+
+Backdrop: when the thermal camera renders and ``thermal.background_heating.gain_k_per_w_m2``
+is non-zero, the world also keeps the backdrop's temperature rise on the thermal camera's
+pixel grid: the projector light that misses the strip (:func:`sim.irradiance.background_irradiance`,
+the strip's shadow cut out) blurred by ``spread_mm`` and times ``gain``, approached with
+time constant ``time_constant_s`` (exact exponential between image changes).
+
+Ground truth: :meth:`World.truth` (T, kbar, theta, positions in mm and in each device's
+pixels at any stations), :meth:`World.positions_mm`, :meth:`World.temp_at`,
+:meth:`World.kbar_at`, :meth:`World.theta_at`, :meth:`World.energy`, :attr:`World.report`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from labctl.errors import ConfigError
+from sim.heat import EnergyLedger, HeatModel
+from sim.irradiance import ProjectedImage, background_irradiance, sample_strip
+from sim.optics import ProjectedStations, RigOptics
+from sim.scene import Scene, build_optics
+from sim.shape_model import ModelReport, ShapeModel, ShapeState
+
+__all__ = ["World", "Truth", "Backdrop"]
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """Ground truth at one time, at material stations s (units of L, -1/2 .. 1/2).
+
+    t_s: world time. s: (n,). xy_mm: (n, 2) world mm. theta: (n,) tangent angle, rad.
+    temp_c: (n,) strip temperature, C. kbar_per_L: (n,) preferred curvature (imperfection
+    included), 1/L. centre_height_mm: y at s = 0. state: "up" or "down" (sign of the centre
+    height). model: the shape model that produced it ("rod" during a snap).
+    px: the stations projected into "visible", "thermal" and "projector"
+    (:class:`sim.optics.ProjectedStations`), or None if not asked for.
+    """
+
+    t_s: float
+    s: np.ndarray
+    xy_mm: np.ndarray
+    theta: np.ndarray
+    temp_c: np.ndarray
+    kbar_per_L: np.ndarray
+    centre_height_mm: float
+    state: str
+    model: str
+    px: dict[str, ProjectedStations] | None = None
+
+
+class Backdrop:
+    """Temperature rise of the backdrop on the thermal camera's pixels (module docstring).
+
+    points_mm: (H, W, 2) world mm of the thermal pixel centres. px_per_mm: the thermal
+    camera's scale there (for the blur). heating: :class:`sim.scene.BackgroundHeating`.
+    """
+
+    def __init__(self, points_mm: np.ndarray, px_per_mm: float, heating, band_width_mm: float):
+        self.points_mm = points_mm
+        self.heating = heating
+        self.band_width_mm = band_width_mm
+        self.sigma_px = heating.spread_mm * px_per_mm
+        shape = points_mm.shape[:2]
+        self._rise = np.zeros(shape, dtype=np.float32)
+        self._target = np.zeros(shape, dtype=np.float32)
+        self._t_s = 0.0
+        self._shadow_ref: np.ndarray | None = None
+
+    def advance(self, t_s: float) -> None:
+        """Relax towards the current target up to t_s (exact for a constant target)."""
+        dt = t_s - self._t_s
+        if dt > 0.0:
+            decay = np.float32(math.exp(-dt / self.heating.time_constant_s))
+            self._rise = self._target + (self._rise - self._target) * decay
+            self._t_s = t_s
+
+    def set_light(self, t_s: float, image: ProjectedImage | None, projector, centres_mm: np.ndarray) -> None:
+        """A new projector image (or a moved shadow) from t_s on."""
+        self.advance(t_s)
+        if image is None:
+            self._target = np.zeros_like(self._target)
+        else:
+            bg = background_irradiance(image, projector, centres_mm, self.band_width_mm)
+            e = bg.at_world(self.points_mm).astype(np.float32)
+            if self.sigma_px > 0:
+                e = cv2.GaussianBlur(e, (0, 0), self.sigma_px, borderType=cv2.BORDER_REPLICATE)
+            self._target = e * np.float32(self.heating.gain_k_per_w_m2)
+        self._shadow_ref = centres_mm.copy()
+
+    def needs_new_shadow(self, centres_mm: np.ndarray, tol_mm: float = 0.05) -> bool:
+        """True when the strip has moved more than tol_mm since the shadow was cut out."""
+        if self._shadow_ref is None:
+            return False
+        return bool(np.max(np.abs(centres_mm - self._shadow_ref)) > tol_mm)
+
+    def rise_k(self, t_s: float) -> np.ndarray:
+        """(H, W) float32 temperature rise at t_s, K (a copy)."""
+        self.advance(t_s)
+        return self._rise.copy()
+
+
+class World:
+    """The strip under the projector (see the module docstring).
+
+    scene: the :class:`sim.scene.Scene`. optics: the rig's optics (default
+    :func:`sim.scene.build_optics` of the scene).
+    """
+
+    def __init__(self, scene: Scene, optics: RigOptics | None = None):
+        self.scene = scene
+        self.optics = optics if optics is not None else build_optics(scene)
+        g = scene.geometry
+        self.length_mm = g.length_mm
+        h = scene.heat
+        self.heat = HeatModel(scene.thermal_props, h.n_cells, ambient_c=h.ambient_c, clamp_temp_c=h.clamp_temp_c,
+                              scheme=h.scheme, initial_temp_c=h.initial_temp_c)
+        n = h.n_cells
+        self.cell_s = (np.arange(n) + 0.5) / n - 0.5
+        self.knots = np.concatenate([[-0.5], self.cell_s, [0.5]])
+        self.curve = scene.kbar_curve
+        self._imperfection = scene.imperfection_per_L * np.sin(2.0 * np.pi * self.knots)
+        self.light = scene.projector.light
+        self.band_width_mm = g.band_width_mm
+        self.absorptance = scene.thermal_props.absorptance
+        self.quantum_s = scene.world.time_quantum_s
+        self.max_steps = max(1, int(round(scene.world.max_dt_s / self.quantum_s)))
+        self._tick = 0
+        self.steps = 0
+        self._image: np.ndarray | None = None
+        self._projected: ProjectedImage | None = None
+        self.station_s = np.linspace(-0.5, 0.5, scene.shape.stations)
+        try:
+            self.shape = ShapeModel(scene.bc, g.eps, self.knots, self.kbar_nodes(), scene.shape,
+                                    up=scene.initial_state == "up", bending_time_s=scene.mechanics.bending_time_s,
+                                    damping=scene.damping)
+        except ValueError as exc:
+            raise ConfigError(scene.file, "strip.initial_state", scene.initial_state,
+                              f"{exc} (bc {scene.bc.value}, eps {g.eps:g})") from None
+        self._cells_mm = self.positions_mm(self.cell_s)
+        self.backdrop: Backdrop | None = None
+        bh = scene.thermal.background_heating
+        if scene.thermal.render and bh.gain_k_per_w_m2 > 0.0:
+            cam = self.optics.thermal
+            hh, ww = cam.shape
+            grid = np.stack(np.meshgrid(np.arange(ww, dtype=np.float64), np.arange(hh, dtype=np.float64)), axis=-1)
+            pts = cam.pixel_to_world(grid)
+            scale = float(np.median(cam.px_per_mm(pts[::8, ::8].reshape(-1, 2))))
+            self.backdrop = Backdrop(pts, scale, bh, self.band_width_mm)
+
+    # -- time ----------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """World time, s."""
+        return self._tick * self.quantum_s
+
+    def ticks(self, t_s: float) -> int:
+        """t_s as a whole number of time quanta (rounded to the nearest)."""
+        return int(round(float(t_s) / self.quantum_s))
+
+    def advance_to(self, t_s: float) -> None:
+        """Step the world to time t_s (rounded to the time quantum); never backwards."""
+        target = self.ticks(t_s)
+        if target < self._tick:
+            raise ValueError(f"advance_to: t = {t_s!r} s is before the world's time {self.t_s!r} s")
+        while self._tick < target:
+            n = min(self.max_steps, target - self._tick)
+            self._step(n)
+
+    def _step(self, n_ticks: int) -> None:
+        dt = n_ticks * self.quantum_s
+        if self._projected is not None:
+            lit = sample_strip(self._projected, self.optics.projector, self._cells_mm, self.band_width_mm)
+            # (the summed-area differences can come out a few ulp below zero on dark cells)
+            self.heat.step(dt, self.absorptance * np.maximum(lit.irradiance_w_m2, 0.0))
+        else:
+            self.heat.step(dt, 0.0)
+        self._tick += n_ticks
+        self.shape.advance(self.kbar_nodes(), dt, self.t_s)
+        self._cells_mm = self.positions_mm(self.cell_s)
+        self.steps += 1
+        if self.backdrop is not None and self.shape.dynamic and self.backdrop.needs_new_shadow(self._cells_mm):
+            self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
+
+    # -- the projector's light ---------------------------------------------------------------
+    @property
+    def projector_image(self) -> np.ndarray | None:
+        """The image lighting the strip now ((H, W) bool/uint8, read-only), None when dark."""
+        return self._image
+
+    def set_projector_image(self, image: np.ndarray | None) -> None:
+        """Light the strip with ``image`` from the current time on (None or all zero: dark).
+
+        image: (height, width) bool or uint8 as the projector accepts it; kept by reference
+        (the caller must not write to it again). ValueError for anything else.
+        """
+        if image is not None:
+            img = np.asarray(image)
+            shape = (self.light.height_px, self.light.width_px)
+            if img.shape != shape or img.dtype not in (np.bool_, np.uint8):
+                raise ValueError(f"projector image: expected {shape} bool or uint8, got {img.shape} {img.dtype}")
+            if not img.any():
+                image = None
+        if image is None:
+            self._image = None
+            self._projected = None
+        else:
+            self._image = image
+            self._projected = ProjectedImage(image, self.light)
+        if self.backdrop is not None:
+            self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
+
+    # -- state and truth -----------------------------------------------------------------
+    def kbar_nodes(self) -> np.ndarray:
+        """(N + 2,) kbar at the knots (left clamp face, cell centres, right clamp face), 1/L."""
+        left, right = self.heat.clamp_face_temps_c()
+        temps = np.concatenate([[left], self.heat.temp_c, [right]])
+        return self.curve.kbar(temps).value + self._imperfection
+
+    @property
+    def shape_state(self) -> ShapeState:
+        return self.shape.state
+
+    @property
+    def report(self) -> ModelReport:
+        """Which shape model runs, its expected error, snaps and hand-backs so far."""
+        return self.shape.report
+
+    def positions_mm(self, s: np.ndarray) -> np.ndarray:
+        """(n, 2) world mm of the centreline at material arc lengths s (units of L)."""
+        x, y = self.shape.state.positions(np.asarray(s, dtype=float))
+        return np.stack([x * self.length_mm, y * self.length_mm], axis=-1)
+
+    def stations_mm(self) -> np.ndarray:
+        """(n_stations, 2) world mm at the scene's stations (what the renderers draw)."""
+        return self.positions_mm(self.station_s)
+
+    def temp_at(self, s: np.ndarray) -> np.ndarray:
+        """True temperature at material arc lengths s, C (piecewise linear through the cell
+        centres and the clamp faces)."""
+        return self.heat.temp_at_mm((np.asarray(s, dtype=float) + 0.5) * self.length_mm)
+
+    def kbar_at(self, s: np.ndarray) -> np.ndarray:
+        """True preferred curvature at s, 1/L (the shape models' piecewise-linear kbar)."""
+        return np.interp(np.asarray(s, dtype=float), self.knots, self.kbar_nodes())
+
+    def theta_at(self, s: np.ndarray) -> np.ndarray:
+        """True tangent angle at s, rad."""
+        return self.shape.state.theta_at(np.asarray(s, dtype=float))
+
+    def centre_height_mm(self) -> float:
+        return self.shape.state.centre_height * self.length_mm
+
+    def energy(self) -> EnergyLedger:
+        """The heat model's energy ledger since the start (absorbed = stored change + losses)."""
+        return self.heat.energy()
+
+    def backdrop_rise_k(self) -> np.ndarray | None:
+        """(H, W) backdrop temperature rise on the thermal pixels now, K (None when not modelled)."""
+        return None if self.backdrop is None else self.backdrop.rise_k(self.t_s)
+
+    def truth(self, s: np.ndarray | None = None, *, pixels: bool = True) -> Truth:
+        """Ground truth now at stations s (default: the scene's stations)."""
+        s = self.station_s if s is None else np.asarray(s, dtype=float)
+        xy = self.positions_mm(s)
+        h = self.centre_height_mm()
+        px = self.optics.truth(xy) if pixels else None
+        return Truth(self.t_s, s, xy, self.theta_at(s), self.temp_at(s), self.kbar_at(s), h,
+                     "up" if h > 0 else "down", self.report.in_use, px)
