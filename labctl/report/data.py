@@ -1,0 +1,366 @@
+"""A session file's per-tick record as arrays, and what the report derives from it.
+
+:func:`load_session` reads the intact part of a session file (complete, crashed, truncated or
+still running) once, into plain numpy arrays, so every figure, the summary and the movie
+work on the same data without going back to HDF5. The derived quantities (snaps, compute
+time, latency, frame ages, hold ticks, the stations allowed to be lit) are functions of
+those arrays, each documented with its exact definition, so that the report says the same
+as the loop's own accounting (:class:`labctl.loop.RunResult`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labctl.recording import SessionFileError, SessionReader
+from labctl.recording.reader import StreamInfo
+from labctl.safety import REASONS
+from labctl.tick import STAGES
+
+#: the per-tick fields the report reads (others, e.g. curvature, are left in the file)
+REPORT_FIELDS = (
+    "t_loop_s", "t_wall_s", "visible_t_device_s", "visible_counter", "thermal_t_device_s", "thermal_counter",
+    "thermal_frozen", "thermal_fresh", "acquire_ms", "show_ms", "late", "alpha_per_L", "weights", "segment",
+    "events", "track_xy_px", "track_valid", "track_quality", "track_found", "track_width_px",
+    "centre_height_L", "shape_state", "mode_amplitudes", "temp_c", "temp_valid", "kbar_per_L", "kbar_valid",
+    "target_kbar_per_L", "target_temp_c", "reachable", "on", "lit", "safety_bits", "dark",
+    *(f"stage_ms_{s}" for s in STAGES),
+)
+
+#: bits of the ``events`` field (labctl.pipeline): bit value -> snap direction
+EVENT_BITS = {1: "down", 2: "up"}
+
+#: snap heights are medians over at most this many ticks on each side of the event
+SNAP_WINDOW_TICKS = 5
+
+#: frame ages are shown only when the device clock agrees with a loop clock: median age in
+#: [0, MAX_MEDIAN_AGE_S] and no age below -AGE_TOLERANCE_S (a frame from the future)
+MAX_MEDIAN_AGE_S = 5.0
+AGE_TOLERANCE_S = 1e-3
+
+
+@dataclass(frozen=True)
+class Snap:
+    """One snap the loop detected (an ``events`` bit).
+
+    tick: the tick that saw it (row index). t_s: its loop time, s. alpha_per_L: the programme
+    amplitude at that tick, 1/L. direction: "down" or "up". h_before_L / h_after_L: median
+    centre height (L) over the last ticks before it in the old state and the first ticks from
+    it on in the new state (at most SNAP_WINDOW_TICKS each, never across another snap); NaN
+    when no such tick exists.
+    """
+
+    tick: int
+    t_s: float
+    alpha_per_L: float
+    direction: str
+    h_before_L: float
+    h_after_L: float
+
+
+@dataclass
+class SessionData:
+    """The intact ticks of one session file, as arrays.
+
+    path: the file. n_ticks: whole, readable ticks (rows 0..n_ticks-1). ticks: {field:
+    (n_ticks, *shape) array} for every REPORT_FIELDS entry the file has (plus "tick").
+    units: {field: unit}. s: (n_stations,) material station positions in L, in [-1/2, 1/2].
+    state: "completed" / "aborted" / "failed" (the exit status), "running" or "incomplete"
+    (no exit status: crashed or killed). warnings: one line per thing the report could not
+    trust or had to assume. streams: {name: StreamInfo}; intact_frames: {stream: readable
+    leading frames}. protocol: the parsed protocol snapshot, or None (protocol_note says why).
+    """
+
+    path: Path
+    n_ticks: int
+    ticks: dict[str, np.ndarray]
+    units: dict[str, str]
+    s: np.ndarray
+    state: str
+    exit_status: str | None
+    exit_message: str
+    opened_as: str
+    problems: list[str]
+    warnings: list[str]
+    streams: dict[str, StreamInfo]
+    intact_frames: dict[str, int]
+    metadata: dict[str, Any]
+    software_version: str
+    created_utc: str
+    late_commits: int
+    snapshot_names: list[str]
+    protocol: Any = None
+    protocol_note: str = ""
+    missing_fields: list[str] = field(default_factory=list)
+
+    def has(self, *names: str) -> bool:
+        return all(n in self.ticks for n in names)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.ticks[name]
+
+    @property
+    def n_stations(self) -> int:
+        return int(self.s.size)
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """(n_ticks,) loop time of each tick, s (tick index x nominal period if not recorded)."""
+        if "t_loop_s" in self.ticks:
+            return self.ticks["t_loop_s"].astype(float)
+        return np.arange(self.n_ticks) * 0.111
+
+    @property
+    def crashed(self) -> bool:
+        return self.exit_status is None
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def load_session(path: str | Path) -> SessionData:
+    """Read the intact part of a session file for reporting.
+
+    A file without an exit status (crashed, killed, still running) or with problems is
+    verified first (``SessionReader.verify``) and only the ticks and frames that read back are
+    used; what was left out is said in ``warnings``. Raises SessionFileError (naming the file)
+    when the file cannot be read as a session at all.
+    """
+    path = Path(path)
+    with SessionReader(path, live=False) as r:
+        warnings: list[str] = []
+        n = r.n_ticks
+        intact_frames = {name: info.n_frames for name, info in r.streams.items()}
+        if r.exit_status is None or r.problems:
+            rep = r.verify(decode_frames=False)
+            if rep.intact_ticks < n:
+                warnings.append(f"only the first {rep.intact_ticks} of {n} committed ticks read back intact")
+            n = rep.intact_ticks
+            intact_frames = dict(rep.intact_frames)
+        for p in r.problems:
+            warnings.append(_one_line(p))
+        if r.exit_status is None:
+            warnings.insert(0, f"the session has no exit status (the run crashed or was killed, or is still "
+                               f"running): reporting its {n} intact ticks")
+        ticks: dict[str, np.ndarray] = {}
+        units: dict[str, str] = {}
+        missing = [f for f in REPORT_FIELDS if f not in r.fields]
+        for name in ("tick", *REPORT_FIELDS):
+            if name != "tick" and name not in r.fields:
+                continue
+            ticks[name] = np.asarray(r.tick_field(name, 0, n))
+            units[name] = r.fields[name].unit if name in r.fields else ""
+        if missing:
+            warnings.append("fields not recorded (their figures are left out or partial): " + ", ".join(missing))
+        n_st = _n_stations(r.fields)
+        snapshot_names = r.snapshot_names
+        protocol, note = _protocol_from_snapshots(r)
+        data = SessionData(
+            path=path, n_ticks=n, ticks=ticks, units=units, s=np.linspace(-0.5, 0.5, n_st), state=r.state,
+            exit_status=r.exit_status, exit_message=r.exit_message, opened_as=r.opened_as,
+            problems=list(r.problems), warnings=warnings, streams=r.streams, intact_frames=intact_frames,
+            metadata=dict(r.metadata), software_version=r.software_version, created_utc=r.created_utc,
+            late_commits=r.late_commits, snapshot_names=snapshot_names, protocol=protocol, protocol_note=note,
+            missing_fields=missing)
+    if protocol is None and note:
+        data.warnings.append(note)
+    return data
+
+
+def _n_stations(fields) -> int:
+    for name in ("temp_c", "kbar_per_L", "track_valid", "lit", "on", "target_kbar_per_L"):
+        if name in fields and len(fields[name].shape) == 1:
+            return int(fields[name].shape[0])
+    if "track_xy_px" in fields:
+        return int(fields["track_xy_px"].shape[0])
+    return 0
+
+
+def _protocol_from_snapshots(r: SessionReader):
+    """The protocol the run used, parsed from its snapshot ("protocol" or "protocol*"), or
+    (None, why not). Profile files named by the protocol need not exist any more."""
+    names = [n for n in r.snapshot_names if n == "protocol"] or \
+        [n for n in r.snapshot_names if n.startswith("protocol")]
+    if not names:
+        return None, "no protocol snapshot in the session: hold segments are taken as ticks of constant programme"
+    import yaml
+
+    from labctl.config import Section
+    from labctl.errors import ConfigError
+    from labctl.protocol import parse_protocol
+
+    snap = r.snapshot(names[0])
+    where = f"{r.path}:/config/{names[0]}"
+    try:
+        raw = yaml.safe_load(snap.text)
+        if not isinstance(raw, dict):
+            raise ValueError("the top level is not a mapping")
+        for i, prof in enumerate(raw.get("profiles") or []):
+            if isinstance(prof, dict) and prof.get("name") == "file":
+                # only the programme matters here: stand in a built-in profile for a file one
+                raw["profiles"][i] = {"name": "mode0"}
+        return parse_protocol(Section(raw, where)), ""
+    except (ConfigError, ValueError, yaml.YAMLError, UnicodeDecodeError) as exc:
+        return None, (f"the protocol snapshot {where} does not parse ({_one_line(exc)}): hold segments are "
+                      "taken as ticks of constant programme")
+
+
+# -- derived quantities --------------------------------------------------------------------
+def snaps(data: SessionData) -> list[Snap]:
+    """Every snap of the session, in tick order (see :class:`Snap`)."""
+    if not data.has("events"):
+        return []
+    ev = data["events"].astype(np.int64)
+    t = data.t_s
+    alpha = data["alpha_per_L"].astype(float) if data.has("alpha_per_L") else np.full(data.n_ticks, np.nan)
+    h = data["centre_height_L"].astype(float) if data.has("centre_height_L") else np.full(data.n_ticks, np.nan)
+    state = data["shape_state"].astype(np.int64) if data.has("shape_state") else np.sign(np.nan_to_num(h)).astype(int)
+    rows = [(int(k), bit) for k in np.flatnonzero(ev) for bit in EVENT_BITS if ev[k] & bit]
+    ticks = [k for k, _ in rows]
+    out = []
+    for i, (k, bit) in enumerate(rows):
+        direction = EVENT_BITS[bit]
+        new = -1 if direction == "down" else 1
+        lo = ticks[i - 1] if i > 0 else 0
+        hi = ticks[i + 1] if i + 1 < len(rows) else data.n_ticks
+        before = np.flatnonzero(state[lo:k] == -new)[-SNAP_WINDOW_TICKS:] + lo
+        after = np.flatnonzero(state[k:hi] == new)[:SNAP_WINDOW_TICKS] + k
+        out.append(Snap(k, float(t[k]), float(alpha[k]), direction, _nanmedian(h[before]), _nanmedian(h[after])))
+    return out
+
+
+def _nanmedian(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else math.nan
+
+
+def stage_ms(data: SessionData) -> dict[str, np.ndarray]:
+    """{stage: (n_ticks,) compute time of that pipeline stage, ms} for the recorded stages."""
+    return {s: data[f"stage_ms_{s}"].astype(float) for s in STAGES if data.has(f"stage_ms_{s}")}
+
+
+def compute_ms(data: SessionData) -> np.ndarray:
+    """(n_ticks,) the pipeline's compute time per tick, ms: the sum of the stage times (what
+    the loop's ``TickOutput.compute_ms`` reports). NaN where no stage was recorded."""
+    st = stage_ms(data)
+    if not st:
+        return np.full(data.n_ticks, np.nan)
+    a = np.stack(list(st.values()))
+    total = np.nansum(a, axis=0)
+    total[np.all(np.isnan(a), axis=0)] = np.nan
+    return total
+
+
+def latency_ms(data: SessionData) -> np.ndarray:
+    """(n_ticks,) acquire + compute + show per tick, ms (from the start of acquisition to the
+    mask handed to the projector). NaN where a part is missing."""
+    acq = data["acquire_ms"].astype(float) if data.has("acquire_ms") else np.full(data.n_ticks, np.nan)
+    show = data["show_ms"].astype(float) if data.has("show_ms") else np.full(data.n_ticks, np.nan)
+    return acq + compute_ms(data) + show
+
+
+def frame_age_s(data: SessionData, stream: str) -> tuple[np.ndarray | None, str]:
+    """Age of the frame each tick used at the start of the tick, s, and the clock it was taken
+    against ("t_loop_s" or "t_wall_s"), or (None, why not).
+
+    Device timestamps are on the device's clock; they are comparable with a loop clock only if
+    the rig stamps frames on it (the simulator's virtual clock, V4L2's CLOCK_MONOTONIC). A
+    clock is accepted when the median age lies in [0, MAX_MEDIAN_AGE_S] and no frame is
+    younger than -AGE_TOLERANCE_S; otherwise the ages are not shown.
+    """
+    name = f"{stream}_t_device_s"
+    if not data.has(name):
+        return None, f"{name} not recorded"
+    dev = data[name].astype(float)
+    for ref in ("t_loop_s", "t_wall_s"):
+        if not data.has(ref):
+            continue
+        age = data[ref].astype(float) - dev
+        ok = np.isfinite(age)
+        if not ok.any():
+            continue
+        med = float(np.median(age[ok]))
+        if 0.0 <= med <= MAX_MEDIAN_AGE_S and float(np.min(age[ok])) >= -AGE_TOLERANCE_S:
+            return age, ref
+    return None, f"the {stream} device clock is not comparable with the loop clock"
+
+
+def hold_ticks(data: SessionData) -> tuple[np.ndarray, str]:
+    """(n_ticks,) bool: ticks in a hold segment, and how that was decided.
+
+    With the protocol snapshot: the recorded ``segment`` index names the segment (its kind
+    "hold"), exactly as the loop decides it. Without: ticks whose alpha and profile weights
+    equal the previous tick's (an approximation: the first tick of a hold is not counted).
+    """
+    n = data.n_ticks
+    if data.protocol is not None and data.has("segment"):
+        segs = data.protocol.program.segments
+        idx = np.clip(data["segment"].astype(np.int64), 0, len(segs) - 1)
+        kinds = np.array([seg.kind == "hold" for seg in segs])
+        return kinds[idx], "protocol"
+    if not data.has("alpha_per_L"):
+        return np.zeros(n, dtype=bool), "unknown"
+    a = data["alpha_per_L"].astype(float)
+    same = np.zeros(n, dtype=bool)
+    same[1:] = a[1:] == a[:-1]
+    if data.has("weights"):
+        w = data["weights"].astype(float).reshape(n, -1)
+        same[1:] &= np.all(w[1:] == w[:-1], axis=1)
+    return same, "constant-programme"
+
+
+def allowed_stations(data: SessionData) -> tuple[np.ndarray, dict[str, Any]]:
+    """(n_stations,) bool: stations the controller may light (outside the clamp keep-out),
+    and where the keep-out and strip length came from.
+
+    keep-out: the protocol's ``control.clamp_keepout_mm`` (its default without a protocol);
+    strip length: the run metadata ``strip_length_mm`` / ``length_mm`` if recorded, else
+    :class:`labctl.strip.StripGeometry`'s default. Same rule as the pipeline:
+    |s| <= 1/2 - keepout / length.
+    """
+    from labctl.protocol import ControlSpec
+    from labctl.strip import StripGeometry
+
+    keepout = data.protocol.control.clamp_keepout_mm if data.protocol is not None else ControlSpec.clamp_keepout_mm
+    length, source = StripGeometry.length_mm, "default"
+    for key in ("strip_length_mm", "length_mm"):
+        value = data.metadata.get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
+            length, source = float(value), f"metadata {key}"
+            break
+    info = {"clamp_keepout_mm": keepout, "strip_length_mm": length, "strip_length_from": source,
+            "keepout_from": "protocol" if data.protocol is not None else "default"}
+    return np.abs(data.s) <= 0.5 - keepout / length, info
+
+
+def safety_matrix(data: SessionData) -> tuple[list[str], np.ndarray]:
+    """Interlock reasons and a (n_reasons, n_ticks) bool matrix of when each was active."""
+    names = list(REASONS)
+    if not data.has("safety_bits"):
+        return names, np.zeros((len(names), data.n_ticks), dtype=bool)
+    bits = data["safety_bits"].astype(np.int64)
+    return names, np.stack([(bits & REASONS[n]) != 0 for n in names])
+
+
+def episodes(active: np.ndarray) -> np.ndarray:
+    """Indices where a bool series switches on (its rising edges, the first tick included)."""
+    a = np.asarray(active, dtype=bool)
+    if a.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(a & ~np.concatenate([[False], a[:-1]]))
+
+
+def load_or_usage_error(path: str | Path) -> SessionData:
+    """:func:`load_session`, with every failure to read the file as one SessionFileError line."""
+    try:
+        return load_session(path)
+    except SessionFileError:
+        raise
+    except (OSError, KeyError, ValueError) as exc:
+        raise SessionFileError(str(path), f"not readable as a session ({type(exc).__name__}: {_one_line(exc)})") from None

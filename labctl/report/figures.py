@@ -1,0 +1,559 @@
+"""The report's figures: PNG files, each with its data beside it (CSV for series, NPZ for maps).
+
+Each ``fig_*`` function takes a :class:`~labctl.report.data.SessionData` and the output
+folder, writes its PNG and data file(s) and returns their paths (an empty list when the
+session lacks the fields it needs). :data:`FIGURES` lists them in the order
+:func:`render_figures` draws them; docs/reports.md says what each shows.
+
+matplotlib is the ``report`` extra and is imported only when a figure is drawn; without it
+:func:`require_matplotlib` raises :class:`ReportDependencyError` with one line naming the
+extra. Figures are drawn on bare :class:`matplotlib.figure.Figure` objects with the Agg
+canvas, never through pyplot, so rendering changes no global matplotlib state.
+
+Kymographs are shown on a uniform time grid of at most :data:`MAX_KYMO_COLUMNS` columns, each
+showing the tick in force at that time (a gap of more than 1.5 tick periods without a tick
+is left blank); their NPZ files hold every tick and station, NaN where invalid.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from labctl.errors import LabctlError
+from labctl.report import data as D
+from labctl.report.data import SessionData
+
+MAX_KYMO_COLUMNS = 1500
+DPI = 120
+SNAP_COLOURS = {"down": "#d62728", "up": "#1f77b4"}
+
+
+class ReportDependencyError(LabctlError):
+    """A package the report needs (matplotlib, the ``report`` extra) is not installed."""
+
+
+def require_matplotlib():
+    """Import matplotlib (the ``report`` extra) or raise ReportDependencyError in one line."""
+    import importlib
+
+    try:
+        matplotlib = importlib.import_module("matplotlib")
+        importlib.import_module("matplotlib.backends.backend_agg")  # the canvas every figure is drawn on
+    except ImportError:
+        raise ReportDependencyError(
+            "the report's figures need matplotlib, the 'report' extra: pip install 'labctl[report]'") from None
+    return matplotlib
+
+
+def _figure(width_in: float = 8.0, height_in: float = 4.5, layout: str | None = "constrained"):
+    """A bare Figure on an Agg canvas (no pyplot). layout None: the caller places the axes
+    (faster than the constrained layout, used for the kymographs)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_in, height_in), layout=layout)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def write_csv(path: Path, columns: Sequence[tuple[str, np.ndarray]], fmt: dict[str, str] | None = None) -> Path:
+    """Write equal-length columns [(header, values)] as CSV: one header line, then the rows.
+
+    Floats are written with %.9g (NaN as "nan"), integers and bools as integers, strings as is.
+    """
+    fmt = fmt or {}
+    n = len(columns[0][1]) if columns else 0
+    cols = []
+    for name, values in columns:
+        v = np.asarray(values)
+        if v.shape != (n,):
+            raise ValueError(f"{path}: column {name!r} has shape {v.shape}, expected ({n},)")
+        if v.dtype.kind == "f":
+            f = fmt.get(name, "%.9g")
+            cols.append([f % x for x in v.tolist()])
+        elif v.dtype.kind in "biu":
+            cols.append([str(int(x)) for x in v.tolist()])
+        else:
+            cols.append([str(x) for x in v.tolist()])
+    lines = [",".join(name for name, _ in columns)]
+    lines += [",".join(row) for row in zip(*cols)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """A CSV written by :func:`write_csv` as {header: array} (numbers as float, else str)."""
+    lines = Path(path).read_text().splitlines()
+    names = lines[0].split(",")
+    rows = [ln.split(",") for ln in lines[1:]]
+    out = {}
+    for j, name in enumerate(names):
+        col = [r[j] for r in rows]
+        try:
+            out[name] = np.array([float(x) for x in col])
+        except ValueError:
+            out[name] = np.array(col)
+    return out
+
+
+# -- helpers ----------------------------------------------------------------------------------
+def _mark_snaps(ax, snaps: list[D.Snap], label: bool = True) -> None:
+    for i, sn in enumerate(snaps):
+        ax.axvline(sn.t_s, color=SNAP_COLOURS[sn.direction], lw=0.9, ls="--", alpha=0.8,
+                   label=f"snap {sn.direction}" if label and i == [x.direction for x in snaps].index(sn.direction)
+                   else None)
+
+
+def _robust_limits(a: np.ndarray, symmetric: bool = False) -> tuple[float, float, str]:
+    """Colour limits from the 1st-99th percentiles of the finite values (and the colour bar's
+    'extend' when values fall outside)."""
+    x = a[np.isfinite(a)]
+    if x.size == 0:
+        return (-1.0, 1.0, "neither") if symmetric else (0.0, 1.0, "neither")
+    if symmetric:
+        m = float(np.percentile(np.abs(x), 99)) or float(np.max(np.abs(x))) or 1.0
+        lo, hi = -m, m
+    else:
+        lo, hi = (float(v) for v in np.percentile(x, [1, 99]))
+        if hi <= lo:
+            lo, hi = lo - 0.5, hi + 0.5
+    below, above = bool(np.min(x) < lo), bool(np.max(x) > hi)
+    return lo, hi, "both" if below and above else "min" if below else "max" if above else "neither"
+
+
+def time_columns(t_s: np.ndarray, max_columns: int = MAX_KYMO_COLUMNS) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """A uniform display grid over the ticks' times.
+
+    Returns (index (c,) int: the tick shown in each column, -1 for a gap; centres (c,) s; t0,
+    t1: the grid's edges, s). Each column shows the last tick at or before its centre; a column
+    more than 1.5 median periods after that tick is a gap.
+    """
+    n = t_s.size
+    if n == 1:
+        return np.zeros(1, dtype=np.int64), t_s.copy(), float(t_s[0]) - 0.5, float(t_s[0]) + 0.5
+    period = float(np.median(np.diff(t_s)))
+    if not period > 0:
+        period = 1.0
+    t0, t1 = float(t_s[0]) - 0.5 * period, float(t_s[-1]) + 0.5 * period
+    c = int(min(max_columns, max(1, round((t1 - t0) / period))))
+    centres = t0 + (np.arange(c) + 0.5) * (t1 - t0) / c
+    idx = np.searchsorted(t_s, centres + 0.5 * period, side="right") - 1
+    idx = np.clip(idx, 0, n - 1)
+    gap = np.abs(centres - t_s[idx]) > 1.5 * period
+    idx[gap] = -1
+    return idx.astype(np.int64), centres, t0, t1
+
+
+def _kymo_display(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(m, c) float: the columns of a (n, m) per-tick map shown on the display grid, NaN in gaps."""
+    out = values[np.clip(idx, 0, None)].astype(float).T
+    out[:, idx < 0] = np.nan
+    return out
+
+
+def _kymograph(data: SessionData, out_dir: Path, stem: str, values: np.ndarray, title: str, label: str,
+               cmap: str, extra: dict[str, np.ndarray], symmetric: bool = False,
+               limits: tuple[float, float] | None = None) -> list[Path]:
+    """Draw one kymograph (time across, material station up) and save it with its NPZ."""
+    import matplotlib
+
+    t = data.t_s
+    npz = out_dir / f"{stem}.npz"
+    # uncompressed: zlib would cost ~0.3 s per map of 5000 x 201 float32 and save only ~30 %
+    np.savez(npz, t_s=t, tick=data["tick"], s_L=data.s, **{stem.split("kymograph_", 1)[-1]: values}, **extra)
+    idx, _c, t0, t1 = time_columns(t)
+    shown = _kymo_display(values, idx)
+    if limits is None:
+        lo, hi, extend = _robust_limits(values, symmetric)
+    else:
+        lo, hi = limits
+        x = values[np.isfinite(values)]
+        below, above = bool(x.size and x.min() < lo), bool(x.size and x.max() > hi)
+        extend = "both" if below and above else "min" if below else "max" if above else "neither"
+    cm = matplotlib.colormaps[cmap].with_extremes(bad="0.82")
+    fig = _figure(9.0, 4.2, layout=None)
+    ax = fig.add_axes((0.08, 0.14, 0.78, 0.78))
+    cax = fig.add_axes((0.875, 0.14, 0.018, 0.78))
+    s0, s1 = float(data.s[0]), float(data.s[-1])
+    ds = (s1 - s0) / max(1, data.n_stations - 1)
+    im = ax.imshow(shown, origin="lower", aspect="auto", interpolation="nearest", cmap=cm, vmin=lo, vmax=hi,
+                   extent=(t0, t1, s0 - 0.5 * ds, s1 + 0.5 * ds))
+    _mark_snaps(ax, D.snaps(data))
+    ax.set_xlabel("loop time t (s)")
+    ax.set_ylabel("material station s (L)")
+    ax.set_title(title)
+    cb = fig.colorbar(im, cax=cax, extend=extend)
+    cb.set_label(label)
+    if D.snaps(data):
+        ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    if np.isnan(values).any():
+        ax.text(1.0, -0.1, "grey: not valid", transform=ax.transAxes, fontsize=8, color="0.35", va="top", ha="right")
+    return [_save(fig, out_dir / f"{stem}.png"), npz]
+
+
+# -- the figures ------------------------------------------------------------------------------
+def fig_hysteresis(data: SessionData, out_dir: Path) -> list[Path]:
+    """Centre height against alpha, coloured by time, snaps marked with their t and alpha.
+
+    Data: hysteresis.csv (per tick: tick, t_s, alpha_per_L, centre_height_L, shape_state) and
+    hysteresis_snaps.csv (tick, t_s, alpha_per_L, direction, h_before_L, h_after_L).
+    """
+    if not data.has("alpha_per_L", "centre_height_L"):
+        return []
+    from matplotlib.collections import LineCollection
+
+    t = data.t_s
+    a = data["alpha_per_L"].astype(float)
+    h = data["centre_height_L"].astype(float)
+    state = data["shape_state"].astype(np.int64) if data.has("shape_state") else np.zeros(data.n_ticks, np.int64)
+    snaps = D.snaps(data)
+    p1 = write_csv(out_dir / "hysteresis.csv", [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a),
+                                                ("centre_height_L", h), ("shape_state", state)])
+    p2 = write_csv(out_dir / "hysteresis_snaps.csv", [
+        ("tick", np.array([s.tick for s in snaps], dtype=np.int64)),
+        ("t_s", np.array([s.t_s for s in snaps], dtype=float)),
+        ("alpha_per_L", np.array([s.alpha_per_L for s in snaps], dtype=float)),
+        ("direction", np.array([s.direction for s in snaps], dtype=str)),
+        ("h_before_L", np.array([s.h_before_L for s in snaps], dtype=float)),
+        ("h_after_L", np.array([s.h_after_L for s in snaps], dtype=float))])
+    fig = _figure(7.5, 5.2)
+    ax = fig.add_subplot()
+    ok = np.isfinite(a) & np.isfinite(h)
+    if ok.sum() >= 2:
+        pts = np.stack([a, h], axis=1)
+        seg = np.stack([pts[:-1], pts[1:]], axis=1)
+        good = ok[:-1] & ok[1:]
+        lc = LineCollection(seg[good], cmap="viridis", linewidths=1.4)
+        lc.set_array(t[:-1][good])
+        lc.set_clim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
+        ax.add_collection(lc)
+        cb = fig.colorbar(lc, ax=ax, pad=0.01)
+        cb.set_label("loop time t (s)")
+        ax.plot(a[ok], h[ok], ".", ms=1.5, color="0.3", alpha=0.4, zorder=1)
+    for sn in snaps:
+        c = SNAP_COLOURS[sn.direction]
+        ax.annotate("", xy=(sn.alpha_per_L, sn.h_after_L), xytext=(sn.alpha_per_L, sn.h_before_L),
+                    arrowprops=dict(arrowstyle="->", color=c, lw=1.6)) if np.isfinite(
+            [sn.alpha_per_L, sn.h_before_L, sn.h_after_L]).all() else None
+        y = sn.h_before_L if np.isfinite(sn.h_before_L) else (h[sn.tick] if np.isfinite(h[sn.tick]) else 0.0)
+        ax.plot([sn.alpha_per_L], [y], marker="o", color=c, ms=6, zorder=5)
+        ax.annotate(f"snap {sn.direction}\nt = {sn.t_s:.1f} s\nα = {sn.alpha_per_L:+.3f}/L",
+                    xy=(sn.alpha_per_L, y), xytext=(-8 if sn.alpha_per_L > 0 else 8, 0),
+                    textcoords="offset points", ha="right" if sn.alpha_per_L > 0 else "left", va="center",
+                    fontsize=8, color=c)
+    if ok.any():
+        pad_a = 0.05 * max(1e-9, np.ptp(a[ok])) or 0.1
+        pad_h = 0.08 * max(1e-9, np.ptp(h[ok])) or 0.01
+        ax.set_xlim(a[ok].min() - pad_a, a[ok].max() + pad_a)
+        ax.set_ylim(h[ok].min() - pad_h, h[ok].max() + pad_h)
+    ax.axhline(0.0, color="0.6", lw=0.6)
+    ax.axvline(0.0, color="0.6", lw=0.6)
+    ax.set_xlabel("programme amplitude α (1/L)")
+    ax.set_ylabel("centre height h (L)")
+    ax.set_title(f"Hysteresis loop: centre height against α ({len(snaps)} snap{'s' * (len(snaps) != 1)})")
+    return [_save(fig, out_dir / "hysteresis.png"), p1, p2]
+
+
+def fig_kymographs(data: SessionData, out_dir: Path) -> list[Path]:
+    """T(S, t), kbar(S, t), kbar*(S, t), kbar - kbar* and the lit stations as kymographs.
+
+    Data: kymograph_<name>.npz with t_s (n,), tick (n,), s_L (m,) and the (n, m) map (NaN where
+    invalid): temp_c (invalid: temp_valid False), kbar_per_L (kbar_valid False),
+    target_kbar_per_L (never NaN; ``reachable`` beside it), error_per_L (kbar not valid or
+    station not tracked), lit / on (bool).
+    """
+    out: list[Path] = []
+    if data.n_stations == 0:
+        return out
+    if data.has("temp_c"):
+        T = data["temp_c"].astype(np.float32)
+        valid = data["temp_valid"] if data.has("temp_valid") else np.ones(T.shape, bool)
+        T = np.where(valid, T, np.nan)
+        out += _kymograph(data, out_dir, "kymograph_temp_c", T, "Temperature T(s, t) at the material stations",
+                          "T (°C)", "inferno", {"valid": valid})
+    kb = tg = None
+    if data.has("kbar_per_L"):
+        kvalid = data["kbar_valid"] if data.has("kbar_valid") else np.ones(data["kbar_per_L"].shape, bool)
+        kb = np.where(kvalid, data["kbar_per_L"].astype(np.float32), np.nan)
+    if data.has("target_kbar_per_L"):
+        tg = data["target_kbar_per_L"].astype(np.float32)
+    both = [x for x in (kb, tg) if x is not None]
+    lim = None
+    if both:
+        lo, hi, _ = _robust_limits(np.concatenate([x.ravel() for x in both]))
+        lim = (lo, hi)
+    if kb is not None:
+        out += _kymograph(data, out_dir, "kymograph_kbar_per_L", kb,
+                          "Reconstructed preferred curvature kbar(s, t)", "kbar (1/L)", "viridis",
+                          {"valid": kvalid}, limits=lim)
+    if tg is not None:
+        reach = data["reachable"] if data.has("reachable") else np.ones(tg.shape, bool)
+        out += _kymograph(data, out_dir, "kymograph_target_kbar_per_L", tg,
+                          "Target preferred curvature kbar*(s, t)", "kbar* (1/L)", "viridis",
+                          {"reachable": reach}, limits=lim)
+    if kb is not None and tg is not None:
+        tvalid = data["track_valid"] if data.has("track_valid") else np.ones(kb.shape, bool)
+        err = np.where(tvalid, kb - tg, np.nan).astype(np.float32)
+        out += _kymograph(data, out_dir, "kymograph_error_per_L", err,
+                          "Tracking error kbar - kbar* (s, t)", "kbar - kbar* (1/L)", "RdBu_r",
+                          {"valid": np.isfinite(err)}, symmetric=True)
+    if data.has("lit"):
+        lit = data["lit"].astype(bool)
+        extra = {"on": data["on"].astype(bool)} if data.has("on") else {}
+        out += _kymograph(data, out_dir, "kymograph_lit", lit.astype(np.float32),
+                          "Lit stations (after the interlocks)", "lit (1) / dark (0)", "gray", extra,
+                          limits=(0.0, 1.0))
+    return out
+
+
+def fig_modes(data: SessionData, out_dir: Path) -> list[Path]:
+    """Top: alpha(t) and the centre height; bottom: the mode amplitudes over time.
+
+    Data: modes.csv (tick, t_s, alpha_per_L, centre_height_L, a0 ... a{m-1}).
+    """
+    if not data.has("mode_amplitudes"):
+        return []
+    t = data.t_s
+    m = data["mode_amplitudes"].astype(float).reshape(data.n_ticks, -1)
+    a = data["alpha_per_L"].astype(float) if data.has("alpha_per_L") else np.full(data.n_ticks, np.nan)
+    h = data["centre_height_L"].astype(float) if data.has("centre_height_L") else np.full(data.n_ticks, np.nan)
+    cols = [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a), ("centre_height_L", h)]
+    cols += [(f"a{i}", m[:, i]) for i in range(m.shape[1])]
+    p = write_csv(out_dir / "modes.csv", cols)
+    snaps = D.snaps(data)
+    fig = _figure(9.0, 6.0)
+    ax0, ax1 = fig.subplots(2, 1, sharex=True, height_ratios=[1, 1.6])
+    ax0.plot(t, a, color="k", lw=1.2, label="α")
+    ax0.set_ylabel("α (1/L)")
+    ax0b = ax0.twinx()
+    ax0b.plot(t, h, color="#2ca02c", lw=1.0, label="h")
+    ax0b.set_ylabel("centre height h (L)", color="#2ca02c")
+    ax0b.tick_params(axis="y", colors="#2ca02c")
+    _mark_snaps(ax0, snaps, label=False)
+    ax0.set_title("Programme, centre height and mode amplitudes")
+    for i in range(m.shape[1]):
+        kind = "symmetric" if i % 2 == 0 else "antisymmetric"
+        ax1.plot(t, m[:, i], lw=1.0, label=f"a{i} ({kind})")
+    _mark_snaps(ax1, snaps)
+    ax1.axhline(0.0, color="0.6", lw=0.6)
+    ax1.set_xlabel("loop time t (s)")
+    ax1.set_ylabel("mode amplitude a_i of θ (rad)")
+    ax1.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    return [_save(fig, out_dir / "modes.png"), p]
+
+
+def fig_timing(data: SessionData, out_dir: Path) -> list[Path]:
+    """The pipeline's compute time per stage, stacked, over time; late ticks marked.
+
+    Data: timing.csv (tick, t_s, acquire_ms, stage_ms_<stage>..., show_ms, compute_ms, late).
+    """
+    st = D.stage_ms(data)
+    if not st:
+        return []
+    t = data.t_s
+    comp = D.compute_ms(data)
+    late = data["late"].astype(bool) if data.has("late") else np.zeros(data.n_ticks, bool)
+    acq = data["acquire_ms"].astype(float) if data.has("acquire_ms") else np.full(data.n_ticks, np.nan)
+    show = data["show_ms"].astype(float) if data.has("show_ms") else np.full(data.n_ticks, np.nan)
+    cols = [("tick", data["tick"]), ("t_s", t), ("acquire_ms", acq)]
+    cols += [(f"stage_ms_{k}", v) for k, v in st.items()]
+    cols += [("show_ms", show), ("compute_ms", comp), ("late", late)]
+    p = write_csv(out_dir / "timing.csv", cols)
+    fig = _figure(9.0, 4.5)
+    ax = fig.add_subplot()
+    ax.stackplot(t, *[np.nan_to_num(v) for v in st.values()], labels=list(st), lw=0, step="mid")
+    ylim = _robust_top(comp)
+    above = comp > ylim
+    if above.any():
+        ax.plot(t[above], np.full(int(above.sum()), 0.97 * ylim), "^", color="k", ms=4, mfc="none",
+                label=f"above the axis ({int(above.sum())}, max {np.nanmax(comp):.0f} ms)")
+    if late.any():
+        ax.plot(t[late], np.full(int(late.sum()), 0.9 * ylim), "v", color="#d62728", ms=5,
+                label=f"late tick ({int(late.sum())})")
+    ax.set_ylim(0, ylim)
+    ax.set_xlabel("loop time t (s)")
+    ax.set_ylabel("compute time (ms)")
+    ax.set_title("Tick compute time per pipeline stage (stacked)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="stage", title_fontsize=8)
+    ax.set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1)
+    return [_save(fig, out_dir / "timing.png"), p]
+
+
+def _robust_top(x: np.ndarray) -> float:
+    """An axis limit that shows the bulk of positive timings and leaves rare spikes above it:
+    the 99.5th percentile, but at most 3 x the 95th (spikes are counted, not drawn)."""
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return 1.0
+    top = min(float(np.percentile(x, 99.5)), 3.0 * float(np.percentile(x, 95)))
+    return 1.1 * top if top > 0 else 1.0
+
+
+def _hist(ax, x: np.ndarray, color: str, label: str | None = None, bins: int = 60, hi: float | None = None) -> int:
+    """Histogram of the finite values from min(0, min) up to ``hi`` (default :func:`_robust_top`);
+    returns how many lie beyond."""
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return 0
+    hi = _robust_top(x) if hi is None else hi
+    lo = float(min(0.0, x.min()))
+    if hi <= lo:
+        hi = lo + 1.0
+    ax.hist(np.clip(x, lo, None), bins=np.linspace(lo, hi, bins + 1), color=color, alpha=0.7, label=label)
+    return int(np.sum(x > hi))
+
+
+def fig_latency(data: SessionData, out_dir: Path) -> list[Path]:
+    """Histograms: compute time, acquire + compute + show, and the device-timestamp age of the
+    frames used (when the device clock is comparable with the loop clock).
+
+    Data: latency.csv (tick, t_s, compute_ms, latency_ms, visible_age_ms, thermal_age_ms; the
+    ages NaN when not comparable).
+    """
+    comp = D.compute_ms(data)
+    lat = D.latency_ms(data)
+    if not (np.isfinite(comp).any() or np.isfinite(lat).any()):
+        return []
+    ages, notes = {}, {}
+    for stream in ("visible", "thermal"):
+        age, ref = D.frame_age_s(data, stream)
+        ages[stream] = np.full(data.n_ticks, np.nan) if age is None else 1e3 * age
+        notes[stream] = ref
+    p = write_csv(out_dir / "latency.csv", [("tick", data["tick"]), ("t_s", data.t_s), ("compute_ms", comp),
+                                            ("latency_ms", lat), ("visible_age_ms", ages["visible"]),
+                                            ("thermal_age_ms", ages["thermal"])])
+    fig = _figure(11.0, 3.8)
+    axs = fig.subplots(1, 3)
+    for ax, x, title, c in ((axs[0], comp, "compute (sum of stages)", "#1f77b4"),
+                            (axs[1], lat, "acquire + compute + show", "#ff7f0e")):
+        beyond = _hist(ax, x, c)
+        fin = x[np.isfinite(x)]
+        if fin.size:
+            med, p99 = np.median(fin), np.percentile(fin, 99)
+            ax.axvline(med, color="k", lw=1, label=f"median {med:.2f} ms")
+            if p99 <= _robust_top(fin):
+                ax.axvline(p99, color="k", lw=1, ls=":", label=f"p99 {p99:.2f} ms")
+            else:
+                ax.plot([], [], " ", label=f"p99 {p99:.2f} ms (off the axis)")
+            ax.legend(fontsize=8)
+        ax.set_title(title + (f" ({beyond} beyond)" if beyond else ""), fontsize=10)
+        ax.set_xlabel("time per tick (ms)")
+        ax.set_ylabel("ticks")
+    ax = axs[2]
+    drawn = False
+    both = np.concatenate([ages["visible"], ages["thermal"]])
+    hi = _robust_top(both)
+    for stream, c in (("visible", "#2ca02c"), ("thermal", "#d62728")):
+        x = ages[stream]
+        if np.isfinite(x).any():
+            _hist(ax, x, c, label=f"{stream} (median {np.nanmedian(x):.1f} ms)", hi=hi)
+            drawn = True
+    if drawn:
+        refs = sorted({r for s, r in notes.items() if np.isfinite(ages[s]).any()})
+        ax.legend(fontsize=8)
+        ax.set_title(f"frame age at tick start ({', '.join(refs)} - t_device)", fontsize=10)
+    else:
+        ax.text(0.5, 0.5, "device clocks not comparable\nwith the loop clock", ha="center", va="center",
+                transform=ax.transAxes, color="0.4")
+        ax.set_title("frame age at tick start", fontsize=10)
+    ax.set_xlabel("age of the frame used (ms)")
+    ax.set_ylabel("ticks")
+    fig.suptitle("Tick timing and latency")
+    return [_save(fig, out_dir / "latency.png"), p]
+
+
+def fig_lit_fraction(data: SessionData, out_dir: Path) -> list[Path]:
+    """Fraction of stations lit (after the interlocks) and switched on by the controller.
+
+    Data: lit_fraction.csv (tick, t_s, lit_fraction, on_fraction, dark).
+    """
+    if not data.has("lit"):
+        return []
+    t = data.t_s
+    lit = data["lit"].mean(axis=1) if data.n_stations else np.zeros(data.n_ticks)
+    on = data["on"].mean(axis=1) if data.has("on") and data.n_stations else np.full(data.n_ticks, np.nan)
+    dark = data["dark"].astype(bool) if data.has("dark") else np.zeros(data.n_ticks, bool)
+    p = write_csv(out_dir / "lit_fraction.csv", [("tick", data["tick"]), ("t_s", t), ("lit_fraction", lit),
+                                                 ("on_fraction", on), ("dark", dark)])
+    fig = _figure(9.0, 3.6)
+    ax = fig.add_subplot()
+    ax.plot(t, on, color="0.55", lw=1.0, drawstyle="steps-mid", label="switched on (controller)")
+    ax.plot(t, lit, color="#ff7f0e", lw=1.2, drawstyle="steps-mid", label="lit (after the interlocks)")
+    if dark.any():
+        ax.fill_between(t, 0, 1, where=dark, step="mid", color="k", alpha=0.15, lw=0, label="projector dark")
+    _mark_snaps(ax, D.snaps(data))
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("loop time t (s)")
+    ax.set_ylabel("fraction of stations")
+    ax.set_title("Illuminated fraction of the strip")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    return [_save(fig, out_dir / "lit_fraction.png"), p]
+
+
+def fig_safety(data: SessionData, out_dir: Path) -> list[Path]:
+    """Which interlock was active when (one row per reason), and when the projector was dark.
+
+    Data: safety.csv (tick, t_s, safety_bits, dark, one 0/1 column per reason).
+    """
+    if not data.has("safety_bits"):
+        return []
+    from matplotlib.colors import ListedColormap
+
+    t = data.t_s
+    names, active = D.safety_matrix(data)
+    dark = data["dark"].astype(bool) if data.has("dark") else active.any(axis=0)
+    cols = [("tick", data["tick"]), ("t_s", t), ("safety_bits", data["safety_bits"]), ("dark", dark)]
+    cols += [(n, row) for n, row in zip(names, active)]
+    p = write_csv(out_dir / "safety.csv", cols)
+    rows = np.vstack([active, dark[None, :]]).astype(float)
+    labels = [f"{n} ({int(r.sum())})" for n, r in zip(names, active)] + [f"projector dark ({int(dark.sum())})"]
+    idx, _c, t0, t1 = time_columns(t)
+    shown = _kymo_display(rows.T, idx)
+    fig = _figure(9.0, 3.8)
+    ax = fig.add_subplot()
+    cm = ListedColormap(["#f4f4f4", "#d62728"]).with_extremes(bad="white")
+    ax.imshow(shown, aspect="auto", interpolation="nearest", cmap=cm, vmin=0, vmax=1,
+              extent=(t0, t1, len(labels) - 0.5, -0.5))
+    ax.set_yticks(range(len(labels)), labels, fontsize=8)
+    ax.axhline(len(names) - 0.5, color="k", lw=0.8)
+    ax.set_xlabel("loop time t (s)")
+    ax.set_title("Safety interlocks (red: active; ticks active in brackets)")
+    return [_save(fig, out_dir / "safety.png"), p]
+
+
+#: (name, function) in the order the report draws them
+FIGURES: tuple[tuple[str, Callable[[SessionData, Path], list[Path]]], ...] = (
+    ("hysteresis", fig_hysteresis),
+    ("kymographs", fig_kymographs),
+    ("modes", fig_modes),
+    ("timing", fig_timing),
+    ("latency", fig_latency),
+    ("lit fraction", fig_lit_fraction),
+    ("safety", fig_safety),
+)
+
+
+def render_figures(data: SessionData, out_dir: str | Path,
+                   progress: Callable[[str], None] | None = None) -> list[Path]:
+    """Draw every figure of :data:`FIGURES` into out_dir; returns the files written.
+
+    progress: called with each figure's name after it is drawn.
+    """
+    require_matplotlib()
+    out_dir = Path(out_dir)
+    files: list[Path] = []
+    if data.n_ticks == 0:
+        return files
+    for name, fn in FIGURES:
+        files += fn(data, out_dir)
+        if progress is not None:
+            progress(name)
+    return files

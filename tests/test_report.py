@@ -1,0 +1,318 @@
+"""labctl report: figures hold the session's data, the movie its frames, the summary its facts;
+crashed and truncated sessions are reported from what is intact; bad input is one line, exit 2.
+
+Sessions are synthetic (tests/report_sessions.py: a hysteresis loop with snaps at +-2.36/L,
+written through the loop's own SessionRecorder), small (41 stations, 160 x 120 frames).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from labctl.cli import main
+from labctl.report import load_session, render_report
+from labctl.report import data as D
+from labctl.report import movie as M
+from labctl.report.figures import read_csv
+from tests.report_sessions import ALPHA_C, make_hysteresis_session
+
+REPO = Path(__file__).resolve().parents[1]
+
+PNGS = ("hysteresis", "kymograph_temp_c", "kymograph_kbar_per_L", "kymograph_target_kbar_per_L",
+        "kymograph_error_per_L", "kymograph_lit", "modes", "timing", "latency", "lit_fraction", "safety")
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("report") / "session.h5"
+    return make_hysteresis_session(path)
+
+
+@pytest.fixture(scope="module")
+def report(session, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report_out")
+    return render_report(session.path, out, progress=False)
+
+
+def test_synthetic_session_is_what_the_tests_assume(session):
+    # two snaps, at the shallow threshold to within one ramp step (rate 1/L/s x 0.111 s)
+    assert [d for _k, d, _a in session.events] == ["down", "up"]
+    for _k, d, a in session.events:
+        assert abs(abs(a) - ALPHA_C) <= 0.111 + 1e-9 and (a > 0) == (d == "down")
+
+
+def test_every_figure_is_a_png_with_its_data(report):
+    out = report.out_dir
+    for stem in PNGS:
+        png = out / f"{stem}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", stem
+        img = cv2.imread(str(png))
+        assert img.shape[0] >= 400 and img.shape[1] >= 800, (stem, img.shape)
+        data = [out / f"{stem}.csv", out / f"{stem}.npz"]
+        assert any(p.exists() for p in data), stem
+    assert {p.name for p in report.files} >= {f"{s}.png" for s in PNGS} | {"summary.json", "summary.txt",
+                                                                         "movie.mp4", "movie.csv"}
+    assert report.warnings == []
+
+
+def test_hysteresis_data_holds_the_snaps_at_the_event_ticks(session, report):
+    snaps = read_csv(report.out_dir / "hysteresis_snaps.csv")
+    assert snaps["tick"].astype(int).tolist() == [k for k, _d, _a in session.events]
+    assert snaps["direction"].tolist() == [d for _k, d, _a in session.events]
+    np.testing.assert_allclose(snaps["alpha_per_L"], [a for _k, _d, a in session.events], rtol=1e-9)
+    np.testing.assert_allclose(snaps["t_s"], session.t_s[snaps["tick"].astype(int)], rtol=1e-9)
+    # a snap down goes from the up arch to the down arch, and back
+    assert snaps["h_before_L"][0] > 0 > snaps["h_after_L"][0]
+    assert snaps["h_before_L"][1] < 0 < snaps["h_after_L"][1]
+    per_tick = read_csv(report.out_dir / "hysteresis.csv")
+    assert per_tick["tick"].size == session.n_ticks
+    np.testing.assert_allclose(per_tick["alpha_per_L"], session.alpha, rtol=1e-9)
+    np.testing.assert_array_equal(np.isnan(per_tick["centre_height_L"]), np.isnan(session.h))
+    fin = ~np.isnan(session.h)
+    np.testing.assert_allclose(per_tick["centre_height_L"][fin], session.h[fin], rtol=1e-8)
+
+
+def test_kymographs_have_every_tick_and_station_and_nan_where_invalid(session, report):
+    out = report.out_dir
+    shape = (session.n_ticks, session.n_stations)
+    temp = np.load(out / "kymograph_temp_c.npz")
+    assert temp["temp_c"].shape == shape
+    np.testing.assert_array_equal(np.isnan(temp["temp_c"]), ~session.temp_valid)
+    np.testing.assert_allclose(temp["t_s"], session.t_s)
+    np.testing.assert_allclose(temp["s_L"], np.linspace(-0.5, 0.5, session.n_stations))
+    kbar = np.load(out / "kymograph_kbar_per_L.npz")["kbar_per_L"]
+    np.testing.assert_array_equal(np.isnan(kbar), ~session.kbar_valid)
+    target = np.load(out / "kymograph_target_kbar_per_L.npz")["target_kbar_per_L"]
+    assert target.shape == shape and np.isfinite(target).all()
+    err = np.load(out / "kymograph_error_per_L.npz")["error_per_L"]
+    np.testing.assert_array_equal(np.isnan(err), ~(session.kbar_valid & session.track_valid))
+    ok = ~np.isnan(err)
+    np.testing.assert_allclose(err[ok], (kbar - target)[ok], atol=1e-6)
+    lit = np.load(out / "kymograph_lit.npz")
+    np.testing.assert_array_equal(lit["lit"] > 0.5, session.lit)
+
+
+def test_timing_latency_safety_and_lit_data(session, report):
+    out = report.out_dir
+    timing = read_csv(out / "timing.csv")
+    np.testing.assert_allclose(timing["compute_ms"], session.compute_ms, rtol=1e-5)
+    np.testing.assert_array_equal(timing["late"].astype(bool), session.late)
+    lat = read_csv(out / "latency.csv")
+    # the synthetic visible frames are 10-40 ms old, thermal 0-111 ms (on the loop clock)
+    assert 10.0 - 1e-6 <= lat["visible_age_ms"].min() and lat["visible_age_ms"].max() <= 40.0 + 1e-6
+    assert 0.0 <= lat["thermal_age_ms"].min() and lat["thermal_age_ms"].max() <= 111.0 + 1e-6
+    assert (lat["latency_ms"] > lat["compute_ms"]).all()
+    safety = read_csv(out / "safety.csv")
+    np.testing.assert_array_equal(safety["safety_bits"].astype(int), session.safety_bits)
+    assert int(safety["tracking-lost"].sum()) == 5 and int(safety["thermal-stale"].sum()) == 3
+    lit = read_csv(out / "lit_fraction.csv")
+    np.testing.assert_allclose(lit["lit_fraction"], session.lit.mean(axis=1))
+
+
+def test_summary_json_matches_the_session(session, report):
+    s = json.loads((report.out_dir / "summary.json").read_text())
+    assert s == report.summary
+    assert s["ticks"] == session.n_ticks and s["exit_status"] == "completed" and not s["crashed"]
+    assert s["exit_message"] == "programme finished"
+    assert s["duration_s"] == pytest.approx(session.t_s[-1])
+    assert [(x["tick"], x["direction"]) for x in s["snaps"]] == [(k, d) for k, d, _a in session.events]
+    assert s["late_ticks"] == 2
+    assert s["safety_ticks"] == {"tracking-lost": 5, "thermal-stale": 3}
+    assert s["safety"]["reasons"]["tracking-lost"]["episodes"] == 1
+    assert s["safety"]["dark_ticks"] == 8
+    comp = session.compute_ms
+    assert s["tick_compute_ms"]["median"] == pytest.approx(np.median(comp), rel=1e-5)
+    assert s["tick_compute_ms"]["p99"] == pytest.approx(np.percentile(comp, 99), rel=1e-5)
+    te = s["tracking_error"]
+    assert te["holds_from"] == "protocol" and te["samples"] == session.hold_count
+    assert te["rms_per_L"] == pytest.approx(math.sqrt(session.hold_err_sq_sum / session.hold_count), rel=1e-9)
+    assert s["frames"]["visible"]["stored"] == session.n_ticks
+    assert s["frames"]["thermal"]["stored"] == session.n_ticks - 3  # three frozen (repeated) thermal frames
+    assert s["thermal_stale_ticks"] == 3
+    assert s["visible_frames_skipped"] == 2 * (session.n_ticks - 1)  # the camera runs 3x the loop rate
+    text = (report.out_dir / "summary.txt").read_text()
+    assert "exit status: completed" in text and "snaps: 2" in text
+
+
+def test_movie_has_one_frame_per_tick_at_the_frame_size(session, report):
+    assert report.movie.kind == "mp4" and report.movie.n_frames == session.n_ticks
+    cap = cv2.VideoCapture(str(report.out_dir / "movie.mp4"))
+    assert cap.isOpened()
+    assert (cap.get(cv2.CAP_PROP_FRAME_WIDTH), cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (160, 120)
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    assert n == session.n_ticks
+    index = read_csv(report.out_dir / "movie.csv")
+    np.testing.assert_array_equal(index["tick"], np.arange(session.n_ticks))
+
+
+def test_movie_max_frames_shows_every_kth_tick(session, tmp_path):
+    data = load_session(session.path)
+    res = M.render_movie(data, tmp_path, max_frames=20)
+    stride = math.ceil(session.n_ticks / 20)
+    assert res.stride == stride and res.n_frames == len(range(0, session.n_ticks, stride)) <= 20
+    assert M.count_video_frames(res.path) == res.n_frames
+    np.testing.assert_array_equal(read_csv(tmp_path / "movie.csv")["tick"], np.arange(0, session.n_ticks, stride))
+
+
+def test_overlay_draws_the_lit_stations_along_the_centreline_and_the_invalid_ones():
+    n = 21
+    s = np.linspace(-0.5, 0.5, n)
+    xy = np.stack([20 + (s + 0.5) * 120, np.full(n, 60.0)], axis=1)
+    lit = np.abs(s) < 0.2
+    valid = np.ones(n, bool)
+    valid[-1] = False
+    img = np.full((120, 160), 50, np.uint8)
+    out = M.draw_overlay(img, xy_px=xy, valid=valid, lit=lit, width_px=4.0, scale=1.0, size_wh=(160, 120),
+                         mask=None, text=[])
+    b, g, r = (out[..., i].astype(int) for i in range(3))
+    above = 57  # 3 px off the centreline, inside the lit band (half width 3 px)
+    centre_x = int(round(xy[n // 2, 0]))
+    assert r[above, centre_x] > g[above, centre_x] > b[above, centre_x] + 40  # orange
+    far_x = int(round(xy[2, 0]))  # an unlit station: untouched grey off the line
+    assert r[above, far_x] == g[above, far_x] == b[above, far_x] == 50
+    assert g[60, far_x] > r[60, far_x] + 60  # the green centreline
+    end = (int(round(xy[-1, 1])), int(round(xy[-1, 0])))
+    assert r[end] > 150 and g[end] < 100  # the invalid end station is a red dot
+
+
+def test_movie_falls_back_to_png_frames_without_an_encoder(session, tmp_path, monkeypatch):
+    monkeypatch.setattr(M, "open_mp4_writer", lambda *a, **k: None)
+    data = load_session(session.path)
+    res = M.render_movie(data, tmp_path, max_frames=10)
+    assert res.kind == "png-sequence" and "no MP4 encoder" in res.warning
+    files = sorted(res.path.glob("frame_*.png"))
+    assert len(files) == res.n_frames == len(range(0, session.n_ticks, math.ceil(session.n_ticks / 10)))
+    assert cv2.imread(str(files[0])).shape == (120, 160, 3)
+    assert not (tmp_path / "movie.mp4").exists()
+
+
+def test_crashed_session_is_reported_from_its_intact_ticks(tmp_path, capsys):
+    path = tmp_path / "crashed.h5"
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from tests.report_sessions import make_hysteresis_session; "
+            "make_hysteresis_session(sys.argv[2], kill_after_ticks=60)")
+    res = subprocess.run([sys.executable, "-c", code, str(REPO), str(path)], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == -9, res.stderr
+    out = tmp_path / "out"
+    assert main(["report", str(path), "--out", str(out), "--max-frames", "10"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the session has no exit status" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["crashed"] and s["exit_status"] is None and s["state"] == "incomplete"
+    assert 59 <= s["ticks"] <= 60  # SIGKILL loses at most the last tick
+    assert any("no exit status" in w for w in s["warnings"])
+    snaps = read_csv(out / "hysteresis_snaps.csv")
+    assert snaps["tick"].astype(int).tolist() == [32]  # the snap down happened before the crash
+    assert np.load(out / "kymograph_temp_c.npz")["temp_c"].shape == (s["ticks"], 41)
+    assert M.count_video_frames(out / "movie.mp4") == 10
+
+
+def test_truncated_session_reports_what_is_intact_or_fails_in_one_line(session, report, tmp_path, capsys):
+    size = session.path.stat().st_size
+    for frac in (0.97, 0.5):
+        cut = tmp_path / f"cut{frac}.h5"
+        with open(session.path, "rb") as src, open(cut, "wb") as dst:
+            dst.write(src.read(int(size * frac)))
+        rc = main(["report", str(cut), "--out", str(tmp_path / f"out{frac}"), "--no-movie"])
+        err = capsys.readouterr().err
+        if rc == 0:
+            assert "truncated" in err
+            out = tmp_path / f"out{frac}"
+            s = json.loads((out / "summary.json").read_text())
+            n = s["ticks"]
+            assert 0 < n <= session.n_ticks and any("truncated" in w for w in s["warnings"])
+            # what is reported is the original's first n ticks, exactly
+            cut_rows = (out / "hysteresis.csv").read_text().splitlines()
+            full_rows = (report.out_dir / "hysteresis.csv").read_text().splitlines()
+            assert len(cut_rows) == n + 1 and cut_rows == full_rows[:n + 1]
+            assert np.load(out / "kymograph_temp_c.npz")["temp_c"].shape == (n, session.n_stations)
+            assert [x["tick"] for x in s["snaps"]] == [k for k, _d, _a in session.events if k < n]
+        else:
+            assert rc == 2 and err.count("\n") == 1 and str(cut) in err, err
+
+
+@pytest.mark.parametrize("kind", ["missing", "not-hdf5", "not-a-session", "empty"])
+def test_bad_input_is_one_line_exit_2(kind, tmp_path, capsys):
+    path = tmp_path / "bad.h5"
+    if kind == "not-hdf5":
+        path.write_bytes(b"this is not an HDF5 file\n" * 10)
+    elif kind == "not-a-session":
+        import h5py
+
+        with h5py.File(path, "w") as f:
+            f["x"] = np.arange(3)
+    elif kind == "empty":
+        path.write_bytes(b"")
+    assert main(["report", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("labctl: error:") and str(path) in err, err
+
+
+def test_bad_arguments_are_one_line_exit_2(session, tmp_path, capsys):
+    assert main(["report", str(session.path), "--out", str(tmp_path), "--max-frames", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--max-frames" in err
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["report", str(session.path), "--out", str(blocker)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_without_a_protocol_snapshot_holds_are_constant_programme_ticks(tmp_path):
+    truth = make_hysteresis_session(tmp_path / "noproto.h5", frames=False, protocol_snapshot=False)
+    data = load_session(truth.path)
+    assert data.protocol is None and any("no protocol snapshot" in w for w in data.warnings)
+    hold, how = D.hold_ticks(data)
+    assert how == "constant-programme"
+    a = truth.alpha
+    np.testing.assert_array_equal(hold[1:], a[1:] == a[:-1])
+    rep = render_report(truth.path, tmp_path / "out", progress=False)
+    assert rep.movie is None and any("no visible frames" in w for w in rep.warnings)
+    assert (tmp_path / "out" / "hysteresis.png").exists()
+
+
+def test_frame_ages_only_where_the_clocks_agree(session):
+    data = load_session(session.path)
+    age, ref = D.frame_age_s(data, "visible")
+    assert ref == "t_loop_s" and 0.010 - 1e-9 <= age.min() and age.max() <= 0.040 + 1e-9
+    shifted = dataclasses.replace(data, ticks={**data.ticks,
+                                               "visible_t_device_s": data["visible_t_device_s"] + 1e5})
+    age, why = D.frame_age_s(shifted, "visible")
+    assert age is None and "not comparable" in why
+
+
+def test_progress_is_plain_lines_when_not_a_terminal_and_a_copy_reports_the_same(session, report, tmp_path):
+    # the report is a function of the file: the same data files from a copy elsewhere
+    copy = tmp_path / "copy.h5"
+    shutil.copy(session.path, copy)
+    stream = io.StringIO()
+    rep = render_report(copy, tmp_path / "out", movie=False, stream=stream, tty=False)
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "report: figures: 0/7" and lines[-1].startswith("report: figures: 7/7 done")
+    assert "\r" not in stream.getvalue()
+    for name in ("hysteresis.csv", "timing.csv", "safety.csv", "latency.csv", "modes.csv"):
+        assert (tmp_path / "out" / name).read_text() == (report.out_dir / name).read_text()
+    a = {k: v for k, v in rep.summary.items() if k != "session"}
+    b = {k: v for k, v in report.summary.items() if k != "session"}
+    assert a == b
+
+
+def test_missing_matplotlib_is_one_line_naming_the_extra(session, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    assert main(["report", str(session.path), "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "labctl[report]" in err and "matplotlib" in err
