@@ -168,12 +168,15 @@ class _SimCamera(abc.ABC):
     @property
     def unused_frames(self) -> int:
         """Frames the device delivered (by the clock's time) that no ``latest`` call returned."""
+        self.rig.sync()
         now = self.rig.clock.now_s()
         pending = sum(1 for s in self._history if s.t_avail_s > now)
         return max(0, self._appended - pending - self._returned)
 
     @property
     def frames_delivered(self) -> int:
+        """Frames the device delivered by the clock's time (repeated frozen frames included)."""
+        self.rig.sync()
         now = self.rig.clock.now_s()
         return self._appended - sum(1 for s in self._history if s.t_avail_s > now)
 
