@@ -75,9 +75,11 @@ class TrackingConfig:
         ends included (201: 0.2 mm = ~8 px apart on the lab's rig).
     refine_passes: largest number of edge-measurement passes per frame; each pass
         re-centres the profiles on the previous pass's curve and re-aims them along its
-        normals. converge_px: passes stop once no measured centre moved by more than this
-        from where its profile was centred (the edge positions do not depend on the profile's
-        placement within its window, so quasi-static frames take one pass).
+        normals. converge_px, converge_rad: passes stop once no measured centre moved by
+        more than converge_px from where its profile was centred and no normal turned by
+        more than converge_rad (the edge positions do not depend on where in its window the
+        band sits, and a profile crossing the band a little obliquely gives the same
+        midpoint), so quasi-static frames take one pass.
     lines_per_profile: parallel sample lines along the tangent averaged into one profile
         across the strip (noise falls as 1/sqrt of it). line_spacing_px: their spacing.
     search_px: how far (along the normal) the strip may have moved since the previous track;
@@ -125,7 +127,8 @@ class TrackingConfig:
 
     n_stations: int = 201
     refine_passes: int = 3
-    converge_px: float = 1.0
+    converge_px: float = 4.0
+    converge_rad: float = 0.03
     lines_per_profile: int = 3
     smooth_profiles: bool = True
     line_spacing_px: float = 1.5
@@ -155,7 +158,7 @@ class TrackingConfig:
         _integer(self, "refine_passes", 1, 10)
         _integer(self, "lines_per_profile", 1, 15)
         _integer(self, "acquire_columns", 16)
-        _positive(self, "converge_px", "line_spacing_px", "search_px", "edge_window_px", "width_tolerance", "min_edge_snr",
+        _positive(self, "converge_px", "converge_rad", "line_spacing_px", "search_px", "edge_window_px", "width_tolerance", "min_edge_snr",
                   "max_edge_spread_px", "outlier_px", "outlier_mad", "acquire_step_mm", "acquire_max_height_L",
                   "acquire_max_slope", "acquire_min_snr", "acquire_search_px", "max_gap_L", "clamp_bridge_L")
         _non_negative(self, "clamp_margin_mm")
@@ -247,7 +250,7 @@ class ThermalConfig:
     band_high_um: float = 14.0
     psf_sigma_px: float = 0.5
     step_px: float = 0.5
-    lines: int = 5
+    lines: int = 3
     along_half_px: float = 1.0
     integrate_margin_px: float = 2.0
     background_px: float = 2.0

@@ -204,6 +204,15 @@ def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)
     return out if finite.all() else np.where(finite, out, np.nan)
 
 
+def _radiance_slope(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndarray:
+    """d radiance / dT (per K) at ``temp_c``, from the table's local difference."""
+    temps, rad = _radiance_table(tuple(float(b) for b in band_um))
+    pos = np.clip((np.nan_to_num(np.asarray(temp_c, dtype=np.float64)) - _LUT_T_MIN_C) / _LUT_STEP_K, 0.0,
+                  rad.size - 2.0)
+    i = pos.astype(np.intp)
+    return (rad[i + 1] - rad[i]) / _LUT_STEP_K
+
+
 def radiance_temperature(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
     """Inverse of :func:`band_radiance`: the black-body temperature (C) of an in-band
     radiance (any shape; clamped to -60 .. 600 C)."""
@@ -248,13 +257,16 @@ class _Window:
 
     base: (K,) profile -> background at t = 0. excess: (K,) profile -> integral of the
     excess over the band's reach, per unit sample spacing. resid: (K, F) profile -> the
-    flank residuals of the fit; dof: F - degree - 1.
+    flank residuals of the fit; dof: F - degree - 1. samples: (K, I) profile -> the excess
+    at the I inner samples, at offsets t_inner (I,).
     """
 
     base: np.ndarray
     excess: np.ndarray
     resid: np.ndarray
     dof: int
+    samples: np.ndarray
+    t_inner: np.ndarray
 
 
 def _window(t: np.ndarray, r_int: float, background_px: float, degree: int) -> _Window:
@@ -283,9 +295,14 @@ def _window_cached(k_len: int, step: float, n_in: int, n_out: int, degree: int) 
     n_flank = int(flank.sum())
     resid = np.zeros((k_len, n_flank))
     resid[flank] = np.eye(n_flank) - vand @ fit
-    for a in (base, excess, resid):
+    # excess at each inner sample: p_i - V_i . c
+    samples = np.zeros((k_len, int(inner.sum())))
+    samples[inner] = np.eye(int(inner.sum()))
+    samples[flank] -= (np.vander(t[inner], degree + 1, increasing=True) @ fit).T
+    t_inner = t[inner].copy()
+    for a in (base, excess, resid, samples, t_inner):
         a.setflags(write=False)
-    return _Window(base, excess, resid, n_flank - degree - 1)
+    return _Window(base, excess, resid, n_flank - degree - 1, samples, t_inner)
 
 
 def _empty(n: int, frame: ThermalFrame, flags: tuple[str, ...], bits: int, fresh: bool = True,
@@ -416,7 +433,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         temp = radiance_temperature(level, band)
         background = radiance_temperature(b0, band)
         # K per radiance unit at the strip's temperature, to express radiance errors in K
-        dt_dl = 0.1 / np.maximum(band_radiance(temp + 0.05, band) - band_radiance(temp - 0.05, band), 1e-300)
+        dt_dl = 1.0 / np.maximum(_radiance_slope(temp, band), 1e-300)
     else:
         temp, background, dt_dl = level, b0, np.ones(n)
     coverage = peak_coverage(width, cfg.psf_sigma_px)
@@ -480,13 +497,9 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         else:
             contrast_k = level_excess
         # excess over the local background inside the band's reach, and its centroid
-        inner = np.abs(tw) <= r_int_all
-        vand = np.vander(tw, deg + 1, increasing=True)
-        flank = (np.abs(tw) > r_int_all) & (np.abs(tw) <= r_int_all + cfg.background_px)
-        coef = pw[:, flank] @ np.linalg.pinv(vand[flank]).T
-        e = (pw[:, inner] - coef @ vand[inner].T) * sign[:, None]
+        e = (pw @ wreg.samples) * sign[:, None]
         ew = np.maximum(e, 0.0)
-        offs = peak + (ew @ tw[inner]) / np.maximum(ew.sum(axis=1), 1e-300)
+        offs = peak + (ew @ wreg.t_inner) / np.maximum(ew.sum(axis=1), 1e-300)
         keep = ((np.abs(contrast_k) >= cfg.registration_min_contrast_k) & (np.sign(contrast_k) == sign)
                 & (np.abs(peak) < cfg.registration_search_px) & np.isfinite(offs))
         idx, offs, contrast_k = idx[keep], offs[keep], contrast_k[keep]

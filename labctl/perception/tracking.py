@@ -260,28 +260,34 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
 # Small helpers
 # --------------------------------------------------------------------------------------
 
-# World positions of the tracks this module made, so that the next stages (and the next
-# tick's follow) need not undo the lens distortion again: id(track) -> (weak reference to
-# the track, the camera, world_mm). A pure memo: the same (track, camera) always maps to
-# the same positions; entries go when their track does.
-_WORLD: dict[int, tuple[weakref.ref, PlaneCamera, np.ndarray]] = {}
+# World positions (and apparent half widths) of the tracks this module made, so that the
+# next stages and the next tick's follow need not undo the lens distortion again:
+# id(track) -> (weak reference to the track, the camera, world_mm, half widths px). A pure
+# memo: the same (track, camera) always maps to the same values; entries go with their track.
+_WORLD: dict[int, tuple[weakref.ref, PlaneCamera, np.ndarray, np.ndarray]] = {}
 
 
-def _remember_world(trk: Track, camera: PlaneCamera, world_mm: np.ndarray) -> None:
+def _remember_world(trk: Track, camera: PlaneCamera, world_mm: np.ndarray, half_w_px: np.ndarray) -> None:
     key = id(trk)
     world_mm = np.array(world_mm, dtype=np.float64)
     world_mm.setflags(write=False)
-    _WORLD[key] = (weakref.ref(trk, lambda _r, key=key: _WORLD.pop(key, None)), camera, world_mm)
+    half_w_px = np.array(half_w_px, dtype=np.float64)
+    half_w_px.setflags(write=False)
+    _WORLD[key] = (weakref.ref(trk, lambda _r, key=key: _WORLD.pop(key, None)), camera, world_mm, half_w_px)
+
+
+def _memo(trk: Track, camera: PlaneCamera):
+    hit = _WORLD.get(id(trk))
+    if hit is not None and hit[0]() is trk and hit[1] is camera:
+        return hit
+    return None
 
 
 def track_world_mm(trk: Track, camera: PlaneCamera) -> np.ndarray:
     """(n, 2) world positions (mm) of a track's stations: ``camera.pixel_to_world(xy_px)``,
     remembered for the tracks :func:`track` returns (read-only array)."""
-    hit = _WORLD.get(id(trk))
-    if hit is not None and hit[0]() is trk and hit[1] is camera:
-        return hit[2]
-    return camera.pixel_to_world(trk.xy_px)
-
+    hit = _memo(trk, camera)
+    return hit[2] if hit is not None else camera.pixel_to_world(trk.xy_px)
 
 
 def unit_tangents(points: np.ndarray) -> np.ndarray:
@@ -359,19 +365,23 @@ def _gauss_peak(g_m: np.ndarray, g_0: np.ndarray, g_p: np.ndarray) -> tuple[np.n
 def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, height: int) -> np.ndarray:
     """(n, 2) [lo, hi] of t for which start + t * direction lies in the image for every one
     of the m starts (n, m, 2) of a station (direction (n, 2)); lo > hi when never."""
-    lo = np.full(starts.shape[:2], -np.inf)
-    hi = np.full(starts.shape[:2], np.inf)
+    lo = np.full(starts.shape[0], -np.inf)
+    hi = np.full(starts.shape[0], np.inf)
     for axis, size in ((0, width), (1, height)):
         d = direction[:, None, axis]
         p = starts[..., axis]
         with np.errstate(divide="ignore", invalid="ignore"):
-            a = (0.0 - p) / d
+            a = -p / d
             b = (size - 1.0 - p) / d
-        t0 = np.where(d > 0, a, np.where(d < 0, b, np.where((p >= 0) & (p <= size - 1), -np.inf, np.inf)))
-        t1 = np.where(d > 0, b, np.where(d < 0, a, np.where((p >= 0) & (p <= size - 1), np.inf, -np.inf)))
-        lo = np.maximum(lo, t0)
-        hi = np.minimum(hi, t1)
-    return np.stack([lo.max(axis=1), hi.min(axis=1)], axis=1)
+        # d == 0: the line runs along this axis: inside for all t or for none
+        flat = d == 0.0
+        if flat.any():
+            inside = (p >= 0.0) & (p <= size - 1.0)
+            a = np.where(flat, np.where(inside, -np.inf, np.inf), a)
+            b = np.where(flat, np.where(inside, np.inf, -np.inf), b)
+        lo = np.maximum(lo, np.minimum(a, b).max(axis=1))
+        hi = np.minimum(hi, np.maximum(a, b).min(axis=1))
+    return np.stack([lo, hi], axis=1)
 
 
 def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
@@ -421,10 +431,9 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     mx = ((base[:, :, None, 0] - c0).astype(np.float32) + t32 * nx).reshape(n * nl, k_len)
     my = ((base[:, :, None, 1] - r0).astype(np.float32) + t32 * ny).reshape(n * nl, k_len)
     samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(n, nl, k_len)
-    prof = samples[:, 0, :].astype(np.float64)
-    for line in range(1, nl):
-        prof += samples[:, line, :]
-    prof *= 1.0 / nl
+    # float32 is exact enough for image levels (24-bit mantissa) and halves the traffic
+    prof = samples.sum(axis=1, dtype=np.float32)
+    prof *= np.float32(1.0 / nl)
     # Noise of one averaged profile sample, from the spread between the outer lines (they
     # see the same band; every 4th station is enough) or, with one line, from second
     # differences.
@@ -450,10 +459,10 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         # the central difference of it is the 6-tap [1 3 2 -2 -3 -1] / 32 filter. A
         # near-matched filter for a ~1 px blurred edge: it halves the noise of D and keeps
         # the edge's derivative Gaussian (the three-point fit stays exact).
-        deriv[:, 3:-3] = (prof[:, 6:] + 3.0 * prof[:, 5:-1] + 2.0 * prof[:, 4:-2] - 2.0 * prof[:, 2:-4]
-                          - 3.0 * prof[:, 1:-5] - prof[:, :-6]) * (1.0 / 32.0)
+        deriv[:, 3:-3] = (prof[:, 6:] - prof[:, :-6] + np.float32(3.0) * (prof[:, 5:-1] - prof[:, 1:-5])
+                          + np.float32(2.0) * (prof[:, 4:-2] - prof[:, 2:-4])) * np.float32(1.0 / 32.0)
     else:
-        deriv[:, 1:-1] = 0.5 * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
+        deriv[:, 1:-1] = np.float32(0.5) * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
     # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
     centre_k = reach + np.arange(-search, search + 1)
     lo_idx = centre_k[None, :] - h_int[:, None]
@@ -480,9 +489,10 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         idx = np.clip(centre[:, None] + win[None, :], 3, k_len - 4)
         vals = sign * np.take_along_axis(deriv, idx, axis=1)
         m = idx[np.arange(n), np.argmax(vals, axis=1)]
-        g_m = sign * deriv[np.arange(n), m - 1]
-        g_0 = sign * deriv[np.arange(n), m]
-        g_p = sign * deriv[np.arange(n), m + 1]
+        rows = np.arange(n)
+        g_m = sign * deriv[rows, m - 1].astype(np.float64)
+        g_0 = sign * deriv[rows, m].astype(np.float64)
+        g_p = sign * deriv[rows, m + 1].astype(np.float64)
         delta, sigma, peak = _gauss_peak(g_m, g_0, g_p)
         pos = t[m] + delta
         step = peak * math.sqrt(2.0 * math.pi) * sigma
@@ -802,20 +812,22 @@ def _coarse_cfg(cfg: TrackingConfig) -> TrackingConfig:
 
 
 def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visible: PlaneCamera,
-            cfg: TrackingConfig, s: np.ndarray, first_search_px: float, polarity_hint: int, min_passes: int = 1):
+            cfg: TrackingConfig, s: np.ndarray, first_search_px: float, polarity_hint: int, min_passes: int = 1,
+            half_w: np.ndarray | None = None):
     """Run the refinement passes from a prior centreline (n, 2) world mm.
 
     min_passes: passes run even when converged earlier (2 after acquisition: the seed is
-    rough, and the last pass's residual must be about a measured curve).
+    rough, and the last pass's residual must be about a measured curve). half_w: the
+    band's apparent half widths at the prior (n,) px, if known.
 
-    Returns (stations, profiles of the last pass, half widths, passes run) or
-    (None, profiles, half widths, passes) when too few stations were measured.
+    Returns (stations, profiles of the last pass, half widths, passes run, station pixels)
+    or (None, profiles, half widths, passes, None) when too few stations were measured.
     """
     search = first_search_px
     stations = None
     prof = None
-    half_w = None
     noise = None
+    new_px = None
     passes = 0
     for p in range(cfg.refine_passes):
         passes = p + 1
@@ -830,24 +842,29 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         prof.residual = resid
         measured = (status & _FAILED) == 0
         if measured.mean() < cfg.min_valid_fraction:
-            return None, prof, half_w, passes
+            return None, prof, half_w, passes, None
         points_px = centres + np.nan_to_num(prof.offset)[:, None] * normals
         try:
             points_mm = visible.pixel_to_world(np.where(measured[:, None], points_px, centres))
         except ValueError:
-            return None, prof, half_w, passes
+            return None, prof, half_w, passes, None
         stations = _place_stations(points_mm, measured, status, geometry, s, cfg)
         if stations is None:
-            return None, prof, half_w, passes
+            return None, prof, half_w, passes, None
+        # Converged when the profiles were centred well enough (the edge positions do not
+        # depend on where in its window the band sits) and aimed along the new normals
+        # (a profile crossing the band obliquely by a small angle gives the same midpoint).
+        new_px = visible.world_to_pixel(stations.world_mm)
+        new_tang = unit_tangents(new_px)
+        turn = np.abs(np.arcsin(np.clip(tang[:, 0] * new_tang[:, 1] - tang[:, 1] * new_tang[:, 0], -1.0, 1.0)))
         world_mm = stations.world_mm
         polarity_hint = prof.polarity
         noise = prof.noise
-        # Converged: the profiles were already centred on the band (their direction and
-        # placement no longer matter to the edge positions).
-        if passes >= min_passes and float(np.max(np.abs(prof.offset[measured]))) <= cfg.converge_px:
+        if (passes >= min_passes and float(np.max(np.abs(prof.offset[measured]))) <= cfg.converge_px
+                and float(np.max(turn[measured])) <= cfg.converge_rad):
             break
         search = min(search, cfg.edge_window_px + cfg.converge_px)
-    return stations, prof, half_w, passes
+    return stations, prof, half_w, passes, new_px
 
 
 def _run_flags(bad: np.ndarray, s: np.ndarray) -> list[str]:
@@ -898,11 +915,13 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
             prior = track_world_mm(prev, visible)
         except ValueError:
             prior = None
+        hit = _memo(prev, visible)
+        prior_half_w = hit[3] if hit is not None and hit[3].shape == (n,) else None
         if prior is not None:
             if prev.n != n or not np.allclose(prev.s, s):
                 # a track with other stations: resample it by its own labels
                 prior = np.stack([np.interp(s, prev.s, prior[:, 0]), np.interp(s, prev.s, prior[:, 1])], axis=1)
-            result = _refine(img, prior, geometry, visible, cfg, s, cfg.search_px, 0)
+            result = _refine(img, prior, geometry, visible, cfg, s, cfg.search_px, 0, half_w=prior_half_w)
             if result[0] is None:
                 mode = "reacquire"
                 result = None
@@ -914,8 +933,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
                          min_passes=min(2, cfg.refine_passes))
         if result[0] is None:
             return _lost(n, s, mode, geometry, visible, result[1], result[3])
-    stations, prof, half_w, passes = result
-    xy = visible.world_to_pixel(stations.world_mm)
+    stations, prof, half_w, passes, xy = result
     tang = unit_tangents(xy)
     valid = stations.valid
     flags_st = stations.flags
@@ -946,7 +964,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
                        labelling=stations.labelling, polarity=prof.polarity, width_px=width_meas,
                        expected_width_px=2.0 * half_w, edge_snr=prof.snr, edge_spread_px=prof.spread,
                        noise_dn=prof.noise, residual_px=resid, passes=passes)
-    _remember_world(trk, visible, stations.world_mm)
+    _remember_world(trk, visible, stations.world_mm, half_w)
     return trk, det
 
 
