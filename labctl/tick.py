@@ -23,6 +23,7 @@ class TickOutput:
 
     t_s: float
     alpha_per_L: float
+    alpha_measured_per_L: float  # least-squares amplitude of the measured kbar on the target profile
     weights: np.ndarray
     segment: int
     segment_kind: str

@@ -20,4 +20,6 @@ devices:
     output: {kind: kms, card: /dev/dri/card0, connector: HDMI-A-1, width: 1920, height: 1080, refresh_hz: 60}
     control: {bus: /dev/i2c-1, address: 0x1B}
     led_current: [0, 0, 1000]  # DAC codes R, G, B (not mA); LEDs with code 0 stay off
-calibration: {dir: calibration/}
+strip: {length_mm: 40.0, thickness_mm: 0.6, width_mm: 3.5, eps: 0.012}
+ambient_c: 22.0
+calibration: {dir: calibration/}   # written by `labctl calibrate all --rig examples/rigs/lab.yaml --out calibration/`

@@ -1,0 +1,198 @@
+"""What ``labctl sim``, ``labctl run`` and ``labctl replay`` share: turning a protocol into
+arrays at the stations, the theory's predictions for it, and the dry-run report.
+
+This is the composition root's side of the dependency rule: only the CLI may import ``sim``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from labctl.protocol import Protocol, ProfileSpec, describe
+from labctl.targets import find_unreachable
+
+
+def resolve_profile(spec: ProfileSpec, bc: str, source: str | None = None):
+    """The :class:`sim.profiles.Profile` a protocol's profile entry names, normalised, with
+    ``mirrored`` (p(-s)) and ``inverted`` (1 - p) applied."""
+    from labctl.errors import ConfigError
+    from sim.profile_library import get_profile
+
+    try:
+        prof = get_profile(spec.name, bc=bc, width=spec.params.get("width"),
+                           offset=spec.params.get("offset") if spec.name == "rect" else None,
+                           path=spec.file)
+    except ValueError as exc:
+        raise ConfigError(source, spec.field or "profiles", spec.name, str(exc)) from None
+    if spec.mirrored:
+        prof = prof.mirrored()
+    if spec.inverted:
+        prof = prof.scaled(-1.0, 1.0, name=f"{prof.name}-inverted")
+    return prof
+
+
+def profiles_at(protocol: Protocol, stations: np.ndarray) -> np.ndarray:
+    """(k, n) every protocol profile evaluated at the stations s_j."""
+    return np.stack([resolve_profile(p, protocol.bc, protocol.source)(stations) for p in protocol.profiles])
+
+
+def predictions(protocol: Protocol, *, nonlinear: bool = False) -> list[dict[str, Any]]:
+    """The shallow (and optionally nonlinear) theory's thresholds for each protocol profile at
+    the protocol's eps. The arch starts up; the stimulation +alpha p opposes it. For clamped
+    ends the down state under -alpha p is the mirror image, so the way back up is at -alpha_c."""
+    from sim.shallow import analyse
+
+    out = []
+    for spec in protocol.profiles:
+        prof = resolve_profile(spec, protocol.bc, protocol.source)
+        row: dict[str, Any] = {"profile": spec.label}
+        res = analyse(prof, protocol.bc, protocol.eps)
+        th = res.threshold
+        row["opposes"] = res.extras.get("opposes")
+        row["shallow"] = None if th is None else {
+            "alpha_per_L": th.alpha, "alpha_per_sqrt_eps": th.alpha_per_sqrt_eps, "f": th.f,
+            "transition": th.transition.value}
+        if nonlinear:
+            from sim.continuation import analyse as nl_analyse
+
+            nth = nl_analyse(prof, protocol.bc, protocol.eps).threshold
+            row["nonlinear"] = None if nth is None else {
+                "alpha_per_L": nth.alpha, "alpha_per_sqrt_eps": nth.alpha_per_sqrt_eps, "f": nth.f,
+                "transition": nth.transition.value}
+        out.append(row)
+    return out
+
+
+def reachability(protocol: Protocol, curve, ambient_c: float, stations: np.ndarray, profiles: np.ndarray,
+                 samples_per_segment: int = 200) -> dict[str, Any]:
+    """The material's reachable kbar range and where/when the programme leaves it."""
+    kbar_cold = float(curve.kbar(ambient_c).value)
+    t_hot = protocol.limits.max_temp_c - protocol.target.headroom_k
+    kbar_hot = float(curve.kbar(t_hot).value)
+    times = []
+    for t0, t1, *_ in protocol.program.timeline():
+        times.append(np.linspace(t0, t1, samples_per_segment) if t1 > t0 else np.array([t0]))
+    t = np.concatenate(times) if times else np.zeros(1)
+    alpha, weights = protocol.program.sample(t)
+    bad = find_unreachable(t, alpha, weights, profiles, stations, kbar_cold, kbar_hot,
+                           base=protocol.target.base, affine=protocol.target.affine)
+    return {"ambient_c": ambient_c, "hottest_target_c": t_hot, "kbar_cold_per_L": kbar_cold,
+            "kbar_hot_per_L": kbar_hot, "span_per_L": abs(kbar_hot - kbar_cold),
+            "unreachable": [u.describe() for u in bad]}
+
+
+def dry_run_lines(protocol: Protocol, preds: list[dict[str, Any]], reach: dict[str, Any]) -> list[str]:
+    lines = describe(protocol)
+    lines.append(f"reachable: kbar from {reach['kbar_cold_per_L']:+.3f}/L (ambient {reach['ambient_c']:.1f} C) "
+                 f"to {reach['kbar_hot_per_L']:+.3f}/L ({reach['hottest_target_c']:.1f} C): "
+                 f"contrast up to {reach['span_per_L']:.3f}/L")
+    if reach["unreachable"]:
+        lines.append("UNREACHABLE targets:")
+        lines += [f"  {u}" for u in reach["unreachable"]]
+    else:
+        lines.append("every target of the programme is reachable")
+    for row in preds:
+        for method in ("shallow", "nonlinear"):
+            th = row.get(method)
+            if method not in row:
+                continue
+            if th is None:
+                lines.append(f"theory ({method}) {row['profile']}: no threshold (the profile cannot move the arch)")
+                continue
+            state = row.get("opposes") or "up"
+            other = "down" if state == "up" else "up"
+            back = (f"; from the {other} state at -{th['alpha_per_L']:.3f}/L (mirror image)"
+                    if protocol.bc == "clamped" else "")
+            lines.append(f"theory ({method}) {row['profile']}: leaves the {state} state by {th['transition']} at "
+                         f"alpha = +{th['alpha_per_L']:.3f}/L ({th['alpha_per_sqrt_eps']:.2f} sqrt(eps), "
+                         f"f = {th['f']:.2f}){back}")
+    return lines
+
+
+def finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+# -- running ------------------------------------------------------------------------------
+
+DEFAULT_PROTOCOL = "central70_hysteresis.yaml"
+
+
+def default_protocol_path():
+    """The built-in protocol ``labctl sim`` runs with no arguments (the central-70% loop)."""
+    from importlib.resources import files
+
+    return files("labctl") / "data" / DEFAULT_PROTOCOL
+
+
+def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px: tuple[int, int], *,
+                   ambient_c: float, perception=None):
+    """The pipeline for a protocol on a rig: stations, profiles at the stations, settings."""
+    from labctl.perception import PerceptionConfig
+    from labctl.pipeline import Pipeline, PipelineSettings
+
+    cfg = perception or PerceptionConfig()
+    stations = geometry.stations(cfg.n_stations)
+    w, h = projector_size_px
+    return Pipeline(protocol, profiles_at(protocol, stations), calibration, geometry, cfg, (h, w),
+                    PipelineSettings(ambient_c=ambient_c))
+
+
+def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c: float, out=None,
+                   snapshots: dict | None = None, metadata: dict | None = None, overwrite: bool = False,
+                   status: bool = True, perception=None):
+    """Run a protocol closed-loop on an opened rig; returns the loop's RunResult.
+
+    The projector is dark and the rig closed when this returns or raises; the session file
+    (``out``) is closed with the run's exit status.
+    """
+    import sys
+
+    from labctl.loop import Loop, install_signal_handlers, StopRequest
+    from labctl.session import SessionRecorder
+    from labctl.status import StatusLine
+
+    pipeline = build_pipeline(protocol, calibration, geometry, rig.projector.size_px, ambient_c=ambient_c,
+                              perception=perception)
+    recorder = None
+    line = None
+    stop = StopRequest()
+    restore = install_signal_handlers(stop)
+    try:
+        if out is not None:
+            vw, vh = rig.visible.size_px
+            tw, th = rig.thermal.size_px
+            pw, ph = rig.projector.size_px
+            recorder = SessionRecorder(
+                out, n_stations=pipeline.stations.size, n_modes=pipeline.perception.shape.basis_size,
+                n_profiles=len(protocol.profiles), visible_shape=(vh, vw), visible_dtype="u1",
+                thermal_shape=(th, tw), projector_shape=(ph, pw), frames=protocol.recording.frames,
+                compression=protocol.recording.compression, snapshots=snapshots, metadata=metadata,
+                overwrite=overwrite)
+        if status:
+            line = StatusLine(protocol.duration_s, label=protocol.name)
+        loop = Loop(rig, pipeline, sinks=(recorder,) if recorder else (), status=line, stop=stop)
+        try:
+            result = loop.run()
+        except BaseException:
+            result = getattr(loop, "result", None)
+            raise
+        return result
+    finally:
+        restore()
+        try:
+            rig.projector.dark()
+        finally:
+            if line is not None:
+                line.close()
+            rig.close()
+            if recorder is not None:
+                res = locals().get("result")
+                if res is None:
+                    recorder.close("failed", "the run stopped before its first tick completed")
+                else:
+                    recorder.close(res.exit_status, res.message)
+            sys.stderr.flush()

@@ -1,0 +1,149 @@
+"""``labctl run``: run a protocol closed-loop on the rig a rig file describes.
+
+    labctl run PROTOCOL --rig RIG.yaml [--out SESSION.h5] [--summary-json F] [--dry-run]
+
+A real rig (``backend: hardware``) runs on the wall clock with a 111 ms deadline; a rig file
+with ``backend: sim`` runs the simulator exactly as ``labctl sim`` does. ``--dry-run`` checks
+every device answers (opening each, reading back its mode, never lighting anything), the
+calibration set, and prints the programme with the theory's thresholds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ORDER = 30
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("run", help="run a protocol closed-loop on a rig (hardware or simulated)",
+                              description=__doc__.split("\n\n", 1)[0])
+    p.add_argument("protocol", help="protocol file")
+    p.add_argument("--rig", required=True, metavar="RIG.yaml", help="rig file (examples/rigs/lab.yaml, sim.yaml)")
+    p.add_argument("--out", metavar="SESSION.h5", help="record the run to this session file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
+    p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
+    p.add_argument("--dry-run", action="store_true", help="check devices and calibration, print the programme; "
+                                                          "light nothing")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from labctl.cli import _experiment as X
+    from labctl.errors import UsageError
+    from labctl.protocol import load_protocol
+    from labctl.rig_file import load_rig_file
+
+    protocol = load_protocol(args.protocol)
+    rig_file = load_rig_file(args.rig)
+    if args.out and Path(args.out).exists() and not args.overwrite:
+        raise UsageError(f"--out {args.out}: the file exists (use --overwrite to replace it)")
+    if args.dry_run:
+        return _dry_run(protocol, rig_file)
+    rig, calibration, geometry, ambient, info = open_rig(rig_file)
+    snapshots = {"protocol": Path(args.protocol).read_bytes(), "rig": rig_file.text.encode()}
+    if rig_file.scene is not None:
+        snapshots["scene"] = rig_file.scene.read_bytes()
+    if calibration.folder is not None:
+        for f in sorted(Path(calibration.folder).glob("*.yaml")):
+            snapshots[f"calibration_{f.stem}"] = f.read_bytes()
+    metadata = {**{k: str(v) for k, v in info.items()}, "protocol": protocol.name, "rig": rig_file.name}
+    result = X.run_experiment(protocol, rig, calibration, geometry, ambient_c=ambient, out=args.out,
+                              snapshots=snapshots, metadata=metadata, overwrite=args.overwrite,
+                              status=not args.quiet)
+    summary = result.summary()
+    summary["theory"] = X.predictions(protocol)
+    print(f"{summary['exit_status']}: {summary['message']}; {summary['ticks']} ticks, "
+          f"{summary['late_ticks']} late; snaps: {summary['snaps']}")
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    return 0 if result.exit_status == "completed" else 1
+
+
+def open_rig(rig_file):
+    """(Rig, CalibrationSet, StripGeometry, ambient_c, info) for a rig file; devices open,
+    projector dark."""
+    from labctl.calibration_files import load_calibration_set
+    from labctl.clock import WallClock
+    from labctl.errors import ConfigError
+    from labctl.loop import Rig
+
+    if rig_file.backend == "sim":
+        from sim.devices import SimRig
+        from sim.scene import default_scene, load_scene
+
+        scene = load_scene(rig_file.scene) if rig_file.scene else default_scene()
+        sim_rig = SimRig(scene)
+        cal = load_calibration_set(rig_file.calibration_dir) if rig_file.calibration_dir else sim_rig.calibration
+        rig = Rig(rig_file.name, sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
+        ambient = rig_file.ambient_c if rig_file.ambient_c is not None else scene.heat.ambient_c
+        return rig, cal, scene.geometry, ambient, {"backend": "sim", "scene": scene.name}
+    if rig_file.calibration_dir is None or not rig_file.calibration_dir.is_dir():
+        raise ConfigError(rig_file.source, "calibration.dir", str(rig_file.calibration_dir),
+                          "a real rig needs a calibration set: run `labctl calibrate all --rig ...` first")
+    cal = load_calibration_set(rig_file.calibration_dir)
+    from hardware.rig import open_devices
+
+    visible, thermal, projector = open_devices(rig_file.devices)
+
+    def close() -> None:
+        for dev in (projector, visible, thermal):
+            try:
+                dev.close()
+            except Exception:  # noqa: BLE001 - close everything we can
+                pass
+
+    rig = Rig(rig_file.name, visible, thermal, projector, WallClock(), close)
+    ambient = rig_file.ambient_c if rig_file.ambient_c is not None else 22.0
+    return rig, cal, rig_file.strip, ambient, {"backend": "hardware"}
+
+
+def _dry_run(protocol, rig_file) -> int:
+    from labctl.calibration_files import load_calibration_set
+    from labctl.cli import _experiment as X
+    from labctl.errors import ConfigError
+    from labctl.perception import PerceptionConfig
+
+    print(f"rig {rig_file.name} ({rig_file.backend})")
+    ok = True
+    curve = None
+    if rig_file.backend == "hardware":
+        from hardware.rig import probe
+
+        for report in probe(rig_file.devices):
+            print(report.text())
+            ok &= report.ok
+        geometry = rig_file.strip
+    else:
+        from sim.scene import default_scene, load_scene
+
+        scene = load_scene(rig_file.scene) if rig_file.scene else default_scene()
+        print(f"simulated rig: scene {scene.name} (eps {scene.eps:g})")
+        geometry, curve = scene.geometry, scene.kbar_curve
+    if rig_file.calibration_dir is not None:
+        try:
+            cal = load_calibration_set(rig_file.calibration_dir)
+            curve = cal.kbar_curve
+            print(f"calibration {rig_file.calibration_dir}: accepted")
+        except ConfigError as exc:
+            print(f"calibration: REFUSED: {exc}")
+            ok = False
+    elif rig_file.backend == "hardware":
+        print("calibration: none configured (calibration.dir): the run would be refused")
+        ok = False
+    stations = geometry.stations(PerceptionConfig().n_stations)
+    preds = X.predictions(protocol)
+    if curve is not None:
+        ambient = rig_file.ambient_c if rig_file.ambient_c is not None else 22.0
+        reach = X.reachability(protocol, curve, ambient, stations, X.profiles_at(protocol, stations))
+        print("\n".join(X.dry_run_lines(protocol, preds, reach)))
+    else:
+        from labctl.protocol import describe
+
+        print("\n".join(describe(protocol)))
+        print("reachability: unknown without a kbar(T) calibration")
+    print("dry run: " + ("every check passed" if ok else "PROBLEMS found (see above)"))
+    return 0 if ok else 1

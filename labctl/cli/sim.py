@@ -1,0 +1,115 @@
+"""``labctl sim``: run a protocol closed-loop on the simulated rig (headless, virtual clock).
+
+    labctl sim [PROTOCOL] [--scene SCENE] [--out SESSION.h5] [--summary-json F] [--realtime]
+               [--calibration DIR] [--dry-run]
+
+With no arguments it runs the built-in central-70% hysteresis protocol on the default scene
+(the lab's rig). The controller sees only the simulated cameras' frames and drives only the
+simulated projector, exactly as on the real rig.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ORDER = 20
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sim", help="run a protocol closed-loop on the simulated rig",
+                              description=__doc__.split("\n\n", 1)[0])
+    p.add_argument("protocol", nargs="?", help="protocol file (default: the built-in central-70%% hysteresis loop)")
+    p.add_argument("--scene", help="scene file (default: the lab's rig, examples/scenes/default.yaml)")
+    p.add_argument("--calibration", metavar="DIR", help="calibration set to use (default: the simulator's truth)")
+    p.add_argument("--out", metavar="SESSION.h5", help="record the run to this session file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
+    p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
+    p.add_argument("--realtime", action="store_true", help="pace the virtual clock to the wall clock")
+    p.add_argument("--dry-run", action="store_true", help="validate and print the programme, reachability and "
+                                                          "the theory's thresholds; run nothing")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from labctl.calibration_files import load_calibration_set
+    from labctl.cli import _experiment as X
+    from labctl.errors import UsageError
+    from labctl.loop import Rig
+    from labctl.protocol import load_protocol
+    from sim.devices import SimRig
+    from sim.scene import default_scene, load_scene
+
+    proto_path = Path(args.protocol) if args.protocol else X.default_protocol_path()
+    protocol = load_protocol(proto_path)
+    scene = load_scene(args.scene) if args.scene else default_scene()
+    if args.out and Path(args.out).exists() and not args.overwrite:
+        raise UsageError(f"--out {args.out}: the file exists (a run never replaces another's record; "
+                         "use --overwrite to replace it)")
+    if args.dry_run:
+        return _dry_run(protocol, scene, args)
+
+    sim_rig = SimRig(scene, paced=args.realtime)
+    calibration = load_calibration_set(args.calibration) if args.calibration else sim_rig.calibration
+    ambient = scene.heat.ambient_c
+    rig = Rig(scene.name, sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close,
+              info={"backend": "sim", "scene": scene.name})
+    snapshots = {"protocol": proto_path.read_bytes()}
+    if args.scene:
+        snapshots["scene"] = Path(args.scene).read_bytes()
+    if args.calibration:
+        for f in sorted(Path(args.calibration).glob("*.yaml")):
+            snapshots[f"calibration_{f.stem}"] = f.read_bytes()
+    metadata = {"backend": "sim", "scene": scene.name, "protocol": protocol.name,
+                "calibration": str(args.calibration) if args.calibration else "simulator truth (ideal)",
+                "scene_file": str(args.scene or "built-in default"), "protocol_file": str(proto_path)}
+    result = X.run_experiment(protocol, rig, calibration, scene.geometry, ambient_c=ambient, out=args.out,
+                              snapshots=snapshots, metadata=metadata, overwrite=args.overwrite,
+                              status=not args.quiet)
+    summary = result.summary()
+    summary["theory"] = X.predictions(protocol)
+    summary["world"] = _world_report(sim_rig)
+    _print_summary(summary, args.out)
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    return 0 if result.exit_status == "completed" else 1
+
+
+def _world_report(sim_rig) -> dict:
+    st = sim_rig.status()
+    return {"model": st["model"], "expected_error": st["expected_error"], "snaps": st["snaps"],
+            "dynamic_s": st["dynamic_s"]}
+
+
+def _dry_run(protocol, scene, args) -> int:
+    from labctl.cli import _experiment as X
+    from labctl.perception import PerceptionConfig
+
+    stations = scene.geometry.stations(PerceptionConfig().n_stations)
+    preds = X.predictions(protocol, nonlinear=scene.eps > 0.05)
+    reach = X.reachability(protocol, scene.kbar_curve, scene.heat.ambient_c, stations,
+                           X.profiles_at(protocol, stations))
+    print(f"scene {scene.name}: eps {scene.eps:g}, strip {scene.geometry.length_mm:g} mm, bc {scene.bc.value}")
+    if scene.bc.value != protocol.bc or abs(scene.eps - protocol.eps) > 1e-12:
+        print(f"note: the protocol says bc {protocol.bc}, eps {protocol.eps:g}; the scene's rig is what runs")
+    print("\n".join(X.dry_run_lines(protocol, preds, reach)))
+    return 0
+
+
+def _print_summary(summary: dict, out) -> None:
+    snaps = ", ".join(f"{s['direction']} at t = {s['t_s']:.1f} s, alpha = {s['alpha']:+.3f}/L" for s in summary["snaps"])
+    print(f"{summary['exit_status']}: {summary['message']}; {summary['ticks']} ticks, {summary['duration_s']:.1f} s "
+          f"simulated in {summary['wall_s']:.1f} s ({summary['realtime_factor']}x real time)")
+    print(f"tick compute: median {summary['tick_compute_ms']['median']:.2f} ms, p99 "
+          f"{summary['tick_compute_ms']['p99']:.2f} ms; late ticks {summary['late_ticks']}")
+    print(f"snaps: {snaps or 'none'}")
+    for row in summary.get("theory", []):
+        th = row.get("shallow")
+        if th:
+            print(f"theory (shallow) {row['profile']}: {th['transition']} at +-{th['alpha_per_L']:.3f}/L")
+    err = summary["tracking_error_kbar_rms"]
+    print(f"kbar tracking error in holds: {err if err is None else f'{err:.3f}/L'} rms")
+    if out:
+        print(f"session: {out}")

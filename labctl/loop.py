@@ -1,0 +1,276 @@
+"""The control loop: acquire, run the pipeline, drive the projector, record, report.
+
+One tick, in DESIGN.md's order: take the latest visible and thermal frames (never a queue of
+stale ones), run the pure :class:`~labctl.pipeline.Pipeline` (track, sample, reconstruct,
+decide, mask), show the mask (or go dark when an interlock says so), record the tick and
+update the status line; then wait for the next deadline on the rig's clock. On hardware the
+clock is the wall clock and the period a deadline; in simulation a virtual clock that runs as
+fast as the machine allows.
+
+However the run ends (programme finished, an aborting interlock, SIGINT/SIGTERM, an
+exception), the projector is made dark first, then the recording is closed with the exit
+status ``completed``, ``aborted`` or ``failed``. An independent watchdog thread darkens the
+projector if the loop stalls.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from labctl.clock import Clock
+from labctl.devices import Projector, ThermalCamera, VisibleCamera
+from labctl.errors import DeviceError
+from labctl.pipeline import Pipeline
+from labctl.tick import TickOutput
+from labctl.safety import REASONS, Watchdog, reasons_from_bits
+
+
+@dataclass
+class Rig:
+    """The three devices and the clock the loop drives, plus how to release them.
+
+    name: as the rig file says. close: releases everything (called once, after dark()).
+    info: descriptive facts for the session record (backend, scene, model choices, ...).
+    """
+
+    name: str
+    visible: VisibleCamera
+    thermal: ThermalCamera
+    projector: Projector
+    clock: Clock
+    close: Callable[[], None] = lambda: None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class TickSink(Protocol):
+    """Where ticks go besides the projector (the session recorder, a test's list)."""
+
+    def tick(self, k: int, out: TickOutput, timing: "TickTiming", visible, thermal) -> None: ...
+
+
+@dataclass(frozen=True)
+class TickTiming:
+    """Loop-side timing of one tick.
+
+    t_loop_s: loop clock at the start of the tick, s since the run began.
+    t_wall_s: wall clock (time.monotonic) at the start of the tick, s.
+    acquire_ms, compute_ms, show_ms: time spent getting frames, in the pipeline, and showing.
+    late: the tick ended after its deadline (hardware) / its compute exceeded the period.
+    """
+
+    t_loop_s: float
+    t_wall_s: float
+    acquire_ms: float
+    compute_ms: float
+    show_ms: float
+    late: bool
+
+
+@dataclass
+class RunResult:
+    """How a run ended and what it measured (``labctl sim --summary-json`` reads it)."""
+
+    exit_status: str
+    message: str
+    ticks: int
+    duration_s: float
+    wall_s: float
+    compute_ms: list[float]
+    late_ticks: int
+    unused_visible: int
+    unused_thermal: int
+    snaps: list[tuple[float, float, str, float]]
+    hold_kbar_sq_err_sum: float
+    hold_kbar_count: int
+    safety_ticks: dict[str, int]
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    @property
+    def tracking_error_kbar_rms(self) -> float:
+        return math.sqrt(self.hold_kbar_sq_err_sum / self.hold_kbar_count) if self.hold_kbar_count else math.nan
+
+    def summary(self) -> dict[str, Any]:
+        comp = np.asarray(self.compute_ms) if self.compute_ms else np.zeros(1)
+        return {
+            "exit_status": self.exit_status,
+            "message": self.message,
+            "ticks": self.ticks,
+            "duration_s": round(self.duration_s, 6),
+            "wall_s": round(self.wall_s, 3),
+            "realtime_factor": round(self.realtime_factor, 3) if math.isfinite(self.realtime_factor) else None,
+            "tick_compute_ms": {"median": round(float(np.median(comp)), 4),
+                                "p99": round(float(np.percentile(comp, 99)), 4)},
+            "late_ticks": self.late_ticks,
+            "unused_frames": {"visible": self.unused_visible, "thermal": self.unused_thermal},
+            "tracking_error_kbar_rms": None if math.isnan(self.tracking_error_kbar_rms)
+            else round(self.tracking_error_kbar_rms, 6),
+            "snaps": [{"t_s": round(t, 4), "alpha": round(a, 6), "direction": d,
+                       "alpha_measured": None if math.isnan(am) else round(am, 6)} for t, a, d, am in self.snaps],
+            "safety_ticks": dict(self.safety_ticks),
+        }
+
+
+class StopRequest:
+    """Set by SIGINT/SIGTERM (or a caller) to end the run as ``aborted`` at the next tick."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.reason = ""
+
+    def set(self, reason: str) -> None:
+        self.reason = reason
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+
+class Loop:
+    """Runs a :class:`Pipeline` on a :class:`Rig` until the programme ends or something stops it.
+
+    period_s: tick period (111 ms: the thermal camera's rate). frame_timeout_s: how long to
+    wait for a frame before that counts as a device error. watchdog_timeout_s: wall time
+    without a tick before the watchdog darkens the projector. sinks: receive every tick.
+    status: called with each tick's output and timing (the live status line).
+    """
+
+    def __init__(self, rig: Rig, pipeline: Pipeline, *, period_s: float = 0.111, frame_timeout_s: float = 0.5,
+                 watchdog_timeout_s: float = 2.0, sinks: tuple[TickSink, ...] = (),
+                 status: Callable[[TickOutput, TickTiming], None] | None = None,
+                 stop: StopRequest | None = None):
+        self.rig = rig
+        self.pipeline = pipeline
+        self.period_s = period_s
+        self.frame_timeout_s = frame_timeout_s
+        self.watchdog_timeout_s = watchdog_timeout_s
+        self.sinks = sinks
+        self.status = status
+        self.stop = stop or StopRequest()
+
+    def run(self) -> RunResult:
+        """Run to the end; the projector is dark when this returns or raises."""
+        rig, clock = self.rig, self.rig.clock
+        projector = rig.projector
+        result = RunResult("failed", "", 0, 0.0, 0.0, [], 0, 0, 0, [], 0.0, 0, {})
+        counts = {name: 0 for name in REASONS}
+        wall0 = time.monotonic()
+        t_start = clock.now_s()
+        watchdog = Watchdog(projector.dark, timeout_s=self.watchdog_timeout_s)
+        k = 0
+        try:
+            projector.dark()
+            watchdog.start()
+            while True:
+                deadline = t_start + k * self.period_s
+                clock.sleep_until(deadline)
+                t_wall = time.monotonic()
+                t_loop = clock.now_s() - t_start
+                start_lateness_s = t_loop - (deadline - t_start)
+                extra = 0
+                if watchdog.fired.is_set():
+                    extra |= REASONS["watchdog"]
+                if self.stop.is_set():
+                    extra |= REASONS["interrupted"]
+                a0 = time.perf_counter()
+                try:
+                    vis = rig.visible.latest(self.frame_timeout_s)
+                    th = rig.thermal.latest(self.frame_timeout_s)
+                except DeviceError as exc:
+                    projector.dark()
+                    result.exit_status, result.message = "failed", f"device error: {exc}"
+                    break
+                a1 = time.perf_counter()
+                out = self.pipeline.step(t_loop, vis, th, extra_safety_bits=extra)
+                a2 = time.perf_counter()
+                try:
+                    if out.dark:
+                        projector.dark()
+                    else:
+                        projector.show(out.mask, timeout_s=self.frame_timeout_s)
+                except DeviceError as exc:
+                    projector.dark()
+                    result.exit_status, result.message = "failed", f"device error: {exc}"
+                    break
+                a3 = time.perf_counter()
+                watchdog.kick()
+                compute_ms = 1e3 * (a2 - a1)
+                # late: the tick's own work (pipeline and projector; getting the latest frames is
+                # near-instant on the rig, and in simulation is the world's cost, not ours) ended
+                # past the next deadline
+                late = start_lateness_s + (a3 - a1) > self.period_s
+                timing = TickTiming(t_loop, t_wall, 1e3 * (a1 - a0), compute_ms, 1e3 * (a3 - a2), late)
+                result.compute_ms.append(out.compute_ms)
+                result.late_ticks += int(late)
+                for name in reasons_from_bits(out.safety_bits):
+                    counts[name] += 1
+                if out.segment_kind == "hold":
+                    ok = out.kbar_valid & out.track.valid & out.reachable & self.pipeline.allowed
+                    err = out.kbar_per_L[ok] - out.target_kbar_per_L[ok]
+                    result.hold_kbar_sq_err_sum += float(np.sum(err * err))
+                    result.hold_kbar_count += int(err.size)
+                for sink in self.sinks:
+                    sink.tick(k, out, timing, vis, th)
+                if self.status is not None:
+                    self.status(out, timing)
+                k += 1
+                result.ticks = k
+                result.duration_s = t_loop
+                if out.abort:
+                    projector.dark()
+                    reasons = ", ".join(r for r in reasons_from_bits(out.safety_bits))
+                    if out.safety_bits & REASONS["interrupted"]:
+                        result.exit_status, result.message = "aborted", self.stop.reason or "interrupted"
+                    else:
+                        result.exit_status, result.message = "failed", f"safety abort: {reasons}"
+                    break
+                if self.pipeline.finished:
+                    result.exit_status, result.message = "completed", "programme finished"
+                    break
+        except BaseException as exc:
+            projector.dark()
+            result.exit_status = "aborted" if isinstance(exc, KeyboardInterrupt) else "failed"
+            result.message = f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            projector.dark()
+            watchdog.stop()
+            result.wall_s = time.monotonic() - wall0
+            result.snaps = list(self.pipeline.state.snaps)
+            result.safety_ticks = {k_: v for k_, v in counts.items() if v}
+            result.unused_visible = int(getattr(rig.visible, "unused_frames", 0))
+            result.unused_thermal = int(getattr(rig.thermal, "unused_frames", 0))
+            self.result = result
+        return result
+
+
+def install_signal_handlers(stop: StopRequest) -> Callable[[], None]:
+    """SIGINT/SIGTERM end the run as ``aborted`` at the next tick; returns a function that
+    restores the previous handlers. A second SIGINT raises KeyboardInterrupt at once."""
+    previous = {}
+
+    def handler(signum, frame):
+        if stop.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        stop.set(f"stopped by {signal.Signals(signum).name}")
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread
+            pass
+
+    def restore() -> None:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+    return restore
