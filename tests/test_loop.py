@@ -1,0 +1,144 @@
+"""The closed loop on the simulated rig: a snap is seen and ends its segment, and every
+interlock darkens the projector within a tick of its fault (faults injected in the devices)."""
+
+import time
+
+import numpy as np
+import pytest
+
+from labctl.cli._experiment import build_pipeline
+from labctl.config import Section
+from labctl.loop import Loop, Rig, StopRequest
+from labctl.protocol import parse_protocol
+from labctl.safety import REASONS
+from sim.devices import SimRig
+from sim.faults import Fault
+from sim.scene import default_scene
+
+PERIOD = 0.111
+
+
+def protocol(program, **extra):
+    data = {"protocol": "test", "profiles": [{"name": "rect", "width": 0.7}], "program": program, **extra}
+    return parse_protocol(Section(data, "test.yaml"))
+
+
+class Ticks:
+    """A sink keeping every tick's output (and the projector state right after it)."""
+
+    def __init__(self, sim_rig):
+        self.sim_rig = sim_rig
+        self.rows = []
+
+    def tick(self, k, out, timing, visible, thermal):
+        self.rows.append((out, self.sim_rig.projector.is_dark))
+
+
+def run(proto, faults=(), stop_at_s=None, sink_delay_s=0.0, watchdog_timeout_s=2.0):
+    sim_rig = SimRig(default_scene(), faults=faults)
+    pipe = build_pipeline(proto, sim_rig.calibration, sim_rig.scene.geometry, sim_rig.projector.size_px,
+                          ambient_c=sim_rig.scene.heat.ambient_c)
+    rig = Rig("sim", sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
+    ticks = Ticks(sim_rig)
+    stop = StopRequest()
+    sinks = [ticks]
+    if stop_at_s is not None or sink_delay_s:
+        class Control:
+            def tick(self, k, out, timing, visible, thermal):
+                if stop_at_s is not None and out.t_s >= stop_at_s:
+                    stop.set("test stop")
+                if sink_delay_s and k == 5:
+                    time.sleep(sink_delay_s)
+        sinks.append(Control())
+    result = Loop(rig, pipe, sinks=tuple(sinks), stop=stop, watchdog_timeout_s=watchdog_timeout_s).run()
+    return result, ticks.rows, sim_rig
+
+
+HEAT = [{"hold": 0.5}, {"step_to": 1.5}, {"hold": 4.5}]
+
+
+def test_fast_ramp_snaps_down_and_the_snap_ends_the_ramp():
+    proto = protocol([{"hold": 1.0}, {"ramp_to": 3.5, "rate": 0.25, "until": "snap-down"}, {"hold": 2.0}])
+    result, rows, sim_rig = run(proto)
+    assert result.exit_status == "completed", result.message
+    assert len(result.snaps) == 1
+    t_snap, alpha_snap, direction, _ = result.snaps[0]
+    assert direction == "down"
+    # the ramp ended at the snap: the run is the snap time plus the 2 s hold, not the full ramp
+    assert result.duration_s == pytest.approx(t_snap + 2.0, abs=2 * PERIOD)
+    # the world agrees: it snapped once, and the arch ends down
+    assert sim_rig.world.centre_height_mm() < 0
+    heights = np.array([r[0].centre_height_L for r in rows])
+    assert heights[0] > 0.05 and heights[-1] < -0.05
+    assert sim_rig.projector.is_dark
+
+
+def test_all_clear_run_lights_the_strip_and_ends_dark():
+    result, rows, sim_rig = run(protocol(HEAT))
+    assert result.exit_status == "completed"
+    lit = [out.lit.sum() for out, _ in rows]
+    assert max(lit) > 50 and all(out.safety_bits == 0 for out, _ in rows[3:])
+    assert sim_rig.projector.is_dark and sim_rig.projector.shown_count > 10
+
+
+def first_dark_after(rows, t0):
+    for out, dark in rows:
+        if out.t_s >= t0 and out.dark:
+            return out
+    return None
+
+
+@pytest.mark.parametrize("fault, reason, delay_s", [
+    (Fault("stale", "visible", at_s=2.0, until_s=2.8), "visible-stale", 0.5),
+    (Fault("stale", "thermal", at_s=2.0, until_s=2.8), "thermal-stale", 0.5),
+    (Fault("frozen", "thermal", at_s=2.0, until_s=2.8), "thermal-stale", 1 / 8.7),  # next thermal frame
+    (Fault("blank", "visible", at_s=2.0, until_s=2.5, level=0.0), "tracking-lost", 0.0),
+])
+def test_each_camera_fault_darkens_within_a_tick_and_clears(fault, reason, delay_s):
+    result, rows, sim_rig = run(protocol(HEAT), faults=(fault,))
+    assert result.exit_status == "completed", result.message
+    out = first_dark_after(rows, fault.at_s)
+    assert out is not None and out.safety_bits & REASONS[reason]
+    # dark within one tick of the fault becoming detectable (stale: after max_stale_s)
+    assert out.t_s <= fault.at_s + delay_s + 1.5 * PERIOD
+    # while dark nothing is lit and the projector really is dark
+    for o, projector_dark in rows:
+        if o.dark:
+            assert not o.lit.any() and projector_dark
+    # and the run recovers after the fault ends
+    assert any(not o.dark and o.lit.any() for o, _ in rows if o.t_s > fault.until_s + 0.7)
+
+
+def test_over_temperature_darkens_and_latches():
+    proto = protocol([{"hold": 0.3}, {"step_to": 4.0}, {"hold": 6.0}],
+                     limits={"max_temp_c": 40.0}, target={"headroom_k": 0.0})
+    result, rows, _ = run(proto)
+    hot = [o for o, _ in rows if o.safety_bits & REASONS["over-temperature"]]
+    assert hot, "the strip never exceeded 40 C"
+    first = next(i for i, (o, _) in enumerate(rows) if np.max(o.temp_c[o.temp_valid]) > 40.0)
+    assert rows[first][0].dark  # the tick that measures it goes dark
+    assert all(not o.lit.any() for o in hot)
+
+
+def test_device_error_fails_the_run_projector_dark():
+    result, rows, sim_rig = run(protocol(HEAT), faults=(Fault("error", "thermal", at_s=1.5, error="timeout"),))
+    assert result.exit_status == "failed" and "thermal" in result.message
+    assert rows[-1][0].t_s < 1.5 + PERIOD and sim_rig.projector.is_dark
+
+
+def test_projector_error_fails_the_run_dark():
+    result, _, sim_rig = run(protocol(HEAT), faults=(Fault("error", "projector", at_s=1.0),))
+    assert result.exit_status == "failed" and "projector" in result.message
+    assert sim_rig.projector.is_dark
+
+
+def test_stop_request_aborts_dark():
+    result, rows, sim_rig = run(protocol(HEAT), stop_at_s=1.5)
+    assert result.exit_status == "aborted" and "test stop" in result.message
+    assert rows[-1][0].safety_bits & REASONS["interrupted"] and sim_rig.projector.is_dark
+
+
+def test_watchdog_darkens_a_stalled_loop():
+    result, rows, sim_rig = run(protocol(HEAT), sink_delay_s=0.6, watchdog_timeout_s=0.2)
+    assert result.exit_status == "failed" and "watchdog" in result.message
+    assert sim_rig.projector.dark_count >= 2 and sim_rig.projector.is_dark
