@@ -97,16 +97,17 @@ class Scene:
         self.eq = ps.arch("up")
         self.cam = ps.rig().visible
         shape = ps.stations_mm(self.eq)
-        lower = shape * np.array([1.0, 0.97])
         self.frames = [ps.render_visible(shape, seed=100 + k) for k in range(3)]
-        self.prior_frames = [ps.render_visible(lower, seed=200 + k) for k in range(3)]
+        # the previous tick's frames: the arch 3 % lower (~3 px at the centre) and 10 % lower
+        self.prior_frames = {step: [ps.render_visible(shape * np.array([1.0, 1.0 - step]), seed=200 + k)
+                                    for k in range(3)] for step in (0.03, 0.10)}
         self.thermal = {size: [ps.render_thermal(self.eq, ps.bump_temperature, seed=300 + k, thermal_size=size,
                                                  counter=k + 1) for k in range(3)]
                         for size in ((160, 120), (640, 480))}
         self.calib = {size: ps.calibration(thermal_size=size) for size in self.thermal}
 
-    def priors(self, cfg: TrackingConfig):
-        return [track(img, None, self.geo, self.cam, cfg) for img in self.prior_frames]
+    def priors(self, cfg: TrackingConfig, step: float = 0.03):
+        return [track(img, None, self.geo, self.cam, cfg) for img in self.prior_frames[step]]
 
     def centreline_rms(self, trk) -> float:
         err = np.linalg.norm(trk.xy_px - ps.truth_px(self.cam, self.eq, trk.s), axis=1)
@@ -122,11 +123,14 @@ class Scene:
 
 def bench_tracking(sc: Scene, repeats: int) -> str:
     rows = []
-    configs = [TrackingConfig(n_stations=n, refine_passes=p) for n in (101, 201, 401) for p in (1, 2, 3)]
-    configs += [TrackingConfig(lines_per_profile=1), TrackingConfig(lines_per_profile=5),
-                TrackingConfig(smooth_profiles=False)]
-    for cfg in configs:
-        priors = sc.priors(cfg)
+    forced = dict(converge_px=1e-6, converge_rad=1e-9)  # run exactly refine_passes passes
+    configs = [(0.03, TrackingConfig(n_stations=n)) for n in (101, 201, 401)]
+    configs += [(0.03, TrackingConfig(lines_per_profile=k)) for k in (1, 5)]
+    configs += [(0.03, TrackingConfig(smooth_profiles=False))]
+    configs += [(0.10, TrackingConfig(refine_passes=p, **forced)) for p in (1, 2, 3)]
+    configs += [(0.10, TrackingConfig())]
+    for step, cfg in configs:
+        priors = sc.priors(cfg, step)
         res = []
         med = []
         mins = []
@@ -141,13 +145,14 @@ def bench_tracking(sc: Scene, repeats: int) -> str:
             passes.append(det.passes)
         cl = np.mean([sc.centreline_rms(t) for t in res])
         errs = np.array([sc.shape_errors(t, ShapeConfig()) for t in res])
-        rows.append([str(cfg.n_stations), str(cfg.refine_passes), str(cfg.lines_per_profile),
+        rows.append([f"{100 * step:.0f} %", str(cfg.n_stations), str(cfg.refine_passes) + (
+                     " (forced)" if cfg.converge_px < 1e-3 else ""), str(cfg.lines_per_profile),
                      "yes" if cfg.smooth_profiles else "no", f"{np.mean(passes):.1f}",
                      f"{1e3 * np.median(med):.2f}", f"{1e3 * np.min(mins):.2f}", f"{1e3 * np.median(cpus):.2f}",
                      f"{cl:.4f}",
                      f"{errs[:, 0].mean():.4f}", f"{errs[:, 1].mean():.4f}"])
-    return table("Tracking (follow from a 3 px step), default scene",
-                 ["stations", "max passes", "lines", "smooth", "passes", "median ms", "min ms", "cpu ms", "centreline px",
+    return table("Tracking (follow from the previous tick's track; the arch rose by 3 % (~3 px) or 10 % (~11 px))",
+                 ["step", "stations", "max passes", "lines", "smooth", "passes", "median ms", "min ms", "cpu ms", "centreline px",
                   "centre h px", "curvature 1/L"], rows)
 
 
@@ -195,6 +200,29 @@ def bench_thermal(sc: Scene, repeats: int) -> str:
     return table("Thermal sampling + kbar reconstruction, default scene (bump 24 -> 48 C)",
                  ["thermal", "stations", "setting", "sample median ms", "min ms", "cpu ms", "kbar ms", "T rms K", "T max K",
                   "drift px"], rows)
+
+
+def bench_heated_background(sc: Scene, repeats: int) -> str:
+    """Accuracy and exclusions when the projector's light heats the background beside the
+    lit part of the strip (tests/test_thermal_sampling.heated_background: 15 K at full
+    light, the strip's own shadow, spread by heat in the backdrop)."""
+    from test_thermal_sampling import heated_background
+
+    rows = []
+    trk = track(sc.frames[0], None, sc.geo, sc.cam)
+    cal = sc.calib[(160, 120)]
+    for margin, spread in ((0.25, 2.0), (0.25, 1.0), (0.5, 1.0), (0.1, 0.5), (1.0, 0.5)):
+        frame = ps.render_thermal(sc.eq, ps.bump_temperature, seed=500, background_c=heated_background(trk, margin, spread))
+        cells = [f"{margin:g}", f"{spread:g}"]
+        for limit in (0.5, 1.0, 1e9):
+            smp, _ = sample_temperature(frame, trk, cal, sc.geo, ThermalConfig(max_background_error_k=limit), None)
+            err = smp.temp_c - ps.bump_temperature(trk.s)
+            v = smp.valid
+            cells += [f"{v.mean():.2f}", f"{ps.rms(err[v]):.2f}", f"{np.max(np.abs(err[v])):.2f}"]
+        rows.append(cells)
+    return table("Heated background (160 x 120): valid fraction, T rms K, T max K at max_background_error_k = "
+                 "0.5 (default) | 1.0 | no check",
+                 ["margin mm", "spread mm", "valid", "rms", "max", "valid", "rms", "max", "valid", "rms", "max"], rows)
 
 
 def bench_shape(sc: Scene, repeats: int) -> str:
@@ -261,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     for size in sc.thermal:
         sample_temperature(sc.thermal[size][0], trk, sc.calib[size], sc.geo)
     measure_shape(trk, sc.geo, sc.cam)
-    for part in (bench_tick, bench_tracking, bench_thermal, bench_shape, bench_acquisition):
+    for part in (bench_tick, bench_tracking, bench_thermal, bench_heated_background, bench_shape, bench_acquisition):
         print(part(sc, args.repeats), flush=True)
     print(f"\n(total {time.perf_counter() - t0:.0f} s)")
     return 0

@@ -293,3 +293,28 @@ def test_strip_partly_out_of_frame(shift_mm):
     follow = track(img, trk, GEO, cam, CFG)
     assert "partly-out" in follow.flags
     assert ps.rms(errors_px(follow, eq, cam)[follow.valid & (np.abs(follow.s) < AWAY)]) <= 0.1
+
+
+def test_stages_accept_the_whole_perception_config_and_reuse_world_positions(up_frame, up_track):
+    from labctl.perception import PerceptionConfig, measure_shape
+    from labctl.perception.tracking import track_world_mm
+
+    eq, img = up_frame
+    trk0, _ = up_track
+    cfg = PerceptionConfig(tracking=TrackingConfig(n_stations=101))
+    assert cfg.n_stations == 101
+    trk = track(img, None, GEO, CAM, cfg)
+    assert trk.n == 101 and trk.found
+    assert measure_shape(trk, GEO, CAM, cfg).state == 1
+    with pytest.raises(TypeError, match="TrackingConfig"):
+        track(img, None, GEO, CAM, object())
+    # the world positions remembered for a returned track are those of its pixels
+    world = track_world_mm(trk0, CAM)
+    np.testing.assert_allclose(world, CAM.pixel_to_world(trk0.xy_px), atol=1e-9)
+    assert not world.flags.writeable
+    # a track built elsewhere (or a copy) is converted afresh, never confused with another
+    copy = Track(trk0.s, trk0.xy_px + 5.0, trk0.tangent_rad, trk0.valid, trk0.width_px, trk0.quality)
+    np.testing.assert_allclose(track_world_mm(copy, CAM), CAM.pixel_to_world(copy.xy_px), atol=1e-12)
+    # following from a track with other stations resamples it by its labels
+    out = track(img, trk, GEO, CAM, CFG)
+    assert out.n == CFG.n_stations and ps.rms(errors_px(out, eq)[np.abs(out.s) < AWAY]) <= 0.1
