@@ -42,7 +42,7 @@ from __future__ import annotations
 import abc
 import collections
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -301,7 +301,10 @@ class SimThermalCamera(_SimCamera):
         bg = None
         if self.renderer is not None:
             rise = world.backdrop_rise_k()
-            bg = self._static_bg if rise is None else self._static_bg + rise
+            if rise is not None and rise.any():
+                bg = self._static_bg + rise
+            else:  # a uniform background renders faster as a scalar
+                bg = self._static_bg if self.spec.spots else float(self.rig.scene.heat.ambient_c)
         snap = _Snapshot(k, self._live_counter, t_dev, t_shape, t_avail, truth, self._previous_mm,
                          background_c=bg, clamp_temp_c=world.heat.clamp_temp_c,
                          ffc_state=ffc)

@@ -91,7 +91,6 @@ gives the defaults. :func:`build_optics` turns a scene into the rig's
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -102,6 +101,7 @@ from labctl.frames import FfcState
 from labctl.kbar_curve import KbarCurve, load_kbar_curve
 from labctl.strip import StripGeometry
 from sim.bc import BC
+from sim.faults import parse_faults
 from sim.heat import Scheme
 from sim.irradiance import ProjectorLight
 from sim.material import ROOM_TEMP_C, StripThermal, default_kbar_curve
@@ -109,6 +109,7 @@ from sim.optics import (CameraPose, RigOptics, camera_from_pose, default_clamps,
                         default_thermal_pose, default_visible_pose)
 from sim.render_thermal import ThermalSettings, ThermalSpot
 from sim.render_visible import VisibleSettings
+from sim.rod import DT_MAX
 from sim.rod_units import Damping, StripMaterial
 
 __all__ = [
@@ -448,7 +449,6 @@ def _read_shape(sec: Section) -> ShapeSpec:
     tol = sec.number("auto_tolerance", 0.01, min=0.0, min_inclusive=False, max=1.0)
     n_modes = sec.integer("n_modes", 64, min=4, max=400)
     segs = sec.integer("rod_segments", 100, min=8, max=2000)
-    from sim.rod import DT_MAX
     rod_dt = sec.number("rod_dt", 2e-3, min=0.0, min_inclusive=False, max=DT_MAX)
     change = sec.number("branch_change", 0.3, min=0.0, min_inclusive=False, max=2.0)
     hb = sec.raw("handback_tolerance", None)
@@ -606,8 +606,6 @@ def scene_from_mapping(data: dict, file: str | None = None) -> Scene:
     width = geometry.band_width_mm
     visible = _read_visible(sec.section("visible"), seed, width)
     thermal = _read_thermal(sec.section("thermal"), seed, width)
-    from sim.faults import parse_faults
-
     faults = parse_faults(sec.sections("faults", []))
     sec.reject_unknown()
     return Scene(name, seed, geometry, bc, state, imperfection, thermal_props, mech, damping, curve, source, heat,

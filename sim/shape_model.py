@@ -31,9 +31,9 @@ the minimum of G = a fold, or at f_1 = a branch point when mode 1 is not excited
 two spikes +-sqrt(eps - ...) theta_0 at f_0 when mode 0 is not excited. Shapes:
 theta = theta0 + sum_i (c_i - alpha_i) theta_i, c_i = alpha_i f_i / (f_i - f); positions
 y = int theta, x = int (1 - theta^2 / 2) (the shallow constraint, so the end lands on the
-clamp). Cost: ~0.1-0.3 ms per step. Expected error: relative centre height ~ eps / 3
-against the elastica (0.4% at eps = 1.2%, 5% at 15%: PHYSICS.md section 4), threshold
-6e-4 at 1.2% (docs/sim.md has the bench).
+clamp). Cost: ~0.25 ms per step. Expected error against the elastica on the same kbar
+(bench/sim.py): centre height +eps / 3 (+0.38% at eps = 1.2%, +5% at 15%), threshold
++0.055 eps (+6.1e-4 at 1.2%, +8.6e-3 at 15%).
 
 ``nonlinear`` (:class:`NonlinearBranch`): :func:`sim.elastica.track` (Newton warm-started
 from the previous equilibrium, stability by the constrained second variation) on kbar as
@@ -610,15 +610,18 @@ class RodDynamics:
 
 
 def expected_error(model: str, eps: float, rod_segments: int = 100) -> dict[str, float]:
-    """Expected relative errors of a model against the exact elastica (docs/sim.md, bench/sim.py).
+    """Expected relative errors of a model against the exact elastica (measured: bench/sim.py,
+    docs/sim.md; docs/rod.md for the rod).
 
-    centre_height: relative error of the centre height; threshold: relative error of a
-    snap threshold (top-hat 0.7). shallow: eps / 3 in height (PHYSICS.md section 4's Euler
-    table: 0.38% at 1.2%, 1.6% at 5%, 5.0% at 15%) and the measured top-hat threshold error
-    (6.1e-4 at eps = 1.2%, growing ~ eps). nonlinear: its mesh, ~1e-9. rod: docs/rod.md.
+    centre_height: relative error of the centre height; threshold: relative error of a snap
+    threshold (top-hat 0.7, clamped). shallow: eps / 3 in height (PHYSICS.md section 4's Euler
+    table and the bench: 0.31-0.34 eps over eps = 1.2-15%) and 0.055 eps in threshold (bench:
+    0.051-0.057 eps), both overestimates of the shallow arch's height and threshold.
+    nonlinear: the spectral mesh, ~1e-9. rod: second order in 1 / N (docs/rod.md, N = 100:
+    1.8e-4 height, 4.8e-4 threshold, low).
     """
     if model == "shallow":
-        return {"centre_height": eps / 3.0, "threshold": 0.05 * eps}
+        return {"centre_height": eps / 3.0, "threshold": 0.055 * eps}
     if model == "nonlinear":
         return {"centre_height": 1e-9, "threshold": 1e-9}
     if model == "rod":
@@ -643,8 +646,10 @@ class ModelReport:
     chosen: the scene's choice resolved ("shallow", "nonlinear" or "rod"); in_use: what ran
     the last step ("rod" during a snap); expected_error: of the chosen model (see
     :func:`expected_error`); snaps: branch losses handed to the rod; handbacks: returns to
-    quasi-static; dynamic_s: world time spent on the rod; events: (t_s, "lost" | "handback"
-    | "continuous", centre height in L) in order.
+    quasi-static; dynamic_s: world time spent on the rod; events: (t_s, "lost" | "handback",
+    centre height in L, detail) in order; detail is, for a hand-back, the relative RMS theta
+    difference between the rod's shape and the quasi-static state taken over (the jump the
+    hand-back makes), NaN for a loss.
     """
 
     chosen: str
@@ -710,7 +715,7 @@ class ShapeModel:
                 self.report.in_use = self.report.chosen
                 return st
             self.report.snaps += 1
-            self.report.events.append((t_s - dt_s, "lost", self.state.centre_height))
+            self.report.events.append((t_s - dt_s, "lost", self.state.centre_height, math.nan))
             self.rod = RodDynamics(self.bc, self.eps, self.z, self.state, self._v, bending_time_s=self.t_b,
                                    n_segments=self.spec.rod_segments, dt=self.spec.rod_dt, damping=self.damping,
                                    grid_points=self.spec.grid_points)
@@ -729,5 +734,5 @@ class ShapeModel:
                 self.rod = None
                 self.report.handbacks += 1
                 self.report.in_use = self.report.chosen
-                self.report.events.append((t_s, "handback", self.state.centre_height))
+                self.report.events.append((t_s, "handback", self.state.centre_height, found[1]))
         return self.state

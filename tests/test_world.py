@@ -108,6 +108,23 @@ def test_nonlinear_branch_is_lost_at_the_continuation_threshold():
     assert b.track(COLD + 1.0005 * ref * p) is None
 
 
+@pytest.mark.parametrize("bc", ["clamped", "pinned", "mixed"])
+def test_shallow_and_nonlinear_agree_as_eps_goes_to_zero(bc):
+    """Same kbar, every boundary condition: the shallow shape converges to the elastica's at
+    first order in eps (PHYSICS.md section 4: h error ~ eps / 3)."""
+    v = -0.5 + 0.3 * np.sin(3.0 * KNOTS)
+    errs = []
+    for eps in (0.002, 0.012):
+        a = ShallowBranch(bc, eps, KNOTS).start(v, True)
+        b = NonlinearBranch(bc, eps, KNOTS).start(v, True)
+        err = a.centre_height / b.centre_height - 1.0
+        assert 0.0 < err < eps / 2.0
+        assert a.distance(b) < eps / 2.0
+        assert abs(a.y[-1]) < 1e-12 and a.x[-1] == pytest.approx(1.0 - eps, abs=1e-12)
+        errs.append(err)
+    assert errs[1] / errs[0] > 3.0
+
+
 def test_shape_model_snaps_with_the_rod_and_hands_back():
     eps = 0.012
     p = top_hat(0.7)(KNOTS)
@@ -128,6 +145,7 @@ def test_shape_model_snaps_with_the_rod_and_hands_back():
             break
     r = model.report
     assert r.snaps == 1 and r.handbacks == 1 and [e[1] for e in r.events] == ["lost", "handback"]
+    assert r.events[1][3] <= model.handback_tolerance
     assert model.state.centre_height < 0 and r.in_use == "shallow"
     assert 0.1 < r.dynamic_s < 4.0
     # the handed-back state is the shallow down state of this kbar
@@ -260,7 +278,6 @@ def test_heating_the_centre_snaps_down_and_heating_the_edges_snaps_back():
     phase, t_phase, rate = "centre", 0.0, (0.03, 0.04)
     tick = 1.0 / 9.0
     k = 0
-    lost_seen = 0
     while rig.clock.now_s() < 90.0:
         tr = rig.truth()
         on = np.abs(tr.s) < 0.35 if phase == "centre" else np.abs(tr.s) > 0.35
@@ -284,7 +301,7 @@ def test_heating_the_centre_snaps_down_and_heating_the_edges_snaps_back():
     lost = [e for e in events if e[1] == "lost"]
     cool = sc.thermal_props.cooling_time_s
     summary = []
-    for n, (t_lost, _, h_before) in enumerate(lost):
+    for n, (t_lost, _, h_before, _) in enumerate(lost):
         opposes = "up" if h_before > 0 else "down"
         assert opposes == ("up", "down")[n]
         i = next(j for j, r in enumerate(records) if r[5] > 2 * n)  # first record after the loss
