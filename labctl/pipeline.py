@@ -153,7 +153,7 @@ class Pipeline:
             visible_age_s=t_s - st.last_visible_new_t_s, thermal_age_s=t_s - st.last_thermal_new_t_s,
             thermal_frozen=bool(thermal.frozen), on=on,
             extra_bits=extra_safety_bits), st.safety_state, self.limits)
-        lit = on & ~verdict.dark
+        lit = on if not verdict.dark else np.zeros_like(on)
         st.last_alpha_measured = alpha_measured
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 

@@ -29,6 +29,7 @@ def tick_fields(n: int, n_modes: int, n_profiles: int) -> list[tuple[str, tuple[
         ("thermal_t_device_s", (), "f8", "s", "device timestamp of the thermal frame used"),
         ("thermal_counter", (), "i8", "", "device frame counter of the thermal frame used"),
         ("thermal_frozen", (), "?", "", "the thermal camera reported a frozen (FFC) frame"),
+        ("thermal_ffc_state", (), "u1", "", "flat-field-correction state with the frame (labctl.frames.FfcState)"),
         ("thermal_fresh", (), "?", "", "the thermal frame was new data (not stale)"),
         ("acquire_ms", (), "f4", "ms", "time to get both frames"),
         ("show_ms", (), "f4", "ms", "time to hand the mask to the projector"),
@@ -99,9 +100,10 @@ class SessionRecorder:
             "t_loop_s": timing.t_loop_s, "t_wall_s": timing.t_wall_s,
             "visible_t_device_s": visible.t_device_s, "visible_counter": visible.counter,
             "thermal_t_device_s": thermal.t_device_s, "thermal_counter": thermal.counter,
-            "thermal_frozen": bool(thermal.frozen), "thermal_fresh": out.thermal_fresh,
+            "thermal_frozen": bool(thermal.frozen), "thermal_ffc_state": np.uint8(int(thermal.ffc_state)),
+            "thermal_fresh": out.thermal_fresh,
             "acquire_ms": timing.acquire_ms, "show_ms": timing.show_ms, "late": timing.late,
-            "alpha_per_L": out.alpha_per_L, "alpha_measured_per_L": out.alpha_measured_per_L, "weights": out.weights, "segment": out.segment, "events": out.events,
+            "alpha_per_L": out.alpha_per_L, "alpha_measured_per_L": out.alpha_measured_per_L, "weights": out.weights, "segment": out.segment, "events": np.uint8(out.events),
             "track_xy_px": tr.xy_px, "track_valid": tr.valid, "track_quality": tr.quality,
             "track_found": tr.found, "track_width_px": tr.width_px,
             "centre_height_L": out.centre_height_L, "shape_state": out.shape_state,
@@ -111,7 +113,7 @@ class SessionRecorder:
             "kbar_per_L": out.kbar_per_L, "kbar_valid": out.kbar_valid,
             "target_kbar_per_L": out.target_kbar_per_L, "target_temp_c": out.target_temp_c,
             "reachable": out.reachable, "on": out.on, "lit": out.lit,
-            "safety_bits": out.safety_bits, "dark": out.dark,
+            "safety_bits": np.uint16(out.safety_bits), "dark": out.dark,
         }
         values.update({f"stage_ms_{s}": out.stage_ms.get(s, np.nan) for s in STAGES})
         from labctl.recording.schema import StreamFrame

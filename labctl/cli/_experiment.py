@@ -141,6 +141,21 @@ def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px:
                     PipelineSettings(ambient_c=ambient_c))
 
 
+def pipeline_snapshot(pipeline) -> bytes:
+    """What replay needs besides the protocol and calibration to rebuild the same pipeline:
+    the perception settings, the pipeline settings and the strip geometry, as JSON."""
+    import dataclasses
+    import json
+
+    return json.dumps({
+        "version": 1,
+        "perception": dataclasses.asdict(pipeline.perception),
+        "settings": dataclasses.asdict(pipeline.settings),
+        "geometry": dataclasses.asdict(pipeline.geometry),
+        "projector_shape": list(pipeline.mask.shape),
+    }, indent=1).encode()
+
+
 def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c: float, out=None,
                    snapshots: dict | None = None, metadata: dict | None = None, overwrite: bool = False,
                    status: bool = True, perception=None):
@@ -157,6 +172,7 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
 
     pipeline = build_pipeline(protocol, calibration, geometry, rig.projector.size_px, ambient_c=ambient_c,
                               perception=perception)
+    snapshots = {**(snapshots or {}), "pipeline": pipeline_snapshot(pipeline)}
     recorder = None
     line = None
     stop = StopRequest()

@@ -630,7 +630,7 @@ class SessionReader:
                                       f"beyond the end of the file ({size})")
                     if decode_frames:
                         d[i]
-                except (OSError, ValueError) as exc:
+                except (OSError, ValueError, RuntimeError) as exc:  # h5py raises RuntimeError past the EOA
                     problems.append(f"stream {name!r} frame {i} is unreadable ({exc})")
                     ok = i
                     break

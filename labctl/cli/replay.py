@@ -1,0 +1,173 @@
+"""``labctl replay``: run a recorded session's frames through the identical pipeline.
+
+    labctl replay SESSION.h5 [--json] [--set SECTION.FIELD=VALUE ...] [--calibration DIR]
+
+With the recorded configuration it reproduces every recorded decision and says so; with
+overrides (``--set tracking.stations=301``, ``--set control.hysteresis_k=0.5``, another
+calibration folder) it reports where and how the results differ. A truncated or crashed
+session replays what is intact, and says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+ORDER = 35
+
+#: --set names that differ from the settings' own field names
+ALIASES = {"tracking.stations": "tracking.n_stations"}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("replay", help="replay a session's frames through the pipeline and compare decisions",
+                              description=__doc__.split("\n\n", 1)[0])
+    p.add_argument("session", help="session file (.h5) written by labctl sim/run --out")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a perception (tracking., shape., thermal., reconstruct.) or control. setting")
+    p.add_argument("--calibration", metavar="DIR", help="replay with another calibration set")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import yaml
+
+    from labctl.calibration_files import load_calibration_set
+    from labctl.cli import _experiment as X
+    from labctl.config import Section
+    from labctl.errors import UsageError
+    from labctl.loop import Loop, Rig, StopRequest
+    from labctl.perception import perception_config_from_section
+    from labctl.protocol import parse_protocol
+    from labctl.recording.reader import SessionReader
+    from labctl.replay import DecisionComparer, EndOfRecording, ReplayError, ReplayRig, replayable_ticks
+    from labctl.strip import StripGeometry
+
+    path = Path(args.session)
+    if not path.exists():
+        raise UsageError(f"{path}: no such session file")
+    reader = SessionReader(path)
+    notes = []
+    n_ticks = None
+    if reader.state not in ("completed", "aborted", "failed") or reader.opened_as != "closed":
+        n_ticks, problems = replayable_ticks(reader)
+        notes.append(f"the session is {reader.state} ({reader.opened_as}): replaying its {n_ticks} intact "
+                     f"ticks of {reader.n_ticks}")
+        notes += problems[:3]
+    names = reader.snapshot_names
+    for needed in ("protocol", "pipeline"):
+        if needed not in names:
+            raise UsageError(f"{path}: the session has no {needed} snapshot; it was not written by labctl sim/run")
+    proto_text = reader.snapshot("protocol").text
+    protocol = parse_protocol(Section(yaml.safe_load(proto_text), f"{path}:/config/protocol"))
+    pipe_cfg = json.loads(reader.snapshot("pipeline").text)
+    perception_raw = pipe_cfg["perception"]
+    control_over = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or "." not in key:
+            raise UsageError(f"--set {item}: expected SECTION.FIELD=VALUE")
+        key = ALIASES.get(key, key)
+        section, fld = key.split(".", 1)
+        parsed = yaml.safe_load(value)
+        if section == "control":
+            control_over[fld] = parsed
+        elif section in perception_raw:
+            if fld not in perception_raw[section]:
+                raise UsageError(f"--set {item}: {section} has no setting {fld!r} "
+                                 f"(known: {', '.join(sorted(perception_raw[section]))})")
+            perception_raw[section][fld] = parsed
+        else:
+            raise UsageError(f"--set {item}: unknown section {section!r} "
+                             f"(tracking, shape, thermal, reconstruct, control)")
+    perception = perception_config_from_section(Section(perception_raw, "--set"))
+    if control_over:
+        ctl = dataclasses.asdict(protocol.control)
+        unknown = sorted(set(control_over) - set(ctl))
+        if unknown:
+            raise UsageError(f"--set control.{unknown[0]}: unknown control setting (known: {', '.join(sorted(ctl))})")
+        protocol = dataclasses.replace(protocol, control=dataclasses.replace(protocol.control, **control_over))
+    geometry = StripGeometry(**pipe_cfg["geometry"])
+    calibration = _calibration(reader, args.calibration, load_calibration_set)
+    ambient = float(pipe_cfg["settings"]["ambient_c"])
+    shape = tuple(pipe_cfg["projector_shape"])
+
+    replay = ReplayRig.open(reader, 0.111, shape, n_ticks)
+    rig = Rig("replay", replay.visible, replay.thermal, replay.projector, replay.clock)
+    pipeline = X.build_pipeline(protocol, calibration, geometry, replay.projector.size_px, ambient_c=ambient,
+                                perception=perception)
+    stop = StopRequest()
+    recorded_stations = geometry.stations(int(json.loads(reader.snapshot("pipeline").text)
+                                              ["perception"]["tracking"]["n_stations"]))
+    masks = (lambda k: reader.frame_at_tick("mask", k).image) if "mask" in reader.streams else (lambda k: None)
+    comparer = DecisionComparer(replay.ticks, recorded_stations, pipeline.stations, masks, stop)
+    status = None
+    if not args.quiet and not args.json:
+        from labctl.status import StatusLine
+
+        status = StatusLine(float(replay.ticks["t_loop_s"][-1]), label="replay")
+    try:
+        Loop(rig, pipeline, sinks=(comparer,), status=status, stop=stop, watchdog_timeout_s=60.0).run()
+    except EndOfRecording:
+        pass
+    except ReplayError as exc:
+        notes.append(f"replay stopped early: {exc}")
+    finally:
+        if status is not None:
+            status.close()
+        reader.close()
+    report = comparer.report()
+    report["session"] = str(path)
+    report["overrides"] = list(args.set) + ([f"calibration={args.calibration}"] if args.calibration else [])
+    report["notes"] = notes
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print(report)
+    same_config = not report["overrides"]
+    return 0 if (report["decisions_match"] or not same_config) else 1
+
+
+def _calibration(reader, override, load_calibration_set):
+    """The calibration the recorded run used: its snapshot files, or the simulator's truth."""
+    if override:
+        return load_calibration_set(override)
+    cal_files = [n for n in reader.snapshot_names if n.startswith("calibration_")]
+    if cal_files:
+        tmp = Path(tempfile.mkdtemp(prefix="labctl-replay-cal-"))
+        for name in cal_files:
+            (tmp / f"{name[len('calibration_'):]}.yaml").write_bytes(reader.snapshot(name).data)
+        return load_calibration_set(tmp, max_age_days=float("inf"))
+    from sim.devices import ideal_calibration
+    from sim.scene import default_scene, scene_from_mapping
+    import yaml
+
+    if "scene" in reader.snapshot_names:
+        scene = scene_from_mapping(yaml.safe_load(reader.snapshot("scene").text) or {}, "session:/config/scene")
+    else:
+        scene = default_scene()
+    return ideal_calibration(scene)
+
+
+def _print(report: dict) -> None:
+    for note in report["notes"]:
+        print(f"note: {note}", file=sys.stderr)
+    if report["decisions_match"]:
+        print(f"replayed {report['ticks']} ticks: every decision matches the recording")
+        return
+    print(f"replayed {report['ticks']} ticks: {report['mismatched_ticks']} differ from the recording")
+    if "first_mismatch" in report:
+        fm = report["first_mismatch"]
+        print(f"  first at tick {fm['tick']} (t = {fm['t_s']} s): {fm['stations_differing']} stations, "
+              f"{fm['mask_pixels_differing']} projector pixels")
+        print(f"  where: s in {report['where_s']}, when: t in {report['when_s']} s")
+        print(f"  total: {report['stations_differing_total']} station decisions, "
+              f"{report['mask_pixels_differing_total']} projector pixels")
+    print(f"  largest difference in T: {report['max_temp_difference_c']} C, in kbar: "
+          f"{report['max_kbar_difference_per_L']}/L")

@@ -1,0 +1,124 @@
+"""Sessions end to end: `labctl sim --out` records, `labctl replay` reproduces every decision,
+overrides report differences, and a run killed with SIGKILL leaves a readable file."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from labctl.cli import main
+from labctl.recording.reader import SessionReader
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = """
+protocol: short
+profiles: [{name: rect, width: 0.7}]
+program:
+  - {hold: 0.5}
+  - {ramp_to: 2.0, rate: 1.0}
+  - {hold: 1.5}
+"""
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    d = tmp_path_factory.mktemp("session")
+    proto = d / "short.yaml"
+    proto.write_text(SHORT)
+    out = d / "run.h5"
+    code = main(["sim", str(proto), "--out", str(out), "--summary-json", str(d / "summary.json"), "--quiet"])
+    assert code == 0
+    return out, json.loads((d / "summary.json").read_text())
+
+
+def test_session_holds_every_tick_and_its_configuration(session):
+    out, summary = session
+    with SessionReader(out) as r:
+        assert r.state == "completed" and r.n_ticks == summary["ticks"]
+        assert {"protocol", "pipeline"} <= set(r.snapshot_names)
+        assert r.n_frames("visible") > 0 and r.n_frames("thermal") > 0 and r.n_frames("mask") == r.n_ticks
+        lit = r.tick_field("lit")
+        assert lit.any()
+
+
+def test_summary_has_the_documented_keys(session):
+    _, summary = session
+    for key in ("exit_status", "ticks", "duration_s", "realtime_factor", "tick_compute_ms", "late_ticks",
+                "tracking_error_kbar_rms", "snaps"):
+        assert key in summary
+    assert set(summary["tick_compute_ms"]) >= {"median", "p99"}
+
+
+def test_replay_reproduces_every_decision(session, capsys):
+    out, summary = session
+    assert main(["replay", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report == {**report, "ticks": summary["ticks"], "decisions_match": True, "mismatched_ticks": 0}
+
+
+def test_replay_with_an_override_reports_where_and_how(session, capsys):
+    out, _ = session
+    assert main(["replay", str(out), "--json", "--set", "control.hysteresis_k=2.0"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert not report["decisions_match"] and report["mismatched_ticks"] > 0
+    assert report["first_mismatch"]["stations_differing"] > 0
+    lo, hi = report["where_s"]
+    assert -0.5 <= lo <= hi <= 0.5
+
+
+def test_replay_bad_override_is_one_line_exit_2(session, capsys):
+    out, _ = session
+    assert main(["replay", str(out), "--set", "tracking.no_such=1"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_replay_of_a_truncated_file_replays_what_is_intact(session, tmp_path, capsys):
+    out, summary = session
+    cut = tmp_path / "cut.h5"
+    data = out.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    code = main(["replay", str(cut), "--json"])
+    captured = capsys.readouterr()
+    if code == 0:
+        report = json.loads(captured.out)
+        assert 0 < report["ticks"] < summary["ticks"] and report["notes"]
+        assert report["decisions_match"] is False or report["ticks"] < summary["ticks"]
+    else:  # nothing intact: a clear one-line error naming the file
+        assert code in (1, 2) and str(cut) in captured.err and captured.err.count("\n") == 1
+
+
+def test_sigkill_mid_run_leaves_a_readable_file(tmp_path):
+    proto = tmp_path / "long.yaml"
+    proto.write_text(SHORT.replace("{hold: 1.5}", "{hold: 60}"))
+    out = tmp_path / "killed.h5"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--out", str(out), "--quiet"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        seen = 0
+        deadline = time.monotonic() + 120
+        while seen < 15 and time.monotonic() < deadline:
+            time.sleep(0.5)
+            if out.exists():
+                try:
+                    with SessionReader(out) as live:
+                        seen = live.n_ticks
+                except Exception:  # noqa: BLE001 - the file may not be in SWMR mode yet
+                    pass
+        assert seen >= 15, "the run never got going"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with SessionReader(out) as r:
+        assert r.state == "incomplete" or r.exit_status is None
+        assert r.n_ticks >= seen  # every tick committed before the kill is there
+        ticks = r.ticks()
+        assert (ticks["t_loop_s"][1:] > ticks["t_loop_s"][:-1]).all()
