@@ -3,7 +3,6 @@ overrides report differences, and a run killed with SIGKILL leaves a readable fi
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
