@@ -219,7 +219,8 @@ class ThermalConfig:
     psf_sigma_px: the thermal camera's Gaussian PSF, thermal px (the Lepton's is not
         published; 0.5 px is the simulator's assumption and must be measured on the rig).
         Used for the integration margin and the reported coverage.
-    step_px: sample spacing across the strip. lines: parallel sample lines along the strip
+    step_px: sample spacing across the strip, thermal px; 0 (default): a quarter of the
+        band's apparent width, within 0.25 .. 1 px (0.5 px at 160 x 120, 1 px at 640 x 480). lines: parallel sample lines along the strip
         per station, spread over +-along_half_px with triangular weights (the along-strip
         footprint of one station's temperature).
     integrate_margin_px: the excess over the background is integrated over the band's width
@@ -249,7 +250,7 @@ class ThermalConfig:
     band_low_um: float = 8.0
     band_high_um: float = 14.0
     psf_sigma_px: float = 0.5
-    step_px: float = 0.5
+    step_px: float = 0.0
     lines: int = 3
     along_half_px: float = 1.0
     integrate_margin_px: float = 2.0
@@ -269,7 +270,7 @@ class ThermalConfig:
         _integer(self, "lines", 1, 21)
         _integer(self, "registration_min_stations", 1)
         _integer(self, "registration_stride", 1)
-        _positive(self, "step_px", "integrate_margin_px", "background_px", "max_background_error_k",
+        _positive(self, "integrate_margin_px", "background_px", "max_background_error_k",
                   "registration_search_px", "registration_min_contrast_k", "drift_limit_px")
         _non_negative(self, "psf_sigma_px", "along_half_px", "min_width_px", "clamp_exclusion_px")
         _fraction(self, "min_coverage")
@@ -281,8 +282,8 @@ class ThermalConfig:
         if not (0.0 < self.band_low_um < self.band_high_um < 100.0):
             raise ValueError(f"ThermalConfig.band_low_um, band_high_um: need 0 < low < high < 100 um, got "
                              f"{self.band_low_um!r}, {self.band_high_um!r}")
-        if self.step_px > 1.0:
-            raise ValueError(f"ThermalConfig.step_px: must be <= 1 px, got {self.step_px!r}")
+        if not (0.0 <= self.step_px <= 1.0):
+            raise ValueError(f"ThermalConfig.step_px: must be in [0, 1] px (0: automatic), got {self.step_px!r}")
 
 
 @dataclass(frozen=True)

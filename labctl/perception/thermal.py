@@ -387,9 +387,12 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     r_bg = r_int + cfg.background_px
     # The registration's band-pass needs the band, a gap and a band-wide box beside it on
     # either side of any peak within the search range.
-    r_reg = np.maximum(r_bg, 1.5 * width + 2.0 * cfg.psf_sigma_px + 1.0 + cfg.step_px) + cfg.registration_search_px
-    k_half = int(math.ceil(float(np.max(r_reg)) / cfg.step_px))
-    t = np.arange(-k_half, k_half + 1) * cfg.step_px
+    # sample spacing across the band: the setting, or a quarter of the band (0.25 .. 1 px)
+    # (automatic steps are multiples of 1/8 px, so the cached window functionals are reused)
+    step = cfg.step_px if cfg.step_px > 0 else float(np.clip(round(2.0 * float(np.median(width))) / 8.0, 0.25, 1.0))
+    r_reg = np.maximum(r_bg, 1.5 * width + 2.0 * cfg.psf_sigma_px + 1.0 + step) + cfg.registration_search_px
+    k_half = int(math.ceil(float(np.max(r_reg)) / step))
+    t = np.arange(-k_half, k_half + 1) * step
     k_len = t.size
     base = centre[:, None, :] + along[None, :, None] * ut[:, None, :]  # (n, nl, 2)
     h, w = cam.shape
@@ -421,14 +424,14 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     win = _window(t, r_int_all, cfg.background_px, deg)
     alt = _window(t, r_int_all, cfg.background_px, 3 - deg)
     b0 = prof @ win.base
-    level = b0 + (prof @ win.excess) * cfg.step_px / width
+    level = b0 + (prof @ win.excess) * step / width
     flank_res = prof @ win.resid
     bg_rms = np.sqrt(np.einsum("ij,ij->i", flank_res, flank_res) / max(win.dof, 1))
     # Sensitivity to the background model: the same estimate with the other model (line
     # <-> parabola). A background curved on the scale of the flanks (a tight heated halo
     # around the strip, a small warm feature) makes them disagree; the data cannot tell
     # which is right, so the disagreement is part of the error.
-    alt_level = prof @ alt.base + (prof @ alt.excess) * cfg.step_px / width
+    alt_level = prof @ alt.base + (prof @ alt.excess) * step / width
     if radiometric:
         temp = radiance_temperature(level, band)
         background = radiance_temperature(b0, band)
@@ -469,8 +472,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     n_reg = 0
     if idx.size >= cfg.registration_min_stations:
         p = prof[idx]
-        box = max(1, int(round(float(np.median(width[idx])) / cfg.step_px)))
-        gap = box + max(1, int(round((2.0 * cfg.psf_sigma_px + 1.0) / cfg.step_px)))
+        box = max(1, int(round(float(np.median(width[idx])) / step)))
+        gap = box + max(1, int(round((2.0 * cfg.psf_sigma_px + 1.0) / step)))
         csum = np.concatenate([np.zeros((idx.size, 1)), np.cumsum(p, axis=1)], axis=1)
         k = np.arange(k_len)
 
@@ -484,14 +487,14 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         peak = t[kp]
         sign = np.sign(resp[np.arange(idx.size), kp])
         # The same window as the sampling, centred on each peak (a gather of the samples).
-        reach = int(round((r_int_all + cfg.background_px) / cfg.step_px))
+        reach = int(round((r_int_all + cfg.background_px) / step))
         offs_k = np.arange(-reach, reach + 1)
         gidx = np.clip(kp[:, None] + offs_k[None, :], 0, k_len - 1)
         pw = np.take_along_axis(p, gidx, axis=1)
-        tw = offs_k * cfg.step_px
+        tw = offs_k * step
         wreg = _window(tw, r_int_all, cfg.background_px, deg)
         bg_at = pw @ wreg.base
-        level_excess = (pw @ wreg.excess) * cfg.step_px / width[idx]
+        level_excess = (pw @ wreg.excess) * step / width[idx]
         if radiometric:
             contrast_k = radiance_temperature(bg_at + level_excess, band) - radiance_temperature(bg_at, band)
         else:
