@@ -22,7 +22,9 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n\n", 1)[0])
     p.add_argument("protocol", help="protocol file")
     p.add_argument("--rig", required=True, metavar="RIG.yaml", help="rig file (examples/rigs/lab.yaml, sim.yaml)")
-    p.add_argument("--out", metavar="SESSION.h5", help="record the run to this session file")
+    p.add_argument("--out", metavar="SESSION.h5",
+                   help="session file (default: sessions/PROTOCOL-YYYYmmdd-HHMMSS.h5; every real run is recorded)")
+    p.add_argument("--no-record", action="store_true", help="do not record the run (simulated rigs only)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
     p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
     p.add_argument("--dry-run", action="store_true", help="check devices and calibration, print the programme; "
@@ -43,6 +45,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: the file exists (use --overwrite to replace it)")
     if args.dry_run:
         return _dry_run(protocol, rig_file)
+    if args.no_record and rig_file.backend == "hardware":
+        raise UsageError("--no-record: a run on the real rig is always recorded")
+    if args.out is None and not args.no_record:
+        import time
+
+        args.out = str(Path("sessions") / f"{protocol.name}-{time.strftime('%Y%m%d-%H%M%S')}.h5")
+        Path("sessions").mkdir(exist_ok=True)
     rig, calibration, geometry, ambient, info = open_rig(rig_file)
     snapshots = {"protocol": Path(args.protocol).read_bytes(), "rig": rig_file.text.encode()}
     if rig_file.scene is not None:
