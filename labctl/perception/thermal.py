@@ -197,7 +197,7 @@ def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)
     temps, rad = _radiance_table(tuple(float(b) for b in band_um))
     x = np.asarray(temp_c, dtype=np.float64)
     finite = np.isfinite(x)
-    pos = np.clip((np.where(finite, x, 0.0) - _LUT_T_MIN_C) * (1.0 / _LUT_STEP_K), 0.0, rad.size - 1.0)
+    pos = np.minimum(np.maximum((np.where(finite, x, 0.0) - _LUT_T_MIN_C) * (1.0 / _LUT_STEP_K), 0.0), rad.size - 1.0)
     i = np.minimum(pos.astype(np.intp), rad.size - 2)
     f = pos - i
     out = rad[i] + f * (rad[i + 1] - rad[i])
@@ -207,8 +207,8 @@ def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)
 def _radiance_slope(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndarray:
     """d radiance / dT (per K) at ``temp_c``, from the table's local difference."""
     temps, rad = _radiance_table(tuple(float(b) for b in band_um))
-    pos = np.clip((np.nan_to_num(np.asarray(temp_c, dtype=np.float64)) - _LUT_T_MIN_C) / _LUT_STEP_K, 0.0,
-                  rad.size - 2.0)
+    x = np.asarray(temp_c, dtype=np.float64)
+    pos = np.minimum(np.maximum((np.where(np.isfinite(x), x, 0.0) - _LUT_T_MIN_C) / _LUT_STEP_K, 0.0), rad.size - 2.0)
     i = pos.astype(np.intp)
     return (rad[i + 1] - rad[i]) / _LUT_STEP_K
 
@@ -218,6 +218,22 @@ def radiance_temperature(radiance: np.ndarray, band_um: tuple[float, float] = (8
     radiance (any shape; clamped to -60 .. 600 C)."""
     temps, rad = _radiance_table(tuple(float(b) for b in band_um))
     return np.interp(np.asarray(radiance, dtype=np.float64), rad, temps)
+
+
+@functools.lru_cache(maxsize=8)
+def _coverage_table(psf_sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """peak_coverage on widths 0 .. 64 px every 1/64 px (linear interpolation in it is good
+    to ~1e-5)."""
+    w = np.arange(0, 64 * 64 + 1) / 64.0
+    c = peak_coverage(w, psf_sigma_px)
+    w.setflags(write=False)
+    c.setflags(write=False)
+    return w, c
+
+
+def _peak_coverage_fast(width_px: np.ndarray, psf_sigma_px: float) -> np.ndarray:
+    w, c = _coverage_table(float(psf_sigma_px))
+    return np.interp(width_px, w, c)
 
 
 def peak_coverage(width_px: np.ndarray, psf_sigma_px: float) -> np.ndarray:
@@ -439,7 +455,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         dt_dl = 1.0 / np.maximum(_radiance_slope(temp, band), 1e-300)
     else:
         temp, background, dt_dl = level, b0, np.ones(n)
-    coverage = peak_coverage(width, cfg.psf_sigma_px)
+    coverage = _peak_coverage_fast(width, cfg.psf_sigma_px)
     bits = np.zeros(n, dtype=np.uint16)
     bits[~track.valid] |= TH_TRACK
     used = np.abs(t) <= r_int_all + cfg.background_px
@@ -478,8 +494,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         k = np.arange(k_len)
 
         def box_sum(shift: int) -> np.ndarray:
-            lo = np.clip(k + shift - box // 2, 0, k_len)
-            return csum[:, np.clip(lo + box, 0, k_len)] - csum[:, lo]
+            lo = np.minimum(np.maximum(k + shift - box // 2, 0), k_len)
+            return csum[:, np.minimum(lo + box, k_len)] - csum[:, lo]
 
         resp = box_sum(0) - 0.5 * (box_sum(-gap) + box_sum(gap))
         resp[:, np.abs(t) > cfg.registration_search_px] = 0.0
@@ -489,7 +505,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         # The same window as the sampling, centred on each peak (a gather of the samples).
         reach = int(round((r_int_all + cfg.background_px) / step))
         offs_k = np.arange(-reach, reach + 1)
-        gidx = np.clip(kp[:, None] + offs_k[None, :], 0, k_len - 1)
+        gidx = np.minimum(np.maximum(kp[:, None] + offs_k[None, :], 0), k_len - 1)
         pw = np.take_along_axis(p, gidx, axis=1)
         tw = offs_k * step
         wreg = _window(tw, r_int_all, cfg.background_px, deg)

@@ -59,7 +59,7 @@ from __future__ import annotations
 import functools
 import math
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -132,7 +132,8 @@ class TrackDetails:
     world_mm: (n, 2) station positions on the world plane, mm.
     length_mm: arc length of the centreline between the clamps, mm (NaN if lost).
     labelling: "normalised" (stations by measured arc length / measured length) or
-        "nominal-left" / "nominal-right" (by nominal length from that clamp).
+        "nominal-left" / "nominal-right" / "nominal-both" (by nominal length from that clamp,
+        or from each clamp up to the unseen part).
     polarity: +1 dark strip on a brighter surround, -1 bright strip, 0 unknown.
     width_px: (n,) measured edge distance per station (NaN where unmeasured), visible px.
     expected_width_px: (n,) the band's apparent width from the geometry, visible px.
@@ -211,12 +212,12 @@ class HermiteCurve:
     def at_lengths(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (j, 2), unit tangents (j, 2), segment index (j,)) at arc lengths (j,)
         from the first knot (clipped to [0, length])."""
-        lengths = np.clip(np.asarray(lengths, dtype=np.float64), 0.0, self.length)
-        k = np.clip(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0, self.h.size - 1)
+        lengths = np.minimum(np.maximum(np.asarray(lengths, dtype=np.float64), 0.0), self.length)
+        k = np.minimum(np.maximum(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0), self.h.size - 1)
         into = lengths - self.cum_len[k]
         # Arc length is linear in tau to O(h^2 kappa^2) within a segment (chord-length
         # parameter, Bessel tangents): 1e-6 of a segment for the arch.
-        tau = np.clip(into / np.maximum(self.seg_len[k], 1e-300), 0.0, 1.0)
+        tau = np.minimum(np.maximum(into / np.maximum(self.seg_len[k], 1e-300), 0.0), 1.0)
         pts = self._eval(k, tau, False)
         d = self._eval(k, tau, True)
         tan = d / np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-300)[:, None]
@@ -293,7 +294,10 @@ def track_world_mm(trk: Track, camera: PlaneCamera) -> np.ndarray:
 def unit_tangents(points: np.ndarray) -> np.ndarray:
     """(n, 2) unit tangents of an ordered polyline (n >= 2, 2): central differences,
     one-sided at the ends."""
-    d = np.gradient(points, axis=0)
+    d = np.empty_like(points, dtype=np.float64)
+    d[1:-1] = 0.5 * (points[2:] - points[:-2])
+    d[0] = points[1] - points[0]
+    d[-1] = points[-1] - points[-2]
     return d / np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-300)[:, None]
 
 
@@ -486,7 +490,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     win = np.arange(-ew, ew + 1)
     edges = []
     for sign, centre in ((-pol, c_k - h_int), (pol, c_k + h_int)):
-        idx = np.clip(centre[:, None] + win[None, :], 3, k_len - 4)
+        idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
         vals = sign * np.take_along_axis(deriv, idx, axis=1)
         m = idx[np.arange(n), np.argmax(vals, axis=1)]
         rows = np.arange(n)
@@ -637,9 +641,8 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
             # stations in the unseen part: spread monotonically between the known ones
             j = np.arange(n)
             target[~from_side] = np.interp(j[~from_side], j[from_side], target[from_side])
-        labelling = ("nominal-left" if left_ok.any() else "") + ("-" if left_ok.any() and right_ok.any() else "") + (
-            "nominal-right" if right_ok.any() else "")
-        labelling = {"nominal-left-nominal-right": "nominal-both"}.get(labelling, labelling) or "nominal-left"
+        labelling = {(True, False): "nominal-left", (False, True): "nominal-right",
+                     (True, True): "nominal-both"}.get((bool(left_ok.any()), bool(right_ok.any())), "nominal-left")
     world, _, seg = curve.at_lengths(target)
     # Validity: measured stations, isolated failures between measured neighbours, and the
     # stations near the clamps bridged from the clamp anchors; never stations in a long gap.
@@ -801,8 +804,7 @@ def _acquire_seed(img: np.ndarray, geometry: StripGeometry, visible: PlaneCamera
 
 
 def _coarse_cfg(cfg: TrackingConfig) -> TrackingConfig:
-    from dataclasses import replace
-
+    """Settings for placing the acquisition seed (its columns are far apart: no gaps)."""
     return replace(cfg, max_gap_L=0.5)
 
 
@@ -843,7 +845,7 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         measured = (status & _FAILED) == 0
         if measured.mean() < cfg.min_valid_fraction:
             return None, prof, half_w, passes, None
-        points_px = centres + np.nan_to_num(prof.offset)[:, None] * normals
+        points_px = centres + np.where(measured, prof.offset, 0.0)[:, None] * normals
         try:
             points_mm = visible.pixel_to_world(np.where(measured[:, None], points_px, centres))
         except ValueError:
@@ -856,12 +858,12 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         # (a profile crossing the band obliquely by a small angle gives the same midpoint).
         new_px = visible.world_to_pixel(stations.world_mm)
         new_tang = unit_tangents(new_px)
-        turn = np.abs(np.arcsin(np.clip(tang[:, 0] * new_tang[:, 1] - tang[:, 1] * new_tang[:, 0], -1.0, 1.0)))
+        turn = np.abs(tang[:, 0] * new_tang[:, 1] - tang[:, 1] * new_tang[:, 0])  # sin of the turn
         world_mm = stations.world_mm
         polarity_hint = prof.polarity
         noise = prof.noise
         if (passes >= min_passes and float(np.max(np.abs(prof.offset[measured]))) <= cfg.converge_px
-                and float(np.max(turn[measured])) <= cfg.converge_rad):
+                and float(np.max(turn[measured])) <= math.sin(cfg.converge_rad)):
             break
         search = min(search, cfg.edge_window_px + cfg.converge_px)
     return stations, prof, half_w, passes, new_px
