@@ -357,7 +357,8 @@ class SimProjector:
         self.flip_count = 0  # images that reached the DMD
         self.dark_count = 0  # dark() calls
         self.rejected_count = 0  # images refused (DeviceError)
-        self.log: collections.deque = collections.deque(maxlen=10000)  # (t_flip_s, sequence, mean level 0..1)
+        # (t_flip_s, sequence, mean irradiance as a fraction of full power) of the last flips
+        self.log: collections.deque = collections.deque(maxlen=10000)
         self.last_image: np.ndarray | None = None
 
     @property
@@ -373,8 +374,7 @@ class SimProjector:
         self.rig.world.set_projector_image(image)
         self.flip_count += 1
         self.last_image = image
-        level = float(image.mean()) / (1.0 if image.dtype == np.bool_ else 255.0)
-        self.log.append((t_flip, seq, level))
+        self.log.append((t_flip, seq, self.rig.world.projector_level))
 
     def show(self, image: np.ndarray, timeout_s: float) -> ShownImage:
         """Queue ``image`` ((1080, 1920) bool or uint8) for the next vblank; returns its flip time."""

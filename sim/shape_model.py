@@ -18,7 +18,10 @@ cells' centres plus the two clamp faces). A :class:`ShapeModel` keeps the shape:
 Quasi-static models (``ShapeSpec.model``):
 
 ``shallow`` (:class:`ShallowBranch`): the modal theory of PHYSICS.md section 3 on the
-current kbar samples. kbar is projected exactly onto the mode curvatures
+current kbar samples. (:class:`sim.shallow.ShallowModel` is built per profile shape and
+solves in its amplitude; here kbar changes shape every step, so its projection is a linear
+operator on the fixed knots, precomputed once, and only a scalar root-finding is done per
+step. Its thresholds are tested against ShallowModel's.) kbar is projected exactly onto the mode curvatures
 (alpha_i = <kbar kappa_i> / (2 f_i), Gauss on every piece of the interpolant), the static
 solution theta0 (f = 0) and its weight S0 = <theta0^2/2> are exact for the piecewise-linear
 kbar, and the modes beyond ``n_modes`` are lumped into one pseudo-mode at the first omitted

@@ -209,6 +209,13 @@ class World:
 
     # -- the projector's light ---------------------------------------------------------------
     @property
+    def projector_level(self) -> float:
+        """Mean irradiance of the image shown, as a fraction of full power (0 when dark)."""
+        if self._projected is None or self.light.full_power_w_m2 == 0:
+            return 0.0
+        return self._projected.mean_irradiance_w_m2 / self.light.full_power_w_m2
+
+    @property
     def projector_image(self) -> np.ndarray | None:
         """The image lighting the strip now ((H, W) bool/uint8, read-only), None when dark."""
         return self._image
@@ -224,14 +231,15 @@ class World:
             shape = (self.light.height_px, self.light.width_px)
             if img.shape != shape or img.dtype not in (np.bool_, np.uint8):
                 raise ValueError(f"projector image: expected {shape} bool or uint8, got {img.shape} {img.dtype}")
-            if not img.any():
+            projected = ProjectedImage(img, self.light)
+            if projected.sat[-1, -1] == 0:  # all dark
                 image = None
         if image is None:
             self._image = None
             self._projected = None
         else:
             self._image = image
-            self._projected = ProjectedImage(image, self.light)
+            self._projected = projected
         if self.backdrop is not None:
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
 

@@ -209,6 +209,7 @@ def test_projector_accepts_what_a_real_one_does():
     rig.sync()
     assert rig.world.projector_image is not None and rig.world.projector_image[550, 950] == 255
     assert pj.flip_count == 1 and pj.log[-1][1] == 8
+    assert pj.log[-1][2] == pytest.approx(100 * 100 / (1920 * 1080))  # mean level of what was shown
     pj.show(np.ones((1080, 1920), bool), 0.1)  # bool images too
     rig.clock.sleep_until(0.2)
     pj.dark()
