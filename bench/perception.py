@@ -83,6 +83,22 @@ def machine() -> str:
             f"numpy {np.__version__}, OpenCV {cv2.__version__} (1 thread)")
 
 
+def reference_ms() -> float:
+    """Median time of a fixed small-array numpy workload, ms: how fast the (shared) machine
+    is running right now, to compare runs taken under different loads."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((201, 64))
+    b = rng.standard_normal((64, 8))
+    ts = []
+    for _ in range(50):
+        t0 = time.perf_counter()
+        for _ in range(100):
+            c = np.maximum(a * 1.5 + 0.25, 0.0) @ b
+            c.sum()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(ts))
+
+
 def table(title: str, header: list[str], rows: list[list[str]]) -> str:
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
     line = lambda cells: "| " + " | ".join(c.rjust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
@@ -282,6 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     print(f"bench/perception.py -- {machine()}")
+    print(f"reference workload (fixed numpy loop): {reference_ms():.2f} ms before the run")
     t0 = time.perf_counter()
     sc = Scene()
     # warm caches (lookup tables, operators) before timing
@@ -291,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     measure_shape(trk, sc.geo, sc.cam)
     for part in (bench_tick, bench_tracking, bench_thermal, bench_heated_background, bench_shape, bench_acquisition):
         print(part(sc, args.repeats), flush=True)
-    print(f"\n(total {time.perf_counter() - t0:.0f} s)")
+    print(f"\nreference workload after the run: {reference_ms():.2f} ms (total {time.perf_counter() - t0:.0f} s)")
     return 0
 
 

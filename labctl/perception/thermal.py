@@ -204,6 +204,31 @@ def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)
     return out if finite.all() else np.where(finite, out, np.nan)
 
 
+@functools.lru_cache(maxsize=4)
+def _radiance_table32(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(radiance, difference to the next entry) of the table as float32, for images."""
+    _, rad = _radiance_table(band_um)
+    r32 = rad.astype(np.float32)
+    d32 = np.append(np.diff(rad), 0.0).astype(np.float32)
+    r32.setflags(write=False)
+    d32.setflags(write=False)
+    return r32, d32
+
+
+def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndarray:
+    """:func:`band_radiance` of an image region in float32 (relative error ~1e-7; NaN pixels
+    read as -60 C)."""
+    r32, d32 = _radiance_table32(tuple(float(b) for b in band_um))
+    pos = (np.asarray(temp_c, dtype=np.float32) - np.float32(_LUT_T_MIN_C)) * np.float32(1.0 / _LUT_STEP_K)
+    np.nan_to_num(pos, copy=False, nan=0.0)
+    np.clip(pos, 0.0, np.float32(r32.size - 1.0), out=pos)
+    i = pos.astype(np.int32)
+    pos -= i
+    out = r32[i]
+    out += pos * d32[i]
+    return out
+
+
 def _radiance_slope(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndarray:
     """d radiance / dT (per K) at ``temp_c``, from the table's local difference."""
     temps, rad = _radiance_table(tuple(float(b) for b in band_um))
@@ -429,7 +454,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     roi = img[r0:r1, c0:c1]
     radiometric = cfg.mixing == "radiance"
     band = (cfg.band_low_um, cfg.band_high_um)
-    src = (band_radiance(roi, band) if radiometric else roi).astype(np.float32)
+    src = _image_radiance(roi, band) if radiometric else roi.astype(np.float32)
     samples = cv2.remap(src, mx.reshape(n * nl, k_len), my.reshape(n * nl, k_len), cv2.INTER_LINEAR,
                         borderMode=cv2.BORDER_REPLICATE).reshape(n, nl, k_len)
     prof = np.tensordot(wl.astype(np.float32), samples, axes=(0, 1)).astype(np.float64)  # (n, K)
