@@ -42,7 +42,8 @@ EPS = 0.012
 H0_L = 2.0 * math.sqrt(EPS) / math.pi
 ALPHA_C = 2.36
 PERIOD_S = 0.111
-PX_PER_L = 130.0
+#: the strip spans this fraction of the visible frame's width
+STRIP_WIDTH_FRACTION = 0.8125
 AMBIENT_C = 22.0
 
 PROTOCOL_YAML = """\
@@ -91,6 +92,7 @@ class Truth:
     late: np.ndarray | None = None
     safety_bits: np.ndarray | None = None
     compute_ms: np.ndarray | None = None
+    alpha_measured: np.ndarray | None = None
     hold_err_sq_sum: float = 0.0
     hold_count: int = 0
 
@@ -118,13 +120,16 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
     p = (np.abs(s) < 0.35).astype(float)
     allowed = np.abs(s) <= 0.5 - 1.0 / 40.0
     H, W = shape
+    px_per_L = STRIP_WIDTH_FRACTION * W
+    x0_px, y0_px = 0.09375 * W, 2.0 * H / 3.0
+    line_px = max(3, round(3 * W / 160))
     to_proj = Homography.from_affine([[projector_shape[1] / W, 0.0, 0.0], [0.0, projector_shape[0] / H, 0.0]])
     rec = SessionRecorder(path, n_stations=n_stations, n_modes=n_modes, n_profiles=1, visible_shape=shape,
                           visible_dtype=np.uint8, thermal_shape=shape, projector_shape=projector_shape,
                           frames=frames, snapshots={"protocol": text.encode()} if protocol_snapshot else None,
                           metadata={"rig": "synthetic", "seed": seed, "strip_length_mm": 40.0}, overwrite=True)
     truth = Truth(Path(path), 0, n_stations, shape)
-    cols = {k: [] for k in ("t", "alpha", "h", "tv", "kv", "trv", "lit", "late", "bits", "comp")}
+    cols = {k: [] for k in ("t", "alpha", "h", "tv", "kv", "trv", "lit", "late", "bits", "comp", "am")}
     temp = np.full(n_stations, AMBIENT_C)
     state = 1
     vis_counter, th_counter = 0, 0
@@ -155,7 +160,7 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
         soft = 1.0 - 0.3 * max(0.0, alpha * state) / ALPHA_C  # the stimulation opposing the state flattens it
         h = state * H0_L * soft + rng.normal(0, 2e-4) if found else math.nan
         w_shape = (h if found else 0.0) * 0.5 * (1.0 + np.cos(2 * np.pi * s))
-        xy = np.stack([15.0 + (s + 0.5) * (1 - EPS) * PX_PER_L, 80.0 - w_shape * PX_PER_L], axis=1)
+        xy = np.stack([x0_px + (s + 0.5) * (1 - EPS) * px_per_L, y0_px - w_shape * px_per_L], axis=1)
         track_valid = np.full(n_stations, found)
         temp_valid = track_valid & (np.abs(s) < 0.5 - 0.04)
         frozen = k in frozen_ticks
@@ -184,10 +189,14 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
                  zip(STAGES, (2.0, 0.5, 1.0, 0.1, 0.3, 0.4))}
         if k in late_ticks:
             stage["track"] = 150.0
-        draw_mask(lit, xy, 2.5, to_proj.apply, mask) if found else mask.fill(0)
-        track = Track(s, xy, np.zeros(n_stations), track_valid, 3.0, 0.95 if found else 0.0, found)
+        ok_meas = temp_valid & allowed
+        qc = q[ok_meas] - q[ok_meas].mean() if ok_meas.sum() >= 3 else np.zeros(0)
+        alpha_measured = float(np.dot(qc, kbar[ok_meas] - kbar[ok_meas].mean()) / np.dot(qc, qc)) \
+            if qc.size and np.dot(qc, qc) > 0 else math.nan
+        draw_mask(lit, xy, 0.5 * line_px + 1.0, to_proj.apply, mask) if found else mask.fill(0)
+        track = Track(s, xy, np.zeros(n_stations), track_valid, float(line_px), 0.95 if found else 0.0, found)
         out = TickOutput(
-            t_s=t, alpha_per_L=alpha, weights=np.asarray(prog.weights), segment=seg_index, segment_kind="",
+            t_s=t, alpha_per_L=alpha, alpha_measured_per_L=alpha_measured, weights=np.asarray(prog.weights), segment=seg_index, segment_kind="",
             events=np.uint8(events), track=track, centre_height_L=h, shape_state=state if found else 0,
             mode_amplitudes=a, curvature_per_L=np.zeros(n_stations), temp_c=measured, temp_valid=temp_valid,
             thermal_fresh=not frozen, registration_drift_px=0.1, kbar_per_L=kbar, kbar_valid=temp_valid,
@@ -204,10 +213,10 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
         img = np.full(shape, 40, np.uint8)
         img = cv2.add(img, rng.integers(0, 6, shape, dtype=np.uint8))
         if found:
-            cv2.polylines(img, [np.round(xy).astype(np.int32)], False, 210, 3)
+            cv2.polylines(img, [np.round(xy).astype(np.int32)], False, 210, line_px)
         therm = np.full(shape, AMBIENT_C, np.float32)
         for j in range(n_stations):
-            cv2.circle(therm, (int(round(xy[j, 0])), int(round(xy[j, 1]))), 2, float(temp[j]), -1)
+            cv2.circle(therm, (int(round(xy[j, 0])), int(round(xy[j, 1]))), line_px // 2 + 1, float(temp[j]), -1)
         rec.tick(k, out, timing, VisibleFrame(img, t_vis, vis_counter),
                  ThermalFrame(therm, t_th, th_counter, frozen=frozen))
         seg_kind_hold = protocol.program.segments[min(seg_index, len(protocol.program.segments) - 1)].kind == "hold"
@@ -216,7 +225,8 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
             err = kbar[ok].astype(np.float32).astype(float) - target_kbar[ok].astype(np.float32).astype(float)
             truth.hold_err_sq_sum += float(np.sum(err * err))
             truth.hold_count += int(err.size)
-        for key, v in zip(cols, (t, alpha, h, temp_valid, temp_valid, track_valid, lit, k in late_ticks, bits, comp)):
+        for key, v in zip(cols, (t, alpha, h, temp_valid, temp_valid, track_valid, lit, k in late_ticks, bits, comp,
+                                 alpha_measured)):
             cols[key].append(v)
         k += 1
         if kill_after_ticks is not None and k >= kill_after_ticks:
@@ -228,4 +238,5 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
     truth.late = np.array(cols["late"])
     truth.safety_bits = np.array(cols["bits"])
     truth.compute_ms = np.array(cols["comp"])
+    truth.alpha_measured = np.array(cols["am"], float)
     return truth

@@ -72,6 +72,9 @@ def test_hysteresis_data_holds_the_snaps_at_the_event_ticks(session, report):
     assert snaps["direction"].tolist() == [d for _k, d, _a in session.events]
     np.testing.assert_allclose(snaps["alpha_per_L"], [a for _k, _d, a in session.events], rtol=1e-9)
     np.testing.assert_allclose(snaps["t_s"], session.t_s[snaps["tick"].astype(int)], rtol=1e-9)
+    # the measured amplitude just before each snap (the synthetic tick before measures it)
+    np.testing.assert_allclose(snaps["alpha_measured_per_L"],
+                               session.alpha_measured[snaps["tick"].astype(int) - 1], rtol=1e-9)
     # a snap down goes from the up arch to the down arch, and back
     assert snaps["h_before_L"][0] > 0 > snaps["h_after_L"][0]
     assert snaps["h_before_L"][1] < 0 < snaps["h_after_L"][1]
@@ -280,9 +283,10 @@ def test_without_a_protocol_snapshot_holds_are_constant_programme_ticks(tmp_path
     assert how == "constant-programme"
     a = truth.alpha
     np.testing.assert_array_equal(hold[1:], a[1:] == a[:-1])
-    rep = render_report(truth.path, tmp_path / "out", progress=False)
+    rep = render_report(truth.path, tmp_path / "out", figures=False, progress=False)
     assert rep.movie is None and any("no visible frames" in w for w in rep.warnings)
-    assert (tmp_path / "out" / "hysteresis.png").exists()
+    te = rep.summary["tracking_error"]
+    assert te["holds_from"] == "constant-programme" and te["hold_ticks"] == int(hold.sum())
 
 
 def test_frame_ages_only_where_the_clocks_agree(session):
@@ -316,3 +320,98 @@ def test_missing_matplotlib_is_one_line_naming_the_extra(session, tmp_path, monk
     assert main(["report", str(session.path), "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "labctl[report]" in err and "matplotlib" in err
+
+
+def test_display_grid_keeps_one_tick_episodes_and_blanks_gaps():
+    from labctl.report.figures import column_any, time_columns
+
+    t = np.arange(5000) * 0.111
+    t[3000:] += 20.0  # a 20 s gap without ticks (a stalled loop)
+    idx, centres, t0, t1 = time_columns(t, max_columns=1500)
+    assert idx.size == 1500 and t0 < t[0] and t1 > t[-1]
+    p = 0.111  # a column more than 1.5 periods from its nearest tick is a gap, the others show that tick
+    gap = (centres > t[2999] + 1.5 * p) & (centres < t[3000] - 0.5 * p)
+    assert gap.sum() > 40 and (idx[gap] == -1).all() and (idx[~gap] >= 0).all()
+    ok = idx >= 0
+    assert (np.abs(t[idx[ok]] - centres[ok]) <= 0.5 * p + 1e-9).all()
+    active = np.zeros((1, t.size), bool)
+    active[0, [17, 2500, 4999]] = True  # one-tick episodes: most would fall between columns
+    shown = column_any(active, t, idx, t0, t1)[0]
+    for k in (17, 2500, 4999):
+        col = int((t[k] - t0) / (t1 - t0) * idx.size)
+        assert shown[col], k
+    assert shown.sum() <= 6
+
+
+# -- a real simulated session (labctl sim on a small scene) ------------------------------------
+SIM_SCENE = """\
+version: 1
+kind: scene
+name: report-test
+optics:
+  visible: {width_px: 480, height_px: 270, px_per_mm: 10.0}
+  projector: {px_per_mm: 12.0}
+"""
+SIM_PROTOCOL = """\
+protocol: report-test
+bc: clamped
+eps: 0.012
+profiles:
+  - {name: rect, width: 0.7}
+program:
+  - {hold: 0.5}
+  - {ramp_to: 3.5, rate: 1.0, until: snap-down}
+  - {hold: 1.5}
+limits: {max_temp_c: 85, max_on_time_s: 900}
+control: {controller: bang-bang, hysteresis_k: 0.2}
+recording: {frames: true}
+"""
+
+
+@pytest.fixture(scope="module")
+def sim_session(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sim")
+    (d / "scene.yaml").write_text(SIM_SCENE)
+    (d / "protocol.yaml").write_text(SIM_PROTOCOL)
+    res = subprocess.run([sys.executable, "-m", "labctl", "sim", str(d / "protocol.yaml"), "--scene",
+                          str(d / "scene.yaml"), "--out", str(d / "run.h5"), "--summary-json", str(d / "run.json"),
+                          "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return d / "run.h5", json.loads((d / "run.json").read_text())
+
+
+def test_report_of_a_simulated_session_agrees_with_the_loop(sim_session, tmp_path, capsys):
+    from labctl.recording import SessionReader
+
+    path, loop = sim_session
+    out = tmp_path / "out"
+    assert main(["report", str(path), "--out", str(out), "--max-frames", "20"]) == 0
+    assert capsys.readouterr().err.count("warning") == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["ticks"], s["exit_status"], s["exit_message"]) == (loop["ticks"], loop["exit_status"], loop["message"])
+    assert s["duration_s"] == pytest.approx(loop["duration_s"], abs=1e-6)
+    assert s["late_ticks"] == loop["late_ticks"] and s["safety_ticks"] == loop["safety_ticks"]
+    # compute times are stored as float32: equal to the loop's to its rounding (4 decimals)
+    for k in ("median", "p99"):
+        assert s["tick_compute_ms"][k] == pytest.approx(loop["tick_compute_ms"][k], abs=2e-4)
+    assert s["tracking_error"]["holds_from"] == "protocol"
+    assert s["tracking_error"]["rms_per_L"] == pytest.approx(loop["tracking_error_kbar_rms"], rel=1e-4)
+    assert len(loop["snaps"]) >= 1
+    assert [x["direction"] for x in s["snaps"]] == [x["direction"] for x in loop["snaps"]]
+    for ours, theirs in zip(s["snaps"], loop["snaps"]):
+        assert ours["t_s"] == pytest.approx(theirs["t_s"], abs=1e-4)
+        assert ours["alpha_per_L"] == pytest.approx(theirs["alpha"], abs=1e-6)
+        if theirs["alpha_measured"] is not None:
+            assert ours["alpha_measured_per_L"] == pytest.approx(theirs["alpha_measured"], abs=1e-5)
+    with SessionReader(path) as r:
+        events = r.tick_field("events")
+        n_st = r.fields["temp_c"].shape[0]
+        vis_hw = r.streams["visible"].shape
+    snaps = read_csv(out / "hysteresis_snaps.csv")
+    assert snaps["tick"].astype(int).tolist() == np.flatnonzero(events).tolist()
+    assert np.load(out / "kymograph_temp_c.npz")["temp_c"].shape == (s["ticks"], n_st)
+    cap = cv2.VideoCapture(str(out / "movie.mp4"))
+    size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    cap.release()
+    assert size == (vis_hw[1], vis_hw[0])
+    assert M.count_video_frames(out / "movie.mp4") == len(range(0, s["ticks"], math.ceil(s["ticks"] / 20)))

@@ -25,7 +25,8 @@ from labctl.tick import STAGES
 #: the per-tick fields the report reads (others, e.g. curvature, are left in the file)
 REPORT_FIELDS = (
     "t_loop_s", "t_wall_s", "visible_t_device_s", "visible_counter", "thermal_t_device_s", "thermal_counter",
-    "thermal_frozen", "thermal_fresh", "acquire_ms", "show_ms", "late", "alpha_per_L", "weights", "segment",
+    "thermal_frozen", "thermal_fresh", "acquire_ms", "show_ms", "late", "alpha_per_L", "alpha_measured_per_L",
+    "weights", "segment",
     "events", "track_xy_px", "track_valid", "track_quality", "track_found", "track_width_px",
     "centre_height_L", "shape_state", "mode_amplitudes", "temp_c", "temp_valid", "kbar_per_L", "kbar_valid",
     "target_kbar_per_L", "target_temp_c", "reachable", "on", "lit", "safety_bits", "dark",
@@ -49,7 +50,10 @@ class Snap:
     """One snap the loop detected (an ``events`` bit).
 
     tick: the tick that saw it (row index). t_s: its loop time, s. alpha_per_L: the programme
-    amplitude at that tick, 1/L. direction: "down" or "up". h_before_L / h_after_L: median
+    amplitude at that tick, 1/L. alpha_measured_per_L: the amplitude the material realised just
+    before: the last finite ``alpha_measured_per_L`` of the SNAP_WINDOW_TICKS ticks before the
+    snap (the loop's own summary takes the tick before only, so it says null when that tick
+    could not measure it), 1/L, NaN if none. direction: "down" or "up". h_before_L / h_after_L: median
     centre height (L) over the last ticks before it in the old state and the first ticks from
     it on in the new state (at most SNAP_WINDOW_TICKS each, never across another snap); NaN
     when no such tick exists.
@@ -61,6 +65,7 @@ class Snap:
     direction: str
     h_before_L: float
     h_after_L: float
+    alpha_measured_per_L: float = math.nan
 
 
 @dataclass
@@ -221,6 +226,8 @@ def snaps(data: SessionData) -> list[Snap]:
     alpha = data["alpha_per_L"].astype(float) if data.has("alpha_per_L") else np.full(data.n_ticks, np.nan)
     h = data["centre_height_L"].astype(float) if data.has("centre_height_L") else np.full(data.n_ticks, np.nan)
     state = data["shape_state"].astype(np.int64) if data.has("shape_state") else np.sign(np.nan_to_num(h)).astype(int)
+    am = data["alpha_measured_per_L"].astype(float) if data.has("alpha_measured_per_L") else \
+        np.full(data.n_ticks, np.nan)
     rows = [(int(k), bit) for k in np.flatnonzero(ev) for bit in EVENT_BITS if ev[k] & bit]
     ticks = [k for k, _ in rows]
     out = []
@@ -231,7 +238,10 @@ def snaps(data: SessionData) -> list[Snap]:
         hi = ticks[i + 1] if i + 1 < len(rows) else data.n_ticks
         before = np.flatnonzero(state[lo:k] == -new)[-SNAP_WINDOW_TICKS:] + lo
         after = np.flatnonzero(state[k:hi] == new)[:SNAP_WINDOW_TICKS] + k
-        out.append(Snap(k, float(t[k]), float(alpha[k]), direction, _nanmedian(h[before]), _nanmedian(h[after])))
+        prior = am[max(lo, k - SNAP_WINDOW_TICKS):k]
+        prior = prior[np.isfinite(prior)]
+        out.append(Snap(k, float(t[k]), float(alpha[k]), direction, _nanmedian(h[before]), _nanmedian(h[after]),
+                        float(prior[-1]) if prior.size else math.nan))
     return out
 
 

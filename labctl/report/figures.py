@@ -17,6 +17,7 @@ is left blank); their NPZ files hold every tick and station, NaN where invalid.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -27,6 +28,7 @@ from labctl.report import data as D
 from labctl.report.data import SessionData
 
 MAX_KYMO_COLUMNS = 1500
+MAX_TIMING_BINS = 500
 DPI = 120
 SNAP_COLOURS = {"down": "#d62728", "up": "#1f77b4"}
 
@@ -152,6 +154,20 @@ def time_columns(t_s: np.ndarray, max_columns: int = MAX_KYMO_COLUMNS) -> tuple[
     return idx.astype(np.int64), centres, t0, t1
 
 
+def column_any(active: np.ndarray, t_s: np.ndarray, idx: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """(r, c) bool: each row of ``active`` (r, n ticks) on the display grid of
+    :func:`time_columns`, True where any tick inside the column (or the tick in force at its
+    centre) is active, so that short episodes never fall between columns."""
+    c = idx.size
+    edges = t0 + np.arange(c + 1) * (t1 - t0) / c
+    lo = np.searchsorted(t_s, edges[:-1], side="left")
+    hi = np.searchsorted(t_s, edges[1:], side="left")
+    cum = np.concatenate([np.zeros((active.shape[0], 1), np.int64), np.cumsum(active, axis=1)], axis=1)
+    inside = (cum[:, hi] - cum[:, lo]) > 0
+    in_force = np.where(idx >= 0, active[:, np.clip(idx, 0, None)], False)
+    return inside | in_force
+
+
 def _kymo_display(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """(m, c) float: the columns of a (n, m) per-tick map shown on the display grid, NaN in gaps."""
     out = values[np.clip(idx, 0, None)].astype(float).T
@@ -200,65 +216,91 @@ def _kymograph(data: SessionData, out_dir: Path, stem: str, values: np.ndarray, 
 
 
 # -- the figures ------------------------------------------------------------------------------
-def fig_hysteresis(data: SessionData, out_dir: Path) -> list[Path]:
-    """Centre height against alpha, coloured by time, snaps marked with their t and alpha.
-
-    Data: hysteresis.csv (per tick: tick, t_s, alpha_per_L, centre_height_L, shape_state) and
-    hysteresis_snaps.csv (tick, t_s, alpha_per_L, direction, h_before_L, h_after_L).
-    """
-    if not data.has("alpha_per_L", "centre_height_L"):
-        return []
+def _loop_panel(fig, ax, x: np.ndarray, h: np.ndarray, t: np.ndarray, snaps: list[D.Snap],
+                snap_x: list[float], xlabel: str, title: str, colourbar: bool) -> None:
+    """One hysteresis panel: h against x as a line coloured by time, each snap an arrow from
+    its height before to after at ``snap_x``, labelled with its t and x."""
     from matplotlib.collections import LineCollection
 
-    t = data.t_s
-    a = data["alpha_per_L"].astype(float)
-    h = data["centre_height_L"].astype(float)
-    state = data["shape_state"].astype(np.int64) if data.has("shape_state") else np.zeros(data.n_ticks, np.int64)
-    snaps = D.snaps(data)
-    p1 = write_csv(out_dir / "hysteresis.csv", [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a),
-                                                ("centre_height_L", h), ("shape_state", state)])
-    p2 = write_csv(out_dir / "hysteresis_snaps.csv", [
-        ("tick", np.array([s.tick for s in snaps], dtype=np.int64)),
-        ("t_s", np.array([s.t_s for s in snaps], dtype=float)),
-        ("alpha_per_L", np.array([s.alpha_per_L for s in snaps], dtype=float)),
-        ("direction", np.array([s.direction for s in snaps], dtype=str)),
-        ("h_before_L", np.array([s.h_before_L for s in snaps], dtype=float)),
-        ("h_after_L", np.array([s.h_after_L for s in snaps], dtype=float))])
-    fig = _figure(7.5, 5.2)
-    ax = fig.add_subplot()
-    ok = np.isfinite(a) & np.isfinite(h)
+    ok = np.isfinite(x) & np.isfinite(h)
     if ok.sum() >= 2:
-        pts = np.stack([a, h], axis=1)
+        pts = np.stack([x, h], axis=1)
         seg = np.stack([pts[:-1], pts[1:]], axis=1)
         good = ok[:-1] & ok[1:]
         lc = LineCollection(seg[good], cmap="viridis", linewidths=1.4)
         lc.set_array(t[:-1][good])
         lc.set_clim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
         ax.add_collection(lc)
-        cb = fig.colorbar(lc, ax=ax, pad=0.01)
-        cb.set_label("loop time t (s)")
-        ax.plot(a[ok], h[ok], ".", ms=1.5, color="0.3", alpha=0.4, zorder=1)
-    for sn in snaps:
+        if colourbar:
+            cb = fig.colorbar(lc, ax=ax, pad=0.01)
+            cb.set_label("loop time t (s)")
+        ax.plot(x[ok], h[ok], ".", ms=1.5, color="0.3", alpha=0.4, zorder=1)
+    for sn, sx in zip(snaps, snap_x):
+        if not np.isfinite(sx):
+            continue
         c = SNAP_COLOURS[sn.direction]
-        ax.annotate("", xy=(sn.alpha_per_L, sn.h_after_L), xytext=(sn.alpha_per_L, sn.h_before_L),
-                    arrowprops=dict(arrowstyle="->", color=c, lw=1.6)) if np.isfinite(
-            [sn.alpha_per_L, sn.h_before_L, sn.h_after_L]).all() else None
+        if np.isfinite([sn.h_before_L, sn.h_after_L]).all():
+            ax.annotate("", xy=(sx, sn.h_after_L), xytext=(sx, sn.h_before_L),
+                        arrowprops=dict(arrowstyle="->", color=c, lw=1.6))
         y = sn.h_before_L if np.isfinite(sn.h_before_L) else (h[sn.tick] if np.isfinite(h[sn.tick]) else 0.0)
-        ax.plot([sn.alpha_per_L], [y], marker="o", color=c, ms=6, zorder=5)
-        ax.annotate(f"snap {sn.direction}\nt = {sn.t_s:.1f} s\nα = {sn.alpha_per_L:+.3f}/L",
-                    xy=(sn.alpha_per_L, y), xytext=(-8 if sn.alpha_per_L > 0 else 8, 0),
-                    textcoords="offset points", ha="right" if sn.alpha_per_L > 0 else "left", va="center",
-                    fontsize=8, color=c)
+        ax.plot([sx], [y], marker="o", color=c, ms=6, zorder=5)
+        right = sx > 0
+        ax.annotate(f"snap {sn.direction}\nt = {sn.t_s:.1f} s\nα = {sx:+.3f}/L", xy=(sx, y),
+                    xytext=(-10 if right else 10, 0), textcoords="offset points", ha="right" if right else "left",
+                    va="center", fontsize=8, color=c)
+    fin_x = np.concatenate([x[ok], [v for v in snap_x if np.isfinite(v)]])
+    if fin_x.size:
+        pad_x = 0.05 * max(1e-9, np.ptp(fin_x)) or 0.1
+        ax.set_xlim(fin_x.min() - pad_x, fin_x.max() + pad_x)
     if ok.any():
-        pad_a = 0.05 * max(1e-9, np.ptp(a[ok])) or 0.1
         pad_h = 0.08 * max(1e-9, np.ptp(h[ok])) or 0.01
-        ax.set_xlim(a[ok].min() - pad_a, a[ok].max() + pad_a)
         ax.set_ylim(h[ok].min() - pad_h, h[ok].max() + pad_h)
     ax.axhline(0.0, color="0.6", lw=0.6)
     ax.axvline(0.0, color="0.6", lw=0.6)
-    ax.set_xlabel("programme amplitude α (1/L)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("centre height h (L)")
-    ax.set_title(f"Hysteresis loop: centre height against α ({len(snaps)} snap{'s' * (len(snaps) != 1)})")
+    ax.set_title(title, fontsize=10)
+
+
+def fig_hysteresis(data: SessionData, out_dir: Path) -> list[Path]:
+    """Centre height against alpha, coloured by time, snaps marked with their t and alpha; when
+    the session records it, a second panel against the measured amplitude (what the material
+    realised: the programme's alpha minus the thermal lag).
+
+    Data: hysteresis.csv (per tick: tick, t_s, alpha_per_L, alpha_measured_per_L,
+    centre_height_L, shape_state) and hysteresis_snaps.csv (tick, t_s, alpha_per_L,
+    alpha_measured_per_L, direction, h_before_L, h_after_L).
+    """
+    if not data.has("alpha_per_L", "centre_height_L"):
+        return []
+    t = data.t_s
+    a = data["alpha_per_L"].astype(float)
+    am = data["alpha_measured_per_L"].astype(float) if data.has("alpha_measured_per_L") else \
+        np.full(data.n_ticks, np.nan)
+    h = data["centre_height_L"].astype(float)
+    state = data["shape_state"].astype(np.int64) if data.has("shape_state") else np.zeros(data.n_ticks, np.int64)
+    snaps = D.snaps(data)
+    p1 = write_csv(out_dir / "hysteresis.csv", [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a),
+                                                ("alpha_measured_per_L", am), ("centre_height_L", h),
+                                                ("shape_state", state)])
+    p2 = write_csv(out_dir / "hysteresis_snaps.csv", [
+        ("tick", np.array([s.tick for s in snaps], dtype=np.int64)),
+        ("t_s", np.array([s.t_s for s in snaps], dtype=float)),
+        ("alpha_per_L", np.array([s.alpha_per_L for s in snaps], dtype=float)),
+        ("alpha_measured_per_L", np.array([s.alpha_measured_per_L for s in snaps], dtype=float)),
+        ("direction", np.array([s.direction for s in snaps], dtype=str)),
+        ("h_before_L", np.array([s.h_before_L for s in snaps], dtype=float)),
+        ("h_after_L", np.array([s.h_after_L for s in snaps], dtype=float))])
+    measured = bool(np.isfinite(am).any())
+    fig = _figure(13.0 if measured else 7.5, 5.2)
+    axs = fig.subplots(1, 2, sharey=True) if measured else [fig.add_subplot()]
+    _loop_panel(fig, axs[0], a, h, t, snaps, [s.alpha_per_L for s in snaps], "programme amplitude α (1/L)",
+                "against the programme's α", colourbar=not measured)
+    if measured:
+        _loop_panel(fig, axs[1], am, h, t, snaps, [s.alpha_measured_per_L for s in snaps],
+                    "measured amplitude α_meas of kbar on the profile (1/L)", "against the measured α",
+                    colourbar=True)
+    fig.suptitle(f"Hysteresis loop: centre height against α ({len(snaps)} snap{'s' * (len(snaps) != 1)})")
     return [_save(fig, out_dir / "hysteresis.png"), p1, p2]
 
 
@@ -317,7 +359,7 @@ def fig_kymographs(data: SessionData, out_dir: Path) -> list[Path]:
 def fig_modes(data: SessionData, out_dir: Path) -> list[Path]:
     """Top: alpha(t) and the centre height; bottom: the mode amplitudes over time.
 
-    Data: modes.csv (tick, t_s, alpha_per_L, centre_height_L, a0 ... a{m-1}).
+    Data: modes.csv (tick, t_s, alpha_per_L, alpha_measured_per_L, centre_height_L, a0 ... a{m-1}).
     """
     if not data.has("mode_amplitudes"):
         return []
@@ -325,13 +367,20 @@ def fig_modes(data: SessionData, out_dir: Path) -> list[Path]:
     m = data["mode_amplitudes"].astype(float).reshape(data.n_ticks, -1)
     a = data["alpha_per_L"].astype(float) if data.has("alpha_per_L") else np.full(data.n_ticks, np.nan)
     h = data["centre_height_L"].astype(float) if data.has("centre_height_L") else np.full(data.n_ticks, np.nan)
-    cols = [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a), ("centre_height_L", h)]
+    am = data["alpha_measured_per_L"].astype(float) if data.has("alpha_measured_per_L") else \
+        np.full(data.n_ticks, np.nan)
+    cols = [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a), ("alpha_measured_per_L", am),
+            ("centre_height_L", h)]
     cols += [(f"a{i}", m[:, i]) for i in range(m.shape[1])]
     p = write_csv(out_dir / "modes.csv", cols)
     snaps = D.snaps(data)
     fig = _figure(9.0, 6.0)
     ax0, ax1 = fig.subplots(2, 1, sharex=True, height_ratios=[1, 1.6])
-    ax0.plot(t, a, color="k", lw=1.2, label="α")
+    ax0.plot(t, a, color="k", lw=1.2, label="α (programme)")
+    if data.has("alpha_measured_per_L"):
+        ax0.plot(t, data["alpha_measured_per_L"].astype(float), color="k", lw=0.9, ls="--", alpha=0.7,
+                 label="α measured")
+        ax0.legend(loc="lower left", fontsize=8)
     ax0.set_ylabel("α (1/L)")
     ax0b = ax0.twinx()
     ax0b.plot(t, h, color="#2ca02c", lw=1.0, label="h")
@@ -369,7 +418,18 @@ def fig_timing(data: SessionData, out_dir: Path) -> list[Path]:
     p = write_csv(out_dir / "timing.csv", cols)
     fig = _figure(9.0, 4.5)
     ax = fig.add_subplot()
-    ax.stackplot(t, *[np.nan_to_num(v) for v in st.values()], labels=list(st), lw=0, step="mid")
+    per = max(1, math.ceil(t.size / MAX_TIMING_BINS))
+    if per == 1:
+        ax.stackplot(t, *[np.nan_to_num(v) for v in st.values()], labels=list(st), lw=0, step="mid")
+        how = ""
+    else:  # a long run: the median of each stage over bins of `per` ticks, and the bins' maxima
+        nb = t.size // per
+        tb = t[:nb * per].reshape(nb, per).mean(axis=1)
+        med = [np.nanmedian(np.nan_to_num(v)[:nb * per].reshape(nb, per), axis=1) for v in st.values()]
+        ax.stackplot(tb, *med, labels=list(st), lw=0, step="mid")
+        ax.plot(tb, np.nanmax(comp[:nb * per].reshape(nb, per), axis=1), color="k", lw=0.5, alpha=0.6,
+                drawstyle="steps-mid", label=f"max of {per} ticks")
+        how = f" (medians over {per} ticks)"
     ylim = _robust_top(comp)
     above = comp > ylim
     if above.any():
@@ -381,7 +441,7 @@ def fig_timing(data: SessionData, out_dir: Path) -> list[Path]:
     ax.set_ylim(0, ylim)
     ax.set_xlabel("loop time t (s)")
     ax.set_ylabel("compute time (ms)")
-    ax.set_title("Tick compute time per pipeline stage (stacked)")
+    ax.set_title(f"Tick compute time per pipeline stage, stacked{how}")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="stage", title_fontsize=8)
     ax.set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1)
     return [_save(fig, out_dir / "timing.png"), p]
@@ -516,7 +576,7 @@ def fig_safety(data: SessionData, out_dir: Path) -> list[Path]:
     rows = np.vstack([active, dark[None, :]]).astype(float)
     labels = [f"{n} ({int(r.sum())})" for n, r in zip(names, active)] + [f"projector dark ({int(dark.sum())})"]
     idx, _c, t0, t1 = time_columns(t)
-    shown = _kymo_display(rows.T, idx)
+    shown = column_any(rows > 0, t, idx, t0, t1).astype(float)
     fig = _figure(9.0, 3.8)
     ax = fig.add_subplot()
     cm = ListedColormap(["#f4f4f4", "#d62728"]).with_extremes(bad="white")

@@ -97,10 +97,11 @@ def draw_overlay(image: np.ndarray, *, xy_px: np.ndarray, valid: np.ndarray, lit
     """One movie frame: the (H, W) visible image scaled by ``scale`` onto a (h, w) = size_wh[::-1]
     BGR canvas, with the centreline, lit band, mask inset and text drawn (see the module docstring)."""
     w, h = size_wh
-    src = _to_bgr(image)
-    if scale != 1.0:
+    src = image
+    if scale != 1.0:  # scale the mono frame before making it colour: a third of the work
         src = cv2.resize(src, (round(image.shape[1] * scale), round(image.shape[0] * scale)),
                          interpolation=cv2.INTER_AREA)
+    src = _to_bgr(src)
     canvas = np.zeros((h, w, 3), np.uint8)
     canvas[:src.shape[0], :src.shape[1]] = src
     xy = np.asarray(xy_px, dtype=float) * scale
@@ -115,12 +116,13 @@ def draw_overlay(image: np.ndarray, *, xy_px: np.ndarray, valid: np.ndarray, lit
         cv2.fillPoly(layer, polys, LIT_BGR, lineType=cv2.LINE_AA, shift=shift)
         cv2.addWeighted(layer, LIT_OPACITY, canvas, 1.0 - LIT_OPACITY, 0.0, dst=canvas)
     good = valid & finite
+    line_px = max(1, w // 640)
     for a, b in lit_runs(good):
         if b - a >= 2:
             pts = np.round(xy[a:b] * (1 << shift)).astype(np.int32)
-            cv2.polylines(canvas, [pts], False, CENTRELINE_BGR, 1, lineType=cv2.LINE_AA, shift=shift)
+            cv2.polylines(canvas, [pts], False, CENTRELINE_BGR, line_px, lineType=cv2.LINE_AA, shift=shift)
     for j in np.flatnonzero(~valid & finite):
-        cv2.circle(canvas, (int(round(xy[j, 0])), int(round(xy[j, 1]))), 1, INVALID_BGR, -1)
+        cv2.circle(canvas, (int(round(xy[j, 0])), int(round(xy[j, 1]))), line_px, INVALID_BGR, -1)
     if mask is not None:
         inset_w = max(16, w // 4)
         inset_h = max(1, round(mask.shape[0] * inset_w / mask.shape[1]))

@@ -11,8 +11,8 @@
 - frame_age_ms: loop clock minus the device timestamp of the frame each tick used, when the
   clocks are comparable (see :func:`labctl.report.data.frame_age_s`), else null.
 - late_ticks: ticks flagged late by the loop; late_commits: ticks the recorder committed late.
-- snaps: every ``events`` bit with its tick, t, alpha, direction and centre height before and
-  after (:class:`labctl.report.data.Snap`).
+- snaps: every ``events`` bit with its tick, t, programme alpha, measured alpha, direction and
+  centre height before and after (:class:`labctl.report.data.Snap`).
 - safety: per interlock reason, the ticks it was active, its episodes (rising edges) and when
   it first tripped; safety_ticks: {reason: ticks} of the reasons that occurred.
 - tracking_error: RMS of kbar - kbar* over the hold ticks and the stations with kbar valid,
@@ -107,7 +107,8 @@ def summarize(data: SessionData) -> dict[str, Any]:
                             "dropped": info.dropped_count} for name, info in data.streams.items()}
     out["visible_frames_skipped"] = _counter_gaps(data["visible_counter"]) if data.has("visible_counter") else None
     out["thermal_stale_ticks"] = int((~data["thermal_fresh"]).sum()) if data.has("thermal_fresh") else None
-    out["snaps"] = [{"tick": s.tick, "t_s": s.t_s, "alpha_per_L": _f(s.alpha_per_L), "direction": s.direction,
+    out["snaps"] = [{"tick": s.tick, "t_s": s.t_s, "alpha_per_L": _f(s.alpha_per_L),
+                     "alpha_measured_per_L": _f(s.alpha_measured_per_L), "direction": s.direction,
                      "h_before_L": _f(s.h_before_L), "h_after_L": _f(s.h_after_L)} for s in D.snaps(data)]
     names, active = D.safety_matrix(data)
     reasons = {}
@@ -155,8 +156,9 @@ def summary_text(s: dict[str, Any], *, warnings: bool = True) -> str:
     if s["snaps"]:
         lines.append(f"snaps: {len(s['snaps'])}")
         for sn in s["snaps"]:
-            lines.append(f"  tick {sn['tick']:6d}  t {sn['t_s']:9.2f} s  alpha {_num(sn['alpha_per_L'], '+.4f')}/L  "
-                         f"{sn['direction']:4s}  h {_num(sn['h_before_L'], '+.4f')} -> {_num(sn['h_after_L'], '+.4f')} L")
+            lines.append(f"  tick {sn['tick']:6d}  t {sn['t_s']:9.2f} s  alpha {_num(sn['alpha_per_L'], '+.4f')}/L "
+                         f"(measured {_num(sn['alpha_measured_per_L'], '+.4f')}/L)  {sn['direction']:4s}  "
+                         f"h {_num(sn['h_before_L'], '+.4f')} -> {_num(sn['h_after_L'], '+.4f')} L")
     else:
         lines.append("snaps: none")
     active = {k: v for k, v in s["safety"]["reasons"].items() if v["ticks"]}
