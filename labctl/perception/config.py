@@ -98,7 +98,8 @@ class TrackingConfig:
     max_edge_asymmetry: largest ratio of the two edges' step heights (an occluder or clutter
         on one side makes them unequal).
     max_edge_spread_px: largest equivalent width of an edge (sqrt(2 pi) x the fitted Gaussian
-        sigma of the edge's derivative; ~3 px for a 1 px PSF): blurrier edges (motion blur
+        sigma of the edge's derivative; ~4.5 px for a 1 px PSF with smooth_profiles): blurrier
+        edges (motion blur
         during a snap, defocus) make the station invalid ("motion-blur").
     outlier_px, outlier_mad: a station whose centre leaves the smooth curve through its
         neighbours by more than outlier_px and outlier_mad robust sigmas is invalid.
@@ -109,8 +110,9 @@ class TrackingConfig:
         are known from the rig and anchor the curve.
     clamp_tangent: the strip leaves the clamps tangent to the clamp line (flat clamps); used
         as the end tangents of the curve.
-    max_gap_L: stations in a run of unmeasured stations longer than this (in L) stay invalid
-        (their positions are interpolated, not trusted).
+    max_gap_L: a stretch without measured points longer than this (in L) is a gap in the
+        curve (its stations are invalid, flag "gap" or "occluded"). Independently, only a
+        single unmeasured station between measured neighbours stays valid (interpolated).
     clamp_bridge_L: an unmeasured stretch next to a clamp (occluded by it) up to this long
         (in L) is bridged from the clamp's position and tangent for the arc-length count;
         longer ones, and any unmeasured stretch elsewhere, are not counted across: stations

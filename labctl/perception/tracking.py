@@ -40,7 +40,7 @@ geometry). A box matched filter across the band (mean of the two flanks minus th
 gives a response per grid cell, normalised by its robust noise; dynamic programming finds the
 best path from the left clamp point to the right one with a bounded slope. Columns with a
 strong response seed the curve, which the refinement passes then take to sub-pixel
-accuracy. Cost: ~20-40 ms at 1080p (bench/perception.py).
+accuracy. Cost: ~12-30 ms at 1080p (bench/perception.py); the follow costs ~2 ms.
 
 Outputs: :class:`labctl.track.Track` (what control consumes) and, from
 :func:`track_with_details`, a :class:`TrackDetails` with per-station status bits, world
