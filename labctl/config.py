@@ -25,6 +25,35 @@ from labctl.errors import ConfigError
 _MISSING = object()
 
 
+def _loader():
+    """PyYAML's SafeLoader with YAML 1.2 floats: ``3.0e6`` and ``1e-5`` are numbers (YAML 1.1,
+    PyYAML's default, reads them as strings unless written ``3.0e+6``), a trap for every
+    physical constant in a scene or rig file."""
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+        list("-+0123456789."))
+    return Loader
+
+
+def parse_yaml_text(text: str):
+    """Parse YAML text with the configuration loader (YAML 1.2 floats)."""
+    import yaml
+
+    return yaml.load(text, Loader=_loader())  # noqa: S506 - a SafeLoader subclass
+
+
 def load_yaml(path: str | Path, what: str = "file") -> "Section":
     """Parse a YAML file whose top level is a mapping; ConfigError on any problem."""
     import yaml
@@ -36,7 +65,7 @@ def load_yaml(path: str | Path, what: str = "file") -> "Section":
     except OSError as exc:
         raise ConfigError(src, what, src, f"cannot read: {exc.strerror or exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = parse_yaml_text(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else what
