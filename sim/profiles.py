@@ -343,8 +343,10 @@ def from_file(path: str | Path) -> PiecewiseLinearProfile:
     if path.suffix.lower() in (".yaml", ".yml", ".json"):
         import yaml
 
+        from labctl.config import parse_yaml_text
+
         try:
-            data = yaml.safe_load(text)
+            data = parse_yaml_text(text)
         except yaml.YAMLError as exc:
             raise ConfigError(src, "file", path.name, f"not valid YAML: {exc}") from None
         if not isinstance(data, dict) or "s" not in data or "p" not in data:

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
-    from labctl.config import Section
+    from labctl.config import Section, parse_yaml_text
     from labctl.errors import UsageError
     from labctl.loop import Loop, Rig, StopRequest
     from labctl.perception import perception_config_from_section
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         if needed not in names:
             raise UsageError(f"{path}: the session has no {needed} snapshot; it was not written by labctl sim/run")
     proto_text = reader.snapshot("protocol").text
-    protocol = parse_protocol(Section(yaml.safe_load(proto_text), f"{path}:/config/protocol"))
+    protocol = parse_protocol(Section(parse_yaml_text(proto_text), f"{path}:/config/protocol"))
     pipe_cfg = json.loads(reader.snapshot("pipeline").text)
     perception_raw = pipe_cfg["perception"]
     control_over = {}
@@ -144,12 +144,12 @@ def _calibration(reader, override, load_calibration_set):
         for name in cal_files:
             (tmp / f"{name[len('calibration_'):]}.yaml").write_bytes(reader.snapshot(name).data)
         return load_calibration_set(tmp, max_age_days=float("inf"))
+    from labctl.config import parse_yaml_text
     from sim.devices import ideal_calibration
     from sim.scene import default_scene, scene_from_mapping
-    import yaml
 
     if "scene" in reader.snapshot_names:
-        scene = scene_from_mapping(yaml.safe_load(reader.snapshot("scene").text) or {}, "session:/config/scene")
+        scene = scene_from_mapping(parse_yaml_text(reader.snapshot("scene").text) or {}, "session:/config/scene")
     else:
         scene = default_scene()
     return ideal_calibration(scene)
