@@ -73,8 +73,8 @@ def _shrink_ribbon(plus: np.ndarray, minus: np.ndarray, by_px: float) -> tuple[n
 
 
 def draw_mask(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
-              to_projector: Callable[[np.ndarray], np.ndarray], out: np.ndarray) -> np.ndarray:
-    """Fill ``out`` (projector image, (H, W) uint8) with 255 over the lit stations, 0 elsewhere.
+              to_projector: Callable[[np.ndarray], np.ndarray], out: np.ndarray, value: int = 255) -> np.ndarray:
+    """Fill ``out`` (projector image, (H, W) uint8) with ``value`` over the lit stations, 0 elsewhere.
 
     on: (n,) bool decision per station (already False where lighting is not allowed).
     xy_px: (n, 2) tracked centreline in visible px. half_width_px: half the strip's apparent
@@ -93,5 +93,5 @@ def draw_mask(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarr
     for a, b in runs:
         p, m = _shrink_ribbon(mapped[0, a:b + 1].copy(), mapped[1, a:b + 1].copy(), 0.5)
         polys.append(np.round(np.concatenate([p, m[::-1]]) * (1 << _SHIFT)).astype(np.int32))
-    cv2.fillPoly(out, polys, 255, lineType=cv2.LINE_8, shift=_SHIFT)
+    cv2.fillPoly(out, polys, int(value), lineType=cv2.LINE_8, shift=_SHIFT)
     return out

@@ -93,6 +93,7 @@ class Pipeline:
                                    min_track_quality=settings.min_track_quality,
                                    max_run_s=protocol.limits.max_run_s or float("inf"))
         self.mask = np.zeros(projector_shape, dtype=np.uint8)
+        self.mask_value = max(1, round(255 * protocol.control.power))
         n = self.stations.size
         self.state = PipelineState(controller_state=self.controller.initial_state(n),
                                    safety_state=SafetyState.initial(n))
@@ -158,8 +159,10 @@ class Pipeline:
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 
         half_width_px = 0.5 * tr.width_px + self.protocol.control.mask_margin_mm * _px_per_mm(cal, tr)
-        draw_mask(lit, tr.xy_px, half_width_px, cal.visible_to_projector, self.mask) if tr.found \
-            else self.mask.fill(0)
+        if tr.found:
+            draw_mask(lit, tr.xy_px, half_width_px, cal.visible_to_projector, self.mask, self.mask_value)
+        else:
+            self.mask.fill(0)
         ms["mask"] = 1e3 * (clock() - t5)
         st.prev_track = tr
 

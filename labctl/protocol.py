@@ -90,13 +90,16 @@ class ControlSpec:
     controller: "bang-bang". hysteresis_k: full width of the on/off band around T*, K
     (0: plain bang-bang). mask_margin_mm: how far the lit band extends beyond the strip's
     apparent width on each side, mm. clamp_keepout_mm: stations this close to a clamp are
-    never lit, mm (measured along the strip).
+    never lit, mm (measured along the strip). power: the projector level of a lit station as
+    a fraction of full power (the image value is round(255 power)); below 1 it slows the
+    heating so the loop's one-to-two-tick sensing delay overshoots the target less.
     """
 
     controller: str = "bang-bang"
     hysteresis_k: float = 0.0
     mask_margin_mm: float = 0.15
     clamp_keepout_mm: float = 1.0
+    power: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,7 @@ def parse_protocol(sec: Section) -> Protocol:
         hysteresis_k=ctl.number("hysteresis_k", default=ControlSpec.hysteresis_k, min=0.0, max=20.0),
         mask_margin_mm=ctl.number("mask_margin_mm", default=ControlSpec.mask_margin_mm, min=0.0, max=5.0),
         clamp_keepout_mm=ctl.number("clamp_keepout_mm", default=ControlSpec.clamp_keepout_mm, min=0.0, max=10.0),
+        power=ctl.number("power", default=ControlSpec.power, min=1.0 / 255, max=1.0),
     )
     ctl.reject_unknown()
 

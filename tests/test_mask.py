@@ -69,3 +69,9 @@ def test_all_off_is_all_dark():
     out = np.full((1080, 1920), 7, np.uint8)
     draw_mask(np.zeros(10, bool), straight_track(10), 3.0, lambda p: p, out)
     assert not out.any()
+
+
+def test_mask_value_sets_the_projector_level():
+    out = np.zeros((1080, 1920), np.uint8)
+    draw_mask(np.ones(50, bool), straight_track(), 4.0, lambda p: p, out, value=102)
+    assert set(np.unique(out)) == {0, 102}
