@@ -103,7 +103,8 @@ def test_kymographs_have_every_tick_and_station_and_nan_where_invalid(session, r
     ok = ~np.isnan(err)
     np.testing.assert_allclose(err[ok], (kbar - target)[ok], atol=1e-6)
     lit = np.load(out / "kymograph_lit.npz")
-    np.testing.assert_array_equal(lit["lit"] > 0.5, session.lit)
+    assert lit["lit"].dtype == bool
+    np.testing.assert_array_equal(lit["lit"], session.lit)
 
 
 def test_timing_latency_safety_and_lit_data(session, report):
@@ -320,6 +321,27 @@ def test_missing_matplotlib_is_one_line_naming_the_extra(session, tmp_path, monk
     assert main(["report", str(session.path), "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "labctl[report]" in err and "matplotlib" in err
+
+
+def test_movie_size_scales_down_and_pads_to_even():
+    assert M.movie_size((1080, 1920), 1280) == (2 / 3, (1280, 720))
+    assert M.movie_size((121, 161), 1280) == (1.0, (162, 122))
+    assert M.movie_size((120, 160), 0) == (1.0, (160, 120))
+
+
+def test_progress_bar_on_a_terminal_counts_to_the_total():
+    from labctl.report.progress import Progress
+
+    stream = io.StringIO()
+    with Progress(3, "movie", stream=stream, tty=True, unit="frame") as bar:
+        for _ in range(3):
+            bar.update(1)
+    text = stream.getvalue()
+    assert "movie" in text and "3/3" in text and "\r" in text  # tqdm redraws in place
+    silent = io.StringIO()
+    with Progress(3, "movie", stream=silent, enabled=False) as bar:
+        bar.update(3)
+    assert silent.getvalue() == "" and bar.n == 3
 
 
 def test_display_grid_keeps_one_tick_episodes_and_blanks_gaps():

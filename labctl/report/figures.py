@@ -177,14 +177,16 @@ def _kymo_display(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 def _kymograph(data: SessionData, out_dir: Path, stem: str, values: np.ndarray, title: str, label: str,
                cmap: str, extra: dict[str, np.ndarray], symmetric: bool = False,
-               limits: tuple[float, float] | None = None) -> list[Path]:
-    """Draw one kymograph (time across, material station up) and save it with its NPZ."""
+               limits: tuple[float, float] | None = None, stored: np.ndarray | None = None) -> list[Path]:
+    """Draw one kymograph (time across, material station up) and save it with its NPZ (which
+    holds ``stored`` if given, e.g. the bool map behind a 0/1 float image, else ``values``)."""
     import matplotlib
 
     t = data.t_s
     npz = out_dir / f"{stem}.npz"
     # uncompressed: zlib would cost ~0.3 s per map of 5000 x 201 float32 and save only ~30 %
-    np.savez(npz, t_s=t, tick=data["tick"], s_L=data.s, **{stem.split("kymograph_", 1)[-1]: values}, **extra)
+    np.savez(npz, t_s=t, tick=data["tick"], s_L=data.s,
+             **{stem.split("kymograph_", 1)[-1]: values if stored is None else stored}, **extra)
     idx, _c, t0, t1 = time_columns(t)
     shown = _kymo_display(values, idx)
     if limits is None:
@@ -308,9 +310,9 @@ def fig_kymographs(data: SessionData, out_dir: Path) -> list[Path]:
     """T(S, t), kbar(S, t), kbar*(S, t), kbar - kbar* and the lit stations as kymographs.
 
     Data: kymograph_<name>.npz with t_s (n,), tick (n,), s_L (m,) and the (n, m) map (NaN where
-    invalid): temp_c (invalid: temp_valid False), kbar_per_L (kbar_valid False),
-    target_kbar_per_L (never NaN; ``reachable`` beside it), error_per_L (kbar not valid or
-    station not tracked), lit / on (bool).
+    invalid; float32 as recorded): temp_c (invalid: temp_valid False), kbar_per_L (kbar_valid
+    False), target_kbar_per_L (never NaN; ``reachable`` beside it), error_per_L (kbar not valid
+    or station not tracked), lit / on (bool). About 4 MB per map for 5000 ticks x 201 stations.
     """
     out: list[Path] = []
     if data.n_stations == 0:
@@ -352,7 +354,7 @@ def fig_kymographs(data: SessionData, out_dir: Path) -> list[Path]:
         extra = {"on": data["on"].astype(bool)} if data.has("on") else {}
         out += _kymograph(data, out_dir, "kymograph_lit", lit.astype(np.float32),
                           "Lit stations (after the interlocks)", "lit (1) / dark (0)", "gray", extra,
-                          limits=(0.0, 1.0))
+                          limits=(0.0, 1.0), stored=lit)
     return out
 
 
