@@ -10,6 +10,7 @@ of recorded frames with the same configuration reproduces the same decisions exa
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass, field
 
@@ -53,8 +54,9 @@ class PipelineState:
     last_visible_new_t_s: float = 0.0
     last_thermal_new_t_s: float = 0.0
     last_definite_state: int = 0
-    last_alpha_measured: float = float("nan")
-    #: (t_s, programme alpha, direction, measured amplitude the tick before) of each snap
+    #: the measured amplitude of the last few ticks (a snap's own tick may have lost tracking)
+    recent_alpha_measured: collections.deque = field(default_factory=lambda: collections.deque(maxlen=5))
+    #: (t_s, programme alpha, direction, last finite measured amplitude before it) of each snap
     snaps: list[tuple[float, float, str, float]] = field(default_factory=list)
 
 
@@ -140,7 +142,9 @@ class Pipeline:
         seg_index = self.runner.segment_index
         prog = self.runner.state(t_s, event_names)
         if events:
-            st.snaps.append((t_s, prog.alpha_per_L, "down" if events == 1 else "up", st.last_alpha_measured))
+            finite = [a for a in st.recent_alpha_measured if np.isfinite(a)]
+            st.snaps.append((t_s, prog.alpha_per_L, "down" if events == 1 else "up",
+                             finite[-1] if finite else float("nan")))
         weights = np.asarray(prog.weights, dtype=float)
         q = weights @ self.profiles
         tgt = realise(prog.alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot,
@@ -155,7 +159,7 @@ class Pipeline:
             thermal_frozen=bool(thermal.frozen), on=on,
             extra_bits=extra_safety_bits), st.safety_state, self.limits)
         lit = on if not verdict.dark else np.zeros_like(on)
-        st.last_alpha_measured = alpha_measured
+        st.recent_alpha_measured.append(alpha_measured)
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 
         half_width_px = 0.5 * tr.width_px + self.protocol.control.mask_margin_mm * _px_per_mm(cal, tr)

@@ -186,7 +186,9 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
                 out, n_stations=pipeline.stations.size, n_modes=pipeline.perception.shape.basis_size,
                 n_profiles=len(protocol.profiles), visible_shape=(vh, vw), visible_dtype="u1",
                 thermal_shape=(th, tw), projector_shape=(ph, pw), frames=protocol.recording.frames,
-                compression=protocol.recording.compression, snapshots=snapshots, metadata=metadata,
+                compression=protocol.recording.compression, snapshots=snapshots,
+                metadata={"n_stations": int(pipeline.stations.size), "strip_length_mm": float(geometry.length_mm),
+                          "period_s": 0.111, **(metadata or {})},
                 overwrite=overwrite)
         if status:
             line = StatusLine(protocol.duration_s, label=protocol.name)
