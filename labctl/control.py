@@ -36,9 +36,14 @@ class BangBang:
     hysteresis_k: full width of the band, K. A station turns on below T* - h/2, off above
     T* + h/2, and keeps its previous decision in between. h = 0 is plain bang-bang
     (on exactly where T < T*).
+    mirror: decide each pair of mirror-image stations (s, -s) together, on their mean
+    temperature and mean target (stations must be symmetric about s = 0). The stimulus then
+    has no antisymmetric part from measurement noise and switching ripple: what seeds the
+    asymmetric mode and makes an arch snap below its (branch-point) threshold.
     """
 
     hysteresis_k: float = 0.0
+    mirror: bool = False
     name: str = "bang-bang"
 
     def initial_state(self, n_stations: int) -> np.ndarray:
@@ -47,6 +52,11 @@ class BangBang:
     def decide(self, temp_c: np.ndarray, target_temp_c: np.ndarray, usable: np.ndarray,
                state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         half = 0.5 * self.hysteresis_k
+        if self.mirror:
+            both = usable & usable[::-1]
+            temp_c = 0.5 * (temp_c + temp_c[::-1])
+            target_temp_c = 0.5 * (target_temp_c + target_temp_c[::-1])
+            usable = both
         error = target_temp_c - temp_c
         if half == 0.0:
             on = error > 0.0
@@ -56,8 +66,8 @@ class BangBang:
         return on, on
 
 
-def make_controller(name: str, hysteresis_k: float = 0.0) -> Controller:
+def make_controller(name: str, hysteresis_k: float = 0.0, mirror: bool = False) -> Controller:
     """The controller a protocol's ``control`` section names."""
     if name == "bang-bang":
-        return BangBang(hysteresis_k)
+        return BangBang(hysteresis_k, mirror)
     raise ValueError(f"unknown controller {name!r}")

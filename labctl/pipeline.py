@@ -82,7 +82,16 @@ class Pipeline:
         if self.profiles.shape != (len(protocol.profiles), self.stations.size):
             raise ValueError(f"profiles_at_stations must have shape ({len(protocol.profiles)}, {self.stations.size}), "
                              f"got {self.profiles.shape}")
-        self.controller = controller or make_controller(protocol.control.controller, protocol.control.hysteresis_k)
+        if protocol.control.mirror:
+            asym = float(np.max(np.abs(self.profiles - self.profiles[:, ::-1]))) if self.profiles.size else 0.0
+            if asym > 1e-9 or not np.allclose(self.stations, -self.stations[::-1]):
+                from labctl.errors import ConfigError
+
+                raise ConfigError(protocol.source, "control.mirror", True,
+                                  f"the profiles are not mirror-symmetric (|p(s) - p(-s)| up to {asym:.3g}); "
+                                  "mirrored decisions would change the stimulus")
+        self.controller = controller or make_controller(protocol.control.controller, protocol.control.hysteresis_k,
+                                                        protocol.control.mirror)
         self.runner = ProgramRunner(protocol.program)
         curve = calibration.kbar_curve
         self.kbar_cold = float(curve.kbar(settings.ambient_c).value)

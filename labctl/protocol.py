@@ -93,6 +93,7 @@ class ControlSpec:
     never lit, mm (measured along the strip). power: the projector level of a lit station as
     a fraction of full power (the image value is round(255 power)); below 1 it slows the
     heating so the loop's one-to-two-tick sensing delay overshoots the target less.
+    mirror: decide mirror-image stations together (labctl.control.BangBang.mirror).
     """
 
     controller: str = "bang-bang"
@@ -100,6 +101,7 @@ class ControlSpec:
     mask_margin_mm: float = 0.15
     clamp_keepout_mm: float = 1.0
     power: float = 1.0
+    mirror: bool = False
 
 
 @dataclass(frozen=True)
@@ -185,6 +187,7 @@ def parse_protocol(sec: Section) -> Protocol:
         mask_margin_mm=ctl.number("mask_margin_mm", default=ControlSpec.mask_margin_mm, min=0.0, max=5.0),
         clamp_keepout_mm=ctl.number("clamp_keepout_mm", default=ControlSpec.clamp_keepout_mm, min=0.0, max=10.0),
         power=ctl.number("power", default=ControlSpec.power, min=1.0 / 255, max=1.0),
+        mirror=ctl.boolean("mirror", default=ControlSpec.mirror),
     )
     ctl.reject_unknown()
 

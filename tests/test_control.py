@@ -28,3 +28,35 @@ def test_unusable_and_nan_stations_are_never_lit():
     temp = np.array([20.0, np.nan, 20.0])
     on, _ = c.decide(temp, np.full(3, 50.0), np.array([True, True, False]), c.initial_state(3))
     assert on.tolist() == [True, False, False]
+
+
+def test_mirror_pairs_decide_together_on_their_mean():
+    c = BangBang(mirror=True)
+    temp = np.array([40.0, 49.0, 30.0, 52.0, 47.0])  # pairs (0,4): mean 43.5, (1,3): mean 50.5
+    target = np.full(5, 50.0)
+    on, _ = c.decide(temp, target, np.ones(5, bool), c.initial_state(5))
+    assert on.tolist() == [True, False, True, False, True]
+    assert np.array_equal(on, on[::-1])
+
+
+def test_mirror_pair_is_off_when_either_station_is_unusable():
+    c = BangBang(mirror=True)
+    on, _ = c.decide(np.full(5, 20.0), np.full(5, 50.0), np.array([1, 1, 1, 1, 0], bool), c.initial_state(5))
+    assert on.tolist() == [False, True, True, True, False]
+
+
+def test_mirror_refuses_an_asymmetric_profile():
+    import pytest
+
+    from labctl.cli._experiment import build_pipeline
+    from labctl.config import Section
+    from labctl.errors import ConfigError
+    from labctl.protocol import parse_protocol
+    from sim.devices import ideal_calibration
+    from sim.scene import default_scene
+
+    proto = parse_protocol(Section({"profiles": [{"name": "max-energy"}], "program": [{"hold": 1}],
+                                    "control": {"mirror": True}}, "p.yaml"))
+    scene = default_scene()
+    with pytest.raises(ConfigError, match="control.mirror"):
+        build_pipeline(proto, ideal_calibration(scene), scene.geometry, (1920, 1080), ambient_c=22.0)

@@ -19,7 +19,4 @@ program:
   - {hold: 10}
   - {ramp_to: 0.0, rate: 0.05}
 limits: {max_temp_c: 85}
-# power 0.4: lit stations get 40% of full power (4 K/s instead of 10 K/s), so the one-to-two tick
-# sensing delay overshoots less; on the default scene this brings the snap-down from 2.05/L to
-# 2.28/L (theory 2.36/L), because the bang-bang ripple is what seeds the asymmetric mode.
 control: {controller: bang-bang, hysteresis_k: 0.2, power: 0.4}

@@ -17,8 +17,9 @@ program:
   - {ramp_to: 0.0, rate: 0.05}
   - {hold: 5}
 limits: {max_temp_c: 85, max_on_time_s: 900}
-# power 0.4: lit stations get 40% of full power (4 K/s instead of 10 K/s), so the one-to-two tick
-# sensing delay overshoots less; on the default scene this brings the snap-down from 2.05/L to
-# 2.28/L (theory 2.36/L), because the bang-bang ripple is what seeds the asymmetric mode.
-control: {controller: bang-bang, hysteresis_k: 0.2, power: 0.4}
+# Measured on the default scene (docs/loop.md): lighting at full power with independent
+# per-station decisions, the switching ripple and the thermal noise put a small antisymmetric
+# part into kbar that seeds the asymmetric mode, and the arch snapped at 2.06-2.11/L instead of
+# 2.36/L. Mirror-paired decisions (the profile is symmetric) at 40% power snap at 2.36/L.
+control: {controller: bang-bang, hysteresis_k: 0.2, power: 0.4, mirror: true}
 recording: {frames: true}
