@@ -35,8 +35,35 @@ def resolve_profile(spec: ProfileSpec, bc: str, source: str | None = None):
 
 
 def profiles_at(protocol: Protocol, stations: np.ndarray) -> np.ndarray:
-    """(k, n) every protocol profile evaluated at the stations s_j."""
-    return np.stack([resolve_profile(p, protocol.bc, protocol.source)(stations) for p in protocol.profiles])
+    """(k, n) every protocol profile at the stations s_j, as its mean over each station's cell."""
+    return np.stack([cell_averages(resolve_profile(p, protocol.bc, protocol.source), stations)
+                     for p in protocol.profiles])
+
+
+def cell_averages(profile, stations: np.ndarray) -> np.ndarray:
+    """The mean of p over each station's cell (midpoints to its neighbours; the end cells stop at
+    the clamps), shape (n,). Point values would put a jump that falls on a station on one side
+    of it, an asymmetry of a whole station that seeds the asymmetric mode of a symmetric
+    stimulus; cell means are exact and mirror-symmetric. Piecewise-linear profiles are
+    integrated exactly, smooth ones with 16-point Gauss-Legendre per cell."""
+    from sim.profiles import PiecewiseLinearProfile
+
+    s = np.asarray(stations, dtype=float)
+    edges = np.concatenate([[-0.5], 0.5 * (s[1:] + s[:-1]), [0.5]])
+    if isinstance(profile, PiecewiseLinearProfile):
+        knots = profile.knots
+        # antiderivative at the knots, then at the edges (linear pieces integrate exactly)
+        area = 0.5 * (profile.left + profile.right) * np.diff(knots)
+        cum = np.concatenate([[0.0], np.cumsum(area)])
+        i = np.clip(np.searchsorted(knots, edges, side="right") - 1, 0, knots.size - 2)
+        u = edges - knots[i]
+        slope = profile.slopes[i]
+        big_f = cum[i] + profile.left[i] * u + 0.5 * slope * u * u
+        return np.diff(big_f) / np.diff(edges)
+    x, w = np.polynomial.legendre.leggauss(16)
+    a, b = edges[:-1, None], edges[1:, None]
+    pts = 0.5 * (a + b) + 0.5 * (b - a) * x[None, :]
+    return (profile(pts) @ w) * 0.5
 
 
 def predictions(protocol: Protocol, *, nonlinear: bool = False) -> list[dict[str, Any]]:
