@@ -63,17 +63,36 @@ __all__ = ["SimRig", "SimVisibleCamera", "SimThermalCamera", "SimProjector", "id
 _DEVICE_IDS = {"visible": 1, "thermal": 2}
 
 
+class _FixedSample:
+    """A world state known in full when it is taken (worlds without :meth:`World.sample`)."""
+
+    __slots__ = ("_truth",)
+
+    def __init__(self, truth: Truth):
+        self._truth = truth
+
+    def truth(self) -> Truth:
+        return self._truth
+
+    @property
+    def xy_mm(self) -> np.ndarray | None:
+        return self._truth.xy_mm
+
+
 @dataclass(eq=False)
 class _Snapshot:
-    """The world at one frame's end of exposure (everything its frame is rendered from)."""
+    """The world at one frame's end of exposure (everything its frame is rendered from).
+
+    sample: the world's state then (:class:`sim.world.WorldSample`: shape resolved on
+    first use); previous: the state one frame interval earlier (motion blur), or None."""
 
     index: int
     counter: int
     t_device_s: float
     t_shape_s: float
     t_avail_s: float
-    truth: Truth
-    previous_mm: np.ndarray | None
+    sample: object
+    previous: object | None
     projector_image: np.ndarray | None = None
     background_c: np.ndarray | float | None = None
     clamp_temp_c: tuple[float, float] | None = None
@@ -82,6 +101,16 @@ class _Snapshot:
     frozen_flag: bool = False
     source: "_Snapshot | None" = None  # for repeated frames: the live snapshot repeated
     frame: object = None
+
+    @property
+    def truth(self) -> Truth:
+        """Ground truth at the end of the exposure (no pixel projections)."""
+        return self.sample.truth()
+
+    @property
+    def previous_mm(self) -> np.ndarray | None:
+        """(n, 2) centreline one frame interval earlier, world mm (None: no motion blur)."""
+        return None if self.previous is None else self.previous.xy_mm
 
 
 class _SimCamera(abc.ABC):
@@ -101,7 +130,7 @@ class _SimCamera(abc.ABC):
         self._returned = 0
         self._last_snap: _Snapshot | None = None
         self._closed = False
-        self._previous_mm: np.ndarray | None = None
+        self._previous = None
         self._seed = rig.scene.seed
 
     # -- timing ----------------------------------------------------------------------------
@@ -113,21 +142,32 @@ class _SimCamera(abc.ABC):
         """World time of the next snapshot (the end of the next frame's exposure)."""
         return self.t_start(self._k) + self.exposure_s
 
-    def on_event(self, t_s: float) -> None:
+    def on_event(self, t_s: float, now_s: float | None = None) -> None:
+        """Take frame k's snapshot at the end of its exposure, world time t_s.
+
+        now_s: the clock's time the rig is syncing to. The world's shape is solved exactly
+        for the frames that may be returned by ``latest`` at now_s or later (the newest one
+        available at now_s and those not yet available); the older ones, which only
+        ``frames_since`` or ``truth_for`` can ask for, get the shape interpolated between
+        the solves around them (:class:`sim.world.WorldSample`)."""
         k = self._k
         self._k += 1
         t_dev = self.t_start(k)
         t_avail = t_s + self.spec.latency_s
         world = self.rig.world
-        truth = world.truth(pixels=False)
-        snap = self._snapshot(k, t_dev, t_s, t_avail, truth)
-        self._previous_mm = truth.xy_mm
+        sampler = getattr(world, "sample", None)
+        if sampler is None:
+            sample = _FixedSample(world.truth(pixels=False))
+        else:
+            sample = sampler(now_s is None or t_avail + self.period_s > now_s)
+        snap = self._snapshot(k, t_dev, t_s, t_avail, sample)
+        self._previous = sample
         if snap is not None:
             self._history.append(snap)
             self._appended += 1
 
     @abc.abstractmethod
-    def _snapshot(self, k: int, t_dev: float, t_shape: float, t_avail: float, truth: Truth) -> _Snapshot | None:
+    def _snapshot(self, k: int, t_dev: float, t_shape: float, t_avail: float, sample) -> _Snapshot | None:
         """The snapshot of frame k (None: the device does not deliver it, e.g. a stale fault)."""
 
     # -- what the loop calls ---------------------------------------------------------------
@@ -217,10 +257,10 @@ class SimVisibleCamera(_SimCamera):
     def size_px(self) -> tuple[int, int]:
         return (self.camera.width_px, self.camera.height_px)
 
-    def _snapshot(self, k, t_dev, t_shape, t_avail, truth):
+    def _snapshot(self, k, t_dev, t_shape, t_avail, sample):
         if self.rig.faults.active("stale", self.name, t_avail):
             return None
-        return _Snapshot(k, k, t_dev, t_shape, t_avail, truth, self._previous_mm,
+        return _Snapshot(k, k, t_dev, t_shape, t_avail, sample, self._previous,
                          projector_image=self.rig.world.projector_image)
 
     def _render(self, snap: _Snapshot) -> VisibleFrame:
@@ -229,7 +269,7 @@ class SimVisibleCamera(_SimCamera):
                 image = np.empty((0, 0), dtype=self.dtype)
             else:
                 rng = np.random.default_rng([self._seed, _DEVICE_IDS[self.name], snap.counter])
-                image = self.renderer.render(snap.truth.xy_mm, rng, snap.previous_mm, snap.projector_image)
+                image = self.renderer.render(snap.sample.xy_mm, rng, snap.previous_mm, snap.projector_image)
                 image = self._apply_faults(image, snap.t_shape_s)
             image.setflags(write=False)
             snap.frame = VisibleFrame(image, snap.t_device_s, snap.counter, snap.t_avail_s)
@@ -283,7 +323,7 @@ class SimThermalCamera(_SimCamera):
     def size_px(self) -> tuple[int, int]:
         return (self.camera.width_px, self.camera.height_px)
 
-    def _snapshot(self, k, t_dev, t_shape, t_avail, truth):
+    def _snapshot(self, k, t_dev, t_shape, t_avail, sample):
         faults = self.rig.faults
         if faults.active("stale", self.name, t_avail):
             return None
@@ -294,7 +334,7 @@ class SimThermalCamera(_SimCamera):
             flagged = ffc is FfcState.IN_PROGRESS or any(f.flagged for f in frozen_faults)
             state = FfcState.IN_PROGRESS if flagged else ffc
             src = self._last_live
-            return _Snapshot(k, src.counter, t_dev, t_shape, t_avail, truth, None, ffc_state=state, live=False,
+            return _Snapshot(k, src.counter, t_dev, t_shape, t_avail, sample, None, ffc_state=state, live=False,
                              frozen_flag=flagged, source=src)
         self._live_counter += 1
         world = self.rig.world
@@ -305,7 +345,7 @@ class SimThermalCamera(_SimCamera):
                 bg = self._static_bg + rise
             else:  # a uniform background renders faster as a scalar
                 bg = self._static_bg if self.spec.spots else float(self.rig.scene.heat.ambient_c)
-        snap = _Snapshot(k, self._live_counter, t_dev, t_shape, t_avail, truth, self._previous_mm,
+        snap = _Snapshot(k, self._live_counter, t_dev, t_shape, t_avail, sample, self._previous,
                          background_c=bg, clamp_temp_c=world.heat.clamp_temp_c,
                          ffc_state=ffc)
         self._last_live = snap
@@ -320,8 +360,9 @@ class SimThermalCamera(_SimCamera):
             img = np.empty((0, 0), dtype=np.float32)
         else:
             rng = np.random.default_rng([self._seed, _DEVICE_IDS[self.name], snap.counter])
-            img = self.renderer.render(snap.truth.xy_mm, snap.truth.temp_c, snap.background_c, rng,
-                                       snap.clamp_temp_c, snap.previous_mm)
+            tr = snap.truth
+            img = self.renderer.render(tr.xy_mm, tr.temp_c, snap.background_c, rng, snap.clamp_temp_c,
+                                       snap.previous_mm)
         img.setflags(write=False)
         snap.frame = ThermalFrame(img, snap.t_device_s, snap.counter, snap.ffc_state, False, snap.t_avail_s)
         return img
@@ -369,7 +410,7 @@ class SimProjector:
     def next_event_s(self) -> float:
         return self._pending[0][0] if self._pending else math.inf
 
-    def on_event(self, t_s: float) -> None:
+    def on_event(self, t_s: float, now_s: float | None = None) -> None:
         t_flip, seq, image = self._pending.pop(0)
         self.rig.world.set_projector_image(image)
         self.flip_count += 1
@@ -460,7 +501,7 @@ class SimRig:
                 if t_next > t:
                     break
                 self.world.advance_to(t_next)
-                nxt.on_event(t_next)
+                nxt.on_event(t_next, t)
             self.world.advance_to(t)
         finally:
             self._syncing = False

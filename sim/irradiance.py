@@ -74,6 +74,7 @@ __all__ = [
     "ProjectedImage",
     "StripIrradiance",
     "BackgroundIrradiance",
+    "BlockSampler",
     "sample_strip",
     "background_irradiance",
 ]
@@ -114,15 +115,22 @@ class ProjectorLight:
 
 
 class ProjectedImage:
-    """One projector image prepared for sampling: its summed-area table.
+    """One projector image prepared for sampling: its sums, and summed-area tables on demand.
 
     image: (height_px, width_px) bool or uint8, exactly what the projector is shown.
     light: the projector's radiometric model.
 
     Attributes: ``values`` ((H, W) uint8 codes or 0/1, or float64 gamma-mapped fractions),
-    ``sat`` ((H + 1, W + 1) int32 or float64, ``sat[i, j]`` = sum of ``values`` over rows < i
-    and columns < j) and ``w_m2_per_unit`` (irradiance of one unit of ``values``).
+    ``total`` (the exact sum of ``values``), ``dark`` (nothing lit), ``w_m2_per_unit``
+    (irradiance of one unit of ``values``), ``sat`` ((H + 1, W + 1) int32 or float64,
+    ``sat[i, j]`` = sum of ``values`` over rows < i and columns < j; built on first use).
+    The cells of :func:`sample_strip` are integrated on a summed-area table of just the
+    window of the image they cover (the strip's footprint and 16 px around it, kept while
+    the cells stay inside it), not the whole image: the same exact integrals for a tenth of
+    the cost of the full table.
     """
+
+    _WINDOW_PAD_PX = 16
 
     def __init__(self, image: np.ndarray, light: ProjectorLight | None = None):
         self.light = light if light is not None else ProjectorLight()
@@ -132,29 +140,61 @@ class ProjectedImage:
             raise ValueError(f"projector image: expected shape {shape}, got {img.shape}")
         if img.dtype == np.bool_:
             self.values = np.ascontiguousarray(img).view(np.uint8)
-            self.sat = cv2.integral(self.values)
             self.w_m2_per_unit = self.light.full_power_w_m2
         elif img.dtype == np.uint8:
             if self.light.gamma == 1.0:
                 self.values = np.ascontiguousarray(img)
-                self.sat = cv2.integral(self.values)
                 self.w_m2_per_unit = self.light.full_power_w_m2 / 255.0
             else:
                 lut = (np.arange(256) / 255.0) ** self.light.gamma
                 self.values = lut[img]
-                self.sat = cv2.integral(self.values, sdepth=cv2.CV_64F)
                 self.w_m2_per_unit = self.light.full_power_w_m2
         else:
             raise ValueError(f"projector image: dtype must be bool or uint8, got {img.dtype}")
-        self._flat = self.sat.ravel()
+        # exact: integer codes (at most 2^29 in all), or float64 fractions summed in double
+        self.total = float(cv2.sumElems(self.values)[0])
         self.height_px, self.width_px = shape
         self._hi = np.array([[shape[1]], [shape[1]], [shape[0]], [shape[0]]], dtype=np.float64)
-        self._hi_idx = (self._hi - 1).astype(np.intp)
+        self._sat: np.ndarray | None = None
+        self._window: tuple | None = None  # (a0, a1, b0, b1, sat window flattened)
+        self._lit_box: tuple[int, int, int, int] | None = None
+
+    @property
+    def dark(self) -> bool:
+        """True when no pixel is lit."""
+        return self.total == 0.0
+
+    @property
+    def sat(self) -> np.ndarray:
+        """The whole image's summed-area table (built on first use)."""
+        if self._sat is None:
+            self._sat = self._integral(self.values)
+        return self._sat
+
+    @property
+    def _flat(self) -> np.ndarray:
+        return self.sat.ravel()
+
+    def _integral(self, values: np.ndarray) -> np.ndarray:
+        return cv2.integral(values) if values.dtype == np.uint8 else cv2.integral(values, sdepth=cv2.CV_64F)
+
+    @property
+    def lit_box(self) -> tuple[int, int, int, int]:
+        """(row0, row1, col0, col1): the smallest pixel rectangle holding every lit pixel
+        (empty, (0, 0, 0, 0), when dark)."""
+        if self._lit_box is None:
+            if self.dark:
+                self._lit_box = (0, 0, 0, 0)
+            else:
+                v = self.values if self.values.dtype == np.uint8 else (self.values > 0).view(np.uint8)
+                x, y, w, h = cv2.boundingRect(v)
+                self._lit_box = (y, y + h, x, x + w)
+        return self._lit_box
 
     @property
     def mean_irradiance_w_m2(self) -> float:
         """Mean irradiance over the whole image, W/m^2."""
-        return float(self.sat[-1, -1]) * self.w_m2_per_unit / (self.width_px * self.height_px)
+        return self.total * self.w_m2_per_unit / (self.width_px * self.height_px)
 
     def box_integral(self, u0: np.ndarray, v0: np.ndarray, u1: np.ndarray, v1: np.ndarray) -> np.ndarray:
         """Exact integral of the image over axis-aligned boxes [u0, u1] x [v0, v1] (pixel coords).
@@ -165,21 +205,50 @@ class ProjectedImage:
         """
         return self._box_integral(np.stack([u0, u1, v0, v1]))
 
-    def _box_integral(self, edges: np.ndarray) -> np.ndarray:
-        """:meth:`box_integral` of edges (4, m) = (u0, u1, v0, v1); ``edges`` is overwritten."""
-        w = self.width_px
+    def _window_for(self, edges: np.ndarray) -> tuple:
+        """A window (SAT coordinates a0, a1, b0, b1) holding every box of ``edges`` (4, m),
+        already in clipped SAT coordinates, with its table: the cached one if they fit."""
+        lo_a, hi_a = float(edges[0].min()), float(edges[1].max())
+        lo_b, hi_b = float(edges[2].min()), float(edges[3].max())
+        win = self._window
+        if win is not None and win[0] <= lo_a and hi_a <= win[1] and win[2] <= lo_b and hi_b <= win[3]:
+            return win
+        pad = self._WINDOW_PAD_PX
+        a0 = max(0, int(math.floor(lo_a)) - pad)
+        a1 = min(self.width_px, int(math.ceil(hi_a)) + pad)
+        b0 = max(0, int(math.floor(lo_b)) - pad)
+        b1 = min(self.height_px, int(math.ceil(hi_b)) + pad)
+        sat = self._integral(self.values[b0:b1, a0:a1])
+        self._window = (a0, a1, b0, b1, sat.ravel())
+        return self._window
+
+    def _box_integral(self, edges: np.ndarray, windowed: bool = False) -> np.ndarray:
+        """:meth:`box_integral` of edges (4, m) = (u0, u1, v0, v1); ``edges`` is overwritten.
+
+        windowed: integrate on the table of a window around the boxes (exactly the same
+        integrals; the window is kept for the next call while the boxes stay inside it)."""
         # SAT coordinates a = u + 1/2, b = v + 1/2, clipped to the image.
         edges += 0.5
         np.clip(edges, 0.0, self._hi, out=edges)
+        if windowed:
+            a0, a1, b0, b1, flat = self._window_for(edges)
+            edges[:2] -= a0
+            edges[2:] -= b0
+            w = a1 - a0
+            hi_idx = np.array([[a1 - a0 - 1], [a1 - a0 - 1], [b1 - b0 - 1], [b1 - b0 - 1]], dtype=np.intp)
+            np.maximum(hi_idx, 0, out=hi_idx)
+        else:
+            w = self.width_px
+            flat = self._flat
+            hi_idx = (self._hi - 1).astype(np.intp)
         idx = edges.astype(np.intp)  # edges >= 0, so truncation is floor
-        np.minimum(idx, self._hi_idx, out=idx)
+        np.minimum(idx, hi_idx, out=idx)
         frac = edges - idx
         idx[2:] *= w + 1
         # The four corners (a0, b0), (a1, b0), (a0, b1), (a1, b1) of every box, (4, m).
         base = idx[_CORNER_B] + idx[_CORNER_A]
         fa = frac[_CORNER_A]
         fb = frac[_CORNER_B]
-        flat = self._flat
         s00 = flat[base]
         s01 = flat[base + 1]
         base += w + 1
@@ -366,7 +435,7 @@ def _box_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray, m_l: int,
     np.add(cu, hx, out=edges[1].reshape(n, tiles))
     np.subtract(cv, hy, out=edges[2].reshape(n, tiles))
     np.add(cv, hy, out=edges[3].reshape(n, tiles))
-    sums = image._box_integral(edges).reshape(n, tiles)
+    sums = image._box_integral(edges, windowed=True).reshape(n, tiles)
     return sums.sum(axis=1), area.sum(axis=1), (m_l, m_w)
 
 
@@ -458,34 +527,60 @@ class BackgroundIrradiance:
 
         Bilinear between block centres (held constant beyond the outermost centres).
         """
+        return self.sampler(points_px)(self)
+
+    def at_world(self, points_mm: np.ndarray) -> np.ndarray:
+        """Background irradiance at world points (..., 2) mm, W/m^2."""
+        return self.sampler_for_world(points_mm)(self)
+
+    def sampler(self, points_px: np.ndarray) -> "BlockSampler":
+        """The interpolation of :meth:`at_pixels` at fixed points, for any map on the same
+        blocks (reuse it when the points stay: e.g. a camera's pixel centres)."""
+        return BlockSampler(points_px, self.block_px, self.width_px, self.height_px)
+
+    def sampler_for_world(self, points_mm: np.ndarray) -> "BlockSampler":
+        """:meth:`sampler` at world points (..., 2) mm."""
+        p = as_points(points_mm, "points_mm")
+        return self.sampler(self._mapping.to_px(p.reshape(-1, 2)).reshape(p.shape))
+
+
+class BlockSampler:
+    """Bilinear interpolation of block maps (:class:`BackgroundIrradiance`) at fixed projector
+    pixel positions (..., 2): the indices and weights computed once. Calling it on a
+    BackgroundIrradiance with the same block size and image size gives its
+    :meth:`~BackgroundIrradiance.at_pixels` at those points (0 outside the image)."""
+
+    def __init__(self, points_px: np.ndarray, block_px: int, width_px: int, height_px: int):
         p = as_points(points_px, "points_px")
-        b = float(self.block_px)
-        nby, nbx = self.irradiance_w_m2.shape
+        b = float(block_px)
+        self.key = (int(block_px), int(width_px), int(height_px))
+        nbx, nby = -(-int(width_px) // int(block_px)), -(-int(height_px) // int(block_px))
         u = p[..., 0]
         v = p[..., 1]
-        inside = (u >= -0.5) & (u <= self.width_px - 0.5) & (v >= -0.5) & (v <= self.height_px - 0.5)
+        self.inside = (u >= -0.5) & (u <= width_px - 0.5) & (v >= -0.5) & (v <= height_px - 0.5)
         # Block centres (the last, possibly partial, block's centre is the middle of its pixels).
         cx = (np.arange(nbx) + 0.5) * b - 0.5
         cy = (np.arange(nby) + 0.5) * b - 0.5
-        cx[-1] = 0.5 * ((nbx - 1) * b + self.width_px) - 0.5
-        cy[-1] = 0.5 * ((nby - 1) * b + self.height_px) - 0.5
+        cx[-1] = 0.5 * ((nbx - 1) * b + width_px) - 0.5
+        cy[-1] = 0.5 * ((nby - 1) * b + height_px) - 0.5
         fx = np.interp(u, cx, np.arange(nbx, dtype=np.float64))
         fy = np.interp(v, cy, np.arange(nby, dtype=np.float64))
         ix = np.minimum(np.floor(fx).astype(np.intp), max(nbx - 2, 0))
         iy = np.minimum(np.floor(fy).astype(np.intp), max(nby - 2, 0))
         ax = np.clip(fx - ix, 0.0, 1.0) if nbx > 1 else np.zeros_like(fx)
         ay = np.clip(fy - iy, 0.0, 1.0) if nby > 1 else np.zeros_like(fy)
-        g = self.irradiance_w_m2
         ix1 = np.minimum(ix + 1, nbx - 1)
         iy1 = np.minimum(iy + 1, nby - 1)
-        val = ((1 - ax) * (1 - ay) * g[iy, ix] + ax * (1 - ay) * g[iy, ix1]
-               + (1 - ax) * ay * g[iy1, ix] + ax * ay * g[iy1, ix1])
-        return np.where(inside, val, 0.0)
+        self._idx = tuple(i * nbx + j for i, j in ((iy, ix), (iy, ix1), (iy1, ix), (iy1, ix1)))
+        self._w = ((1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay)
 
-    def at_world(self, points_mm: np.ndarray) -> np.ndarray:
-        """Background irradiance at world points (..., 2) mm, W/m^2."""
-        p = as_points(points_mm, "points_mm")
-        return self.at_pixels(self._mapping.to_px(p.reshape(-1, 2)).reshape(p.shape))
+    def __call__(self, bg: BackgroundIrradiance) -> np.ndarray:
+        if (bg.block_px, bg.width_px, bg.height_px) != self.key:
+            raise ValueError("BlockSampler: the map has other blocks than the sampler was built for")
+        g = bg.irradiance_w_m2.ravel()
+        (i0, i1, i2, i3), (w0, w1, w2, w3) = self._idx, self._w
+        val = w0 * g[i0] + w1 * g[i1] + w2 * g[i2] + w3 * g[i3]
+        return np.where(self.inside, val, 0.0)
 
 
 def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCamera | np.ndarray,
@@ -496,7 +591,8 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
     equally spaced in material length (the heat cells); band_width_mm: apparent width.
     The strip's shadow is its footprint (the same cell quads the controller's mask uses,
     :func:`labctl.mask.draw_mask`) rasterised with the pixel-centre rule; each block keeps the
-    exact sum of its unshadowed pixels. Cost ~1-2 ms per call (two full-image passes).
+    exact sum of its unshadowed pixels. Only the blocks that hold lit pixels are summed
+    (the rest are dark), so a mask along the strip costs ~0.3-0.5 ms, a full image ~2 ms.
     """
     from labctl.mask import draw_mask
 
@@ -510,22 +606,36 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
     bsz = int(block_px)
     w, h = image.width_px, image.height_px
     mapping = _Mapping(projector)
-    shadow = np.empty((h, w), dtype=np.uint8)
-    draw_mask(np.ones(centres.shape[0], dtype=bool), centres, 0.5 * band_width_mm, mapping.to_px, shadow)
-    values = image.values
-    lit = values.copy()
-    lit[shadow != 0] = 0
-    sat = cv2.integral(lit) if lit.dtype == np.uint8 else cv2.integral(lit, sdepth=cv2.CV_64F)
     nbx, nby = -(-w // bsz), -(-h // bsz)
+    total = np.zeros((nby, nbx))
+    remainder = np.zeros((nby, nbx))
+    r0, r1, c0, c1 = image.lit_box
+    if r1 > r0:
+        # the lit pixels' rectangle, widened to whole blocks
+        bx0, bx1 = c0 // bsz, -(-c1 // bsz)
+        by0, by1 = r0 // bsz, -(-r1 // bsz)
+        x0, x1 = bx0 * bsz, min(bx1 * bsz, w)
+        y0, y1 = by0 * bsz, min(by1 * bsz, h)
+        values = image.values[y0:y1, x0:x1]
+        shadow = np.empty(values.shape, dtype=np.uint8)
+        offset = np.array([x0, y0], dtype=np.float64)
+        draw_mask(np.ones(centres.shape[0], dtype=bool), centres, 0.5 * band_width_mm,
+                  lambda p: mapping.to_px(p) - offset, shadow)
+        if values.dtype == np.uint8:
+            lit = cv2.subtract(values, shadow)  # shadow is 255 where the strip is: exactly 0 there
+        else:
+            lit = np.where(shadow != 0, 0.0, values)
+        xe = np.minimum(np.arange(bx1 - bx0 + 1) * bsz, x1 - x0)
+        ye = np.minimum(np.arange(by1 - by0 + 1) * bsz, y1 - y0)
+
+        def block_sums(table: np.ndarray) -> np.ndarray:
+            c = table[np.ix_(ye, xe)].astype(np.float64)
+            return c[1:, 1:] - c[:-1, 1:] - c[1:, :-1] + c[:-1, :-1]
+
+        total[by0:by1, bx0:bx1] = block_sums(image._integral(values))
+        remainder[by0:by1, bx0:bx1] = block_sums(image._integral(lit))
     xe = np.minimum(np.arange(nbx + 1) * bsz, w)
     ye = np.minimum(np.arange(nby + 1) * bsz, h)
-
-    def block_sums(table: np.ndarray) -> np.ndarray:
-        c = table[np.ix_(ye, xe)].astype(np.float64)
-        return c[1:, 1:] - c[:-1, 1:] - c[1:, :-1] + c[:-1, :-1]
-
-    total = block_sums(image.sat)
-    remainder = block_sums(sat)
     block_area = np.outer(np.diff(ye), np.diff(xe)).astype(np.float64)
     frac = np.where(total > 0, 1.0 - remainder / np.where(total > 0, total, 1.0), 0.0)
     irr = remainder * image.w_m2_per_unit / block_area

@@ -502,11 +502,15 @@ def _column_coverage(
     edges = np.empty((2, bc.size))
     np.minimum(va, vb, out=edges[0])
     np.maximum(va, vb, out=edges[1])
-    bidx = np.arange(ncol)[:, None] * n_sub + np.arange(n_sub + 1)
-    e = edges[:, bidx]
-    # Rows each edge touches in each column.
-    lo = np.floor(e.min(axis=2) + 0.5).astype(np.int64)
-    hi = np.floor(e.max(axis=2) + 0.5).astype(np.int64)
+    # (edge, column, boundary) as a view: column j's boundaries are j n_sub .. (j + 1) n_sub
+    e = np.lib.stride_tricks.sliding_window_view(edges, n_sub + 1, axis=1)[:, ::n_sub]
+    # Rows each edge touches in each column (elementwise: reductions over a short last axis are slow).
+    e_min, e_max = e[..., 0], e[..., 0]
+    for j in range(1, n_sub + 1):
+        e_min = np.minimum(e_min, e[..., j])
+        e_max = np.maximum(e_max, e[..., j])
+    lo = np.floor(e_min + 0.5).astype(np.int64)
+    hi = np.floor(e_max + 0.5).astype(np.int64)
     k = int((hi - lo).max()) + 1
     separate = bool(np.all(lo[1] >= lo[0] + k))
     # A window of k rows at each edge: rows[edge, column, i] = lo[edge, column] + i.
@@ -519,8 +523,13 @@ def _column_coverage(
     # Parts of each window cell above its edge, (edge, column, row in window, sub-column).
     area, across, along = _above_edges(e, rows, with_values)
     idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
-    wsum = w.sum(axis=1)
-    area_w = np.matmul(area, w[:, :, None])[..., 0]  # (edge, column, row): summed over sub-columns
+    flat = idx[0] * ncol + idx[1]  # the same cells as flat indices into a (nrow, ncol) array
+    if n_sub == 1:
+        wsum = w[:, 0]
+        area_w = area[..., 0] * wsum[:, None]  # (edge, column, row)
+    else:
+        wsum = w.sum(axis=1)
+        area_w = np.matmul(area, w[:, :, None])[..., 0]  # (edge, column, row): summed over sub-columns
     if with_values:
         mids = 0.5 * (bc[:-1] + bc[1:])
         val_b = np.interp(bc, centre[:, 0], values)
@@ -553,13 +562,15 @@ def _column_coverage(
         if with_values:
             # base and grad already carry the columns' widths
             weighted = (cov * (base + grad * rr)).astype(np.float32)
-            weighted[idx[0][0], idx[1][0]] = (base[:, None] + grad[:, None] * rows[0]) - above_w[0]
-            weighted[idx[0][1], idx[1][1]] = above_w[1]
+            wflat = weighted.reshape(-1)
+            wflat[flat[0]] = (base[:, None] + grad[:, None] * rows[0]) - above_w[0]
+            wflat[flat[1]] = above_w[1]
         if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
             cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
         # upper window: the cell minus its part above the upper edge; lower: the part above.
-        cov[idx[0][0], idx[1][0]] = wsum[:, None] - area_w[0]
-        cov[idx[0][1], idx[1][1]] = area_w[1]
+        cflat = cov.reshape(-1)
+        cflat[flat[0]] = wsum[:, None] - area_w[0]
+        cflat[flat[1]] = area_w[1]
     else:
         # The windows overlap (a band a few pixels wide): per edge, the part of every cell
         # above it (whole cells above its window, none below), then their difference.

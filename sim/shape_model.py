@@ -223,7 +223,9 @@ def _left_root(A: np.ndarray, d: np.ndarray, sgn: np.ndarray, eps: float, guess:
     the left root and never overshoots it; reaching G' >= 0 with G still > 0 means there is
     no root (the minimum of G is above zero: a fold was passed), crossing r_limit that the root
     lies beyond it. r_safe must have G(r_safe) > 0 (A_0 / r_safe^2 >= 4 eps, sgn_0 = +1, d_0 = 0
-    does); ``guess`` (the previous state's r) is used instead when G > 0, G' < 0 there.
+    does); ``guess`` (the previous state's r) is used instead when G > 0, G' < 0 there, and
+    when G <= 0, G' < 0 there (the root moved left) the tangent's zero from it is (convexity
+    puts it at or left of the root).
     Returns None when there is no root below r_limit. Linear convergence at an exact fold is
     accepted after 200 iterations.
     """
@@ -237,6 +239,17 @@ def _left_root(A: np.ndarray, d: np.ndarray, sgn: np.ndarray, eps: float, guess:
         g, dg = g_dg(guess)
         if g > 0.0 and dg < 0.0:
             r = guess
+        elif dg < 0.0:
+            # G <= 0 right of the root, still left of G's minimum: by convexity the tangent
+            # lies below G, so one Newton step lands at or left of the root (G >= 0 there)
+            # and the monotone climb starts from it.
+            r_left = guess - g / dg
+            if 0.0 < r_left < guess:
+                g, dg = g_dg(r_left)
+                if dg < 0.0:
+                    if g <= 0.0:
+                        return r_left  # G >= 0 there in exact arithmetic: the root to round-off
+                    r = r_left
     if r is None:
         r = r_safe
         if not r < r_limit:
@@ -314,11 +327,31 @@ class ShallowBranch:
         self._current: _ModalEq | None = None
         self._alpha: np.ndarray | None = None
         self._v: np.ndarray | None = None
-        self.state: ShapeState | None = None
+        self._state: ShapeState | None = None
+        self._unbuilt: tuple | None = None  # (eq, v, alpha) of a state accepted but not built yet
+        self._modal_cache: tuple | None = None  # (v, modal) of the last projection
+        self._last_roots: dict[tuple[str, float], float] = {}  # Newton starts for the roots not followed
+
+    @property
+    def state(self) -> ShapeState | None:
+        """The current state (built on first use after :meth:`track_lazily`)."""
+        if self._unbuilt is not None:
+            eq, v, alpha = self._unbuilt
+            self._state = self._shape(eq, v, alpha)
+            self._unbuilt = None
+        return self._state
 
     # -- the equilibria of one kbar -------------------------------------------------------
     def _modal(self, v: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-        """(alpha, tail weight T, excited mask) of kbar node values v."""
+        """(alpha, tail weight T, excited mask) of kbar node values v (the last one is kept)."""
+        cached = self._modal_cache
+        if cached is not None and (cached[0] is v or np.array_equal(cached[0], v)):
+            return cached[1]
+        out = self._project(v)
+        self._modal_cache = (v, out)
+        return out
+
+    def _project(self, v: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
         alpha = self._A @ v
         s0 = float(v @ self._S @ v)
         tail = max(s0 - float(alpha @ alpha), 0.0)
@@ -371,15 +404,18 @@ class ShallowBranch:
         return out
 
     def _guess(self, kind: str, pole: float) -> float | None:
-        """The previous state's offset from ``pole`` when it was the same kind of root."""
+        """The previous state's offset from ``pole`` when it was the same kind of root, else
+        the last root of that kind found from that pole (the other state's)."""
         cur = self._current
         if cur is None or cur.kind != kind or cur.pole != pole:
-            return None
+            return self._last_roots.get((kind, pole))
         return cur.r
 
     def _regular(self, kind: str, fr: float, alpha: np.ndarray, excited: np.ndarray, r: float) -> _ModalEq:
         c = np.where(excited, alpha * self.f / np.where(excited, self.f - fr, 1.0), 0.0)
-        return _ModalEq(kind, float(fr), c, self.f[0] if kind == "opposed" else float(fr + r), float(r))
+        eq = _ModalEq(kind, float(fr), c, self.f[0] if kind == "opposed" else float(fr + r), float(r))
+        self._last_roots[(kind, eq.pole)] = eq.r
+        return eq
 
     # -- tracking ----------------------------------------------------------------------
     def _shape(self, eq: _ModalEq, v: np.ndarray, alpha: np.ndarray) -> ShapeState:
@@ -402,16 +438,15 @@ class ShallowBranch:
         eq = max(cands, key=lambda e: abs(e.c[0]))
         return self._accept(eq, v)
 
-    def _accept(self, eq: _ModalEq, v: np.ndarray) -> ShapeState:
+    def _accept(self, eq: _ModalEq, v: np.ndarray, build: bool = True) -> ShapeState | None:
         alpha, _, _ = self._modal(v)
         self._current = eq
         self._v = v
-        self.state = self._shape(eq, v, alpha)
-        return self.state
+        self._state = None
+        self._unbuilt = (eq, v, alpha)
+        return self.state if build else None
 
-    def track(self, v: np.ndarray) -> ShapeState | None:
-        """The state after kbar moved to v, or None when the branch is lost (the state is kept)."""
-        v = np.asarray(v, dtype=float)
+    def _nearest(self, v: np.ndarray) -> _ModalEq | None:
         ref = self._current.c
         best, change = None, math.inf
         for eq in self.equilibria(v):
@@ -420,7 +455,22 @@ class ShallowBranch:
                 best, change = eq, d
         if best is None or change > self.branch_change:
             return None
-        return self._accept(best, v)
+        return best
+
+    def track(self, v: np.ndarray) -> ShapeState | None:
+        """The state after kbar moved to v, or None when the branch is lost (the state is kept)."""
+        v = np.asarray(v, dtype=float)
+        best = self._nearest(v)
+        return None if best is None else self._accept(best, v)
+
+    def track_lazily(self, v: np.ndarray) -> bool:
+        """:meth:`track` without building the state's shape (until ``state`` is read)."""
+        v = np.asarray(v, dtype=float)
+        best = self._nearest(v)
+        if best is None:
+            return False
+        self._accept(best, v, build=False)
+        return True
 
     def reseed(self, v: np.ndarray, shape: ShapeState) -> tuple[ShapeState, float] | None:
         """The stable equilibrium of v nearest ``shape`` and its relative distance (None: none)."""
@@ -508,6 +558,10 @@ class NonlinearBranch:
         if tr.status != "on-branch":
             return None
         return self._accept(tr.equilibrium)
+
+    def track_lazily(self, v: np.ndarray) -> bool:
+        """:meth:`track` returning whether the branch was kept."""
+        return self.track(v) is not None
 
     def _from_shape(self, v: np.ndarray, shape: ShapeState, rod_f: float, rod_v: float):
         from sim.elastica import NoEquilibrium, make_equilibrium, system_for
@@ -683,6 +737,7 @@ class ShapeModel:
         chosen = choose_model(spec.model, self.eps, spec.auto_tolerance)
         self.report = ModelReport(chosen, chosen, expected_error(chosen, self.eps, spec.rod_segments))
         self._v = np.asarray(v0, dtype=float).copy()
+        self._lazy = False
         self.qs = None
         self.rod: RodDynamics | None = None
         if chosen == "shallow":
@@ -706,6 +761,38 @@ class ShapeModel:
     def dynamic(self) -> bool:
         """True while the rod is running."""
         return self.rod is not None
+
+    @property
+    def state(self) -> ShapeState:
+        """The current shape (a quasi-static state accepted by :meth:`advance_steps` is built
+        on first use)."""
+        if self._lazy:
+            self._state = self.qs.state
+            self._lazy = False
+        return self._state
+
+    @state.setter
+    def state(self, value: ShapeState) -> None:
+        self._state = value
+        self._lazy = False
+
+    def advance_steps(self, steps, on_state=None) -> None:
+        """:meth:`advance` through steps [(v, dt_s, t_s), ...] in order, exactly as one call
+        per step, except that the quasi-static states of all but the last step are only
+        tracked (their shapes are not built). on_state(k), if given, is called after every
+        step k whose state is built (the rod's steps and the last one)."""
+        last = len(steps) - 1
+        for k, (v, dt_s, t_s) in enumerate(steps):
+            if k < last and self.rod is None and self.qs is not None:
+                v = np.asarray(v, dtype=float)
+                if self.qs.track_lazily(v):
+                    self._lazy = True
+                    self._v = v.copy()
+                    self.report.in_use = self.report.chosen
+                    continue
+            self.advance(v, dt_s, t_s)
+            if on_state is not None:
+                on_state(k)
 
     def advance(self, v: np.ndarray, dt_s: float, t_s: float) -> ShapeState:
         """Move to the kbar node values v at the end of a step of dt_s ending at world time t_s."""

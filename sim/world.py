@@ -6,17 +6,26 @@ the scene's persistent imperfection delta sin(2 pi s)), and the shape
 (:class:`sim.shape_model.ShapeModel`). :meth:`World.advance_to` steps it, at most
 ``world.max_dt_s`` per step, under the projector image currently shown:
 
-1. the heat cells' centres in world mm from the current shape;
-2. the light on each cell's footprint from the projector image (:func:`sim.irradiance.sample_strip`,
-   the image's summed-area table built once per image), times the absorptance;
-3. one heat step (TR-BDF2 by default; absorbed power, loss to air, conduction along the
+1. the light on each heat cell's footprint from the projector image
+   (:func:`sim.irradiance.sample_strip`), times the absorptance, at the cells' positions of
+   the latest shape solve (sampled again when the image changes or a solve moved the cells);
+2. one heat step (TR-BDF2 by default; absorbed power, loss to air, conduction along the
    strip and into the clamps; exact energy ledger);
-4. kbar at the knots (the two clamp faces and the cell centres) through the calibration
+3. kbar at the knots (the two clamp faces and the cell centres) through the calibration
    curve; the shape follows (quasi-static branch, or the rod while a snap is under way).
 
-The coupling is explicit by one step: the light of a step falls on the shape at its start
-(the shape moves ~nothing within 20 ms except during a snap, when the light misses the strip
-anyway).
+Shape solves are lazy while the arch is quasi-static (its shape depends on kbar alone, not
+on time): the heat is stepped to every event (frame times, projector flips, the clock), but
+the shape is solved only when something needs it -- a frame that will be rendered
+(:meth:`sample` with ``exact=True``), any query of the shape or the truth, or at the latest
+``QS_SOLVE_INTERVAL_S`` (0.1 s, one loop tick) after the previous solve. A solve tracks the
+branch to the newest kbar in one step; if that fails (the branch was lost somewhere in
+between, or a large step did not converge) it replays the heat steps since the previous
+solve one by one, so a branch is lost on exactly the step it would have been lost with a
+solve per step, and the rod starts there. While the rod runs (a snap) every step is solved.
+The coupling is explicit: the light of a step falls on the shape of the latest solve before
+it (at most 0.1 s old while quasi-static, when the arch moves a few um at most; the step's
+start during a snap, except the first <= 0.1 s of a snap replayed from the heat steps).
 
 Time is kept as a whole number of ``world.time_quantum_s`` (default 0.1 ms), so step lengths
 come from a finite set and two runs of a scene take bit-identical steps.
@@ -30,6 +39,9 @@ time constant ``time_constant_s`` (exact exponential between image changes).
 Ground truth: :meth:`World.truth` (T, kbar, theta, positions in mm and in each device's
 pixels at any stations), :meth:`World.positions_mm`, :meth:`World.temp_at`,
 :meth:`World.kbar_at`, :meth:`World.theta_at`, :meth:`World.energy`, :attr:`World.report`.
+Cameras keep :class:`WorldSample` s (:meth:`World.sample`): the temperature at the frame's
+time and the shape, exact when the frame is one that may be rendered, otherwise linearly
+interpolated in time between the solves before and after it.
 """
 
 from __future__ import annotations
@@ -47,7 +59,9 @@ from sim.optics import ProjectedStations, RigOptics
 from sim.scene import Scene, build_optics
 from sim.shape_model import ModelReport, ShapeModel, ShapeState
 
-__all__ = ["World", "Truth", "Backdrop"]
+__all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S"]
+
+QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +105,7 @@ class Backdrop:
         self._target = np.zeros(shape, dtype=np.float32)
         self._t_s = 0.0
         self._shadow_ref: np.ndarray | None = None
+        self._sampler = None  # (projector, BlockSampler at points_mm)
 
     def advance(self, t_s: float) -> None:
         """Relax towards the current target up to t_s (exact for a constant target)."""
@@ -107,7 +122,9 @@ class Backdrop:
             self._target = np.zeros_like(self._target)
         else:
             bg = background_irradiance(image, projector, centres_mm, self.band_width_mm)
-            e = bg.at_world(self.points_mm).astype(np.float32)
+            if self._sampler is None or self._sampler[0] is not projector:
+                self._sampler = (projector, bg.sampler_for_world(self.points_mm))
+            e = self._sampler[1](bg).astype(np.float32)
             if self.sigma_px > 0:
                 e = cv2.GaussianBlur(e, (0, 0), self.sigma_px, borderType=cv2.BORDER_REPLICATE)
             self._target = e * np.float32(self.heating.gain_k_per_w_m2)
@@ -123,6 +140,106 @@ class Backdrop:
         """(H, W) float32 temperature rise at t_s, K (a copy)."""
         self.advance(t_s)
         return self._rise.copy()
+
+
+class WorldSample:
+    """The world at one time, as a camera snapshot keeps it (:meth:`World.sample`).
+
+    Holds the heat model's temperatures at that time and the shape: exact when a solve was
+    made at that time (``exact``), otherwise linearly interpolated in time between the
+    shape solves just before and just after it (the world hands the later one over when it
+    makes it). Everything is computed on first use and kept.
+
+    t_s: world time, s.
+    """
+
+    __slots__ = ("_world", "tick", "t_s", "_temps", "_faces", "_a", "_b", "_xy", "_truth", "_kbar")
+
+    def __init__(self, world: "World", tick: int, temps: np.ndarray, faces: tuple[float, float],
+                 solved: tuple[int, ShapeState], exact: bool):
+        self._world = world
+        self.tick = tick
+        self.t_s = tick * world.quantum_s
+        self._temps = temps
+        self._faces = faces
+        self._a = solved
+        self._b = solved if exact else None
+        self._xy = None
+        self._truth = None
+        self._kbar = None
+
+    @property
+    def exact(self) -> bool:
+        """True when the shape was solved at this sample's time."""
+        return self._b is not None and self._b[0] == self.tick and self._a[0] == self.tick
+
+    @property
+    def resolved(self) -> bool:
+        """True once the shape at this time is known (exactly or between two solves)."""
+        return self._b is not None
+
+    def _resolve(self, tick: int, state: ShapeState) -> None:
+        """The first shape solve at or after this sample's time (called by the world)."""
+        if tick == self.tick:
+            self._a = (tick, state)
+        self._b = (tick, state)
+
+    def _weights(self) -> tuple[ShapeState, ShapeState | None, float]:
+        if self._b is None:
+            raise RuntimeError("WorldSample: the shape after this time has not been solved yet")
+        (ta, sa), (tb, sb) = self._a, self._b
+        if tb == ta or sb is sa:
+            return sa, None, 0.0
+        return sa, sb, (self.tick - ta) / (tb - ta)
+
+    def positions_mm(self, s: np.ndarray) -> np.ndarray:
+        """(n, 2) world mm of the centreline at material arc lengths s (units of L)."""
+        sa, sb, lam = self._weights()
+        s = np.asarray(s, dtype=float)
+        out = self._world._positions_of(sa, s)
+        if sb is not None:
+            out += lam * (self._world._positions_of(sb, s) - out)
+        return out
+
+    @property
+    def xy_mm(self) -> np.ndarray:
+        """(n_stations, 2) world mm at the scene's stations (what the renderers draw)."""
+        if self._xy is None:
+            self._xy = self.positions_mm(self._world.station_s)
+        return self._xy
+
+    def temp_at(self, s: np.ndarray) -> np.ndarray:
+        """Temperature at material arc lengths s, C (as :meth:`World.temp_at`)."""
+        w = self._world
+        ts = np.concatenate([[self._faces[0]], self._temps, [self._faces[1]]])
+        return np.interp((np.asarray(s, dtype=float) + 0.5) * w.length_mm, w._temp_xs_mm, ts)
+
+    def kbar_nodes(self) -> np.ndarray:
+        if self._kbar is None:
+            self._kbar = self._world._kbar_of(self._temps, self._faces)
+        return self._kbar
+
+    @property
+    def model(self) -> str:
+        """The shape model that produced the state ("rod" during a snap)."""
+        sa, sb, lam = self._weights()
+        return (sb if sb is not None and lam >= 0.5 else sa).model
+
+    def truth(self) -> Truth:
+        """The ground truth at the scene's stations (no pixel projections)."""
+        if self._truth is None:
+            w = self._world
+            s = w.station_s
+            sa, sb, lam = self._weights()
+            theta = sa.theta_at(s)
+            h = float(w._positions_of(sa, np.zeros(1))[0, 1])
+            if sb is not None:
+                theta += lam * (sb.theta_at(s) - theta)
+                h += lam * (float(w._positions_of(sb, np.zeros(1))[0, 1]) - h)
+            kbar = np.interp(s, w.knots, self.kbar_nodes())
+            self._truth = Truth(self.t_s, s, self.xy_mm, theta, self.temp_at(s), kbar, h,
+                                "up" if h > 0 else "down", self.model, None)
+        return self._truth
 
 
 class World:
@@ -142,6 +259,7 @@ class World:
                               scheme=h.scheme, initial_temp_c=h.initial_temp_c)
         n = h.n_cells
         self.cell_s = (np.arange(n) + 0.5) / n - 0.5
+        self._temp_xs_mm = np.concatenate([[0.0], self.heat.cell_centres_mm, [self.heat.strip.geometry.length_mm]])
         self.knots = np.concatenate([[-0.5], self.cell_s, [0.5]])
         self.curve = scene.kbar_curve
         self._imperfection = scene.imperfection_per_L * np.sin(2.0 * np.pi * self.knots)
@@ -150,19 +268,25 @@ class World:
         self.absorptance = scene.thermal_props.absorptance
         self.quantum_s = scene.world.time_quantum_s
         self.max_steps = max(1, int(round(scene.world.max_dt_s / self.quantum_s)))
+        self._solve_every = max(1, int(round(QS_SOLVE_INTERVAL_S / self.quantum_s)))
         self._tick = 0
-        self.steps = 0
+        self.steps = 0  # heat steps
+        self.solves = 0  # shape solves (quasi-static or rod steps)
         self._image: np.ndarray | None = None
         self._projected: ProjectedImage | None = None
+        self._absorbed: np.ndarray | None = None  # light absorbed per cell for the image and cells now, W/m^2
         self.station_s = np.linspace(-0.5, 0.5, scene.shape.stations)
         try:
-            self.shape = ShapeModel(scene.bc, g.eps, self.knots, self.kbar_nodes(), scene.shape,
-                                    up=scene.initial_state == "up", bending_time_s=scene.mechanics.bending_time_s,
-                                    damping=scene.damping)
+            self._shape = ShapeModel(scene.bc, g.eps, self.knots, self.kbar_nodes(), scene.shape,
+                                     up=scene.initial_state == "up", bending_time_s=scene.mechanics.bending_time_s,
+                                     damping=scene.damping)
         except ValueError as exc:
             raise ConfigError(scene.file, "strip.initial_state", scene.initial_state,
                               f"{exc} (bc {scene.bc.value}, eps {g.eps:g})") from None
-        self._cells_mm = self.positions_mm(self.cell_s)
+        self._solved_tick = 0
+        self._pending: list[tuple[int, int, np.ndarray, tuple[float, float]]] = []  # heat steps not yet solved
+        self._waiting: list[WorldSample] = []  # samples waiting for the next solve
+        self._cells_mm = self._positions_of(self._shape.state, self.cell_s)
         self.backdrop: Backdrop | None = None
         bh = scene.thermal.background_heating
         if scene.thermal.render and bh.gain_k_per_w_m2 > 0.0:
@@ -195,17 +319,70 @@ class World:
     def _step(self, n_ticks: int) -> None:
         dt = n_ticks * self.quantum_s
         if self._projected is not None:
-            lit = sample_strip(self._projected, self.optics.projector, self._cells_mm, self.band_width_mm)
-            # (the summed-area differences can come out a few ulp below zero on dark cells)
-            self.heat.step(dt, self.absorptance * np.maximum(lit.irradiance_w_m2, 0.0))
+            if self._absorbed is None:
+                lit = sample_strip(self._projected, self.optics.projector, self._cells_mm, self.band_width_mm)
+                # (the summed-area differences can come out a few ulp below zero on dark cells)
+                self._absorbed = self.absorptance * np.maximum(lit.irradiance_w_m2, 0.0)
+            self.heat.step(dt, self._absorbed)
         else:
             self.heat.step(dt, 0.0)
         self._tick += n_ticks
-        self.shape.advance(self.kbar_nodes(), dt, self.t_s)
-        self._cells_mm = self.positions_mm(self.cell_s)
         self.steps += 1
-        if self.backdrop is not None and self.shape.dynamic and self.backdrop.needs_new_shadow(self._cells_mm):
+        self._pending.append((self._tick, n_ticks, self.heat.temp_c, self.heat.clamp_face_temps_c()))
+        if self._shape.dynamic or self._tick - self._solved_tick >= self._solve_every:
+            self.solve()
+
+    # -- the shape -----------------------------------------------------------------------
+    def solve(self) -> None:
+        """Bring the shape up to the world's time (see the module docstring); a no-op when it is.
+
+        Every heat step since the last solve is tracked in order, exactly as a solve per step
+        would (the same warm starts, so a branch is lost on the very step it would be), but
+        the quasi-static shapes of all but the last are not built."""
+        pending = self._pending
+        if not pending:
+            return
+        self._pending = []
+        q = self.quantum_s
+        steps = [(self._kbar_of(temps, faces), n * q, tick * q) for tick, n, temps, faces in pending]
+        self._shape.advance_steps(steps, lambda k: self._solved(pending[k][0]))
+        if self.backdrop is not None and self._shape.dynamic and self.backdrop.needs_new_shadow(self._cells_mm):
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
+
+    def _solved(self, tick: int) -> None:
+        """The shape was built at ``tick``: the cells' positions, and the samples waiting for it."""
+        self._solved_tick = tick
+        self.solves += 1
+        state = self._shape.state
+        cells = self._positions_of(state, self.cell_s)
+        if self._absorbed is not None and not np.array_equal(cells, self._cells_mm):
+            self._absorbed = None
+        self._cells_mm = cells
+        if self._waiting:
+            keep = []
+            for smp in self._waiting:
+                if smp.tick <= tick:
+                    smp._resolve(tick, state)
+                else:
+                    keep.append(smp)
+            self._waiting = keep
+
+    def sample(self, exact: bool = True) -> WorldSample:
+        """The world now, for a camera frame: the temperatures, and the shape solved now
+        (``exact``) or interpolated later between the solves around now."""
+        if exact:
+            self.solve()
+        smp = WorldSample(self, self._tick, self.heat.temp_c, self.heat.clamp_face_temps_c(),
+                          (self._solved_tick, self._shape.state), exact or not self._pending)
+        if not smp.resolved:
+            self._waiting.append(smp)
+        return smp
+
+    @property
+    def shape(self) -> ShapeModel:
+        """The shape model, solved up to the world's time."""
+        self.solve()
+        return self._shape
 
     # -- the projector's light ---------------------------------------------------------------
     @property
@@ -232,8 +409,9 @@ class World:
             if img.shape != shape or img.dtype not in (np.bool_, np.uint8):
                 raise ValueError(f"projector image: expected {shape} bool or uint8, got {img.shape} {img.dtype}")
             projected = ProjectedImage(img, self.light)
-            if projected.sat[-1, -1] == 0:  # all dark
+            if projected.dark:
                 image = None
+        self._absorbed = None
         if image is None:
             self._image = None
             self._projected = None
@@ -244,11 +422,15 @@ class World:
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
 
     # -- state and truth -----------------------------------------------------------------
+    def _kbar_of(self, temps: np.ndarray, faces: tuple[float, float]) -> np.ndarray:
+        knot_t = np.empty(temps.size + 2)
+        knot_t[0], knot_t[-1] = faces
+        knot_t[1:-1] = temps
+        return self.curve.kbar(knot_t).value + self._imperfection
+
     def kbar_nodes(self) -> np.ndarray:
         """(N + 2,) kbar at the knots (left clamp face, cell centres, right clamp face), 1/L."""
-        left, right = self.heat.clamp_face_temps_c()
-        temps = np.concatenate([[left], self.heat.temp_c, [right]])
-        return self.curve.kbar(temps).value + self._imperfection
+        return self._kbar_of(self.heat.temp_c, self.heat.clamp_face_temps_c())
 
     @property
     def shape_state(self) -> ShapeState:
@@ -259,10 +441,16 @@ class World:
         """Which shape model runs, its expected error, snaps and hand-backs so far."""
         return self.shape.report
 
+    def _positions_of(self, state: ShapeState, s: np.ndarray) -> np.ndarray:
+        x, y = state.positions(s)
+        out = np.empty(x.shape + (2,))
+        out[..., 0] = x * self.length_mm
+        out[..., 1] = y * self.length_mm
+        return out
+
     def positions_mm(self, s: np.ndarray) -> np.ndarray:
         """(n, 2) world mm of the centreline at material arc lengths s (units of L)."""
-        x, y = self.shape.state.positions(np.asarray(s, dtype=float))
-        return np.stack([x * self.length_mm, y * self.length_mm], axis=-1)
+        return self._positions_of(self.shape.state, np.asarray(s, dtype=float))
 
     def stations_mm(self) -> np.ndarray:
         """(n_stations, 2) world mm at the scene's stations (what the renderers draw)."""
