@@ -66,12 +66,47 @@ def cell_averages(profile, stations: np.ndarray) -> np.ndarray:
     return (profile(pts) @ w) * 0.5
 
 
-def predictions(protocol: Protocol, *, nonlinear: bool = False) -> list[dict[str, Any]]:
-    """The shallow (and optionally nonlinear) theory's thresholds for each protocol profile at
-    the protocol's eps. The arch starts up; the stimulation +alpha p opposes it. For clamped
-    ends the down state under -alpha p is the mirror image, so the way back up is at -alpha_c."""
+def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int = 4001) -> dict[str, Any]:
+    """Thresholds of the stimulation the rig can actually apply, for each sign of alpha.
+
+    Heating only raises kbar, and stations within ``keepout_L`` of a clamp are never lit: with
+    alpha > 0 the heated pattern is q - min q, with alpha < 0 it is max q - q, each zero in the
+    keep-out zones. On clamped ends the edge pattern of a top-hat loses exactly the curvature
+    near the clamps that matters most for the way back (top-hat 0.7 at 1.2%: 2.36/L ideal,
+    3.02/L with a 1 mm keep-out), so this, not the ideal profile, is what a run is compared
+    with. Returns {"positive": {...}, "negative": {...}} with alpha_per_L signed."""
+    from sim import profiles as P
     from sim.shallow import analyse
 
+    s = np.linspace(-0.5, 0.5, n)
+    q = cell_averages(profile, s)  # mirror-exact, unlike point values at a jump
+    allowed = np.abs(s) <= 0.5 - keepout_L + 1e-12
+    out: dict[str, Any] = {}
+    for name, pattern, sign in (("positive", q - q.min(), 1.0), ("negative", q.max() - q, -1.0)):
+        pattern = np.where(allowed, pattern, 0.0)
+        if np.ptp(pattern) == 0.0:
+            out[name] = None
+            continue
+        scale = float(np.ptp(pattern) / max(np.ptp(q), 1e-300))  # kbar contrast per unit alpha
+        res = analyse(P.from_samples(s, pattern), bc, eps)
+        th = res.threshold
+        out[name] = None if th is None else {
+            "alpha_per_L": sign * th.alpha / scale, "transition": th.transition.value,
+            "opposes": res.extras.get("opposes")}
+    return out
+
+
+def predictions(protocol: Protocol, *, nonlinear: bool = False, keepout_L: float | None = None) -> list[dict[str, Any]]:
+    """The shallow (and optionally nonlinear) theory's thresholds for each protocol profile at
+    the protocol's eps. The arch starts up; the stimulation +alpha p opposes it. For clamped
+    ends the down state under -alpha p is the mirror image, so the way back up is at -alpha_c
+    for the ideal profile; ``realisable`` gives both directions for what the rig can apply
+    (:func:`realisable_thresholds`, keep-out from the protocol's clamp_keepout_mm on a 40 mm
+    strip unless ``keepout_L`` says otherwise)."""
+    from sim.shallow import analyse
+
+    if keepout_L is None:
+        keepout_L = protocol.control.clamp_keepout_mm / 40.0
     out = []
     for spec in protocol.profiles:
         prof = resolve_profile(spec, protocol.bc, protocol.source)
@@ -82,6 +117,7 @@ def predictions(protocol: Protocol, *, nonlinear: bool = False) -> list[dict[str
         row["shallow"] = None if th is None else {
             "alpha_per_L": th.alpha, "alpha_per_sqrt_eps": th.alpha_per_sqrt_eps, "f": th.f,
             "transition": th.transition.value}
+        row["realisable"] = realisable_thresholds(prof, protocol.bc, protocol.eps, keepout_L)
         if nonlinear:
             from sim.continuation import analyse as nl_analyse
 
@@ -136,6 +172,11 @@ def dry_run_lines(protocol: Protocol, preds: list[dict[str, Any]], reach: dict[s
             lines.append(f"theory ({method}) {row['profile']}: leaves the {state} state by {th['transition']} at "
                          f"alpha = +{th['alpha_per_L']:.3f}/L ({th['alpha_per_sqrt_eps']:.2f} sqrt(eps), "
                          f"f = {th['f']:.2f}){back}")
+        real = row.get("realisable") or {}
+        parts = [f"{v['alpha_per_L']:+.3f}/L ({v['transition']}, from the {'up' if v['opposes'] == 'up' else 'down'} "
+                 f"state)" for v in real.values() if v]
+        if parts:
+            lines.append(f"  as the rig can apply it (heating only, clamp keep-out): " + ", ".join(parts))
     return lines
 
 

@@ -108,7 +108,11 @@ def _print_summary(summary: dict, out) -> None:
     for row in summary.get("theory", []):
         th = row.get("shallow")
         if th:
-            print(f"theory (shallow) {row['profile']}: {th['transition']} at +-{th['alpha_per_L']:.3f}/L")
+            print(f"theory (shallow) {row['profile']}: {th['transition']} at +-{th['alpha_per_L']:.3f}/L (ideal profile)")
+        real = [v for v in (row.get("realisable") or {}).values() if v]
+        if real:
+            print("  as the rig applies it (heating only, clamp keep-out): "
+                  + ", ".join(f"{v['alpha_per_L']:+.3f}/L" for v in real))
     err = summary["tracking_error_kbar_rms"]
     print(f"kbar tracking error in holds: {err if err is None else f'{err:.3f}/L'} rms")
     if out:
