@@ -176,7 +176,7 @@ def dry_run_lines(protocol: Protocol, preds: list[dict[str, Any]], reach: dict[s
         parts = [f"{v['alpha_per_L']:+.3f}/L ({v['transition']}, from the {'up' if v['opposes'] == 'up' else 'down'} "
                  f"state)" for v in real.values() if v]
         if parts:
-            lines.append(f"  as the rig can apply it (heating only, clamp keep-out): " + ", ".join(parts))
+            lines.append("  as the rig can apply it (heating only, clamp keep-out): " + ", ".join(parts))
     return lines
 
 
