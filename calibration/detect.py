@@ -9,11 +9,13 @@ grouped with ``cv2.connectedComponentsWithStats`` (8-connected); each component 
 area that does not touch the image border is then measured on the image itself, not on the
 binary mask:
 
-1. a disc window of radius sqrt(area / pi) + ``pad_px`` around the component's centroid;
+1. a disc window of radius sqrt(area / pi) + ``pad_px`` around the component's centroid,
+   its edge tapered over one pixel (pixel-area coverage, so the window is symmetric about a
+   sub-pixel centre);
 2. the local background is the median of an annulus just outside the window;
 3. the centroid is the first moment of (image - background) over the window, and the window
-   is re-centred on it and the moment recomputed (two passes), so the result does not depend
-   on the threshold or on the mask's pixel staircase. The blur and noise tails are included
+   is re-centred on it and the moment recomputed (three passes), so the result does not
+   depend on the threshold or on the mask's pixel staircase. The blur and noise tails are included
    without clipping (clipping negative noise would bias the centroid towards the window's
    centre).
 
@@ -134,14 +136,17 @@ def _moments(img: np.ndarray, cu: float, cv: float, radius: float, pad: float):
     patch = img[v0 : v1 + 1, u0 : u1 + 1].astype(np.float64)
     uu = np.arange(u0, u1 + 1, dtype=np.float64)[None, :]
     vv = np.arange(v0, v1 + 1, dtype=np.float64)[:, None]
-    for _ in range(2):
-        d2 = (uu - cu) ** 2 + (vv - cv) ** 2
-        win = d2 <= radius * radius
-        ring = (d2 > (radius + 1.0) ** 2) & (d2 <= r_out * r_out)
-        if not ring.any() or not win.any():
+    for _ in range(3):
+        d = np.sqrt((uu - cu) ** 2 + (vv - cv) ** 2)
+        # the window's edge tapers linearly over one pixel (its pixel-area coverage): a hard
+        # disc of whole pixels is not symmetric about a sub-pixel centre and truncates the
+        # tails unevenly (a 0.01 px bias for a sigma-2 blob in a 3-sigma window)
+        taper = np.clip(radius + 0.5 - d, 0.0, 1.0)
+        ring = (d > radius + 1.0) & (d <= r_out)
+        if not ring.any() or not (taper > 0).any():
             return None
         bg = float(np.median(patch[ring]))
-        wgt = np.where(win, patch - bg, 0.0)
+        wgt = taper * (patch - bg)
         mass = float(wgt.sum())
         if not mass > 0:
             return None
