@@ -293,7 +293,6 @@ def match_marked_grid(blobs: Blobs, grid: MarkedGrid, *, marker_score: str = "ma
     markers = _find_markers(blobs.xy_px, score, grid, l_tolerance)
     ij_all = grid.indices().astype(np.float64)
     m_ij = grid.marker_indices().astype(np.float64)
-    n_grid = ij_all.shape[0]
     cols = grid.columns
     marker_k = (m_ij[:, 1] * cols + m_ij[:, 0]).astype(np.int64)
     matched = dict(zip(marker_k.tolist(), markers.tolist()))  # grid index -> blob index

@@ -4,9 +4,12 @@ Why a free end: with both ends flat-clamped only kbar' shapes the arch (PHYSICS.
 2), so a uniform kbar is invisible. With one end free there is no load, the bending moment
 vanishes everywhere and the strip's curvature *is* its preferred curvature, pointwise:
 kappa(S) = kbar(T(S)) / L. The fixture (:class:`Cantilever`) holds a piece of the strip in
-the rig's left clamp with a short free length (15 mm by default: at room temperature the
-strip curls by kbar x 15 / 40 = 1.95 rad, staying inside the projector's field and the
-cameras' views; a 40 mm strip would curl by 5.2 rad, nearly a full turn, out of view).
+the rig's left clamp with a short free length (13 mm by default: at room temperature the
+strip curls by kbar x 13 / 40 = 1.69 rad, staying inside the projector's field and the
+cameras' views; a 40 mm strip would curl by 5.2 rad, nearly a full turn, out of view), the
+clamp tilted by half that turn so the free end never points more than ~48 degrees from the
+horizontal (the simulator's renderers cut a free end square in image columns, which over a
+steep end would spoil its last millimetres).
 
 Procedure (:func:`calibrate_kbar`), per temperature level:
 
@@ -41,13 +44,18 @@ Procedure (:func:`calibrate_kbar`), per temperature level:
    scale: with 0.3 um of position noise, its 1.5 mm window gives ~0.1/L per station; the
    arc over the ~5 mm plateau gives ~0.005/L.)
 
-Heating goes up through the targets, cooling back down through every other one (the
-hysteresis check). The curve (:func:`fit_monotone_curve`): a cubic B-spline whose
-coefficients are constrained to be monotone (so the spline is), least squares over all
-points weighted by their standard errors; written as a :class:`labctl.kbar_curve.KbarCurve`
-sampled every ``curve_step_k``. Reported: the fit's RMS and max residual (1/L) and the
-heating/cooling hysteresis, the largest difference between separate monotone fits of the
-heating and the cooling points over their common range (1/L).
+Heating goes up in steps chosen from the local slope, so that kbar changes by about
+``max_step_per_L`` between levels (fine steps through the transition, coarse ones where the
+curve is flat), until ``t_max_c``; cooling comes back down through every
+``cooling_every``-th heating code (the hysteresis check) to dark. The curve
+(:func:`fit_monotone_curve`): the weighted isotonic regression of all points (runs that
+break monotonicity, where the noise exceeds the curve's rise, pooled), joined by PCHIP,
+exactly the form of :class:`labctl.kbar_curve.KbarCurve` (measured points and their
+monotone interpolant). Reported (kbar_T.report.yaml, with every raw point): the residuals
+of the points about the curve (RMS, max, 1/L), the leave-one-out prediction errors (what
+the interpolation between points is worth), the largest step between consecutive points,
+and the hysteresis: each cooling point's kbar minus the heating points' curve at its
+temperature (max and mean, 1/L).
 """
 
 from __future__ import annotations

@@ -50,7 +50,7 @@ from calibration.patterns import (CardLayout, DotPattern, MarkedGrid, projector_
                                   world_dot_pattern)
 from labctl.calibration_files import (SET_FILES, CalibrationRejected, Header, check_header, now_iso,
                                       save_plane_camera)
-from labctl.geometry import Homography, PlaneCamera
+from labctl.geometry import PlaneCamera
 
 __all__ = [
     "PlaneCalibration",

@@ -34,7 +34,6 @@ noise (docs/calibration.md has the figures).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -18,8 +18,7 @@ import yaml
 from calibration.detect import Blobs, MatchError, detect_blobs, match_marked_grid, normalised_difference
 from calibration.fit import FitError, fit_homography, fit_plane_camera
 from calibration.kbar_curve import arc_positions, fit_monotone_curve, fit_plateau_curvature
-from calibration.patterns import (CardLayout, MarkedGrid, card_layout_from_section, projector_dot_grid,
-                                  world_dot_pattern)
+from calibration.patterns import MarkedGrid, card_layout_from_section, projector_dot_grid, world_dot_pattern
 from labctl.calibration_files import (CalibrationRejected, Header, load_calibration_set, load_plane_camera,
                                       save_plane_camera)
 from labctl.cli import main
@@ -410,3 +409,19 @@ def test_cli_errors_name_what_is_missing(tmp_path, capsys):
     assert "rig.yaml: backend" in err and "simulated" in err
     assert main(["calibrate", "all", "--rig", str(tmp_path / "nope.yaml"), "--out", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_operator_targets_ask_once_per_target_and_keep_the_projector_dark():
+    from calibration import OperatorTargets
+    from calibration.sim_targets import SimTargets
+
+    bench = SimTargets(scene_from_mapping({"visible": {"render": False}, "thermal": {"render": False}}),
+                       "lab").bench("run")
+    asked: list[str] = []
+    ops = OperatorTargets(bench, ask=asked.append)
+    assert ops.bench("card") is bench and ops.bench("card") is bench
+    ops.bench("cantilever")
+    assert len(asked) == 2 and "dot card" in asked[0] and "left clamp only" in asked[1]
+    assert bench.projector.is_dark
+    with pytest.raises(ValueError, match="unknown calibration target"):
+        ops.bench("strip")
