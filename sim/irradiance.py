@@ -77,6 +77,7 @@ __all__ = [
     "BlockSampler",
     "sample_strip",
     "background_irradiance",
+    "lit_box",
 ]
 
 
@@ -112,6 +113,30 @@ class ProjectorLight:
         """Irradiance (W/m^2) of 8-bit codes (any shape)."""
         c = np.asarray(code, dtype=np.float64) / 255.0
         return self.full_power_w_m2 * (c if self.gamma == 1.0 else c ** self.gamma)
+
+
+_LIT_BOXES: list[tuple[np.ndarray, tuple[int, int, int, int]]] = []  # the last few images' boxes
+
+
+def lit_box(image: np.ndarray) -> tuple[int, int, int, int]:
+    """(row0, row1, col0, col1): the smallest pixel rectangle holding every non-zero pixel of
+    a (H, W) bool/uint8/float image ((0, 0, 0, 0) when all are zero). The boxes of the last
+    few read-only images are kept by identity: a projector image (the simulated projector's
+    read-only copy) is prepared once for the world and looked at again by the renderers."""
+    for img, box in _LIT_BOXES:
+        if img is image:
+            return box
+    v = np.asarray(image)
+    if v.dtype == np.bool_:
+        v = np.ascontiguousarray(v).view(np.uint8)
+    elif v.dtype != np.uint8:
+        v = (v != 0).view(np.uint8)
+    x, y, w, h = cv2.boundingRect(v)
+    box = (y, y + h, x, x + w) if w > 0 and h > 0 else (0, 0, 0, 0)
+    if isinstance(image, np.ndarray) and not image.flags.writeable:
+        _LIT_BOXES.insert(0, (image, box))
+        del _LIT_BOXES[4:]
+    return box
 
 
 class ProjectedImage:
@@ -151,13 +176,15 @@ class ProjectedImage:
                 self.w_m2_per_unit = self.light.full_power_w_m2
         else:
             raise ValueError(f"projector image: dtype must be bool or uint8, got {img.dtype}")
-        # exact: integer codes (at most 2^29 in all), or float64 fractions summed in double
-        self.total = float(cv2.sumElems(self.values)[0])
         self.height_px, self.width_px = shape
         self._hi = np.array([[shape[1]], [shape[1]], [shape[0]], [shape[0]]], dtype=np.float64)
         self._sat: np.ndarray | None = None
         self._window: tuple | None = None  # (a0, a1, b0, b1, sat window flattened)
-        self._lit_box: tuple[int, int, int, int] | None = None
+        self._image = image  # as given (its lit box is shared with the cameras' renderers)
+        self._lit_box = lit_box(image)
+        r0, r1, c0, c1 = self._lit_box
+        # exact: integer codes (at most 2^29 in all), or float64 fractions summed in double
+        self.total = float(cv2.sumElems(self.values[r0:r1, c0:c1])[0]) if r1 > r0 else 0.0
 
     @property
     def dark(self) -> bool:
@@ -182,13 +209,6 @@ class ProjectedImage:
     def lit_box(self) -> tuple[int, int, int, int]:
         """(row0, row1, col0, col1): the smallest pixel rectangle holding every lit pixel
         (empty, (0, 0, 0, 0), when dark)."""
-        if self._lit_box is None:
-            if self.dark:
-                self._lit_box = (0, 0, 0, 0)
-            else:
-                v = self.values if self.values.dtype == np.uint8 else (self.values > 0).view(np.uint8)
-                x, y, w, h = cv2.boundingRect(v)
-                self._lit_box = (y, y + h, x, x + w)
         return self._lit_box
 
     @property

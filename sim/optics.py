@@ -322,20 +322,64 @@ def max_px_per_mm(camera: PlaneCamera, samples: int = 9) -> float:
 
 
 @functools.lru_cache(maxsize=8)
-def _spline_operators(n: int, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(fine index (m,), value operator (m, n), derivative operator (m, n)) of the
-    not-a-knot cubic spline through n values at the integers, evaluated ``factor`` times per
-    interval: spline(fine) = value_op @ y. Read-only; cached (the spline is linear in y)."""
-    from scipy.interpolate import CubicSpline
+def _not_a_knot_system(n: int) -> np.ndarray:
+    """The banded (1, 1) matrix of scipy's not-a-knot cubic spline for knots 0 .. n-1
+    (the knot derivatives s solve it with the right-hand side of :func:`_spline_values`)."""
+    ab = np.zeros((3, n))
+    ab[1, 1:-1] = 4.0  # s_{i-1} + 4 s_i + s_{i+1} = 3 (y_{i+1} - y_{i-1})
+    ab[0, 2:] = 1.0
+    ab[2, :-2] = 1.0
+    ab[1, 0], ab[0, 1] = 1.0, 2.0  # not-a-knot ends (the third derivative continuous at 1 and n - 2)
+    ab[1, -1], ab[2, -2] = 1.0, 2.0
+    ab.setflags(write=False)
+    return ab
 
-    idx = np.arange(n, dtype=np.float64)
-    fine = np.linspace(0.0, n - 1.0, (n - 1) * factor + 1)
-    spline = CubicSpline(idx, np.eye(n), axis=0)
-    val = np.ascontiguousarray(spline(fine))
-    der = np.ascontiguousarray(spline(fine, 1))
-    for a in (fine, val, der):
-        a.setflags(write=False)
-    return fine, val, der
+
+@functools.lru_cache(maxsize=16)
+def _hermite_weights(factor: int) -> np.ndarray:
+    """(8, factor): cubic Hermite weights of (y_i, s_i, y_i+1, s_i+1) for the value and the
+    derivative at t = j / factor, j = 0 .. factor - 1, in a unit interval."""
+    t = np.arange(factor) / factor
+    t2, t3 = t * t, t * t * t
+    out = np.array([2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2,
+                    6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t])
+    out.setflags(write=False)
+    return out
+
+
+def _spline_values(p: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(fine index (m,), values (m, 2), derivatives (m, 2)) of the not-a-knot cubic spline
+    through the n points p (n, 2) at the integers, ``factor`` samples per interval: the same
+    spline as scipy.interpolate.CubicSpline (to round-off), from one banded solve for the
+    knot derivatives and the Hermite form (no dense n x m operator to stream through)."""
+    from scipy.linalg import solve_banded
+
+    n = p.shape[0]
+    d = p[1:] - p[:-1]
+    rhs = np.empty_like(p)
+    rhs[1:-1] = 3.0 * (d[:-1] + d[1:])
+    rhs[0] = 0.5 * (5.0 * d[0] + d[1])
+    rhs[-1] = 0.5 * (d[-2] + 5.0 * d[-1])
+    s = solve_banded((1, 1), _not_a_knot_system(n), rhs, overwrite_b=True, check_finite=False)
+    m = (n - 1) * factor + 1
+    fine = np.linspace(0.0, n - 1.0, m)
+    hw = _hermite_weights(factor)
+    y0, s0, y1, s1 = p[:-1, None, :], s[:-1, None, :], p[1:, None, :], s[1:, None, :]
+    pts = np.empty((m, 2))
+    tan = np.empty((m, 2))
+    body = pts[:-1].reshape(n - 1, factor, 2)
+    np.multiply(hw[0][:, None], y0, out=body)
+    body += hw[1][:, None] * s0
+    body += hw[2][:, None] * y1
+    body += hw[3][:, None] * s1
+    body = tan[:-1].reshape(n - 1, factor, 2)
+    np.multiply(hw[4][:, None], y0, out=body)
+    body += hw[5][:, None] * s0
+    body += hw[6][:, None] * y1
+    body += hw[7][:, None] * s1
+    pts[-1] = p[-1]
+    tan[-1] = s[-1]
+    return fine, pts, tan
 
 
 def refine_centreline(
@@ -356,9 +400,7 @@ def refine_centreline(
     e0, e1 = float(extend_mm[0]), float(extend_mm[1])
     if not (e0 >= 0 and e1 >= 0):
         raise ValueError(f"refine_centreline: extend_mm must be >= 0, got {extend_mm}")
-    fine, val, der = _spline_operators(n, int(factor))
-    pts = val @ p
-    tan = der @ p
+    fine, pts, tan = _spline_values(p, int(factor))
     if e0 > 0 or e1 > 0:
         t_end = tan[[0, -1]]
         norm = np.sqrt(np.einsum("ij,ij->i", t_end, t_end))
@@ -394,12 +436,15 @@ class Coverage:
     """A rasterised band: ``cov[i, j]`` is the covered fraction of image pixel
     (row0 + i, col0 + j); ``weighted`` (same shape, or None) the integral over the covered
     part of the value carried along the band, per pixel area (so weighted / cov is the mean
-    value over the covered part)."""
+    value over the covered part). ``extent`` (2, ncol) int64, or None: per column, the first
+    image row that may be covered and one past the last (``cov`` is zero outside), for
+    callers that work on the band only."""
 
     row0: int
     col0: int
     cov: np.ndarray
     weighted: np.ndarray | None = None
+    extent: np.ndarray | None = None
 
     @property
     def rows(self) -> slice:
@@ -463,6 +508,15 @@ def _above_edges(e: np.ndarray, rows: np.ndarray, moments: bool):
     return area, across, along
 
 
+def _sum_last(a: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """sum over the last axis of a (times weights, broadcast against a), as a loop over it."""
+    n = a.shape[-1]
+    out = a[..., 0] * weights[..., 0] if weights is not None else a[..., 0].copy()
+    for j in range(1, n):
+        out += a[..., j] * weights[..., j] if weights is not None else a[..., j]
+    return out
+
+
 def _column_coverage(
     ea: np.ndarray, eb: np.ndarray, width: int, height: int, n_sub: int,
     centre: np.ndarray | None, values: np.ndarray | None, iso: np.ndarray | None = None,
@@ -524,12 +578,10 @@ def _column_coverage(
     area, across, along = _above_edges(e, rows, with_values)
     idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
     flat = idx[0] * ncol + idx[1]  # the same cells as flat indices into a (nrow, ncol) array
-    if n_sub == 1:
-        wsum = w[:, 0]
-        area_w = area[..., 0] * wsum[:, None]  # (edge, column, row)
-    else:
-        wsum = w.sum(axis=1)
-        area_w = np.matmul(area, w[:, :, None])[..., 0]  # (edge, column, row): summed over sub-columns
+    # Sums over the sub-columns are written out: numpy's reductions and matmul over a short
+    # last axis cost more than the rest of this function.
+    wsum = _sum_last(w)
+    area_w = _sum_last(area, w[:, None, :])  # (edge, column, row): summed over sub-columns
     if with_values:
         mids = 0.5 * (bc[:-1] + bc[1:])
         val_b = np.interp(bc, centre[:, 0], values)
@@ -547,10 +599,10 @@ def _column_coverage(
         # Integral over the part of each window cell above its edge.
         first_v = ((rows - 0.5)[..., None] - v_mid[:, None, :]) * area + across
         integrand = val[:, None, :] * area + g[:, None, :] * first_v + grad_u[:, None, :] * along * w[:, None, :]
-        above_w = np.matmul(integrand, w[:, :, None])[..., 0]
+        above_w = _sum_last(integrand, w[:, None, :])
         # ... and over a whole cell of row r: sum over sub-columns of w (val + g (r - v_mid)).
-        base = (w * (val - g * v_mid)).sum(axis=1)
-        grad = (w * g).sum(axis=1)
+        base = _sum_last(w * (val - g * v_mid))
+        grad = _sum_last(w * g)
         rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
     if separate:
         # Rows strictly between the windows are fully covered: row - first < count in
@@ -595,7 +647,10 @@ def _column_coverage(
         weighted = weighted[r_a:r_b]
     else:
         weighted = None
-    return Coverage(row0 + r_a, j0, cov, weighted)
+    extent = np.empty((2, ncol), dtype=np.int64)
+    np.clip(lo[0], row0 + r_a, row0 + r_b, out=extent[0])  # lo: image rows of each edge's window
+    np.clip(lo[1] + k, row0 + r_a, row0 + r_b, out=extent[1])
+    return Coverage(row0 + r_a, j0, cov, weighted, extent)
 
 
 def band_coverage(
@@ -814,4 +869,23 @@ class PlaneRemap:
             img = img.astype(np.uint8)
         mx, my = self.maps()
         return cv2.remap(img.astype(np.float32, copy=False), mx[rows, cols], my[rows, cols], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+
+    def rows(self, src_rows: np.ndarray, row0: int, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """As calling it on a source image that is ``src_rows`` (k, src W) at rows row0 ..
+        row0 + k and zero elsewhere, converting only those rows to float: float32 over
+        dst[rows, cols]. Equal to the whole-image call when the image is zero outside them
+        (the offset is subtracted from the map exactly, so the samples' weights are the same)."""
+        import cv2
+
+        img = np.asarray(src_rows)
+        if img.ndim != 2 or img.shape[1] != self.src.shape[1]:
+            raise ValueError(f"PlaneRemap.rows: source rows must be (k, {self.src.shape[1]}), got {img.shape}")
+        if img.dtype == bool:
+            img = img.astype(np.uint8)
+        mx, my = self.maps()
+        my_roi = my[rows, cols]
+        if row0:
+            my_roi = my_roi - np.float32(row0)
+        return cv2.remap(np.asarray(img, dtype=np.float32), mx[rows, cols], my_roi, cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)

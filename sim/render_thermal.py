@@ -293,11 +293,14 @@ class ThermalRenderer:
             if not 0 < f <= 1:
                 raise ValueError(f"exposure_fraction: must be in (0, 1], got {f!r}")
             factor = max(factor, refinement_factor(prev, self._px_per_mm, s.refine_tol_px))
-            line_c = refine_centreline(cur, factor, self._extend_mm)
-            line_p = refine_centreline(prev, factor, self._extend_mm)
             disp = float(np.max(np.linalg.norm(cur - prev, axis=1))) * self._px_per_mm
             lams = sub_exposure_fractions(disp, f, s.max_motion_step_px, s.max_sub_exposures)
-            lines = [line_p.blend(line_c, float(lam)) for lam in lams]
+            if lams.size == 1:  # one position: refine the blended stations (as VisibleRenderer.coverage)
+                lines = [refine_centreline(prev + float(lams[0]) * (cur - prev), factor, self._extend_mm)]
+            else:
+                line_c = refine_centreline(cur, factor, self._extend_mm)
+                line_p = refine_centreline(prev, factor, self._extend_mm)
+                lines = [line_p.blend(line_c, float(lam)) for lam in lams]
         if s.mixing == "radiance":
             temp = band_radiance(temp, s.band_um)
         values = np.interp(lines[0].index, np.arange(cur.shape[0], dtype=np.float64), temp)

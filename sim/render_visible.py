@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from labctl.geometry import PlaneCamera
+from sim.irradiance import lit_box
 from sim.optics import (
     DEFAULT_APPARENT_WIDTH_MM,
     ClampBlock,
@@ -167,7 +168,16 @@ def union_coverage(parts: Sequence[Coverage | None]) -> Coverage | None:
     for p in hits:
         acc[p.row0 - r0 : p.row0 - r0 + p.cov.shape[0], p.col0 - c0 : p.col0 - c0 + p.cov.shape[1]] += p.cov
     acc *= np.float32(1.0 / len(parts))
-    return Coverage(r0, c0, acc)
+    extent = None
+    if all(p.extent is not None for p in hits):
+        extent = np.empty((2, c1 - c0), dtype=np.int64)
+        extent[0] = r1
+        extent[1] = r0
+        for p in hits:
+            cols = slice(p.col0 - c0, p.col0 - c0 + p.cov.shape[1])
+            np.minimum(extent[0, cols], p.extent[0], out=extent[0, cols])
+            np.maximum(extent[1, cols], p.extent[1], out=extent[1, cols])
+    return Coverage(r0, c0, acc, None, extent)
 
 
 @dataclass
@@ -179,6 +189,9 @@ class _Static:
     sigma_dn: np.ndarray  # (H, W) float32, noise std of base_dn
     base_frame: np.ndarray  # (H, W) output dtype, quantised base_dn (noise-free)
     bank: np.ndarray  # (H + 2m, W + 2m) float32 standard normals
+    stray_bg_dn: np.ndarray  # (H, W) float32, stray light on backdrop/clamps per unit projector level, DN
+    stray_delta_dn: np.ndarray  # (H, W) float32, (strip's - backdrop's) stray light where the strip is unhidden
+    noisy: np.ndarray | None  # (K, H, W) output dtype: noisy quantised backdrops (None without noise)
 
 
 class VisibleRenderer:
@@ -190,6 +203,10 @@ class VisibleRenderer:
     The constructor precomputes the static layers (0.2-0.3 s at 1080p).
     """
 
+    NOISY_BACKDROPS = 16  # noisy frames of the empty scene kept (with noise on)
+    BLOCK_PX = 192  # columns per block of the changed region
+    BACKDROP_BANDS = 12  # row bands a frame's backdrop is copied in, each from a random one of them
+
     def __init__(self, camera: PlaneCamera, clamps: Sequence[ClampBlock] = (), settings: VisibleSettings | None = None,
                  projector: PlaneCamera | None = None):
         self.camera = camera
@@ -197,6 +214,7 @@ class VisibleRenderer:
         self.settings = settings or VisibleSettings()
         self.projector = projector
         self._remap = PlaneRemap(projector, camera) if projector is not None else None
+        self._stray_cache: tuple | None = None
         self._static = self._build_static()
         self._px_per_mm = max_px_per_mm(camera)
         # Length of the strip's straight continuation hidden inside each clamp.
@@ -240,8 +258,20 @@ class VisibleRenderer:
         sigma = self._sigma_dn(base)
         m = s.noise_bank_margin_px
         bank = rng.standard_normal((h + 2 * m, w + 2 * m), dtype=np.float32)
+        stray_bg = (vignette * np.float32(s.stray_background * fs)).astype(np.float32)
+        stray_delta = (vignette * (1.0 - clamp_cov) * np.float32((s.stray_strip - s.stray_background) * fs))
+        noisy = None
+        if s.noise:
+            # NOISY_BACKDROPS complete noisy frames of the empty scene, each from the bank at
+            # its own offset and sign: a frame copies its rows band by band from randomly
+            # chosen ones and redraws only the strip's region.
+            noisy = np.empty((self.NOISY_BACKDROPS, h, w), dtype=np.dtype(s.dtype))
+            for k in range(self.NOISY_BACKDROPS):
+                dy, dx = (37 * k + 11) % (2 * m + 1), (61 * k + 5) % (2 * m + 1)
+                field = cv2.multiply(sigma, bank[dy : dy + h, dx : dx + w], scale=1.0 if k % 2 == 0 else -1.0)
+                noisy[k] = self._quantise(field, base)
         return _Static(base, strip_delta.astype(np.float32), vignette, clamp_cov, sigma,
-                       self._quantise(base), bank)
+                       self._quantise(base), bank, stray_bg, stray_delta.astype(np.float32), noisy)
 
     def _blur(self, img: np.ndarray) -> np.ndarray:
         sig = self.settings.psf_sigma_px
@@ -297,10 +327,19 @@ class VisibleRenderer:
             raise ValueError(f"exposure_fraction: must be in (0, 1], got {f!r}")
         ppm = self._px_per_mm
         factor = max(refinement_factor(cur, ppm, s.refine_tol_px), refinement_factor(prev, ppm, s.refine_tol_px))
-        line_c = self.centreline(cur, factor)
-        line_p = self.centreline(prev, factor)
         disp = float(np.max(np.linalg.norm(cur - prev, axis=1))) * ppm
         lams = sub_exposure_fractions(disp, f, s.max_motion_step_px, s.max_sub_exposures)
+        if lams.size == 1:
+            # One position (the strip moved less than a step): the spline is linear in the
+            # stations, so refining the blended stations is blending the refined lines (to
+            # round-off; the straight continuations into the clamps, hidden there, to
+            # ~(displacement / extension)^2 of their length).
+            lam = float(lams[0])
+            line = self.centreline(prev + lam * (cur - prev), factor)
+            _, a, b = band_edges_px(self.camera, line, hw)
+            return band_coverage(a, b, shape, s.sub_columns)
+        line_c = self.centreline(cur, factor)
+        line_p = self.centreline(prev, factor)
         parts = []
         for lam in lams:
             _, a, b = band_edges_px(self.camera, line_p.blend(line_c, float(lam)), hw)
@@ -325,13 +364,19 @@ class VisibleRenderer:
         projector_image: (1080, 1920) uint8 / bool projector frame shown during the
             exposure, for stray light (needs a projector at construction), or None.
         exposure_fraction: overrides settings.exposure_fraction for this frame.
+
+        With noise, the frame outside the region the strip and the stray light change is
+        copied band by band from noisy frames of the empty scene made in the constructor
+        (each pixel of it is an exact sample of the noisy, quantised backdrop; two frames
+        share one pixel's noise with probability 1 / NOISY_BACKDROPS); the region itself
+        is drawn with fresh noise from the bank at the frame's random offset and sign.
         """
-        expected, roi = self._expected_roi(stations_mm, previous_mm, projector_image, exposure_fraction)
+        parts = self._expected_parts(stations_mm, previous_mm, projector_image, exposure_fraction)
         st = self._static
         s = self.settings
         if not s.noise:
             frame = st.base_frame.copy()
-            if roi is not None:
+            for roi, expected in parts:
                 frame[roi] = self._quantise(expected)
             return frame
         if rng is None:
@@ -340,11 +385,24 @@ class VisibleRenderer:
         m = s.noise_bank_margin_px
         dy, dx = (int(x) for x in rng.integers(0, 2 * m + 1, size=2))
         sign = 1.0 if rng.random() < 0.5 else -1.0
-        bank = st.bank[dy : dy + h, dx : dx + w]
-        frame = self._quantise(cv2.multiply(st.sigma_dn, bank, scale=sign), st.base_dn)
-        if roi is not None:
-            frame[roi] = self._quantise(cv2.multiply(self._sigma_dn(expected), bank[roi], scale=sign), expected)
+        pick = rng.integers(0, st.noisy.shape[0], size=self.BACKDROP_BANDS)
+        frame = np.empty((h, w), dtype=st.noisy.dtype)
+        edges = np.linspace(0, h, self.BACKDROP_BANDS + 1).astype(int)
+        for b in range(self.BACKDROP_BANDS):
+            frame[edges[b] : edges[b + 1]] = st.noisy[pick[b], edges[b] : edges[b + 1]]
+        for roi, expected in parts:
+            bank = st.bank[dy + roi[0].start : dy + roi[0].stop, dx + roi[1].start : dx + roi[1].stop]
+            frame[roi] = self._quantise(cv2.multiply(self._sigma_dn_fast(expected), bank, scale=sign), expected)
         return frame
+
+    def _sigma_dn_fast(self, signal_dn: np.ndarray) -> np.ndarray:
+        """:meth:`_sigma_dn` of a float32 array in three OpenCV passes."""
+        s = self.settings
+        g = s.full_scale_dn / s.full_well_e  # DN per electron
+        c = (s.read_noise_e * g) ** 2
+        var = cv2.addWeighted(signal_dn, g, signal_dn, 0.0, c)  # (signal e- + read^2) in DN^2
+        cv2.max(var, c, dst=var)  # signal below 0 counts as 0
+        return cv2.sqrt(var, dst=var)
 
     def render_expected(
         self,
@@ -354,81 +412,171 @@ class VisibleRenderer:
         exposure_fraction: float | None = None,
     ) -> np.ndarray:
         """The noise-free, unquantised frame: (H, W) float32 in DN (the mean of render())."""
-        expected, roi = self._expected_roi(stations_mm, previous_mm, projector_image, exposure_fraction)
         out = self._static.base_dn.copy()
-        if roi is not None:
+        for roi, expected in self._expected_parts(stations_mm, previous_mm, projector_image, exposure_fraction):
             out[roi] = expected
         return out
 
-    def _expected_roi(self, stations_mm, previous_mm, projector_image, exposure_fraction):
-        """(expected DN over roi, roi) for the moving part of the scene, or (None, None)."""
+    def _expected_parts(self, stations_mm, previous_mm, projector_image, exposure_fraction):
+        """[(roi, expected DN over roi)]: the regions where the strip and the stray light make
+        the frame differ from the static scene (everywhere else it is ``base_dn``).
+
+        The changed region (the strip's band and the stray light, widened by the PSF's reach)
+        is cut into blocks of about BLOCK_PX columns, each only as tall as the band and the
+        light within reach of its columns: the arch's band is ~26 rows in each column but its
+        bounding box is 5x that. Each block is blurred with its neighbours' columns within
+        reach, so the result is the bounding box's, pixel for pixel."""
         s = self.settings
         st = self._static
         h, w = self.camera.shape
         cov = None
         if stations_mm is not None:
             cov = self.coverage(stations_mm, previous_mm, exposure_fraction)
-        light = None
+        stray = None
         if projector_image is not None:
-            light = self._stray_region(projector_image)
-        if cov is None and light is None:
-            return None, None
-        boxes = []
-        if cov is not None:
-            boxes.append((cov.row0, cov.row0 + cov.cov.shape[0], cov.col0, cov.col0 + cov.cov.shape[1]))
-        if light is not None:
-            boxes.append(light[0])
+            stray = self._stray_light(projector_image)
+        if cov is None and stray is None:
+            return []
         pad = int(math.ceil(4.0 * s.psf_sigma_px)) + 1 if s.psf_sigma_px > 0 else 0
-        r0 = max(0, min(b[0] for b in boxes) - pad)
-        r1 = min(h, max(b[1] for b in boxes) + pad)
-        c0 = max(0, min(b[2] for b in boxes) - pad)
-        c1 = min(w, max(b[3] for b in boxes) + pad)
-        roi = (slice(r0, r1), slice(c0, c1))
-        cov_roi = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
+        # Rows [top, bot) per image column that the strip or the light may change (before the blur).
+        top = np.full(w, h, dtype=np.int64)
+        bot = np.zeros(w, dtype=np.int64)
         if cov is not None:
-            cov_roi[cov.row0 - r0 : cov.row0 - r0 + cov.cov.shape[0], cov.col0 - c0 : cov.col0 - c0 + cov.cov.shape[1]] = cov.cov
-        dyn = cv2.multiply(st.strip_delta_dn[roi], cov_roi)
-        if light is not None:
-            (lr0, lr1, lc0, lc1), img = light
-            # Projector light on the backdrop, on the strip (where not behind a clamp) and on
-            # the clamps (backdrop's reflectance), seen through the vignetting.
-            sl = (slice(lr0 - r0, lr1 - r0), slice(lc0 - c0, lc1 - c0))
-            strip_part = cov_roi[sl] * (1.0 - st.clamp_cov[lr0:lr1, lc0:lc1])
-            refl = s.stray_background + (s.stray_strip - s.stray_background) * strip_part
-            dyn[sl] += img * refl * st.vignette[lr0:lr1, lc0:lc1] * s.full_scale_dn
-        expected = self._blur(dyn)
-        cv2.add(expected, st.base_dn[roi], dst=expected)
-        return expected, roi
+            cc = slice(cov.col0, cov.col0 + cov.cov.shape[1])
+            if cov.extent is not None:
+                top[cc] = cov.extent[0]
+                bot[cc] = cov.extent[1]
+            else:
+                top[cc] = cov.row0
+                bot[cc] = cov.row0 + cov.cov.shape[0]
+        if stray is not None:
+            for r0, r1, c0, c1 in stray[2]:
+                np.minimum(top[c0:c1], r0, out=top[c0:c1])
+                np.maximum(bot[c0:c1], r1, out=bot[c0:c1])
+        active = np.flatnonzero(bot > top)
+        if active.size == 0:
+            return []
+        if pad:  # widen by the blur's reach along rows (a running min / max over 2 pad + 1 columns)
+            k = np.ones((1, 2 * pad + 1), np.uint8)
+            top = cv2.erode(top.astype(np.float32)[None, :], k, borderType=cv2.BORDER_CONSTANT,
+                            borderValue=float(h))[0].astype(np.int64) - pad
+            bot = cv2.dilate(bot.astype(np.float32)[None, :], k, borderType=cv2.BORDER_CONSTANT,
+                             borderValue=0.0)[0].astype(np.int64) + pad
+        c_lo = max(0, int(active[0]) - pad)
+        c_hi = min(w, int(active[-1]) + 1 + pad)
+        n_blocks = max(1, int(round((c_hi - c_lo) / self.BLOCK_PX)))
+        cuts = np.linspace(c_lo, c_hi, n_blocks + 1).round().astype(int)
+        parts = []
+        for b in range(n_blocks):
+            bc0, bc1 = int(cuts[b]), int(cuts[b + 1])
+            if bc1 <= bc0:
+                continue
+            br0 = max(0, int(top[bc0:bc1].min()))
+            br1 = min(h, int(bot[bc0:bc1].max()))
+            if br1 <= br0:
+                continue
+            # the block's input: its columns and those within the blur's reach
+            ic0, ic1 = max(0, bc0 - pad), min(w, bc1 + pad)
+            parts.append(((slice(br0, br1), slice(bc0, bc1)),
+                          self._block(br0, br1, ic0, ic1, bc0, bc1, cov, stray)))
+        return parts
+
+    def _block(self, r0: int, r1: int, c0: int, c1: int, bc0: int, bc1: int, cov, stray) -> np.ndarray:
+        """Expected DN over rows r0..r1, columns bc0..bc1, from the strip and stray light on
+        the input columns c0..c1 (the block's and those within the blur's reach)."""
+        st = self._static
+        dyn = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
+        cov_part = None
+        if cov is not None:
+            a0, a1 = max(r0, cov.row0), min(r1, cov.row0 + cov.cov.shape[0])
+            b0, b1 = max(c0, cov.col0), min(c1, cov.col0 + cov.cov.shape[1])
+            if a1 > a0 and b1 > b0:
+                cov_part = (a0, a1, b0, b1, cov.cov[a0 - cov.row0 : a1 - cov.row0, b0 - cov.col0 : b1 - cov.col0])
+                cv2.multiply(st.strip_delta_dn[a0:a1, b0:b1], cov_part[4], dst=dyn[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0])
+        if stray is not None:
+            (lr0, lr1, lc0, lc1), _, _, src_rows, ya = stray
+            a0, a1 = max(r0, lr0), min(r1, lr1)
+            b0, b1 = max(c0, lc0), min(c1, lc1)
+            if a1 > a0 and b1 > b0:
+                light = self._remap.rows(src_rows, ya, slice(a0, a1), slice(b0, b1))
+                # Projector light on the backdrop and clamps, and on the strip where a clamp does
+                # not hide it, seen through the vignetting: light x (bg + (strip - bg) x coverage).
+                refl = st.stray_bg_dn[a0:a1, b0:b1].copy()
+                if cov_part is not None:
+                    p0, p1 = max(a0, cov_part[0]), min(a1, cov_part[1])
+                    q0, q1 = max(b0, cov_part[2]), min(b1, cov_part[3])
+                    if p1 > p0 and q1 > q0:
+                        refl[p0 - a0 : p1 - a0, q0 - b0 : q1 - b0] += (
+                            st.stray_delta_dn[p0:p1, q0:q1]
+                            * cov_part[4][p0 - cov_part[0] : p1 - cov_part[0], q0 - cov_part[2] : q1 - cov_part[2]])
+                region = dyn[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0]
+                region += cv2.multiply(light, refl)
+        expected = self._blur(dyn)[:, bc0 - c0 : bc1 - c0]
+        return cv2.add(expected, st.base_dn[r0:r1, bc0:bc1])
+
+    def _stray_light(self, projector_image: np.ndarray):
+        """The stray light of a projector image, or None if it is all dark: (camera box
+        (r0, r1, c0, c1) holding all of it, None, camera rectangles [(r0, r1, c0, c1)] outside
+        which it is zero, the image's lit rows as float32 levels 0..1, the first of those
+        rows). The last read-only image's result is kept (frames that share an image)."""
+        cached = self._stray_cache
+        if cached is not None and cached[0] is projector_image:
+            return cached[1]
+        out = self._stray_region(projector_image)
+        if isinstance(projector_image, np.ndarray) and not projector_image.flags.writeable:
+            self._stray_cache = (projector_image, out)
+        return out
+
+    STRAY_STRIP_PX = 96  # projector columns per piece of the stray light's outline
 
     def _stray_region(self, projector_image: np.ndarray):
-        """((r0, r1, c0, c1), light in 0..1 over that camera region) or None if all dark."""
+        """:meth:`_stray_light` computed."""
         if self._remap is None:
             raise ValueError("render: projector_image needs a projector mapping (VisibleRenderer(projector=...))")
         img = np.asarray(projector_image)
         if img.shape != self.projector.shape:
             raise ValueError(f"projector_image: expected shape {self.projector.shape}, got {img.shape}")
         if img.dtype == bool:
-            img = img.view(np.uint8) * np.uint8(255)
-        elif img.dtype != np.uint8:
+            full = 1.0
+            img = np.ascontiguousarray(img).view(np.uint8)
+        elif img.dtype == np.uint8:
+            full = 255.0
+        else:
             raise ValueError(f"projector_image: expected uint8 or bool, got {img.dtype}")
-        x, y, bw, bh = cv2.boundingRect(img)
-        if bw == 0 or bh == 0:
+        y0, y1, x0, x1 = lit_box(projector_image)
+        if y1 <= y0 or x1 <= x0:
             return None
-        # The projector region's outline in the camera (edges sampled: distortion bends them).
-        t = np.linspace(0.0, 1.0, 16)
-        px0, px1, py0, py1 = x - 1.0, x + bw, y - 1.0, y + bh
-        outline = np.concatenate([
-            np.c_[px0 + (px1 - px0) * t, np.full_like(t, py0)], np.c_[px0 + (px1 - px0) * t, np.full_like(t, py1)],
-            np.c_[np.full_like(t, px0), py0 + (py1 - py0) * t], np.c_[np.full_like(t, px1), py0 + (py1 - py0) * t],
-        ])
-        cam_px = self.camera.world_to_pixel(self.projector.pixel_to_world(outline))
+        # The lit pixels' bounding boxes in pieces of STRAY_STRIP_PX columns, one pixel beyond
+        # (the bilinear resampling's reach), mapped into the camera by their corners and edge
+        # midpoints (a piece is small enough for the camera's distortion not to bend its edges
+        # by a tenth of a pixel), with 2 px to spare.
+        boxes = []
+        for xs in range(x0, x1, self.STRAY_STRIP_PX):
+            bx, by, bw, bh = cv2.boundingRect(img[y0:y1, xs : min(x1, xs + self.STRAY_STRIP_PX)])
+            if bw > 0 and bh > 0:
+                boxes.append((xs + bx - 1.0, xs + bx + bw, y0 + by - 1.0, y0 + by + bh))
+        b = np.array(boxes, dtype=np.float64)
+        u0, u1, v0, v1 = b[:, 0:1], b[:, 1:2], b[:, 2:3], b[:, 3:4]
+        um, vm = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
+        us = np.hstack([u0, um, u1, u1, u1, um, u0, u0])
+        vs = np.hstack([v0, v0, v0, vm, v1, v1, v1, vm])
+        cam = self.camera.world_to_pixel(self.projector.pixel_to_world(np.stack([us.ravel(), vs.ravel()], axis=-1)))
+        cam = cam.reshape(len(boxes), 8, 2)
         h, w = self.camera.shape
-        c0 = max(0, int(math.floor(cam_px[:, 0].min())) - 1)
-        c1 = min(w, int(math.ceil(cam_px[:, 0].max())) + 2)
-        r0 = max(0, int(math.floor(cam_px[:, 1].min())) - 1)
-        r1 = min(h, int(math.ceil(cam_px[:, 1].max())) + 2)
-        if c1 <= c0 or r1 <= r0:
+        lo = np.floor(cam.min(axis=1)).astype(np.int64) - 2
+        hi = np.ceil(cam.max(axis=1)).astype(np.int64) + 3
+        rects = []
+        for (cu0, cv0), (cu1, cv1) in zip(lo, hi):
+            c0, c1 = max(0, int(cu0)), min(w, int(cu1))
+            r0, r1 = max(0, int(cv0)), min(h, int(cv1))
+            if c1 > c0 and r1 > r0:
+                rects.append((r0, r1, c0, c1))
+        if not rects:
             return None
-        light = self._remap(img, slice(r0, r1), slice(c0, c1))
-        light *= np.float32(1.0 / 255.0)
-        return (r0, r1, c0, c1), light
+        box = (min(r[0] for r in rects), max(r[1] for r in rects), min(r[2] for r in rects), max(r[3] for r in rects))
+        # Only the lit rows of the projector image (and one beyond) go to float and are resampled:
+        # everything else is dark, and the bilinear samples outside them are zero either way.
+        ya, yb = max(0, y0 - 1), min(img.shape[0], y1 + 1)
+        src_rows = img[ya:yb].astype(np.float32)
+        src_rows *= np.float32(1.0 / full)
+        return box, None, rects, src_rows, ya
