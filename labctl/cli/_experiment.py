@@ -282,3 +282,24 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
                 else:
                     recorder.close(res.exit_status, res.message)
             sys.stderr.flush()
+
+
+def drift_check(rig, calibration, rig_name: str, limit_px: float = 1.0) -> str:
+    """Flash a few dots through the calibration before a run and compare where the visible
+    camera sees them with where the calibration puts them (calibration.drift). Refuses the run
+    (CalibrationRejected) when the projector<->camera mapping has drifted beyond ``limit_px``;
+    returns the one-line result otherwise. The projector is dark afterwards."""
+    from calibration import Bench
+    from calibration.drift import check_drift
+    from labctl.calibration_files import CalibrationRejected
+
+    try:
+        result = check_drift(Bench(rig.visible, rig.thermal, rig.projector, rig.clock, rig_name), calibration,
+                             limit_px=limit_px)
+    finally:
+        rig.projector.dark()
+    if result.exceeded:
+        where = str(calibration.folder) if calibration.folder is not None else None
+        raise CalibrationRejected(where, "projector", f"{result.max_px:.2f} px",
+                                  f"drift check failed: {result.message}; recalibrate (labctl calibrate projector)")
+    return result.message

@@ -29,6 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
     p.add_argument("--dry-run", action="store_true", help="check devices and calibration, print the programme; "
                                                           "light nothing")
+    p.add_argument("--skip-drift-check", action="store_true",
+                   help="do not check the projector<->camera mapping against the calibration before the run")
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.set_defaults(handler=run)
 
@@ -53,6 +55,13 @@ def run(args: argparse.Namespace) -> int:
         args.out = str(Path("sessions") / f"{protocol.name}-{time.strftime('%Y%m%d-%H%M%S')}.h5")
         Path("sessions").mkdir(exist_ok=True)
     rig, calibration, geometry, ambient, info = open_rig(rig_file)
+    if calibration.folder is not None and not args.skip_drift_check:
+        try:
+            print(X.drift_check(rig, calibration, rig_file.name))
+        except BaseException:
+            rig.projector.dark()
+            rig.close()
+            raise
     snapshots = {"protocol": Path(args.protocol).read_bytes(), "rig": rig_file.text.encode()}
     if rig_file.scene is not None:
         snapshots["scene"] = rig_file.scene.read_bytes()

@@ -29,6 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("--realtime", action="store_true", help="pace the virtual clock to the wall clock")
     p.add_argument("--dry-run", action="store_true", help="validate and print the programme, reachability and "
                                                           "the theory's thresholds; run nothing")
+    p.add_argument("--skip-drift-check", action="store_true",
+                   help="with --calibration: do not check the projector<->camera mapping before the run")
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.set_defaults(handler=run)
 
@@ -56,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
     ambient = scene.heat.ambient_c
     rig = Rig(scene.name, sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close,
               info={"backend": "sim", "scene": scene.name})
+    if args.calibration and not args.skip_drift_check:
+        print(X.drift_check(rig, calibration, scene.name))
     snapshots = {"protocol": proto_path.read_bytes()}
     if args.scene:
         snapshots["scene"] = Path(args.scene).read_bytes()
