@@ -18,7 +18,8 @@ plane, so every registration (visible -> thermal, visible -> projector) is a com
 through that plane.
 
 A calibration set is a folder with ``visible.yaml``, ``thermal.yaml``, ``projector.yaml``
-(plane cameras), ``kbar_T.yaml`` (the strip's curve) and optionally ``latency.yaml``.
+(plane cameras), ``kbar_T.yaml`` (the strip's curve; its fit residuals and limits are in
+``kbar_T.report.yaml``, checked like every header) and optionally ``latency.yaml``.
 """
 
 from __future__ import annotations
@@ -216,6 +217,11 @@ def load_calibration_set(folder: str | Path, *, max_age_days: float = DEFAULT_MA
     if not curve_path.exists():
         raise ConfigError(str(curve_path), "file", "kbar_T.yaml", "the calibration set has no kbar(T) curve")
     curve = load_kbar_curve(curve_path)
+    report_path = folder / "kbar_T.report.yaml"  # the curve file has no header: its fit report does
+    if report_path.exists():
+        sec = load_yaml(report_path, what="calibration")
+        headers["kbar_T"] = parse_header(sec, "kbar-calibration")
+        check_header(headers["kbar_T"], str(report_path), max_age_days=max_age_days)
     latency = float("nan")
     lat_path = folder / "latency.yaml"
     if lat_path.exists():

@@ -1,11 +1,15 @@
-"""The calibration set written by `labctl calibrate all` drives `labctl sim`, and a drifted
-projector mapping is refused by the start-of-run drift check."""
+"""The calibration set written by `labctl calibrate all` drives `labctl sim`; a drifted
+projector mapping is refused by the start-of-run drift check, and a kbar(T) fit over its
+limits by the loader."""
 
+import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
+from labctl.calibration_files import CalibrationRejected, load_calibration_set
 from labctl.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -16,9 +20,21 @@ program: [{hold: 0.5}, {ramp_to: 1.5, rate: 1.0}, {hold: 1.0}]
 """
 
 
-def test_measured_calibration_runs_and_drift_is_refused(tmp_path, capsys):
-    cal = tmp_path / "cal"
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    cal = tmp_path_factory.mktemp("cal") / "set"
     assert main(["calibrate", "all", "--rig", str(ROOT / "examples/rigs/sim.yaml"), "--out", str(cal)]) == 0
+    return cal
+
+
+def copy(cal, tmp_path):
+    out = tmp_path / "set"
+    shutil.copytree(cal, out)
+    return out
+
+
+def test_measured_calibration_runs_and_drift_is_refused(calibrated, tmp_path, capsys):
+    cal = copy(calibrated, tmp_path)
     proto = tmp_path / "short.yaml"
     proto.write_text(SHORT)
     capsys.readouterr()
@@ -35,3 +51,14 @@ def test_measured_calibration_runs_and_drift_is_refused(tmp_path, capsys):
     assert main(["sim", str(proto), "--calibration", str(cal), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "drift check failed" in err and err.count("\n") == 1
+
+
+def test_kbar_fit_over_its_limit_is_refused(calibrated, tmp_path):
+    cal = copy(calibrated, tmp_path)
+    load_calibration_set(cal)  # accepted as written
+    report = cal / "kbar_T.report.yaml"
+    data = yaml.safe_load(report.read_text())
+    data["residuals"]["rms_per_L"] = 10 * data["limits"]["rms_per_L"]
+    report.write_text(yaml.safe_dump(data, sort_keys=False))
+    with pytest.raises(CalibrationRejected, match="rms_per_L"):
+        load_calibration_set(cal)
