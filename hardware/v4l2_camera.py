@@ -38,6 +38,7 @@ class V4l2Camera:
         self.mode = CaptureMode(fourcc, int(width), int(height), float(fps))
         self._period_s = 1.0 / self.mode.fps
         self._counter = -1
+        self._frame_sink = None
         self._last_t: float | None = None
         self.dropped_frames = 0
         self.host_timestamped_frames = 0
@@ -57,7 +58,16 @@ class V4l2Camera:
         self._counter += step
         self._last_t = t_device_s
         image.setflags(write=False)
-        return VisibleFrame(image=image, t_device_s=t_device_s, counter=self._counter, t_host_s=t_host_s)
+        frame = VisibleFrame(image=image, t_device_s=t_device_s, counter=self._counter, t_host_s=t_host_s)
+        sink = self._frame_sink
+        if sink is not None:
+            sink(frame)  # e.g. SessionWriter.offer_frame: never blocks, counts what it drops
+        return frame
+
+    def set_frame_sink(self, sink) -> None:
+        """Hand every frame the camera delivers to ``sink(frame)`` from the reader thread (the
+        high-rate recording). The sink must not block; None stops it."""
+        self._frame_sink = sink
 
     @property
     def size_px(self) -> tuple[int, int]:

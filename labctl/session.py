@@ -78,7 +78,7 @@ class SessionRecorder:
                  visible_shape: tuple[int, int], visible_dtype: Any, thermal_shape: tuple[int, int],
                  projector_shape: tuple[int, int], frames: bool = True, compression: str = "blosc-lz4",
                  snapshots: Mapping[str, Any] | None = None, metadata: Mapping[str, Any] | None = None,
-                 overwrite: bool = False):
+                 overwrite: bool = False, high_rate_visible: bool = False, high_rate_capacity: int = 32):
         self.writer = SessionWriter(path, snapshots=snapshots, metadata={"kind": SESSION_KIND, **(metadata or {})},
                                     overwrite=overwrite)
         for name, shape, dtype, unit, desc in tick_fields(n_stations, n_modes, n_profiles):
@@ -91,6 +91,11 @@ class SessionRecorder:
                                        unit="degC", description="thermal frame each tick used")
         self.writer.declare_stream("mask", projector_shape, "u1", compression=compression,
                                    description="projector image each tick showed (0 when dark)", dedupe_counter=False)
+        self.high_rate = high_rate_visible
+        if high_rate_visible:
+            self.writer.declare_stream("visible_hr", visible_shape, visible_dtype, mode="free",
+                                       compression=compression, capacity_frames=high_rate_capacity, unit="DN",
+                                       description="every visible frame (high-rate recording; drops counted)")
         self.writer.start()
         self._mask_counter = 0
 
@@ -125,6 +130,10 @@ class SessionRecorder:
             frames["visible"] = visible
             frames["thermal"] = thermal
         self.writer.append_tick(values, frames)
+
+    def offer_high_rate(self, frame) -> bool:
+        """Queue one frame of the high-rate visible stream (any thread; never blocks)."""
+        return self.writer.offer_frame("visible_hr", frame)
 
     def close(self, status: str, message: str = "") -> None:
         self.writer.close(status, message)

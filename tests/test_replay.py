@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from labctl.cli import main
@@ -121,3 +122,18 @@ def test_sigkill_mid_run_leaves_a_readable_file(tmp_path):
         assert r.n_ticks >= seen  # every tick committed before the kill is there
         ticks = r.ticks()
         assert (ticks["t_loop_s"][1:] > ticks["t_loop_s"][:-1]).all()
+
+
+def test_high_rate_visible_stream_records_every_frame(tmp_path):
+    proto = tmp_path / "hr.yaml"
+    proto.write_text(SHORT.replace("{hold: 1.5}", "{hold: 0.5}") + "recording: {high_rate_visible_fps: 50}\n")
+    out = tmp_path / "hr.h5"
+    assert main(["sim", str(proto), "--out", str(out), "--quiet"]) == 0
+    with SessionReader(out) as r:
+        n_hr = r.n_frames("visible_hr")
+        dropped, _ = r.dropped("visible_hr")
+        duration = float(r.tick_field("t_loop_s")[-1])
+        counters = r.frame_table("visible_hr")["counter"]
+    # 50 fps over the run: every frame is either stored or counted as dropped, none twice
+    assert n_hr + dropped == pytest.approx(50 * duration, abs=8)
+    assert (np.diff(counters) > 0).all()

@@ -209,6 +209,21 @@ def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px:
                     PipelineSettings(ambient_c=ambient_c))
 
 
+class HighRateTap:
+    """A TickSink that hands a simulated camera's every frame since the last tick to the
+    session's high-rate stream (the real camera pushes them from its reader thread instead)."""
+
+    def __init__(self, camera, recorder):
+        self.camera = camera
+        self.recorder = recorder
+        self.last_counter = -1
+
+    def tick(self, k, out, timing, visible, thermal) -> None:
+        for frame in self.camera.frames_since(self.last_counter):
+            self.recorder.offer_high_rate(frame)
+            self.last_counter = frame.counter
+
+
 def pipeline_snapshot(pipeline) -> bytes:
     """What replay needs besides the protocol and calibration to rebuild the same pipeline:
     the perception settings, the pipeline settings and the strip geometry, as JSON."""
@@ -234,6 +249,7 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
     """
     import sys
 
+    from labctl.errors import UsageError
     from labctl.loop import Loop, install_signal_handlers, StopRequest
     from labctl.session import SessionRecorder
     from labctl.status import StatusLine
@@ -257,10 +273,18 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
                 compression=protocol.recording.compression, snapshots=snapshots,
                 metadata={"n_stations": int(pipeline.stations.size), "strip_length_mm": float(geometry.length_mm),
                           "period_s": 0.111, **(metadata or {})},
-                overwrite=overwrite)
+                overwrite=overwrite, high_rate_visible=protocol.recording.high_rate_visible_fps is not None)
+        sinks = (recorder,) if recorder else ()
+        if recorder is not None and recorder.high_rate:
+            if hasattr(rig.visible, "set_frame_sink"):  # a real camera pushes every frame
+                rig.visible.set_frame_sink(recorder.offer_high_rate)
+            elif hasattr(rig.visible, "frames_since"):  # the simulated one is asked each tick
+                sinks = sinks + (HighRateTap(rig.visible, recorder),)
+            else:
+                raise UsageError("recording.high_rate_visible_fps: this visible camera cannot deliver every frame")
         if status:
             line = StatusLine(protocol.duration_s, label=protocol.name)
-        loop = Loop(rig, pipeline, sinks=(recorder,) if recorder else (), status=line, stop=stop)
+        loop = Loop(rig, pipeline, sinks=sinks, status=line, stop=stop)
         try:
             result = loop.run()
         except BaseException:

@@ -322,3 +322,22 @@ def test_a_real_opencv_capture_on_a_file_that_is_not_a_camera(tmp_path):
     fake_node.write_bytes(b"\0" * 64)
     with pytest.raises(DeviceError, match="could not open"):
         V4l2Camera(str(fake_node), "GREY", 640, 480, 30, open_timeout_s=2.0, first_frame_timeout_s=0.5)
+
+
+def test_frame_sink_sees_every_frame_latest_skips(dev):
+    got = []
+    cam = open_cam(dev)
+    try:
+        cam.latest(1.0)
+        cam.set_frame_sink(got.append)
+        dev.emit(5, wait_consumed=True)
+        dev.wait_consumed(6)
+        time.sleep(0.02)
+        assert cam.latest(1.0).counter == 5
+        assert [f.counter for f in got] == [1, 2, 3, 4, 5]  # the high-rate stream misses none
+        cam.set_frame_sink(None)
+        dev.emit(1, wait_consumed=True)
+        time.sleep(0.02)
+        assert len(got) == 5
+    finally:
+        cam.close()
