@@ -35,12 +35,13 @@ from typing import Any
 
 from labctl.config import Section, load_yaml
 from labctl.program import Program, State, parse_program
+from labctl.recording.schema import COMPRESSIONS, DEFAULT_FRAME_COMPRESSION
 
 BC_NAMES = ("clamped", "pinned", "mixed")
 PROFILE_NAMES = ("mode0", "mode1", "binary-mode0", "binary-mode1", "rect", "max-energy",
                  "min-threshold", "symmetric", "file")
 CONTROLLERS = ("bang-bang",)
-COMPRESSIONS = ("blosc-lz4", "blosc-zstd", "lzf", "gzip", "none")
+
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,7 @@ class RecordingSpec:
 
     frames: bool = True
     high_rate_visible_fps: float | None = None
-    compression: str = "blosc-lz4"
+    compression: str = DEFAULT_FRAME_COMPRESSION
 
 
 @dataclass(frozen=True)
@@ -208,7 +209,7 @@ def parse_protocol(sec: Section) -> Protocol:
     recording = RecordingSpec(
         frames=rec.boolean("frames", default=True),
         high_rate_visible_fps=fps,
-        compression=rec.choice("compression", COMPRESSIONS, default="blosc-lz4"),
+        compression=rec.choice("compression", tuple(COMPRESSIONS), default=DEFAULT_FRAME_COMPRESSION),
     )
     rec.reject_unknown()
     sec.reject_unknown()

@@ -76,7 +76,7 @@ class SessionRecorder:
 
     def __init__(self, path: str | Path, *, n_stations: int, n_modes: int, n_profiles: int,
                  visible_shape: tuple[int, int], visible_dtype: Any, thermal_shape: tuple[int, int],
-                 projector_shape: tuple[int, int], frames: bool = True, compression: str = "blosc-lz4",
+                 projector_shape: tuple[int, int], frames: bool = True, compression: str = "blosc-lz4-bitshuffle",
                  snapshots: Mapping[str, Any] | None = None, metadata: Mapping[str, Any] | None = None,
                  overwrite: bool = False, high_rate_visible: bool = False, high_rate_capacity: int = 32):
         self.writer = SessionWriter(path, snapshots=snapshots, metadata={"kind": SESSION_KIND, **(metadata or {})},
