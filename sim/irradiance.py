@@ -76,7 +76,9 @@ __all__ = [
     "BackgroundIrradiance",
     "BlockSampler",
     "sample_strip",
+    "StripSampler",
     "background_irradiance",
+    "StripShadow",
     "lit_box",
 ]
 
@@ -128,11 +130,16 @@ def lit_box(image: np.ndarray) -> tuple[int, int, int, int]:
             return box
     v = np.asarray(image)
     if v.dtype == np.bool_:
-        v = np.ascontiguousarray(v).view(np.uint8)
+        v = v.view(np.uint8)
     elif v.dtype != np.uint8:
         v = (v != 0).view(np.uint8)
-    x, y, w, h = cv2.boundingRect(v)
-    box = (y, y + h, x, x + w) if w > 0 and h > 0 else (0, 0, 0, 0)
+    rows = np.flatnonzero(v.max(axis=1))  # (row maxima along the contiguous axis: faster than cv2.boundingRect)
+    if rows.size == 0:
+        box = (0, 0, 0, 0)
+    else:
+        y0, y1 = int(rows[0]), int(rows[-1]) + 1
+        cols = np.flatnonzero(v[y0:y1].max(axis=0))
+        box = (y0, y1, int(cols[0]), int(cols[-1]) + 1)
     if isinstance(image, np.ndarray) and not image.flags.writeable:
         _LIT_BOXES.insert(0, (image, box))
         del _LIT_BOXES[4:]
@@ -378,37 +385,59 @@ def sample_strip(image: ProjectedImage, projector: Homography | PlaneCamera | np
     band's edges at its two boundaries (``labctl.mask.band_edges``: boundaries half-way
     between neighbouring centres, across the chord's normal, the end ones half a cell beyond
     the end centres), the same construction as the controller's masks.
+    (:class:`StripSampler` keeps the footprints for several images on the same cells.)
     """
-    if method not in ("boxes", "exact"):
-        raise ValueError(f"method: must be 'boxes' or 'exact', got {method!r}")
-    if isinstance(tiles_along, bool) or int(tiles_along) != tiles_along or tiles_along < 1:
-        raise ValueError(f"tiles_along: must be a whole number >= 1, got {tiles_along!r}")
-    if tiles_across is not None and (isinstance(tiles_across, bool) or int(tiles_across) != tiles_across
-                                     or tiles_across < 1):
-        raise ValueError(f"tiles_across: must be None or a whole number >= 1, got {tiles_across!r}")
-    centres = as_points(centres_mm, "centres_mm")
-    if centres.ndim != 2 or centres.shape[0] < 2:
-        raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
-    if not (band_width_mm > 0 and math.isfinite(band_width_mm)):
-        raise ValueError(f"band_width_mm: must be finite and > 0, got {band_width_mm!r}")
-    plus, minus = _band_edges(centres, 0.5 * band_width_mm)
-    area_mm2 = np.abs(_quad_area(minus[:-1], minus[1:], plus[1:], plus[:-1]))
-    mapping = _Mapping(projector)
-    corners = mapping.to_px(np.concatenate([plus, minus]))
-    # One check covers NaN centres, coincident neighbours (zero-area cells) and points the
-    # mapping sends to infinity; nothing non-finite may reach the table look-ups.
-    if not (np.isfinite(corners).all() and area_mm2.min() > 0.0):
-        raise ValueError("centres_mm: centres must be finite, distinct neighbours, and map to finite projector "
-                         "pixels")
-    n_b = plus.shape[0]
-    pp, mp = corners[:n_b], corners[n_b:]
-    if method == "exact":
-        integral, area_px = _exact_cells(image, pp, mp)
-        tiles = (0, 0)
-    else:
-        integral, area_px, tiles = _box_cells(image, pp, mp, int(tiles_along), tiles_across)
-    irr = integral * image.w_m2_per_unit / area_px
-    return StripIrradiance(irr, irr * area_mm2 * 1e-6, area_mm2, method, tiles)
+    return StripSampler(projector, centres_mm, band_width_mm, method=method, tiles_along=tiles_along,
+                        tiles_across=tiles_across)(image)
+
+
+class StripSampler:
+    """:func:`sample_strip` for one set of cell centres: the footprints (and, for the boxes,
+    their boxes) computed once, then ``sampler(image) -> StripIrradiance`` for any image.
+    Arguments as :func:`sample_strip`."""
+
+    def __init__(self, projector: Homography | PlaneCamera | np.ndarray, centres_mm: np.ndarray,
+                 band_width_mm: float, *, method: str = "boxes", tiles_along: int = 1,
+                 tiles_across: int | None = None):
+        if method not in ("boxes", "exact"):
+            raise ValueError(f"method: must be 'boxes' or 'exact', got {method!r}")
+        if isinstance(tiles_along, bool) or int(tiles_along) != tiles_along or tiles_along < 1:
+            raise ValueError(f"tiles_along: must be a whole number >= 1, got {tiles_along!r}")
+        if tiles_across is not None and (isinstance(tiles_across, bool) or int(tiles_across) != tiles_across
+                                         or tiles_across < 1):
+            raise ValueError(f"tiles_across: must be None or a whole number >= 1, got {tiles_across!r}")
+        centres = as_points(centres_mm, "centres_mm")
+        if centres.ndim != 2 or centres.shape[0] < 2:
+            raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
+        if not (band_width_mm > 0 and math.isfinite(band_width_mm)):
+            raise ValueError(f"band_width_mm: must be finite and > 0, got {band_width_mm!r}")
+        self.centres_mm = centres_mm  # as given (callers may recognise their own array)
+        plus, minus = _band_edges(centres, 0.5 * band_width_mm)
+        self.area_mm2 = np.abs(_quad_area(minus[:-1], minus[1:], plus[1:], plus[:-1]))
+        mapping = _Mapping(projector)
+        corners = mapping.to_px(np.concatenate([plus, minus]))
+        # One check covers NaN centres, coincident neighbours (zero-area cells) and points the
+        # mapping sends to infinity; nothing non-finite may reach the table look-ups.
+        if not (np.isfinite(corners).all() and self.area_mm2.min() > 0.0):
+            raise ValueError("centres_mm: centres must be finite, distinct neighbours, and map to finite projector "
+                             "pixels")
+        n_b = plus.shape[0]
+        self._pp, self._mp = corners[:n_b], corners[n_b:]
+        self.method = method
+        if method == "boxes":
+            self._edges, self._area_px, self.tiles = _box_geometry(self._pp, self._mp, int(tiles_along), tiles_across)
+        else:
+            self.tiles = (0, 0)
+
+    def __call__(self, image: ProjectedImage) -> StripIrradiance:
+        if self.method == "exact":
+            integral, area_px = _exact_cells(image, self._pp, self._mp)
+        else:
+            n = self._area_px.size
+            sums = image._box_integral(self._edges.copy(), windowed=True).reshape(n, -1)
+            integral, area_px = sums.sum(axis=1), self._area_px
+        irr = integral * image.w_m2_per_unit / area_px
+        return StripIrradiance(irr, irr * self.area_mm2 * 1e-6, self.area_mm2, self.method, self.tiles)
 
 
 @functools.lru_cache(maxsize=32)
@@ -425,9 +454,10 @@ def _tile_weights(m_l: int, m_w: int) -> np.ndarray:
     return out
 
 
-def _box_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray, m_l: int,
-               m_w: int | None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """Integral and area (px) of each cell quad (mp[i], mp[i+1], pp[i+1], pp[i]) by tile boxes."""
+def _box_geometry(pp: np.ndarray, mp: np.ndarray, m_l: int,
+                  m_w: int | None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The tile boxes of each cell quad: (edges (4, n x tiles) = (u0, u1, v0, v1) px, area
+    (n,) px^2 of each quad, (tiles along, across))."""
     n = pp.shape[0] - 1
     corners = np.stack([mp[:-1], mp[1:], pp[:-1], pp[1:]], axis=-1)  # (n, 2 (u, v), 4)
     if m_w is None:  # square tiles: the band's width over the cell length, at the middle cell
@@ -455,8 +485,7 @@ def _box_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray, m_l: int,
     np.add(cu, hx, out=edges[1].reshape(n, tiles))
     np.subtract(cv, hy, out=edges[2].reshape(n, tiles))
     np.add(cv, hy, out=edges[3].reshape(n, tiles))
-    sums = image._box_integral(edges, windowed=True).reshape(n, tiles)
-    return sums.sum(axis=1), area.sum(axis=1), (m_l, m_w)
+    return edges, area.sum(axis=1), (m_l, m_w)
 
 
 def _segment_integrals(image: ProjectedImage, a0: np.ndarray, b0: np.ndarray, a1: np.ndarray,
@@ -591,20 +620,74 @@ class BlockSampler:
         ay = np.clip(fy - iy, 0.0, 1.0) if nby > 1 else np.zeros_like(fy)
         ix1 = np.minimum(ix + 1, nbx - 1)
         iy1 = np.minimum(iy + 1, nby - 1)
-        self._idx = tuple(i * nbx + j for i, j in ((iy, ix), (iy, ix1), (iy1, ix), (iy1, ix1)))
-        self._w = ((1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay)
+        from scipy.sparse import csr_matrix
+
+        # one sparse matrix, a row per point: its four blocks' weights (none outside the image)
+        self.shape = u.shape
+        cols = np.stack([(i * nbx + j).ravel() for i, j in ((iy, ix), (iy, ix1), (iy1, ix), (iy1, ix1))], axis=1)
+        wts = np.stack([w.ravel() for w in ((1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay)], axis=1)
+        wts[~self.inside.ravel()] = 0.0
+        m = cols.shape[0]
+        self._matrix = csr_matrix((wts.ravel(), cols.ravel(), np.arange(0, 4 * m + 1, 4)), shape=(m, nbx * nby))
 
     def __call__(self, bg: BackgroundIrradiance) -> np.ndarray:
         if (bg.block_px, bg.width_px, bg.height_px) != self.key:
             raise ValueError("BlockSampler: the map has other blocks than the sampler was built for")
-        g = bg.irradiance_w_m2.ravel()
-        (i0, i1, i2, i3), (w0, w1, w2, w3) = self._idx, self._w
-        val = w0 * g[i0] + w1 * g[i1] + w2 * g[i2] + w3 * g[i3]
-        return np.where(self.inside, val, 0.0)
+        return (self._matrix @ bg.irradiance_w_m2.ravel()).reshape(self.shape)
+
+
+class StripShadow:
+    """The strip's footprint rasterised in the projector with the pixel-centre rule (the cell
+    quads of :func:`labctl.mask.draw_mask`), over the footprint's bounding box: what
+    :func:`background_irradiance` cuts out of an image, kept for further images while the
+    cells stay where they are.
+
+    projector: world mm -> projector px. centres_mm: (n >= 2, 2) cell centres, mm.
+    band_width_mm: the strip's apparent width. width_px, height_px: the projector's image.
+    Attributes: ``box`` (row0, row1, col0, col1) and ``mask`` (uint8, 255 in the shadow).
+    """
+
+    def __init__(self, projector: Homography | PlaneCamera | np.ndarray, centres_mm: np.ndarray,
+                 band_width_mm: float, width_px: int, height_px: int):
+        from labctl.mask import band_edges, draw_mask
+
+        centres = as_points(centres_mm, "centres_mm")
+        if centres.ndim != 2 or centres.shape[0] < 2:
+            raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
+        if not band_width_mm > 0:
+            raise ValueError(f"band_width_mm: must be > 0, got {band_width_mm!r}")
+        self.centres_mm = centres_mm  # as given (callers may recognise their own array)
+        self.projector = projector
+        mapping = _Mapping(projector)
+        plus, minus = band_edges(centres, 0.5 * band_width_mm)
+        px = mapping.to_px(np.concatenate([plus, minus]))
+        if not np.isfinite(px).all():
+            raise ValueError("centres_mm: the strip's footprint must map to finite projector pixels")
+        c0 = max(0, int(math.floor(px[:, 0].min())) - 1)
+        c1 = min(int(width_px), int(math.ceil(px[:, 0].max())) + 2)
+        r0 = max(0, int(math.floor(px[:, 1].min())) - 1)
+        r1 = min(int(height_px), int(math.ceil(px[:, 1].max())) + 2)
+        self.box = (r0, max(r0, r1), c0, max(c0, c1))
+        self.mask = np.zeros((self.box[1] - r0, self.box[3] - c0), dtype=np.uint8)
+        if self.mask.size:
+            offset = np.array([c0, r0], dtype=np.float64)
+            draw_mask(np.ones(centres.shape[0], dtype=bool), centres, 0.5 * band_width_mm,
+                      lambda p: mapping.to_px(p) - offset, self.mask)
+
+    def over(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """(r1 - r0, c1 - c0) uint8: the shadow over that pixel rectangle."""
+        out = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        a0, a1 = max(r0, self.box[0]), min(r1, self.box[1])
+        b0, b1 = max(c0, self.box[2]), min(c1, self.box[3])
+        if a1 > a0 and b1 > b0:
+            out[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0] = self.mask[a0 - self.box[0] : a1 - self.box[0],
+                                                                b0 - self.box[2] : b1 - self.box[2]]
+        return out
 
 
 def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCamera | np.ndarray,
-                          centres_mm: np.ndarray, band_width_mm: float, block_px: int = 24) -> BackgroundIrradiance:
+                          centres_mm: np.ndarray, band_width_mm: float, block_px: int = 24,
+                          shadow: StripShadow | None = None) -> BackgroundIrradiance:
     """The light of ``image`` that misses the strip, on blocks of ``block_px`` projector px.
 
     centres_mm: (n >= 2, 2) world positions of the cell centres along the centreline, mm,
@@ -613,9 +696,9 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
     :func:`labctl.mask.draw_mask`) rasterised with the pixel-centre rule; each block keeps the
     exact sum of its unshadowed pixels. Only the blocks that hold lit pixels are summed
     (the rest are dark), so a mask along the strip costs ~0.3-0.5 ms, a full image ~2 ms.
+    shadow: the footprint of these centres already rasterised (:class:`StripShadow`), to
+    reuse for several images.
     """
-    from labctl.mask import draw_mask
-
     if isinstance(block_px, bool) or int(block_px) != block_px or block_px < 1:
         raise ValueError(f"block_px: must be a whole number >= 1, got {block_px!r}")
     centres = as_points(centres_mm, "centres_mm")
@@ -637,14 +720,13 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
         x0, x1 = bx0 * bsz, min(bx1 * bsz, w)
         y0, y1 = by0 * bsz, min(by1 * bsz, h)
         values = image.values[y0:y1, x0:x1]
-        shadow = np.empty(values.shape, dtype=np.uint8)
-        offset = np.array([x0, y0], dtype=np.float64)
-        draw_mask(np.ones(centres.shape[0], dtype=bool), centres, 0.5 * band_width_mm,
-                  lambda p: mapping.to_px(p) - offset, shadow)
+        if shadow is None:
+            shadow = StripShadow(projector, centres, band_width_mm, w, h)
+        cut = shadow.over(y0, y1, x0, x1)
         if values.dtype == np.uint8:
-            lit = cv2.subtract(values, shadow)  # shadow is 255 where the strip is: exactly 0 there
+            lit = cv2.subtract(values, cut)  # the shadow is 255 where the strip is: exactly 0 there
         else:
-            lit = np.where(shadow != 0, 0.0, values)
+            lit = np.where(cut != 0, 0.0, values)
         xe = np.minimum(np.arange(bx1 - bx0 + 1) * bsz, x1 - x0)
         ye = np.minimum(np.arange(by1 - by0 + 1) * bsz, y1 - y0)
 

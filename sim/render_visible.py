@@ -205,6 +205,7 @@ class VisibleRenderer:
 
     NOISY_BACKDROPS = 16  # noisy frames of the empty scene kept (with noise on)
     BLOCK_PX = 192  # columns per block of the changed region
+    HIDDEN_EXTENSION_MM = 1.0  # the strip continued this far into each clamp (40 px at the default scale)
     BACKDROP_BANDS = 12  # row bands a frame's backdrop is copied in, each from a random one of them
 
     def __init__(self, camera: PlaneCamera, clamps: Sequence[ClampBlock] = (), settings: VisibleSettings | None = None,
@@ -218,7 +219,11 @@ class VisibleRenderer:
         self._static = self._build_static()
         self._px_per_mm = max_px_per_mm(camera)
         # Length of the strip's straight continuation hidden inside each clamp.
-        self._extend_mm = tuple(max((b.x_max_mm - b.x_min_mm for b in self.clamps), default=0.0) for _ in range(2))
+        # Length of the strip's straight continuation drawn inside each clamp: the clamp hides
+        # all of it, so only the part next to the face matters (the first HIDDEN_EXTENSION_MM;
+        # drawing the clamp's whole length changes no pixel by more than 1e-5 DN).
+        clamp_mm = max((b.x_max_mm - b.x_min_mm for b in self.clamps), default=0.0)
+        self._extend_mm = (min(clamp_mm, self.HIDDEN_EXTENSION_MM),) * 2
 
     # -- static layers ---------------------------------------------------------------------
     def _illumination(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -472,6 +472,79 @@ class ShallowBranch:
         self._accept(best, v, build=False)
         return True
 
+    def track_fast(self, v: np.ndarray) -> ShapeState | None:
+        """:meth:`track` when it can be shown to pick the current branch's equilibrium:
+        only that root is solved for (the other state's, whose mode-0 amplitude has the
+        other sign, is at least half the state's norm away while this one is within
+        ``branch_change``). None when that cannot be shown: call :meth:`track`."""
+        cur = self._current
+        if cur is None or cur.kind not in ("natural", "opposed") or not self.keeps_branch(v):
+            return None
+        c = cur.c
+        if abs(c[0]) < 0.5 * float(np.linalg.norm(c)):
+            return None
+        v = np.asarray(v, dtype=float)
+        alpha, tail, excited = self._modal(v)
+        f = self.f
+        eps = self.eps
+        idx = np.flatnonzero(excited)
+        af2 = (alpha * f) ** 2
+        ft = self.f_tail
+        if cur.kind == "natural":
+            A = np.append(af2[idx], tail * ft * ft)
+            d = np.append(f[idx] - f[0], ft - f[0])
+            r = _left_root(A, d, np.ones_like(d), eps, self._guess("natural", f[0]), 0.5 * math.sqrt(A[0]) / math.sqrt(eps),
+                           math.inf)
+            eq = None if r is None else self._regular("natural", f[0] - r, alpha, excited, r)
+        else:
+            rest = idx[1:]
+            A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
+            d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
+            sgn = np.full(d.size, -1.0)
+            sgn[0] = 1.0
+            r = _left_root(A, d, sgn, eps, self._guess("opposed", f[0]), 0.5 * math.sqrt(af2[0]) / math.sqrt(eps),
+                           f[1] - f[0])
+            eq = None if r is None else self._regular("opposed", f[0] + r, alpha, excited, r)
+        if eq is None or self._relative(eq.c, c) > min(self.branch_change, 0.5):
+            return None
+        return self._accept(eq, v)
+
+    def keeps_branch(self, v: np.ndarray) -> bool:
+        """True when the current branch provably still has its stable equilibrium at the kbar
+        node values v, found without solving for it (False: not shown, solve to find out).
+
+        The natural state of an excited mode 0 always exists. The opposed state exists while
+        G (see :func:`_left_root`) has a root in (0, f_1 - f_0): G(0+) = +inf, so G <= 0 at
+        any r in there proves one. G is tried at the current root and half-way from it to the
+        limit. The state itself is left as it was: the caller tracks the last of a run of
+        steps in full, and only the proof that none of those before lost the branch comes
+        from here."""
+        cur = self._current
+        if cur is None:
+            return False
+        alpha, tail, excited = self._modal(np.asarray(v, dtype=float))
+        f = self.f
+        if not excited[0]:
+            return False
+        if cur.kind == "natural":
+            return cur.pole == f[0]
+        if cur.kind != "opposed" or not math.isfinite(cur.r):
+            return False
+        rest = np.flatnonzero(excited[1:]) + 1
+        af2 = (alpha * f) ** 2
+        ft = self.f_tail
+        A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
+        d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
+        sgn = np.full(d.size, -1.0)
+        sgn[0] = 1.0
+        r_limit = f[1] - f[0]
+        for r in (cur.r, cur.r + 0.5 * (r_limit - cur.r)):
+            if 0.0 < r < r_limit:
+                q = 1.0 / (d + sgn * r)
+                if float((A * q * q).sum()) - self.eps <= 0.0:
+                    return True
+        return False
+
     def reseed(self, v: np.ndarray, shape: ShapeState) -> tuple[ShapeState, float] | None:
         """The stable equilibrium of v nearest ``shape`` and its relative distance (None: none)."""
         v = np.asarray(v, dtype=float)
@@ -777,19 +850,49 @@ class ShapeModel:
         self._lazy = False
 
     def advance_steps(self, steps, on_state=None) -> None:
-        """:meth:`advance` through steps [(v, dt_s, t_s), ...] in order, exactly as one call
-        per step, except that the quasi-static states of all but the last step are only
-        tracked (their shapes are not built). on_state(k), if given, is called after every
-        step k whose state is built (the rod's steps and the last one)."""
+        """:meth:`advance` through steps [(v, dt_s, t_s), ...] in order, as one call per step
+        would, except that quasi-static steps before the last are not built: each is either
+        proven to keep the branch without a solve (:meth:`ShallowBranch.keeps_branch`) or
+        tracked without building its shape. A branch is lost on the very step a call per
+        step would lose it, and the rod then starts from the state of the step before.
+        on_state(k), if given, is called after every step k whose state is built (the rod's
+        steps and the last one)."""
         last = len(steps) - 1
+        unsolved = None  # kbar of the latest step only proven to keep the branch
+        keeps = getattr(self.qs, "keeps_branch", None)
         for k, (v, dt_s, t_s) in enumerate(steps):
-            if k < last and self.rod is None and self.qs is not None:
+            if self.rod is None and self.qs is not None:
                 v = np.asarray(v, dtype=float)
-                if self.qs.track_lazily(v):
-                    self._lazy = True
-                    self._v = v.copy()
-                    self.report.in_use = self.report.chosen
-                    continue
+                if k < last:
+                    if keeps is not None and keeps(v):
+                        unsolved = v
+                        kept = True
+                    else:
+                        kept = self.qs.track_lazily(v)
+                        if kept:
+                            unsolved = None
+                    if kept:
+                        self._lazy = True
+                        self._v = v.copy()
+                        self.report.in_use = self.report.chosen
+                        continue
+                else:
+                    fast = getattr(self.qs, "track_fast", None)
+                    st = fast(v) if fast is not None else None
+                    if st is None:
+                        st = self.qs.track(v)
+                    if st is not None:
+                        self.state = st
+                        self._v = v.copy()
+                        self.report.in_use = self.report.chosen
+                        if on_state is not None:
+                            on_state(k)
+                        continue
+                # the branch is lost at this step: the rod starts from the step before, solved
+                if unsolved is not None:
+                    if self.qs.track_lazily(unsolved):
+                        self._lazy = True
+                    unsolved = None
             self.advance(v, dt_s, t_s)
             if on_state is not None:
                 on_state(k)

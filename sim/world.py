@@ -8,7 +8,9 @@ the scene's persistent imperfection delta sin(2 pi s)), and the shape
 
 1. the light on each heat cell's footprint from the projector image
    (:func:`sim.irradiance.sample_strip`), times the absorptance, at the cells' positions of
-   the latest shape solve (sampled again when the image changes or a solve moved the cells);
+   a recent shape solve (the shape is solved whenever the image changes; sampled again
+   then, or when a solve finds a cell moved by more than ``LIGHT_TOLERANCE_MM``, 0.5 um =
+   1/40 projector pixel);
 2. one heat step (TR-BDF2 by default; absorbed power, loss to air, conduction along the
    strip and into the clamps; exact energy ledger);
 3. kbar at the knots (the two clamp faces and the cell centres) through the calibration
@@ -23,9 +25,11 @@ branch to the newest kbar in one step; if that fails (the branch was lost somewh
 between, or a large step did not converge) it replays the heat steps since the previous
 solve one by one, so a branch is lost on exactly the step it would have been lost with a
 solve per step, and the rod starts there. While the rod runs (a snap) every step is solved.
-The coupling is explicit: the light of a step falls on the shape of the latest solve before
-it (at most 0.1 s old while quasi-static, when the arch moves a few um at most; the step's
-start during a snap, except the first <= 0.1 s of a snap replayed from the heat steps).
+The coupling is explicit: the light of a step falls on the shape of a solve before it (the
+latest one, give or take 0.5 um: at most 0.1 s old while quasi-static, and never older than
+the image, when the arch moves a few um at most; the step's start during a snap, except
+the first <= 0.1 s of a snap replayed from the heat steps). The steps between two solves are tracked without solving
+when the branch is provably kept (:meth:`sim.shape_model.ShallowBranch.keeps_branch`).
 
 Time is kept as a whole number of ``world.time_quantum_s`` (default 0.1 ms), so step lengths
 come from a finite set and two runs of a scene take bit-identical steps.
@@ -54,14 +58,15 @@ import numpy as np
 
 from labctl.errors import ConfigError
 from sim.heat import EnergyLedger, HeatModel
-from sim.irradiance import ProjectedImage, background_irradiance, sample_strip
+from sim.irradiance import ProjectedImage, StripSampler, StripShadow, background_irradiance
 from sim.optics import ProjectedStations, RigOptics
 from sim.scene import Scene, build_optics
 from sim.shape_model import ModelReport, ShapeModel, ShapeState
 
-__all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S"]
+__all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "LIGHT_TOLERANCE_MM"]
 
 QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
+LIGHT_TOLERANCE_MM = 5e-4  # the light on the cells is sampled again when one moved more than this (1/40 px)
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +111,7 @@ class Backdrop:
         self._t_s = 0.0
         self._shadow_ref: np.ndarray | None = None
         self._sampler = None  # (projector, BlockSampler at points_mm)
+        self._shadow = None  # the strip's shadow for the last centres given (reused while they are the same array)
 
     def advance(self, t_s: float) -> None:
         """Relax towards the current target up to t_s (exact for a constant target)."""
@@ -121,7 +127,11 @@ class Backdrop:
         if image is None:
             self._target = np.zeros_like(self._target)
         else:
-            bg = background_irradiance(image, projector, centres_mm, self.band_width_mm)
+            shadow = self._shadow
+            if shadow is None or shadow.centres_mm is not centres_mm or shadow.projector is not projector:
+                shadow = StripShadow(projector, centres_mm, self.band_width_mm, image.width_px, image.height_px)
+                self._shadow = shadow
+            bg = background_irradiance(image, projector, centres_mm, self.band_width_mm, shadow=shadow)
             if self._sampler is None or self._sampler[0] is not projector:
                 self._sampler = (projector, bg.sampler_for_world(self.points_mm))
             e = self._sampler[1](bg).astype(np.float32)
@@ -287,6 +297,8 @@ class World:
         self._pending: list[tuple[int, int, np.ndarray, tuple[float, float]]] = []  # heat steps not yet solved
         self._waiting: list[WorldSample] = []  # samples waiting for the next solve
         self._cells_mm = self._positions_of(self._shape.state, self.cell_s)
+        self._light_cells_mm = self._cells_mm  # where the light on the cells was last sampled
+        self._light_sampler: StripSampler | None = None  # the footprints of those cells
         self.backdrop: Backdrop | None = None
         bh = scene.thermal.background_heating
         if scene.thermal.render and bh.gain_k_per_w_m2 > 0.0:
@@ -320,7 +332,11 @@ class World:
         dt = n_ticks * self.quantum_s
         if self._projected is not None:
             if self._absorbed is None:
-                lit = sample_strip(self._projected, self.optics.projector, self._cells_mm, self.band_width_mm)
+                sampler = self._light_sampler
+                if sampler is None or sampler.centres_mm is not self._light_cells_mm:
+                    sampler = StripSampler(self.optics.projector, self._light_cells_mm, self.band_width_mm)
+                    self._light_sampler = sampler
+                lit = sampler(self._projected)
                 # (the summed-area differences can come out a few ulp below zero on dark cells)
                 self._absorbed = self.absorptance * np.maximum(lit.irradiance_w_m2, 0.0)
             self.heat.step(dt, self._absorbed)
@@ -355,9 +371,10 @@ class World:
         self.solves += 1
         state = self._shape.state
         cells = self._positions_of(state, self.cell_s)
-        if self._absorbed is not None and not np.array_equal(cells, self._cells_mm):
-            self._absorbed = None
         self._cells_mm = cells
+        if float(np.max(np.abs(cells - self._light_cells_mm))) > LIGHT_TOLERANCE_MM:
+            self._light_cells_mm = cells
+            self._absorbed = None
         if self._waiting:
             keep = []
             for smp in self._waiting:
@@ -411,6 +428,7 @@ class World:
             projected = ProjectedImage(img, self.light)
             if projected.dark:
                 image = None
+        self.solve()  # the new light falls on the shape of now (and the old light's steps are tracked first)
         self._absorbed = None
         if image is None:
             self._image = None
@@ -419,7 +437,7 @@ class World:
             self._image = image
             self._projected = projected
         if self.backdrop is not None:
-            self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
+            self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._light_cells_mm)
 
     # -- state and truth -----------------------------------------------------------------
     def _kbar_of(self, temps: np.ndarray, faces: tuple[float, float]) -> np.ndarray:
