@@ -65,7 +65,7 @@ from sim.modes import mode_table
 
 __all__ = [
     "ShapeState", "ShallowBranch", "NonlinearBranch", "RodDynamics", "ShapeModel", "ModelReport",
-    "choose_model", "expected_error", "hermite",
+    "choose_model", "expected_error", "hermite", "HermiteBasis",
 ]
 
 
@@ -89,6 +89,32 @@ def hermite(grid_s: np.ndarray, p: np.ndarray, dp: np.ndarray, s: np.ndarray) ->
             + (-2 * t3 + 3 * t2) * p[k + 1] + (t3 - t2) * h * dp[k + 1])
 
 
+class HermiteBasis:
+    """:func:`hermite` on a fixed uniform grid at fixed points s, the weights computed once:
+    ``basis(p, dp)`` equals ``hermite(grid_s, p, dp, s)`` (to round-off)."""
+
+    def __init__(self, grid_s: np.ndarray, s: np.ndarray):
+        grid_s = np.asarray(grid_s, dtype=float)
+        s = np.asarray(s, dtype=float)
+        n = grid_s.size
+        self.grid = (float(grid_s[0]), float(grid_s[-1]), n)
+        h = (grid_s[-1] - grid_s[0]) / (n - 1)
+        pos = np.clip((s - grid_s[0]) / h, 0.0, n - 1.0)
+        self.k = np.minimum(pos.astype(np.intp), n - 2)
+        t = pos - self.k
+        t2 = t * t
+        t3 = t2 * t
+        self.w = (2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + t) * h, -2 * t3 + 3 * t2, (t3 - t2) * h)
+
+    def matches(self, grid_s: np.ndarray) -> bool:
+        return self.grid == (float(grid_s[0]), float(grid_s[-1]), grid_s.size)
+
+    def __call__(self, p: np.ndarray, dp: np.ndarray) -> np.ndarray:
+        k = self.k
+        w0, w1, w2, w3 = self.w
+        return w0 * p[k] + w1 * dp[k] + w2 * p[k + 1] + w3 * dp[k + 1]
+
+
 @dataclass(frozen=True, eq=False)
 class ShapeState:
     """The strip's shape on a uniform grid of material arc length.
@@ -108,8 +134,13 @@ class ShapeState:
     f: float
     model: str
 
-    def positions(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) at arc lengths s (any shape), L; cubic Hermite (fourth order in the grid step)."""
+    def positions(self, s: np.ndarray | HermiteBasis) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) at arc lengths s (any shape), L; cubic Hermite (fourth order in the grid step).
+        s may be a :class:`HermiteBasis` built on this state's grid (fixed points, faster)."""
+        if isinstance(s, HermiteBasis) and s.matches(self.s):
+            return s(self.x, self.dx), s(self.y, self.dy)
+        if isinstance(s, HermiteBasis):
+            raise ValueError("ShapeState.positions: the basis was built on another grid")
         return hermite(self.s, self.x, self.dx, s), hermite(self.s, self.y, self.dy, s)
 
     def theta_at(self, s: np.ndarray) -> np.ndarray:
@@ -321,6 +352,9 @@ class ShallowBranch:
         self._T0, self._Y0 = _static_operators(self.bc, self.z, self.grid)
         self._TH = modes.theta(self.grid)
         self._YM = modes.y(self.grid)
+        # theta and y in one product each way: [T0; Y0] @ v + dc @ [TH, YM]
+        self._TY0 = np.vstack([self._T0, self._Y0])
+        self._THYM = np.hstack([self._TH, self._YM])
         w = np.full(self.grid.size, self.grid[1] - self.grid[0])
         w[[0, -1]] *= 0.5
         self._proj = 0.5 * self._TH * w  # c_i = <theta theta_i> / 2 by the trapezoid rule
@@ -420,9 +454,10 @@ class ShallowBranch:
     # -- tracking ----------------------------------------------------------------------
     def _shape(self, eq: _ModalEq, v: np.ndarray, alpha: np.ndarray) -> ShapeState:
         dc = eq.c - alpha
-        theta = self._T0 @ v + dc @ self._TH
+        m = self.grid.size
+        both = self._TY0 @ v + dc @ self._THYM
         # y exactly (the modal integrals), x from the trapezoid of 1 - theta^2 / 2.
-        y = self._Y0 @ v + dc @ self._YM
+        theta, y = both[:m], both[m:]
         x, dx = _shallow_x(self.grid, theta, self.eps)
         return ShapeState(self.grid, theta, x, y, dx, theta, eq.f, self.name)
 
@@ -474,17 +509,20 @@ class ShallowBranch:
 
     def track_fast(self, v: np.ndarray) -> ShapeState | None:
         """:meth:`track` when it can be shown to pick the current branch's equilibrium:
-        only that root is solved for (the other state's, whose mode-0 amplitude has the
-        other sign, is at least half the state's norm away while this one is within
-        ``branch_change``). None when that cannot be shown: call :meth:`track`."""
+        only that root is solved for (the same equation and start as :meth:`equilibria`;
+        mode 0 excited, so the other state's mode-0 amplitude has the other sign and it is
+        at least half the state's norm away, while this one is within ``branch_change``).
+        None when that cannot be shown (or the root is gone): call :meth:`track`."""
         cur = self._current
-        if cur is None or cur.kind not in ("natural", "opposed") or not self.keeps_branch(v):
+        if cur is None or cur.kind not in ("natural", "opposed"):
             return None
         c = cur.c
         if abs(c[0]) < 0.5 * float(np.linalg.norm(c)):
             return None
         v = np.asarray(v, dtype=float)
         alpha, tail, excited = self._modal(v)
+        if not excited[0] or (cur.kind == "natural" and cur.pole != self.f[0]):
+            return None
         f = self.f
         eps = self.eps
         idx = np.flatnonzero(excited)

@@ -61,7 +61,7 @@ from sim.heat import EnergyLedger, HeatModel
 from sim.irradiance import ProjectedImage, StripSampler, StripShadow, background_irradiance
 from sim.optics import ProjectedStations, RigOptics
 from sim.scene import Scene, build_optics
-from sim.shape_model import ModelReport, ShapeModel, ShapeState
+from sim.shape_model import HermiteBasis, ModelReport, ShapeModel, ShapeState
 
 __all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "LIGHT_TOLERANCE_MM"]
 
@@ -202,10 +202,11 @@ class WorldSample:
             return sa, None, 0.0
         return sa, sb, (self.tick - ta) / (tb - ta)
 
-    def positions_mm(self, s: np.ndarray) -> np.ndarray:
+    def positions_mm(self, s: np.ndarray | HermiteBasis) -> np.ndarray:
         """(n, 2) world mm of the centreline at material arc lengths s (units of L)."""
         sa, sb, lam = self._weights()
-        s = np.asarray(s, dtype=float)
+        if not isinstance(s, HermiteBasis):
+            s = np.asarray(s, dtype=float)
         out = self._world._positions_of(sa, s)
         if sb is not None:
             out += lam * (self._world._positions_of(sb, s) - out)
@@ -215,7 +216,7 @@ class WorldSample:
     def xy_mm(self) -> np.ndarray:
         """(n_stations, 2) world mm at the scene's stations (what the renderers draw)."""
         if self._xy is None:
-            self._xy = self.positions_mm(self._world.station_s)
+            self._xy = self.positions_mm(self._world._station_basis)
         return self._xy
 
     def temp_at(self, s: np.ndarray) -> np.ndarray:
@@ -296,7 +297,10 @@ class World:
         self._solved_tick = 0
         self._pending: list[tuple[int, int, np.ndarray, tuple[float, float]]] = []  # heat steps not yet solved
         self._waiting: list[WorldSample] = []  # samples waiting for the next solve
-        self._cells_mm = self._positions_of(self._shape.state, self.cell_s)
+        grid = self._shape.state.s
+        self._cell_basis = HermiteBasis(grid, self.cell_s)
+        self._station_basis = HermiteBasis(grid, self.station_s)
+        self._cells_mm = self._positions_of(self._shape.state, self._cell_basis)
         self._light_cells_mm = self._cells_mm  # where the light on the cells was last sampled
         self._light_sampler: StripSampler | None = None  # the footprints of those cells
         self.backdrop: Backdrop | None = None
@@ -370,7 +374,7 @@ class World:
         self._solved_tick = tick
         self.solves += 1
         state = self._shape.state
-        cells = self._positions_of(state, self.cell_s)
+        cells = self._positions_of(state, self._cell_basis)
         self._cells_mm = cells
         if float(np.max(np.abs(cells - self._light_cells_mm))) > LIGHT_TOLERANCE_MM:
             self._light_cells_mm = cells
@@ -459,7 +463,9 @@ class World:
         """Which shape model runs, its expected error, snaps and hand-backs so far."""
         return self.shape.report
 
-    def _positions_of(self, state: ShapeState, s: np.ndarray) -> np.ndarray:
+    def _positions_of(self, state: ShapeState, s: np.ndarray | HermiteBasis) -> np.ndarray:
+        if isinstance(s, HermiteBasis) and not s.matches(state.s):
+            s = self.cell_s if s is self._cell_basis else self.station_s
         x, y = state.positions(s)
         out = np.empty(x.shape + (2,))
         out[..., 0] = x * self.length_mm

@@ -9,7 +9,15 @@ import pytest
 
 from labctl.geometry import Homography, PlaneCamera
 from labctl.mask import band_edges, draw_mask
-from sim.irradiance import ProjectedImage, ProjectorLight, background_irradiance, sample_strip
+from sim.irradiance import (
+    ProjectedImage,
+    ProjectorLight,
+    StripSampler,
+    StripShadow,
+    background_irradiance,
+    lit_box,
+    sample_strip,
+)
 
 FULL = 7500.0
 PX_PER_MM = 47.0  # the rig's 48 px/mm, a little smaller so that a straight 40 mm strip fits
@@ -338,3 +346,96 @@ def test_bad_inputs_are_rejected():
         background_irradiance(proj, _rig(), centres, BAND_MM, block_px=0)
     with pytest.raises(ValueError, match="gamma"):
         ProjectorLight(gamma=0.0)
+
+
+# -- the fast paths give the straightforward results -------------------------------------------------
+
+
+def test_windowed_box_integrals_equal_the_whole_images():
+    """Box integrals on the summed-area table of a window around the boxes (what sample_strip
+    uses) equal those on the whole image's table, for boxes inside and outside the image."""
+    rng = np.random.default_rng(3)
+    img = (rng.random((1080, 1920)) * 255).astype(np.uint8)
+    proj = ProjectedImage(img)
+    for centre_u, centre_v in ((960.0, 540.0), (5.0, 3.0), (1915.0, 1077.0)):
+        u0 = centre_u + rng.uniform(-300, 300, 500)
+        v0 = centre_v + rng.uniform(-60, 60, 500)
+        edges = np.stack([u0, u0 + rng.uniform(0, 20, 500), v0, v0 + rng.uniform(0, 20, 500)])
+        whole = proj._box_integral(edges.copy())
+        windowed = proj._box_integral(edges.copy(), windowed=True)
+        np.testing.assert_allclose(windowed, whole, rtol=1e-12, atol=1e-6)
+    # the window is kept for boxes inside it, and replaced for boxes outside
+    proj._box_integral(np.array([[900.0], [1000.0], [500.0], [580.0]]), windowed=True)
+    win = proj._window
+    proj._box_integral(np.array([[958.0], [962.0], [538.0], [542.0]]), windowed=True)
+    assert proj._window is win
+    proj._box_integral(np.array([[100.0], [110.0], [538.0], [542.0]]), windowed=True)
+    assert proj._window is not win
+
+
+def test_projected_image_sums_and_lit_box():
+    img = np.zeros((1080, 1920), np.uint8)
+    img[300:420, 500:1400] = 77
+    img[1079, 3] = 1
+    proj = ProjectedImage(img)
+    assert proj.total == 77.0 * 120 * 900 + 1.0 and not proj.dark
+    assert proj.lit_box == (300, 1080, 3, 1400)
+    assert proj.mean_irradiance_w_m2 == pytest.approx(proj.total * FULL / 255.0 / (1920 * 1080))
+    assert float(proj.sat[-1, -1]) == proj.total
+    assert ProjectedImage(np.zeros((1080, 1920), bool)).dark
+    assert lit_box(np.zeros((1080, 1920), np.uint8)) == (0, 0, 0, 0)
+    # a writable image is not remembered: writing to it and asking again gives the new box
+    buf = np.zeros((1080, 1920), np.uint8)
+    buf[10, 20] = 5
+    assert lit_box(buf) == (10, 11, 20, 21)
+    buf[900, 1000] = 5
+    assert lit_box(buf) == (10, 901, 20, 1001)
+    gamma = ProjectedImage(img, ProjectorLight(gamma=2.2))
+    assert gamma.lit_box == proj.lit_box and gamma.total == pytest.approx(float(gamma.values.sum()))
+
+
+def test_strip_sampler_and_shadow_reuse_give_the_same_light():
+    centres, _ = _placed("arch")
+    rig = _tilted_rig()
+    sampler = StripSampler(rig, centres, BAND_MM)
+    shadow = StripShadow(rig, centres, BAND_MM, 1920, 1080)
+    for level, cols in ((255, slice(300, 1500)), (90, slice(0, 1920)), (200, slice(900, 950))):
+        img = np.zeros((1080, 1920), np.uint8)
+        img[:, cols] = level
+        proj = ProjectedImage(img)
+        a = sampler(proj)
+        b = sample_strip(proj, rig, centres, BAND_MM)
+        np.testing.assert_array_equal(a.irradiance_w_m2, b.irradiance_w_m2)
+        with_shadow = background_irradiance(proj, rig, centres, BAND_MM, shadow=shadow)
+        fresh = background_irradiance(proj, rig, centres, BAND_MM)
+        np.testing.assert_array_equal(with_shadow.irradiance_w_m2, fresh.irradiance_w_m2)
+        np.testing.assert_array_equal(with_shadow.intercepted_fraction, fresh.intercepted_fraction)
+    # the shadow is the controller's footprint of all cells, rasterised once
+    full = np.zeros((1080, 1920), np.uint8)
+    draw_mask(np.ones(N, bool), centres, 0.5 * BAND_MM, lambda p: rig.apply(p), full)
+    r0, r1, c0, c1 = shadow.box
+    assert np.array_equal(shadow.over(0, 1080, 0, 1920), full) and full[r0:r1, c0:c1].sum() == full.sum()
+
+
+def test_block_sampler_is_bilinear_between_block_centres():
+    rng = np.random.default_rng(5)
+    img = (rng.random((1080, 1920)) * 255).astype(np.uint8)
+    centres, _ = _placed("straight")
+    bg = background_irradiance(ProjectedImage(img), _rig(), centres, BAND_MM)
+    pts = np.stack([rng.uniform(-5, 1925, 400), rng.uniform(-5, 1085, 400)], axis=-1)
+    got = bg.at_pixels(pts)
+    # reference: bilinear on the block-centre grid (the last blocks' centres at their pixels' middle)
+    g = bg.irradiance_w_m2
+    nby, nbx = g.shape
+    cx = (np.arange(nbx) + 0.5) * 24 - 0.5
+    cy = (np.arange(nby) + 0.5) * 24 - 0.5
+    cx[-1], cy[-1] = 0.5 * ((nbx - 1) * 24 + 1920) - 0.5, 0.5 * ((nby - 1) * 24 + 1080) - 0.5
+    for (u, v), val in zip(pts, got):
+        if not (-0.5 <= u <= 1919.5 and -0.5 <= v <= 1079.5):
+            assert val == 0.0
+            continue
+        fu, fv = np.interp(u, cx, np.arange(nbx)), np.interp(v, cy, np.arange(nby))
+        i, j = min(int(fv), nby - 2), min(int(fu), nbx - 2)
+        a, b = fu - j, fv - i
+        ref = (1 - a) * (1 - b) * g[i, j] + a * (1 - b) * g[i, j + 1] + (1 - a) * b * g[i + 1, j] + a * b * g[i + 1, j + 1]
+        assert val == pytest.approx(ref, rel=1e-12, abs=1e-9)

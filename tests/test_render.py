@@ -521,3 +521,89 @@ def test_thermal_uniform_background_shortcut_matches_the_full_frame_path():
     assert fast.max() > 45.0
     # no strip, clamps at the background's temperature: uniform (to the radiance tables' 1e-5 K)
     np.testing.assert_allclose(r.render(None, None, 24.0, clamp_temp_c=24.0), 24.0, atol=2e-5)
+
+
+# -- the fast paths give the straightforward results -------------------------------------------
+
+
+def _lit_mask(st: np.ndarray) -> np.ndarray:
+    """A read-only projector image lighting the band of stations st plus a margin (as a loop's mask)."""
+    from labctl.mask import draw_mask
+
+    img = np.zeros((1080, 1920), np.uint8)
+    on = np.abs(np.linspace(-0.5, 0.5, st.shape[0])) < 0.35
+    draw_mask(on, st, 0.45, RIG.projector.world_to_pixel, img, value=200)
+    img.setflags(write=False)
+    return img
+
+
+def test_blocks_give_the_bounding_box_result(visible_flat):
+    """The changed region drawn in blocks of columns, each as tall as the band and the stray
+    light within the PSF's reach, equals one block over the whole bounding box."""
+    st, prev = arch(201), arch(201, 2.70)
+    proj = _lit_mask(st)
+    r = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False, **FLAT_LIGHT), projector=RIG.projector)
+    r.BLOCK_PX = 10_000  # one block
+    one = r.render_expected(st, prev, proj)
+    for block in (64, 192):
+        r.BLOCK_PX = block
+        np.testing.assert_allclose(r.render_expected(st, prev, proj), one, rtol=0, atol=1e-4)
+        assert np.array_equal(r.render(st, None, prev, proj), np.rint(one).astype(np.uint8))
+    assert (one != r.render_expected(None)).sum() > 20_000  # the strip and the light were drawn
+
+
+def test_noisy_frames_are_samples_of_the_scene():
+    """With noise on, every pixel is the quantised expected value plus noise of the signal's
+    standard deviation; frames' backdrops come from NOISY_BACKDROPS noisy frames in bands, so
+    two frames share a pixel's noise with probability 1 / NOISY_BACKDROPS, not always."""
+    r = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(), projector=RIG.projector)
+    st = arch(201)
+    frames = [r.render(st, np.random.default_rng([7, k])).astype(np.float64) for k in range(12)]
+    expected = r.render_expected(st).astype(np.float64)
+    sigma = r._sigma_dn(expected.astype(np.float32)).astype(np.float64)
+    z = np.stack([(f - expected) / sigma for f in frames[:6]])
+    assert abs(z.mean()) < 0.01 and z.std() == pytest.approx(1.0, rel=0.03)  # quantisation adds 1/12 DN^2
+    band = (slice(500, 520), slice(900, 1000))  # on the strip: drawn fresh every frame
+    assert not np.array_equal(frames[0][band], frames[1][band])
+    # the first four row bands (rows 0-359) are all backdrop: a pair of frames has the same
+    # noise there exactly when both picked the same noisy backdrop for the band
+    edges = np.linspace(0, 1080, r.BACKDROP_BANDS + 1).astype(int)
+    assert edges[4] < 400
+    shared = sum(np.array_equal(frames[a][edges[b]:edges[b + 1]], frames[c][edges[b]:edges[b + 1]])
+                 for a in range(12) for c in range(a + 1, 12) for b in range(4))
+    assert 4 <= shared <= 40  # 66 pairs x 4 bands / NOISY_BACKDROPS = 16.5 expected
+
+
+def test_stray_light_from_the_lit_rows_equals_the_whole_image_remap():
+    img = np.array(_lit_mask(arch(201)))
+    remap = VisibleRenderer(RIG.visible, (), VisibleSettings(noise=False), projector=RIG.projector)._remap
+    rows, cols = slice(300, 700), slice(100, 1800)
+    whole = remap(img, rows, cols)
+    lit = np.flatnonzero(img.max(axis=1))
+    y0, y1 = lit[0] - 1, lit[-1] + 2
+    assert np.array_equal(remap.rows(img[y0:y1], y0, rows, cols), whole)
+    assert whole.max() == 200.0
+
+
+def test_refined_centreline_is_the_not_a_knot_spline():
+    from scipy.interpolate import CubicSpline
+
+    from sim.optics import refine_centreline
+
+    st = arch(37) + np.c_[np.zeros(37), 0.05 * np.sin(np.arange(37.0))]
+    for factor in (1, 3, 8):
+        line = refine_centreline(st, factor)
+        spline = CubicSpline(np.arange(37.0), st, axis=0)
+        np.testing.assert_allclose(line.points_mm, spline(line.index), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(line.tangent_mm, spline(line.index, 1), rtol=0, atol=1e-12)
+
+
+def test_coverage_extent_bounds_the_band():
+    st = arch(201)
+    r = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False), projector=RIG.projector)
+    for prev in (None, arch(201, 2.60)):  # one position, and sub-exposures (union)
+        cov = r.coverage(st, prev)
+        rows = np.arange(cov.row0, cov.row0 + cov.cov.shape[0])[:, None]
+        outside = (rows < cov.extent[0]) | (rows >= cov.extent[1])
+        assert cov.cov[outside].max() == 0.0
+        assert np.median(cov.extent[1] - cov.extent[0]) < 0.3 * cov.cov.shape[0]

@@ -327,3 +327,100 @@ def test_heating_the_centre_snaps_down_and_heating_the_edges_snaps_back():
     print("\nsnap summary (state opposed, realised threshold /L, ptp at loss /L, thermal lag s, time to cross s):")
     for row in summary:
         print("  ", row)
+
+
+# -- lazy shape solves ------------------------------------------------------------------------------
+
+
+def _oscillating_ramp(alpha_c: float, p: np.ndarray, n: int = 400) -> list[np.ndarray]:
+    """kbar node values ramping up through the threshold with a bang-bang-like wobble, so the
+    contrast crosses alpha_c several times before it stays above it."""
+    t = np.arange(n)
+    a = alpha_c * (0.97 + 0.05 * t / n + 0.012 * np.sin(2.0 * np.pi * t / 7.0))
+    start = np.linspace(0.0, a[0], 40, endpoint=False)  # from the cold arch
+    return [COLD + ak * p for ak in np.concatenate([start, a])]
+
+
+def test_advance_steps_loses_the_branch_on_the_step_a_call_per_step_does():
+    """ShapeModel.advance_steps over runs of steps (intermediate ones proven or tracked, not
+    built) against one advance per step: the same loss time, the rod started from the same
+    state, the same shapes after."""
+    eps = 0.012
+    p = top_hat(0.7)(KNOTS)
+    alpha_c, _ = _shallow_threshold(COLD + p, eps)
+    vs = _oscillating_ramp(alpha_c, p)
+    dt = 0.02
+    ref = ShapeModel("clamped", eps, KNOTS, vs[0], ShapeSpec(model="shallow"), bending_time_s=0.177)
+    for k, v in enumerate(vs):
+        ref.advance(v, dt, (k + 1) * dt)
+    for run in (2, 5, 11):
+        lazy = ShapeModel("clamped", eps, KNOTS, vs[0], ShapeSpec(model="shallow"), bending_time_s=0.177)
+        built = []
+        for k0 in range(0, len(vs), run):
+            chunk = [(v, dt, (k + 1) * dt) for k, v in enumerate(vs[k0 : k0 + run], start=k0)]
+            lazy.advance_steps(chunk, lambda k: built.append(k))
+        assert [e[1] for e in lazy.report.events] == [e[1] for e in ref.report.events]
+        assert lazy.report.events[0][0] == ref.report.events[0][0] > 60 * dt  # lost on the same step, past the ramp
+        assert sum(k not in built for k in range(len(vs))) > 0.4 * len(vs)  # most steps were not built
+        assert lazy.report.events[0][2] == pytest.approx(ref.report.events[0][2], abs=1e-12)
+        assert lazy.state.distance(ref.state) < 1e-9
+        assert lazy.report.snaps == ref.report.snaps == 1
+
+
+def test_keeps_branch_is_a_proof():
+    """Whenever ShallowBranch.keeps_branch says the branch survives kbar v, tracking v keeps it;
+    it says so for most steps of a slow ramp, and never past the threshold."""
+    eps = 0.012
+    p = top_hat(0.7)(KNOTS)
+    alpha_c, _ = _shallow_threshold(COLD + p, eps)
+    b = ShallowBranch("clamped", eps, KNOTS)
+    b.start(np.full(KNOTS.size, COLD), up=True)
+    proven = 0
+    for v in _oscillating_ramp(alpha_c, p, 200)[:160]:
+        kept = b.keeps_branch(v)
+        st = b.track(v)
+        if kept:
+            proven += 1
+            assert st is not None
+        if st is None:
+            break
+    assert proven > 60
+    assert not b.keeps_branch(COLD + 1.01 * alpha_c * p)
+
+
+def test_world_samples_between_solves_match_a_solve_per_step():
+    """A world solving lazily against the same world solving at every step (QS_SOLVE_INTERVAL_S
+    tiny): exact samples equal the truth then; samples between solves are interpolated to well
+    under a micrometre; the temperature is the same but for the light falling on a shape up to
+    one projector image old (a few mK)."""
+    import sim.world as world_module
+
+    sc = _scene()
+    img = np.zeros((1080, 1920), np.uint8)
+    img[:, 700:1300] = 90
+    img.setflags(write=False)
+    worlds = []
+    for interval in (world_module.QS_SOLVE_INTERVAL_S, 1e-9):
+        saved = world_module.QS_SOLVE_INTERVAL_S
+        world_module.QS_SOLVE_INTERVAL_S = interval
+        try:
+            w = World(sc)
+        finally:
+            world_module.QS_SOLVE_INTERVAL_S = saved
+        w.set_projector_image(img)
+        samples = []
+        for k in range(1, 60):
+            w.advance_to(k * 0.02)
+            samples.append(w.sample(exact=(k % 5 == 0)))
+        w.advance_to(1.3)
+        worlds.append((w, samples))
+    (lazy, s_lazy), (every, s_every) = worlds
+    assert lazy.solves < 0.4 * every.solves
+    err = {True: 0.0, False: 0.0}
+    for a, b in zip(s_lazy, s_every):
+        assert b.exact
+        err[a.exact] = max(err[a.exact], float(np.abs(a.truth().xy_mm - b.truth().xy_mm).max()))
+        np.testing.assert_allclose(a.truth().temp_c, b.truth().temp_c, rtol=0, atol=5e-3)
+    print(f"\nlazy vs per-step world: exact samples {err[True]:.1e} mm, interpolated {err[False]:.1e} mm")
+    assert err[True] < 1e-7 and err[False] < 2e-5  # mm (the exact ones differ through the mK temperature difference)
+    assert abs(lazy.energy().residual_j) < 1e-12 * lazy.energy().absorbed_j
