@@ -5,12 +5,18 @@
 Tables (medians of repeats; CPU / wall ms; see docs/sim.md):
 
 1. world step: one 20 ms step of heat + light + shape under a lit top-hat mask, per shape
-   model, with the parts (light sampling, heat step, shape) timed alone;
-2. snaps: compute spent per second of simulated snap (rod dynamics, loss -> hand-back);
-3. frames: a visible 1080p frame (noise, motion blur, stray light), a thermal 160 x 120
+   model, solved at its end, with the parts (light sampling, heat step, shape) timed alone;
+   and the world's share of a 9 Hz tick as the rig drives it (heat stepped to every frame
+   time, the shape solved lazily, light sampled on a new image);
+2. the lazy world against a world solving its shape at every step, driven alike by the same
+   9 Hz loop through a snap: temperature, positions of exact and interpolated samples,
+   loss time, solves and CPU per tick (the cheaper choice's error against the exact one);
+3. snaps: compute spent per second of simulated snap (rod dynamics, loss -> hand-back);
+4. frames: a visible 1080p frame (noise, motion blur, stray light), a thermal 160 x 120
    (and 640 x 480) frame, as rendered by the devices' ``latest``;
-4. a 9 Hz loop tick against the rig (both cameras' latest + a mask shown), rendering on/off;
-5. error of the cheaper models against the nonlinear elastica (the most accurate
+5. a 9 Hz loop tick against the rig (both cameras' latest + a mask shown), rendering on/off,
+   with the parts (the mask itself is drawn outside the timing, as the loop's pipeline does);
+6. error of the cheaper models against the nonlinear elastica (the most accurate
    quasi-static model) on the same kbar: centre height along a top-hat ramp and the
    threshold, at eps = 1.2%, 5%, 15%; and the same heating scene run with each shape model
    (contrast and time at the snap, hand-back jump).
@@ -24,6 +30,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -61,17 +68,20 @@ def _tophat_image(world: World, level: float, central: bool = True) -> np.ndarra
 
 
 def world_steps(repeats: int) -> list[str]:
-    rows = ["| model | eps | world step ms | light ms | heat ms | shape ms |", "|---|---|---|---|---|---|"]
+    rows = ["| model | eps | world step ms | light ms | heat ms | shape ms | world per 9 Hz tick ms |",
+            "|---|---|---|---|---|---|---|"]
     for model, eps in (("shallow", 0.012), ("nonlinear", 0.012), ("nonlinear", 0.15), ("rod", 0.012)):
         w = World(_scene({"shape": {"model": model}, "strip": {"eps": eps}, "world": {"max_dt_s": 0.02}}))
         w.set_projector_image(_tophat_image(w, 0.1))
         w.advance_to(0.2)
+        w.solve()
         n = 0
 
         def step():
             nonlocal n
             n += 1
             w.advance_to(0.2 + 0.02 * n)
+            w.solve()
 
         t_step = median_time(step, repeats, 5)
         t_light = median_time(lambda: sample_strip(w._projected, w.optics.projector, w._cells_mm, w.band_width_mm),
@@ -85,7 +95,99 @@ def world_steps(repeats: int) -> list[str]:
         else:
             qs = w.shape.qs
             t_shape = median_time(lambda: qs.track(v), repeats, 5)
-        rows.append(f"| {model} | {eps:g} | {t_step.ms()} | {t_light.ms()} | {t_heat.ms()} | {t_shape.ms()} |")
+        t_tick = _world_tick_time(model, eps, max(5, repeats // 2))
+        rows.append(f"| {model} | {eps:g} | {t_step.ms()} | {t_light.ms()} | {t_heat.ms()} | {t_shape.ms()} | "
+                    f"{t_tick.ms()} |")
+    return rows
+
+
+def _world_tick_time(model: str, eps: float, repeats: int):
+    """The world's share of a 9 Hz tick as the rig drives it (cameras not rendering, a new
+    top-hat image every tick): heat stepped to every frame time, lazy shape solves."""
+    rig = SimRig(_scene({"shape": {"model": model}, "strip": {"eps": eps}}))
+    imgs = [_tophat_image(rig.world, level) for level in (0.08, 0.1, 0.12)]
+    for im in imgs:
+        im.setflags(write=False)
+    k = [0]
+
+    def tick():
+        k[0] += 1
+        rig.clock.sleep_until(k[0] / 9.0)
+        rig.visible.latest(0.2)
+        rig.thermal.latest(0.2)
+        rig.projector.show(imgs[k[0] % 3], 0.1)
+
+    for _ in range(5):
+        tick()
+    return median_time(tick, repeats, 1)
+
+
+def lazy_against_every_step(quick: bool) -> list[str]:
+    """The same 9 Hz loop (a central top-hat drawn along the visible frame's true shape,
+    ramped at 3% of full power per s with a +-20% bang-bang-like wobble) against two rigs:
+    the lazy world and one that solves its shape at every heat step."""
+    import sim.world as world_module
+
+    t_end = 18.0 if quick else 22.0
+    out = {}
+    for label, interval in (("lazy (default)", world_module.QS_SOLVE_INTERVAL_S), ("a solve every step", 1e-9)):
+        saved = world_module.QS_SOLVE_INTERVAL_S
+        world_module.QS_SOLVE_INTERVAL_S = interval
+        try:
+            rig = SimRig(_scene({"visible": {"history_frames": 16}}))
+        finally:
+            world_module.QS_SOLVE_INTERVAL_S = saved
+        cal = rig.calibration
+        mask = np.zeros((1080, 1920), np.uint8)
+        lut = np.zeros(256, np.uint8)
+        temps, exact, between, cpu = [], [], [], []
+        k = 0
+        while rig.clock.now_s() < t_end:
+            k += 1
+            c0 = time.process_time()
+            rig.clock.sleep_until(k / 9.0)
+            vis = rig.visible.latest(0.2)
+            rig.thermal.latest(0.2)
+            c = time.process_time() - c0
+            tr = rig.visible.truth_for(vis)
+            draw_mask(np.abs(tr.s) < 0.35, tr.px["visible"].xy_px, 14.0, cal.visible_to_projector, mask)
+            level = min(1.0, 0.03 * rig.clock.now_s() * (1.0 + 0.2 * math.sin(2.0 * math.pi * k / 5.0)))
+            lut[255] = round(255 * level)
+            image = cv2.LUT(mask, lut)
+            c0 = time.process_time()
+            rig.projector.show(image, 0.1)
+            cpu.append(c + time.process_time() - c0)
+            temps.append(rig.world.heat.temp_c)
+            exact.append(tr.xy_mm)
+            # an older frame of the history: its shape interpolated between solves (lazy world)
+            snap = rig.visible._history[-4]
+            between.append((snap.t_device_s, snap.sample.xy_mm, snap.sample.exact))
+        r = rig.world.report
+        lost = [e[0] for e in r.events if e[1] == "lost"]
+        out[label] = dict(temps=np.array(temps), exact=exact, between=between, lost=lost[0] if lost else math.nan,
+                          solves=rig.world.solves / k, steps=rig.world.steps / k, cpu=np.array(cpu), ticks=k)
+    lazy, ref = out["lazy (default)"], out["a solve every step"]
+    n = min(lazy["ticks"], ref["ticks"])
+    d_temp = np.abs(lazy["temps"][:n] - ref["temps"][:n])
+    # quasi-static: up to half a second before the branch is lost (the arch then runs fast
+    # towards the branch point, and after the snap the two rods' paths differ by their starts)
+    qs = [i for i in range(n) if (i + 1) / 9.0 < min(lazy["lost"], ref["lost"]) - 0.5]
+    d_qs = float(d_temp[qs].max())
+    d_exact = max(float(np.abs(lazy["exact"][i] - ref["exact"][i]).max()) for i in qs)
+    d_between = max(float(np.abs(lazy["between"][i][1] - ref["between"][i][1]).max())
+                    for i in qs if not lazy["between"][i][2])
+    rows = ["| world | solves per tick | heat steps per tick | CPU ms per quasi-static tick (world + snapshots, "
+            "no rendering) | branch lost at s |", "|---|---|---|---|---|"]
+    for label, o in out.items():
+        rows.append(f"| {label} | {o['solves']:.2f} | {o['steps']:.2f} | {1e3 * np.median(o['cpu'][qs]):.2f} | "
+                    f"{o['lost']:.4f} |")
+    rows += ["", "| lazy against a solve every step | value |", "|---|---|",
+             f"| temperature, quasi-static (to 0.5 s before the loss), max (K) | {d_qs:.2e} |",
+             f"| temperature, the whole run with the snap, max / rms (K) | {d_temp.max():.2e} / "
+             f"{np.sqrt(np.mean(d_temp ** 2)):.2e} |",
+             f"| positions of the frames latest returns (exact samples), quasi-static, max (mm) | {d_exact:.2e} |",
+             f"| positions of older frames (interpolated samples), quasi-static, max (mm) | {d_between:.2e} |",
+             f"| loss time difference (s) | {lazy['lost'] - ref['lost']:+.4f} |"]
     return rows
 
 
@@ -215,8 +317,11 @@ def frames(repeats: int) -> list[str]:
 
 
 def ticks(repeats: int) -> list[str]:
-    rows = ["| rig | ms per 9 Hz tick (CPU / wall) |", "|---|---|"]
-    for label, data in (("default scene: visible 50 fps + thermal rendered, world stepped at every frame", {}),
+    """A 9 Hz loop's tick against the rig: the time in the rig's calls (the mask is drawn
+    outside the timing, from the visible frame's truth, as the loop's pipeline would)."""
+    rows = ["| rig | ms per 9 Hz tick (CPU / wall) | visible latest | thermal latest | projector show |",
+            "|---|---|---|---|---|"]
+    for label, data in (("default scene: visible 50 fps + thermal rendered", {}),
                         ("theory_only (rendering off, visible at 9 fps)", {"visible": {"render": False, "fps": 9.0},
                                                                             "thermal": {"render": False},
                                                                             "world": {"max_dt_s": 0.05}})):
@@ -224,20 +329,38 @@ def ticks(repeats: int) -> list[str]:
         cal = rig.calibration
         out = np.zeros((1080, 1920), np.uint8)
         k = [0]
+        parts = {"visible": [], "thermal": [], "show": []}
+        s_all = np.linspace(-0.5, 0.5, rig.scene.shape.stations)
 
         def tick():
             k[0] += 1
             rig.clock.sleep_until(k[0] / 9.0)
-            rig.visible.latest(0.2)
+            c0, w0 = time.process_time(), time.perf_counter()
+            vis = rig.visible.latest(0.2)
+            c1, w1 = time.process_time(), time.perf_counter()
             rig.thermal.latest(0.2)
-            tr = rig.world.truth()
-            draw_mask(np.abs(tr.s) < 0.35, tr.px["visible"].xy_px, 14.0, cal.visible_to_projector, out)
-            out[out > 0] = 25
+            c2, w2 = time.process_time(), time.perf_counter()
+            tr = rig.visible.truth_for(vis)
+            draw_mask(np.abs(s_all) < 0.35, tr.px["visible"].xy_px, 14.0, cal.visible_to_projector, out, value=25)
+            c3, w3 = time.process_time(), time.perf_counter()
             rig.projector.show(out, 0.1)
+            c4, w4 = time.process_time(), time.perf_counter()
+            parts["visible"].append((c1 - c0, w1 - w0))
+            parts["thermal"].append((c2 - c1, w2 - w1))
+            parts["show"].append((c4 - c3, w4 - w3))
 
-        tick()
-        t = median_time(tick, repeats, 1)
-        rows.append(f"| {label} | {t.ms()} |")
+        for _ in range(3):
+            tick()
+        for p in parts.values():
+            p.clear()
+        for _ in range(repeats):
+            tick()
+        med = {name: (float(np.median([c for c, _ in p])), float(np.median([w for _, w in p])))
+               for name, p in parts.items()}
+        cpu = sum(float(np.median([c for c, _ in p])) for p in parts.values())
+        wall = sum(float(np.median([w for _, w in p])) for p in parts.values())
+        cells = " | ".join(f"{1e3 * c:.2f} / {1e3 * w:.2f}" for c, w in med.values())
+        rows.append(f"| {label} | {1e3 * cpu:.2f} / {1e3 * wall:.2f} | {cells} |")
     return rows
 
 
@@ -249,6 +372,8 @@ def main() -> None:
     print(f"bench/sim.py: {machine('scipy', 'cv2')}")
     print("\nWorld step (20 ms, lit top-hat at 10% power)\n")
     print("\n".join(world_steps(repeats)))
+    print("\nThe lazy world against a solve every step (9 Hz loop, wobbling central top-hat ramp through the snap)\n")
+    print("\n".join(lazy_against_every_step(args.quick)))
     print("\nFrames\n")
     print("\n".join(frames(repeats)))
     print("\nLoop ticks against the rig\n")
