@@ -22,11 +22,14 @@ any clock given), a :class:`sim.faults.FaultPlan` and three devices that impleme
   ``now + latency_s``; ``dark()`` turns the light off at once and never raises.
 
 Time only moves when the loop's clock does; the world is stepped lazily, up to the clock's
-time, whenever a device is called (or :meth:`SimRig.sync`). The world is stepped through
-every frame time (a snapshot of the state, a few kB, is kept per frame), but a frame is
-*rendered* only when ``latest`` returns it (or ``frames_since`` asks for it), so a 9 Hz loop
-does not pay for 50 fps rendering. Frames the device produced that no call returned are
-counted in ``unused_frames``.
+time, whenever a device is called (or :meth:`SimRig.sync`). The world's heat is stepped
+through every frame time and a snapshot kept per frame (a :class:`sim.world.WorldSample`, a
+few kB: the temperatures, and the shape solved exactly for the frames ``latest`` may return
+-- the newest available at the sync's time and those not available yet -- or interpolated
+between the world's shape solves for the others), but a frame is *rendered* only when
+``latest`` returns it (or ``frames_since`` asks for it), so a 9 Hz loop does not pay for
+50 fps rendering. Frames the device produced that no call returned are counted in
+``unused_frames``.
 
 ``latest(timeout_s)`` returns the newest available frame at the clock's time; only before
 the first frame does it wait, by sleeping on the clock up to ``timeout_s`` (then
@@ -41,10 +44,13 @@ from __future__ import annotations
 
 import abc
 import collections
+import contextlib
 import math
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from labctl.calibration_files import CalibrationSet, Header, now_iso
@@ -61,6 +67,30 @@ from sim.world import Truth, World
 __all__ = ["SimRig", "SimVisibleCamera", "SimThermalCamera", "SimProjector", "ideal_calibration"]
 
 _DEVICE_IDS = {"visible": 1, "thermal": 2}
+
+_CV_DEPTH = threading.local()
+
+
+@contextlib.contextmanager
+def _opencv_single_threaded():
+    """OpenCV single-threaded while the simulated devices work, as it was on the way out.
+
+    The rig's OpenCV calls are small (blocks of the strip's band, 160 x 120 frames): waking
+    the worker threads costs more than it saves, and on a shared 2-core machine they compete
+    with everything else (a 9 Hz tick of the default scene, bench/sim.py: 11.4 ms of wall and
+    CPU time single-threaded, 13.9 ms wall and 15.5 ms CPU with OpenCV's 2 threads). The
+    caller's setting is restored for its own code."""
+    depth = getattr(_CV_DEPTH, "n", 0)
+    saved = cv2.getNumThreads() if depth == 0 else None
+    if depth == 0 and saved != 1:
+        cv2.setNumThreads(1)
+    _CV_DEPTH.n = depth + 1
+    try:
+        yield
+    finally:
+        _CV_DEPTH.n = depth
+        if depth == 0 and saved != 1:
+            cv2.setNumThreads(saved)
 
 
 class _FixedSample:
@@ -291,15 +321,17 @@ class SimVisibleCamera(_SimCamera):
 
     def latest(self, timeout_s: float) -> VisibleFrame:
         """The newest frame at the clock's time (DeviceTimeout if none arrives within timeout_s)."""
-        return self._render(self._latest_snapshot(timeout_s))
+        with _opencv_single_threaded():
+            return self._render(self._latest_snapshot(timeout_s))
 
     def frames_since(self, counter: int) -> list[VisibleFrame]:
         """Every delivered frame with a counter above ``counter`` still in the history (oldest
         first), rendered as needed: for high-rate recording. Does not change ``unused_frames``."""
         now = self.rig.clock.now_s()
         self._check(now)
-        self.rig.sync()
-        return [self._render(s) for s in self._history if s.counter > counter and s.t_avail_s <= now]
+        with _opencv_single_threaded():
+            self.rig.sync()
+            return [self._render(s) for s in self._history if s.counter > counter and s.t_avail_s <= now]
 
 
 class SimThermalCamera(_SimCamera):
@@ -378,7 +410,8 @@ class SimThermalCamera(_SimCamera):
 
     def latest(self, timeout_s: float) -> ThermalFrame:
         """The newest frame at the clock's time; repeated counter and image while frozen."""
-        return self._render(self._latest_snapshot(timeout_s))
+        with _opencv_single_threaded():
+            return self._render(self._latest_snapshot(timeout_s))
 
 
 class SimProjector:

@@ -37,8 +37,11 @@ pixel: interpolating the SAT bilinearly is exact at any real-valued point. Two m
   round-off for any shape, mapping and image (tested against polygon clipping), about 3x the
   cost of the boxes.
 
-Cost (``bench/heat.py``): the SAT of a 1080p image (``cv2.integral``) ~0.4 ms once per new
-image; then ~0.1-0.2 ms (boxes) or ~0.4-0.6 ms (exact) per shape for 200 cells.
+Cost (``bench/heat.py``): the image's sum and lit box (one pass) per new image, the SAT of
+the window the cells cover (``cv2.integral`` of ~1/8 of a 1080p image, ~0.05 ms; kept while
+the cells stay in it); then ~0.1-0.2 ms (boxes) or ~0.4-0.6 ms (exact) per shape for 200
+cells, or a few tens of microseconds per image for the same cells (:class:`StripSampler`
+keeps their boxes). The exact method integrates on the whole image's SAT (built on first use).
 
 Background
 ----------
@@ -50,7 +53,9 @@ the map is never negative. Strip light and background light (shadow pixels) toge
 the image's light up to the sub-pixel difference between the exact footprint and its
 pixel-centre rasterisation along the band's edges (measured in ``bench/heat.py``).
 :meth:`BackgroundIrradiance.at_world` interpolates the block map at world points, e.g. the
-thermal renderer's pixel centres. Cost ~1-2 ms per image (a fill and a second SAT).
+thermal renderer's pixel centres. Only the blocks holding lit pixels are summed, and the
+shadow can be rasterised once for several images (:class:`StripShadow`): ~0.3-0.5 ms per
+image for a mask along the strip.
 
 Keystone: the irradiance at a world point is the pixel's code mapped through
 :class:`ProjectorLight` and does not vary with the homography's local area scale; the
