@@ -15,8 +15,11 @@ backdrop. Intensities are fractions of the sensor's full scale; the image format
     quantised      round to integers, saturate, mono8 or mono16.
 
 Everything that does not move (backdrop, clamps, their blur, the noise's standard deviation
-there) is computed once in the constructor; a frame only works on the strip's bounding
-region (plus the stray light's), so a 1080p frame costs a few milliseconds.
+there, and with noise on a set of complete noisy frames of the empty scene) is computed once
+in the constructor. A frame copies its backdrop band by band from those noisy frames and
+redraws only where the strip and the stray light change the scene, in blocks of columns
+each as tall as the band within the PSF's reach (the same pixels as the bounding box would
+give), so a 1080p frame costs ~2-3 ms.
 
 Anti-aliasing is exact area coverage (box filter over each pixel) for band edges that are
 straight within a pixel column; with the default settings the rendered band's
@@ -81,8 +84,10 @@ class VisibleSettings:
         edges; more only helps strongly curved edges).
     refine_tol_px: centreline refinement tolerance (chord vs curve).
     noise_bank_margin_px: the noise bank is this much larger than the frame each way; a
-        frame reads it at a random offset (and sign), so consecutive frames' noise fields are
-        independent samples, shifted copies of one bank.
+        frame reads it at a random offset (and sign) where the strip is, so consecutive
+        frames' noise fields there are independent samples, shifted copies of one bank (the
+        backdrop elsewhere comes from VisibleRenderer.NOISY_BACKDROPS noisy empty frames,
+        picked per row band).
     seed: seeds the backdrop texture and the noise bank (per-frame randomness comes from
         the Generator passed to render()).
     """
