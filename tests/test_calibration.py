@@ -272,7 +272,7 @@ def test_calibrate_all_writes_a_set_the_loop_loads(calibrated):
     assert {"visible.yaml", "projector.yaml", "thermal.yaml", "kbar_T.yaml", "kbar_T.report.yaml",
             "latency.yaml"} <= names
     cal = load_calibration_set(out)
-    assert set(cal.headers) == {"visible", "projector", "thermal", "latency"}
+    assert set(cal.headers) == {"visible", "projector", "thermal", "latency", "kbar_T"}  # kbar_T: the fit report
     for h in cal.headers.values():
         assert h.rig == "sim-default" and all(h.residuals[k] <= v for k, v in h.limits.items())
     assert 0.02 < cal.latency_s < 0.06
