@@ -53,7 +53,7 @@ from sim.optics import Centreline, PlaneRemap, RigOptics, max_px_per_mm, rect_co
 from sim.render_thermal import ThermalRenderer, ThermalSettings
 from sim.render_visible import VisibleRenderer, VisibleSettings
 from sim.scene import Scene, build_optics
-from sim.world import Backdrop, Truth
+from sim.world import Backdrop, Truth, thermal_backdrop
 
 __all__ = ["CardSpec", "CardWorld", "CardVisibleRenderer", "CantileverWorld", "SimTargets"]
 
@@ -328,16 +328,8 @@ class CantileverWorld:
         self._shape_temps: np.ndarray | None = None
         self._lit: tuple | None = None  # (image, cell positions, absorbed W/m^2) of the last irradiance
         self._update_shape()
-        self.backdrop: Backdrop | None = None
         self._shadow_t = -math.inf
-        bh = scene.thermal.background_heating
-        if scene.thermal.render and bh.gain_k_per_w_m2 > 0.0:
-            cam = optics.thermal
-            hh, ww = cam.shape
-            grid = np.stack(np.meshgrid(np.arange(ww, dtype=np.float64), np.arange(hh, dtype=np.float64)), axis=-1)
-            pts = cam.pixel_to_world(grid)
-            scale = float(np.median(cam.px_per_mm(pts[::8, ::8].reshape(-1, 2))))
-            self.backdrop = Backdrop(pts, scale, bh, self.band_width_mm)
+        self.backdrop: Backdrop | None = thermal_backdrop(scene, optics, self.band_width_mm)
 
     # -- state ----------------------------------------------------------------------------
     @property

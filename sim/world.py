@@ -152,6 +152,20 @@ class Backdrop:
         return self._rise.copy()
 
 
+
+def thermal_backdrop(scene, optics, band_width_mm: float) -> "Backdrop | None":
+    """The projector-heated backdrop as the thermal camera sees it (None when the scene
+    renders no thermal frames or its backdrop does not heat)."""
+    bh = scene.thermal.background_heating
+    if not (scene.thermal.render and bh.gain_k_per_w_m2 > 0.0):
+        return None
+    cam = optics.thermal
+    hh, ww = cam.shape
+    grid = np.stack(np.meshgrid(np.arange(ww, dtype=np.float64), np.arange(hh, dtype=np.float64)), axis=-1)
+    pts = cam.pixel_to_world(grid)
+    scale = float(np.median(cam.px_per_mm(pts[::8, ::8].reshape(-1, 2))))
+    return Backdrop(pts, scale, bh, band_width_mm)
+
 class WorldSample:
     """The world at one time, as a camera snapshot keeps it (:meth:`World.sample`).
 
@@ -303,15 +317,7 @@ class World:
         self._cells_mm = self._positions_of(self._shape.state, self._cell_basis)
         self._light_cells_mm = self._cells_mm  # where the light on the cells was last sampled
         self._light_sampler: StripSampler | None = None  # the footprints of those cells
-        self.backdrop: Backdrop | None = None
-        bh = scene.thermal.background_heating
-        if scene.thermal.render and bh.gain_k_per_w_m2 > 0.0:
-            cam = self.optics.thermal
-            hh, ww = cam.shape
-            grid = np.stack(np.meshgrid(np.arange(ww, dtype=np.float64), np.arange(hh, dtype=np.float64)), axis=-1)
-            pts = cam.pixel_to_world(grid)
-            scale = float(np.median(cam.px_per_mm(pts[::8, ::8].reshape(-1, 2))))
-            self.backdrop = Backdrop(pts, scale, bh, self.band_width_mm)
+        self.backdrop: Backdrop | None = thermal_backdrop(scene, self.optics, self.band_width_mm)
 
     # -- time ----------------------------------------------------------------------------
     @property
