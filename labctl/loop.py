@@ -90,6 +90,8 @@ class RunResult:
     hold_kbar_sq_err_sum: float
     hold_kbar_count: int
     safety_ticks: dict[str, int]
+    cpu_s: float = 0.0  # process CPU time of the run (all threads), s
+    period_s: float = 0.111
 
     @property
     def realtime_factor(self) -> float:
@@ -108,6 +110,8 @@ class RunResult:
             "duration_s": round(self.duration_s, 6),
             "wall_s": round(self.wall_s, 3),
             "realtime_factor": round(self.realtime_factor, 3) if math.isfinite(self.realtime_factor) else None,
+            # machine-load-independent: process CPU per tick over the tick period (< 1 keeps up)
+            "cpu_per_tick_over_period": round(self.cpu_s / self.ticks / self.period_s, 4) if self.ticks else None,
             "tick_compute_ms": {"median": round(float(np.median(comp)), 4),
                                 "p99": round(float(np.percentile(comp, 99)), 4)},
             "late_ticks": self.late_ticks,
@@ -164,6 +168,7 @@ class Loop:
         result = RunResult("failed", "", 0, 0.0, 0.0, [], 0, 0, 0, [], 0.0, 0, {})
         counts = {name: 0 for name in REASONS}
         wall0 = time.monotonic()
+        cpu0 = time.process_time()
         t_start = clock.now_s()
         watchdog = Watchdog(projector.dark, timeout_s=self.watchdog_timeout_s)
         k = 0
@@ -245,6 +250,8 @@ class Loop:
             projector.dark()
             watchdog.stop()
             result.wall_s = time.monotonic() - wall0
+            result.cpu_s = time.process_time() - cpu0
+            result.period_s = self.period_s
             result.snaps = list(self.pipeline.state.snaps)
             result.safety_ticks = {k_: v for k_, v in counts.items() if v}
             result.unused_visible = int(getattr(rig.visible, "unused_frames", 0))

@@ -49,7 +49,8 @@ def test_session_holds_every_tick_and_its_configuration(session):
 
 def test_summary_has_the_documented_keys(session):
     _, summary = session
-    for key in ("exit_status", "ticks", "duration_s", "realtime_factor", "tick_compute_ms", "late_ticks",
+    for key in ("exit_status", "ticks", "duration_s", "realtime_factor", "cpu_per_tick_over_period",
+                "tick_compute_ms", "late_ticks",
                 "tracking_error_kbar_rms", "snaps"):
         assert key in summary
     assert set(summary["tick_compute_ms"]) >= {"median", "p99"}
