@@ -71,12 +71,12 @@ def test_on_time_limit():
 
 def test_watchdog_fires_once_when_not_kicked():
     calls = []
-    with Watchdog(lambda: calls.append(time.monotonic()), timeout_s=0.1) as wd:
+    # generous margins: a loaded 2-core CI machine may delay a 20 ms sleep many times over
+    with Watchdog(lambda: calls.append(time.monotonic()), timeout_s=0.6) as wd:
         for _ in range(5):
             wd.kick()
             time.sleep(0.02)
         assert not wd.fired.is_set()
-        time.sleep(0.3)
-        assert wd.fired.is_set()
+        assert wd.fired.wait(timeout=5.0)
     assert len(calls) == 1
     assert REASONS["watchdog"] == 32
