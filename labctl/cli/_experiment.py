@@ -254,6 +254,11 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
     from labctl.session import SessionRecorder
     from labctl.status import StatusLine
 
+    import cv2
+
+    # The loop's OpenCV calls are small (thin remaps, polygon fills): thread hand-offs cost more
+    # than they save (measured: median tick compute 5.1-5.6 ms -> 4.8-5.0 ms, sim 5.3-5.6x -> 5.8-6.0x).
+    cv2.setNumThreads(1)
     pipeline = build_pipeline(protocol, calibration, geometry, rig.projector.size_px, ambient_c=ambient_c,
                               perception=perception)
     snapshots = {**(snapshots or {}), "pipeline": pipeline_snapshot(pipeline)}
