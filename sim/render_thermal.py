@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from labctl.geometry import PlaneCamera
+from labctl.perception.thermal import radiance_table
 from sim.optics import (
     DEFAULT_APPARENT_WIDTH_MM,
     ClampBlock,
@@ -50,9 +51,6 @@ from sim.render_visible import sub_exposure_fractions
 
 __all__ = ["ThermalSettings", "ThermalSpot", "ThermalRenderer", "band_radiance", "temperature_from_radiance"]
 
-_C2_UM_K = 14387.769  # second radiation constant hc/k, um K
-
-
 _T_MIN_C, _T_MAX_C, _T_STEP_K = -60.0, 600.0, 0.05
 
 
@@ -60,24 +58,13 @@ _T_MIN_C, _T_MAX_C, _T_STEP_K = -60.0, 600.0, 0.05
 def _radiance_tables(band_um: tuple[float, float]):
     """Uniform lookup tables for the in-band black-body radiance (relative to 0 C).
 
-    Forward: radiance on a 0.05 K grid of T from -60 to 600 C (Planck's law integrated over
-    the band with Simpson's rule on 241 wavelengths, ~1e-10 relative). Inverse: T on a grid
-    uniform in radiance, 2^17 entries. Linear interpolation in either is good to ~1e-5 K
+    Forward: radiance on a 0.05 K grid of T from -60 to 600 C, the table of
+    :func:`labctl.perception.thermal.radiance_table` (Planck's law integrated over the band,
+    ~1e-10 relative). Inverse: T on a grid uniform in radiance, 2^17 entries. Linear interpolation in either is good to ~1e-5 K
     (3e-4 K near -60 C, where T(L) bends most).
     Returns (t0, inv_dt, l_tab, dl_tab, l0, inv_dl, t_tab, dt_tab).
     """
-    lo, hi = band_um
-    lam = np.linspace(lo, hi, 241)
-    temp_c = np.arange(round((_T_MAX_C - _T_MIN_C) / _T_STEP_K) + 1) * _T_STEP_K + _T_MIN_C
-    tk = temp_c + 273.15
-    w = np.ones(lam.size)
-    w[1:-1:2] = 4.0
-    w[2:-1:2] = 2.0
-    band = np.empty(temp_c.size)
-    for i in range(0, temp_c.size, 2048):  # blocks keep the (T, lambda) array small
-        t = tk[i : i + 2048, None]
-        band[i : i + 2048] = (lam**-5 / np.expm1(_C2_UM_K / (lam * t))) @ w
-    band /= np.interp(0.0, temp_c, band)
+    temp_c, band = radiance_table(tuple(float(b) for b in band_um))  # the camera model perception inverts
     grid = np.linspace(band[0], band[-1], 1 << 17)
     t_of_l = np.interp(grid, band, temp_c)
     return (_T_MIN_C, 1.0 / _T_STEP_K, band, np.append(np.diff(band), 0.0),

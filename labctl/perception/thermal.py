@@ -171,7 +171,7 @@ _LUT_T_MIN_C, _LUT_T_MAX_C, _LUT_STEP_K = -60.0, 600.0, 0.05
 
 
 @functools.lru_cache(maxsize=4)
-def _radiance_table(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+def radiance_table(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """(temperatures C, in-band black-body radiance relative to 0 C) on a 0.05 K grid from
     -60 to 600 C: Planck's law integrated over the band by Simpson's rule on 241
     wavelengths (~1e-10 relative); linear interpolation in it is good to ~1e-5 K."""
@@ -194,7 +194,7 @@ def _radiance_table(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarra
 def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
     """In-band black-body radiance at ``temp_c`` (any shape, C), relative to 0 C; float64.
     Temperatures outside -60 .. 600 C take the end values; NaN gives NaN."""
-    temps, rad = _radiance_table(tuple(float(b) for b in band_um))
+    temps, rad = radiance_table(tuple(float(b) for b in band_um))
     x = np.asarray(temp_c, dtype=np.float64)
     finite = np.isfinite(x)
     pos = np.minimum(np.maximum((np.where(finite, x, 0.0) - _LUT_T_MIN_C) * (1.0 / _LUT_STEP_K), 0.0), rad.size - 1.0)
@@ -207,7 +207,7 @@ def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)
 @functools.lru_cache(maxsize=4)
 def _radiance_table32(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """(radiance, difference to the next entry) of the table as float32, for images."""
-    _, rad = _radiance_table(band_um)
+    _, rad = radiance_table(band_um)
     r32 = rad.astype(np.float32)
     d32 = np.append(np.diff(rad), 0.0).astype(np.float32)
     r32.setflags(write=False)
@@ -231,7 +231,7 @@ def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndar
 
 def _radiance_slope(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndarray:
     """d radiance / dT (per K) at ``temp_c``, from the table's local difference."""
-    temps, rad = _radiance_table(tuple(float(b) for b in band_um))
+    temps, rad = radiance_table(tuple(float(b) for b in band_um))
     x = np.asarray(temp_c, dtype=np.float64)
     pos = np.minimum(np.maximum((np.where(np.isfinite(x), x, 0.0) - _LUT_T_MIN_C) / _LUT_STEP_K, 0.0), rad.size - 2.0)
     i = pos.astype(np.intp)
@@ -241,7 +241,7 @@ def _radiance_slope(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndar
 def radiance_temperature(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
     """Inverse of :func:`band_radiance`: the black-body temperature (C) of an in-band
     radiance (any shape; clamped to -60 .. 600 C)."""
-    temps, rad = _radiance_table(tuple(float(b) for b in band_um))
+    temps, rad = radiance_table(tuple(float(b) for b in band_um))
     return np.interp(np.asarray(radiance, dtype=np.float64), rad, temps)
 
 
