@@ -181,6 +181,19 @@ class Section:
             raise self.error(key, value, f"no such file ({path})")
         return path
 
+    def like(self, key: str, default: Any) -> Any:
+        """``key`` read with the accessor that matches the type of ``default``: true/false, a
+        whole number, a number, text, or a pair of numbers (for reading dataclass fields)."""
+        if isinstance(default, bool):
+            return self.boolean(key)
+        if isinstance(default, int):
+            return self.integer(key)
+        if isinstance(default, float):
+            return self.number(key)
+        if isinstance(default, tuple) and len(default) == 2 and all(isinstance(v, float) for v in default):
+            return tuple(float(v) for v in self.array(key, length=2))
+        return self.string(key)
+
     # -- containers -------------------------------------------------------------------
     def array(self, key: str, default: Any = _MISSING, *, length: int | None = None,
               min_length: int = 0) -> np.ndarray:

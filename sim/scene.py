@@ -356,16 +356,9 @@ def _read_fields(sec: Section, cls: type, skip: tuple[str, ...] = (), **fixed: A
         default = getattr(defaults, f.name)
         if not sec.has(f.name):
             continue
-        if isinstance(default, bool):
-            kwargs[f.name] = sec.boolean(f.name)
-        elif isinstance(default, int):
-            kwargs[f.name] = sec.integer(f.name)
-        elif isinstance(default, float):
-            kwargs[f.name] = sec.number(f.name)
-        elif isinstance(default, str):
-            kwargs[f.name] = sec.string(f.name)
-        elif isinstance(default, tuple) and len(default) == 2 and all(isinstance(v, float) for v in default):
-            kwargs[f.name] = tuple(float(v) for v in sec.array(f.name, length=2))
+        if isinstance(default, (bool, int, float, str)) or (
+                isinstance(default, tuple) and len(default) == 2 and all(isinstance(v, float) for v in default)):
+            kwargs[f.name] = sec.like(f.name, default)
     for name in fixed:
         if sec.has(name):
             raise sec.error(name, sec.data[name], "set by the scene elsewhere; remove it here")

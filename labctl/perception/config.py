@@ -338,15 +338,7 @@ def _from_section(cls: type, sec: Section) -> Any:
     for f in dataclasses.fields(cls):
         if not sec.has(f.name):
             continue
-        default = f.default
-        if isinstance(default, bool):
-            kwargs[f.name] = sec.boolean(f.name)
-        elif isinstance(default, int):
-            kwargs[f.name] = sec.integer(f.name)
-        elif isinstance(default, float):
-            kwargs[f.name] = sec.number(f.name)
-        else:
-            kwargs[f.name] = sec.string(f.name)
+        kwargs[f.name] = sec.like(f.name, f.default)
     sec.reject_unknown()
     try:
         return cls(**kwargs)
