@@ -196,14 +196,14 @@ def _protocol_from_snapshots(r: SessionReader):
         return None, "no protocol snapshot in the session: hold segments are taken as ticks of constant programme"
     import yaml
 
-    from labctl.config import Section
+    from labctl.config import Section, parse_yaml_text
     from labctl.errors import ConfigError
     from labctl.protocol import parse_protocol
 
     snap = r.snapshot(names[0])
     where = f"{r.path}:/config/{names[0]}"
     try:
-        raw = yaml.safe_load(snap.text)
+        raw = parse_yaml_text(snap.text)  # as the run read it (YAML 1.2 floats)
         if not isinstance(raw, dict):
             raise ValueError("the top level is not a mapping")
         for i, prof in enumerate(raw.get("profiles") or []):
