@@ -191,6 +191,70 @@ def lazy_against_every_step(quick: bool) -> list[str]:
     return rows
 
 
+def backdrop_against_exact(quick: bool) -> list[str]:
+    """The thermal backdrop with its shadow kept while the cells move less than
+    SHADOW_TOLERANCE_MM, against one whose shadow is cut again whenever they move (both kept
+    on the projector's blocks and mapped to the thermal pixels at each thermal frame, which is
+    exact: tests/test_world.py), fed the same images: a 9 Hz central top-hat ramp with a
+    bang-bang-like wobble through the snap, the world stepped by itself (no rendering)."""
+    import sim.world as world_module
+
+    t_end = 18.0 if quick else 22.0
+    w = World(scene_from_mapping({"visible": {"render": False}}, "bench"))
+    bd = w.backdrop
+    ref = world_module.Backdrop(bd.points_mm, bd.sigma_px / w.scene.thermal.background_heating.spread_mm,
+                                bd.heating, bd.band_width_mm, shadow_tolerance_mm=0.0)
+    cpu = {"set_light": ([], []), "rise_k": ([], [])}
+    cuts = [0, 0]
+    orig = bd.set_light
+
+    def both(t_s, image, projector, centres):
+        for i, b in enumerate((bd, ref)):
+            before = b._shadow
+            c0 = time.process_time()
+            (orig if b is bd else b.set_light)(t_s, image, projector, centres)
+            cpu["set_light"][i].append(time.process_time() - c0)
+            cuts[i] += b._shadow is not before
+
+    bd.set_light = both
+    err, peak = [], 0.0
+    k, frame, images = 0, 0, 0
+    period = 1.0 / w.scene.thermal.fps
+    while w.t_s < t_end:
+        k += 1
+        t_tick = k / 9.0
+        while (frame + 1) * period <= t_tick:
+            frame += 1
+            w.advance_to(frame * period)
+            maps = []
+            for i, b in enumerate((bd, ref)):
+                c0 = time.process_time()
+                maps.append(b.rise_k(w.t_s))
+                cpu["rise_k"][i].append(time.process_time() - c0)
+            err.append(float(np.abs(maps[0] - maps[1]).max()))
+            peak = max(peak, float(maps[1].max()))
+        w.advance_to(t_tick)
+        level = min(1.0, 0.03 * w.t_s * (1.0 + 0.2 * math.sin(2.0 * math.pi * k / 5.0)))
+        w.set_projector_image(_tophat_image(w, level))
+        images += 1
+    err = np.array(err)
+    rows = ["| backdrop | shadow cuts | CPU ms per image (set_light), median / mean | CPU ms per thermal frame "
+            "(rise_k), median / mean |",
+            "|---|---|---|---|"]
+    for i, label in enumerate((f"shadow kept within {world_module.SHADOW_TOLERANCE_MM * 1e3:g} um (default)",
+                               "shadow cut at every move")):
+        sl, rk = (np.array(cpu[name][i][1:]) * 1e3 for name in ("set_light", "rise_k"))  # (the first builds samplers)
+        rows.append(f"| {label} | {cuts[i]} of {images} images | {np.median(sl):.3f} / {sl.mean():.3f} | "
+                    f"{np.median(rk):.3f} / {rk.mean():.3f} |")
+    rows += ["", "| default against a shadow cut at every move | value |", "|---|---|",
+             f"| thermal frames compared | {frame} |",
+             f"| backdrop rise, peak (K) | {peak:.3f} |",
+             f"| error in a thermal frame, max / median of the frames' max (K) | {err.max():.2e} / "
+             f"{np.median(err):.2e} |",
+             f"| max error over peak rise | {err.max() / peak:.2e} |"]
+    return rows
+
+
 def _ramp_run(model: str, rate: float, t_max: float, tick: float = 1 / 9) -> dict:
     """Central top-hat heating ramped at ``rate`` (full power per s) until the arch is down
     and back on a quasi-static branch (or t_max); what happened and what it cost."""
@@ -374,6 +438,8 @@ def main() -> None:
     print("\n".join(world_steps(repeats)))
     print("\nThe lazy world against a solve every step (9 Hz loop, wobbling central top-hat ramp through the snap)\n")
     print("\n".join(lazy_against_every_step(args.quick)))
+    print("\nThe backdrop's shadow kept within its tolerance against one cut at every move (same images)\n")
+    print("\n".join(backdrop_against_exact(args.quick)))
     print("\nFrames\n")
     print("\n".join(frames(repeats)))
     print("\nLoop ticks against the rig\n")

@@ -559,22 +559,32 @@ def _exact_cells(image: ProjectedImage, pp: np.ndarray, mp: np.ndarray) -> tuple
     return contour * np.sign(area), np.abs(area)
 
 
-@dataclass(frozen=True, eq=False)
 class BackgroundIrradiance:
     """Light that misses the strip, on a grid of projector pixel blocks.
 
     irradiance_w_m2: (nby, nbx) mean irradiance of the light that reaches the background in
         each block, W/m^2. block_px: block size; block (i, j) covers projector pixels
         rows [i B, (i+1) B) and columns [j B, (j+1) B) (smaller at the far edges).
-    intercepted_fraction: (nby, nbx) fraction of each block's light the strip intercepted.
+    intercepted_fraction: (nby, nbx) fraction of each block's light the strip intercepted
+        (computed on first use: the world only needs the irradiance).
     """
 
-    irradiance_w_m2: np.ndarray
-    intercepted_fraction: np.ndarray
-    block_px: int
-    width_px: int
-    height_px: int
-    _mapping: _Mapping
+    __slots__ = ("irradiance_w_m2", "block_px", "width_px", "height_px", "_mapping", "_fraction")
+
+    def __init__(self, irradiance_w_m2: np.ndarray, block_px: int, width_px: int, height_px: int, mapping: "_Mapping",
+                 fraction):
+        self.irradiance_w_m2 = irradiance_w_m2
+        self.block_px = block_px
+        self.width_px = width_px
+        self.height_px = height_px
+        self._mapping = mapping
+        self._fraction = fraction  # the fraction, or a function computing it
+
+    @property
+    def intercepted_fraction(self) -> np.ndarray:
+        if callable(self._fraction):
+            self._fraction = self._fraction()
+        return self._fraction
 
     def at_pixels(self, points_px: np.ndarray) -> np.ndarray:
         """Background irradiance at projector pixel positions (..., 2), W/m^2 (0 outside the image).
@@ -602,13 +612,19 @@ class BlockSampler:
     """Bilinear interpolation of block maps (:class:`BackgroundIrradiance`) at fixed projector
     pixel positions (..., 2): the indices and weights computed once. Calling it on a
     BackgroundIrradiance with the same block size and image size gives its
-    :meth:`~BackgroundIrradiance.at_pixels` at those points (0 outside the image)."""
+    :meth:`~BackgroundIrradiance.at_pixels` at those points (0 outside the image).
+
+    For points on a 2-D grid ((H, W, 2), e.g. a camera's pixel centres) :meth:`support` and
+    :meth:`sample_rect` evaluate a map on just the rectangle of points a range of blocks
+    reaches (the same values, the rest being 0).
+    """
 
     def __init__(self, points_px: np.ndarray, block_px: int, width_px: int, height_px: int):
         p = as_points(points_px, "points_px")
         b = float(block_px)
         self.key = (int(block_px), int(width_px), int(height_px))
         nbx, nby = -(-int(width_px) // int(block_px)), -(-int(height_px) // int(block_px))
+        self.blocks = (nby, nbx)
         u = p[..., 0]
         v = p[..., 1]
         self.inside = (u >= -0.5) & (u <= width_px - 0.5) & (v >= -0.5) & (v <= height_px - 0.5)
@@ -634,11 +650,55 @@ class BlockSampler:
         wts[~self.inside.ravel()] = 0.0
         m = cols.shape[0]
         self._matrix = csr_matrix((wts.ravel(), cols.ravel(), np.arange(0, 4 * m + 1, 4)), shape=(m, nbx * nby))
+        self._grid = None
+        if len(self.shape) == 2:
+            hh, ww = self.shape
+            # the same four blocks and weights per grid point, (4, H, W), for sample_rect
+            self._grid = (np.ascontiguousarray(cols.T).reshape(4, hh, ww), np.ascontiguousarray(wts.T).reshape(4, hh, ww))
+            # per block, the rectangle of grid points whose interpolation uses it (empty: r0 >= r1)
+            rows = np.broadcast_to(np.arange(hh)[:, None], (hh, ww)).ravel()
+            cols_px = np.broadcast_to(np.arange(ww)[None, :], (hh, ww)).ravel()
+            used = wts > 0.0
+            r0 = np.full(nby * nbx, hh, dtype=np.intp)
+            r1 = np.zeros(nby * nbx, dtype=np.intp)
+            c0 = np.full(nby * nbx, ww, dtype=np.intp)
+            c1 = np.zeros(nby * nbx, dtype=np.intp)
+            for k in range(4):
+                sel = used[:, k]
+                blk = cols[sel, k]
+                np.minimum.at(r0, blk, rows[sel])
+                np.maximum.at(r1, blk, rows[sel] + 1)
+                np.minimum.at(c0, blk, cols_px[sel])
+                np.maximum.at(c1, blk, cols_px[sel] + 1)
+            self._reach = tuple(a.reshape(nby, nbx) for a in (r0, r1, c0, c1))
 
     def __call__(self, bg: BackgroundIrradiance) -> np.ndarray:
         if (bg.block_px, bg.width_px, bg.height_px) != self.key:
             raise ValueError("BlockSampler: the map has other blocks than the sampler was built for")
         return (self._matrix @ bg.irradiance_w_m2.ravel()).reshape(self.shape)
+
+    def support(self, i0: int, i1: int, j0: int, j1: int) -> tuple[int, int, int, int]:
+        """(r0, r1, c0, c1): the smallest rectangle of grid points holding every point whose
+        value uses a block of rows [i0, i1) and columns [j0, j1) (r0 >= r1 when none does).
+        Grid points only ((H, W, 2) points)."""
+        if self._grid is None:
+            raise ValueError("BlockSampler.support: the points are not a 2-D grid")
+        r0, r1, c0, c1 = (a[i0:i1, j0:j1] for a in self._reach)
+        if r0.size == 0:
+            return (0, 0, 0, 0)
+        return int(r0.min()), int(r1.max()), int(c0.min()), int(c1.max())
+
+    def sample_rect(self, block_map: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """(r1 - r0, c1 - c0) float64: the interpolated ``block_map`` ((nby, nbx), the blocks
+        of this sampler) at the grid points [r0:r1, c0:c1]; equal to ``__call__`` there."""
+        if self._grid is None:
+            raise ValueError("BlockSampler.sample_rect: the points are not a 2-D grid")
+        if block_map.shape != self.blocks:
+            raise ValueError(f"BlockSampler: expected a {self.blocks} block map, got {block_map.shape}")
+        idx, wts = self._grid
+        vals = block_map.ravel()[idx[:, r0:r1, c0:c1]]
+        vals *= wts[:, r0:r1, c0:c1]
+        return vals[0] + vals[1] + vals[2] + vals[3]
 
 
 class StripShadow:
@@ -663,7 +723,7 @@ class StripShadow:
             raise ValueError(f"band_width_mm: must be > 0, got {band_width_mm!r}")
         self.centres_mm = centres_mm  # as given (callers may recognise their own array)
         self.projector = projector
-        mapping = _Mapping(projector)
+        self.mapping = mapping = _Mapping(projector)
         plus, minus = band_edges(centres, 0.5 * band_width_mm)
         px = mapping.to_px(np.concatenate([plus, minus]))
         if not np.isfinite(px).all():
@@ -690,6 +750,27 @@ class StripShadow:
         return out
 
 
+@functools.lru_cache(maxsize=8)
+def _block_areas(block_px: int, width_px: int, height_px: int) -> np.ndarray:
+    """(nby, nbx) pixel count of each block (read-only)."""
+    xe = np.minimum(np.arange(-(-width_px // block_px) + 1) * block_px, width_px)
+    ye = np.minimum(np.arange(-(-height_px // block_px) + 1) * block_px, height_px)
+    out = np.outer(np.diff(ye), np.diff(xe)).astype(np.float64)
+    out.setflags(write=False)
+    return out
+
+
+def _block_sums(values: np.ndarray, block_px: int) -> np.ndarray:
+    """Exact sums of ``values`` ((h, w) uint8 or float64, whole blocks from its top left; the
+    last row and column of blocks may be partial) over block_px x block_px blocks."""
+    h, w = values.shape
+    table = cv2.integral(values) if values.dtype == np.uint8 else cv2.integral(values, sdepth=cv2.CV_64F)
+    xe = np.minimum(np.arange(-(-w // block_px) + 1) * block_px, w)
+    ye = np.minimum(np.arange(-(-h // block_px) + 1) * block_px, h)
+    c = table[np.ix_(ye, xe)].astype(np.float64)
+    return c[1:, 1:] - c[:-1, 1:] - c[1:, :-1] + c[:-1, :-1]
+
+
 def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCamera | np.ndarray,
                           centres_mm: np.ndarray, band_width_mm: float, block_px: int = 24,
                           shadow: StripShadow | None = None) -> BackgroundIrradiance:
@@ -700,50 +781,48 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
     The strip's shadow is its footprint (the same cell quads the controller's mask uses,
     :func:`labctl.mask.draw_mask`) rasterised with the pixel-centre rule; each block keeps the
     exact sum of its unshadowed pixels. Only the blocks that hold lit pixels are summed
-    (the rest are dark), so a mask along the strip costs ~0.3-0.5 ms, a full image ~2 ms.
+    (the rest are dark), so a mask along the strip costs ~0.1-0.2 ms, a full image ~2 ms.
     shadow: the footprint of these centres already rasterised (:class:`StripShadow`), to
-    reuse for several images.
+    reuse for several images (then ``centres_mm`` is not looked at again).
     """
     if isinstance(block_px, bool) or int(block_px) != block_px or block_px < 1:
         raise ValueError(f"block_px: must be a whole number >= 1, got {block_px!r}")
-    centres = as_points(centres_mm, "centres_mm")
-    if centres.ndim != 2 or centres.shape[0] < 2:
-        raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
-    if not band_width_mm > 0:
-        raise ValueError(f"band_width_mm: must be > 0, got {band_width_mm!r}")
+    if shadow is None:
+        centres = as_points(centres_mm, "centres_mm")
+        if centres.ndim != 2 or centres.shape[0] < 2:
+            raise ValueError(f"centres_mm: expected shape (n >= 2, 2), got {centres.shape}")
+        if not band_width_mm > 0:
+            raise ValueError(f"band_width_mm: must be > 0, got {band_width_mm!r}")
     bsz = int(block_px)
     w, h = image.width_px, image.height_px
-    mapping = _Mapping(projector)
+    mapping = shadow.mapping if shadow is not None and shadow.projector is projector else _Mapping(projector)
     nbx, nby = -(-w // bsz), -(-h // bsz)
-    total = np.zeros((nby, nbx))
     remainder = np.zeros((nby, nbx))
     r0, r1, c0, c1 = image.lit_box
+    region = None
     if r1 > r0:
         # the lit pixels' rectangle, widened to whole blocks
         bx0, bx1 = c0 // bsz, -(-c1 // bsz)
         by0, by1 = r0 // bsz, -(-r1 // bsz)
         x0, x1 = bx0 * bsz, min(bx1 * bsz, w)
         y0, y1 = by0 * bsz, min(by1 * bsz, h)
-        values = image.values[y0:y1, x0:x1]
+        region = (by0, by1, bx0, bx1, image.values[y0:y1, x0:x1])
         if shadow is None:
             shadow = StripShadow(projector, centres, band_width_mm, w, h)
         cut = shadow.over(y0, y1, x0, x1)
+        values = region[4]
         if values.dtype == np.uint8:
             lit = cv2.subtract(values, cut)  # the shadow is 255 where the strip is: exactly 0 there
         else:
             lit = np.where(cut != 0, 0.0, values)
-        xe = np.minimum(np.arange(bx1 - bx0 + 1) * bsz, x1 - x0)
-        ye = np.minimum(np.arange(by1 - by0 + 1) * bsz, y1 - y0)
+        remainder[by0:by1, bx0:bx1] = _block_sums(lit, bsz)
+    irr = remainder * (image.w_m2_per_unit / _block_areas(bsz, w, h))
 
-        def block_sums(table: np.ndarray) -> np.ndarray:
-            c = table[np.ix_(ye, xe)].astype(np.float64)
-            return c[1:, 1:] - c[:-1, 1:] - c[1:, :-1] + c[:-1, :-1]
+    def fraction() -> np.ndarray:
+        total = np.zeros((nby, nbx))
+        if region is not None:
+            by0, by1, bx0, bx1, values = region
+            total[by0:by1, bx0:bx1] = _block_sums(values, bsz)
+        return np.where(total > 0, 1.0 - remainder / np.where(total > 0, total, 1.0), 0.0)
 
-        total[by0:by1, bx0:bx1] = block_sums(image._integral(values))
-        remainder[by0:by1, bx0:bx1] = block_sums(image._integral(lit))
-    xe = np.minimum(np.arange(nbx + 1) * bsz, w)
-    ye = np.minimum(np.arange(nby + 1) * bsz, h)
-    block_area = np.outer(np.diff(ye), np.diff(xe)).astype(np.float64)
-    frac = np.where(total > 0, 1.0 - remainder / np.where(total > 0, total, 1.0), 0.0)
-    irr = remainder * image.w_m2_per_unit / block_area
-    return BackgroundIrradiance(irr, frac, bsz, w, h, _mapping=mapping)
+    return BackgroundIrradiance(irr, bsz, w, h, mapping, fraction)

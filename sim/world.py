@@ -63,10 +63,12 @@ from sim.optics import ProjectedStations, RigOptics
 from sim.scene import Scene, build_optics
 from sim.shape_model import HermiteBasis, ModelReport, ShapeModel, ShapeState
 
-__all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "LIGHT_TOLERANCE_MM"]
+__all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "LIGHT_TOLERANCE_MM",
+           "SHADOW_TOLERANCE_MM"]
 
 QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
 LIGHT_TOLERANCE_MM = 5e-4  # the light on the cells is sampled again when one moved more than this (1/40 px)
+SHADOW_TOLERANCE_MM = 0.01  # the backdrop's strip shadow is cut again when a cell moved more than this (1/2 px)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,47 +100,76 @@ class Backdrop:
 
     points_mm: (H, W, 2) world mm of the thermal pixel centres. px_per_mm: the thermal
     camera's scale there (for the blur). heating: :class:`sim.scene.BackgroundHeating`.
+    band_width_mm: the strip's apparent width (its shadow). shadow_tolerance_mm: the strip's
+    shadow is cut out again for a new image when a cell moved more than this since it was
+    last cut (``SHADOW_TOLERANCE_MM``: half a projector pixel, the rasterisation's own
+    resolution; 0: every time the cells move).
+
+    The state is kept on the projector's blocks (:func:`sim.irradiance.background_irradiance`'s
+    0.5 mm blocks): the light's block map is the target, the rise per block approaches it with
+    the first-order lag, exactly between image changes. The thermal pixels' rise is that block
+    rise interpolated at the pixels, blurred and times the gain, made only when asked for
+    (:meth:`rise_k`, at thermal frame times) and only on the pixels that the blocks ever lit
+    reach (the blur's reach around them): all three steps are linear and time-invariant, so
+    this is the same rise as relaxing the thermal map of every image, to round-off.
     """
 
-    def __init__(self, points_mm: np.ndarray, px_per_mm: float, heating, band_width_mm: float):
+    def __init__(self, points_mm: np.ndarray, px_per_mm: float, heating, band_width_mm: float,
+                 shadow_tolerance_mm: float | None = None):
         self.points_mm = points_mm
         self.heating = heating
         self.band_width_mm = band_width_mm
+        self.shadow_tolerance_mm = SHADOW_TOLERANCE_MM if shadow_tolerance_mm is None else float(shadow_tolerance_mm)
         self.sigma_px = heating.spread_mm * px_per_mm
-        shape = points_mm.shape[:2]
-        self._rise = np.zeros(shape, dtype=np.float32)
-        self._target = np.zeros(shape, dtype=np.float32)
+        # OpenCV's own kernel size for a float image, given explicitly so its reach is known
+        self._ksize = (int(round(self.sigma_px * 8.0 + 1.0)) | 1) if self.sigma_px > 0 else 1
+        self.shape = points_mm.shape[:2]
+        self._rise: np.ndarray | None = None  # (nby, nbx) lagged background irradiance per projector block, W/m^2
+        self._target: np.ndarray | None = None  # (nby, nbx) background irradiance of the image shown, W/m^2
         self._t_s = 0.0
         self._shadow_ref: np.ndarray | None = None
         self._sampler = None  # (projector, BlockSampler at points_mm)
-        self._shadow = None  # the strip's shadow for the last centres given (reused while they are the same array)
+        self._shadow = None  # the strip's shadow, and the centres it was cut at
+        self._shadow_centres: np.ndarray | None = None
+        self._map: tuple[float, np.ndarray] | None = None  # (t_s, thermal rise) last made
 
     def advance(self, t_s: float) -> None:
         """Relax towards the current target up to t_s (exact for a constant target)."""
         dt = t_s - self._t_s
         if dt > 0.0:
-            decay = np.float32(math.exp(-dt / self.heating.time_constant_s))
-            self._rise = self._target + (self._rise - self._target) * decay
+            if self._rise is not None:
+                decay = math.exp(-dt / self.heating.time_constant_s)
+                if self._target is None:
+                    self._rise *= decay
+                else:
+                    self._rise -= self._target
+                    self._rise *= decay
+                    self._rise += self._target
+                self._map = None
             self._t_s = t_s
 
     def set_light(self, t_s: float, image: ProjectedImage | None, projector, centres_mm: np.ndarray) -> None:
         """A new projector image (or a moved shadow) from t_s on."""
         self.advance(t_s)
         if image is None:
-            self._target = np.zeros_like(self._target)
+            self._target = None
         else:
             shadow = self._shadow
-            if shadow is None or shadow.centres_mm is not centres_mm or shadow.projector is not projector:
+            if (shadow is None or shadow.projector is not projector
+                    or (shadow.centres_mm is not centres_mm
+                        and (centres_mm.shape != self._shadow_centres.shape
+                             or not float(np.max(np.abs(centres_mm - self._shadow_centres))) <= self.shadow_tolerance_mm))):
                 shadow = StripShadow(projector, centres_mm, self.band_width_mm, image.width_px, image.height_px)
                 self._shadow = shadow
+                self._shadow_centres = np.array(centres_mm, dtype=np.float64)
             bg = background_irradiance(image, projector, centres_mm, self.band_width_mm, shadow=shadow)
             if self._sampler is None or self._sampler[0] is not projector:
                 self._sampler = (projector, bg.sampler_for_world(self.points_mm))
-            e = self._sampler[1](bg).astype(np.float32)
-            if self.sigma_px > 0:
-                e = cv2.GaussianBlur(e, (0, 0), self.sigma_px, borderType=cv2.BORDER_REPLICATE)
-            self._target = e * np.float32(self.heating.gain_k_per_w_m2)
-        self._shadow_ref = centres_mm.copy()
+                self._rise = None  # (a new projector: its blocks)
+            self._target = bg.irradiance_w_m2
+            if self._rise is None:
+                self._rise = np.zeros_like(self._target)
+        self._shadow_ref = self._shadow_centres if image is not None else np.array(centres_mm, dtype=np.float64)
 
     def needs_new_shadow(self, centres_mm: np.ndarray, tol_mm: float = 0.05) -> bool:
         """True when the strip has moved more than tol_mm since the shadow was cut out."""
@@ -149,8 +180,34 @@ class Backdrop:
     def rise_k(self, t_s: float) -> np.ndarray:
         """(H, W) float32 temperature rise at t_s, K (a copy)."""
         self.advance(t_s)
-        return self._rise.copy()
+        if self._map is None or self._map[0] != self._t_s:
+            self._map = (self._t_s, self._thermal_map())
+        return self._map[1].copy()
 
+    def _thermal_map(self) -> np.ndarray:
+        out = np.zeros(self.shape, dtype=np.float32)
+        rise = self._rise
+        if rise is None:
+            return out
+        rows = np.flatnonzero(rise.any(axis=1))
+        if rows.size == 0:
+            return out
+        cols = np.flatnonzero(rise[rows[0]:rows[-1] + 1].any(axis=0))
+        sampler = self._sampler[1]
+        r0, r1, c0, c1 = sampler.support(int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+        if r0 >= r1 or c0 >= c1:
+            return out
+        # the blur's reach: beyond it the rise is exactly 0, so the window's replicated border
+        # is the zeros around it (or the image's own replicated border where it is clipped)
+        reach = self._ksize // 2
+        hh, ww = self.shape
+        r0, r1, c0, c1 = max(0, r0 - reach), min(hh, r1 + reach), max(0, c0 - reach), min(ww, c1 + reach)
+        e = sampler.sample_rect(rise, r0, r1, c0, c1).astype(np.float32)
+        if self.sigma_px > 0:
+            e = cv2.GaussianBlur(e, (self._ksize, self._ksize), self.sigma_px, borderType=cv2.BORDER_REPLICATE)
+        e *= np.float32(self.heating.gain_k_per_w_m2)
+        out[r0:r1, c0:c1] = e
+        return out
 
 
 def thermal_backdrop(scene, optics, band_width_mm: float) -> "Backdrop | None":

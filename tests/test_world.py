@@ -424,3 +424,95 @@ def test_world_samples_between_solves_match_a_solve_per_step():
     print(f"\nlazy vs per-step world: exact samples {err[True]:.1e} mm, interpolated {err[False]:.1e} mm")
     assert err[True] < 1e-7 and err[False] < 2e-5  # mm (the exact ones differ through the mK temperature difference)
     assert abs(lazy.energy().residual_j) < 1e-12 * lazy.energy().absorbed_j
+
+
+# -- the thermal backdrop ------------------------------------------------------------------------------
+
+
+def _mask_along(w: World, on: np.ndarray, level: int) -> np.ndarray:
+    """A projector image lighting the stations ``on`` along the world's true shape, 0.3 mm margin."""
+    tr = w.truth()
+    out = np.zeros((1080, 1920), np.uint8)
+    draw_mask(on, tr.xy_mm, 0.5 * w.band_width_mm + 0.3, w.optics.projector.world_to_pixel, out, value=level)
+    out.setflags(write=False)
+    return out
+
+
+def test_backdrop_on_blocks_equals_the_thermal_map_relaxed_per_image():
+    """The backdrop kept on the projector's blocks and mapped to the thermal pixels only when
+    asked for is the first-order lag of every image's blurred thermal-pixel map (the direct
+    construction, written out here), to float32 round-off; with shadow_tolerance_mm = 0 the
+    shadow is cut again whenever the cells move, as the direct construction does."""
+    import cv2
+
+    from sim.irradiance import ProjectedImage, background_irradiance
+    from sim.world import Backdrop, thermal_backdrop
+
+    sc = scene_from_mapping({}, "test.yaml")
+    w = World(sc)
+    ref_bd = thermal_backdrop(sc, w.optics, w.band_width_mm)
+    bd = Backdrop(ref_bd.points_mm, ref_bd.sigma_px / sc.thermal.background_heating.spread_mm,
+                  sc.thermal.background_heating, w.band_width_mm, shadow_tolerance_mm=0.0)
+    heating = sc.thermal.background_heating
+    s = w.station_s
+    masks = [_mask_along(w, np.abs(s) < 0.35, 255), _mask_along(w, (np.abs(s) < 0.35) & (np.abs(s) > 0.1), 120),
+             _mask_along(w, np.abs(s) > 0.3, 200)]
+    proj = w.optics.projector
+    cells = w._cells_mm
+    moved = cells + np.array([0.0, 0.04])  # the strip 40 um higher: a new shadow
+    events = [(0.0, masks[0], cells), (0.7, masks[1], cells), (1.9, None, cells), (2.5, masks[2], moved),
+              (4.0, masks[0], moved)]
+    queries = [0.3, 0.7, 1.2, 2.2, 3.3, 6.0, 30.0]
+    # the direct construction: each image's map on the thermal pixels, relaxed in float64
+    rise = np.zeros(ref_bd.points_mm.shape[:2])
+    target = np.zeros_like(rise)
+    t_prev = 0.0
+    expected, got = [], []
+    timeline = sorted([(ev[0], 0, ev) for ev in events] + [(t, 1, None) for t in queries], key=lambda x: x[:2])
+    for t, kind, ev in timeline:
+        decay = math.exp(-(t - t_prev) / heating.time_constant_s)
+        rise = target + (rise - target) * decay
+        t_prev = t
+        if kind == 0:
+            _, image, centres = ev
+            if image is None:
+                target = np.zeros_like(rise)
+                bd.set_light(t, None, proj, centres)
+            else:
+                p = ProjectedImage(image, w.light)
+                bg = background_irradiance(p, proj, centres, w.band_width_mm)
+                e = bg.at_world(ref_bd.points_mm).astype(np.float32)
+                e = cv2.GaussianBlur(e, (0, 0), ref_bd.sigma_px, borderType=cv2.BORDER_REPLICATE)
+                target = e.astype(np.float64) * heating.gain_k_per_w_m2
+                bd.set_light(t, p, proj, centres)
+        else:
+            expected.append(rise.copy())
+            got.append(bd.rise_k(t))
+    peak = max(float(e.max()) for e in expected)
+    assert peak > 0.5  # K: the backdrop does heat
+    for e, g in zip(expected, got):
+        assert g.dtype == np.float32 and g.shape == e.shape
+        np.testing.assert_allclose(g, e, rtol=0, atol=2e-6 * peak)
+    # only the pixels near the lit margins (the blur's reach) are computed; the rest stay 0
+    assert np.count_nonzero(got[-1]) < 0.6 * got[-1].size and np.all(got[-1] >= 0.0)
+
+
+def test_backdrop_shadow_is_cut_again_only_beyond_its_tolerance():
+    from sim.irradiance import ProjectedImage
+    from sim.world import SHADOW_TOLERANCE_MM, Backdrop
+
+    sc = scene_from_mapping({}, "test.yaml")
+    w = World(sc)
+    assert isinstance(w.backdrop, Backdrop) and w.backdrop.shadow_tolerance_mm == SHADOW_TOLERANCE_MM == 0.01
+    img = ProjectedImage(_mask_along(w, np.abs(w.station_s) < 0.35, 255), w.light)
+    bd = w.backdrop
+    proj = w.optics.projector
+    cells = w._cells_mm.copy()
+    bd.set_light(0.0, img, proj, cells)
+    first = bd._shadow
+    bd.set_light(0.1, img, proj, cells + 0.6 * SHADOW_TOLERANCE_MM)
+    assert bd._shadow is first  # within the tolerance: the same shadow
+    assert not bd.needs_new_shadow(cells + 0.6 * SHADOW_TOLERANCE_MM, tol_mm=0.05)
+    bd.set_light(0.2, img, proj, cells + 1.5 * SHADOW_TOLERANCE_MM)
+    assert bd._shadow is not first
+    np.testing.assert_array_equal(bd._shadow_ref, cells + 1.5 * SHADOW_TOLERANCE_MM)
