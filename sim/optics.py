@@ -455,65 +455,47 @@ class Coverage:
         return slice(self.col0, self.col0 + self.cov.shape[1])
 
 
-def _clip01_antiderivatives(x: np.ndarray, moments: bool):
-    """Antiderivatives of c(x) = clip(x, 0, 1) at x: H = int_0^x c (area), and with
-    ``moments`` also K = int_0^x c^2 / 2 (first moment across) and L = int_0^x H (for the
-    first moment along)."""
-    xc = np.minimum(np.maximum(x, 0.0), 1.0)  # np.clip has a large per-call overhead
-    beyond = np.maximum(x - 1.0, 0.0)
-    xc2 = xc * xc
-    h = 0.5 * xc2 + beyond
-    if not moments:
-        return h, None, None
-    xc3 = xc2 * xc * (1.0 / 6.0)
-    return h, xc3 + 0.5 * beyond, xc3 + 0.5 * beyond * (beyond + 1.0)
+def _below_row_lines(p: np.ndarray, inv_ad: np.ndarray, ad: np.ndarray, sgn: np.ndarray | None):
+    """Integrals over a sub-column of the depth of an edge below horizontal lines.
 
+    The edge is a chord, E(t) = E0 + d t across the sub-column (t in [0, 1]); for a line at
+    height y let X(t) = E(t) - y. With p = max(E0, E1) - y (broadcast to the lines), inv_ad
+    = 1 / |d| and ad = |d| (per sub-column), and s = clip(p / |d|, 0, 1) the fraction of the
+    sub-column where X > 0, returns
 
-def _above_edges(e: np.ndarray, rows: np.ndarray, moments: bool):
-    """The parts of pixel cells above (smaller v than) edges, per sub-column.
+        phi   = int max(X, 0) dt            = s (p - |d| s / 2)
+        psi   = int max(X, 0)^2 / 2 dt      = s / 2 (p^2 - |d| s (p - |d| s / 3))
+        omega = int (t - 1/2) max(X, 0) dt  = sign(d) (p s (1 - s) / 2 - |d| s^2 (1/4 - s / 3))
 
-    e: (ne, ncol, ns + 1) edge heights at the sub-column boundaries of each pixel column;
-    rows: (ne, ncol, k) the rows evaluated for each edge. Returns, each (ne, ncol, k, ns):
-    area: mean over the sub-column of the cell's fraction above the edge; with ``moments``
-    also across: the mean first moment of that part in v from the cell's top, and along:
-    int_0^1 (t - 1/2) (fraction above at t) dt, t across the sub-column.
-
-    The edge is the chord between its boundary heights; x = edge - cell top is linear in t,
-    so each mean has a closed form through the antiderivatives, (H(x1) - H(x0)) / (x1 - x0)
-    etc. (by parts for ``along``). Near-flat chords use the limits instead of dividing by ~0.
+    (psi and omega only when ``sgn``, sign(d), is given). The forms hold for any s (the
+    part where X > 0 is the interval of length s at the deeper end) and divide by nothing
+    but |d| inside the clipped s, so they stay exact for flat chords (s is then 0 or 1).
     """
-    x = e[:, :, None, :] - (rows - 0.5)[:, :, :, None]
-    h, kk, ll = _clip01_antiderivatives(x, moments)
-    d = (e[..., 1:] - e[..., :-1])[:, :, None, :]
-    flat = np.abs(d) < 1e-7
-    any_flat = bool(flat.any())
-    dd = np.where(flat, 1.0, d) if any_flat else d
-    area = (h[..., 1:] - h[..., :-1]) / dd
-    if any_flat or moments:
-        xm_raw = 0.5 * (x[..., 1:] + x[..., :-1])
-        xm = np.minimum(np.maximum(xm_raw, 0.0), 1.0)
-    if any_flat:
-        area = np.where(flat, xm, area)
-    if not moments:
-        return area, None, None
-    across = (kk[..., 1:] - kk[..., :-1]) / dd
-    # by parts: H(x1)/d - (L(x1) - L(x0))/d^2 - area/2; it cancels badly for small d, where
-    # the Taylor form d/12 [0 < x < 1] is used (error below 1e-3 d).
-    along = h[..., 1:] / dd - (ll[..., 1:] - ll[..., :-1]) / (dd * dd) - 0.5 * area
-    small = np.abs(d) < 1e-3
-    if bool(small.any()):
-        along = np.where(small, ((xm_raw > 0.0) & (xm_raw < 1.0)) * (d * (1.0 / 12.0)), along)
-    if any_flat:
-        across = np.where(flat, 0.5 * xm * xm, across)
-    return area, across, along
+    s = p * inv_ad
+    np.minimum(s, 1.0, out=s)
+    np.maximum(s, 0.0, out=s)
+    ads = ad * s
+    phi = p - 0.5 * ads
+    phi *= s
+    if sgn is None:
+        return phi, None, None
+    half_s = 0.5 * s
+    psi = p - ads * (1.0 / 3.0)
+    psi *= ads
+    np.subtract(p * p, psi, out=psi)
+    psi *= half_s
+    omega = p * (1.0 - s)
+    omega *= half_s
+    omega -= ads * s * (0.25 - s * (1.0 / 3.0))
+    omega *= sgn
+    return phi, psi, omega
 
 
-def _sum_last(a: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """sum over the last axis of a (times weights, broadcast against a), as a loop over it."""
-    n = a.shape[-1]
-    out = a[..., 0] * weights[..., 0] if weights is not None else a[..., 0].copy()
-    for j in range(1, n):
-        out += a[..., j] * weights[..., j] if weights is not None else a[..., j]
+def _sum_sub_columns(a: np.ndarray) -> np.ndarray:
+    """(..., n_sub, ncol, ...) -> sum over the sub-column axis (axis 1), as a loop over it."""
+    out = a[:, 0].copy()
+    for j in range(1, a.shape[1]):
+        out += a[:, j]
     return out
 
 
@@ -529,13 +511,18 @@ def _column_coverage(
     ``ea`` at the same index: the image of the world normal).
 
     In each sub-column an edge is the chord between its heights at the sub-column's
-    boundaries, and the covered area of each pixel cell is exact (see _above_edges). A value
-    carried along the band varies across it too (the material at the band's edge at column
-    u is not the material on the centreline at u): linearised within a sub-column,
-    value(u, v) = val + g (v - v_mid) + gu (u - u_mid), constant along the isolines, so
-    g = -val' q / (1 - q slope) and gu = val' - g slope (val' = d value / du along the
-    centre, slope = d v / du of the centre, q = iso), and its integral over a cell needs
-    the covered area and both first moments.
+    boundaries. The part of a pixel cell (rows y .. y + 1) above an edge is
+    phi(y) - phi(y + 1), with phi(y) the integral over the sub-column of the edge's depth
+    below the line y (:func:`_below_row_lines`), so each edge needs phi only at the k + 1
+    row lines of the k rows it crosses in the column, and the covered area of each cell is
+    exact. A value carried along the band varies across it too (the material at the band's
+    edge at column u is not the material on the centreline at u): linearised within a
+    sub-column, value(u, v) = val + g (v - v_mid) + gu (u - u_mid), constant along the
+    isolines, so g = -val' q / (1 - q slope) and gu = val' - g slope (val' = d value / du
+    along the centre, slope = d v / du of the centre, q = iso), and its integral over a
+    cell needs the covered area and both first moments: across, the integral of
+    clip(X, 0, 1)^2 / 2 = psi(y) - psi(y + 1) - phi(y + 1), and along, the integral of
+    (t - 1/2) clip(X, 0, 1) = omega(y) - omega(y + 1).
     Exact for a straight band carrying a linear value.
     """
     u_lo = max(ea[0, 0], eb[0, 0], -0.5)
@@ -547,62 +534,91 @@ def _column_coverage(
     if u_hi <= j1 - 0.5:  # ends exactly on a column boundary
         j1 -= 1
     ncol = j1 - j0 + 1
-    bc = np.clip((j0 - 0.5) + np.arange(ncol * n_sub + 1, dtype=np.float64) / n_sub, u_lo, u_hi)
-    w = (bc[1:] - bc[:-1]).reshape(ncol, n_sub)  # sub-column widths, px
-    # Edge heights at the sub-column boundaries, (edge, column, boundary); edge 0 the upper
-    # (smaller v) one.
+    ns = n_sub
+    bc = (j0 - 0.5) + np.arange(ncol * ns + 1, dtype=np.float64) * (1.0 / ns)
+    np.minimum(bc, u_hi, out=bc)
+    np.maximum(bc, u_lo, out=bc)
+    w = bc[1:] - bc[:-1]  # sub-column widths, px (column j's are j ns .. (j + 1) ns - 1)
+    # Edge heights at the sub-column boundaries, (edge, boundary); edge 0 the upper (smaller v).
     va = np.interp(bc, ea[:, 0], ea[:, 1])
     vb = np.interp(bc, eb[:, 0], eb[:, 1])
     edges = np.empty((2, bc.size))
     np.minimum(va, vb, out=edges[0])
     np.maximum(va, vb, out=edges[1])
-    # (edge, column, boundary) as a view: column j's boundaries are j n_sub .. (j + 1) n_sub
-    e = np.lib.stride_tricks.sliding_window_view(edges, n_sub + 1, axis=1)[:, ::n_sub]
-    # Rows each edge touches in each column (elementwise: reductions over a short last axis are slow).
-    e_min, e_max = e[..., 0], e[..., 0]
-    for j in range(1, n_sub + 1):
-        e_min = np.minimum(e_min, e[..., j])
-        e_max = np.maximum(e_max, e[..., j])
-    lo = np.floor(e_min + 0.5).astype(np.int64)
-    hi = np.floor(e_max + 0.5).astype(np.int64)
-    k = int((hi - lo).max()) + 1
+    e0, e1 = edges[:, :-1], edges[:, 1:]
+    d = e1 - e0  # (edge, sub-column)
+    hi = np.maximum(e0, e1)
+    ad = np.abs(d)
+    # Rows each edge touches in each pixel column: the sub-columns' extremes.
+    if ns == 1:
+        c_min, c_max = hi - ad, hi
+    else:
+        lo3 = (hi - ad).reshape(2, ncol, ns)
+        hi3 = hi.reshape(2, ncol, ns)
+        c_min, c_max = lo3[..., 0].copy(), hi3[..., 0].copy()
+        for j in range(1, ns):
+            np.minimum(c_min, lo3[..., j], out=c_min)
+            np.maximum(c_max, hi3[..., j], out=c_max)
+    lo = np.floor(c_min + 0.5).astype(np.int64)  # first row each edge touches, (edge, column)
+    k = int((np.floor(c_max + 0.5) - lo).max()) + 1
     separate = bool(np.all(lo[1] >= lo[0] + k))
-    # A window of k rows at each edge: rows[edge, column, i] = lo[edge, column] + i.
-    rows = lo[:, :, None] + np.arange(k)
     row0 = int(lo[0].min())
     nrow = int(lo.max()) + k - row0
     if nrow >= 32767:
         raise ValueError(f"band_coverage: the band spans {nrow} rows; at most 32766 are supported")
     with_values = values is not None
-    # Parts of each window cell above its edge, (edge, column, row in window, sub-column).
-    area, across, along = _above_edges(e, rows, with_values)
+    # The k + 1 row lines of each edge's window, (edge, 1, column, line), against the
+    # sub-columns' chords, (edge, sub-column, column, 1).
+    lines = (lo - 0.5).astype(np.float64)[:, None, :, None] + np.arange(k + 1, dtype=np.float64)
+
+    def per_sub(x):  # (edge or 1, ncol * ns) -> (edge or 1, ns, ncol, 1)
+        return x.reshape(x.shape[0], ncol, ns).transpose(0, 2, 1)[..., None]
+
+    inv_ad = 1.0 / np.maximum(ad, 1e-300)
+    p = per_sub(hi) - lines
+    phi, psi, omega = _below_row_lines(p, per_sub(inv_ad), per_sub(ad), per_sub(np.sign(d)) if with_values else None)
+    area = phi[..., :-1] - phi[..., 1:]  # (edge, sub-column, column, row in window): part above the edge
+    wt = per_sub(w[None])
+    if ns == 1:
+        wsum = w
+        area_w = area[:, 0] * wt[:, 0]
+    else:
+        wsum = w.reshape(ncol, ns).sum(axis=1)
+        area_w = _sum_sub_columns(area * wt)  # (edge, column, row)
+    rows = lo[:, :, None] + np.arange(k)  # (edge, column, row in window): image rows
     idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
     flat = idx[0] * ncol + idx[1]  # the same cells as flat indices into a (nrow, ncol) array
-    # Sums over the sub-columns are written out: numpy's reductions and matmul over a short
-    # last axis cost more than the rest of this function.
-    wsum = _sum_last(w)
-    area_w = _sum_last(area, w[:, None, :])  # (edge, column, row): summed over sub-columns
     if with_values:
         mids = 0.5 * (bc[:-1] + bc[1:])
-        val_b = np.interp(bc, centre[:, 0], values)
-        vc_b = np.interp(bc, centre[:, 0], centre[:, 1])
-        val = np.interp(mids, centre[:, 0], values).reshape(ncol, n_sub)
-        v_mid = np.interp(mids, centre[:, 0], centre[:, 1]).reshape(ncol, n_sub)
-        q = np.interp(mids, centre[:, 0], iso).reshape(ncol, n_sub)
-        dw = np.maximum(w, 1e-12)
-        slope = (vc_b[1:] - vc_b[:-1]).reshape(ncol, n_sub) / dw
-        grad_c = (val_b[1:] - val_b[:-1]).reshape(ncol, n_sub) / dw
+        cu = centre[:, 0]
+        val_b = np.interp(bc, cu, values)
+        vc_b = np.interp(bc, cu, centre[:, 1])
+        val = np.interp(mids, cu, values)
+        v_mid = np.interp(mids, cu, centre[:, 1])
+        q = np.interp(mids, cu, iso)
+        inv_w = 1.0 / np.maximum(w, 1e-12)
+        slope = (vc_b[1:] - vc_b[:-1]) * inv_w
+        grad_c = (val_b[1:] - val_b[:-1]) * inv_w
         # The value is constant along the projected isolines (the images of the world
         # normals, du/dv = q), which under perspective are not the image normals.
         g = -grad_c * q / (1.0 - q * slope)
         grad_u = grad_c - g * slope
-        # Integral over the part of each window cell above its edge.
-        first_v = ((rows - 0.5)[..., None] - v_mid[:, None, :]) * area + across
-        integrand = val[:, None, :] * area + g[:, None, :] * first_v + grad_u[:, None, :] * along * w[:, None, :]
-        above_w = _sum_last(integrand, w[:, None, :])
+        across = psi[..., :-1] - psi[..., 1:]
+        across -= phi[..., 1:]
+        along = omega[..., :-1] - omega[..., 1:]
+        # Integral over the part of each window cell above its edge, times the sub-column's width.
+        cell_top = lines[..., :-1] - per_sub(v_mid[None])
+        integrand = area * (per_sub((w * val)[None]) + per_sub((w * g)[None]) * cell_top)
+        integrand += across * per_sub((w * g)[None])
+        integrand += along * per_sub((w * w * grad_u)[None])
+        above_w = integrand[:, 0] if ns == 1 else _sum_sub_columns(integrand)
         # ... and over a whole cell of row r: sum over sub-columns of w (val + g (r - v_mid)).
-        base = _sum_last(w * (val - g * v_mid))
-        grad = _sum_last(w * g)
+        if ns == 1:
+            base = w * (val - g * v_mid)
+            grad = w * g
+        else:
+            base = (w * (val - g * v_mid)).reshape(ncol, ns).sum(axis=1)
+            grad = (w * g).reshape(ncol, ns).sum(axis=1)
         rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
     if separate:
         # Rows strictly between the windows are fully covered: row - first < count in
