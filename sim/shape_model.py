@@ -164,10 +164,14 @@ class ShapeState:
 def _shallow_x(s: np.ndarray, theta: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
     """(x, dx/ds) of the shallow model, x = int (1 - theta^2 / 2) by the trapezoid rule on the
     uniform grid, scaled so the end sits exactly on the clamp at 1 - eps (the rule's O(h^2)
-    error, ~1e-6 L at 401 points, is spread along the strip instead of piling up at the end)."""
-    dx = 1.0 - 0.5 * theta * theta
-    h = s[1] - s[0]
-    x = np.concatenate([[0.0], np.cumsum(0.5 * h * (dx[1:] + dx[:-1]))])
+    error, ~1e-6 L at 401 points, is spread along the strip instead of piling up at the end;
+    the rule's factor h / 2 cancels in that scaling)."""
+    dx = theta * theta
+    dx *= -0.5
+    dx += 1.0
+    x = np.empty_like(dx)
+    x[0] = 0.0
+    np.cumsum(dx[1:] + dx[:-1], out=x[1:])
     x *= (1.0 - eps) / x[-1]
     return x, dx
 
@@ -234,6 +238,63 @@ def _static_operators(bc: BC, z: np.ndarray, s: np.ndarray) -> tuple[np.ndarray,
     return t0, y0
 
 
+class _StaticShape:
+    """theta0 and y0 = int theta0 on grid points s, from kbar node values v on knots z, in
+    O(n): the same as ``_static_operators(bc, z, s)`` applied to v (to round-off), by the
+    cumulative integrals of the piecewise-linear kbar at the knots (M0 = int p, M2 = int int p)
+    and the exact quadratic / cubic pieces from the knot before each point, instead of two
+    dense (len(s), len(z)) operators (1.3 MB at 401 x 202, read from memory at every shape)."""
+
+    def __init__(self, bc: BC, z: np.ndarray, s: np.ndarray):
+        n = z.size
+        self.h = np.diff(z)
+        self.h2 = self.h * self.h
+        j = np.clip(np.searchsorted(z, s, side="right") - 1, 0, n - 2)
+        u = s - z[j]
+        hj = self.h[j]
+        self.j = j
+        # C1 = M0[j] + u v_j + u^2 / (2 h_j) dv_j,  C2 = M2[j] + u M0[j] + u^2 / 2 v_j + u^3 / (6 h_j) dv_j
+        coef = np.zeros((2, 4, s.size))  # (C1, C2) x (M0[j], M2[j], v_j, dv_j)
+        coef[0, 0] = 1.0
+        coef[0, 2] = u
+        coef[0, 3] = u * u / (2.0 * hj)
+        coef[1, 0] = u
+        coef[1, 1] = 1.0
+        coef[1, 2] = 0.5 * u * u
+        coef[1, 3] = u ** 3 / (6.0 * hj)
+        self.coef = coef
+        # what _static_operators subtracts, per unit of M0(1/2) and of M2(1/2), for (theta0, y0)
+        w = s + 0.5
+        q = np.zeros((2, 2, s.size))
+        if bc is BC.CLAMPED:
+            a, b = s * s - 0.25, (s ** 3 + 0.125) / 6.0 - w / 8.0
+            q[0, 0], q[0, 1] = w + 3.0 * a, -6.0 * a
+            q[1, 0], q[1, 1] = 0.5 * w * w + 6.0 * b, -12.0 * b
+        elif bc is BC.MIXED:
+            q[0, 1] = 3.0 * (w - 0.5 * w * w)
+            q[1, 1] = 3.0 * (0.5 * w * w - w ** 3 / 6.0)
+        else:
+            q[0, 1] = 1.0
+            q[1, 1] = w
+        self.q = q
+        self._x = np.zeros((4, n))
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        """(2, len(s)): theta0 and y0 at the points."""
+        x = self._x
+        h = self.h
+        v0, v1 = v[:-1], v[1:]
+        np.cumsum(0.5 * h * (v0 + v1), out=x[0, 1:])
+        np.cumsum(x[0, :-1] * h + self.h2 * (v0 / 3.0 + v1 / 6.0), out=x[1, 1:])
+        x[2] = v
+        np.subtract(v1, v0, out=x[3, :-1])
+        g = x[:, self.j]
+        out = np.einsum("kim,im->km", self.coef, g)
+        out -= self.q[:, 0] * x[0, -1]
+        out -= self.q[:, 1] * x[1, -1]
+        return out
+
+
 def _gauss_on_pieces(z: np.ndarray, nq: int) -> tuple[np.ndarray, np.ndarray]:
     x, w = np.polynomial.legendre.leggauss(nq)
     a, b = z[:-1, None], z[1:, None]
@@ -258,12 +319,17 @@ def _left_root(A: np.ndarray, d: np.ndarray, sgn: np.ndarray, eps: float, guess:
     when G <= 0, G' < 0 there (the root moved left) the tangent's zero from it is (convexity
     puts it at or left of the root).
     Returns None when there is no root below r_limit. Linear convergence at an exact fold is
-    accepted after 200 iterations.
+    accepted after 200 iterations. sgn None: every sgn_i = +1.
     """
+    # With sgn_i = +-1, d_i + sgn_i r = sgn_i (sgn_i d_i + r): q = 1 / (sd + r) is sgn q_i, so
+    # G = sum A q^2 and G' = -2 sum sgn_i A_i q_i^3 = -2 sum A q^3, bit for bit as written with sgn.
+    sd = d if sgn is None else d * sgn
+
     def g_dg(r: float) -> tuple[float, float]:
-        q = 1.0 / (d + sgn * r)
-        t = A * q * q
-        return float(t.sum()) - eps, float(-2.0 * (sgn * t) @ q)
+        q = 1.0 / (sd + r)
+        t = A * q
+        t *= q
+        return float(t.sum()) - eps, -2.0 * float(t @ q)
 
     r = None
     if guess is not None and 0.0 < guess < r_limit:
@@ -349,15 +415,21 @@ class ShallowBranch:
         s3, w3 = _gauss_on_pieces(self.z, 3)
         g3, _ = _static_operators(self.bc, self.z, s3)
         self._S = 0.5 * (g3.T * w3) @ g3
-        self._T0, self._Y0 = _static_operators(self.bc, self.z, self.grid)
         self._TH = modes.theta(self.grid)
         self._YM = modes.y(self.grid)
-        # theta and y in one product each way: [T0; Y0] @ v + dc @ [TH, YM]
-        self._TY0 = np.vstack([self._T0, self._Y0])
+        # theta and y on the grid: [theta0; y0](v) + dc @ [TH, YM]
+        self._static = _StaticShape(self.bc, self.z, self.grid)
         self._THYM = np.hstack([self._TH, self._YM])
         w = np.full(self.grid.size, self.grid[1] - self.grid[0])
         w[[0, -1]] *= 0.5
         self._proj = 0.5 * self._TH * w  # c_i = <theta theta_i> / 2 by the trapezoid rule
+        self._A0 = np.ascontiguousarray(self._A[0])
+        # every mode excited (the usual case: the imperfection excites all of them): the poles'
+        # offsets of the natural and the opposed root's equations, the tail's last
+        f0, ft = float(self.f[0]), self.f_tail
+        self._d_natural = np.append(self.f - f0, ft - f0)
+        self._sd_opposed = -self._d_natural  # sgn d: sgn_0 = +1 on d_0 = 0, -1 on the others
+        self._sd_opposed[0] = 0.0
         self._current: _ModalEq | None = None
         self._alpha: np.ndarray | None = None
         self._v: np.ndarray | None = None
@@ -387,13 +459,23 @@ class ShallowBranch:
 
     def _project(self, v: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
         alpha = self._A @ v
-        s0 = float(v @ self._S @ v)
+        s0 = float((v @ self._S) @ v)
         tail = max(s0 - float(alpha @ alpha), 0.0)
-        scale = max(float(np.max(np.abs(v))), 1e-300)
+        scale = max(float(v.max()), -float(v.min()), 1e-300)
         excited = np.abs(alpha) > 1e-12 * scale
         if tail <= 1e-24 * max(s0, 1e-300) or tail <= (1e-12 * scale) ** 2:
             tail = 0.0
-        return np.where(excited, alpha, 0.0), tail, excited
+        if not excited.all():
+            alpha = np.where(excited, alpha, 0.0)
+        return alpha, tail, excited
+
+    def _weights_all_excited(self, alpha: np.ndarray, tail: float) -> np.ndarray:
+        """A of the root equations when every mode is excited: (alpha_i f_i)^2, then the tail's."""
+        a = np.empty(alpha.size + 1)
+        np.multiply(alpha, self.f, out=a[:-1])
+        a[:-1] *= a[:-1]
+        a[-1] = tail * self.f_tail * self.f_tail
+        return a
 
     def equilibria(self, v: np.ndarray) -> list[_ModalEq]:
         """Every stable shallow equilibrium of kbar node values v (at most three)."""
@@ -445,8 +527,13 @@ class ShallowBranch:
             return self._last_roots.get((kind, pole))
         return cur.r
 
-    def _regular(self, kind: str, fr: float, alpha: np.ndarray, excited: np.ndarray, r: float) -> _ModalEq:
-        c = np.where(excited, alpha * self.f / np.where(excited, self.f - fr, 1.0), 0.0)
+    def _regular(self, kind: str, fr: float, alpha: np.ndarray, excited: np.ndarray, r: float,
+                 all_excited: bool = False) -> _ModalEq:
+        if all_excited:
+            c = alpha * self.f
+            c /= self.f - fr
+        else:
+            c = np.where(excited, alpha * self.f / np.where(excited, self.f - fr, 1.0), 0.0)
         eq = _ModalEq(kind, float(fr), c, self.f[0] if kind == "opposed" else float(fr + r), float(r))
         self._last_roots[(kind, eq.pole)] = eq.r
         return eq
@@ -455,14 +542,16 @@ class ShallowBranch:
     def _shape(self, eq: _ModalEq, v: np.ndarray, alpha: np.ndarray) -> ShapeState:
         dc = eq.c - alpha
         m = self.grid.size
-        both = self._TY0 @ v + dc @ self._THYM
+        both = self._static(v).ravel()
+        both += dc @ self._THYM
         # y exactly (the modal integrals), x from the trapezoid of 1 - theta^2 / 2.
         theta, y = both[:m], both[m:]
         x, dx = _shallow_x(self.grid, theta, self.eps)
         return ShapeState(self.grid, theta, x, y, dx, theta, eq.f, self.name)
 
     def _relative(self, c: np.ndarray, ref: np.ndarray) -> float:
-        return float(np.linalg.norm(c - ref) / max(float(np.linalg.norm(ref)), math.sqrt(self.eps) * 1e-3))
+        d = c - ref
+        return math.sqrt(float(d @ d)) / max(math.sqrt(float(ref @ ref)), math.sqrt(self.eps) * 1e-3)
 
     def start(self, v: np.ndarray, up: bool) -> ShapeState:
         """The initial state: the stable equilibrium of v in the named state (mode-0 sign)."""
@@ -517,7 +606,7 @@ class ShallowBranch:
         if cur is None or cur.kind not in ("natural", "opposed"):
             return None
         c = cur.c
-        if abs(c[0]) < 0.5 * float(np.linalg.norm(c)):
+        if abs(c[0]) < 0.5 * math.sqrt(float(c @ c)):
             return None
         v = np.asarray(v, dtype=float)
         alpha, tail, excited = self._modal(v)
@@ -525,24 +614,34 @@ class ShallowBranch:
             return None
         f = self.f
         eps = self.eps
-        idx = np.flatnonzero(excited)
-        af2 = (alpha * f) ** 2
-        ft = self.f_tail
-        if cur.kind == "natural":
-            A = np.append(af2[idx], tail * ft * ft)
-            d = np.append(f[idx] - f[0], ft - f[0])
-            r = _left_root(A, d, np.ones_like(d), eps, self._guess("natural", f[0]), 0.5 * math.sqrt(A[0]) / math.sqrt(eps),
-                           math.inf)
-            eq = None if r is None else self._regular("natural", f[0] - r, alpha, excited, r)
+        every = bool(excited.all())
+        if every:
+            A = self._weights_all_excited(alpha, tail)
         else:
-            rest = idx[1:]
-            A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
-            d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
-            sgn = np.full(d.size, -1.0)
-            sgn[0] = 1.0
-            r = _left_root(A, d, sgn, eps, self._guess("opposed", f[0]), 0.5 * math.sqrt(af2[0]) / math.sqrt(eps),
+            idx = np.flatnonzero(excited)
+            af2 = (alpha * f) ** 2
+            ft = self.f_tail
+        if cur.kind == "natural":
+            if every:
+                d, sgn = self._d_natural, None
+            else:
+                A = np.append(af2[idx], tail * ft * ft)
+                d, sgn = np.append(f[idx] - f[0], ft - f[0]), None
+            r = _left_root(A, d, sgn, eps, self._guess("natural", f[0]), 0.5 * math.sqrt(A[0]) / math.sqrt(eps),
+                           math.inf)
+            eq = None if r is None else self._regular("natural", f[0] - r, alpha, excited, r, every)
+        else:
+            if every:
+                d, sgn = self._sd_opposed, None  # (sgn already folded into d)
+            else:
+                rest = idx[1:]
+                A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
+                d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
+                sgn = np.full(d.size, -1.0)
+                sgn[0] = 1.0
+            r = _left_root(A, d, sgn, eps, self._guess("opposed", f[0]), 0.5 * math.sqrt(A[0]) / math.sqrt(eps),
                            f[1] - f[0])
-            eq = None if r is None else self._regular("opposed", f[0] + r, alpha, excited, r)
+            eq = None if r is None else self._regular("opposed", f[0] + r, alpha, excited, r, every)
         if eq is None or self._relative(eq.c, c) > min(self.branch_change, 0.5):
             return None
         return self._accept(eq, v)
@@ -560,26 +659,41 @@ class ShallowBranch:
         cur = self._current
         if cur is None:
             return False
-        alpha, tail, excited = self._modal(np.asarray(v, dtype=float))
         f = self.f
+        v = np.asarray(v, dtype=float)
+        if cur.kind == "natural":
+            if cur.pole != f[0]:
+                return False
+            # only whether mode 0 is excited: its amplitude alone, when it is clear of the
+            # projection's threshold by more than the round-off between the two products
+            a0 = abs(float(self._A0 @ v))
+            scale = max(float(v.max()), -float(v.min()), 1e-300)
+            if a0 > 2e-12 * scale:
+                return True
+            if a0 < 0.5e-12 * scale:
+                return False
+        alpha, tail, excited = self._modal(v)
         if not excited[0]:
             return False
         if cur.kind == "natural":
-            return cur.pole == f[0]
+            return True
         if cur.kind != "opposed" or not math.isfinite(cur.r):
             return False
-        rest = np.flatnonzero(excited[1:]) + 1
-        af2 = (alpha * f) ** 2
-        ft = self.f_tail
-        A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
-        d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
-        sgn = np.full(d.size, -1.0)
-        sgn[0] = 1.0
+        if excited.all():
+            A, sd = self._weights_all_excited(alpha, tail), self._sd_opposed
+        else:
+            rest = np.flatnonzero(excited[1:]) + 1
+            af2 = (alpha * f) ** 2
+            ft = self.f_tail
+            A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
+            sd = -np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
         r_limit = f[1] - f[0]
         for r in (cur.r, cur.r + 0.5 * (r_limit - cur.r)):
             if 0.0 < r < r_limit:
-                q = 1.0 / (d + sgn * r)
-                if float((A * q * q).sum()) - self.eps <= 0.0:
+                q = 1.0 / (sd + r)
+                t = A * q
+                t *= q
+                if float(t.sum()) - self.eps <= 0.0:
                     return True
         return False
 
