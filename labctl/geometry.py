@@ -138,19 +138,26 @@ class Homography:
 
     def jacobian(self, points: np.ndarray) -> np.ndarray:
         """Derivative of the map at ``points`` (..., 2): (..., 2, 2), J[..., i, j] = d out_i / d in_j."""
+        return self.apply_with_jacobian(points)[1]
+
+    def apply_with_jacobian(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`apply`, :meth:`jacobian`) at ``points`` (..., 2) from one evaluation of the map:
+        (..., 2) and (..., 2, 2), the same numbers as the two calls."""
         p = as_points(points)
         m = self.matrix
         x = p[..., 0]
         y = p[..., 1]
         w = m[2, 0] * x + m[2, 1] * y + m[2, 2]
-        u = (m[0, 0] * x + m[0, 1] * y + m[0, 2]) / w
-        v = (m[1, 0] * x + m[1, 1] * y + m[1, 2]) / w
-        jac = np.empty(p.shape[:-1] + (2, 2), dtype=np.float64)
-        jac[..., 0, 0] = (m[0, 0] - u * m[2, 0]) / w
-        jac[..., 0, 1] = (m[0, 1] - u * m[2, 1]) / w
-        jac[..., 1, 0] = (m[1, 0] - v * m[2, 0]) / w
-        jac[..., 1, 1] = (m[1, 1] - v * m[2, 1]) / w
-        return jac
+        out = np.empty(p.shape, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = out[..., 0] = (m[0, 0] * x + m[0, 1] * y + m[0, 2]) / w
+            v = out[..., 1] = (m[1, 0] * x + m[1, 1] * y + m[1, 2]) / w
+            jac = np.empty(p.shape[:-1] + (2, 2), dtype=np.float64)
+            jac[..., 0, 0] = (m[0, 0] - u * m[2, 0]) / w
+            jac[..., 0, 1] = (m[0, 1] - u * m[2, 1]) / w
+            jac[..., 1, 0] = (m[1, 0] - v * m[2, 0]) / w
+            jac[..., 1, 1] = (m[1, 1] - v * m[2, 1]) / w
+        return out, jac
 
     def __repr__(self) -> str:
         rows = "; ".join(" ".join(f"{v:.6g}" for v in row) for row in self.matrix)
@@ -199,9 +206,16 @@ class BrownConrady:
     def _normalise(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return (p[..., 0] - self.cx_px) / self.fx_px, (p[..., 1] - self.cy_px) / self.fy_px
 
+    @property
+    def is_radial(self) -> bool:
+        """No tangential (decentring) terms: p1 == p2 == 0."""
+        return self.p1 == 0.0 and self.p2 == 0.0
+
     def _distort_normalised(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r2 = x * x + y * y
         g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        if self.is_radial:  # the tangential terms are exact zeros: the same numbers, fewer operations
+            return x * g, y * g
         xd = x * g + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x)
         yd = y * g + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y
         return xd, yd
@@ -211,6 +225,8 @@ class BrownConrady:
         g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
         dg_dr2 = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2)
         # d r2 / dx = 2x, d r2 / dy = 2y
+        if self.is_radial:
+            return g + x * dg_dr2 * 2.0 * x, x * dg_dr2 * 2.0 * y, y * dg_dr2 * 2.0 * x, g + y * dg_dr2 * 2.0 * y
         a = g + x * dg_dr2 * 2.0 * x + 2.0 * self.p1 * y + self.p2 * 6.0 * x  # dxd/dx
         b = x * dg_dr2 * 2.0 * y + 2.0 * self.p1 * x + self.p2 * 2.0 * y  # dxd/dy
         c = y * dg_dr2 * 2.0 * x + self.p1 * 2.0 * x + 2.0 * self.p2 * y  # dyd/dx
@@ -241,6 +257,25 @@ class BrownConrady:
         jac[..., 1, 1] = d
         return jac
 
+    def distort_with_jacobian(self, points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`distort`, :meth:`jacobian`) at ideal pixels (..., 2), normalising once: the
+        same numbers as the two calls."""
+        p = as_points(points_px, "points_px")
+        x, y = self._normalise(p)
+        xd, yd = self._distort_normalised(x, y)
+        out = np.empty_like(p)
+        out[..., 0] = xd * self.fx_px + self.cx_px
+        out[..., 1] = yd * self.fy_px + self.cy_px
+        a, b, c, d = self._jacobian_normalised(x, y)
+        jac = np.empty(p.shape[:-1] + (2, 2))
+        sx = self.fx_px
+        sy = self.fy_px
+        jac[..., 0, 0] = a
+        jac[..., 0, 1] = b * sx / sy
+        jac[..., 1, 0] = c * sy / sx
+        jac[..., 1, 1] = d
+        return out, jac
+
     def undistort(self, points_px: np.ndarray, tol_px: float = 1e-10, max_iter: int = 50) -> np.ndarray:
         """Distorted pixel positions (..., 2) -> ideal pixel positions (..., 2).
 
@@ -255,11 +290,17 @@ class BrownConrady:
         if self.is_identity:
             return p.copy()
         xd, yd = self._normalise(p)
+        tol = tol_px / max(self.fx_px, self.fy_px)
+        if self.is_radial:
+            x, y = self._undistort_radial(p, xd, yd, tol, max_iter)
+            out = np.empty_like(p)
+            out[..., 0] = x * self.fx_px + self.cx_px
+            out[..., 1] = y * self.fy_px + self.cy_px
+            return out
         r2 = xd * xd + yd * yd
         g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
         x = xd / g
         y = yd / g
-        tol = tol_px / max(self.fx_px, self.fy_px)
         for _ in range(max_iter):
             fx, fy = self._distort_normalised(x, y)
             rx = fx - xd
@@ -295,6 +336,45 @@ class BrownConrady:
         out[..., 0] = x * self.fx_px + self.cx_px
         out[..., 1] = y * self.fy_px + self.cy_px
         return out
+
+    def _undistort_radial(self, p: np.ndarray, xd: np.ndarray, yd: np.ndarray, tol: float,
+                          max_iter: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`undistort` of a radial model in normalised coordinates.
+
+        The ideal point is c (xd, yd) on the same ray, with c g(c^2 R) = 1 (R = xd^2 + yd^2):
+        Newton's method on that one equation per point reaches the root of the 2 x 2 system
+        (the same start, the same test: the residual of distort(x, y) against (xd, yd) in each
+        coordinate is (xd, yd) (c g - 1)) at a fraction of the operations.
+        """
+        k1, k2, k3 = self.k1, self.k2, self.k3
+        big_r = xd * xd + yd * yd
+        reach = np.maximum(np.abs(xd), np.abs(yd))
+        c = 1.0 / (1.0 + big_r * (k1 + big_r * (k2 + big_r * k3)))
+        for _ in range(max_iter):
+            u = c * c * big_r
+            g = 1.0 + u * (k1 + u * (k2 + u * k3))
+            f = c * g - 1.0
+            if np.all(reach * np.abs(f) <= tol):
+                break
+            # d (c g(c^2 R)) / dc = g + 2 u g'(u)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                c = c - f / (g + 2.0 * u * (k1 + u * (2.0 * k2 + 3.0 * k3 * u)))
+        else:
+            bad = ~(reach * np.abs(f) <= tol)
+            worst = p[bad][0] if np.any(bad) else p.reshape(-1, 2)[0]
+            raise ValueError(
+                f"BrownConrady.undistort: no convergence for {int(np.sum(bad))} point(s), e.g. "
+                f"({worst[0]:.3f}, {worst[1]:.3f}) px: outside the invertible region of the model"
+            )
+        # The branch test of the general case: g > 0 and det J = g (g + 2 u g') > 0.
+        bad = ~((g > 0.0) & (g + 2.0 * u * (k1 + u * (2.0 * k2 + 3.0 * k3 * u)) > 0.0))
+        if np.any(bad):
+            worst = p[bad][0]
+            raise ValueError(
+                f"BrownConrady.undistort: {int(np.sum(bad))} point(s), e.g. ({worst[0]:.3f}, {worst[1]:.3f}) px, "
+                "lie outside the invertible region of the model"
+            )
+        return c * xd, c * yd
 
 
 @dataclass(frozen=True, eq=False)
@@ -348,11 +428,18 @@ class PlaneCamera:
 
     def jacobian(self, points_mm: np.ndarray) -> np.ndarray:
         """d pixel / d world-mm at ``points_mm`` (..., 2): (..., 2, 2), px per mm."""
+        return self.world_to_pixel_with_jacobian(points_mm)[1]
+
+    def world_to_pixel_with_jacobian(self, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`world_to_pixel`, :meth:`jacobian`) at ``points_mm`` (..., 2): image pixels
+        (..., 2) and px per mm (..., 2, 2) from one evaluation of the homography and the
+        distortion (the same numbers as the two calls)."""
         p = as_points(points_mm, "points_mm")
-        jac = self.homography.jacobian(p)
-        if self.distortion is not None:
-            jac = self.distortion.jacobian(self.homography.apply(p)) @ jac
-        return jac
+        ideal, jac = self.homography.apply_with_jacobian(p)
+        if self.distortion is None:
+            return ideal, jac
+        pixel, dist_jac = self.distortion.distort_with_jacobian(ideal)
+        return pixel, dist_jac @ jac
 
     def px_per_mm(self, points_mm: np.ndarray) -> np.ndarray:
         """Local linear scale sqrt(|det J|) at ``points_mm`` (..., 2): (...,) px per mm."""

@@ -169,3 +169,29 @@ def test_contains_and_map_between():
     other = PlaneCamera(Homography(np.diag([4.0, -4.0, 1.0]) @ np.array([[1, 0, 0], [0, 1, -30.0], [0, 0, 1]])), 160, 120)
     world = np.array([[10.0, 1.0], [30.0, -2.0]])
     np.testing.assert_allclose(map_between(cam, other, cam.world_to_pixel(world)), other.world_to_pixel(world), atol=1e-9)
+
+
+def test_radial_undistort_reaches_the_root_of_the_general_newton():
+    # p1 = 1e-300 takes the general 2 x 2 Newton path with the same model to round-off
+    for k in ((-0.05, 0.0, 0.0), (-0.35, 0.12, 0.01), (0.2, -0.05, 0.0)):
+        radial = BrownConrady(800.0, 820.0, 960.0, 540.0, *k)
+        general = BrownConrady(800.0, 820.0, 960.0, 540.0, *k, p1=1e-300)
+        assert radial.is_radial and not general.is_radial
+        u, v = np.meshgrid(np.linspace(-0.5, 1919.5, 41), np.linspace(-0.5, 1079.5, 23))
+        observed = np.stack([u, v], axis=-1)
+        back = radial.undistort(observed)
+        np.testing.assert_allclose(back, general.undistort(observed), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(radial.distort(back), observed, rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="invertible"):
+        BrownConrady(100.0, 100.0, 0.0, 0.0, k1=-0.5).undistort(np.array([[10.0, 0.0], [np.nan, 1.0]]))
+
+
+def test_pixels_with_jacobian_are_the_two_calls_exactly():
+    rng = np.random.default_rng(6)
+    world = rng.uniform([-4, -10], [44, 10], (50, 2))
+    for cam in (_camera(), _camera(DIST), _camera(BrownConrady(1500.0, 1480.0, 955.0, 545.0, k1=-0.1))):
+        px, jac = cam.world_to_pixel_with_jacobian(world)
+        assert np.array_equal(px, cam.world_to_pixel(world)) and np.array_equal(jac, cam.jacobian(world))
+        ideal, hjac = cam.homography.apply_with_jacobian(world)
+        assert np.array_equal(ideal, cam.homography.apply(world))
+        assert np.array_equal(hjac, cam.homography.jacobian(world))
