@@ -51,25 +51,52 @@ def lit_runs(on: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
 
 
-def _shrink_ribbon(plus: np.ndarray, minus: np.ndarray, by_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Move a ribbon's edges inward by ``by_px`` (across it, and at its two ends along it).
+def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                    by_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Move ribbons' edges inward by ``by_px`` (across them, and at their two ends along them).
 
     cv2.fillPoly lights every pixel its outline touches as well as those inside, i.e. about
     half a pixel beyond the polygon all round; shrinking by half a pixel first makes the
     result the pixel-centre-inside rule to within the fixed-point rounding.
+
+    Ribbon r is rows starts[r] .. ends[r] (inclusive, ends[r] > starts[r]) of the edges
+    plus, minus (m, 2); ribbons do not share rows. Returns new (plus, minus); rows outside
+    every ribbon are shrunk across only. All ribbons at once, in the order one ribbon is
+    shrunk: across, then its start, then its end (a one-station ribbon's end moves along
+    its already moved start).
     """
     across = minus - plus
     width = np.linalg.norm(across, axis=1, keepdims=True)
     step = np.minimum(by_px, 0.5 * width) * across / np.maximum(width, 1e-12)
     plus, minus = plus + step, minus - step
-    for end, nxt in ((0, 1), (-1, -2)):
+    for end, nxt in ((starts, starts + 1), (ends, ends - 1)):
         along = 0.5 * ((plus[nxt] - plus[end]) + (minus[nxt] - minus[end]))
-        length = float(np.linalg.norm(along))
-        if length > 0:
-            d = min(by_px, 0.5 * length) * along / length
-            plus[end] = plus[end] + d
-            minus[end] = minus[end] + d
+        length = np.sqrt(along[:, 0] * along[:, 0] + along[:, 1] * along[:, 1])
+        moves = length > 0
+        if moves.any():
+            e = end[moves]
+            a = along[moves]
+            ln = length[moves][:, None]
+            d = np.minimum(by_px, 0.5 * ln) * a / ln
+            plus[e] = plus[e] + d
+            minus[e] = minus[e] + d
     return plus, minus
+
+
+def _polygons(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
+              to_projector: Callable[[np.ndarray], np.ndarray]) -> list[np.ndarray]:
+    """The fixed-point (1/16 px) projector polygons of the runs of lit stations (may be [])."""
+    runs = lit_runs(on)
+    if not runs:
+        return []
+    plus, minus = band_edges(xy_px, half_width_px)
+    n_b = plus.shape[0]
+    mapped = to_projector(np.concatenate([plus, minus])).reshape(2, n_b, 2)
+    bounds = np.asarray(runs, dtype=np.intp)
+    p, m = _shrink_ribbons(mapped[0], mapped[1], bounds[:, 0], bounds[:, 1], 0.5)
+    p_fixed = np.round(p * (1 << _SHIFT)).astype(np.int32)
+    m_fixed = np.round(m * (1 << _SHIFT)).astype(np.int32)
+    return [np.concatenate([p_fixed[a:b + 1], m_fixed[a:b + 1][::-1]]) for a, b in runs]
 
 
 def draw_mask(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
@@ -83,15 +110,49 @@ def draw_mask(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarr
     centre lies inside the footprint (to 1/16 px). Returns ``out``.
     """
     out[...] = 0
-    runs = lit_runs(on)
-    if not runs:
-        return out
-    plus, minus = band_edges(xy_px, half_width_px)
-    n_b = plus.shape[0]
-    mapped = to_projector(np.concatenate([plus, minus])).reshape(2, n_b, 2)
-    polys = []
-    for a, b in runs:
-        p, m = _shrink_ribbon(mapped[0, a:b + 1].copy(), mapped[1, a:b + 1].copy(), 0.5)
-        polys.append(np.round(np.concatenate([p, m[::-1]]) * (1 << _SHIFT)).astype(np.int32))
-    cv2.fillPoly(out, polys, int(value), lineType=cv2.LINE_8, shift=_SHIFT)
+    polys = _polygons(on, xy_px, half_width_px, to_projector)
+    if polys:
+        cv2.fillPoly(out, polys, int(value), lineType=cv2.LINE_8, shift=_SHIFT)
     return out
+
+
+class MaskCanvas:
+    """The projector image of a loop, redrawn every tick: :func:`draw_mask` that clears only
+    the rectangle the previous drawing could have lit instead of the whole image.
+
+    shape_hw: (H, W) of the projector; value: level of a lit pixel (1 .. 255). ``image``
+    (uint8 (H, W)) is the current drawing; nobody else may write to it (what lies outside
+    the remembered rectangle is known to be 0). Each drawing gives exactly the image
+    :func:`draw_mask` gives.
+    """
+
+    def __init__(self, shape_hw: tuple[int, int], value: int = 255):
+        self.image = np.zeros(shape_hw, dtype=np.uint8)
+        self.value = int(value)
+        self._lit_box: tuple[int, int, int, int] | None = None  # rows r0:r1, columns c0:c1
+
+    def clear(self) -> np.ndarray:
+        """Make the image dark; returns it."""
+        if self._lit_box is not None:
+            r0, r1, c0, c1 = self._lit_box
+            self.image[r0:r1, c0:c1] = 0
+            self._lit_box = None
+        return self.image
+
+    def draw(self, on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
+             to_projector: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """:func:`draw_mask` into ``image`` (arguments as there); returns the image."""
+        self.clear()
+        polys = _polygons(on, xy_px, half_width_px, to_projector)
+        if not polys:
+            return self.image
+        # fillPoly lights pixels its outline touches: within a pixel of the vertices' bounds
+        lo = np.min([pl.min(axis=0) for pl in polys], axis=0) >> _SHIFT
+        hi = np.max([pl.max(axis=0) for pl in polys], axis=0) >> _SHIFT
+        h, w = self.image.shape
+        c0, r0 = max(int(lo[0]) - 1, 0), max(int(lo[1]) - 1, 0)
+        c1, r1 = min(int(hi[0]) + 3, w), min(int(hi[1]) + 3, h)
+        if c0 < c1 and r0 < r1:  # else entirely outside the image: nothing to light
+            self._lit_box = (r0, r1, c0, c1)
+            cv2.fillPoly(self.image, polys, self.value, lineType=cv2.LINE_8, shift=_SHIFT)
+        return self.image

@@ -19,8 +19,9 @@ import numpy as np
 from labctl.calibration_files import CalibrationSet
 from labctl.control import Controller, make_controller
 from labctl.frames import ThermalFrame, VisibleFrame
-from labctl.mask import draw_mask
+from labctl.mask import MaskCanvas
 from labctl.perception import (PerceptionConfig, measure_shape, reconstruct_kbar, sample_temperature, track)
+from labctl.perception.tracking import track_world_mm
 from labctl.program import ProgramRunner
 from labctl.protocol import Protocol
 from labctl.safety import SafetyInputs, SafetyLimits, SafetyState, evaluate
@@ -103,8 +104,10 @@ class Pipeline:
                                    max_stale_s=settings.max_stale_s,
                                    min_track_quality=settings.min_track_quality,
                                    max_run_s=protocol.limits.max_run_s or float("inf"))
-        self.mask = np.zeros(projector_shape, dtype=np.uint8)
         self.mask_value = max(1, round(255 * protocol.control.power))
+        self._canvas = MaskCanvas(projector_shape, self.mask_value)
+        #: the projector image (the same array every tick, redrawn in place)
+        self.mask = self._canvas.image
         n = self.stations.size
         self.state = PipelineState(controller_state=self.controller.initial_state(n),
                                    safety_state=SafetyState.initial(n))
@@ -171,11 +174,11 @@ class Pipeline:
         st.recent_alpha_measured.append(alpha_measured)
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 
-        half_width_px = 0.5 * tr.width_px + self.protocol.control.mask_margin_mm * _px_per_mm(cal, tr)
         if tr.found:
-            draw_mask(lit, tr.xy_px, half_width_px, cal.visible_to_projector, self.mask, self.mask_value)
+            half_width_px = 0.5 * tr.width_px + self.protocol.control.mask_margin_mm * _px_per_mm(cal, tr)
+            self._canvas.draw(lit, tr.xy_px, half_width_px, cal.visible_to_projector)
         else:
-            self.mask.fill(0)
+            self._canvas.clear()
         ms["mask"] = 1e3 * (clock() - t5)
         st.prev_track = tr
 
@@ -210,5 +213,5 @@ def measured_amplitude(kbar_per_L: np.ndarray, q: np.ndarray, valid: np.ndarray)
 
 def _px_per_mm(cal: CalibrationSet, tr: Track) -> float:
     """Visible px per world mm near the strip's centre (the scale of the mask margin)."""
-    centre = tr.xy_px[tr.n // 2:tr.n // 2 + 1]
-    return float(np.mean(cal.visible.px_per_mm(cal.visible.pixel_to_world(centre))))
+    c = tr.n // 2
+    return float(cal.visible.px_per_mm(track_world_mm(tr, cal.visible)[c:c + 1])[0])

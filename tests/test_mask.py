@@ -75,3 +75,58 @@ def test_mask_value_sets_the_projector_level():
     out = np.zeros((1080, 1920), np.uint8)
     draw_mask(np.ones(50, bool), straight_track(), 4.0, lambda p: p, out, value=102)
     assert set(np.unique(out)) == {0, 102}
+
+
+def _shrink_one_ribbon(plus, minus, by_px):
+    """The reference: one ribbon shrunk across, then at its start, then at its end."""
+    across = minus - plus
+    width = np.linalg.norm(across, axis=1, keepdims=True)
+    step = np.minimum(by_px, 0.5 * width) * across / np.maximum(width, 1e-12)
+    plus, minus = plus + step, minus - step
+    for end, nxt in ((0, 1), (-1, -2)):
+        along = 0.5 * ((plus[nxt] - plus[end]) + (minus[nxt] - minus[end]))
+        length = float(np.linalg.norm(along))
+        if length > 0:
+            d = min(by_px, 0.5 * length) * along / length
+            plus[end] = plus[end] + d
+            minus[end] = minus[end] + d
+    return plus, minus
+
+
+def test_shrinking_all_ribbons_at_once_matches_one_at_a_time():
+    from labctl.mask import _shrink_ribbons
+
+    rng = np.random.default_rng(11)
+    xy = np.cumsum(rng.normal([8.0, 0.0], 2.0, (40, 2)), axis=0)
+    plus, minus = band_edges(xy, rng.uniform(0.2, 6.0, 40))
+    runs = lit_runs(rng.random(40) < 0.5) + [(39, 40)]  # one-station runs included
+    runs = sorted(set(runs))
+    starts = np.array([a for a, _ in runs])
+    ends = np.array([b for _, b in runs])
+    p_all, m_all = _shrink_ribbons(plus, minus, starts, ends, 0.5)
+    for a, b in runs:
+        p_ref, m_ref = _shrink_one_ribbon(plus[a:b + 1].copy(), minus[a:b + 1].copy(), 0.5)
+        np.testing.assert_allclose(p_all[a:b + 1], p_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(m_all[a:b + 1], m_ref, rtol=0, atol=1e-12)
+
+
+def test_mask_canvas_redraws_exactly_what_draw_mask_draws():
+    from labctl.mask import MaskCanvas
+
+    rng = np.random.default_rng(5)
+    H = Homography(np.array([[1.02, 0.01, 37.0], [-0.02, 0.99, 12.0], [1e-5, -2e-5, 1.0]]))
+    canvas = MaskCanvas((1080, 1920), value=77)
+    for k in range(40):
+        n = int(rng.integers(2, 120))
+        t = np.linspace(0.0, 1.0, n)
+        # some drawings reach beyond the image on either side
+        xy = np.stack([rng.uniform(-600, 400) + rng.uniform(300, 2500) * t,
+                       rng.uniform(-100, 1200) - rng.uniform(-300, 300) * np.sin(np.pi * t)], axis=1)
+        on = rng.random(n) < rng.uniform(0.05, 0.95)
+        hw = rng.uniform(0.3, 20.0)
+        ref = np.zeros((1080, 1920), np.uint8)
+        draw_mask(on, xy, hw, H.apply, ref, value=77)
+        if k % 9 == 4:
+            assert not canvas.clear().any()
+        assert canvas.draw(on, xy, hw, H.apply) is canvas.image
+        assert np.array_equal(canvas.image, ref)
