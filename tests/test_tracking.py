@@ -318,3 +318,23 @@ def test_stages_accept_the_whole_perception_config_and_reuse_world_positions(up_
     # following from a track with other stations resamples it by its labels
     out = track(img, trk, GEO, CAM, CFG)
     assert out.n == CFG.n_stations and ps.rms(errors_px(out, eq)[np.abs(out.s) < AWAY]) <= 0.1
+
+
+@pytest.mark.parametrize("shift_mm", [0.0, 10.0])
+def test_profiles_read_only_the_blocks_near_the_strip(shift_mm, monkeypatch):
+    # Converting only each block's box of the frame (the rest of the float copy is left
+    # unset) must give exactly the profiles of converting the whole box, also where the
+    # samples leave the frame and the border replication reads the frame's edge.
+    from labctl.perception import tracking as tr_mod
+
+    eq = ps.arch("up")
+    cam = ps.shifted_visible(shift_mm) if shift_mm else CAM
+    img = ps.render_visible(ps.stations_mm(eq), seed=17, camera=cam)
+    prior = track(img, None, GEO, cam, CFG)
+    moved = Track(prior.s, prior.xy_px + [0.0, 3.0], prior.tangent_rad, prior.valid, prior.width_px, prior.quality)
+    blocks = track_with_details(img, moved, GEO, cam, CFG)
+    monkeypatch.setattr(tr_mod, "_ROI_BLOCK", 10 ** 6)  # one block: the whole box
+    whole = track_with_details(img, moved, GEO, cam, CFG)
+    assert blocks[0].found and np.array_equal(blocks[0].xy_px, whole[0].xy_px)
+    assert np.array_equal(blocks[1].station_flags, whole[1].station_flags)
+    assert np.array_equal(blocks[1].edge_snr, whole[1].edge_snr, equal_nan=True)

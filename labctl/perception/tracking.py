@@ -189,7 +189,8 @@ class HermiteCurve:
     def length(self) -> float:
         return float(self.cum_len[-1])
 
-    def _eval(self, k: np.ndarray, tau: np.ndarray, derivative: bool) -> np.ndarray:
+    def _eval_both(self, k: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(points, d point / d tau) (j, 2) at parameters tau (j,) in segments k (j,)."""
         t = tau[:, None]
         p0 = self.knots[k]
         p1 = self.knots[k + 1]
@@ -197,17 +198,9 @@ class HermiteCurve:
         m0 = self.tangents[k] * hk
         m1 = self.tangents[k + 1] * hk
         t2 = t * t
-        if not derivative:
-            t3 = t2 * t
-            return (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * p1 + (t3 - t2) * m1
-        return (6 * t2 - 6 * t) * (p0 - p1) + (3 * t2 - 4 * t + 1) * m0 + (3 * t2 - 2 * t) * m1
-
-    def _partial_length(self, k: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        out = np.zeros(k.shape)
-        for x, w in zip(_GL_X, _GL_W):
-            d = self._eval(k, tau * x, True)
-            out += w * np.sqrt(np.einsum("ij,ij->i", d, d))
-        return out * tau
+        t3 = t2 * t
+        pts = (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * p1 + (t3 - t2) * m1
+        return pts, (6 * t2 - 6 * t) * (p0 - p1) + (3 * t2 - 4 * t + 1) * m0 + (3 * t2 - 2 * t) * m1
 
     def at_lengths(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (j, 2), unit tangents (j, 2), segment index (j,)) at arc lengths (j,)
@@ -218,8 +211,7 @@ class HermiteCurve:
         # Arc length is linear in tau to O(h^2 kappa^2) within a segment (chord-length
         # parameter, Bessel tangents): 1e-6 of a segment for the arch.
         tau = np.minimum(np.maximum(into / np.maximum(self.seg_len[k], 1e-300), 0.0), 1.0)
-        pts = self._eval(k, tau, False)
-        d = self._eval(k, tau, True)
+        pts, d = self._eval_both(k, tau)
         tan = d / np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-300)[:, None]
         return pts, tan, k
 
@@ -252,9 +244,25 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
         tan[0] = start_tangent
     if end_tangent is not None:
         tan[-1] = end_tangent
-    part = HermiteCurve(p, h, tan, h, np.zeros(m))
-    seg = part._partial_length(np.arange(m - 1), np.ones(m - 1))
+    seg = _segment_lengths(p, h, tan)
     return HermiteCurve(p, h, tan, seg, np.concatenate([[0.0], np.cumsum(seg)]))
+
+
+def _segment_lengths(p: np.ndarray, h: np.ndarray, tan: np.ndarray) -> np.ndarray:
+    """(m-1,) arc length of every segment of the curve through knots p (m, 2) with chords h
+    and knot tangents tan: 3-point Gauss-Legendre quadrature of |d point / d tau| over
+    each segment."""
+    p0, p1 = p[:-1], p[1:]
+    hk = h[:, None]
+    m0 = tan[:-1] * hk
+    m1 = tan[1:] * hk
+    dp = p0 - p1
+    out = np.zeros(h.shape)
+    for x, w in zip(_GL_X.tolist(), _GL_W.tolist()):
+        t2 = x * x
+        d = (6 * t2 - 6 * x) * dp + (3 * t2 - 4 * x + 1) * m0 + (3 * t2 - 2 * x) * m1
+        out += w * np.sqrt(np.einsum("ij,ij->i", d, d))
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -317,7 +325,7 @@ def _robust_sigma(x: np.ndarray) -> float:
     x = x[np.isfinite(x)]
     if x.size == 0:
         return math.nan
-    return 1.4826 * float(np.median(np.abs(x - np.median(x))))
+    return 1.4826 * _median(np.abs(x - _median(x)))
 
 
 def _as_mono(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -388,6 +396,49 @@ def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, heig
     return np.stack([lo, hi], axis=1)
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D array without NaNs (the same number, by one partition)."""
+    k = x.size // 2
+    if x.size % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float(0.5 * (part[k - 1] + part[k]))
+
+
+#: stations per block whose bounding box is converted to float32 for the profile sampling
+_ROI_BLOCK = 12
+
+
+def _float_roi(img: np.ndarray, corners_x: np.ndarray, corners_y: np.ndarray, r0: int, r1: int, c0: int,
+               c1: int) -> np.ndarray:
+    """A float32 copy of img[r0:r1, c0:c1] that holds the image only near the samples.
+
+    corners_x, corners_y: (n, 4) the corners of each station's patch of samples (absolute
+    px); r0:r1, c0:c1 the box of all of them (clipped to the frame). The region around each
+    block of ``_ROI_BLOCK`` stations (their bounding box, a pixel beyond the bilinear reach)
+    is converted; the rest of the copy is never read by cv2.remap with BORDER_REPLICATE (a
+    patch lies inside its corners' box; a sample beyond the frame reads the clamped pixel,
+    which is in its block's clipped box), so it is left unset. The box of a curved strip is
+    mostly empty: converting only the blocks reads a fraction of the frame.
+    """
+    n = corners_x.shape[0]
+    roi = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
+    starts = np.arange(0, n, _ROI_BLOCK)
+    lo_x = np.floor(np.minimum.reduceat(corners_x.min(axis=1), starts)).astype(np.int64) - 1
+    hi_x = np.ceil(np.maximum.reduceat(corners_x.max(axis=1), starts)).astype(np.int64) + 2
+    lo_y = np.floor(np.minimum.reduceat(corners_y.min(axis=1), starts)).astype(np.int64) - 1
+    hi_y = np.ceil(np.maximum.reduceat(corners_y.max(axis=1), starts)).astype(np.int64) + 2
+    # Clipped so that a block beyond the frame keeps the edge pixels that the border
+    # replication reads in its place (never an empty box).
+    np.clip(lo_x, c0, c1 - 1, out=lo_x)
+    np.clip(hi_x, c0 + 1, c1, out=hi_x)
+    np.clip(lo_y, r0, r1 - 1, out=lo_y)
+    np.clip(hi_y, r0 + 1, r1, out=hi_y)
+    for xa, xb, ya, yb in zip(lo_x.tolist(), hi_x.tolist(), lo_y.tolist(), hi_y.tolist()):
+        roi[ya - r0:yb - r0, xa - c0:xb - c0] = img[ya:yb, xa:xb]
+    return roi
+
+
 def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
                       search_px: float, cfg: TrackingConfig, polarity_hint: int,
                       noise: float | None = None) -> _Profiles:
@@ -415,12 +466,11 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     # Inside the image: the frame is convex, so the outer two lines decide for all lines;
     # along each line the inside part is the interval of t where both coordinates are in.
     t_in = _inside_interval(base[:, [0, -1], :], normals_px, width, height)  # (n, 2): lo, hi
-    inside = (t[None, :] >= t_in[:, 0:1]) & (t[None, :] <= t_in[:, 1:2])  # (n, K)
     # Remap from a float32 copy of the region the samples cover only (the bounding box of
     # the corner samples of every station's patch).
     corners = base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normals_px[:, None, None, :]
-    cx = corners[..., 0]
-    cy = corners[..., 1]
+    cx = corners[..., 0].reshape(n, 4)
+    cy = corners[..., 1].reshape(n, 4)
     c0 = max(0, int(math.floor(cx.min())) - 1)
     c1 = min(width, int(math.ceil(cx.max())) + 2)
     r0 = max(0, int(math.floor(cy.min())) - 1)
@@ -428,7 +478,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     if c1 <= c0 or r1 <= r0:
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    roi = img[r0:r1, c0:c1].astype(np.float32)
+    roi = _float_roi(img, cx, cy, r0, r1, c0, c1)
     t32 = t.astype(np.float32)
     nx = normals_px[:, None, None, 0].astype(np.float32)
     ny = normals_px[:, None, None, 1].astype(np.float32)
@@ -442,20 +492,20 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     # see the same band; every 4th station is enough) or, with one line, from second
     # differences.
     sub = slice(None, None, 4)
-    if noise is not None:
-        pass
-    elif nl >= 2:
-        # The outer lines see the same band: their difference is noise, except at the few
-        # samples on edges (robust: the 68th percentile of |difference| is sqrt(2) sigma).
-        diff = np.abs(samples[sub, 0, :] - samples[sub, -1, :])[inside[sub]]
-        if diff.size:
-            k = int(0.6827 * (diff.size - 1))
-            noise = float(np.partition(diff, k)[k]) / math.sqrt(2.0) / math.sqrt(nl)
+    if noise is None:
+        inside = (t[None, :] >= t_in[sub, 0:1]) & (t[None, :] <= t_in[sub, 1:2])  # (n / 4, K)
+        if nl >= 2:
+            # The outer lines see the same band: their difference is noise, except at the few
+            # samples on edges (robust: the 68th percentile of |difference| is sqrt(2) sigma).
+            diff = np.abs(samples[sub, 0, :] - samples[sub, -1, :])[inside]
+            if diff.size:
+                k = int(0.6827 * (diff.size - 1))
+                noise = float(np.partition(diff, k)[k]) / math.sqrt(2.0) / math.sqrt(nl)
+            else:
+                noise = math.nan
         else:
-            noise = math.nan
-    else:
-        d2 = prof[sub, 2:] - 2.0 * prof[sub, 1:-1] + prof[sub, :-2]
-        noise = _robust_sigma(d2[inside[sub, 1:-1]]) / math.sqrt(6.0)
+            d2 = prof[sub, 2:] - 2.0 * prof[sub, 1:-1] + prof[sub, :-2]
+            noise = _robust_sigma(d2[inside[:, 1:-1]]) / math.sqrt(6.0)
     noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
     deriv = np.zeros_like(prof)
     if cfg.smooth_profiles:
@@ -467,11 +517,12 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
                           + np.float32(2.0) * (prof[:, 4:-2] - prof[:, 2:-4])) * np.float32(1.0 / 32.0)
     else:
         deriv[:, 1:-1] = np.float32(0.5) * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
+    flat = deriv.ravel()  # gathers below index it at row * k_len + column
+    row0 = (np.arange(n) * k_len)[:, None]
     # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
     centre_k = reach + np.arange(-search, search + 1)
-    lo_idx = centre_k[None, :] - h_int[:, None]
-    hi_idx = centre_k[None, :] + h_int[:, None]
-    score = np.take_along_axis(deriv, hi_idx, axis=1) - np.take_along_axis(deriv, lo_idx, axis=1)
+    at_centre = row0 + centre_k[None, :]
+    score = flat[at_centre + h_int[:, None]] - flat[at_centre - h_int[:, None]]
     if cfg.polarity == "dark":
         pol = 1
     elif cfg.polarity == "bright":
@@ -482,36 +533,45 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         pol = 1 if best_dark >= best_bright else -1
         if polarity_hint and best_dark == best_bright:
             pol = polarity_hint
-    score = pol * score
+    if pol < 0:
+        score = -score
     best = np.argmax(score, axis=1)
     at_limit = (best == 0) | (best == score.shape[1] - 1)
     c_k = centre_k[best]
-    # 2. Each edge: extremum of the (signed) derivative near its predicted place.
+    # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
+    # edges at once: rows 0 .. n-1 the falling (-pol) edge at c - h, n .. 2n-1 the other.
     win = np.arange(-ew, ew + 1)
-    edges = []
-    for sign, centre in ((-pol, c_k - h_int), (pol, c_k + h_int)):
-        idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
-        vals = sign * np.take_along_axis(deriv, idx, axis=1)
-        m = idx[np.arange(n), np.argmax(vals, axis=1)]
-        rows = np.arange(n)
-        g_m = sign * deriv[rows, m - 1].astype(np.float64)
-        g_0 = sign * deriv[rows, m].astype(np.float64)
-        g_p = sign * deriv[rows, m + 1].astype(np.float64)
-        delta, sigma, peak = _gauss_peak(g_m, g_0, g_p)
-        pos = t[m] + delta
-        step = peak * math.sqrt(2.0 * math.pi) * sigma
-        edges.append((pos, step, sigma * math.sqrt(2.0 * math.pi), m))
-    (pa, ha, sa, ma), (pb, hb, sb, mb) = edges
+    centre = np.concatenate([c_k - h_int, c_k + h_int])
+    sign = np.repeat(np.array([-pol, pol], dtype=np.float32), n)
+    rows2 = np.concatenate([row0[:, 0], row0[:, 0]])
+    idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
+    vals = flat[rows2[:, None] + idx]
+    vals *= sign[:, None]
+    m = idx[np.arange(2 * n), np.argmax(vals, axis=1)]
+    at = rows2 + m
+    sign64 = sign.astype(np.float64)
+    g_m = sign64 * flat[at - 1].astype(np.float64)
+    g_0 = sign64 * flat[at].astype(np.float64)
+    g_p = sign64 * flat[at + 1].astype(np.float64)
+    delta, sigma, peak = _gauss_peak(g_m, g_0, g_p)
+    pos = t[m] + delta
+    step = peak * math.sqrt(2.0 * math.pi) * sigma
+    spread2 = sigma * math.sqrt(2.0 * math.pi)
+    pa, pb = pos[:n], pos[n:]
+    ha, hb = step[:n], step[n:]
+    ma, mb = m[:n], m[n:]
     offset = 0.5 * (pa + pb)
     width_m = pb - pa
     with np.errstate(invalid="ignore", divide="ignore"):
         snr = np.minimum(ha, hb) / noise
         asym = np.maximum(ha, hb) / np.minimum(ha, hb)
-    spread = np.maximum(sa, sb)
-    # 3. Tests.
-    kk = np.arange(k_len)[None, :]
-    used = (kk >= (ma - 3)[:, None]) & (kk <= (mb + 3)[:, None])
-    out = (used & ~inside).any(axis=1) | ~inside[:, reach]
+    spread = np.maximum(spread2[:n], spread2[n:])
+    # 3. Tests. Out of frame: a sample the edges used (from 3 before the first edge's peak to
+    # 3 after the second's) or the centre lies outside the image's interval of t.
+    t_lo = t[ma - 3]
+    t_hi = t[mb + 3]
+    used_out = (ma - 3 <= mb + 3) & ((t_lo < t_in[:, 0]) | (t_hi > t_in[:, 1]))
+    out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
     status[out] |= ST_OUT_OF_FRAME
     no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
     status[no_edges & ~out] |= ST_NO_EDGES
@@ -651,7 +711,7 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     is_measured = np.zeros(n, dtype=bool)
     is_measured[idx] = True
     # single unmeasured station between two measured ones
-    lone = ~is_measured & np.r_[False, is_measured[:-2] & is_measured[2:], False]
+    lone = ~is_measured & np.concatenate([[False], is_measured[:-2] & is_measured[2:], [False]])
     flags[lone] |= ST_INTERPOLATED
     valid |= lone
     near_clamp = (s - s[0] <= cfg.clamp_margin_mm / L + 1e-12) | (s[-1] - s <= cfg.clamp_margin_mm / L + 1e-12)
@@ -797,7 +857,7 @@ def _acquire_seed(img: np.ndarray, geometry: StripGeometry, visible: PlaneCamera
         return None, 0
     # Re-place at the requested stations: resample the coarse polyline by arc length.
     knots = coarse.world_mm
-    keep = np.r_[True, np.any(np.diff(knots, axis=0) != 0, axis=1)]
+    keep = np.concatenate([[True], np.any(np.diff(knots, axis=0) != 0, axis=1)])
     curve = hermite_curve(knots[keep])
     world, _, _ = curve.at_lengths((s + 0.5) * curve.length)
     return world, pol
@@ -815,26 +875,33 @@ def _coarse_cfg(cfg: TrackingConfig) -> TrackingConfig:
 
 def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visible: PlaneCamera,
             cfg: TrackingConfig, s: np.ndarray, first_search_px: float, polarity_hint: int, min_passes: int = 1,
-            half_w: np.ndarray | None = None):
+            half_w: np.ndarray | None = None, prior_px: np.ndarray | None = None):
     """Run the refinement passes from a prior centreline (n, 2) world mm.
 
     min_passes: passes run even when converged earlier (2 after acquisition: the seed is
     rough, and the last pass's residual must be about a measured curve). half_w: the
-    band's apparent half widths at the prior (n,) px, if known.
+    band's apparent half widths at the prior (n,) px, if known. prior_px: the prior's
+    pixels ``visible.world_to_pixel(world_mm)``, if known (a previous track's).
 
-    Returns (stations, profiles of the last pass, half widths, passes run, station pixels)
-    or (None, profiles, half widths, passes, None) when too few stations were measured.
+    Returns (stations, profiles of the last pass, half widths, passes run, station pixels,
+    their unit tangents) or (None, profiles, half widths, passes, None, None) when too few
+    stations were measured.
     """
     search = first_search_px
     stations = None
     prof = None
     noise = None
     new_px = None
+    new_tang = None
     passes = 0
+    centres = prior_px
+    tang = None
     for p in range(cfg.refine_passes):
         passes = p + 1
-        centres = visible.world_to_pixel(world_mm)
-        tang = unit_tangents(centres)
+        if centres is None:
+            centres = visible.world_to_pixel(world_mm)
+        if tang is None:
+            tang = unit_tangents(centres)
         normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
         if half_w is None:
             half_w = apparent_half_width_px(visible, world_mm, geometry.band_width_mm)
@@ -844,15 +911,15 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         prof.residual = resid
         measured = (status & _FAILED) == 0
         if measured.mean() < cfg.min_valid_fraction:
-            return None, prof, half_w, passes, None
+            return None, prof, half_w, passes, None, None
         points_px = centres + np.where(measured, prof.offset, 0.0)[:, None] * normals
         try:
             points_mm = visible.pixel_to_world(np.where(measured[:, None], points_px, centres))
         except ValueError:
-            return None, prof, half_w, passes, None
+            return None, prof, half_w, passes, None, None
         stations = _place_stations(points_mm, measured, status, geometry, s, cfg)
         if stations is None:
-            return None, prof, half_w, passes, None
+            return None, prof, half_w, passes, None, None
         # Converged when the profiles were centred well enough (the edge positions do not
         # depend on where in its window the band sits) and aimed along the new normals
         # (a profile crossing the band obliquely by a small angle gives the same midpoint).
@@ -866,7 +933,8 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
                 and float(np.max(turn[measured])) <= math.sin(cfg.converge_rad)):
             break
         search = min(search, cfg.edge_window_px + cfg.converge_px)
-    return stations, prof, half_w, passes, new_px
+        centres, tang = new_px, new_tang  # what the next pass would compute from world_mm
+    return stations, prof, half_w, passes, new_px, new_tang
 
 
 def _run_flags(bad: np.ndarray, s: np.ndarray) -> list[str]:
@@ -920,10 +988,14 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
         hit = _memo(prev, visible)
         prior_half_w = hit[3] if hit is not None and hit[3].shape == (n,) else None
         if prior is not None:
-            if prev.n != n or not np.allclose(prev.s, s):
+            # the previous track's pixels are the camera's image of its remembered world positions
+            prior_px = prev.xy_px if hit is not None else None
+            if prev.n != n or not (np.array_equal(prev.s, s) or np.allclose(prev.s, s)):
                 # a track with other stations: resample it by its own labels
                 prior = np.stack([np.interp(s, prev.s, prior[:, 0]), np.interp(s, prev.s, prior[:, 1])], axis=1)
-            result = _refine(img, prior, geometry, visible, cfg, s, cfg.search_px, 0, half_w=prior_half_w)
+                prior_px = None
+            result = _refine(img, prior, geometry, visible, cfg, s, cfg.search_px, 0, half_w=prior_half_w,
+                             prior_px=prior_px)
             if result[0] is None:
                 mode = "reacquire"
                 result = None
@@ -935,8 +1007,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
                          min_passes=min(2, cfg.refine_passes))
         if result[0] is None:
             return _lost(n, s, mode, geometry, visible, result[1], result[3])
-    stations, prof, half_w, passes, xy = result
-    tang = unit_tangents(xy)
+    stations, prof, half_w, passes, xy, tang = result
     valid = stations.valid
     flags_st = stations.flags
     measured = (flags_st & _FAILED) == 0
@@ -960,7 +1031,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     fit_factor = 1.0 if not math.isfinite(resid) else min(1.0, 0.25 * cfg.outlier_px / max(resid, 1e-12))
     quality = float(np.mean(measured | ((flags_st & ST_CLAMP) != 0))) * fit_factor
     trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=valid,
-                width_px=float(np.nanmedian(width_meas)) if np.any(measured) else math.nan,
+                width_px=_median(prof.width[measured]) if np.any(measured) else math.nan,
                 quality=quality, found=True, flags=tuple(flags))
     det = TrackDetails(mode=mode, station_flags=flags_st, world_mm=stations.world_mm, length_mm=stations.length_mm,
                        labelling=stations.labelling, polarity=prof.polarity, width_px=width_meas,
