@@ -1,6 +1,7 @@
 """Speed against error of perception (labctl.perception) on the default simulated scene.
 
     python bench/perception.py [--repeats N]
+    python bench/perception.py --session SESSION.h5 [--ticks N] [--repeats N]
 
 Scene: the lab's rig (sim.optics.default_rig_optics: 1920 x 1080 visible, 160 x 120 or
 640 x 480 thermal), the unstimulated up arch at eps = 0.012 (sim.elastica), renderers'
@@ -15,6 +16,13 @@ ground truth:
 - centreline: RMS distance of the stations from their true material points, |s| < 0.45, px;
 - centre height: |h - h_true| in visible px; curvature: RMS over all stations, 1/L;
 - T: RMS over valid stations at least 2 thermal px wide, K; modes: max |a_i - a_i,true|.
+
+With ``--session``, the loop's whole pipeline (labctl.pipeline.Pipeline.step: track, shape,
+sample, reconstruct, decide, mask) runs on the first ``--ticks`` ticks of a session recorded
+by ``labctl sim --out`` (its frames, configuration and calibration, as ``labctl replay`` builds
+it), ``--repeats`` times from a fresh pipeline; per tick and stage the median over the repeats
+of the thread's CPU time is taken, and the table gives the median and p90 over the ticks. The
+decisions are compared with the recorded ones (lit stations and projector pixels).
 
 Numbers depend on the machine and on its load: the header says what it was.
 """
@@ -292,12 +300,110 @@ def bench_tick(sc: Scene, repeats: int) -> str:
                  ["thermal", "median ms", "p90 ms", "min ms", "cpu median ms"], rows)
 
 
+def bench_session(path: str, n_ticks: int, repeats: int) -> str:
+    """The pipeline's CPU time per stage on a recorded session's frames (module docstring)."""
+    import json
+
+    import labctl.pipeline as lp
+    from labctl.cli import _experiment as X
+    from labctl.cli.replay import _calibration
+    from labctl.config import Section, parse_yaml_text
+    from labctl.calibration_files import load_calibration_set
+    from labctl.perception import perception_config_from_section
+    from labctl.protocol import parse_protocol
+    from labctl.recording.reader import SessionReader
+    from labctl.replay import ReplayRig
+    from labctl.strip import StripGeometry
+
+    reader = SessionReader(path)
+    protocol = parse_protocol(Section(parse_yaml_text(reader.snapshot("protocol").text), f"{path}:/config/protocol"))
+    pipe_cfg = json.loads(reader.snapshot("pipeline").text)
+    perception = perception_config_from_section(Section(pipe_cfg["perception"], "session"))
+    geometry = StripGeometry(**pipe_cfg["geometry"])
+    calibration = _calibration(reader, None, load_calibration_set)
+    n = min(n_ticks, reader.n_ticks)
+    rig = ReplayRig.open(reader, 0.111, tuple(pipe_cfg["projector_shape"]), n)
+    t_loop = np.asarray(rig.ticks["t_loop_s"], dtype=float)
+    frames = []
+    for k in range(n):
+        rig.visible._c.k = k
+        frames.append((rig.visible.latest(0.0), rig.thermal.latest(0.0)))
+    masks = [reader.frame_at_tick("mask", k) for k in range(n)] if "mask" in reader.streams else [None] * n
+    masks = [None if m is None else m.image for m in masks]
+    import labctl.mask as lm
+
+    stages = ("track", "shape", "sample", "reconstruct", "mask")
+    # the functions each stage of Pipeline.step calls (the mask stage: its margin's scale and
+    # the drawing or clearing); only the outermost timed call counts
+    wrapped = [(lp, "track", "track"), (lp, "measure_shape", "shape"), (lp, "sample_temperature", "sample"),
+               (lp, "reconstruct_kbar", "reconstruct"), (lp, "_px_per_mm", "mask"), (lp, "draw_mask", "mask")]
+    if hasattr(lm, "MaskCanvas"):
+        wrapped += [(lm.MaskCanvas, "draw", "mask"), (lm.MaskCanvas, "clear", "mask")]
+    wrapped = [w for w in wrapped if hasattr(w[0], w[1])]
+    originals = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in wrapped]
+    cpu = np.zeros((repeats, n, len(stages) + 2))  # stages, decide (the rest), total
+    acc = {}
+    depth = [0]
+
+    def timed_stage(name, fn):
+        def call(*a, **kw):
+            depth[0] += 1
+            c0 = time.thread_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                depth[0] -= 1
+                if depth[0] == 0:
+                    acc[name] = acc.get(name, 0.0) + time.thread_time() - c0
+        return call
+
+    mismatch_ticks = mismatch_px = 0
+    try:
+        for (owner, attr, fn), (_, _, name) in zip(originals, wrapped):
+            setattr(owner, attr, timed_stage(name, fn))
+        for r in range(repeats):
+            pipe = X.build_pipeline(protocol, calibration, geometry, rig.projector.size_px,
+                                    ambient_c=float(pipe_cfg["settings"]["ambient_c"]), perception=perception)
+            for k in range(n):
+                acc.clear()
+                c0 = time.thread_time()
+                out = pipe.step(float(t_loop[k]), *frames[k])
+                total = time.thread_time() - c0
+                row = [acc.get(sname, 0.0) for sname in stages]
+                cpu[r, k, :len(stages)] = row
+                cpu[r, k, -2] = total - sum(row)
+                cpu[r, k, -1] = total
+                if r == 0:
+                    lit_rec = rig.ticks["lit"][k]
+                    px = 0 if masks[k] is None else int(np.count_nonzero(masks[k] != out.mask))
+                    if px or not np.array_equal(lit_rec, out.lit):
+                        mismatch_ticks += 1
+                        mismatch_px += px
+    finally:
+        for owner, attr, fn in originals:
+            setattr(owner, attr, fn)
+        reader.close()
+    per_tick = 1e3 * np.median(cpu, axis=0)  # (n, stages + 2) ms
+    names = list(stages) + ["decide", "total"]
+    rows = [[nm, f"{np.median(per_tick[:, i]):.3f}", f"{np.percentile(per_tick[:, i], 90):.3f}",
+             f"{np.mean(per_tick[:, i]):.3f}"] for i, nm in enumerate(names)]
+    title = (f"Pipeline.step on {n} ticks of {path} (CPU ms per tick, median over {repeats} repeats; "
+             f"ticks whose decisions or mask differ from the recording: {mismatch_ticks}, "
+             f"projector pixels differing: {mismatch_px})")
+    return table(title, ["stage", "median ms", "p90 ms", "mean ms"], rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30, help="calls per timing and frame (median taken)")
+    ap.add_argument("--session", help="time the whole pipeline on this recorded session (labctl sim --out)")
+    ap.add_argument("--ticks", type=int, default=400, help="with --session: ticks replayed")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     print(f"bench/perception.py -- {machine()}")
+    if args.session:
+        print(bench_session(args.session, args.ticks, args.repeats), flush=True)
+        return 0
     print(f"reference workload (fixed numpy loop): {reference_ms():.2f} ms before the run")
     t0 = time.perf_counter()
     sc = Scene()
