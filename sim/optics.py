@@ -49,6 +49,8 @@ __all__ = [
     "band_edges_px",
     "Coverage",
     "band_coverage",
+    "ColumnWindows",
+    "column_windows",
     "rect_coverage",
     "ProjectedStations",
     "project_stations",
@@ -499,11 +501,11 @@ def _sum_sub_columns(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _column_coverage(
+def _column_windows(
     ea: np.ndarray, eb: np.ndarray, width: int, height: int, n_sub: int,
     centre: np.ndarray | None, values: np.ndarray | None, iso: np.ndarray | None = None,
-) -> Coverage | None:
-    """Coverage of the region between edge curves ``ea`` and ``eb`` ((m, 2), u increasing),
+) -> "ColumnWindows | None":
+    """The edge windows (:class:`ColumnWindows`) of the region between edge curves ``ea`` and ``eb`` ((m, 2), u increasing),
     each a function v(u), over pixel columns; the band is cut square (in u) where the
     shorter edge ends. With ``values`` (m,) given at the ``centre`` points (m, 2), u
     increasing, also the integral of the value carried along the band; iso (m,) is the
@@ -562,10 +564,8 @@ def _column_coverage(
     lo = np.floor(c_min + 0.5).astype(np.int64)  # first row each edge touches, (edge, column)
     k = int((np.floor(c_max + 0.5) - lo).max()) + 1
     separate = bool(np.all(lo[1] >= lo[0] + k))
-    row0 = int(lo[0].min())
-    nrow = int(lo.max()) + k - row0
-    if nrow >= 32767:
-        raise ValueError(f"band_coverage: the band spans {nrow} rows; at most 32766 are supported")
+    if int(lo.max()) + k - int(lo[0].min()) >= 32767:
+        raise ValueError(f"band_coverage: the band spans {int(lo.max()) + k - int(lo[0].min())} rows; at most 32766 are supported")
     with_values = values is not None
     # The k + 1 row lines of each edge's window, (edge, 1, column, line), against the
     # sub-columns' chords, (edge, sub-column, column, 1).
@@ -585,9 +585,6 @@ def _column_coverage(
     else:
         wsum = w.reshape(ncol, ns).sum(axis=1)
         area_w = _sum_sub_columns(area * wt)  # (edge, column, row)
-    rows = lo[:, :, None] + np.arange(k)  # (edge, column, row in window): image rows
-    idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
-    flat = idx[0] * ncol + idx[1]  # the same cells as flat indices into a (nrow, ncol) array
     if with_values:
         mids = 0.5 * (bc[:-1] + bc[1:])
         cu = centre[:, 0]
@@ -619,54 +616,141 @@ def _column_coverage(
         else:
             base = (w * (val - g * v_mid)).reshape(ncol, ns).sum(axis=1)
             grad = (w * g).reshape(ncol, ns).sum(axis=1)
-        rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
-    if separate:
-        # Rows strictly between the windows are fully covered: row - first < count in
-        # wrapping uint16 arithmetic, one comparison over the region.
-        first = (lo[0] + k - row0).astype(np.uint16)
-        count = (lo[1] - lo[0] - k).astype(np.uint16)
-        cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
-        weighted = None
+    if not with_values:
+        above_w = base = grad = None
+    return ColumnWindows(j0, height, k, lo, wsum, area_w, separate, above_w, base, grad)
+
+
+@dataclass(frozen=True, eq=False)
+class ColumnWindows:
+    """A band over pixel columns as each edge's window of rows, before it is assembled into
+    a :class:`Coverage` (what :func:`column_windows` returns for renderers that fill only
+    parts of the band's bounding box).
+
+    col0: first image column; height: the image's height. In column col0 + j, edge e
+    (0 the upper, smaller v) crosses rows lo[e, j] .. lo[e, j] + k - 1 (image rows, possibly
+    outside the image); area_w[e, j, i] (float64, px^2) is the part of the cell in row
+    lo[e, j] + i above (smaller v than) that edge, wsum[j] the column's width inside the
+    band's ends (1 but at the two end columns). separate: the windows do not overlap
+    (lo[1] >= lo[0] + k everywhere); then the rows lo[0] + k .. lo[1] - 1 are fully covered,
+    the upper window's cells are covered by wsum - area_w[0], the lower's by area_w[1].
+    above_w, base, grad: the value integrals (band_coverage with values), else None.
+    """
+
+    col0: int
+    height: int
+    k: int
+    lo: np.ndarray
+    wsum: np.ndarray
+    area_w: np.ndarray
+    separate: bool
+    above_w: np.ndarray | None = None
+    base: np.ndarray | None = None
+    grad: np.ndarray | None = None
+
+    @property
+    def ncol(self) -> int:
+        return int(self.lo.shape[1])
+
+    def extent(self) -> np.ndarray:
+        """(2, ncol) int64: per column the first image row that may be covered and one past
+        the last, clipped to the image."""
+        out = np.empty((2, self.ncol), dtype=np.int64)
+        np.clip(self.lo[0], 0, self.height, out=out[0])
+        np.clip(self.lo[1] + self.k, 0, self.height, out=out[1])
+        return out
+
+    def coverage(self) -> Coverage | None:
+        """The assembled :class:`Coverage` over the band's bounding box (cropped to the
+        image), None when it misses the image."""
+        lo, k, wsum, area_w, height = self.lo, self.k, self.wsum, self.area_w, self.height
+        ncol = self.ncol
+        j0 = self.col0
+        separate = self.separate
+        with_values = self.above_w is not None
+        above_w, base, grad = self.above_w, self.base, self.grad
+        row0 = int(lo[0].min())
+        nrow = int(lo.max()) + k - row0
+        rows = lo[:, :, None] + np.arange(k)  # (edge, column, row in window): image rows
+        idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
+        flat = idx[0] * ncol + idx[1]  # the same cells as flat indices into a (nrow, ncol) array
         if with_values:
-            # base and grad already carry the columns' widths
-            weighted = (cov * (base + grad * rr)).astype(np.float32)
-            wflat = weighted.reshape(-1)
-            wflat[flat[0]] = (base[:, None] + grad[:, None] * rows[0]) - above_w[0]
-            wflat[flat[1]] = above_w[1]
-        if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
-            cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
-        # upper window: the cell minus its part above the upper edge; lower: the part above.
-        cflat = cov.reshape(-1)
-        cflat[flat[0]] = wsum[:, None] - area_w[0]
-        cflat[flat[1]] = area_w[1]
+            rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
+        if separate:
+            # Rows strictly between the windows are fully covered: row - first < count in
+            # wrapping uint16 arithmetic, one comparison over the region.
+            first = (lo[0] + k - row0).astype(np.uint16)
+            count = (lo[1] - lo[0] - k).astype(np.uint16)
+            cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
+            weighted = None
+            if with_values:
+                # base and grad already carry the columns' widths
+                weighted = (cov * (base + grad * rr)).astype(np.float32)
+                wflat = weighted.reshape(-1)
+                wflat[flat[0]] = (base[:, None] + grad[:, None] * rows[0]) - above_w[0]
+                wflat[flat[1]] = above_w[1]
+            if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
+                cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
+            # upper window: the cell minus its part above the upper edge; lower: the part above.
+            cflat = cov.reshape(-1)
+            cflat[flat[0]] = wsum[:, None] - area_w[0]
+            cflat[flat[1]] = area_w[1]
+        else:
+            # The windows overlap (a band a few pixels wide): per edge, the part of every cell
+            # above it (whole cells above its window, none below), then their difference.
+            rr_i = np.arange(row0, row0 + nrow)[:, None]
+            above = (rr_i[None] < lo[:, None, :]).astype(np.float32)  # (edge, row, column)
+            cells = above * wsum.astype(np.float32)
+            edge_idx = (np.broadcast_to(np.arange(2)[:, None, None], rows.shape),) + idx
+            cells[edge_idx] = area_w
+            cov = cells[1] - cells[0]
+            weighted = None
+            if with_values:
+                integ = above * (base + grad * rr).astype(np.float32)
+                integ[edge_idx] = above_w
+                weighted = integ[1] - integ[0]
+        # Crop to the image.
+        r_a = max(0, -row0)
+        r_b = min(nrow, height - row0)
+        if r_b <= r_a:
+            return None
+        cov = cov[r_a:r_b]
+        if with_values:
+            weighted = weighted[r_a:r_b]
+        else:
+            weighted = None
+        extent = np.empty((2, ncol), dtype=np.int64)
+        np.clip(lo[0], row0 + r_a, row0 + r_b, out=extent[0])  # lo: image rows of each edge's window
+        np.clip(lo[1] + k, row0 + r_a, row0 + r_b, out=extent[1])
+        return Coverage(row0 + r_a, j0, cov, weighted, extent)
+
+
+def _column_coverage(
+    ea: np.ndarray, eb: np.ndarray, width: int, height: int, n_sub: int,
+    centre: np.ndarray | None, values: np.ndarray | None, iso: np.ndarray | None = None,
+) -> Coverage | None:
+    """:func:`_column_windows` assembled into a :class:`Coverage`."""
+    win = _column_windows(ea, eb, width, height, n_sub, centre, values, iso)
+    return None if win is None else win.coverage()
+
+
+def column_windows(edge_a_px: np.ndarray, edge_b_px: np.ndarray, shape: tuple[int, int]) -> ColumnWindows | None:
+    """:func:`band_coverage` (one sub-column, no values) left as edge windows, for a band
+    that is a graph over image columns (both edges monotone in u); None otherwise (use
+    band_coverage) or when the band misses the image's columns."""
+    a = np.asarray(edge_a_px, dtype=np.float64)
+    b = np.asarray(edge_b_px, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1:] != (2,) or a.shape != b.shape or a.shape[0] < 2:
+        raise ValueError(f"column_windows: edges must both be (m >= 2, 2), got {a.shape}, {b.shape}")
+    ua = a[1:, 0] - a[:-1, 0]
+    ub = b[1:, 0] - b[:-1, 0]
+    if (ua > 0).all() and (ub > 0).all():
+        pass
+    elif (ua < 0).all() and (ub < 0).all():
+        a, b = a[::-1], b[::-1]
     else:
-        # The windows overlap (a band a few pixels wide): per edge, the part of every cell
-        # above it (whole cells above its window, none below), then their difference.
-        rr_i = np.arange(row0, row0 + nrow)[:, None]
-        above = (rr_i[None] < lo[:, None, :]).astype(np.float32)  # (edge, row, column)
-        cells = above * wsum.astype(np.float32)
-        edge_idx = (np.broadcast_to(np.arange(2)[:, None, None], rows.shape),) + idx
-        cells[edge_idx] = area_w
-        cov = cells[1] - cells[0]
-        weighted = None
-        if with_values:
-            integ = above * (base + grad * rr).astype(np.float32)
-            integ[edge_idx] = above_w
-            weighted = integ[1] - integ[0]
-    # Crop to the image.
-    r_a = max(0, -row0)
-    r_b = min(nrow, height - row0)
-    if r_b <= r_a:
         return None
-    cov = cov[r_a:r_b]
-    if with_values:
-        weighted = weighted[r_a:r_b]
-    else:
-        weighted = None
-    extent = np.empty((2, ncol), dtype=np.int64)
-    np.clip(lo[0], row0 + r_a, row0 + r_b, out=extent[0])  # lo: image rows of each edge's window
-    np.clip(lo[1] + k, row0 + r_a, row0 + r_b, out=extent[1])
-    return Coverage(row0 + r_a, j0, cov, weighted, extent)
+    return _column_windows(a, b, int(shape[1]), int(shape[0]), 1, None, None)
 
 
 def band_coverage(

@@ -30,6 +30,7 @@ intensity-weighted centre across the strip matches the projected truth to ~1e-3 
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -42,10 +43,12 @@ from sim.optics import (
     DEFAULT_APPARENT_WIDTH_MM,
     ClampBlock,
     Centreline,
+    ColumnWindows,
     Coverage,
     PlaneRemap,
     band_coverage,
     band_edges_px,
+    column_windows,
     rect_coverage,
     refine_centreline,
     refinement_factor,
@@ -222,6 +225,11 @@ class VisibleRenderer:
         self._remap = PlaneRemap(projector, camera) if projector is not None else None
         self._stray_cache: tuple | None = None
         self._static = self._build_static()
+        h, w = camera.shape
+        self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage over the blocks drawn
+        self._row_index = np.arange(h, dtype=np.uint16)[:, None]
+        self._band_edges = np.linspace(0, h, self.BACKDROP_BANDS + 1).astype(int)
+        self._frame_pool: list[np.ndarray] = []
         self._px_per_mm = max_px_per_mm(camera)
         # Length of the strip's straight continuation hidden inside each clamp.
         # Length of the strip's straight continuation drawn inside each clamp: the clamp hides
@@ -321,14 +329,28 @@ class VisibleRenderer:
         previous_mm: (n, 2) centreline one frame interval earlier, or None (no motion).
         exposure_fraction: overrides the settings' value for this frame.
         """
+        band = self._band(stations_mm, previous_mm, exposure_fraction, windows=False)
+        return band
+
+    def _band(self, stations_mm, previous_mm, exposure_fraction, windows: bool) -> Coverage | ColumnWindows | None:
+        """:meth:`coverage`; with ``windows``, a single position of a band over the image
+        columns whose edge windows do not overlap is left as :class:`ColumnWindows` (the
+        frame fills only the blocks it draws from them)."""
         s = self.settings
         hw = 0.5 * s.apparent_width_mm
         shape = self.camera.shape
         cur = np.asarray(stations_mm, dtype=np.float64)
-        if previous_mm is None:
-            line = self.centreline(cur)
+
+        def one(line: Centreline):
             _, a, b = band_edges_px(self.camera, line, hw)
+            if windows and s.sub_columns == 1:
+                win = column_windows(a, b, shape)
+                if win is not None:
+                    return win if win.separate else win.coverage()
             return band_coverage(a, b, shape, s.sub_columns)
+
+        if previous_mm is None:
+            return one(self.centreline(cur))
         prev = np.asarray(previous_mm, dtype=np.float64)
         if prev.shape != cur.shape:
             raise ValueError(f"previous_mm: shape {prev.shape} differs from stations_mm {cur.shape}")
@@ -345,9 +367,7 @@ class VisibleRenderer:
             # round-off; the straight continuations into the clamps, hidden there, to
             # ~(displacement / extension)^2 of their length).
             lam = float(lams[0])
-            line = self.centreline(prev + lam * (cur - prev), factor)
-            _, a, b = band_edges_px(self.camera, line, hw)
-            return band_coverage(a, b, shape, s.sub_columns)
+            return one(self.centreline(prev + lam * (cur - prev), factor))
         line_c = self.centreline(cur, factor)
         line_p = self.centreline(prev, factor)
         parts = []
@@ -380,29 +400,52 @@ class VisibleRenderer:
         (each pixel of it is an exact sample of the noisy, quantised backdrop; two frames
         share one pixel's noise with probability 1 / NOISY_BACKDROPS); the region itself
         is drawn with fresh noise from the bank at the frame's random offset and sign.
+
+        The returned array is the caller's: the renderer reuses the memory of an earlier
+        frame only once nothing else refers to that frame any more (its reference count),
+        which spares the page faults of a fresh 2 MB allocation per frame.
         """
-        parts = self._expected_parts(stations_mm, previous_mm, projector_image, exposure_fraction)
-        st = self._static
         s = self.settings
-        if not s.noise:
-            frame = st.base_frame.copy()
-            for roi, expected in parts:
-                frame[roi] = self._quantise(expected)
-            return frame
-        if rng is None:
+        st = self._static
+        if s.noise and rng is None:
             raise ValueError("render: a numpy Generator is required when settings.noise is on")
+        parts = self._expected_parts(stations_mm, previous_mm, projector_image, exposure_fraction)
+        frame = self._new_frame()
+        depth = cv2.CV_8U if s.dtype == "uint8" else cv2.CV_16U
+        if not s.noise:
+            np.copyto(frame, st.base_frame)
+            for roi, expected in parts:
+                cv2.add(expected, 0.0, dst=frame[roi], dtype=depth)
+            return frame
         h, w = self.camera.shape
         m = s.noise_bank_margin_px
         dy, dx = (int(x) for x in rng.integers(0, 2 * m + 1, size=2))
         sign = 1.0 if rng.random() < 0.5 else -1.0
         pick = rng.integers(0, st.noisy.shape[0], size=self.BACKDROP_BANDS)
-        frame = np.empty((h, w), dtype=st.noisy.dtype)
-        edges = np.linspace(0, h, self.BACKDROP_BANDS + 1).astype(int)
+        edges = self._band_edges
         for b in range(self.BACKDROP_BANDS):
-            frame[edges[b] : edges[b + 1]] = st.noisy[pick[b], edges[b] : edges[b + 1]]
+            np.copyto(frame[edges[b] : edges[b + 1]], st.noisy[pick[b], edges[b] : edges[b + 1]])
         for roi, expected in parts:
             bank = st.bank[dy + roi[0].start : dy + roi[0].stop, dx + roi[1].start : dx + roi[1].stop]
-            frame[roi] = self._quantise(cv2.multiply(self._sigma_dn_fast(expected), bank, scale=sign), expected)
+            noise = cv2.multiply(self._sigma_dn_fast(expected), bank, scale=sign)
+            cv2.add(noise, expected, dst=frame[roi], dtype=depth)
+        return frame
+
+    FRAME_POOL = 4  # output frames whose memory may be reused once no one refers to them
+
+    def _new_frame(self) -> np.ndarray:
+        """An (H, W) output-dtype array to draw a frame in: a pooled frame nobody else refers
+        to any more (made writeable again), else a new one (kept in the pool)."""
+        pool = self._frame_pool
+        for i in range(len(pool)):
+            # references: the pool's list and getrefcount's argument
+            if sys.getrefcount(pool[i]) <= 2:
+                frame = pool[i]
+                frame.setflags(write=True)
+                return frame
+        frame = np.empty(self.camera.shape, dtype=np.dtype(self.settings.dtype))
+        if len(pool) < self.FRAME_POOL:
+            pool.append(frame)
         return frame
 
     def _sigma_dn_fast(self, signal_dn: np.ndarray) -> np.ndarray:
@@ -435,30 +478,36 @@ class VisibleRenderer:
         is cut into blocks of about BLOCK_PX columns, each only as tall as the band and the
         light within reach of its columns: the arch's band is ~26 rows in each column but its
         bounding box is 5x that. Each block is blurred with its neighbours' columns within
-        reach, so the result is the bounding box's, pixel for pixel."""
+        reach, so the result is the bounding box's, pixel for pixel. The coverage is written
+        into a full-frame canvas only over the blocks' input regions (nothing else of the
+        canvas is read)."""
         s = self.settings
-        st = self._static
         h, w = self.camera.shape
-        cov = None
+        band = None
         if stations_mm is not None:
-            cov = self.coverage(stations_mm, previous_mm, exposure_fraction)
+            band = self._band(stations_mm, previous_mm, exposure_fraction, windows=True)
         stray = None
         if projector_image is not None:
             stray = self._stray_light(projector_image)
-        if cov is None and stray is None:
+        if band is None and stray is None:
             return []
         pad = int(math.ceil(4.0 * s.psf_sigma_px)) + 1 if s.psf_sigma_px > 0 else 0
         # Rows [top, bot) per image column that the strip or the light may change (before the blur).
         top = np.full(w, h, dtype=np.int64)
         bot = np.zeros(w, dtype=np.int64)
-        if cov is not None:
-            cc = slice(cov.col0, cov.col0 + cov.cov.shape[1])
-            if cov.extent is not None:
-                top[cc] = cov.extent[0]
-                bot[cc] = cov.extent[1]
+        if isinstance(band, ColumnWindows):
+            cc = slice(band.col0, band.col0 + band.ncol)
+            ext = band.extent()
+            top[cc] = ext[0]
+            bot[cc] = ext[1]
+        elif band is not None:
+            cc = slice(band.col0, band.col0 + band.cov.shape[1])
+            if band.extent is not None:
+                top[cc] = band.extent[0]
+                bot[cc] = band.extent[1]
             else:
-                top[cc] = cov.row0
-                bot[cc] = cov.row0 + cov.cov.shape[0]
+                top[cc] = band.row0
+                bot[cc] = band.row0 + band.cov.shape[0]
         if stray is not None:
             for r0, r1, c0, c1 in stray[2]:
                 np.minimum(top[c0:c1], r0, out=top[c0:c1])
@@ -476,7 +525,7 @@ class VisibleRenderer:
         c_hi = min(w, int(active[-1]) + 1 + pad)
         n_blocks = max(1, int(round((c_hi - c_lo) / self.BLOCK_PX)))
         cuts = np.linspace(c_lo, c_hi, n_blocks + 1).round().astype(int)
-        parts = []
+        blocks = []
         for b in range(n_blocks):
             bc0, bc1 = int(cuts[b]), int(cuts[b + 1])
             if bc1 <= bc0:
@@ -486,23 +535,61 @@ class VisibleRenderer:
             if br1 <= br0:
                 continue
             # the block's input: its columns and those within the blur's reach
-            ic0, ic1 = max(0, bc0 - pad), min(w, bc1 + pad)
-            parts.append(((slice(br0, br1), slice(bc0, bc1)),
-                          self._block(br0, br1, ic0, ic1, bc0, bc1, cov, stray)))
-        return parts
+            blocks.append((br0, br1, max(0, bc0 - pad), min(w, bc1 + pad), bc0, bc1))
+        if band is not None:
+            self._fill_canvas(band, blocks)
+        return [((slice(br0, br1), slice(bc0, bc1)), self._block(br0, br1, ic0, ic1, bc0, bc1, band is not None, stray))
+                for br0, br1, ic0, ic1, bc0, bc1 in blocks]
 
-    def _block(self, r0: int, r1: int, c0: int, c1: int, bc0: int, bc1: int, cov, stray) -> np.ndarray:
-        """Expected DN over rows r0..r1, columns bc0..bc1, from the strip and stray light on
-        the input columns c0..c1 (the block's and those within the blur's reach)."""
+    def _fill_canvas(self, band: Coverage | ColumnWindows, blocks) -> None:
+        """Write the band's coverage into the canvas over each block's input region."""
+        canvas = self._canvas
+        h, w = self.camera.shape
+        if isinstance(band, Coverage):
+            cov = band.cov
+            for r0, r1, c0, c1, _, _ in blocks:
+                canvas[r0:r1, c0:c1] = 0.0
+                a0, a1 = max(r0, band.row0), min(r1, band.row0 + cov.shape[0])
+                b0, b1 = max(c0, band.col0), min(c1, band.col0 + cov.shape[1])
+                if a1 > a0 and b1 > b0:
+                    canvas[a0:a1, b0:b1] = cov[a0 - band.row0 : a1 - band.row0, b0 - band.col0 : b1 - band.col0]
+            return
+        # Rows strictly between the two edges' windows are fully covered: row - first < count
+        # in wrapping uint16 arithmetic (zero count outside the band's columns).
+        lo, k, j0, n = band.lo, band.k, band.col0, band.ncol
+        first = np.zeros(w, dtype=np.uint16)
+        count = np.zeros(w, dtype=np.uint16)
+        first[j0 : j0 + n] = (lo[0] + k).astype(np.uint16)
+        count[j0 : j0 + n] = (lo[1] - lo[0] - k).astype(np.uint16)
+        rows = self._row_index
+        for r0, r1, c0, c1, _, _ in blocks:
+            canvas[r0:r1, c0:c1] = (rows[r0:r1] - first[c0:c1]) < count[c0:c1]
+        wsum = band.wsum
+        for j in (0, n - 1):  # the end columns' widths inside the band's square-cut ends
+            if wsum[j] < 1.0 - 1e-12:
+                canvas[max(0, lo[0, j] + k) : min(h, lo[1, j]), j0 + j] *= np.float32(wsum[j])
+        # The windows: the upper edge's cells are covered but for their part above it, the
+        # lower edge's by their part above it.
+        cells_r = lo[:, :, None] + np.arange(k)
+        cells_c = np.broadcast_to((j0 + np.arange(n))[:, None], cells_r.shape[1:])
+        vals = (wsum[:, None] - band.area_w[0], band.area_w[1])
+        for e in range(2):
+            r = cells_r[e]
+            if int(lo[e].min()) >= 0 and int(lo[e].max()) + k <= h:
+                canvas[r, cells_c] = vals[e]
+            else:
+                ok = (r >= 0) & (r < h)
+                canvas[r[ok], cells_c[ok]] = vals[e][ok]
+
+    def _block(self, r0: int, r1: int, c0: int, c1: int, bc0: int, bc1: int, strip: bool, stray) -> np.ndarray:
+        """Expected DN over rows r0..r1, columns bc0..bc1, from the strip (its coverage in the
+        canvas) and stray light on the input columns c0..c1 (the block's and those within
+        the blur's reach)."""
         st = self._static
-        dyn = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
-        cov_part = None
-        if cov is not None:
-            a0, a1 = max(r0, cov.row0), min(r1, cov.row0 + cov.cov.shape[0])
-            b0, b1 = max(c0, cov.col0), min(c1, cov.col0 + cov.cov.shape[1])
-            if a1 > a0 and b1 > b0:
-                cov_part = (a0, a1, b0, b1, cov.cov[a0 - cov.row0 : a1 - cov.row0, b0 - cov.col0 : b1 - cov.col0])
-                cv2.multiply(st.strip_delta_dn[a0:a1, b0:b1], cov_part[4], dst=dyn[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0])
+        if strip:
+            dyn = cv2.multiply(st.strip_delta_dn[r0:r1, c0:c1], self._canvas[r0:r1, c0:c1])
+        else:
+            dyn = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
         if stray is not None:
             (lr0, lr1, lc0, lc1), _, _, src_rows, ya = stray
             a0, a1 = max(r0, lr0), min(r1, lr1)
@@ -512,13 +599,8 @@ class VisibleRenderer:
                 # Projector light on the backdrop and clamps, and on the strip where a clamp does
                 # not hide it, seen through the vignetting: light x (bg + (strip - bg) x coverage).
                 refl = st.stray_bg_dn[a0:a1, b0:b1].copy()
-                if cov_part is not None:
-                    p0, p1 = max(a0, cov_part[0]), min(a1, cov_part[1])
-                    q0, q1 = max(b0, cov_part[2]), min(b1, cov_part[3])
-                    if p1 > p0 and q1 > q0:
-                        refl[p0 - a0 : p1 - a0, q0 - b0 : q1 - b0] += (
-                            st.stray_delta_dn[p0:p1, q0:q1]
-                            * cov_part[4][p0 - cov_part[0] : p1 - cov_part[0], q0 - cov_part[2] : q1 - cov_part[2]])
+                if strip:
+                    refl += st.stray_delta_dn[a0:a1, b0:b1] * self._canvas[a0:a1, b0:b1]
                 region = dyn[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0]
                 region += cv2.multiply(light, refl)
         expected = self._blur(dyn)[:, bc0 - c0 : bc1 - c0]
