@@ -337,6 +337,22 @@ def _not_a_knot_system(n: int) -> np.ndarray:
     return ab
 
 
+@functools.lru_cache(maxsize=8)
+def _not_a_knot_factors(n: int) -> tuple:
+    """LAPACK's LU factors (dgttrf) of :func:`_not_a_knot_system` (it is tridiagonal), for
+    dgttrs: the same partial-pivoting elimination as scipy's solve_banded (gtsv) for this
+    band, without refactorising the fixed matrix at every call."""
+    from scipy.linalg import lapack
+
+    ab = _not_a_knot_system(n)
+    factors = lapack.dgttrf(ab[2, :-1].copy(), ab[1].copy(), ab[0, 1:].copy())
+    if factors[-1] != 0:
+        raise ValueError(f"not-a-knot system for n = {n} is singular")
+    for arr in factors[:-1]:
+        arr.setflags(write=False)
+    return factors[:-1]
+
+
 @functools.lru_cache(maxsize=16)
 def _hermite_weights(factor: int) -> np.ndarray:
     """(8, factor): cubic Hermite weights of (y_i, s_i, y_i+1, s_i+1) for the value and the
@@ -354,7 +370,7 @@ def _spline_values(p: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray, 
     through the n points p (n, 2) at the integers, ``factor`` samples per interval: the same
     spline as scipy.interpolate.CubicSpline (to round-off), from one banded solve for the
     knot derivatives and the Hermite form (no dense n x m operator to stream through)."""
-    from scipy.linalg import solve_banded
+    from scipy.linalg import lapack
 
     n = p.shape[0]
     d = p[1:] - p[:-1]
@@ -362,7 +378,9 @@ def _spline_values(p: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray, 
     rhs[1:-1] = 3.0 * (d[:-1] + d[1:])
     rhs[0] = 0.5 * (5.0 * d[0] + d[1])
     rhs[-1] = 0.5 * (d[-2] + 5.0 * d[-1])
-    s = solve_banded((1, 1), _not_a_knot_system(n), rhs, overwrite_b=True, check_finite=False)
+    s, info = lapack.dgttrs(*_not_a_knot_factors(n), rhs, overwrite_b=1)
+    if info != 0:
+        raise ValueError(f"refine_centreline: the spline solve failed (LAPACK info {info})")
     m = (n - 1) * factor + 1
     fine = np.linspace(0.0, n - 1.0, m)
     hw = _hermite_weights(factor)

@@ -71,31 +71,47 @@ def _radiance_tables(band_um: tuple[float, float]):
             grid[0], 1.0 / (grid[1] - grid[0]), t_of_l, np.append(np.diff(t_of_l), 0.0))
 
 
-def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray) -> np.ndarray:
-    """Linear interpolation in a table sampled at x0 + k / inv_dx (clamped at its ends)."""
-    x = np.asarray(x, dtype=np.float64)
-    pos = np.atleast_1d((x - x0) * inv_dx)
-    np.clip(pos, 0.0, tab.size - 1.0, out=pos)
+def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """Linear interpolation in a table sampled at x0 + k / inv_dx (clamped at its ends),
+    tab[i] + frac * dtab[i] evaluated in float64 and stored as ``dtype`` (same shape as x).
+    In place where it can be, with np.take for the two gathers (half the cost of fancy
+    indexing): ~10 passes over the data."""
+    x = np.asarray(x)
+    shape = x.shape
+    pos = np.subtract(np.atleast_1d(x), x0, dtype=np.float64)
+    pos *= inv_dx
+    np.maximum(pos, 0.0, out=pos)
+    np.minimum(pos, tab.size - 1.0, out=pos)
     i = pos.astype(np.intp)
     pos -= i
-    return (tab[i] + pos * dtab[i]).reshape(x.shape)
+    frac = np.take(dtab, i)
+    frac *= pos
+    out = np.empty(pos.shape, dtype=dtype)
+    np.add(np.take(tab, i), frac, out=out)
+    return out.reshape(shape)
 
 
-def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
-    """In-band black-body radiance at ``temp_c`` (C), relative to 0 C (float64, same shape);
-    ValueError outside -60 .. 600 C."""
-    t = np.asarray(temp_c, dtype=np.float64)
+def _check_temperature(t: np.ndarray) -> None:
     if t.size and not (np.min(t) >= _T_MIN_C and np.max(t) <= _T_MAX_C):
         raise ValueError(f"temperature outside {_T_MIN_C:.0f} .. {_T_MAX_C:.0f} C: {np.min(t):.2f} .. {np.max(t):.2f}")
+
+
+def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.0, 14.0), dtype=np.float64) -> np.ndarray:
+    """In-band black-body radiance at ``temp_c`` (C), relative to 0 C (same shape, float64
+    or ``dtype``); ValueError outside -60 .. 600 C."""
+    t = np.asarray(temp_c)
+    if t.dtype.kind not in "fiu":
+        t = t.astype(np.float64)
+    _check_temperature(t)
     t0, inv_dt, l_tab, dl_tab = _radiance_tables(tuple(band_um))[:4]
-    return _lut(t, t0, inv_dt, l_tab, dl_tab)
+    return _lut(t, t0, inv_dt, l_tab, dl_tab, dtype)
 
 
-def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
+def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0), dtype=np.float64) -> np.ndarray:
     """Inverse of :func:`band_radiance`: the temperature (C) of a black body with that in-band
-    radiance (clamped to -60 .. 600 C)."""
+    radiance (clamped to -60 .. 600 C; float64 or ``dtype``)."""
     l0, inv_dl, t_tab, dt_tab = _radiance_tables(tuple(band_um))[4:]
-    return _lut(radiance, l0, inv_dl, t_tab, dt_tab)
+    return _lut(radiance, l0, inv_dl, t_tab, dt_tab, dtype)
 
 
 @dataclass(frozen=True)
@@ -360,7 +376,7 @@ class ThermalRenderer:
         bg = np.asarray(background_c, dtype=np.float32)
         if bg.ndim != 0 and bg.shape != (h, w):
             raise ValueError(f"background_c: expected a scalar or shape {(h, w)}, got {bg.shape}")
-        if not np.isfinite(bg).all():
+        if not (math.isfinite(float(bg.min())) and math.isfinite(float(bg.max()))):  # min / max carry any NaN
             raise ValueError("background_c: temperatures must be finite")
         if clamp_temp_c is None:
             clamp_t = [float(bg.mean())] * len(self.clamps)
@@ -373,14 +389,16 @@ class ThermalRenderer:
                 bg_scene, clamp_t = both[0], both[1:].tolist()
             else:
                 clamp_t = band_radiance(np.asarray(clamp_t, dtype=np.float64), self.settings.band_um).tolist()
-                bg_scene = band_radiance(bg, self.settings.band_um)
+                bg_scene = band_radiance(bg, self.settings.band_um, np.float32)
         else:
             bg_scene = bg
         uniform = bg.ndim == 0
         if uniform:
             scene = np.full((h, w), float(bg_scene), dtype=np.float32)
+        elif radiometric:
+            scene = bg_scene  # a new float32 array already
         else:
-            scene = np.asarray(bg_scene, dtype=np.float32).copy()
+            scene = bg.copy()
         busy = [self._clamp_rows] if self.clamps else []  # rows that differ from a uniform background
         if stations_mm is not None:
             if temp_c is None:
@@ -412,7 +430,7 @@ class ThermalRenderer:
         if sig > 0:
             part = cv2.GaussianBlur(part, (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
         if radiometric:
-            part = temperature_from_radiance(part, self.settings.band_um).astype(np.float32)
+            part = temperature_from_radiance(part, self.settings.band_um, np.float32)
         if out is None:
             return np.ascontiguousarray(part, dtype=np.float32)
         out[r0:r1] = part
