@@ -102,6 +102,43 @@ def clamped_mode_theta(s: np.ndarray, n_modes: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
+def _window_support(n: int, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray]:
+    """(support (n, n) float64 0/1: the samples each station's fit uses, their count (n,)).
+    Read-only; cached."""
+    v_op = _local_poly_operators(n, half, degree, ds)[0]
+    support = (np.abs(v_op) > 0).astype(np.float64)
+    count = np.maximum((np.abs(v_op) > 0).sum(axis=1), 1)
+    support.setflags(write=False)
+    count.setflags(write=False)
+    return support, count
+
+
+@functools.lru_cache(maxsize=16)
+def _centre_fit(n: int, s_first: float, s_last: float, half_window_L: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For n uniform stations from s_first to s_last: (the stations s (n,), the indices
+    (k,) of those within the centre window, the row (k,) of the pseudo-inverse of their
+    quadratic Vandermonde matrix that gives the value at s = 0: the least-squares fit when
+    all k are valid). Read-only; cached."""
+    s = np.linspace(s_first, s_last, n)
+    sel = np.flatnonzero(np.abs(s) <= half_window_L + 1e-12)
+    row = np.linalg.pinv(np.vander(s[sel], 3, increasing=True))[0] if sel.size >= 3 else np.zeros(sel.size)
+    for a in (s, sel, row):
+        a.setflags(write=False)
+    return s, sel, row
+
+
+@functools.lru_cache(maxsize=16)
+def _all_valid_modes(n: int, n_modes: int, s_key: tuple[float, float]) -> np.ndarray:
+    """(m, n) theta -> mode amplitudes when every station is valid: the weighted least
+    squares of :func:`measure_shape` as one operator. Read-only; cached."""
+    phi, quad = _basis(n, n_modes, s_key)
+    a_mat = (phi * quad) @ phi.T
+    op = np.linalg.solve(a_mat + 1e-12 * np.trace(a_mat) * np.eye(n_modes), phi * quad)
+    op.setflags(write=False)
+    return op
+
+
+@functools.lru_cache(maxsize=16)
 def _local_poly_operators(n: int, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(value, first, second derivative) operators (n, n) of the local polynomial fit of
     ``degree`` over 2 half + 1 uniformly spaced samples (spacing ds), the window sliding
@@ -195,7 +232,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
         return _unmeasured(n, m, ("too-few-stations",))
     s = np.asarray(track.s, dtype=np.float64)
     ds = float(s[1] - s[0])
-    if not np.allclose(np.diff(s), ds, rtol=1e-9, atol=1e-12):
+    if not np.all(np.abs(np.diff(s) - ds) <= 1e-12 + 1e-9 * abs(ds)):  # np.allclose, without its overhead
         raise ValueError("measure_shape: the track's stations must be evenly spaced in s")
     try:
         pts = track_world_mm(track, visible) / geometry.length_mm
@@ -211,27 +248,36 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(speed2, 1e-300) ** 1.5
     # A station's theta and curvature are trusted when its window is mostly valid and its
     # immediate neighbours are.
-    frac = (np.abs(v_op) > 0) @ valid.astype(np.float64) / np.maximum((np.abs(v_op) > 0).sum(axis=1), 1)
-    near = valid & np.r_[valid[1:], True] & np.r_[True, valid[:-1]]
+    support, count = _window_support(n, half, cfg.curvature_degree, ds)
+    frac = support @ valid.astype(np.float64) / count
+    near = valid & np.concatenate([valid[1:], [True]]) & np.concatenate([[True], valid[:-1]])
     ok = near & (frac >= 0.8)
     # Centre height: local quadratic through the stations within the centre window.
-    sel = np.flatnonzero((np.abs(s) <= 0.5 * cfg.centre_window_L + 1e-12) & valid)
+    s_key = (float(s[0]), float(s[-1]))
     flags: list[str] = []
-    if sel.size >= 3:
-        vand = np.vander(s[sel], 3, increasing=True)
-        centre_h = float(np.linalg.lstsq(vand, pts[sel, 1], rcond=None)[0][0])
+    s_uniform, window, centre_row = _centre_fit(n, s_key[0], s_key[1], 0.5 * cfg.centre_window_L)
+    if window.size >= 3 and valid[window].all() and np.array_equal(s, s_uniform):
+        centre_h = float(centre_row @ pts[window, 1])
     else:
-        centre_h = math.nan
+        sel = np.flatnonzero((np.abs(s) <= 0.5 * cfg.centre_window_L + 1e-12) & valid)
+        if sel.size >= 3:
+            vand = np.vander(s[sel], 3, increasing=True)
+            centre_h = float(np.linalg.lstsq(vand, pts[sel, 1], rcond=None)[0][0])
+        else:
+            centre_h = math.nan
     # Mode amplitudes: weighted least squares on the valid stations.
-    phi, quad = _basis(n, m, (float(s[0]), float(s[-1])))
+    phi, quad = _basis(n, m, s_key)
     wts = quad * valid
-    a_mat = (phi * wts) @ phi.T
-    amps = np.linalg.solve(a_mat + 1e-12 * np.trace(a_mat) * np.eye(m), (phi * wts) @ theta)
+    if valid.all():
+        amps = _all_valid_modes(n, m, s_key) @ theta
+    else:
+        a_mat = (phi * wts) @ phi.T
+        amps = np.linalg.solve(a_mat + 1e-12 * np.trace(a_mat) * np.eye(m), (phi * wts) @ theta)
     recon = amps @ phi
     resid = theta - recon
     modal_res = float(np.sqrt(np.sum(wts * resid * resid) / max(np.sum(wts), 1e-300)))
     total = float(np.sum(amps * amps))
-    anti = float(np.sum(amps[is_antisymmetric_mode(np.arange(m))] ** 2))
+    anti = float(np.sum(amps[1::2] ** 2))  # the antisymmetric modes: odd indices
     anti_frac = anti / total if total > 0 else math.nan
     # Flat: total amplitude below a tenth of that of the nominal arch, sqrt(eps).
     flat = total < 0.01 * max(geometry.eps, 1e-12)

@@ -220,8 +220,8 @@ def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndar
     read as -60 C)."""
     r32, d32 = _radiance_table32(tuple(float(b) for b in band_um))
     pos = (np.asarray(temp_c, dtype=np.float32) - np.float32(_LUT_T_MIN_C)) * np.float32(1.0 / _LUT_STEP_K)
-    np.nan_to_num(pos, copy=False, nan=0.0)
-    np.clip(pos, 0.0, np.float32(r32.size - 1.0), out=pos)
+    np.fmax(pos, np.float32(0.0), out=pos)  # NaN -> 0 too
+    np.fmin(pos, np.float32(r32.size - 1.0), out=pos)
     i = pos.astype(np.int32)
     pos -= i
     out = r32[i]
@@ -346,6 +346,31 @@ def _window_cached(k_len: int, step: float, n_in: int, n_out: int, degree: int) 
     return _Window(base, excess, resid, n_flank - degree - 1, samples, t_inner)
 
 
+@functools.lru_cache(maxsize=16)
+def _sample_lines(lines: int, along_half_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets along the strip (nl,) px, triangular weights summing to 1 (nl,) float32) of
+    the sample lines. Read-only; cached."""
+    if lines > 1 and along_half_px > 0:
+        along = np.linspace(-along_half_px, along_half_px, lines)
+        spacing = along[1] - along[0]
+        wl = (along_half_px + spacing) - np.abs(along)
+    else:
+        along = np.zeros(1)
+        wl = np.ones(1)
+    wl32 = (wl / wl.sum()).astype(np.float32)
+    along.setflags(write=False)
+    wl32.setflags(write=False)
+    return along, wl32
+
+
+@functools.lru_cache(maxsize=16)
+def _clamp_pixels(camera, left_mm: tuple[float, float], right_mm: tuple[float, float]) -> np.ndarray:
+    """(2, 2) the clamp points in the camera's pixels. Read-only; cached (per camera object)."""
+    px = camera.world_to_pixel(np.array([left_mm, right_mm]))
+    px.setflags(write=False)
+    return px
+
+
 def _empty(n: int, frame: ThermalFrame, flags: tuple[str, ...], bits: int, fresh: bool = True,
            stale_reason: str | None = None, temp: np.ndarray | None = None) -> ThermalSample:
     nan = np.full(n, np.nan)
@@ -395,42 +420,37 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
 
     if not track.found:
         return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
-    from labctl.perception.tracking import _inside_interval, track_world_mm, unit_tangents
+    from labctl.perception.tracking import _inside_interval, _median, track_world_mm, unit_tangents
 
     try:
         world = track_world_mm(track, calib.visible)
     except ValueError:
         return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
 
-    centre = cam.world_to_pixel(world)
-    jac = cam.jacobian(world)
+    centre, jac = cam.world_to_pixel_with_jacobian(world)
     tw = unit_tangents(world)
-    jt = np.einsum("nij,nj->ni", jac, tw)
-    jn = np.einsum("nij,nj->ni", jac, np.stack([-tw[:, 1], tw[:, 0]], axis=1))
-    jt_len = np.maximum(np.sqrt(np.einsum("ij,ij->i", jt, jt)), 1e-300)
+    # the images of the world tangent (tx, ty) and normal (-ty, tx): J t and J n, (n, 2)
+    tx, ty = tw[:, 0], tw[:, 1]
+    j00, j01, j10, j11 = jac[:, 0, 0], jac[:, 0, 1], jac[:, 1, 0], jac[:, 1, 1]
+    jt = np.stack([j00 * tx + j01 * ty, j10 * tx + j11 * ty], axis=1)
+    jn0 = j00 * -ty + j01 * tx
+    jn1 = j10 * -ty + j11 * tx
+    jt_len = np.maximum(np.sqrt(jt[:, 0] * jt[:, 0] + jt[:, 1] * jt[:, 1]), 1e-300)
     ut = jt / jt_len[:, None]
     normal = np.stack([-ut[:, 1], ut[:, 0]], axis=1)
     # the band's apparent width across its image (as tracking.apparent_half_width_px)
-    width = geometry.band_width_mm * np.abs(jt[:, 0] * jn[:, 1] - jt[:, 1] * jn[:, 0]) / jt_len
+    width = geometry.band_width_mm * np.abs(jt[:, 0] * jn1 - jt[:, 1] * jn0) / jt_len
     half_w = 0.5 * width
     # Sample grid: lines along the strip (triangular weights), samples across.
-    nl = cfg.lines
-    if nl > 1 and cfg.along_half_px > 0:
-        along = np.linspace(-cfg.along_half_px, cfg.along_half_px, nl)
-        spacing = along[1] - along[0]
-        wl = (cfg.along_half_px + spacing) - np.abs(along)
-    else:
-        nl = 1
-        along = np.zeros(1)
-        wl = np.ones(1)
-    wl = wl / wl.sum()
+    along, wl32 = _sample_lines(cfg.lines, cfg.along_half_px)
+    nl = along.size
     r_int = half_w + cfg.integrate_margin_px  # (n,)
     r_bg = r_int + cfg.background_px
     # The registration's band-pass needs the band, a gap and a band-wide box beside it on
     # either side of any peak within the search range.
     # sample spacing across the band: the setting, or a quarter of the band (0.25 .. 1 px)
     # (automatic steps are multiples of 1/8 px, so the cached window functionals are reused)
-    step = cfg.step_px if cfg.step_px > 0 else float(np.clip(round(2.0 * float(np.median(width))) / 8.0, 0.25, 1.0))
+    step = cfg.step_px if cfg.step_px > 0 else float(np.clip(round(2.0 * _median(width)) / 8.0, 0.25, 1.0))
     r_reg = np.maximum(r_bg, 1.5 * width + 2.0 * cfg.psf_sigma_px + 1.0 + step) + cfg.registration_search_px
     k_half = int(math.ceil(float(np.max(r_reg)) / step))
     t = np.arange(-k_half, k_half + 1) * step
@@ -439,25 +459,29 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     h, w = cam.shape
     if not (np.isfinite(base).all() and np.isfinite(normal).all()):
         return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
+    # the interval of t inside the frame for every line of a station (n, 2): lo, hi
     t_in = _inside_interval(base[:, [0, -1], :], normal, w, h)
-    inside = (t[None, :] >= t_in[:, 0:1]) & (t[None, :] <= t_in[:, 1:2])  # (n, K)
     # The region the samples cover (bounding box of each patch's corners), in radiance
     # (or temperature) units.
     corners = base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normal[:, None, None, :]
-    c0 = int(np.clip(math.floor(float(corners[..., 0].min())) - 1, 0, w - 1))
-    c1 = int(np.clip(math.ceil(float(corners[..., 0].max())) + 2, c0 + 1, w))
-    r0 = int(np.clip(math.floor(float(corners[..., 1].min())) - 1, 0, h - 1))
-    r1 = int(np.clip(math.ceil(float(corners[..., 1].max())) + 2, r0 + 1, h))
+    cx, cy = corners[..., 0], corners[..., 1]
+    c0 = min(max(math.floor(float(cx.min())) - 1, 0), w - 1)
+    c1 = min(max(math.ceil(float(cx.max())) + 2, c0 + 1), w)
+    r0 = min(max(math.floor(float(cy.min())) - 1, 0), h - 1)
+    r1 = min(max(math.ceil(float(cy.max())) + 2, r0 + 1), h)
+    # Sample maps line-major, (nl, n, K): the weighted sum over the lines is then one
+    # product with the remapped block as it comes.
     t32 = t.astype(np.float32)
-    mx = ((base[:, :, None, 0] - c0).astype(np.float32) + t32 * normal[:, None, None, 0].astype(np.float32))
-    my = ((base[:, :, None, 1] - r0).astype(np.float32) + t32 * normal[:, None, None, 1].astype(np.float32))
+    base_l = base.transpose(1, 0, 2)  # (nl, n, 2)
+    mx = ((base_l[:, :, None, 0] - c0).astype(np.float32) + t32 * normal[None, :, None, 0].astype(np.float32))
+    my = ((base_l[:, :, None, 1] - r0).astype(np.float32) + t32 * normal[None, :, None, 1].astype(np.float32))
     roi = img[r0:r1, c0:c1]
     radiometric = cfg.mixing == "radiance"
     band = (cfg.band_low_um, cfg.band_high_um)
     src = _image_radiance(roi, band) if radiometric else roi.astype(np.float32)
-    samples = cv2.remap(src, mx.reshape(n * nl, k_len), my.reshape(n * nl, k_len), cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REPLICATE).reshape(n, nl, k_len)
-    prof = np.tensordot(wl.astype(np.float32), samples, axes=(0, 1)).astype(np.float64)  # (n, K)
+    samples = cv2.remap(src, mx.reshape(nl * n, k_len), my.reshape(nl * n, k_len), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+    prof = np.dot(wl32.reshape(1, nl), samples.reshape(nl, n * k_len)).reshape(n, k_len).astype(np.float64)
     # One window for all stations (their widths differ by a few percent): the widest
     # station's reach, so every band's blurred signal is inside.
     deg = 2 if cfg.background_model == "quadratic" else 1
@@ -483,10 +507,15 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     coverage = _peak_coverage_fast(width, cfg.psf_sigma_px)
     bits = np.zeros(n, dtype=np.uint16)
     bits[~track.valid] |= TH_TRACK
-    used = np.abs(t) <= r_int_all + cfg.background_px
-    bits[(~inside[:, used]).any(axis=1)] |= TH_OUT_OF_FRAME
-    clamp_px = cam.world_to_pixel(np.stack([geometry.left_clamp_mm, geometry.right_clamp_mm]))
-    d_clamp = np.min(np.linalg.norm(centre[:, None, :] - clamp_px[None, :, :], axis=2), axis=1)
+    # out of frame: a sample of the window (|t| <= reach, an interval) outside the frame's
+    used = t[np.abs(t) <= r_int_all + cfg.background_px]
+    if used.size:
+        bits[(used[0] < t_in[:, 0]) | (used[-1] > t_in[:, 1])] |= TH_OUT_OF_FRAME
+    clamp_px = _clamp_pixels(cam, tuple(geometry.left_clamp_mm.tolist()), tuple(geometry.right_clamp_mm.tolist()))
+    to_left = centre - clamp_px[0]
+    to_right = centre - clamp_px[1]
+    d_clamp = np.minimum(np.sqrt(to_left[:, 0] * to_left[:, 0] + to_left[:, 1] * to_left[:, 1]),
+                         np.sqrt(to_right[:, 0] * to_right[:, 0] + to_right[:, 1] * to_right[:, 1]))
     bits[d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px] |= TH_CLAMP
     bits[(width < cfg.min_width_px) | (coverage < cfg.min_coverage)] |= TH_NARROW
     # The flanks' deviation from the background model, carried into T through the integral
@@ -507,13 +536,13 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     drift = math.nan
     exceeded = False
     flags = list(extra)
-    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside.all(axis=1)
+    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & (t[0] >= t_in[:, 0]) & (t[-1] <= t_in[:, 1])
     cand[np.arange(n) % cfg.registration_stride != 0] = False
     idx = np.flatnonzero(cand)
     n_reg = 0
     if idx.size >= cfg.registration_min_stations:
         p = prof[idx]
-        box = max(1, int(round(float(np.median(width[idx])) / step)))
+        box = max(1, int(round(_median(width[idx]) / step)))
         gap = box + max(1, int(round((2.0 * cfg.psf_sigma_px + 1.0) / step)))
         csum = np.concatenate([np.zeros((idx.size, 1)), np.cumsum(p, axis=1)], axis=1)
         k = np.arange(k_len)
@@ -531,7 +560,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         reach = int(round((r_int_all + cfg.background_px) / step))
         offs_k = np.arange(-reach, reach + 1)
         gidx = np.minimum(np.maximum(kp[:, None] + offs_k[None, :], 0), k_len - 1)
-        pw = np.take_along_axis(p, gidx, axis=1)
+        pw = p.ravel()[(np.arange(idx.size) * k_len)[:, None] + gidx]
         tw = offs_k * step
         wreg = _window(tw, r_int_all, cfg.background_px, deg)
         bg_at = pw @ wreg.base
@@ -557,7 +586,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
             a += np.eye(2) * 1e-6 * np.trace(a)
             drift_vec = np.linalg.solve(a, (nrm[use] * wts[use, None]).T @ offs[use])
             res = offs - nrm @ drift_vec
-            sig = 1.4826 * float(np.median(np.abs(res[use])))
+            sig = 1.4826 * _median(np.abs(res[use]))
             new_use = np.abs(res) <= max(0.3, 4.0 * sig)
             if np.array_equal(new_use, use) or new_use.sum() < cfg.registration_min_stations:
                 break
