@@ -431,18 +431,26 @@ def refine_centreline(
     return Centreline(pts, tan, fine)
 
 
-def band_edges_px(camera: PlaneCamera, line: Centreline, half_width_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(centre, left edge, right edge) of the band in ``camera`` pixels, each (m, 2).
+def band_edges_px(camera: PlaneCamera, line: Centreline, half_width_mm: float,
+                  centre: bool = True) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    """(centre, left edge, right edge) of the band in ``camera`` pixels, each (m, 2)
+    (centre None when ``centre`` is False: only the edges are projected).
 
     The edges are the centreline offset by +-half_width_mm along its unit normal in the
     world plane (left = +normal, i.e. to the left of increasing station index), then
     projected (distortion included).
     """
-    t = line.tangent_mm / np.linalg.norm(line.tangent_mm, axis=1, keepdims=True)
-    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1) * half_width_mm
-    world = np.concatenate([line.points_mm, line.points_mm + nrm, line.points_mm - nrm])
-    px = camera.world_to_pixel(world)
+    tan = line.tangent_mm
+    scale = half_width_mm / np.sqrt(np.einsum("ij,ij->i", tan, tan))
     m = line.points_mm.shape[0]
+    parts = [line.points_mm] if centre else []
+    nrm = np.empty((m, 2))
+    np.multiply(tan[:, 1], -scale, out=nrm[:, 0])
+    np.multiply(tan[:, 0], scale, out=nrm[:, 1])
+    world = np.concatenate(parts + [line.points_mm + nrm, line.points_mm - nrm])
+    px = camera.world_to_pixel(world)
+    if not centre:
+        return None, px[:m], px[m:]
     return px[:m], px[m : 2 * m], px[2 * m :]
 
 

@@ -383,55 +383,61 @@ class ThermalRenderer:
         else:
             clamp_t = np.broadcast_to(np.asarray(clamp_temp_c, dtype=np.float64), (len(self.clamps),)).tolist()
         radiometric = self.settings.mixing == "radiance"
-        if radiometric:
-            if bg.ndim == 0:  # one table lookup for the background and the clamps
-                both = band_radiance(np.array([float(bg)] + list(clamp_t)), self.settings.band_um)
-                bg_scene, clamp_t = both[0], both[1:].tolist()
-            else:
-                clamp_t = band_radiance(np.asarray(clamp_t, dtype=np.float64), self.settings.band_um).tolist()
-                bg_scene = band_radiance(bg, self.settings.band_um, np.float32)
-        else:
-            bg_scene = bg
-        uniform = bg.ndim == 0
-        if uniform:
-            scene = np.full((h, w), float(bg_scene), dtype=np.float32)
-        elif radiometric:
-            scene = bg_scene  # a new float32 array already
-        else:
-            scene = bg.copy()
-        busy = [self._clamp_rows] if self.clamps else []  # rows that differ from a uniform background
+        band_um = self.settings.band_um
+        cov = None
         if stations_mm is not None:
             if temp_c is None:
                 raise ValueError("render: temp_c is required with stations_mm")
             cov = self.coverage(stations_mm, temp_c, previous_mm, exposure_fraction)
-            if cov is not None:
-                roi = (cov.rows, cov.cols)
-                # strip over background: L_b (1 - c) + integral of L over the covered part
-                scene[roi] += cov.weighted - cov.cov * scene[roi]
-                busy.append(cov.rows)
-        if self.clamps:
-            rows = self._clamp_rows
-            scene[rows] *= self._open[rows]
-            for cc, t in zip(self._clamp_cov, clamp_t):
-                scene[rows] += cc[rows] * np.float32(t)
-        sig = self.settings.psf_sigma_px
-        if uniform:
-            # Away from the strip and the clamps the frame is the background: blur and convert
-            # only the rows that differ from it (with the blur's reach).
-            if not busy:
-                return np.full((h, w), float(bg), dtype=np.float32)
-            pad = int(math.ceil(4.0 * sig)) + 1 if sig > 0 else 0
-            r0 = max(0, min(r.start for r in busy) - pad)
-            r1 = min(h, max(r.stop for r in busy) + pad)
-            out = np.full((h, w), float(bg), dtype=np.float32)
-            part = scene[r0:r1]
+        # Rows that differ from a uniform background: the clamps', the strip's, and those of a
+        # background map that are not all equal to its first pixel. Only they (with the
+        # blur's reach) are composed, blurred and converted; the rest of the frame is that
+        # uniform temperature (exactly: not through the radiance tables and back).
+        busy = [self._clamp_rows] if self.clamps else []
+        if cov is not None:
+            busy.append(cov.rows)
+        if bg.ndim == 0:
+            ref = float(bg)
         else:
-            out, r0, r1, part = None, 0, h, scene
-        if sig > 0:
-            part = cv2.GaussianBlur(part, (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
+            ref = float(bg[0, 0])
+            differs = np.flatnonzero((bg != np.float32(ref)).any(axis=1))
+            if differs.size:
+                busy.append(slice(int(differs[0]), int(differs[-1]) + 1))
+        if not busy:
+            return np.full((h, w), ref, dtype=np.float32)
+        sig = self.settings.psf_sigma_px
+        pad = int(math.ceil(4.0 * sig)) + 1 if sig > 0 else 0
+        r0 = max(0, min(r.start for r in busy) - pad)
+        r1 = min(h, max(r.stop for r in busy) + pad)
+        rows = slice(r0, r1)
         if radiometric:
-            part = temperature_from_radiance(part, self.settings.band_um, np.float32)
-        if out is None:
-            return np.ascontiguousarray(part, dtype=np.float32)
-        out[r0:r1] = part
+            if bg.ndim == 0:  # one table lookup for the background and the clamps
+                both = band_radiance(np.array([ref] + list(clamp_t)), band_um)
+                scene = np.full((r1 - r0, w), both[0], dtype=np.float32)
+                clamp_t = both[1:].tolist()
+            else:
+                clamp_t = band_radiance(np.asarray(clamp_t, dtype=np.float64), band_um).tolist()
+                scene = band_radiance(bg[rows], band_um, np.float32)
+        elif bg.ndim == 0:
+            scene = np.full((r1 - r0, w), ref, dtype=np.float32)
+        else:
+            scene = bg[rows].copy()
+        if cov is not None:
+            # strip over background: L_b (1 - c) + integral of L over the covered part
+            roi = (slice(cov.row0 - r0, cov.row0 - r0 + cov.cov.shape[0]), cov.cols)
+            scene[roi] += cov.weighted - cov.cov * scene[roi]
+        if self.clamps:
+            crow = self._clamp_rows
+            local = slice(crow.start - r0, crow.stop - r0)
+            scene[local] *= self._open[crow]
+            for cc, t in zip(self._clamp_cov, clamp_t):
+                scene[local] += cc[crow] * np.float32(t)
+        if sig > 0:
+            scene = cv2.GaussianBlur(scene, (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
+        if radiometric:
+            scene = temperature_from_radiance(scene, band_um, np.float32)
+        if r0 == 0 and r1 == h:
+            return np.ascontiguousarray(scene, dtype=np.float32)
+        out = np.full((h, w), ref, dtype=np.float32)
+        out[rows] = scene
         return out

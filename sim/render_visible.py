@@ -224,6 +224,9 @@ class VisibleRenderer:
         self.projector = projector
         self._remap = PlaneRemap(projector, camera) if projector is not None else None
         self._stray_cache: tuple | None = None
+        self._proj_canvas: np.ndarray | None = None  # the stray light's projector rows as float32 (_load_stray)
+        self._proj_owner = None
+        self._proj_rows = slice(0, 0)
         self._static = self._build_static()
         h, w = camera.shape
         self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage over the blocks drawn
@@ -342,7 +345,7 @@ class VisibleRenderer:
         cur = np.asarray(stations_mm, dtype=np.float64)
 
         def one(line: Centreline):
-            _, a, b = band_edges_px(self.camera, line, hw)
+            _, a, b = band_edges_px(self.camera, line, hw, centre=False)
             if windows and s.sub_columns == 1:
                 win = column_windows(a, b, shape)
                 if win is not None:
@@ -372,7 +375,7 @@ class VisibleRenderer:
         line_p = self.centreline(prev, factor)
         parts = []
         for lam in lams:
-            _, a, b = band_edges_px(self.camera, line_p.blend(line_c, float(lam)), hw)
+            _, a, b = band_edges_px(self.camera, line_p.blend(line_c, float(lam)), hw, centre=False)
             parts.append(band_coverage(a, b, shape, s.sub_columns))
         return union_coverage(parts)
 
@@ -591,11 +594,14 @@ class VisibleRenderer:
         else:
             dyn = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
         if stray is not None:
-            (lr0, lr1, lc0, lc1), _, _, src_rows, ya = stray
+            lr0, lr1, lc0, lc1 = stray[0]
             a0, a1 = max(r0, lr0), min(r1, lr1)
             b0, b1 = max(c0, lc0), min(c1, lc1)
             if a1 > a0 and b1 > b0:
-                light = self._remap.rows(src_rows, ya, slice(a0, a1), slice(b0, b1))
+                # the lit rows resampled (equal to PlaneRemap.rows on them, and to the whole image's remap)
+                mx, my = self._remap.maps()
+                light = cv2.remap(self._load_stray(stray), mx[a0:a1, b0:b1], my[a0:a1, b0:b1], cv2.INTER_LINEAR,
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
                 # Projector light on the backdrop and clamps, and on the strip where a clamp does
                 # not hide it, seen through the vignetting: light x (bg + (strip - bg) x coverage).
                 refl = st.stray_bg_dn[a0:a1, b0:b1].copy()
@@ -666,9 +672,22 @@ class VisibleRenderer:
         if not rects:
             return None
         box = (min(r[0] for r in rects), max(r[1] for r in rects), min(r[2] for r in rects), max(r[3] for r in rects))
-        # Only the lit rows of the projector image (and one beyond) go to float and are resampled:
-        # everything else is dark, and the bilinear samples outside them are zero either way.
+        # Only the lit rows of the projector image (and one beyond) go to float (into the
+        # projector canvas, when a frame needs them) and are resampled: everything else is
+        # dark, and the bilinear samples outside them are zero either way.
         ya, yb = max(0, y0 - 1), min(img.shape[0], y1 + 1)
-        src_rows = img[ya:yb].astype(np.float32)
-        src_rows *= np.float32(1.0 / full)
-        return box, None, rects, src_rows, ya
+        return box, None, rects, (img[ya:yb], np.float32(1.0 / full)), ya
+
+    def _load_stray(self, stray) -> np.ndarray:
+        """The projector canvas holding ``stray``'s lit rows as float32 levels 0..1 (zero
+        elsewhere): only the previous image's rows are cleared and the new ones converted."""
+        canvas = self._proj_canvas
+        if self._proj_owner is not stray:
+            if canvas is None:
+                canvas = self._proj_canvas = np.zeros(self.projector.shape, dtype=np.float32)
+            canvas[self._proj_rows] = 0.0
+            (rows_u8, scale), ya = stray[3], stray[4]
+            rows = slice(ya, ya + rows_u8.shape[0])
+            np.multiply(rows_u8, scale, out=canvas[rows], dtype=np.float32)
+            self._proj_owner, self._proj_rows = stray, rows
+        return canvas
