@@ -84,19 +84,26 @@ def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, end
 
 
 def _polygons(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
-              to_projector: Callable[[np.ndarray], np.ndarray]) -> list[np.ndarray]:
-    """The fixed-point (1/16 px) projector polygons of the runs of lit stations (may be [])."""
+              to_projector: Callable[[np.ndarray], np.ndarray]) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """(the fixed-point (1/16 px) projector polygons of the runs of lit stations (may be
+    []), the (2, 2) int32 [[min u, min v], [max u, max v]] of their vertices or None)."""
     runs = lit_runs(on)
     if not runs:
-        return []
+        return [], None
     plus, minus = band_edges(xy_px, half_width_px)
     n_b = plus.shape[0]
     mapped = to_projector(np.concatenate([plus, minus])).reshape(2, n_b, 2)
     bounds = np.asarray(runs, dtype=np.intp)
     p, m = _shrink_ribbons(mapped[0], mapped[1], bounds[:, 0], bounds[:, 1], 0.5)
-    p_fixed = np.round(p * (1 << _SHIFT)).astype(np.int32)
-    m_fixed = np.round(m * (1 << _SHIFT)).astype(np.int32)
-    return [np.concatenate([p_fixed[a:b + 1], m_fixed[a:b + 1][::-1]]) for a, b in runs]
+    fixed = np.round(np.stack([p, m]) * (1 << _SHIFT)).astype(np.int32)  # (2, n_b, 2)
+    p_fixed, m_fixed = fixed[0], fixed[1]
+    # boundaries a run uses: a .. b of each run (a difference array marks them)
+    cover = np.zeros(n_b + 1, dtype=np.int64)
+    cover[bounds[:, 0]] += 1  # starts are distinct, and so are ends
+    cover[bounds[:, 1] + 1] -= 1
+    used = fixed[:, np.cumsum(cover[:-1]) > 0].reshape(-1, 2)
+    box = np.stack([used.min(axis=0), used.max(axis=0)])
+    return [np.concatenate([p_fixed[a:b + 1], m_fixed[a:b + 1][::-1]]) for a, b in runs], box
 
 
 def draw_mask(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
@@ -110,7 +117,7 @@ def draw_mask(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarr
     centre lies inside the footprint (to 1/16 px). Returns ``out``.
     """
     out[...] = 0
-    polys = _polygons(on, xy_px, half_width_px, to_projector)
+    polys, _ = _polygons(on, xy_px, half_width_px, to_projector)
     if polys:
         cv2.fillPoly(out, polys, int(value), lineType=cv2.LINE_8, shift=_SHIFT)
     return out
@@ -143,12 +150,11 @@ class MaskCanvas:
              to_projector: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
         """:func:`draw_mask` into ``image`` (arguments as there); returns the image."""
         self.clear()
-        polys = _polygons(on, xy_px, half_width_px, to_projector)
+        polys, box = _polygons(on, xy_px, half_width_px, to_projector)
         if not polys:
             return self.image
         # fillPoly lights pixels its outline touches: within a pixel of the vertices' bounds
-        lo = np.min([pl.min(axis=0) for pl in polys], axis=0) >> _SHIFT
-        hi = np.max([pl.max(axis=0) for pl in polys], axis=0) >> _SHIFT
+        lo, hi = box >> _SHIFT
         h, w = self.image.shape
         c0, r0 = max(int(lo[0]) - 1, 0), max(int(lo[1]) - 1, 0)
         c1, r1 = min(int(hi[0]) + 3, w), min(int(hi[1]) + 3, h)

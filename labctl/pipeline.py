@@ -11,6 +11,7 @@ of recorded frames with the same configuration reproduces the same decisions exa
 from __future__ import annotations
 
 import collections
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -214,4 +215,5 @@ def measured_amplitude(kbar_per_L: np.ndarray, q: np.ndarray, valid: np.ndarray)
 def _px_per_mm(cal: CalibrationSet, tr: Track) -> float:
     """Visible px per world mm near the strip's centre (the scale of the mask margin)."""
     c = tr.n // 2
-    return float(cal.visible.px_per_mm(track_world_mm(tr, cal.visible)[c:c + 1])[0])
+    (a, b), (c_, d) = cal.visible.jacobian(track_world_mm(tr, cal.visible)[c])  # sqrt |det J|
+    return math.sqrt(abs(a * d - b * c_))

@@ -498,8 +498,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     # which is right, so the disagreement is part of the error.
     alt_level = prof @ alt.base + (prof @ alt.excess) * step / width
     if radiometric:
-        temp = radiance_temperature(level, band)
-        background = radiance_temperature(b0, band)
+        temp, background = radiance_temperature(np.concatenate([level, b0]), band).reshape(2, n)
         # K per radiance unit at the strip's temperature, to express radiance errors in K
         dt_dl = 1.0 / np.maximum(_radiance_slope(temp, band), 1e-300)
     else:
@@ -553,7 +552,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
 
         resp = box_sum(0) - 0.5 * (box_sum(-gap) + box_sum(gap))
         resp[:, np.abs(t) > cfg.registration_search_px] = 0.0
-        kp = np.argmax(np.abs(resp), axis=1)
+        kp = np.abs(resp).argmax(axis=1)
         peak = t[kp]
         sign = np.sign(resp[np.arange(idx.size), kp])
         # The same window as the sampling, centred on each peak (a gather of the samples).
@@ -566,7 +565,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         bg_at = pw @ wreg.base
         level_excess = (pw @ wreg.excess) * step / width[idx]
         if radiometric:
-            contrast_k = radiance_temperature(bg_at + level_excess, band) - radiance_temperature(bg_at, band)
+            strip_k, bg_k = radiance_temperature(np.concatenate([bg_at + level_excess, bg_at]), band).reshape(2, -1)
+            contrast_k = strip_k - bg_k
         else:
             contrast_k = level_excess
         # excess over the local background inside the band's reach, and its centroid

@@ -409,32 +409,27 @@ def _median(x: np.ndarray) -> float:
 _ROI_BLOCK = 12
 
 
-def _float_roi(img: np.ndarray, corners_x: np.ndarray, corners_y: np.ndarray, r0: int, r1: int, c0: int,
-               c1: int) -> np.ndarray:
+def _float_roi(img: np.ndarray, corners: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
     """A float32 copy of img[r0:r1, c0:c1] that holds the image only near the samples.
 
-    corners_x, corners_y: (n, 4) the corners of each station's patch of samples (absolute
-    px); r0:r1, c0:c1 the box of all of them (clipped to the frame). The region around each
-    block of ``_ROI_BLOCK`` stations (their bounding box, a pixel beyond the bilinear reach)
-    is converted; the rest of the copy is never read by cv2.remap with BORDER_REPLICATE (a
-    patch lies inside its corners' box; a sample beyond the frame reads the clamped pixel,
-    which is in its block's clipped box), so it is left unset. The box of a curved strip is
-    mostly empty: converting only the blocks reads a fraction of the frame.
+    corners: (n * 4, 2) the four corners (u, v) of each station's patch of samples, station
+    by station (absolute px); r0:r1, c0:c1 the box of all of them (clipped to the frame).
+    The region around each block of ``_ROI_BLOCK`` stations (their bounding box, a pixel
+    beyond the bilinear reach) is converted; the rest of the copy is never read by
+    cv2.remap with BORDER_REPLICATE (a patch lies inside its corners' box; a sample beyond
+    the frame reads the clamped pixel, which is in its block's clipped box), so it is left
+    unset. The box of a curved strip is mostly empty: converting only the blocks reads a
+    fraction of the frame.
     """
-    n = corners_x.shape[0]
     roi = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
-    starts = np.arange(0, n, _ROI_BLOCK)
-    lo_x = np.floor(np.minimum.reduceat(corners_x.min(axis=1), starts)).astype(np.int64) - 1
-    hi_x = np.ceil(np.maximum.reduceat(corners_x.max(axis=1), starts)).astype(np.int64) + 2
-    lo_y = np.floor(np.minimum.reduceat(corners_y.min(axis=1), starts)).astype(np.int64) - 1
-    hi_y = np.ceil(np.maximum.reduceat(corners_y.max(axis=1), starts)).astype(np.int64) + 2
+    starts = np.arange(0, corners.shape[0], 4 * _ROI_BLOCK)
+    lo = np.floor(np.minimum.reduceat(corners, starts, axis=0)).astype(np.int64) - 1  # (blocks, 2)
+    hi = np.ceil(np.maximum.reduceat(corners, starts, axis=0)).astype(np.int64) + 2
     # Clipped so that a block beyond the frame keeps the edge pixels that the border
     # replication reads in its place (never an empty box).
-    np.clip(lo_x, c0, c1 - 1, out=lo_x)
-    np.clip(hi_x, c0 + 1, c1, out=hi_x)
-    np.clip(lo_y, r0, r1 - 1, out=lo_y)
-    np.clip(hi_y, r0 + 1, r1, out=hi_y)
-    for xa, xb, ya, yb in zip(lo_x.tolist(), hi_x.tolist(), lo_y.tolist(), hi_y.tolist()):
+    lo = np.minimum(np.maximum(lo, (c0, r0)), (c1 - 1, r1 - 1))
+    hi = np.minimum(np.maximum(hi, (c0 + 1, r0 + 1)), (c1, r1))
+    for (xa, ya), (xb, yb) in zip(lo.tolist(), hi.tolist()):
         roi[ya - r0:yb - r0, xa - c0:xb - c0] = img[ya:yb, xa:xb]
     return roi
 
@@ -468,17 +463,17 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     t_in = _inside_interval(base[:, [0, -1], :], normals_px, width, height)  # (n, 2): lo, hi
     # Remap from a float32 copy of the region the samples cover only (the bounding box of
     # the corner samples of every station's patch).
-    corners = base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normals_px[:, None, None, :]
-    cx = corners[..., 0].reshape(n, 4)
-    cy = corners[..., 1].reshape(n, 4)
-    c0 = max(0, int(math.floor(cx.min())) - 1)
-    c1 = min(width, int(math.ceil(cx.max())) + 2)
-    r0 = max(0, int(math.floor(cy.min())) - 1)
-    r1 = min(height, int(math.ceil(cy.max())) + 2)
+    corners = (base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normals_px[:, None, None, :]).reshape(
+        n * 4, 2)
+    (cx_min, cy_min), (cx_max, cy_max) = corners.min(axis=0).tolist(), corners.max(axis=0).tolist()
+    c0 = max(0, int(math.floor(cx_min)) - 1)
+    c1 = min(width, int(math.ceil(cx_max)) + 2)
+    r0 = max(0, int(math.floor(cy_min)) - 1)
+    r1 = min(height, int(math.ceil(cy_max)) + 2)
     if c1 <= c0 or r1 <= r0:
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    roi = _float_roi(img, cx, cy, r0, r1, c0, c1)
+    roi = _float_roi(img, corners, r0, r1, c0, c1)
     t32 = t.astype(np.float32)
     nx = normals_px[:, None, None, 0].astype(np.float32)
     ny = normals_px[:, None, None, 1].astype(np.float32)
@@ -535,7 +530,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
             pol = polarity_hint
     if pol < 0:
         score = -score
-    best = np.argmax(score, axis=1)
+    best = score.argmax(axis=1)
     at_limit = (best == 0) | (best == score.shape[1] - 1)
     c_k = centre_k[best]
     # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
@@ -547,7 +542,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
     vals = flat[rows2[:, None] + idx]
     vals *= sign[:, None]
-    m = idx[np.arange(2 * n), np.argmax(vals, axis=1)]
+    m = idx[np.arange(2 * n), vals.argmax(axis=1)]
     at = rows2 + m
     sign64 = sign.astype(np.float64)
     g_m = sign64 * flat[at - 1].astype(np.float64)
@@ -596,7 +591,8 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     # Second differences of the offsets' local trend: compare with the mean of the two
     # neighbours on each side (robust median of four).
     pad = np.concatenate([d[:1].repeat(2), d, d[-1:].repeat(2)])
-    neigh = np.sort(np.stack([pad[0:-4], pad[1:-3], pad[3:-1], pad[4:]], axis=1), axis=1)
+    neigh = np.stack([pad[0:-4], pad[1:-3], pad[3:-1], pad[4:]], axis=1)
+    neigh.sort(axis=1)
     # The linear trend through the four neighbours at the centre is their mean for uniform
     # spacing; the median (mean of the middle two) guards against a neighbouring outlier.
     resid = d - 0.5 * (neigh[:, 1] + neigh[:, 2])
@@ -605,7 +601,7 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     status = status.copy()
     status[good[bad]] |= ST_OUTLIER
     kept = resid[~bad]
-    rms = float(np.sqrt(np.mean(kept * kept))) if kept.size else math.nan
+    rms = math.sqrt(float((kept * kept).mean())) if kept.size else math.nan
     return status, rms
 
 
@@ -910,7 +906,7 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         prof.status = status
         prof.residual = resid
         measured = (status & _FAILED) == 0
-        if measured.mean() < cfg.min_valid_fraction:
+        if np.count_nonzero(measured) / measured.size < cfg.min_valid_fraction:  # the mean of the bools
             return None, prof, half_w, passes, None, None
         points_px = centres + np.where(measured, prof.offset, 0.0)[:, None] * normals
         try:
@@ -929,8 +925,8 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         world_mm = stations.world_mm
         polarity_hint = prof.polarity
         noise = prof.noise
-        if (passes >= min_passes and float(np.max(np.abs(prof.offset[measured]))) <= cfg.converge_px
-                and float(np.max(turn[measured])) <= math.sin(cfg.converge_rad)):
+        if (passes >= min_passes and float(np.abs(prof.offset[measured]).max()) <= cfg.converge_px
+                and float(turn[measured].max()) <= math.sin(cfg.converge_rad)):
             break
         search = min(search, cfg.edge_window_px + cfg.converge_px)
         centres, tang = new_px, new_tang  # what the next pass would compute from world_mm
@@ -1015,7 +1011,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     flags: list[str] = []
     if mode == "reacquire":
         flags.append("reacquired")
-    if np.any(flags_st & ST_OUT_OF_FRAME):
+    if (flags_st & ST_OUT_OF_FRAME).any():
         flags.append("partly-out")
     other_bad = ((flags_st & _FAILED) != 0) & ((flags_st & ST_OUT_OF_FRAME) == 0) & ((flags_st & ST_CLAMP) == 0)
     flags.extend(_run_flags(other_bad, s))
@@ -1029,9 +1025,9 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     if stations.labelling != "normalised":
         flags.append("nominal-length")
     fit_factor = 1.0 if not math.isfinite(resid) else min(1.0, 0.25 * cfg.outlier_px / max(resid, 1e-12))
-    quality = float(np.mean(measured | ((flags_st & ST_CLAMP) != 0))) * fit_factor
+    quality = np.count_nonzero(measured | ((flags_st & ST_CLAMP) != 0)) / n * fit_factor  # the mean of the bools
     trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=valid,
-                width_px=_median(prof.width[measured]) if np.any(measured) else math.nan,
+                width_px=_median(prof.width[measured]) if measured.any() else math.nan,
                 quality=quality, found=True, flags=tuple(flags))
     det = TrackDetails(mode=mode, station_flags=flags_st, world_mm=stations.world_mm, length_mm=stations.length_mm,
                        labelling=stations.labelling, polarity=prof.polarity, width_px=width_meas,
