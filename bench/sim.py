@@ -122,51 +122,63 @@ def _world_tick_time(model: str, eps: float, repeats: int):
     return median_time(tick, repeats, 1)
 
 
+EVERY_STEP = "a solve and a light sampling every step"
+
+
+def _lazy_run(rig: SimRig, t_end: float) -> dict:
+    """The 9 Hz loop of :func:`lazy_against_every_step` on one rig: what it saw and cost."""
+    cal = rig.calibration
+    mask = np.zeros((1080, 1920), np.uint8)
+    lut = np.zeros(256, np.uint8)
+    temps, exact, between, cpu = [], [], [], []
+    k = 0
+    while rig.clock.now_s() < t_end:
+        k += 1
+        c0 = time.process_time()
+        rig.clock.sleep_until(k / 9.0)
+        vis = rig.visible.latest(0.2)
+        rig.thermal.latest(0.2)
+        c = time.process_time() - c0
+        tr = rig.visible.truth_for(vis)
+        draw_mask(np.abs(tr.s) < 0.35, tr.px["visible"].xy_px, 14.0, cal.visible_to_projector, mask)
+        level = min(1.0, 0.03 * rig.clock.now_s() * (1.0 + 0.2 * math.sin(2.0 * math.pi * k / 5.0)))
+        lut[255] = round(255 * level)
+        image = cv2.LUT(mask, lut)
+        c0 = time.process_time()
+        rig.projector.show(image, 0.1)
+        cpu.append(c + time.process_time() - c0)
+        temps.append(rig.world.heat.temp_c)
+        exact.append(tr.xy_mm)
+        # an older frame of the history: its shape interpolated between solves (lazy world)
+        snap = rig.visible._history[-4]
+        between.append((snap.t_device_s, snap.sample.xy_mm, snap.sample.exact))
+    r = rig.world.report
+    lost = [e[0] for e in r.events if e[1] == "lost"]
+    return dict(temps=np.array(temps), exact=exact, between=between, lost=lost[0] if lost else math.nan,
+                solves=rig.world.solves / k, steps=rig.world.steps / k, cpu=np.array(cpu), ticks=k)
+
+
 def lazy_against_every_step(quick: bool) -> list[str]:
     """The same 9 Hz loop (a central top-hat drawn along the visible frame's true shape,
     ramped at 3% of full power per s with a +-20% bang-bang-like wobble) against two rigs:
-    the lazy world and one that solves its shape at every heat step."""
+    the lazy world (its defaults: solves when needed, the light sampled again when a cell
+    moved LIGHT_TOLERANCE_MM, a new image lit on a solve at most LIGHT_MAX_AGE_S old) and
+    one that solves its shape and samples the light at every heat step (the exact coupling)."""
     import sim.world as world_module
 
     t_end = 18.0 if quick else 22.0
     out = {}
-    for label, interval in (("lazy (default)", world_module.QS_SOLVE_INTERVAL_S), ("a solve every step", 1e-9)):
-        saved = world_module.QS_SOLVE_INTERVAL_S
-        world_module.QS_SOLVE_INTERVAL_S = interval
+    exact = {"QS_SOLVE_INTERVAL_S": 1e-9, "LIGHT_TOLERANCE_MM": 0.0, "LIGHT_MAX_AGE_S": 0.0}
+    for label, settings in (("lazy (default)", {}), (EVERY_STEP, exact)):
+        saved = {name: getattr(world_module, name) for name in settings}
+        for name, value in settings.items():
+            setattr(world_module, name, value)
         try:
-            rig = SimRig(_scene({"visible": {"history_frames": 16}}))
+            out[label] = _lazy_run(SimRig(_scene({"visible": {"history_frames": 16}})), t_end)
         finally:
-            world_module.QS_SOLVE_INTERVAL_S = saved
-        cal = rig.calibration
-        mask = np.zeros((1080, 1920), np.uint8)
-        lut = np.zeros(256, np.uint8)
-        temps, exact, between, cpu = [], [], [], []
-        k = 0
-        while rig.clock.now_s() < t_end:
-            k += 1
-            c0 = time.process_time()
-            rig.clock.sleep_until(k / 9.0)
-            vis = rig.visible.latest(0.2)
-            rig.thermal.latest(0.2)
-            c = time.process_time() - c0
-            tr = rig.visible.truth_for(vis)
-            draw_mask(np.abs(tr.s) < 0.35, tr.px["visible"].xy_px, 14.0, cal.visible_to_projector, mask)
-            level = min(1.0, 0.03 * rig.clock.now_s() * (1.0 + 0.2 * math.sin(2.0 * math.pi * k / 5.0)))
-            lut[255] = round(255 * level)
-            image = cv2.LUT(mask, lut)
-            c0 = time.process_time()
-            rig.projector.show(image, 0.1)
-            cpu.append(c + time.process_time() - c0)
-            temps.append(rig.world.heat.temp_c)
-            exact.append(tr.xy_mm)
-            # an older frame of the history: its shape interpolated between solves (lazy world)
-            snap = rig.visible._history[-4]
-            between.append((snap.t_device_s, snap.sample.xy_mm, snap.sample.exact))
-        r = rig.world.report
-        lost = [e[0] for e in r.events if e[1] == "lost"]
-        out[label] = dict(temps=np.array(temps), exact=exact, between=between, lost=lost[0] if lost else math.nan,
-                          solves=rig.world.solves / k, steps=rig.world.steps / k, cpu=np.array(cpu), ticks=k)
-    lazy, ref = out["lazy (default)"], out["a solve every step"]
+            for name, value in saved.items():
+                setattr(world_module, name, value)
+    lazy, ref = out["lazy (default)"], out[EVERY_STEP]
     n = min(lazy["ticks"], ref["ticks"])
     d_temp = np.abs(lazy["temps"][:n] - ref["temps"][:n])
     # quasi-static: up to half a second before the branch is lost (the arch then runs fast
@@ -181,7 +193,7 @@ def lazy_against_every_step(quick: bool) -> list[str]:
     for label, o in out.items():
         rows.append(f"| {label} | {o['solves']:.2f} | {o['steps']:.2f} | {1e3 * np.median(o['cpu'][qs]):.2f} | "
                     f"{o['lost']:.4f} |")
-    rows += ["", "| lazy against a solve every step | value |", "|---|---|",
+    rows += ["", f"| lazy against {EVERY_STEP} | value |", "|---|---|",
              f"| temperature, quasi-static (to 0.5 s before the loss), max (K) | {d_qs:.2e} |",
              f"| temperature, the whole run with the snap, max / rms (K) | {d_temp.max():.2e} / "
              f"{np.sqrt(np.mean(d_temp ** 2)):.2e} |",

@@ -195,12 +195,20 @@ class HeatModel:
         """(N,) cell temperatures, C (a copy)."""
         return self._temp.copy()
 
+    @property
+    def temp_view_c(self) -> np.ndarray:
+        """(N,) cell temperatures, C, read-only and never changed afterwards (each step makes
+        a new array): what the simulated world keeps per step without copying."""
+        return self._temp
+
     def set_temp_c(self, temp_c: float | np.ndarray) -> None:
         """Set the temperature (scalar or (N,), C) and restart the energy ledger."""
         t = np.broadcast_to(np.asarray(temp_c, dtype=np.float64), (self.n_cells,)).copy()
         if not np.all(np.isfinite(t)):
             raise ValueError("initial_temp_c: temperatures must be finite")
+        t.setflags(write=False)
         self._temp = t
+        self._temp_sum = float(t.sum())
         self._start_energy_j = self.stored_energy_j
         self._absorbed_j = 0.0
         self._air_j = 0.0
@@ -220,6 +228,7 @@ class HeatModel:
             if not (math.isfinite(left) and math.isfinite(right)):
                 raise ValueError(f"clamp_temp_c: must be finite, got {clamp_temp_c!r}")
             self.clamp_temp_c = (left, right)
+        self._rhs_cache = None  # (absorbed array, p, p_total, b) for read-only absorbed arrays
 
     @property
     def stored_energy_j(self) -> float:
@@ -228,10 +237,10 @@ class HeatModel:
 
     def clamp_face_temps_c(self) -> tuple[float, float]:
         """Temperature of the strip where it enters each clamp (S = 0 and S = L), C."""
+        t = self._temp
         out = []
-        for end, idx in ((0, 0), (1, -1)):
+        for end, t_cell in ((0, float(t[0])), (1, float(t[-1]))):
             g = self.clamp_conductance_w_k[end]
-            t_cell = float(self._temp[idx])
             if math.isinf(g):
                 out.append(self.clamp_temp_c[end])
             else:
@@ -263,8 +272,8 @@ class HeatModel:
 
     def _losses_w(self, t: np.ndarray, t_sum: float) -> tuple[float, float, float]:
         air = self._loss_w_k * (t_sum - self.n_cells * self.ambient_c)
-        left = self._end_w_k[0] * (t[0] - self.clamp_temp_c[0])
-        right = self._end_w_k[1] * (t[-1] - self.clamp_temp_c[1])
+        left = self._end_w_k[0] * (float(t[0]) - self.clamp_temp_c[0])
+        right = self._end_w_k[1] * (float(t[-1]) - self.clamp_temp_c[1])
         return air, left, right
 
     def powers_w(self) -> dict[str, float]:
@@ -294,8 +303,8 @@ class HeatModel:
         kt[:-1] -= self._couple_w_k * t[1:]
         return kt
 
-    def _factor(self, a_dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """LDL^T factors of M + a_dt K (cached per a_dt)."""
+    def _factor(self, a_dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """LDL^T factors of M + a_dt K, and the diagonal of M - a_dt K (cached per a_dt)."""
         f = self._factor_cache.get(a_dt)
         if f is None:
             d = self._capacity_j_k + a_dt * self._k_diag
@@ -303,9 +312,9 @@ class HeatModel:
             df, ef, info = lapack.dpttrf(d, e)
             if info != 0:
                 raise np.linalg.LinAlgError(f"heat step matrix is not positive definite (dpttrf info {info})")
-            if len(self._factor_cache) >= 8:
+            if len(self._factor_cache) >= 256:  # (a world's steps take at most ~200 distinct dts)
                 self._factor_cache.clear()
-            f = (df, ef)
+            f = (df, ef, self._capacity_j_k - a_dt * self._k_diag)
             self._factor_cache[a_dt] = f
         return f
 
@@ -316,28 +325,51 @@ class HeatModel:
         return x
 
     # -- time stepping -------------------------------------------------------------------
+    def _rhs_parts(self, absorbed_w_m2: np.ndarray | float) -> tuple[np.ndarray, float, np.ndarray]:
+        """(p, p_total, b) of an absorbed irradiance: kept for a read-only array given again
+        (the world hands the same array over every step until the light changes)."""
+        cached = self._rhs_cache
+        if cached is not None and cached[0] is absorbed_w_m2:
+            return cached[1], cached[2], cached[3]
+        p = self._absorbed_cell_w(absorbed_w_m2)
+        p_total = float(p.sum())
+        b = self._rhs_b(p)
+        if isinstance(absorbed_w_m2, np.ndarray) and not absorbed_w_m2.flags.writeable:
+            self._rhs_cache = (absorbed_w_m2, p, p_total, b)
+        return p, p_total, b
+
     def step(self, dt_s: float, absorbed_w_m2: np.ndarray | float) -> None:
         """Advance by ``dt_s`` seconds with absorbed irradiance ``absorbed_w_m2`` per cell.
 
         absorbed_w_m2: (N,) or scalar, W/m^2 absorbed on the band (incident irradiance times
-        ``strip.absorptance``), constant over the step; finite and >= 0.
+        ``strip.absorptance``), constant over the step; finite and >= 0. (A read-only array
+        given again for the next steps is checked and converted once.)
         """
         dt = float(dt_s)
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt_s: must be finite and > 0, got {dt_s!r}")
-        p = self._absorbed_cell_w(absorbed_w_m2)
-        p_total = float(p.sum())
-        b = self._rhs_b(p)
+        p, p_total, b = self._rhs_parts(absorbed_w_m2)
         t0 = self._temp
         cap = self._capacity_j_k
-        s0 = float(t0.sum())
+        s0 = self._temp_sum
         if self.scheme is Scheme.TR_BDF2:
             a = 0.5 * _GAMMA
-            fac = self._factor(a * dt)
-            t_g = self._solve(fac, cap * t0 - (a * dt) * self._k_times(t0) + (2.0 * a * dt) * b)
+            adt = a * dt
+            fac = self._factor(adt)
+            ab = adt * b
+            # cap t0 - a dt K t0 + 2 a dt b, K t0 written out (tridiagonal)
+            r = fac[2] * t0
+            ac = adt * self._couple_w_k
+            r[1:] += ac * t0[:-1]
+            r[:-1] += ac * t0[1:]
+            r += 2.0 * ab
+            t_g = self._solve(fac, r)
             alpha1 = 1.0 / (_GAMMA * (2.0 - _GAMMA))
             alpha0 = (1.0 - _GAMMA) ** 2 / (_GAMMA * (2.0 - _GAMMA))
-            t1 = self._solve(fac, cap * (alpha1 * t_g - alpha0 * t0) + (a * dt) * b)
+            r = (cap * alpha1) * t_g
+            r -= (cap * alpha0) * t0
+            r += ab
+            t1 = self._solve(fac, r)
             w_ends = 1.0 / (2.0 * (2.0 - _GAMMA))
             states = ((w_ends, t0, s0), (w_ends, t_g, float(t_g.sum())), ((1.0 - _GAMMA) / (2.0 - _GAMMA), t1, None))
         elif self.scheme is Scheme.BACKWARD_EULER:
@@ -348,8 +380,11 @@ class HeatModel:
             t1 = self._solve(self._factor(half), cap * t0 - half * self._k_times(t0) + dt * b)
             states = ((0.5, t0, s0), (0.5, t1, None))
         air = left = right = 0.0
+        s1 = 0.0
         for w, t, t_sum in states:
-            la, ll, lr = self._losses_w(t, float(t.sum()) if t_sum is None else t_sum)
+            if t_sum is None:
+                t_sum = s1 = float(t.sum())
+            la, ll, lr = self._losses_w(t, t_sum)
             air += w * la
             left += w * ll
             right += w * lr
@@ -358,7 +393,9 @@ class HeatModel:
         self._clamp_j[1] += dt * right
         self._absorbed_j += dt * p_total
         self._last_absorbed_w = p_total
+        t1.setflags(write=False)
         self._temp = t1
+        self._temp_sum = s1
         self.time_s += dt
 
     def advance(self, duration_s: float, absorbed_w_m2: np.ndarray | float, max_dt_s: float) -> int:

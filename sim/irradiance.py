@@ -192,6 +192,7 @@ class ProjectedImage:
         self._hi = np.array([[shape[1]], [shape[1]], [shape[0]], [shape[0]]], dtype=np.float64)
         self._sat: np.ndarray | None = None
         self._window: tuple | None = None  # (a0, a1, b0, b1, sat window flattened)
+        self._windows: dict[tuple[int, int, int, int], np.ndarray] = {}  # (a0, a1, b0, b1) -> flattened SAT
         self._image = image  # as given (its lit box is shared with the cameras' renderers)
         self._lit_box = lit_box(image)
         r0, r1, c0, c1 = self._lit_box
@@ -253,6 +254,18 @@ class ProjectedImage:
         sat = self._integral(self.values[b0:b1, a0:a1])
         self._window = (a0, a1, b0, b1, sat.ravel())
         return self._window
+
+    def sat_window(self, a0: int, a1: int, b0: int, b1: int) -> np.ndarray:
+        """The flattened ((b1 - b0 + 1) * (a1 - a0 + 1),) summed-area table of the pixel rows
+        [b0, b1) and columns [a0, a1) (kept for the image: samplers of several cell sets share it)."""
+        key = (a0, a1, b0, b1)
+        flat = self._windows.get(key)
+        if flat is None:
+            flat = self._integral(self.values[b0:b1, a0:a1]).ravel()
+            if len(self._windows) >= 4:
+                self._windows.clear()
+            self._windows[key] = flat
+        return flat
 
     def _box_integral(self, edges: np.ndarray, windowed: bool = False) -> np.ndarray:
         """:meth:`box_integral` of edges (4, m) = (u0, u1, v0, v1); ``edges`` is overwritten.
@@ -429,8 +442,13 @@ class StripSampler:
         n_b = plus.shape[0]
         self._pp, self._mp = corners[:n_b], corners[n_b:]
         self.method = method
+        self._window: tuple | None = None  # (a0, a1, b0, b1, image w, h, arrays): the last SAT window
         if method == "boxes":
-            self._edges, self._area_px, self.tiles = _box_geometry(self._pp, self._mp, int(tiles_along), tiles_across)
+            # the boxes in SAT coordinates (a = u + 1/2, b = v + 1/2), and their extent
+            self._sat_edges, self._area_px, self.tiles = _box_geometry(self._pp, self._mp, int(tiles_along),
+                                                                      tiles_across)
+            e = self._sat_edges
+            self._extent = (float(e[0].min()), float(e[1].max()), float(e[2].min()), float(e[3].max()))
         else:
             self.tiles = (0, 0)
 
@@ -438,11 +456,58 @@ class StripSampler:
         if self.method == "exact":
             integral, area_px = _exact_cells(image, self._pp, self._mp)
         else:
-            n = self._area_px.size
-            sums = image._box_integral(self._edges.copy(), windowed=True).reshape(n, -1)
-            integral, area_px = sums.sum(axis=1), self._area_px
+            integral, area_px = self._box_sums(image), self._area_px
         irr = integral * image.w_m2_per_unit / area_px
         return StripIrradiance(irr, irr * self.area_mm2 * 1e-6, self.area_mm2, self.method, self.tiles)
+
+    _WINDOW_PAD_PX = 16
+
+    def _box_sums(self, image: ProjectedImage) -> np.ndarray:
+        """(n,) exact integrals of the image over each cell's boxes, on the summed-area table of
+        the window where the boxes meet the image's lit pixels (a box's corners clamped to the
+        window: beyond it every box sees dark pixels only, so the integrals are the same)."""
+        n = self._area_px.size
+        r0, r1, c0, c1 = image.lit_box
+        lo_a, hi_a, lo_b, hi_b = self._extent
+        lo_a, hi_a, lo_b, hi_b = max(lo_a, c0), min(hi_a, c1), max(lo_b, r0), min(hi_b, r1)
+        if not (lo_a < hi_a and lo_b < hi_b):
+            return np.zeros(n)
+        win = self._window
+        pad = self._WINDOW_PAD_PX
+        w, h = image.width_px, image.height_px
+        need = (int(math.floor(lo_a)), int(math.ceil(hi_a)), int(math.floor(lo_b)), int(math.ceil(hi_b)))
+        if win is None or win[4:] != (w, h) \
+                or not (win[0] <= need[0] and need[1] <= win[1] and win[2] <= need[2] and need[3] <= win[3]) \
+                or 2 * (need[1] - need[0] + 2 * pad) * (need[3] - need[2] + 2 * pad) < (win[1] - win[0]) * (win[3] - win[2]):
+            a0, a1, b0, b1 = max(0, need[0] - pad), min(w, need[1] + pad), max(0, need[2] - pad), min(h, need[3] + pad)
+            wa, wb = a1 - a0, b1 - b0
+            win = (a0, a1, b0, b1, w, h, np.array([[a0], [a0], [b0], [b0]], dtype=np.float64),
+                   np.array([[wa], [wa], [wb], [wb]], dtype=np.float64),
+                   np.array([[wa - 1], [wa - 1], [wb - 1], [wb - 1]], dtype=np.intp))
+            self._window = win
+        a0, a1, b0, b1 = win[:4]
+        flat = image.sat_window(a0, a1, b0, b1)
+        stride = a1 - a0 + 1
+        e = self._sat_edges - win[6]
+        np.clip(e, 0.0, win[7], out=e)
+        idx = e.astype(np.intp)  # e >= 0: truncation is floor
+        np.minimum(idx, win[8], out=idx)
+        frac = e - idx
+        idx[2:] *= stride
+        # the four corners (a0, b0), (a1, b0), (a0, b1), (a1, b1) of every box, (4, m)
+        base = idx[_CORNER_B] + idx[_CORNER_A]
+        fa = frac[_CORNER_A]
+        fb = frac[_CORNER_B]
+        s00 = flat[base]
+        s01 = flat[base + 1]
+        base += stride
+        s10 = flat[base]
+        s11 = flat[base + 1]
+        # the integral image is bilinear inside a pixel: interpolate it
+        top = s00 + fa * (s01 - s00)
+        corner = top + fb * (s10 + fa * (s11 - s10) - top)
+        box = corner[3] - corner[2] - corner[1] + corner[0]
+        return box.reshape(n, -1).sum(axis=1)
 
 
 @functools.lru_cache(maxsize=32)
@@ -461,8 +526,8 @@ def _tile_weights(m_l: int, m_w: int) -> np.ndarray:
 
 def _box_geometry(pp: np.ndarray, mp: np.ndarray, m_l: int,
                   m_w: int | None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """The tile boxes of each cell quad: (edges (4, n x tiles) = (u0, u1, v0, v1) px, area
-    (n,) px^2 of each quad, (tiles along, across))."""
+    """The tile boxes of each cell quad: (edges (4, n x tiles) = (a0, a1, b0, b1) in SAT
+    coordinates (u + 1/2, v + 1/2; not clipped), area (n,) px^2 of each quad, (tiles along, across))."""
     n = pp.shape[0] - 1
     corners = np.stack([mp[:-1], mp[1:], pp[:-1], pp[1:]], axis=-1)  # (n, 2 (u, v), 4)
     if m_w is None:  # square tiles: the band's width over the cell length, at the middle cell
@@ -473,24 +538,23 @@ def _box_geometry(pp: np.ndarray, mp: np.ndarray, m_l: int,
         m_w = max(1, int(round(m_l * across / along)))
     tiles = m_l * m_w
     geo = (corners.reshape(2 * n, 4) @ _tile_weights(m_l, m_w)).reshape(n, 2, 3, tiles)
-    cu, cv = geo[:, 0, 0], geo[:, 1, 0]
-    al_u, al_v = geo[:, 0, 1], geo[:, 1, 1]
-    ac_u, ac_v = np.abs(geo[:, 0, 2]), np.abs(geo[:, 1, 2])
-    area = np.abs(al_u * geo[:, 1, 2] - al_v * geo[:, 0, 2])  # (n, tiles) px^2
+    # per tile: centre, along side, across side, each (u, v)
+    area = geo[:, 0, 1] * geo[:, 1, 2]
+    area -= geo[:, 1, 1] * geo[:, 0, 2]
+    np.abs(area, out=area)  # (n, tiles) px^2
     # The box: the tile's centre, the aspect of the tile's bounding box, exactly its area.
     # (Measured against the exact method this beats a box spanning the tile's across side:
     # 1.5% vs 2% worst cell on the default arch, bench/heat.py.)
-    bx = np.abs(al_u) + ac_u
-    by = np.abs(al_v) + ac_v
-    scale = 0.5 * np.sqrt(area / (bx * by))
-    hx = bx * scale
-    hy = by * scale
-    edges = np.empty((4, n * tiles))
-    np.subtract(cu, hx, out=edges[0].reshape(n, tiles))
-    np.add(cu, hx, out=edges[1].reshape(n, tiles))
-    np.subtract(cv, hy, out=edges[2].reshape(n, tiles))
-    np.add(cv, hy, out=edges[3].reshape(n, tiles))
-    return edges, area.sum(axis=1), (m_l, m_w)
+    sides = np.abs(geo[:, :, 1:])
+    bxy = sides[:, :, 0] + sides[:, :, 1]  # (n, 2, tiles): the bounding box's width and height
+    scale = np.sqrt(area / (bxy[:, 0] * bxy[:, 1]))
+    scale *= 0.5
+    half = (bxy * scale[:, None]).transpose(1, 0, 2)  # (2, n, tiles)
+    centre = geo[:, :, 0].transpose(1, 0, 2) + 0.5
+    edges = np.empty((2, 2, n, tiles))
+    np.subtract(centre, half, out=edges[:, 0])
+    np.add(centre, half, out=edges[:, 1])
+    return edges.reshape(4, n * tiles), area.sum(axis=1), (m_l, m_w)
 
 
 def _segment_integrals(image: ProjectedImage, a0: np.ndarray, b0: np.ndarray, a1: np.ndarray,

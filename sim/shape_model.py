@@ -91,7 +91,9 @@ def hermite(grid_s: np.ndarray, p: np.ndarray, dp: np.ndarray, s: np.ndarray) ->
 
 class HermiteBasis:
     """:func:`hermite` on a fixed uniform grid at fixed points s, the weights computed once:
-    ``basis(p, dp)`` equals ``hermite(grid_s, p, dp, s)`` (to round-off)."""
+    ``basis(p, dp)`` equals ``hermite(grid_s, p, dp, s)`` (to round-off). When every point is
+    a grid point (to 1e-9 of a grid step: the world's cell centres and stations are) the
+    interpolant is the node values themselves, taken directly."""
 
     def __init__(self, grid_s: np.ndarray, s: np.ndarray):
         grid_s = np.asarray(grid_s, dtype=float)
@@ -105,14 +107,34 @@ class HermiteBasis:
         t2 = t * t
         t3 = t2 * t
         self.w = (2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + t) * h, -2 * t3 + 3 * t2, (t3 - t2) * h)
+        nodes = np.rint(pos)
+        self.nodes = nodes.astype(np.intp) if np.all(np.abs(pos - nodes) <= 1e-9) else None
+        if self.nodes is not None:
+            step = np.diff(self.nodes)
+            if self.nodes.ndim == 1 and step.size and np.all(step == step[0]) and step[0] > 0:
+                self.nodes = slice(int(self.nodes[0]), int(self.nodes[-1]) + 1, int(step[0]))
 
     def matches(self, grid_s: np.ndarray) -> bool:
         return self.grid == (float(grid_s[0]), float(grid_s[-1]), grid_s.size)
 
     def __call__(self, p: np.ndarray, dp: np.ndarray) -> np.ndarray:
+        if self.nodes is not None:
+            return p[self.nodes].copy()
         k = self.k
         w0, w1, w2, w3 = self.w
         return w0 * p[k] + w1 * dp[k] + w2 * p[k + 1] + w3 * dp[k + 1]
+
+
+_CENTRE_BASES: dict[tuple[float, float, int], HermiteBasis] = {}
+
+
+def _centre_basis(grid_s: np.ndarray) -> HermiteBasis:
+    """The HermiteBasis at s = 0 on this grid (kept per grid)."""
+    key = (float(grid_s[0]), float(grid_s[-1]), grid_s.size)
+    basis = _CENTRE_BASES.get(key)
+    if basis is None:
+        basis = _CENTRE_BASES[key] = HermiteBasis(grid_s, np.zeros(1))
+    return basis
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,7 +172,7 @@ class ShapeState:
     @property
     def centre_height(self) -> float:
         """y(0), L (> 0: up)."""
-        return float(self.positions(np.array([0.0]))[1][0])
+        return float(_centre_basis(self.s)(self.y, self.dy)[0])
 
     def rms_theta(self) -> float:
         return float(math.sqrt(np.trapezoid(self.theta ** 2, self.s)))
@@ -656,46 +678,53 @@ class ShallowBranch:
         limit. The state itself is left as it was: the caller tracks the last of a run of
         steps in full, and only the proof that none of those before lost the branch comes
         from here."""
+        return self.keeps_branch_run(np.asarray(v, dtype=float)[None, :]) == 1
+
+    def keeps_branch_run(self, vs: np.ndarray) -> int:
+        """How many leading rows of vs ((k, n) kbar node values, in order) :meth:`keeps_branch`
+        proves keep the branch, for a run of steps in a few array operations (a proof leaves
+        the state as it was, so every row is tested against the same state). Unexcited modes
+        (|alpha_i| <= 1e-12 max |v|, as the projection decides) are terms A_i = 0 of G."""
         cur = self._current
-        if cur is None:
-            return False
+        k = vs.shape[0]
+        if cur is None or k == 0:
+            return 0
         f = self.f
-        v = np.asarray(v, dtype=float)
+        scale = np.maximum(np.maximum(vs.max(axis=1), -vs.min(axis=1)), 1e-300)
         if cur.kind == "natural":
             if cur.pole != f[0]:
-                return False
-            # only whether mode 0 is excited: its amplitude alone, when it is clear of the
+                return 0
+            # only whether mode 0 is excited: its amplitude alone, where it is clear of the
             # projection's threshold by more than the round-off between the two products
-            a0 = abs(float(self._A0 @ v))
-            scale = max(float(v.max()), -float(v.min()), 1e-300)
-            if a0 > 2e-12 * scale:
-                return True
-            if a0 < 0.5e-12 * scale:
-                return False
-        alpha, tail, excited = self._modal(v)
-        if not excited[0]:
-            return False
-        if cur.kind == "natural":
-            return True
-        if cur.kind != "opposed" or not math.isfinite(cur.r):
-            return False
-        if excited.all():
-            A, sd = self._weights_all_excited(alpha, tail), self._sd_opposed
+            a0 = np.abs(vs @ self._A0)
+            proven = a0 > 2e-12 * scale
+            for i in np.flatnonzero(~proven & (a0 >= 0.5e-12 * scale)):
+                proven[i] = bool(self._modal(vs[i])[2][0])
+        elif cur.kind == "opposed" and math.isfinite(cur.r):
+            alpha = vs @ self._A.T  # (k, modes)
+            s0 = np.einsum("ij,ij->i", vs @ self._S, vs)
+            tail = np.maximum(s0 - np.einsum("ij,ij->i", alpha, alpha), 0.0)
+            small = (tail <= 1e-24 * np.maximum(s0, 1e-300)) | (tail <= (1e-12 * scale) ** 2)
+            tail[small] = 0.0
+            excited = np.abs(alpha) > 1e-12 * scale[:, None]
+            a = np.empty((k, alpha.shape[1] + 1))
+            np.multiply(np.where(excited, alpha, 0.0), f, out=a[:, :-1])
+            a[:, :-1] *= a[:, :-1]
+            a[:, -1] = tail * (self.f_tail * self.f_tail)
+            r_limit = f[1] - f[0]
+            proven = np.zeros(k, dtype=bool)
+            for r in (cur.r, cur.r + 0.5 * (r_limit - cur.r)):
+                if 0.0 < r < r_limit:
+                    q = 1.0 / (self._sd_opposed + r)
+                    t = a * q
+                    t *= q
+                    proven |= t.sum(axis=1) - self.eps <= 0.0
+            proven &= excited[:, 0]
         else:
-            rest = np.flatnonzero(excited[1:]) + 1
-            af2 = (alpha * f) ** 2
-            ft = self.f_tail
-            A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
-            sd = -np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
-        r_limit = f[1] - f[0]
-        for r in (cur.r, cur.r + 0.5 * (r_limit - cur.r)):
-            if 0.0 < r < r_limit:
-                q = 1.0 / (sd + r)
-                t = A * q
-                t *= q
-                if float(t.sum()) - self.eps <= 0.0:
-                    return True
-        return False
+            return 0
+        if proven.all():
+            return k
+        return int(np.argmin(proven))
 
     def reseed(self, v: np.ndarray, shape: ShapeState) -> tuple[ShapeState, float] | None:
         """The stable equilibrium of v nearest ``shape`` and its relative distance (None: none)."""
@@ -1012,11 +1041,15 @@ class ShapeModel:
         last = len(steps) - 1
         unsolved = None  # kbar of the latest step only proven to keep the branch
         keeps = getattr(self.qs, "keeps_branch", None)
+        keeps_run = getattr(self.qs, "keeps_branch_run", None)
+        proven_until = 0  # steps before this one are proven (by one run of proofs)
         for k, (v, dt_s, t_s) in enumerate(steps):
             if self.rod is None and self.qs is not None:
                 v = np.asarray(v, dtype=float)
                 if k < last:
-                    if keeps is not None and keeps(v):
+                    if keeps_run is not None and k >= proven_until:
+                        proven_until = k + keeps_run(np.array([s[0] for s in steps[k:last]], dtype=float))
+                    if (k < proven_until) if keeps_run is not None else (keeps is not None and keeps(v)):
                         unsolved = v
                         kept = True
                     else:
@@ -1025,7 +1058,8 @@ class ShapeModel:
                             unsolved = None
                     if kept:
                         self._lazy = True
-                        self._v = v.copy()
+                        if k + 1 == last or k + 1 >= proven_until:
+                            self._v = v.copy()
                         self.report.in_use = self.report.chosen
                         continue
                 else:

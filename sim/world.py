@@ -67,7 +67,8 @@ __all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "
            "SHADOW_TOLERANCE_MM"]
 
 QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
-LIGHT_TOLERANCE_MM = 5e-4  # the light on the cells is sampled again when one moved more than this (1/40 px)
+LIGHT_TOLERANCE_MM = 2.5e-3  # the light on the cells is sampled again when one moved more than this (1/8 px)
+LIGHT_MAX_AGE_S = 0.05  # a new image's light falls on the latest solve's shape when it is at most this old
 SHADOW_TOLERANCE_MM = 0.01  # the backdrop's strip shadow is cut again when a cell moved more than this (1/2 px)
 
 
@@ -314,10 +315,10 @@ class WorldSample:
             s = w.station_s
             sa, sb, lam = self._weights()
             theta = sa.theta_at(s)
-            h = float(w._positions_of(sa, np.zeros(1))[0, 1])
+            h = sa.centre_height * w.length_mm
             if sb is not None:
                 theta += lam * (sb.theta_at(s) - theta)
-                h += lam * (float(w._positions_of(sb, np.zeros(1))[0, 1]) - h)
+                h += lam * (sb.centre_height * w.length_mm - h)
             kbar = np.interp(s, w.knots, self.kbar_nodes())
             self._truth = Truth(self.t_s, s, self.xy_mm, theta, self.temp_at(s), kbar, h,
                                 "up" if h > 0 else "down", self.model, None)
@@ -357,6 +358,8 @@ class World:
         self._image: np.ndarray | None = None
         self._projected: ProjectedImage | None = None
         self._absorbed: np.ndarray | None = None  # light absorbed per cell for the image and cells now, W/m^2
+        self._dark = np.zeros(h.n_cells)
+        self._dark.setflags(write=False)
         self.station_s = np.linspace(-0.5, 0.5, scene.shape.stations)
         try:
             self._shape = ShapeModel(scene.bc, g.eps, self.knots, self.kbar_nodes(), scene.shape,
@@ -405,13 +408,15 @@ class World:
                     self._light_sampler = sampler
                 lit = sampler(self._projected)
                 # (the summed-area differences can come out a few ulp below zero on dark cells)
-                self._absorbed = self.absorptance * np.maximum(lit.irradiance_w_m2, 0.0)
+                absorbed = self.absorptance * np.maximum(lit.irradiance_w_m2, 0.0)
+                absorbed.setflags(write=False)  # (the heat model then converts it once for all its steps)
+                self._absorbed = absorbed
             self.heat.step(dt, self._absorbed)
         else:
-            self.heat.step(dt, 0.0)
+            self.heat.step(dt, self._dark)
         self._tick += n_ticks
         self.steps += 1
-        self._pending.append((self._tick, n_ticks, self.heat.temp_c, self.heat.clamp_face_temps_c()))
+        self._pending.append((self._tick, n_ticks, self.heat.temp_view_c, self.heat.clamp_face_temps_c()))
         if self._shape.dynamic or self._tick - self._solved_tick >= self._solve_every:
             self.solve()
 
@@ -427,7 +432,13 @@ class World:
             return
         self._pending = []
         q = self.quantum_s
-        steps = [(self._kbar_of(temps, faces), n * q, tick * q) for tick, n, temps, faces in pending]
+        knot_t = np.empty((len(pending), self.knots.size))
+        for row, (_, _, temps, faces) in zip(knot_t, pending):
+            row[0], row[-1] = faces
+            row[1:-1] = temps
+        kbar = self.curve.kbar(knot_t).value
+        kbar += self._imperfection
+        steps = [(v, n * q, tick * q) for v, (tick, n, _, _) in zip(kbar, pending)]
         self._shape.advance_steps(steps, lambda k: self._solved(pending[k][0]))
         if self.backdrop is not None and self._shape.dynamic and self.backdrop.needs_new_shadow(self._cells_mm):
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
@@ -456,7 +467,7 @@ class World:
         (``exact``) or interpolated later between the solves around now."""
         if exact:
             self.solve()
-        smp = WorldSample(self, self._tick, self.heat.temp_c, self.heat.clamp_face_temps_c(),
+        smp = WorldSample(self, self._tick, self.heat.temp_view_c, self.heat.clamp_face_temps_c(),
                           (self._solved_tick, self._shape.state), exact or not self._pending)
         if not smp.resolved:
             self._waiting.append(smp)
@@ -495,7 +506,8 @@ class World:
             projected = ProjectedImage(img, self.light)
             if projected.dark:
                 image = None
-        self.solve()  # the new light falls on the shape of now (and the old light's steps are tracked first)
+        if (self._tick - self._solved_tick) * self.quantum_s > LIGHT_MAX_AGE_S or self._shape.dynamic:
+            self.solve()  # the new light falls on the shape of now (and the old light's steps are tracked first)
         self._absorbed = None
         if image is None:
             self._image = None
@@ -515,7 +527,7 @@ class World:
 
     def kbar_nodes(self) -> np.ndarray:
         """(N + 2,) kbar at the knots (left clamp face, cell centres, right clamp face), 1/L."""
-        return self._kbar_of(self.heat.temp_c, self.heat.clamp_face_temps_c())
+        return self._kbar_of(self.heat.temp_view_c, self.heat.clamp_face_temps_c())
 
     @property
     def shape_state(self) -> ShapeState:

@@ -253,3 +253,40 @@ def test_bad_inputs_are_rejected():
         StripThermal(absorptance=1.5)
     with pytest.raises(ValueError, match="heated_depth_mm"):
         StripThermal(heated_depth_mm=4.0)
+
+
+def test_a_read_only_light_given_again_is_converted_once_and_still_exact():
+    """The world hands the heat model one read-only array of absorbed light per image for all
+    its steps: the model converts it once (power per cell, right-hand side) and reuses that.
+    The steps are bit for bit those of a fresh writable copy each step, a change of the
+    boundary temperatures takes effect at once, and a writable array is never cached."""
+    rng = np.random.default_rng(8)
+    light = rng.uniform(0.0, ABSORBED, 200)
+    frozen = light.copy()
+    frozen.setflags(write=False)
+    a = HeatModel(n_cells=200, clamp_temp_c=(30.0, 24.0))
+    b = HeatModel(n_cells=200, clamp_temp_c=(30.0, 24.0))
+    dts = [0.02, 0.0033, 0.0167, 0.02, 0.011]
+    for k in range(40):
+        if k == 20:
+            for m in (a, b):
+                m.set_boundary(ambient_c=26.0, clamp_temp_c=(40.0, 22.0))
+        a.step(dts[k % len(dts)], frozen)
+        b.step(dts[k % len(dts)], light.copy())
+        np.testing.assert_array_equal(a.temp_c, b.temp_c)
+    assert a._rhs_cache is not None and a._rhs_cache[0] is frozen and b._rhs_cache is None
+    assert not a.temp_view_c.flags.writeable and np.array_equal(a.temp_view_c, a.temp_c)
+    before = a.temp_view_c
+    a.step(0.02, frozen)
+    assert a.temp_view_c is not before  # a step makes a new array: views kept by callers stay valid
+    # a writable array changed in place between steps is read again every step
+    buf = light.copy()
+    c = HeatModel(n_cells=200)
+    d = HeatModel(n_cells=200)
+    for k in range(5):
+        buf *= 0.5
+        c.step(0.02, buf)
+        d.step(0.02, buf.copy())
+    np.testing.assert_array_equal(c.temp_c, d.temp_c)
+    ledger = a.energy()
+    assert abs(ledger.residual_j) <= 1e-13 * ledger.absorbed_j

@@ -373,6 +373,41 @@ def test_windowed_box_integrals_equal_the_whole_images():
     assert proj._window is not win
 
 
+def test_strip_sampler_on_the_lit_window_equals_the_whole_images_boxes():
+    """The sampler integrates its boxes on the table of just the window where they meet the
+    image's lit pixels (kept across images while it holds what they need): the same integrals
+    as every box on the whole image's table, whatever the lit part -- all of it, rectangles
+    cutting through the footprint, a corner of it, pixels outside it, a strip partly off the
+    image -- and the same again after the window was made for other images."""
+    rng = np.random.default_rng(11)
+    centres, _ = _placed("steep")
+    rig = _tilted_rig()
+    sampler = StripSampler(rig, centres, BAND_MM)
+    off = StripSampler(rig, centres + [-3.0, 0.0], BAND_MM)  # its left end off the image
+    images = [np.full((1080, 1920), 255, np.uint8), (rng.random((1080, 1920)) * 255).astype(np.uint8)]
+    for r0, r1, c0, c1 in ((0, 1080, 700, 1300), (300, 420, 0, 1920), (0, 340, 0, 200), (900, 1080, 1500, 1920),
+                           (500, 501, 950, 951), (0, 1080, 0, 3)):
+        img = np.zeros((1080, 1920), np.uint8)
+        img[r0:r1, c0:c1] = rng.integers(1, 256, (r1 - r0, c1 - c0))
+        images.append(img)
+    gamma = ProjectorLight(gamma=2.2)
+    for pass_ in range(2):
+        for img in images[::1 if pass_ == 0 else -1]:
+            for light in (ProjectorLight(), gamma):
+                proj = ProjectedImage(img, light)
+                for smp in (sampler, off):
+                    got = smp(proj).irradiance_w_m2
+                    n = smp._area_px.size
+                    ref = proj._box_integral(smp._sat_edges - 0.5).reshape(n, -1).sum(axis=1) * proj.w_m2_per_unit
+                    ref /= smp._area_px
+                    np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-9 * FULL)
+    # a dark image, and light only where no box is
+    assert not sampler(ProjectedImage(np.zeros((1080, 1920), np.uint8))).irradiance_w_m2.any()
+    img = np.zeros((1080, 1920), np.uint8)
+    img[1070:, 1900:] = 255
+    assert not sampler(ProjectedImage(img)).irradiance_w_m2.any()
+
+
 def test_projected_image_sums_and_lit_box():
     img = np.zeros((1080, 1920), np.uint8)
     img[300:420, 500:1400] = 77
