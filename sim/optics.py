@@ -306,7 +306,11 @@ def refinement_factor(stations_mm: np.ndarray, px_per_mm: float, tol_px: float =
     it by less than ``tol_px``. The sagitta of one interval is a quarter of the distance of
     each station from the chord of its two neighbours (a circle's sagitta grows with the
     chord squared), whatever the spacing; it falls with the square of the subdivision."""
-    p = _check_stations(stations_mm)
+    return _refinement_factor(_check_stations(stations_mm), px_per_mm, tol_px)
+
+
+def _refinement_factor(p: np.ndarray, px_per_mm: float, tol_px: float) -> int:
+    """:func:`refinement_factor` of checked stations (:func:`_check_stations`)."""
     a = p[1:-1] - p[:-2]
     c = p[2:] - p[:-2]
     dist = np.abs(c[:, 0] * a[:, 1] - c[:, 1] * a[:, 0]) / np.sqrt(np.einsum("ij,ij->i", c, c))
@@ -413,7 +417,11 @@ def refine_centreline(
     extend_mm: lengths of the straight continuations beyond the first and last station
     along the end tangents (the strip's parts inside the clamps).
     """
-    p = _check_stations(stations_mm)
+    return _refine_centreline(_check_stations(stations_mm), factor, extend_mm)
+
+
+def _refine_centreline(p: np.ndarray, factor: int, extend_mm: tuple[float, float]) -> Centreline:
+    """:func:`refine_centreline` of checked stations (:func:`_check_stations`)."""
     n = p.shape[0]
     if int(factor) != factor or factor < 1:
         raise ValueError(f"refine_centreline: factor must be a positive integer, got {factor!r}")
@@ -581,12 +589,8 @@ def _column_windows(
     if ns == 1:
         c_min, c_max = hi - ad, hi
     else:
-        lo3 = (hi - ad).reshape(2, ncol, ns)
-        hi3 = hi.reshape(2, ncol, ns)
-        c_min, c_max = lo3[..., 0].copy(), hi3[..., 0].copy()
-        for j in range(1, ns):
-            np.minimum(c_min, lo3[..., j], out=c_min)
-            np.maximum(c_max, hi3[..., j], out=c_max)
+        c_min = (hi - ad).reshape(2, ncol, ns).min(axis=2)
+        c_max = hi.reshape(2, ncol, ns).max(axis=2)
     lo = np.floor(c_min + 0.5).astype(np.int64)  # first row each edge touches, (edge, column)
     k = int((np.floor(c_max + 0.5) - lo).max()) + 1
     separate = bool(np.all(lo[1] >= lo[0] + k))
@@ -595,7 +599,7 @@ def _column_windows(
     with_values = values is not None
     # The k + 1 row lines of each edge's window, (edge, 1, column, line), against the
     # sub-columns' chords, (edge, sub-column, column, 1).
-    lines = (lo - 0.5).astype(np.float64)[:, None, :, None] + np.arange(k + 1, dtype=np.float64)
+    lines = (lo - 0.5)[:, None, :, None] + np.arange(k + 1, dtype=np.float64)
 
     def per_sub(x):  # (edge or 1, ncol * ns) -> (edge or 1, ns, ncol, 1)
         return x.reshape(x.shape[0], ncol, ns).transpose(0, 2, 1)[..., None]
@@ -682,8 +686,11 @@ class ColumnWindows:
         """(2, ncol) int64: per column the first image row that may be covered and one past
         the last, clipped to the image."""
         out = np.empty((2, self.ncol), dtype=np.int64)
-        np.clip(self.lo[0], 0, self.height, out=out[0])
-        np.clip(self.lo[1] + self.k, 0, self.height, out=out[1])
+        np.maximum(self.lo[0], 0, out=out[0])
+        np.minimum(out[0], self.height, out=out[0])
+        np.add(self.lo[1], self.k, out=out[1])
+        np.maximum(out[1], 0, out=out[1])
+        np.minimum(out[1], self.height, out=out[1])
         return out
 
     def coverage(self) -> Coverage | None:
@@ -698,8 +705,8 @@ class ColumnWindows:
         row0 = int(lo[0].min())
         nrow = int(lo.max()) + k - row0
         rows = lo[:, :, None] + np.arange(k)  # (edge, column, row in window): image rows
-        idx = (rows - row0, np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
-        flat = idx[0] * ncol + idx[1]  # the same cells as flat indices into a (nrow, ncol) array
+        flat = (rows - row0) * ncol  # the same cells as flat indices into a (nrow, ncol) array
+        flat += np.arange(ncol)[:, None]
         if with_values:
             rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
         if separate:
@@ -727,7 +734,8 @@ class ColumnWindows:
             rr_i = np.arange(row0, row0 + nrow)[:, None]
             above = (rr_i[None] < lo[:, None, :]).astype(np.float32)  # (edge, row, column)
             cells = above * wsum.astype(np.float32)
-            edge_idx = (np.broadcast_to(np.arange(2)[:, None, None], rows.shape),) + idx
+            edge_idx = (np.broadcast_to(np.arange(2)[:, None, None], rows.shape), rows - row0,
+                        np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
             cells[edge_idx] = area_w
             cov = cells[1] - cells[0]
             weighted = None
@@ -745,9 +753,11 @@ class ColumnWindows:
             weighted = weighted[r_a:r_b]
         else:
             weighted = None
-        extent = np.empty((2, ncol), dtype=np.int64)
-        np.clip(lo[0], row0 + r_a, row0 + r_b, out=extent[0])  # lo: image rows of each edge's window
-        np.clip(lo[1] + k, row0 + r_a, row0 + r_b, out=extent[1])
+        extent = np.empty((2, ncol), dtype=np.int64)  # lo: image rows of each edge's window
+        np.add(lo[1], k, out=extent[1])
+        np.maximum(lo[0], row0 + r_a, out=extent[0])
+        np.maximum(extent[1], row0 + r_a, out=extent[1])
+        np.minimum(extent, row0 + r_b, out=extent)
         return Coverage(row0 + r_a, j0, cov, weighted, extent)
 
 

@@ -44,8 +44,9 @@ from sim.optics import (
     band_edges_px,
     max_px_per_mm,
     rect_coverage,
-    refine_centreline,
-    refinement_factor,
+    _check_stations,  # the underscored ones: the public functions without re-checking the stations
+    _refine_centreline,
+    _refinement_factor,
 )
 from sim.render_visible import sub_exposure_fractions
 
@@ -285,9 +286,11 @@ class ThermalRenderer:
             raise ValueError("temp_c: temperatures must be finite")
         hw = 0.5 * s.apparent_width_mm
         shape = self.camera.shape
-        factor = refinement_factor(cur, self._px_per_mm, s.refine_tol_px)
+        ppm = self._px_per_mm
+        cur = _check_stations(cur)
+        factor = _refinement_factor(cur, ppm, s.refine_tol_px)
         if previous_mm is None:
-            lines = [refine_centreline(cur, factor, self._extend_mm)]
+            lines = [_refine_centreline(cur, factor, self._extend_mm)]
         else:
             prev = np.asarray(previous_mm, dtype=np.float64)
             if prev.shape != cur.shape:
@@ -295,14 +298,16 @@ class ThermalRenderer:
             f = s.exposure_fraction if exposure_fraction is None else float(exposure_fraction)
             if not 0 < f <= 1:
                 raise ValueError(f"exposure_fraction: must be in (0, 1], got {f!r}")
-            factor = max(factor, refinement_factor(prev, self._px_per_mm, s.refine_tol_px))
-            disp = float(np.max(np.linalg.norm(cur - prev, axis=1))) * self._px_per_mm
+            prev = _check_stations(prev, "previous_mm")
+            factor = max(factor, _refinement_factor(prev, ppm, s.refine_tol_px))
+            step = cur - prev
+            disp = math.sqrt(float(np.max(np.einsum("ij,ij->i", step, step)))) * ppm
             lams = sub_exposure_fractions(disp, f, s.max_motion_step_px, s.max_sub_exposures)
             if lams.size == 1:  # one position: refine the blended stations (as VisibleRenderer.coverage)
-                lines = [refine_centreline(prev + float(lams[0]) * (cur - prev), factor, self._extend_mm)]
+                lines = [_refine_centreline(prev + float(lams[0]) * step, factor, self._extend_mm)]
             else:
-                line_c = refine_centreline(cur, factor, self._extend_mm)
-                line_p = refine_centreline(prev, factor, self._extend_mm)
+                line_c = _refine_centreline(cur, factor, self._extend_mm)
+                line_p = _refine_centreline(prev, factor, self._extend_mm)
                 lines = [line_p.blend(line_c, float(lam)) for lam in lams]
         if s.mixing == "radiance":
             temp = band_radiance(temp, s.band_um)

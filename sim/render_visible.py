@@ -39,7 +39,7 @@ import numpy as np
 
 from labctl.geometry import PlaneCamera
 from sim.irradiance import lit_box
-from sim.optics import (
+from sim.optics import (  # the underscored ones: the public functions without re-checking the stations
     DEFAULT_APPARENT_WIDTH_MM,
     ClampBlock,
     Centreline,
@@ -50,8 +50,9 @@ from sim.optics import (
     band_edges_px,
     column_windows,
     rect_coverage,
-    refine_centreline,
-    refinement_factor,
+    _check_stations,
+    _refine_centreline,
+    _refinement_factor,
     max_px_per_mm,
 )
 
@@ -320,9 +321,10 @@ class VisibleRenderer:
 
     def centreline(self, stations_mm: np.ndarray, factor: int | None = None) -> Centreline:
         """The dense centreline the renderer draws for ``stations_mm`` (n, 2)."""
+        p = _check_stations(stations_mm)
         if factor is None:
-            factor = refinement_factor(stations_mm, self._px_per_mm, self.settings.refine_tol_px)
-        return refine_centreline(stations_mm, factor, self._extend_mm)
+            factor = _refinement_factor(p, self._px_per_mm, self.settings.refine_tol_px)
+        return _refine_centreline(p, factor, self._extend_mm)
 
     def coverage(self, stations_mm: np.ndarray, previous_mm: np.ndarray | None = None,
                  exposure_fraction: float | None = None) -> Coverage | None:
@@ -360,9 +362,12 @@ class VisibleRenderer:
         f = s.exposure_fraction if exposure_fraction is None else float(exposure_fraction)
         if not 0 < f <= 1:
             raise ValueError(f"exposure_fraction: must be in (0, 1], got {f!r}")
+        cur = _check_stations(cur)
+        prev = _check_stations(prev, "previous_mm")
         ppm = self._px_per_mm
-        factor = max(refinement_factor(cur, ppm, s.refine_tol_px), refinement_factor(prev, ppm, s.refine_tol_px))
-        disp = float(np.max(np.linalg.norm(cur - prev, axis=1))) * ppm
+        factor = max(_refinement_factor(cur, ppm, s.refine_tol_px), _refinement_factor(prev, ppm, s.refine_tol_px))
+        step = cur - prev
+        disp = math.sqrt(float(np.max(np.einsum("ij,ij->i", step, step)))) * ppm
         lams = sub_exposure_fractions(disp, f, s.max_motion_step_px, s.max_sub_exposures)
         if lams.size == 1:
             # One position (the strip moved less than a step): the spline is linear in the
@@ -370,7 +375,7 @@ class VisibleRenderer:
             # round-off; the straight continuations into the clamps, hidden there, to
             # ~(displacement / extension)^2 of their length).
             lam = float(lams[0])
-            return one(self.centreline(prev + lam * (cur - prev), factor))
+            return one(_refine_centreline(prev + lam * step, factor, self._extend_mm))
         line_c = self.centreline(cur, factor)
         line_p = self.centreline(prev, factor)
         parts = []
@@ -572,17 +577,18 @@ class VisibleRenderer:
             if wsum[j] < 1.0 - 1e-12:
                 canvas[max(0, lo[0, j] + k) : min(h, lo[1, j]), j0 + j] *= np.float32(wsum[j])
         # The windows: the upper edge's cells are covered but for their part above it, the
-        # lower edge's by their part above it.
+        # lower edge's by their part above it (flat indices into the canvas, both edges at once).
+        vals = np.empty(band.area_w.shape)
+        np.subtract(wsum[:, None], band.area_w[0], out=vals[0])
+        vals[1] = band.area_w[1]
         cells_r = lo[:, :, None] + np.arange(k)
-        cells_c = np.broadcast_to((j0 + np.arange(n))[:, None], cells_r.shape[1:])
-        vals = (wsum[:, None] - band.area_w[0], band.area_w[1])
-        for e in range(2):
-            r = cells_r[e]
-            if int(lo[e].min()) >= 0 and int(lo[e].max()) + k <= h:
-                canvas[r, cells_c] = vals[e]
-            else:
-                ok = (r >= 0) & (r < h)
-                canvas[r[ok], cells_c[ok]] = vals[e][ok]
+        flat = cells_r * w
+        flat += (j0 + np.arange(n))[:, None]
+        if int(lo.min()) >= 0 and int(lo.max()) + k <= h:
+            canvas.reshape(-1)[flat] = vals
+        else:
+            ok = (cells_r >= 0) & (cells_r < h)
+            canvas.reshape(-1)[flat[ok]] = vals[ok]
 
     def _block(self, r0: int, r1: int, c0: int, c1: int, bc0: int, bc1: int, strip: bool, stray) -> np.ndarray:
         """Expected DN over rows r0..r1, columns bc0..bc1, from the strip (its coverage in the
@@ -604,11 +610,12 @@ class VisibleRenderer:
                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
                 # Projector light on the backdrop and clamps, and on the strip where a clamp does
                 # not hide it, seen through the vignetting: light x (bg + (strip - bg) x coverage).
-                refl = st.stray_bg_dn[a0:a1, b0:b1].copy()
                 if strip:
-                    refl += st.stray_delta_dn[a0:a1, b0:b1] * self._canvas[a0:a1, b0:b1]
-                region = dyn[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0]
-                region += cv2.multiply(light, refl)
+                    refl = cv2.multiply(st.stray_delta_dn[a0:a1, b0:b1], self._canvas[a0:a1, b0:b1])
+                    cv2.add(refl, st.stray_bg_dn[a0:a1, b0:b1], dst=refl)
+                else:
+                    refl = st.stray_bg_dn[a0:a1, b0:b1]
+                cv2.accumulateProduct(light, refl, dyn[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0])
         expected = self._blur(dyn)[:, bc0 - c0 : bc1 - c0]
         return cv2.add(expected, st.base_dn[r0:r1, bc0:bc1])
 
