@@ -37,11 +37,17 @@ def band_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> tuple[np
     bounds = np.concatenate([xy[:1] - (mid[:1] - xy[:1]), mid, xy[-1:] + (xy[-1:] - mid[-1:])])
     # Normals at the boundaries from the chord of the neighbouring stations.
     chord = np.concatenate([xy[1:2] - xy[:1], xy[1:] - xy[:-1], xy[-1:] - xy[-2:-1]])
-    chord /= np.maximum(np.linalg.norm(chord, axis=1, keepdims=True), 1e-12)
+    chord /= np.maximum(_row_norms(chord), 1e-12)[:, None]
     normal = np.stack([-chord[:, 1], chord[:, 0]], axis=1)
     hw = np.broadcast_to(np.asarray(half_width_px, dtype=float), (xy.shape[0],))
     hw_b = np.concatenate([hw[:1], 0.5 * (hw[1:] + hw[:-1]), hw[-1:]])[:, None]
     return bounds + hw_b * normal, bounds - hw_b * normal
+
+
+def _row_norms(v: np.ndarray) -> np.ndarray:
+    """(m,) Euclidean lengths of the rows of v (m, 2): np.linalg.norm(v, axis=1), the same
+    numbers without a reduction over the short axis."""
+    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
 
 
 def lit_runs(on: np.ndarray) -> list[tuple[int, int]]:
@@ -66,7 +72,7 @@ def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, end
     its already moved start).
     """
     across = minus - plus
-    width = np.linalg.norm(across, axis=1, keepdims=True)
+    width = _row_norms(across)[:, None]
     step = np.minimum(by_px, 0.5 * width) * across / np.maximum(width, 1e-12)
     plus, minus = plus + step, minus - step
     for end, nxt in ((starts, starts + 1), (ends, ends - 1)):
@@ -101,8 +107,9 @@ def _polygons(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarr
     cover = np.zeros(n_b + 1, dtype=np.int64)
     cover[bounds[:, 0]] += 1  # starts are distinct, and so are ends
     cover[bounds[:, 1] + 1] -= 1
-    used = fixed[:, np.cumsum(cover[:-1]) > 0].reshape(-1, 2)
-    box = np.stack([used.min(axis=0), used.max(axis=0)])
+    used = fixed[:, np.cumsum(cover[:-1]) > 0]  # (2, k, 2)
+    u, v = used[..., 0], used[..., 1]
+    box = np.array([[u.min(), v.min()], [u.max(), v.max()]], dtype=np.int32)
     return [np.concatenate([p_fixed[a:b + 1], m_fixed[a:b + 1][::-1]]) for a, b in runs], box
 
 

@@ -109,6 +109,7 @@ class Pipeline:
         self._canvas = MaskCanvas(projector_shape, self.mask_value)
         #: the projector image (the same array every tick, redrawn in place)
         self.mask = self._canvas.image
+        self._last_target: tuple[np.ndarray, np.ndarray] | None = None  # (kbar*, T*) of the last tick
         n = self.stations.size
         self.state = PipelineState(controller_state=self.controller.initial_state(n),
                                    safety_state=SafetyState.initial(n))
@@ -162,7 +163,7 @@ class Pipeline:
         q = weights @ self.profiles
         tgt = realise(prog.alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot,
                       base=self.protocol.target.base, affine=self.protocol.target.affine)
-        target_temp = cal.kbar_curve.temp(tgt.kbar_per_L).value
+        target_temp = self._target_temperature(tgt.kbar_per_L)
         alpha_measured = measured_amplitude(recon.kbar_per_L, q, recon.valid & self.allowed)
         usable = self.allowed & tr.valid & use.valid
         on, st.controller_state = self.controller.decide(use.temp_c, target_temp, usable, st.controller_state)
@@ -198,6 +199,27 @@ class Pipeline:
     def finished(self) -> bool:
         return self.runner.finished
 
+    def _target_temperature(self, kbar_per_L: np.ndarray) -> np.ndarray:
+        """T*(S_j) = the calibration curve's inverse at the target kbar*(S_j) (n,), C.
+
+        The inverse is elementwise, so it is evaluated once per distinct target value (a
+        profile has few: a top hat two, plus its edge cells) and not again while the target
+        stays the same (holds); the same numbers as evaluating it at every station. Returns a
+        read-only array.
+        """
+        last = self._last_target
+        if last is not None and np.array_equal(last[0], kbar_per_L):
+            return last[1]
+        values, inverse = np.unique(kbar_per_L, return_inverse=True)
+        if values.size <= kbar_per_L.size // 2:
+            temp = self.calibration.kbar_curve.temp(values).value[inverse.reshape(kbar_per_L.shape)]
+        else:
+            temp = np.array(self.calibration.kbar_curve.temp(kbar_per_L).value, dtype=np.float64)
+        key = np.array(kbar_per_L, dtype=np.float64)
+        temp.setflags(write=False)
+        self._last_target = (key, temp)
+        return temp
+
 
 def measured_amplitude(kbar_per_L: np.ndarray, q: np.ndarray, valid: np.ndarray) -> float:
     """The amplitude a of the least-squares fit kbar ~ c + a q over valid stations, 1/L.
@@ -206,7 +228,7 @@ def measured_amplitude(kbar_per_L: np.ndarray, q: np.ndarray, valid: np.ndarray)
     programme's alpha it measures the thermal lag. NaN when q is flat over the valid stations.
     """
     qv, kv = q[valid], kbar_per_L[valid]
-    if qv.size < 3 or np.ptp(qv) == 0.0:
+    if qv.size < 3 or qv.max() - qv.min() == 0.0:  # np.ptp
         return float("nan")
     qc = qv - qv.mean()
     return float(np.dot(qc, kv - kv.mean()) / np.dot(qc, qc))

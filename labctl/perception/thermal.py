@@ -224,8 +224,8 @@ def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndar
     np.fmin(pos, np.float32(r32.size - 1.0), out=pos)
     i = pos.astype(np.int32)
     pos -= i
-    out = r32[i]
-    out += pos * d32[i]
+    out = np.take(r32, i)  # np.take: a faster gather than indexing
+    out += pos * np.take(d32, i)
     return out
 
 
@@ -463,8 +463,9 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     t_in = _inside_interval(base[:, [0, -1], :], normal, w, h)
     # The region the samples cover (bounding box of each patch's corners), in radiance
     # (or temperature) units.
-    corners = base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normal[:, None, None, :]
-    cx, cy = corners[..., 0], corners[..., 1]
+    ends = t[[0, -1]][None, None, :]
+    cx = (base[:, [0, -1], 0][:, :, None] + ends * normal[:, None, None, 0]).ravel()
+    cy = (base[:, [0, -1], 1][:, :, None] + ends * normal[:, None, None, 1]).ravel()
     c0 = min(max(math.floor(float(cx.min())) - 1, 0), w - 1)
     c1 = min(max(math.ceil(float(cx.max())) + 2, c0 + 1), w)
     r0 = min(max(math.floor(float(cy.min())) - 1, 0), h - 1)
@@ -544,13 +545,11 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         box = max(1, int(round(_median(width[idx]) / step)))
         gap = box + max(1, int(round((2.0 * cfg.psf_sigma_px + 1.0) / step)))
         csum = np.concatenate([np.zeros((idx.size, 1)), np.cumsum(p, axis=1)], axis=1)
-        k = np.arange(k_len)
-
-        def box_sum(shift: int) -> np.ndarray:
-            lo = np.minimum(np.maximum(k + shift - box // 2, 0), k_len)
-            return csum[:, np.minimum(lo + box, k_len)] - csum[:, lo]
-
-        resp = box_sum(0) - 0.5 * (box_sum(-gap) + box_sum(gap))
+        # the box sums centred at k, k - gap and k + gap (each clipped to the profile), in one gather
+        lo = np.minimum(np.maximum(np.arange(k_len)[None, :] + np.array([[0], [-gap], [gap]]) - box // 2, 0),
+                        k_len).ravel()
+        sums = (csum[:, np.minimum(lo + box, k_len)] - csum[:, lo]).reshape(idx.size, 3, k_len)
+        resp = sums[:, 0] - 0.5 * (sums[:, 1] + sums[:, 2])
         resp[:, np.abs(t) > cfg.registration_search_px] = 0.0
         kp = np.abs(resp).argmax(axis=1)
         peak = t[kp]

@@ -377,23 +377,30 @@ def _gauss_peak(g_m: np.ndarray, g_0: np.ndarray, g_p: np.ndarray) -> tuple[np.n
 def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, height: int) -> np.ndarray:
     """(n, 2) [lo, hi] of t for which start + t * direction lies in the image for every one
     of the m starts (n, m, 2) of a station (direction (n, 2)); lo > hi when never."""
-    lo = np.full(starts.shape[0], -np.inf)
-    hi = np.full(starts.shape[0], np.inf)
-    for axis, size in ((0, width), (1, height)):
-        d = direction[:, None, axis]
-        p = starts[..., axis]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            a = -p / d
-            b = (size - 1.0 - p) / d
-        # d == 0: the line runs along this axis: inside for all t or for none
-        flat = d == 0.0
-        if flat.any():
-            inside = (p >= 0.0) & (p <= size - 1.0)
-            a = np.where(flat, np.where(inside, -np.inf, np.inf), a)
-            b = np.where(flat, np.where(inside, np.inf, -np.inf), b)
-        lo = np.maximum(lo, np.minimum(a, b).max(axis=1))
-        hi = np.minimum(hi, np.maximum(a, b).min(axis=1))
-    return np.stack([lo, hi], axis=1)
+    d = direction[:, None, :]
+    top = np.array([width - 1.0, height - 1.0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = -starts / d
+        b = (top - starts) / d
+    # d == 0: the line runs along this axis: inside for all t or for none
+    flat = d == 0.0
+    if flat.any():
+        inside = (starts >= 0.0) & (starts <= top)
+        a = np.where(flat, np.where(inside, -np.inf, np.inf), a)
+        b = np.where(flat, np.where(inside, np.inf, -np.inf), b)
+    lo = np.minimum(a, b)
+    hi = np.maximum(a, b)
+    out = np.empty((starts.shape[0], 2))
+    # the largest lo and the smallest hi over the starts and the two axes (column by column:
+    # reductions over short trailing axes are slow)
+    out[:, 0] = lo[:, 0, 0]
+    out[:, 1] = hi[:, 0, 0]
+    for j in range(starts.shape[1]):
+        for axis in range(2):
+            if j or axis:
+                np.maximum(out[:, 0], lo[:, j, axis], out=out[:, 0])
+                np.minimum(out[:, 1], hi[:, j, axis], out=out[:, 1])
+    return out
 
 
 def _median(x: np.ndarray) -> float:
@@ -409,27 +416,30 @@ def _median(x: np.ndarray) -> float:
 _ROI_BLOCK = 12
 
 
-def _float_roi(img: np.ndarray, corners: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+def _float_roi(img: np.ndarray, corners_x: np.ndarray, corners_y: np.ndarray, r0: int, r1: int, c0: int,
+               c1: int) -> np.ndarray:
     """A float32 copy of img[r0:r1, c0:c1] that holds the image only near the samples.
 
-    corners: (n * 4, 2) the four corners (u, v) of each station's patch of samples, station
-    by station (absolute px); r0:r1, c0:c1 the box of all of them (clipped to the frame).
-    The region around each block of ``_ROI_BLOCK`` stations (their bounding box, a pixel
-    beyond the bilinear reach) is converted; the rest of the copy is never read by
-    cv2.remap with BORDER_REPLICATE (a patch lies inside its corners' box; a sample beyond
-    the frame reads the clamped pixel, which is in its block's clipped box), so it is left
-    unset. The box of a curved strip is mostly empty: converting only the blocks reads a
-    fraction of the frame.
+    corners_x, corners_y: (n * 4,) the four corners (u, v) of each station's patch of
+    samples, station by station (absolute px); r0:r1, c0:c1 the box of all of them (clipped
+    to the frame). The region around each block of ``_ROI_BLOCK`` stations (their bounding
+    box, a pixel beyond the bilinear reach) is converted; the rest of the copy is never read
+    by cv2.remap with BORDER_REPLICATE (a patch lies inside its corners' box; a sample
+    beyond the frame reads the clamped pixel, which is in its block's clipped box), so it is
+    left unset. The box of a curved strip is mostly empty: converting only the blocks reads
+    a fraction of the frame.
     """
     roi = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
-    starts = np.arange(0, corners.shape[0], 4 * _ROI_BLOCK)
-    lo = np.floor(np.minimum.reduceat(corners, starts, axis=0)).astype(np.int64) - 1  # (blocks, 2)
-    hi = np.ceil(np.maximum.reduceat(corners, starts, axis=0)).astype(np.int64) + 2
+    starts = np.arange(0, corners_x.size, 4 * _ROI_BLOCK)
     # Clipped so that a block beyond the frame keeps the edge pixels that the border
     # replication reads in its place (never an empty box).
-    lo = np.minimum(np.maximum(lo, (c0, r0)), (c1 - 1, r1 - 1))
-    hi = np.minimum(np.maximum(hi, (c0 + 1, r0 + 1)), (c1, r1))
-    for (xa, ya), (xb, yb) in zip(lo.tolist(), hi.tolist()):
+    lo_x = np.floor(np.minimum.reduceat(corners_x, starts)).astype(np.int64) - 1
+    hi_x = np.ceil(np.maximum.reduceat(corners_x, starts)).astype(np.int64) + 2
+    lo_y = np.floor(np.minimum.reduceat(corners_y, starts)).astype(np.int64) - 1
+    hi_y = np.ceil(np.maximum.reduceat(corners_y, starts)).astype(np.int64) + 2
+    for xa, xb, ya, yb in zip(lo_x.tolist(), hi_x.tolist(), lo_y.tolist(), hi_y.tolist()):
+        xa, xb = min(max(xa, c0), c1 - 1), min(max(xb, c0 + 1), c1)
+        ya, yb = min(max(ya, r0), r1 - 1), min(max(yb, r0 + 1), r1)
         roi[ya - r0:yb - r0, xa - c0:xb - c0] = img[ya:yb, xa:xb]
     return roi
 
@@ -463,25 +473,30 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     t_in = _inside_interval(base[:, [0, -1], :], normals_px, width, height)  # (n, 2): lo, hi
     # Remap from a float32 copy of the region the samples cover only (the bounding box of
     # the corner samples of every station's patch).
-    corners = (base[:, [0, -1], None, :] + t[[0, -1]][None, None, :, None] * normals_px[:, None, None, :]).reshape(
-        n * 4, 2)
-    (cx_min, cy_min), (cx_max, cy_max) = corners.min(axis=0).tolist(), corners.max(axis=0).tolist()
-    c0 = max(0, int(math.floor(cx_min)) - 1)
-    c1 = min(width, int(math.ceil(cx_max)) + 2)
-    r0 = max(0, int(math.floor(cy_min)) - 1)
-    r1 = min(height, int(math.ceil(cy_max)) + 2)
+    ends = t[[0, -1]][None, None, :]
+    corners_x = (base[:, [0, -1], 0][:, :, None] + ends * normals_px[:, None, None, 0]).reshape(n * 4)
+    corners_y = (base[:, [0, -1], 1][:, :, None] + ends * normals_px[:, None, None, 1]).reshape(n * 4)
+    c0 = max(0, int(math.floor(corners_x.min())) - 1)
+    c1 = min(width, int(math.ceil(corners_x.max())) + 2)
+    r0 = max(0, int(math.floor(corners_y.min())) - 1)
+    r1 = min(height, int(math.ceil(corners_y.max())) + 2)
     if c1 <= c0 or r1 <= r0:
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    roi = _float_roi(img, corners, r0, r1, c0, c1)
+    roi = _float_roi(img, corners_x, corners_y, r0, r1, c0, c1)
+    # Sample maps line-major (nl, n, K): each line's profiles are a contiguous block.
     t32 = t.astype(np.float32)
-    nx = normals_px[:, None, None, 0].astype(np.float32)
-    ny = normals_px[:, None, None, 1].astype(np.float32)
-    mx = ((base[:, :, None, 0] - c0).astype(np.float32) + t32 * nx).reshape(n * nl, k_len)
-    my = ((base[:, :, None, 1] - r0).astype(np.float32) + t32 * ny).reshape(n * nl, k_len)
-    samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(n, nl, k_len)
-    # float32 is exact enough for image levels (24-bit mantissa) and halves the traffic
-    prof = samples.sum(axis=1, dtype=np.float32)
+    base_l = base.transpose(1, 0, 2)
+    nx = normals_px[None, :, None, 0].astype(np.float32)
+    ny = normals_px[None, :, None, 1].astype(np.float32)
+    mx = ((base_l[:, :, None, 0] - c0).astype(np.float32) + t32 * nx).reshape(nl * n, k_len)
+    my = ((base_l[:, :, None, 1] - r0).astype(np.float32) + t32 * ny).reshape(nl * n, k_len)
+    samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(nl, n, k_len)
+    # float32 is exact enough for image levels (24-bit mantissa) and halves the traffic;
+    # the lines summed in order (as a sum over the lines' axis adds them)
+    prof = samples[0].copy()
+    for line in samples[1:]:
+        prof += line
     prof *= np.float32(1.0 / nl)
     # Noise of one averaged profile sample, from the spread between the outer lines (they
     # see the same band; every 4th station is enough) or, with one line, from second
@@ -492,7 +507,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         if nl >= 2:
             # The outer lines see the same band: their difference is noise, except at the few
             # samples on edges (robust: the 68th percentile of |difference| is sqrt(2) sigma).
-            diff = np.abs(samples[sub, 0, :] - samples[sub, -1, :])[inside]
+            diff = np.abs(samples[0, sub, :] - samples[-1, sub, :])[inside]
             if diff.size:
                 k = int(0.6827 * (diff.size - 1))
                 noise = float(np.partition(diff, k)[k]) / math.sqrt(2.0) / math.sqrt(nl)
@@ -508,8 +523,17 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         # the central difference of it is the 6-tap [1 3 2 -2 -3 -1] / 32 filter. A
         # near-matched filter for a ~1 px blurred edge: it halves the noise of D and keeps
         # the edge's derivative Gaussian (the three-point fit stays exact).
-        deriv[:, 3:-3] = (prof[:, 6:] - prof[:, :-6] + np.float32(3.0) * (prof[:, 5:-1] - prof[:, 1:-5])
-                          + np.float32(2.0) * (prof[:, 4:-2] - prof[:, 2:-4])) * np.float32(1.0 / 32.0)
+        # ((p[k+3] - p[k-3]) + 3 (p[k+2] - p[k-2]) + 2 (p[k+1] - p[k-1])) / 32, in place
+        core = deriv[:, 3:-3]
+        tmp = np.empty_like(core)
+        np.subtract(prof[:, 6:], prof[:, :-6], out=core)
+        np.subtract(prof[:, 5:-1], prof[:, 1:-5], out=tmp)
+        tmp *= np.float32(3.0)
+        core += tmp
+        np.subtract(prof[:, 4:-2], prof[:, 2:-4], out=tmp)
+        tmp *= np.float32(2.0)
+        core += tmp
+        core *= np.float32(1.0 / 32.0)
     else:
         deriv[:, 1:-1] = np.float32(0.5) * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
     flat = deriv.ravel()  # gathers below index it at row * k_len + column
