@@ -1,6 +1,20 @@
 """Rendering speed against accuracy: visible 1080p and thermal 160 x 120 / 640 x 480 frames.
 
-    python bench/render.py [--quick]
+    python bench/render.py [--quick] [--devices-only]
+
+Through the devices: the default scene's rig (sim.devices.SimRig) driven like the closed
+loop, a 9 Hz tick that shows a projector mask over the central 70% of the true shape (power
+0.4) and asks both cameras for their latest frame. CPU time (time.process_time) of each
+camera's ``latest`` with the world already stepped and the frame's world sample resolved
+beforehand, so it is the rendering alone (noise, blur, motion blur, stray light, the
+thermal background heated by the light: everything the loop's frames have), median and p90
+over the ticks. The error columns compare each frame's expected (noise-free) image with a
+straightforward reference computed here from the renderer's public pieces: the visible
+frame as the full-frame expression base + blur(strip_delta x coverage + light x (stray_bg +
+stray_delta x coverage)) with the band's exact coverage over its whole bounding box and the
+stray light resampled from the whole projector image; the thermal frame as T(blur(L(scene)))
+over the whole frame with the strip's coverage and radiance integral at 32 sub-columns and a
+1e-5 px refinement (pixels the strip covers by more than 5%, and all pixels).
 
 Visible: time per frame (median of repeats) for each setting, and the centreline error of
 the rendered frame against the projected truth. The error is measured the way a simple
@@ -30,8 +44,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _common import machine  # noqa: E402
-from sim.optics import band_edges_px, default_rig_optics  # noqa: E402
+from _common import machine, median_time  # noqa: E402
+from labctl.mask import draw_mask  # noqa: E402
+from sim.devices import SimRig  # noqa: E402
+from sim.optics import band_coverage, band_edges_px, default_rig_optics  # noqa: E402
+from sim.render_thermal import band_radiance, temperature_from_radiance  # noqa: E402
+from sim.scene import default_scene  # noqa: E402
 from sim.render_thermal import ThermalRenderer, ThermalSettings  # noqa: E402
 from sim.render_visible import VisibleRenderer, VisibleSettings  # noqa: E402
 
@@ -47,12 +65,13 @@ class Timing(float):
 
 
 def median_ms(fn, repeats: int) -> Timing:
+    """CPU time (process_time) of fn, ms: median of repeats, fastest kept."""
     fn()
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     t = Timing(1e3 * statistics.median(times))
     t.best = 1e3 * min(times)
     return t
@@ -98,6 +117,117 @@ def fillpoly_coverage(renderer: VisibleRenderer, stations: np.ndarray, factor: i
     cv2.fillPoly(canvas, [np.round(pts).astype(np.int32)], 255, lineType=cv2.LINE_8, shift=shift)
     small = cv2.resize(canvas.astype(np.float32) / 255.0, (c1 - c0, r1 - r0), interpolation=cv2.INTER_AREA)
     return (r0, c0, small)
+
+
+# -- through the devices ------------------------------------------------------------------------
+
+
+def _mask(rig: SimRig, level: float = 0.4) -> np.ndarray:
+    """The projector image a loop shows: the central 70% of the true shape lit at ``level``."""
+    tr = rig.world.truth()
+    on = np.abs(tr.s) < 0.35
+    out = np.zeros((1080, 1920), np.uint8)
+    o = rig.optics
+    to_proj = lambda p: o.projector.world_to_pixel(o.visible.pixel_to_world(p))  # noqa: E731
+    draw_mask(on, tr.px["visible"].xy_px, 14.0, to_proj, out, value=round(255 * level))
+    return out
+
+
+def _visible_reference(r, stations, previous, projector_image) -> np.ndarray:
+    """The visible expected frame computed over the whole frame, straightforwardly."""
+    st = r._static
+    h, w = r.camera.shape
+    cov_full = np.zeros((h, w), np.float32)
+    cov = r.coverage(stations, previous)
+    if cov is not None:
+        cov_full[cov.rows, cov.cols] = cov.cov
+    dyn = st.strip_delta_dn * cov_full
+    if projector_image is not None:
+        img = np.asarray(projector_image)
+        full = 1.0 if img.dtype == bool else 255.0
+        light = r._remap(img.astype(np.float32) / np.float32(full))
+        dyn += light * (st.stray_bg_dn + st.stray_delta_dn * cov_full)
+    return st.base_dn + r._blur(dyn)
+
+
+def _thermal_reference(r_ref, stations, temp_c, background_c, clamp_temp_c, previous) -> tuple[np.ndarray, np.ndarray]:
+    """The thermal expected frame over the whole frame (32 sub-columns), and the strip's coverage."""
+    h, w = r_ref.camera.shape
+    band = r_ref.settings.band_um
+    scene = band_radiance(np.broadcast_to(np.asarray(background_c, np.float64), (h, w)), band).astype(np.float32)
+    cov = r_ref.coverage(stations, temp_c, previous)
+    cov_full = np.zeros((h, w), np.float32)
+    if cov is not None:
+        roi = (cov.rows, cov.cols)
+        scene[roi] += cov.weighted - cov.cov * scene[roi]
+        cov_full[roi] = cov.cov
+    clamp_l = band_radiance(np.broadcast_to(np.asarray(clamp_temp_c, np.float64), (len(r_ref.clamps),)), band)
+    scene *= 1.0 - r_ref.clamp_coverage
+    for cc, lc in zip(r_ref._clamp_cov, clamp_l):
+        scene += cc * np.float32(lc)
+    scene = cv2.GaussianBlur(scene, (0, 0), r_ref.settings.psf_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return temperature_from_radiance(scene, band).astype(np.float32), cov_full
+
+
+def device_rows(quick: bool) -> list[str]:
+    from sim.render_thermal import ThermalRenderer, ThermalSettings
+
+    scene = default_scene()
+    rig = SimRig(scene)
+    ticks = 60 if quick else 200
+    vis_cpu, th_cpu, vis_wall, th_wall = [], [], [], []
+    vis_err, vis_flips, th_err_strip, th_err_all, motion = [], 0, [], [], 0
+    o = rig.optics
+    ref_t = ThermalRenderer(o.thermal, o.clamps, ThermalSettings(**{**scene.thermal.settings.__dict__,
+                                                                    "sub_columns": 32, "refine_tol_px": 1e-5}))
+    check_every = 10
+    for k in range(ticks + 5):
+        rig.clock.sleep_until((k + 1) / 9.0)
+        rig.sync()
+        now = rig.clock.now_s()
+        snaps = {}
+        for cam in (rig.visible, rig.thermal):
+            snap = cam._newest(now)
+            if snap is not None:
+                (snap.source or snap).truth  # the world's sample resolved outside the timing
+            snaps[cam.name] = snap
+        for cam, cpu, wall in ((rig.visible, vis_cpu, vis_wall), (rig.thermal, th_cpu, th_wall)):
+            c0, t0 = time.process_time(), time.perf_counter()
+            cam.latest(0.2)
+            if k >= 5:  # the first frames build the renderers' static layers
+                cpu.append(time.process_time() - c0)
+                wall.append(time.perf_counter() - t0)
+        if k >= 5 and k % check_every == 0:
+            vs = snaps["visible"]
+            r = rig.visible.renderer
+            exp = r.render_expected(vs.sample.xy_mm, vs.previous_mm, vs.projector_image)
+            ref = _visible_reference(r, vs.sample.xy_mm, vs.previous_mm, vs.projector_image)
+            vis_err.append(float(np.abs(exp - ref).max()))
+            vis_flips += int((np.rint(exp) != np.rint(ref)).sum())
+            motion += vs.previous_mm is not None
+            ts = snaps["thermal"]
+            tr = ts.truth
+            exp_t = rig.thermal.renderer.render_expected(tr.xy_mm, tr.temp_c, ts.background_c, ts.clamp_temp_c,
+                                                         ts.previous_mm)
+            ref_img, cov_full = _thermal_reference(ref_t, tr.xy_mm, tr.temp_c, ts.background_c, ts.clamp_temp_c,
+                                                   ts.previous_mm)
+            d = np.abs(exp_t - ref_img)
+            th_err_strip.append(d[cov_full > 0.05])
+            th_err_all.append(float(d.max()))
+        rig.projector.show(_mask(rig), 0.1)
+    rig.close()
+    strip = np.concatenate(th_err_strip)
+    vc, vw = 1e3 * np.array(vis_cpu), 1e3 * np.array(vis_wall)
+    tc, tw = 1e3 * np.array(th_cpu), 1e3 * np.array(th_wall)
+    n_checked = len(vis_err)
+    return [
+        f"| visible 1920 x 1080 mono8 (noise, 1 px blur, stray light, motion blur) | {np.median(vc):.2f} | "
+        f"{np.percentile(vc, 90):.2f} | {np.median(vw):.2f} | max expected - full-frame reference {max(vis_err):.1e} DN, "
+        f"{vis_flips} quantised pixels differ ({n_checked} frames) |",
+        f"| thermal 160 x 120 float32 C (NETD 0.05 K, 0.5 px blur, heated background, 4 sub-columns) | {np.median(tc):.3f} | "
+        f"{np.percentile(tc, 90):.3f} | {np.median(tw):.3f} | vs 32 sub-columns, whole frame: strip pixels "
+        f"{np.sqrt(np.mean(strip ** 2)):.4f} rms / {strip.max():.4f} max K, all pixels max {max(th_err_all):.4f} K |",
+    ], ticks
 
 
 def visible_table(quick: bool) -> list[str]:
@@ -212,12 +342,25 @@ def thermal_table(quick: bool) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    ap.add_argument("--devices-only", action="store_true", help="only the through-the-devices table")
     args = ap.parse_args()
+    cv2.setNumThreads(1)  # as the simulated devices run it inside the loop
     print(f"# bench/render.py  {machine('cv2')}")
+    print()
+    rows, ticks = device_rows(args.quick)
+    print(f"Through the devices: default scene, {ticks} ticks at 9 Hz with a central-70% mask at power 0.4; "
+          "CPU ms per frame of each camera's latest (world stepped and sampled outside the timing)")
+    print()
+    print("| frame | CPU ms median | CPU ms p90 | wall ms median | error against the reference rendering |")
+    print("|---|---|---|---|---|")
+    for row in rows:
+        print(row)
+    if args.devices_only:
+        return
     print()
     print("Visible 1920 x 1080 mono8 (default camera: perspective + distortion; blur 1 px; noise on for timing)")
     print()
-    print("Times: median of repeats (fastest repeat in brackets), ms.")
+    print("Times: CPU ms, median of repeats (fastest repeat in brackets).")
     print()
     print("| setting | frame ms | coverage ms | centre error px, up arch (rms / max) | mid-snap (rms / max) |")
     print("|---|---|---|---|---|")
@@ -226,7 +369,7 @@ def main() -> None:
     print()
     print("Thermal float32 C (default camera: 2.1 px strip at 160 x 120; blur 0.5 px, NETD 0.05 K for timing)")
     print()
-    print("Times: median of repeats (fastest repeat in brackets), ms.")
+    print("Times: CPU ms, median of repeats (fastest repeat in brackets).")
     print()
     print("| size | sub-columns | frame ms | coverage ms | pixel error K vs 32 sub-columns (rms / max) |")
     print("|---|---|---|---|---|")

@@ -439,7 +439,7 @@ class VisibleRenderer:
             cv2.add(noise, expected, dst=frame[roi], dtype=depth)
         return frame
 
-    FRAME_POOL = 4  # output frames whose memory may be reused once no one refers to them
+    FRAME_POOL = 8  # output frames whose memory may be reused once no one refers to them
 
     def _new_frame(self) -> np.ndarray:
         """An (H, W) output-dtype array to draw a frame in: a pooled frame nobody else refers
