@@ -38,10 +38,11 @@ pixel: interpolating the SAT bilinearly is exact at any real-valued point. Two m
   cost of the boxes.
 
 Cost (``bench/heat.py``): the image's sum and lit box (one pass) per new image, the SAT of
-the window the cells cover (``cv2.integral`` of ~1/8 of a 1080p image, ~0.05 ms; kept while
-the cells stay in it); then ~0.1-0.2 ms (boxes) or ~0.4-0.6 ms (exact) per shape for 200
-cells, or a few tens of microseconds per image for the same cells (:class:`StripSampler`
-keeps their boxes). The exact method integrates on the whole image's SAT (built on first use).
+the window where the cells' boxes meet the lit pixels (``cv2.integral`` of at most ~1/8 of
+a 1080p image, ~0.05 ms; a table the image already keeps for a larger window is used
+instead); then ~0.1 ms (boxes) or ~0.4-0.6 ms (exact) per shape for 200 cells, or a few
+tens of microseconds per image for the same cells (:class:`StripSampler` keeps their
+boxes). The exact method integrates on the whole image's SAT (built on first use).
 
 Background
 ----------
@@ -53,9 +54,11 @@ the map is never negative. Strip light and background light (shadow pixels) toge
 the image's light up to the sub-pixel difference between the exact footprint and its
 pixel-centre rasterisation along the band's edges (measured in ``bench/heat.py``).
 :meth:`BackgroundIrradiance.at_world` interpolates the block map at world points, e.g. the
-thermal renderer's pixel centres. Only the blocks holding lit pixels are summed, and the
-shadow can be rasterised once for several images (:class:`StripShadow`): ~0.3-0.5 ms per
-image for a mask along the strip.
+thermal renderer's pixel centres. Only the blocks holding lit pixels are summed, from one
+summed-area table of them (kept on the image, where the strip's cells are integrated too),
+less the light on the shadow's pixels taken as row runs within one block each (four table
+look-ups a run; :meth:`StripShadow.pieces`); the shadow can be rasterised once for several
+images (:class:`StripShadow`): ~0.1-0.2 ms per image for a mask along the strip.
 
 Keystone: the irradiance at a world point is the pixel's code mapped through
 :class:`ProjectorLight` and does not vary with the homography's local area scale; the
@@ -267,6 +270,14 @@ class ProjectedImage:
             self._windows[key] = flat
         return flat
 
+    def sat_containing(self, a0: int, a1: int, b0: int, b1: int) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+        """A kept window (geometry, flattened table) holding columns [a0, a1) and rows [b0, b1),
+        or None."""
+        for key, flat in self._windows.items():
+            if key[0] <= a0 and a1 <= key[1] and key[2] <= b0 and b1 <= key[3]:
+                return key, flat
+        return None
+
     def _box_integral(self, edges: np.ndarray, windowed: bool = False) -> np.ndarray:
         """:meth:`box_integral` of edges (4, m) = (u0, u1, v0, v1); ``edges`` is overwritten.
 
@@ -476,17 +487,26 @@ class StripSampler:
         pad = self._WINDOW_PAD_PX
         w, h = image.width_px, image.height_px
         need = (int(math.floor(lo_a)), int(math.ceil(hi_a)), int(math.floor(lo_b)), int(math.ceil(hi_b)))
-        if win is None or win[4:] != (w, h) \
-                or not (win[0] <= need[0] and need[1] <= win[1] and win[2] <= need[2] and need[3] <= win[3]) \
-                or 2 * (need[1] - need[0] + 2 * pad) * (need[3] - need[2] + 2 * pad) < (win[1] - win[0]) * (win[3] - win[2]):
-            a0, a1, b0, b1 = max(0, need[0] - pad), min(w, need[1] + pad), max(0, need[2] - pad), min(h, need[3] + pad)
+        kept = image.sat_containing(*need)  # (the backdrop's table of the lit blocks usually is)
+        if kept is not None:
+            geometry, flat = kept
+        else:
+            if win is None or win[4:] != (w, h) \
+                    or not (win[0] <= need[0] and need[1] <= win[1] and win[2] <= need[2] and need[3] <= win[3]) \
+                    or 2 * (need[1] - need[0] + 2 * pad) * (need[3] - need[2] + 2 * pad) \
+                    < (win[1] - win[0]) * (win[3] - win[2]):
+                geometry = (max(0, need[0] - pad), min(w, need[1] + pad), max(0, need[2] - pad), min(h, need[3] + pad))
+            else:
+                geometry = win[:4]
+            flat = image.sat_window(*geometry)
+        if win is None or win[:4] != geometry or win[4:6] != (w, h):
+            a0, a1, b0, b1 = geometry
             wa, wb = a1 - a0, b1 - b0
             win = (a0, a1, b0, b1, w, h, np.array([[a0], [a0], [b0], [b0]], dtype=np.float64),
                    np.array([[wa], [wa], [wb], [wb]], dtype=np.float64),
                    np.array([[wa - 1], [wa - 1], [wb - 1], [wb - 1]], dtype=np.intp))
             self._window = win
         a0, a1, b0, b1 = win[:4]
-        flat = image.sat_window(a0, a1, b0, b1)
         stride = a1 - a0 + 1
         e = self._sat_edges - win[6]
         np.clip(e, 0.0, win[7], out=e)
@@ -714,11 +734,10 @@ class BlockSampler:
         wts[~self.inside.ravel()] = 0.0
         m = cols.shape[0]
         self._matrix = csr_matrix((wts.ravel(), cols.ravel(), np.arange(0, 4 * m + 1, 4)), shape=(m, nbx * nby))
-        self._grid = None
-        if len(self.shape) == 2:
+        self._grid = len(self.shape) == 2
+        self._rect = None  # (rectangle, its rows of the matrix) of the last sample_rect
+        if self._grid:
             hh, ww = self.shape
-            # the same four blocks and weights per grid point, (4, H, W), for sample_rect
-            self._grid = (np.ascontiguousarray(cols.T).reshape(4, hh, ww), np.ascontiguousarray(wts.T).reshape(4, hh, ww))
             # per block, the rectangle of grid points whose interpolation uses it (empty: r0 >= r1)
             rows = np.broadcast_to(np.arange(hh)[:, None], (hh, ww)).ravel()
             cols_px = np.broadcast_to(np.arange(ww)[None, :], (hh, ww)).ravel()
@@ -745,7 +764,7 @@ class BlockSampler:
         """(r0, r1, c0, c1): the smallest rectangle of grid points holding every point whose
         value uses a block of rows [i0, i1) and columns [j0, j1) (r0 >= r1 when none does).
         Grid points only ((H, W, 2) points)."""
-        if self._grid is None:
+        if not self._grid:
             raise ValueError("BlockSampler.support: the points are not a 2-D grid")
         r0, r1, c0, c1 = (a[i0:i1, j0:j1] for a in self._reach)
         if r0.size == 0:
@@ -755,14 +774,18 @@ class BlockSampler:
     def sample_rect(self, block_map: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         """(r1 - r0, c1 - c0) float64: the interpolated ``block_map`` ((nby, nbx), the blocks
         of this sampler) at the grid points [r0:r1, c0:c1]; equal to ``__call__`` there."""
-        if self._grid is None:
+        if not self._grid:
             raise ValueError("BlockSampler.sample_rect: the points are not a 2-D grid")
         if block_map.shape != self.blocks:
             raise ValueError(f"BlockSampler: expected a {self.blocks} block map, got {block_map.shape}")
-        idx, wts = self._grid
-        vals = block_map.ravel()[idx[:, r0:r1, c0:c1]]
-        vals *= wts[:, r0:r1, c0:c1]
-        return vals[0] + vals[1] + vals[2] + vals[3]
+        rect = (r0, r1, c0, c1)
+        if self._rect is None or self._rect[0] != rect:
+            # the rows of the interpolation matrix for those points (kept: the rectangle a
+            # backdrop needs changes only when the light reaches new blocks)
+            ww = self.shape[1]
+            rows = (np.arange(r0, r1)[:, None] * ww + np.arange(c0, c1)[None, :]).ravel()
+            self._rect = (rect, self._matrix[rows])
+        return (self._rect[1] @ block_map.ravel()).reshape(r1 - r0, c1 - c0)
 
 
 class StripShadow:
@@ -797,11 +820,42 @@ class StripShadow:
         r0 = max(0, int(math.floor(px[:, 1].min())) - 1)
         r1 = min(int(height_px), int(math.ceil(px[:, 1].max())) + 2)
         self.box = (r0, max(r0, r1), c0, max(c0, c1))
+        self._pieces: dict[tuple[int, int], tuple] = {}
         self.mask = np.zeros((self.box[1] - r0, self.box[3] - c0), dtype=np.uint8)
         if self.mask.size:
             offset = np.array([c0, r0], dtype=np.float64)
             draw_mask(np.ones(centres.shape[0], dtype=bool), centres, 0.5 * band_width_mm,
                       lambda p: mapping.to_px(p) - offset, self.mask)
+
+    def pieces(self, block_px: int, width_px: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The shadow's pixels as runs along rows, cut where blocks of block_px columns begin:
+        (row, col0, col1, block) each (P,) intp, absolute pixel rows and columns [col0, col1),
+        block = its block's flat index (row // B) * nbx + col // B (kept per block size)."""
+        key = (int(block_px), int(width_px))
+        cached = self._pieces.get(key)
+        if cached is not None:
+            return cached
+        bsz = key[0]
+        nbx = -(-key[1] // bsz)
+        hh, ww = self.mask.shape
+        # the changes along each row of the mask with a dark column either side: an even number
+        # per row, each run's start then its end, in row-major order
+        padded = np.zeros((hh, ww + 2), dtype=np.uint8)
+        padded[:, 1:-1] = self.mask
+        change = np.flatnonzero(padded[:, 1:] != padded[:, :-1])
+        r0, _, c0, _ = self.box
+        rows = change[0::2] // (ww + 1) + r0
+        starts = change[0::2] % (ww + 1) + c0
+        ends = change[1::2] % (ww + 1) + c0
+        first, last = starts // bsz, (ends - 1) // bsz
+        count = last - first + 1
+        idx = np.repeat(np.arange(rows.size), count)
+        col_block = first[idx] + (np.arange(idx.size) - np.repeat(np.cumsum(count) - count, count))
+        col0 = np.maximum(starts[idx], col_block * bsz)
+        col1 = np.minimum(ends[idx], (col_block + 1) * bsz)
+        out = (rows[idx], col0, col1, (rows[idx] // bsz) * nbx + col_block)
+        self._pieces[key] = out
+        return out
 
     def over(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         """(r1 - r0, c1 - c0) uint8: the shadow over that pixel rectangle."""
@@ -822,17 +876,6 @@ def _block_areas(block_px: int, width_px: int, height_px: int) -> np.ndarray:
     out = np.outer(np.diff(ye), np.diff(xe)).astype(np.float64)
     out.setflags(write=False)
     return out
-
-
-def _block_sums(values: np.ndarray, block_px: int) -> np.ndarray:
-    """Exact sums of ``values`` ((h, w) uint8 or float64, whole blocks from its top left; the
-    last row and column of blocks may be partial) over block_px x block_px blocks."""
-    h, w = values.shape
-    table = cv2.integral(values) if values.dtype == np.uint8 else cv2.integral(values, sdepth=cv2.CV_64F)
-    xe = np.minimum(np.arange(-(-w // block_px) + 1) * block_px, w)
-    ye = np.minimum(np.arange(-(-h // block_px) + 1) * block_px, h)
-    c = table[np.ix_(ye, xe)].astype(np.float64)
-    return c[1:, 1:] - c[:-1, 1:] - c[1:, :-1] + c[:-1, :-1]
 
 
 def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCamera | np.ndarray,
@@ -870,23 +913,33 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
         by0, by1 = r0 // bsz, -(-r1 // bsz)
         x0, x1 = bx0 * bsz, min(bx1 * bsz, w)
         y0, y1 = by0 * bsz, min(by1 * bsz, h)
-        region = (by0, by1, bx0, bx1, image.values[y0:y1, x0:x1])
         if shadow is None:
             shadow = StripShadow(projector, centres, band_width_mm, w, h)
-        cut = shadow.over(y0, y1, x0, x1)
-        values = region[4]
-        if values.dtype == np.uint8:
-            lit = cv2.subtract(values, cut)  # the shadow is 255 where the strip is: exactly 0 there
-        else:
-            lit = np.where(cut != 0, 0.0, values)
-        remainder[by0:by1, bx0:bx1] = _block_sums(lit, bsz)
+        # the summed-area table of the lit blocks (kept on the image: the strip's cells are
+        # integrated on it too); each block's light, less the light on the shadow's pixels
+        # (row runs inside one block each: four table look-ups a run)
+        flat = image.sat_window(x0, x1, y0, y1)
+        stride = x1 - x0 + 1
+        xe = np.minimum(np.arange(bx0, bx1 + 1) * bsz, w) - x0
+        ye = np.minimum(np.arange(by0, by1 + 1) * bsz, h) - y0
+        c = flat[ye[:, None] * stride + xe[None, :]].astype(np.float64)
+        total = np.zeros((nby, nbx))
+        total[by0:by1, bx0:bx1] = c[1:, 1:] - c[:-1, 1:] - c[1:, :-1] + c[:-1, :-1]
+        rows, col0, col1, block = shadow.pieces(bsz, w)
+        inside = (rows >= y0) & (rows < y1) & (col0 >= x0) & (col1 <= x1)
+        if not inside.all():
+            rows, col0, col1, block = rows[inside], col0[inside], col1[inside], block[inside]
+        top = (rows - y0) * stride - x0
+        below = top + stride
+        on_shadow = (flat[below + col1] - flat[top + col1] - flat[below + col0] + flat[top + col0]).astype(np.float64)
+        remainder = total - np.bincount(block, weights=on_shadow, minlength=nby * nbx).reshape(nby, nbx)
+        if image.values.dtype != np.uint8:  # (integer sums are exact; float ones may round below 0)
+            np.maximum(remainder, 0.0, out=remainder)
+        region = total
     irr = remainder * (image.w_m2_per_unit / _block_areas(bsz, w, h))
 
     def fraction() -> np.ndarray:
-        total = np.zeros((nby, nbx))
-        if region is not None:
-            by0, by1, bx0, bx1, values = region
-            total[by0:by1, bx0:bx1] = _block_sums(values, bsz)
+        total = region if region is not None else np.zeros((nby, nbx))
         return np.where(total > 0, 1.0 - remainder / np.where(total > 0, total, 1.0), 0.0)
 
     return BackgroundIrradiance(irr, bsz, w, h, mapping, fraction)

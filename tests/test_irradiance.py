@@ -452,6 +452,44 @@ def test_strip_sampler_and_shadow_reuse_give_the_same_light():
     assert np.array_equal(shadow.over(0, 1080, 0, 1920), full) and full[r0:r1, c0:c1].sum() == full.sum()
 
 
+def test_background_blocks_equal_the_image_less_its_shadow_summed_per_block():
+    """The background map from the lit blocks' summed-area table less the shadow's row runs
+    equals the direct construction -- the shadow's pixels (StripShadow.over) cut out of the
+    image, then every block summed -- exactly for 8-bit images (integer sums; the final scaling
+    to W/m^2 to an ulp) and to round-off
+    for gamma-mapped ones, with blocks cut by the image's edge (25 px blocks), light on only
+    part of the shadow, and light everywhere."""
+    rng = np.random.default_rng(9)
+    centres, _ = _placed("steep")
+    rig = _tilted_rig()
+    shadow = StripShadow(rig, centres, BAND_MM, 1920, 1080)
+    images = [np.full((1080, 1920), 255, np.uint8), (rng.random((1080, 1920)) * 255).astype(np.uint8)]
+    for r0, r1, c0, c1 in ((0, 1080, 700, 1300), (300, 420, 0, 1920), (0, 340, 0, 200), (1000, 1080, 1700, 1920)):
+        img = np.zeros((1080, 1920), np.uint8)
+        img[r0:r1, c0:c1] = rng.integers(1, 256, (r1 - r0, c1 - c0))
+        images.append(img)
+    cut = shadow.over(0, 1080, 0, 1920) != 0
+    assert cut.any() and shadow.pieces(24, 1920)[0].size > cut.shape[0] // 4
+    for img in images:
+        for light, block in ((ProjectorLight(), 24), (ProjectorLight(), 25), (ProjectorLight(gamma=2.2), 24)):
+            proj = ProjectedImage(img, light)
+            got = background_irradiance(proj, rig, centres, BAND_MM, block_px=block, shadow=shadow)
+            values = np.where(cut, 0.0, proj.values.astype(np.float64))
+            nby, nbx = -(-1080 // block), -(-1920 // block)
+            pad = np.zeros((nby * block, nbx * block))
+            pad[:1080, :1920] = values
+            sums = pad.reshape(nby, block, nbx, block).sum(axis=(1, 3))
+            area = np.zeros((nby * block, nbx * block))
+            area[:1080, :1920] = 1.0
+            area = area.reshape(nby, block, nbx, block).sum(axis=(1, 3))
+            ref = sums * proj.w_m2_per_unit / area
+            if proj.values.dtype == np.uint8:  # exact sums; the scaling to W/m^2 rounds alike to an ulp
+                np.testing.assert_allclose(got.irradiance_w_m2, ref, rtol=4e-16, atol=0)
+            else:
+                np.testing.assert_allclose(got.irradiance_w_m2, ref, rtol=1e-12, atol=1e-9 * FULL)
+            assert np.all(got.irradiance_w_m2 >= 0.0)
+
+
 def test_block_sampler_is_bilinear_between_block_centres():
     rng = np.random.default_rng(5)
     img = (rng.random((1080, 1920)) * 255).astype(np.uint8)
