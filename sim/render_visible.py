@@ -462,7 +462,11 @@ class VisibleRenderer:
         g = s.full_scale_dn / s.full_well_e  # DN per electron
         c = (s.read_noise_e * g) ** 2
         var = cv2.addWeighted(signal_dn, g, signal_dn, 0.0, c)  # (signal e- + read^2) in DN^2
-        cv2.max(var, c, dst=var)  # signal below 0 counts as 0
+        if c < 1e-3:
+            # signal below 0 counts as 0. With read noise the variance is positive for any
+            # signal above -c / g (-3 DN by default), and a frame's signal, a blur of
+            # non-negative levels, is never below 0 by more than round-off: no pass needed.
+            cv2.max(var, c, dst=var)
         return cv2.sqrt(var, dst=var)
 
     def render_expected(
