@@ -607,3 +607,102 @@ def test_coverage_extent_bounds_the_band():
         outside = (rows < cov.extent[0]) | (rows >= cov.extent[1])
         assert cov.cov[outside].max() == 0.0
         assert np.median(cov.extent[1] - cov.extent[0]) < 0.3 * cov.cov.shape[0]
+
+
+def test_column_windows_assemble_to_band_coverage():
+    """The edge windows a visible frame fills its blocks from are band_coverage's result."""
+    from sim.optics import column_windows
+
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        th = np.radians(rng.uniform(-40, 40))  # band_coverage takes the column axis too
+        t = np.array([np.cos(th), np.sin(th)])
+        nrm = np.array([-t[1], t[0]])
+        s = np.linspace(-30, 30, 40)
+        centre = np.array([30.0, 30.0]) + s[:, None] * t + (rng.uniform(-4e-3, 4e-3) * s**2)[:, None] * nrm
+        hw = rng.uniform(0.3, 6.0)
+        a, b = centre + hw * nrm, centre - hw * nrm
+        win = column_windows(a, b, (60, 60))
+        ref = band_coverage(a, b, (60, 60))
+        got = win.coverage()
+        assert (got.row0, got.col0) == (ref.row0, ref.col0)
+        assert np.array_equal(got.cov, ref.cov) and np.array_equal(got.extent, ref.extent)
+        assert np.array_equal(win.extent(), ref.extent)
+        if win.separate:  # the rows between the windows are whole, the windows hold the edges
+            j = win.ncol // 2
+            inner = ref.cov[win.lo[0, j] + win.k - ref.row0 : win.lo[1, j] - ref.row0, j]
+            assert np.all(inner == 1.0)
+    # a band that is not a graph over the columns is left to band_coverage
+    v = np.linspace(0, 50, 30)
+    assert column_windows(np.c_[np.full(30, 20.0), v], np.c_[np.full(30, 22.0), v], (60, 60)) is None
+
+
+def test_frames_are_not_overwritten_while_referenced():
+    """Output frames reuse memory only once nothing refers to them any more."""
+    r = VisibleRenderer(RIG.visible.resized(480, 270), RIG.clamps, VisibleSettings())
+    st = arch(120)
+    held = [r.render(st, np.random.default_rng(k)) for k in range(3 * r.FRAME_POOL)]
+    copies = [f.copy() for f in held]
+    for k in range(2 * r.FRAME_POOL):
+        r.render(st, np.random.default_rng(100 + k))
+    assert all(np.array_equal(f, c) for f, c in zip(held, copies))
+    assert len({f.__array_interface__["data"][0] for f in held}) == len(held)
+    view = held[0][10:20]
+    del held, copies
+    again = [r.render(st, np.random.default_rng(k)) for k in range(3)]  # reused memory, same frames
+    fresh = VisibleRenderer(RIG.visible.resized(480, 270), RIG.clamps, VisibleSettings())
+    assert all(np.array_equal(f, fresh.render(st, np.random.default_rng(k))) for k, f in enumerate(again))
+    assert not any(np.shares_memory(view, f) for f in again)  # a view keeps its frame out of the pool
+
+
+def test_stray_light_follows_the_image_shown(visible_flat):
+    """The stray light's float rows are kept for the image last drawn: images that alternate
+    (read-only and cached, or writeable) each give what a fresh renderer gives."""
+    st = arch(201)
+    a = _lit_mask(st)
+    b = np.array(a)
+    b[:, :900] = 0  # writeable, another lit region
+    c = _lit_mask(arch(201, 2.5))
+    r = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False, **FLAT_LIGHT), projector=RIG.projector)
+    frames = [r.render_expected(st, None, img) for img in (a, b, c, a, b, a)]
+    for img, got in zip((a, b, c, a, b, a), frames):
+        fresh = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False, **FLAT_LIGHT),
+                                projector=RIG.projector)
+        assert np.array_equal(got, fresh.render_expected(st, None, img))
+    assert not np.array_equal(frames[0], frames[1])
+
+
+def test_thermal_rows_of_a_partly_heated_background_match_the_full_frame():
+    """A background map that differs from uniform in some rows only (the backdrop heated
+    behind the strip) is composed and converted on those rows: the frame equals the
+    straightforward whole-frame T(blur(L(scene))) to the radiance tables' 1e-5 K."""
+    r = ThermalRenderer(RIG.thermal, RIG.clamps, ThermalSettings(noise=False))
+    st = arch(200)
+    temps = 23.0 + 30.0 * np.exp(-((np.linspace(0, 1, 200) - 0.5) / 0.2) ** 2)
+    bg = np.full(RIG.thermal.shape, 22.0, np.float32)
+    bg[45:70, 30:120] += np.float32(0.4) * np.hanning(90)[None, :].astype(np.float32)
+    got = r.render_expected(st, temps, bg, clamp_temp_c=(24.0, 25.0))
+    scene = band_radiance(bg.astype(np.float64)).astype(np.float32)
+    cov = r.coverage(st, temps)
+    roi = (cov.rows, cov.cols)
+    scene[roi] += cov.weighted - cov.cov * scene[roi]
+    scene *= 1.0 - r.clamp_coverage
+    for cc, t_c in zip(r._clamp_cov, (24.0, 25.0)):
+        scene += cc * np.float32(band_radiance(t_c))
+    import cv2
+
+    ref = temperature_from_radiance(cv2.GaussianBlur(scene, (0, 0), 0.5, borderType=cv2.BORDER_REPLICATE))
+    np.testing.assert_allclose(got, ref, atol=2e-5)
+    assert got[10, 80] == 22.0  # a uniform row: the background's temperature exactly
+    with pytest.raises(ValueError, match="finite"):
+        r.render_expected(st, temps, np.where(bg > 22.2, np.nan, bg).astype(np.float32))
+
+
+def test_radiance_tables_in_float32_are_the_float64_values_rounded():
+    t = np.linspace(-20.0, 120.0, 5000).astype(np.float32)
+    np.testing.assert_array_equal(band_radiance(t, (8.0, 14.0), np.float32),
+                                  band_radiance(t.astype(np.float64)).astype(np.float32))
+    rad = band_radiance(t.astype(np.float64))
+    np.testing.assert_array_equal(temperature_from_radiance(rad, (8.0, 14.0), np.float32),
+                                  temperature_from_radiance(rad).astype(np.float32))
+    assert band_radiance(25.0).shape == () and temperature_from_radiance(np.float64(band_radiance(25.0))).shape == ()
