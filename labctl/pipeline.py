@@ -202,19 +202,12 @@ class Pipeline:
     def _target_temperature(self, kbar_per_L: np.ndarray) -> np.ndarray:
         """T*(S_j) = the calibration curve's inverse at the target kbar*(S_j) (n,), C.
 
-        The inverse is elementwise, so it is evaluated once per distinct target value (a
-        profile has few: a top hat two, plus its edge cells) and not again while the target
-        stays the same (holds); the same numbers as evaluating it at every station. Returns a
-        read-only array.
+        Not evaluated again while the target stays the same (holds). Returns a read-only array.
         """
         last = self._last_target
         if last is not None and np.array_equal(last[0], kbar_per_L):
             return last[1]
-        values, inverse = np.unique(kbar_per_L, return_inverse=True)
-        if values.size <= kbar_per_L.size // 2:
-            temp = self.calibration.kbar_curve.temp(values).value[inverse.reshape(kbar_per_L.shape)]
-        else:
-            temp = np.array(self.calibration.kbar_curve.temp(kbar_per_L).value, dtype=np.float64)
+        temp = np.array(self.calibration.kbar_curve.temp(kbar_per_L).value, dtype=np.float64)
         key = np.array(kbar_per_L, dtype=np.float64)
         temp.setflags(write=False)
         self._last_target = (key, temp)

@@ -39,7 +39,7 @@ import numpy as np
 
 from labctl.geometry import PlaneCamera
 from labctl.perception.config import PerceptionConfig, ShapeConfig, part
-from labctl.perception.tracking import track_world_mm
+from labctl.perception.tracking import _dot_rows, track_world_mm
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -244,7 +244,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     d1 = d1_op @ pts
     d2 = d2_op @ pts
     theta = np.arctan2(d1[:, 1], d1[:, 0])
-    speed2 = np.einsum("ij,ij->i", d1, d1)
+    speed2 = _dot_rows(d1, d1)
     kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(speed2, 1e-300) ** 1.5
     # A station's theta and curvature are trusted when its window is mostly valid and its
     # immediate neighbours are.

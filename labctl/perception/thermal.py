@@ -581,9 +581,12 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         wts = np.abs(contrast_k)
         use = np.ones(n_reg, dtype=bool)
         for _ in range(3):
-            a = (nrm[use] * wts[use, None]).T @ nrm[use]
-            a += np.eye(2) * 1e-6 * np.trace(a)
-            drift_vec = np.linalg.solve(a, (nrm[use] * wts[use, None]).T @ offs[use])
+            weighted = (nrm[use] * wts[use, None]).T
+            a = weighted @ nrm[use]
+            a += np.eye(2) * 1e-6 * (a[0, 0] + a[1, 1])
+            rhs = weighted @ offs[use]
+            det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]  # the 2 x 2 solve by Cramer's rule
+            drift_vec = np.array([a[1, 1] * rhs[0] - a[0, 1] * rhs[1], a[0, 0] * rhs[1] - a[1, 0] * rhs[0]]) / det
             res = offs - nrm @ drift_vec
             sig = 1.4826 * _median(np.abs(res[use]))
             new_use = np.abs(res) <= max(0.3, 4.0 * sig)

@@ -163,6 +163,12 @@ class TrackDetails:
 # A smooth curve through ordered points and stations at arc lengths on it
 # --------------------------------------------------------------------------------------
 
+def _dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(m,) dot products of the rows of a, b (m, 2): np.einsum("ij,ij->i", a, b), the same
+    numbers without einsum's call overhead."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
+
+
 _GL_X = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
 _GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
 
@@ -212,7 +218,7 @@ class HermiteCurve:
         # parameter, Bessel tangents): 1e-6 of a segment for the arch.
         tau = np.minimum(np.maximum(into / np.maximum(self.seg_len[k], 1e-300), 0.0), 1.0)
         pts, d = self._eval_both(k, tau)
-        tan = d / np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-300)[:, None]
+        tan = d / np.maximum(np.sqrt(_dot_rows(d, d)), 1e-300)[:, None]
         return pts, tan, k
 
 
@@ -227,7 +233,7 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
         raise ValueError(f"hermite_curve: knots must be (m >= 2, 2), got {p.shape}")
     chord = np.diff(p, axis=0)
-    h = np.sqrt(np.einsum("ij,ij->i", chord, chord))
+    h = np.sqrt(_dot_rows(chord, chord))
     if not np.all(h > 0):
         raise ValueError("hermite_curve: consecutive knots coincide")
     delta = chord / h[:, None]
@@ -261,7 +267,7 @@ def _segment_lengths(p: np.ndarray, h: np.ndarray, tan: np.ndarray) -> np.ndarra
     for x, w in zip(_GL_X.tolist(), _GL_W.tolist()):
         t2 = x * x
         d = (6 * t2 - 6 * x) * dp + (3 * t2 - 4 * x + 1) * m0 + (3 * t2 - 2 * x) * m1
-        out += w * np.sqrt(np.einsum("ij,ij->i", d, d))
+        out += w * np.sqrt(_dot_rows(d, d))
     return out
 
 
@@ -306,7 +312,7 @@ def unit_tangents(points: np.ndarray) -> np.ndarray:
     d[1:-1] = 0.5 * (points[2:] - points[:-2])
     d[0] = points[1] - points[0]
     d[-1] = points[-1] - points[-2]
-    return d / np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-300)[:, None]
+    return d / np.maximum(np.sqrt(_dot_rows(d, d)), 1e-300)[:, None]
 
 
 def apparent_half_width_px(camera: PlaneCamera, world_mm: np.ndarray, band_width_mm: float) -> np.ndarray:
@@ -317,7 +323,7 @@ def apparent_half_width_px(camera: PlaneCamera, world_mm: np.ndarray, band_width
     jac = camera.jacobian(world_mm)
     jt = np.einsum("nij,nj->ni", jac, t)
     jn = np.einsum("nij,nj->ni", jac, nrm)
-    jt_len = np.maximum(np.sqrt(np.einsum("ij,ij->i", jt, jt)), 1e-300)
+    jt_len = np.maximum(np.sqrt(_dot_rows(jt, jt)), 1e-300)
     return 0.5 * band_width_mm * np.abs(jt[:, 0] * jn[:, 1] - jt[:, 1] * jn[:, 0]) / jt_len
 
 
@@ -561,7 +567,9 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     # edges at once: rows 0 .. n-1 the falling (-pol) edge at c - h, n .. 2n-1 the other.
     win = np.arange(-ew, ew + 1)
     centre = np.concatenate([c_k - h_int, c_k + h_int])
-    sign = np.repeat(np.array([-pol, pol], dtype=np.float32), n)
+    sign = np.empty(2 * n, dtype=np.float32)
+    sign[:n] = -pol
+    sign[n:] = pol
     rows2 = np.concatenate([row0[:, 0], row0[:, 0]])
     idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
     vals = flat[rows2[:, None] + idx]
@@ -667,9 +675,9 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
         kk = np.flatnonzero(keep)
         kn = knots[kk]
         chord = np.diff(kn, axis=0)
-        length = np.sqrt(np.einsum("ij,ij->i", chord, chord))
+        length = np.sqrt(_dot_rows(chord, chord))
         ref = unit_tangents(kn)
-        progress = np.einsum("ij,ij->i", chord, 0.5 * (ref[:-1] + ref[1:]))
+        progress = _dot_rows(chord, 0.5 * (ref[:-1] + ref[1:]))
         bad = ~(progress > 0.25 * length) | (length <= 1e-9)
         if not bad.any():
             break
