@@ -491,42 +491,6 @@ class Coverage:
         return slice(self.col0, self.col0 + self.cov.shape[1])
 
 
-def _below_row_lines(p: np.ndarray, inv_ad: np.ndarray, ad: np.ndarray, sgn: np.ndarray | None):
-    """Integrals over a sub-column of the depth of an edge below horizontal lines.
-
-    The edge is a chord, E(t) = E0 + d t across the sub-column (t in [0, 1]); for a line at
-    height y let X(t) = E(t) - y. With p = max(E0, E1) - y (broadcast to the lines), inv_ad
-    = 1 / |d| and ad = |d| (per sub-column), and s = clip(p / |d|, 0, 1) the fraction of the
-    sub-column where X > 0, returns
-
-        phi   = int max(X, 0) dt            = s (p - |d| s / 2)
-        psi   = int max(X, 0)^2 / 2 dt      = s / 2 (p^2 - |d| s (p - |d| s / 3))
-        omega = int (t - 1/2) max(X, 0) dt  = sign(d) (p s (1 - s) / 2 - |d| s^2 (1/4 - s / 3))
-
-    (psi and omega only when ``sgn``, sign(d), is given). The forms hold for any s (the
-    part where X > 0 is the interval of length s at the deeper end) and divide by nothing
-    but |d| inside the clipped s, so they stay exact for flat chords (s is then 0 or 1).
-    """
-    s = p * inv_ad
-    np.minimum(s, 1.0, out=s)
-    np.maximum(s, 0.0, out=s)
-    ads = ad * s
-    phi = p - 0.5 * ads
-    phi *= s
-    if sgn is None:
-        return phi, None, None
-    half_s = 0.5 * s
-    psi = p - ads * (1.0 / 3.0)
-    psi *= ads
-    np.subtract(p * p, psi, out=psi)
-    psi *= half_s
-    omega = p * (1.0 - s)
-    omega *= half_s
-    omega -= ads * s * (0.25 - s * (1.0 / 3.0))
-    omega *= sgn
-    return phi, psi, omega
-
-
 def _sum_sub_columns(a: np.ndarray) -> np.ndarray:
     """(..., n_sub, ncol, ...) -> sum over the sub-column axis (axis 1), as a loop over it."""
     out = a[:, 0].copy()
@@ -549,7 +513,7 @@ def _column_windows(
     In each sub-column an edge is the chord between its heights at the sub-column's
     boundaries. The part of a pixel cell (rows y .. y + 1) above an edge is
     phi(y) - phi(y + 1), with phi(y) the integral over the sub-column of the edge's depth
-    below the line y (:func:`_below_row_lines`), so each edge needs phi only at the k + 1
+    below the line y, so each edge needs phi only at the k + 1
     row lines of the k rows it crosses in the column, and the covered area of each cell is
     exact. A value carried along the band varies across it too (the material at the band's
     edge at column u is not the material on the centreline at u): linearised within a
@@ -559,7 +523,17 @@ def _column_windows(
     cell needs the covered area and both first moments: across, the integral of
     clip(X, 0, 1)^2 / 2 = psi(y) - psi(y + 1) - phi(y + 1), and along, the integral of
     (t - 1/2) clip(X, 0, 1) = omega(y) - omega(y + 1).
-    Exact for a straight band carrying a linear value.
+
+    With the chord E(t) = E0 + d t across the sub-column (t in [0, 1]), X(t) = E(t) - y,
+    p = max(E0, E1) - y and s = clip(p / |d|, 0, 1) the part of the sub-column where X > 0
+    (an interval of length s at the deeper end):
+
+        phi   = int max(X, 0) dt            = s (p - |d| s / 2)
+        psi   = int max(X, 0)^2 / 2 dt      = s / 2 (p^2 - |d| s (p - |d| s / 3))
+        omega = int (t - 1/2) max(X, 0) dt  = sign(d) (p s (1 - s) / 2 - |d| s^2 (1/4 - s / 3))
+
+    which divide by nothing but |d| inside the clipped s, so they stay exact for flat chords
+    (s is then 0 or 1). Exact for a straight band carrying a linear value.
     """
     u_lo = max(ea[0, 0], eb[0, 0], -0.5)
     u_hi = min(ea[-1, 0], eb[-1, 0], width - 0.5)
@@ -604,17 +578,21 @@ def _column_windows(
     def per_sub(x):  # (edge or 1, ncol * ns) -> (edge or 1, ns, ncol, 1)
         return x.reshape(x.shape[0], ncol, ns).transpose(0, 2, 1)[..., None]
 
-    inv_ad = 1.0 / np.maximum(ad, 1e-300)
+    # Per line y of each window: p = max(E0, E1) - y, and s = clip(p / |d|, 0, 1), the part
+    # of the sub-column where the chord is below the line (see the docstring).
     p = per_sub(hi) - lines
-    phi, psi, omega = _below_row_lines(p, per_sub(inv_ad), per_sub(ad), per_sub(np.sign(d)) if with_values else None)
-    area = phi[..., :-1] - phi[..., 1:]  # (edge, sub-column, column, row in window): part above the edge
+    s = p * per_sub(1.0 / np.maximum(ad, 1e-300))
+    np.minimum(s, 1.0, out=s)
+    np.maximum(s, 0.0, out=s)
     wt = per_sub(w[None])
-    if ns == 1:
-        wsum = w
-        area_w = area[:, 0] * wt[:, 0]
-    else:
-        wsum = w.reshape(ncol, ns).sum(axis=1)
-        area_w = _sum_sub_columns(area * wt)  # (edge, column, row)
+    # w phi = s (w p - (w |d| / 2) s), summed over the sub-columns before the difference
+    # between consecutive lines (the lines are shared by a column's sub-columns).
+    wphi = wt * p
+    wphi -= per_sub(0.5 * w * ad) * s
+    wphi *= s
+    phi_sum = wphi[:, 0] if ns == 1 else _sum_sub_columns(wphi)
+    area_w = phi_sum[..., :-1] - phi_sum[..., 1:]  # (edge, column, row in window): part above the edge
+    wsum = w if ns == 1 else w.reshape(ncol, ns).sum(axis=1)
     if with_values:
         mids = 0.5 * (bc[:-1] + bc[1:])
         cu = centre[:, 0]
@@ -630,15 +608,31 @@ def _column_windows(
         # normals, du/dv = q), which under perspective are not the image normals.
         g = -grad_c * q / (1.0 - q * slope)
         grad_u = grad_c - g * slope
-        across = psi[..., :-1] - psi[..., 1:]
-        across -= phi[..., 1:]
-        along = omega[..., :-1] - omega[..., 1:]
-        # Integral over the part of each window cell above its edge, times the sub-column's width.
-        cell_top = lines[..., :-1] - per_sub(v_mid[None])
-        integrand = area * (per_sub((w * val)[None]) + per_sub((w * g)[None]) * cell_top)
-        integrand += across * per_sub((w * g)[None])
-        integrand += along * per_sub((w * w * grad_u)[None])
-        above_w = integrand[:, 0] if ns == 1 else _sum_sub_columns(integrand)
+        # The integral over the part of a window cell above its edge, times the sub-column's
+        # width, is w [G(y) - G(y + 1)] with G = A phi + g psi + gu w omega and
+        # A(y) = val + g (y - v_mid) (the cell's top row line y): A(y) (phi(y) - phi(y + 1))
+        # + g (psi(y) - psi(y + 1) - phi(y + 1)) + gu w (omega(y) - omega(y + 1)). In p and s,
+        # with a0 = val + g (max(E0, E1) - v_mid) and h = gu w sign(d),
+        # G = s (p (a0 + h / 2 - g p / 2) + s (-|d| (a0 / 2 + h / 4) - h p / 2 + s |d| (g |d| / 6 + h / 3))),
+        # evaluated by Horner's rule with the coefficients (times w) per sub-column.
+        a0 = val + g * (hi - v_mid)  # (edge, sub-column)
+        h = (w * grad_u) * np.sign(d)
+        c1 = w * (a0 + 0.5 * h)
+        c2 = w * (-0.5 * g)
+        c3 = w * (-ad * (0.5 * a0 + 0.25 * h))
+        c4 = w * (-0.5 * h)
+        c5 = w * (ad * (g * ad * (1.0 / 6.0) + h * (1.0 / 3.0)))
+        gl = per_sub(c5) * s
+        gl += per_sub(c4) * p
+        gl += per_sub(c3)
+        gl *= s
+        t = per_sub(c2[None]) * p
+        t += per_sub(c1)
+        t *= p
+        gl += t
+        gl *= s
+        g_sum = gl[:, 0] if ns == 1 else _sum_sub_columns(gl)
+        above_w = g_sum[..., :-1] - g_sum[..., 1:]
         # ... and over a whole cell of row r: sum over sub-columns of w (val + g (r - v_mid)).
         if ns == 1:
             base = w * (val - g * v_mid)
