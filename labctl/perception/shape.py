@@ -102,15 +102,31 @@ def clamped_mode_theta(s: np.ndarray, n_modes: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
-def _window_support(n: int, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray]:
-    """(support (n, n) float64 0/1: the samples each station's fit uses, their count (n,)).
-    Read-only; cached."""
+def _window_support(n: int, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(support (n, n) float64 0/1: the samples each station's fit uses, their count (n,),
+    and when every station's support is one contiguous run, its first sample (n,) (else
+    None)). Read-only; cached."""
     v_op = _local_poly_operators(n, half, degree, ds)[0]
-    support = (np.abs(v_op) > 0).astype(np.float64)
-    count = np.maximum((np.abs(v_op) > 0).sum(axis=1), 1)
-    support.setflags(write=False)
-    count.setflags(write=False)
-    return support, count
+    used = np.abs(v_op) > 0
+    support = used.astype(np.float64)
+    count = np.maximum(used.sum(axis=1), 1)
+    first = np.argmax(used, axis=1)
+    cols = np.arange(n)
+    contiguous = bool(np.all(used == ((cols[None, :] >= first[:, None]) & (cols[None, :] < (first + count)[:, None]))))
+    for a in (support, count, first):
+        a.setflags(write=False)
+    return support, count, first if contiguous else None
+
+
+def _window_fraction(valid: np.ndarray, n: int, half: int, degree: int, ds: float) -> np.ndarray:
+    """(n,) fraction of valid samples in each station's fitting window: the count of valid
+    samples (an exact integer, by a cumulative sum over a contiguous window) over the
+    window's size."""
+    support, count, first = _window_support(n, half, degree, ds)
+    if first is None:
+        return support @ valid.astype(np.float64) / count
+    csum = np.concatenate([[0], np.cumsum(valid, dtype=np.int64)])
+    return (csum[first + count] - csum[first]) / count
 
 
 @functools.lru_cache(maxsize=16)
@@ -248,8 +264,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(speed2, 1e-300) ** 1.5
     # A station's theta and curvature are trusted when its window is mostly valid and its
     # immediate neighbours are.
-    support, count = _window_support(n, half, cfg.curvature_degree, ds)
-    frac = support @ valid.astype(np.float64) / count
+    frac = _window_fraction(valid, n, half, cfg.curvature_degree, ds)
     near = valid & np.concatenate([valid[1:], [True]]) & np.concatenate([[True], valid[:-1]])
     ok = near & (frac >= 0.8)
     # Centre height: local quadratic through the stations within the centre window.

@@ -196,17 +196,18 @@ class HermiteCurve:
         return float(self.cum_len[-1])
 
     def _eval_both(self, k: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(points, d point / d tau) (j, 2) at parameters tau (j,) in segments k (j,)."""
+        """(points, d point / d tau) (j, 2) at parameters tau (j,) in segments k (j,): the
+        cubic p0 + m0 t + c2 t^2 + c3 t^3 by Horner's rule."""
         t = tau[:, None]
         p0 = self.knots[k]
-        p1 = self.knots[k + 1]
         hk = self.h[k][:, None]
         m0 = self.tangents[k] * hk
         m1 = self.tangents[k + 1] * hk
-        t2 = t * t
-        t3 = t2 * t
-        pts = (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * p1 + (t3 - t2) * m1
-        return pts, (6 * t2 - 6 * t) * (p0 - p1) + (3 * t2 - 4 * t + 1) * m0 + (3 * t2 - 2 * t) * m1
+        dp = self.knots[k + 1] - p0
+        c3 = m0 + m1 - 2.0 * dp
+        c2 = dp - m0 - c3  # 3 dp - 2 m0 - m1
+        pts = p0 + t * (m0 + t * (c2 + t * c3))
+        return pts, m0 + t * (2.0 * c2 + 3.0 * t * c3)
 
     def at_lengths(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (j, 2), unit tangents (j, 2), segment index (j,)) at arc lengths (j,)
