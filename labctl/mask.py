@@ -33,15 +33,31 @@ def band_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> tuple[np
     xy = np.asarray(xy_px, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] < 2:
         raise ValueError(f"xy_px must have shape (n >= 2, 2), got {xy.shape}")
-    mid = 0.5 * (xy[1:] + xy[:-1])
-    bounds = np.concatenate([xy[:1] - (mid[:1] - xy[:1]), mid, xy[-1:] + (xy[-1:] - mid[-1:])])
-    # Normals at the boundaries from the chord of the neighbouring stations.
-    chord = np.concatenate([xy[1:2] - xy[:1], xy[1:] - xy[:-1], xy[-1:] - xy[-2:-1]])
+    n = xy.shape[0]
+    bounds = np.empty((n + 1, 2))
+    mid = bounds[1:-1]
+    np.add(xy[1:], xy[:-1], out=mid)
+    mid *= 0.5
+    bounds[0] = xy[0] - (mid[0] - xy[0])
+    bounds[-1] = xy[-1] + (xy[-1] - mid[-1])
+    # Normals at the boundaries from the chord of the neighbouring stations (the end
+    # boundaries take the end chords).
+    chord = np.empty((n + 1, 2))
+    np.subtract(xy[1:], xy[:-1], out=chord[1:-1])
+    chord[0] = chord[1]
+    chord[-1] = chord[-2]
     chord /= np.maximum(_row_norms(chord), 1e-12)[:, None]
-    normal = np.stack([-chord[:, 1], chord[:, 0]], axis=1)
-    hw = np.broadcast_to(np.asarray(half_width_px, dtype=float), (xy.shape[0],))
-    hw_b = np.concatenate([hw[:1], 0.5 * (hw[1:] + hw[:-1]), hw[-1:]])[:, None]
-    return bounds + hw_b * normal, bounds - hw_b * normal
+    offset = np.empty((n + 1, 2))  # the normal (-chord_y, chord_x) times the half width
+    if np.ndim(half_width_px) == 0:
+        hw = float(half_width_px)
+        offset[:, 0] = hw * -chord[:, 1]
+        offset[:, 1] = hw * chord[:, 0]
+    else:
+        hw = np.broadcast_to(np.asarray(half_width_px, dtype=float), (n,))
+        hw_b = np.concatenate([hw[:1], 0.5 * (hw[1:] + hw[:-1]), hw[-1:]])
+        offset[:, 0] = hw_b * -chord[:, 1]
+        offset[:, 1] = hw_b * chord[:, 0]
+    return bounds + offset, bounds - offset
 
 
 def _row_norms(v: np.ndarray) -> np.ndarray:
@@ -75,7 +91,12 @@ def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, end
     width = _row_norms(across)[:, None]
     step = np.minimum(by_px, 0.5 * width) * across / np.maximum(width, 1e-12)
     plus, minus = plus + step, minus - step
-    for end, nxt in ((starts, starts + 1), (ends, ends - 1)):
+    if np.all(ends - starts >= 2):
+        # no ribbon end is another end's neighbour: all ends in one pass, the same numbers
+        passes = ((np.concatenate([starts, ends]), np.concatenate([starts + 1, ends - 1])),)
+    else:
+        passes = ((starts, starts + 1), (ends, ends - 1))
+    for end, nxt in passes:
         along = 0.5 * ((plus[nxt] - plus[end]) + (minus[nxt] - minus[end]))
         length = np.sqrt(along[:, 0] * along[:, 0] + along[:, 1] * along[:, 1])
         moves = length > 0

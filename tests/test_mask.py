@@ -99,15 +99,16 @@ def test_shrinking_all_ribbons_at_once_matches_one_at_a_time():
     rng = np.random.default_rng(11)
     xy = np.cumsum(rng.normal([8.0, 0.0], 2.0, (40, 2)), axis=0)
     plus, minus = band_edges(xy, rng.uniform(0.2, 6.0, 40))
-    runs = lit_runs(rng.random(40) < 0.5) + [(39, 40)]  # one-station runs included
-    runs = sorted(set(runs))
-    starts = np.array([a for a, _ in runs])
-    ends = np.array([b for _, b in runs])
-    p_all, m_all = _shrink_ribbons(plus, minus, starts, ends, 0.5)
-    for a, b in runs:
-        p_ref, m_ref = _shrink_one_ribbon(plus[a:b + 1].copy(), minus[a:b + 1].copy(), 0.5)
-        np.testing.assert_allclose(p_all[a:b + 1], p_ref, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(m_all[a:b + 1], m_ref, rtol=0, atol=1e-12)
+    with_single = sorted(set(lit_runs(rng.random(40) < 0.5) + [(39, 40)]))  # one-station runs included
+    longer = [(2, 9), (12, 13 + 1), (20, 38)]  # none shorter than two stations
+    for runs in (with_single, longer):
+        starts = np.array([a for a, _ in runs])
+        ends = np.array([b for _, b in runs])
+        p_all, m_all = _shrink_ribbons(plus, minus, starts, ends, 0.5)
+        for a, b in runs:
+            p_ref, m_ref = _shrink_one_ribbon(plus[a:b + 1].copy(), minus[a:b + 1].copy(), 0.5)
+            np.testing.assert_allclose(p_all[a:b + 1], p_ref, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(m_all[a:b + 1], m_ref, rtol=0, atol=1e-12)
 
 
 def test_mask_canvas_redraws_exactly_what_draw_mask_draws():
