@@ -821,6 +821,7 @@ class StripShadow:
         r1 = min(int(height_px), int(math.ceil(px[:, 1].max())) + 2)
         self.box = (r0, max(r0, r1), c0, max(c0, c1))
         self._pieces: dict[tuple[int, int], tuple] = {}
+        self._corners: tuple | None = None
         self.mask = np.zeros((self.box[1] - r0, self.box[3] - c0), dtype=np.uint8)
         if self.mask.size:
             offset = np.array([c0, r0], dtype=np.float64)
@@ -856,6 +857,27 @@ class StripShadow:
         out = (rows[idx], col0, col1, (rows[idx] // bsz) * nbx + col_block)
         self._pieces[key] = out
         return out
+
+    def piece_corners(self, block_px: int, width_px: int,
+                      window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """For a summed-area table of the pixel columns [x0, x1) and rows [y0, y1) (window,
+        flattened): the table indices (4, P) of the :meth:`pieces` inside it -- (r + 1, col1),
+        (r, col1), (r + 1, col0), (r, col0) -- and their blocks (P,) (kept for the last window:
+        the same lit blocks are common from one image to the next)."""
+        key = (int(block_px), int(width_px), tuple(int(v) for v in window))
+        if self._corners is not None and self._corners[0] == key:
+            return self._corners[1], self._corners[2]
+        x0, x1, y0, y1 = key[2]
+        rows, col0, col1, block = self.pieces(block_px, width_px)
+        inside = (rows >= y0) & (rows < y1) & (col0 >= x0) & (col1 <= x1)
+        if not inside.all():
+            rows, col0, col1, block = rows[inside], col0[inside], col1[inside], block[inside]
+        stride = x1 - x0 + 1
+        top = (rows - y0) * stride - x0
+        below = top + stride
+        corners = np.stack([below + col1, top + col1, below + col0, top + col0])
+        self._corners = (key, corners, block)
+        return corners, block
 
     def over(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         """(r1 - r0, c1 - c0) uint8: the shadow over that pixel rectangle."""
@@ -925,13 +947,9 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
         c = flat[ye[:, None] * stride + xe[None, :]].astype(np.float64)
         total = np.zeros((nby, nbx))
         total[by0:by1, bx0:bx1] = c[1:, 1:] - c[:-1, 1:] - c[1:, :-1] + c[:-1, :-1]
-        rows, col0, col1, block = shadow.pieces(bsz, w)
-        inside = (rows >= y0) & (rows < y1) & (col0 >= x0) & (col1 <= x1)
-        if not inside.all():
-            rows, col0, col1, block = rows[inside], col0[inside], col1[inside], block[inside]
-        top = (rows - y0) * stride - x0
-        below = top + stride
-        on_shadow = (flat[below + col1] - flat[top + col1] - flat[below + col0] + flat[top + col0]).astype(np.float64)
+        corners, block = shadow.piece_corners(bsz, w, (x0, x1, y0, y1))
+        looked = flat[corners]  # (4, P): each run's row prefix sums at its two ends, rows r + 1 and r
+        on_shadow = ((looked[0] - looked[1]) - (looked[2] - looked[3])).astype(np.float64)
         remainder = total - np.bincount(block, weights=on_shadow, minlength=nby * nbx).reshape(nby, nbx)
         if image.values.dtype != np.uint8:  # (integer sums are exact; float ones may round below 0)
             np.maximum(remainder, 0.0, out=remainder)

@@ -446,6 +446,8 @@ class ShallowBranch:
         w[[0, -1]] *= 0.5
         self._proj = 0.5 * self._TH * w  # c_i = <theta theta_i> / 2 by the trapezoid rule
         self._A0 = np.ascontiguousarray(self._A[0])
+        # alpha and v S of many rows in one product (S is symmetric): rows @ [A; S].T
+        self._AS_T = np.ascontiguousarray(np.vstack([self._A, self._S]).T)
         # every mode excited (the usual case: the imperfection excites all of them): the poles'
         # offsets of the natural and the opposed root's equations, the tail's last
         f0, ft = float(self.f[0]), self.f_tail
@@ -480,16 +482,28 @@ class ShallowBranch:
         return out
 
     def _project(self, v: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-        alpha = self._A @ v
-        s0 = float((v @ self._S) @ v)
-        tail = max(s0 - float(alpha @ alpha), 0.0)
-        scale = max(float(v.max()), -float(v.min()), 1e-300)
-        excited = np.abs(alpha) > 1e-12 * scale
-        if tail <= 1e-24 * max(s0, 1e-300) or tail <= (1e-12 * scale) ** 2:
-            tail = 0.0
+        alpha, tail, excited = self.project_rows(v[None, :])
+        return alpha[0], float(tail[0]), excited[0]
+
+    def project_rows(self, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The modal projection of many kbar rows vs (k, n) in one product: (alpha (k, modes),
+        unexcited modes 0; tail weight T (k,); excited (k, modes) bool). A mode is excited when
+        |alpha_i| > 1e-12 max |v|; a tail below round-off is 0."""
+        m = self.f.size
+        prod = vs @ self._AS_T  # (k, modes + n): alpha, then v S
+        alpha = prod[:, :m]
+        s0 = np.einsum("ij,ij->i", prod[:, m:], vs)
+        tail = np.maximum(s0 - np.einsum("ij,ij->i", alpha, alpha), 0.0)
+        scale = np.maximum(np.maximum(vs.max(axis=1), -vs.min(axis=1)), 1e-300)
+        excited = np.abs(alpha) > 1e-12 * scale[:, None]
+        tail[(tail <= 1e-24 * np.maximum(s0, 1e-300)) | (tail <= (1e-12 * scale) ** 2)] = 0.0
         if not excited.all():
             alpha = np.where(excited, alpha, 0.0)
         return alpha, tail, excited
+
+    def remember_projection(self, v: np.ndarray, alpha: np.ndarray, tail: float, excited: np.ndarray) -> None:
+        """Keep a projection of v made by :meth:`project_rows` for the next track of v."""
+        self._modal_cache = (v, (alpha, float(tail), excited))
 
     def _weights_all_excited(self, alpha: np.ndarray, tail: float) -> np.ndarray:
         """A of the root equations when every mode is excited: (alpha_i f_i)^2, then the tail's."""
@@ -680,35 +694,33 @@ class ShallowBranch:
         from here."""
         return self.keeps_branch_run(np.asarray(v, dtype=float)[None, :]) == 1
 
-    def keeps_branch_run(self, vs: np.ndarray) -> int:
+    def keeps_branch_run(self, vs: np.ndarray, projection: tuple | None = None) -> int:
         """How many leading rows of vs ((k, n) kbar node values, in order) :meth:`keeps_branch`
         proves keep the branch, for a run of steps in a few array operations (a proof leaves
         the state as it was, so every row is tested against the same state). Unexcited modes
-        (|alpha_i| <= 1e-12 max |v|, as the projection decides) are terms A_i = 0 of G."""
+        are terms A_i = 0 of G. projection: :meth:`project_rows` of vs, if made already."""
         cur = self._current
         k = vs.shape[0]
         if cur is None or k == 0:
             return 0
         f = self.f
-        scale = np.maximum(np.maximum(vs.max(axis=1), -vs.min(axis=1)), 1e-300)
         if cur.kind == "natural":
             if cur.pole != f[0]:
                 return 0
-            # only whether mode 0 is excited: its amplitude alone, where it is clear of the
-            # projection's threshold by more than the round-off between the two products
-            a0 = np.abs(vs @ self._A0)
-            proven = a0 > 2e-12 * scale
-            for i in np.flatnonzero(~proven & (a0 >= 0.5e-12 * scale)):
-                proven[i] = bool(self._modal(vs[i])[2][0])
+            if projection is not None:
+                proven = projection[2][:, 0].copy()
+            else:
+                # only whether mode 0 is excited: its amplitude alone, where it is clear of the
+                # projection's threshold by more than the round-off between the two products
+                scale = np.maximum(np.maximum(vs.max(axis=1), -vs.min(axis=1)), 1e-300)
+                a0 = np.abs(vs @ self._A0)
+                proven = a0 > 2e-12 * scale
+                for i in np.flatnonzero(~proven & (a0 >= 0.5e-12 * scale)):
+                    proven[i] = bool(self._modal(vs[i])[2][0])
         elif cur.kind == "opposed" and math.isfinite(cur.r):
-            alpha = vs @ self._A.T  # (k, modes)
-            s0 = np.einsum("ij,ij->i", vs @ self._S, vs)
-            tail = np.maximum(s0 - np.einsum("ij,ij->i", alpha, alpha), 0.0)
-            small = (tail <= 1e-24 * np.maximum(s0, 1e-300)) | (tail <= (1e-12 * scale) ** 2)
-            tail[small] = 0.0
-            excited = np.abs(alpha) > 1e-12 * scale[:, None]
+            alpha, tail, excited = projection if projection is not None else self.project_rows(vs)
             a = np.empty((k, alpha.shape[1] + 1))
-            np.multiply(np.where(excited, alpha, 0.0), f, out=a[:, :-1])
+            np.multiply(alpha, f, out=a[:, :-1])
             a[:, :-1] *= a[:, :-1]
             a[:, -1] = tail * (self.f_tail * self.f_tail)
             r_limit = f[1] - f[0]
@@ -1043,12 +1055,20 @@ class ShapeModel:
         keeps = getattr(self.qs, "keeps_branch", None)
         keeps_run = getattr(self.qs, "keeps_branch_run", None)
         proven_until = 0  # steps before this one are proven (by one run of proofs)
+        vs = proj = None
+        if keeps_run is not None and self.rod is None:
+            # every step's modal projection in one product (the proofs and the last step's track use them)
+            vs = np.array([s[0] for s in steps], dtype=float)
+            proj = self.qs.project_rows(vs)
         for k, (v, dt_s, t_s) in enumerate(steps):
             if self.rod is None and self.qs is not None:
-                v = np.asarray(v, dtype=float)
+                v = np.asarray(v, dtype=float) if vs is None else vs[k]
                 if k < last:
                     if keeps_run is not None and k >= proven_until:
-                        proven_until = k + keeps_run(np.array([s[0] for s in steps[k:last]], dtype=float))
+                        if proj is None:
+                            vs = np.array([s[0] for s in steps], dtype=float)
+                            proj = self.qs.project_rows(vs)
+                        proven_until = k + keeps_run(vs[k:last], tuple(a[k:last] for a in proj))
                     if (k < proven_until) if keeps_run is not None else (keeps is not None and keeps(v)):
                         unsolved = v
                         kept = True
@@ -1064,6 +1084,8 @@ class ShapeModel:
                         continue
                 else:
                     fast = getattr(self.qs, "track_fast", None)
+                    if proj is not None:
+                        self.qs.remember_projection(v, proj[0][k], proj[1][k], proj[2][k])
                     st = fast(v) if fast is not None else None
                     if st is None:
                         st = self.qs.track(v)
