@@ -262,11 +262,23 @@ class BrownConrady:
         same numbers as the two calls."""
         p = as_points(points_px, "points_px")
         x, y = self._normalise(p)
-        xd, yd = self._distort_normalised(x, y)
         out = np.empty_like(p)
-        out[..., 0] = xd * self.fx_px + self.cx_px
-        out[..., 1] = yd * self.fy_px + self.cy_px
-        a, b, c, d = self._jacobian_normalised(x, y)
+        if self.is_radial:
+            # r2 and g once for both (the expressions of _distort_normalised and
+            # _jacobian_normalised, so the same numbers)
+            r2 = x * x + y * y
+            g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+            out[..., 0] = x * g * self.fx_px + self.cx_px
+            out[..., 1] = y * g * self.fy_px + self.cy_px
+            dg_dr2 = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2)
+            xk = x * dg_dr2 * 2.0
+            yk = y * dg_dr2 * 2.0
+            a, b, c, d = g + xk * x, xk * y, yk * x, g + yk * y
+        else:
+            xd, yd = self._distort_normalised(x, y)
+            out[..., 0] = xd * self.fx_px + self.cx_px
+            out[..., 1] = yd * self.fy_px + self.cy_px
+            a, b, c, d = self._jacobian_normalised(x, y)
         jac = np.empty(p.shape[:-1] + (2, 2))
         sx = self.fx_px
         sy = self.fy_px

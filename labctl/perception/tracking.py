@@ -386,12 +386,15 @@ def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, heig
     of the m starts (n, m, 2) of a station (direction (n, 2)); lo > hi when never."""
     d = direction[:, None, :]
     top = np.array([width - 1.0, height - 1.0])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = -starts / d
-        b = (top - starts) / d
     # d == 0: the line runs along this axis: inside for all t or for none
     flat = d == 0.0
-    if flat.any():
+    if not flat.any():
+        a = -starts / d
+        b = (top - starts) / d
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = -starts / d
+            b = (top - starts) / d
         inside = (starts >= 0.0) & (starts <= top)
         a = np.where(flat, np.where(inside, -np.inf, np.inf), a)
         b = np.where(flat, np.where(inside, np.inf, -np.inf), b)
@@ -555,7 +558,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         pol = -1
     else:
         best_dark = np.maximum(score.max(axis=1), 0.0).sum()
-        best_bright = np.maximum((-score).max(axis=1), 0.0).sum()
+        best_bright = np.maximum(-score.min(axis=1), 0.0).sum()  # max(-score) = -min(score)
         pol = 1 if best_dark >= best_bright else -1
         if polarity_hint and best_dark == best_bright:
             pol = polarity_hint
