@@ -299,6 +299,14 @@ def _memo(trk: Track, camera: PlaneCamera):
     return None
 
 
+@functools.lru_cache(maxsize=16)
+def _stations(geometry: StripGeometry, n: int) -> np.ndarray:
+    """``geometry.stations(n)``, read-only and made once (tracks share it)."""
+    s = np.array(geometry.stations(n), dtype=np.float64)
+    s.setflags(write=False)
+    return s
+
+
 def track_world_mm(trk: Track, camera: PlaneCamera) -> np.ndarray:
     """(n, 2) world positions (mm) of a track's stations: ``camera.pixel_to_world(xy_px)``,
     remembered for the tracks :func:`track` returns (read-only array)."""
@@ -1008,7 +1016,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     cfg = part(cfg, "tracking", TrackingConfig)
     img = _as_mono(image, visible.shape)
     n = cfg.n_stations
-    s = geometry.stations(n)
+    s = _stations(geometry, n)
     mode = "acquire"
     result = None
     if prev is not None and prev.found and prev.n >= 4:
