@@ -204,20 +204,23 @@ def lazy_against_every_step(quick: bool) -> list[str]:
 
 
 def backdrop_against_exact(quick: bool) -> list[str]:
-    """The thermal backdrop with its shadow kept while the cells move less than
-    SHADOW_TOLERANCE_MM, against one whose shadow is cut again whenever they move (both kept
-    on the projector's blocks and mapped to the thermal pixels at each thermal frame, which is
-    exact: tests/test_world.py), fed the same images: a 9 Hz central top-hat ramp with a
-    bang-bang-like wobble through the snap, the world stepped by itself (no rendering)."""
+    """The thermal backdrop as the world keeps it (its shadow kept while the cells move less
+    than SHADOW_TOLERANCE_MM, its thermal map handed out again while it cannot be off by more
+    than BACKDROP_TOLERANCE_NETD x NETD) against one whose shadow is cut again whenever they
+    move and whose map is made at every thermal frame (both kept on the projector's blocks and
+    mapped to the thermal pixels when asked, which is exact: tests/test_world.py), fed the
+    same images: a 9 Hz central top-hat ramp with a bang-bang-like wobble through the snap,
+    the world stepped by itself (no rendering)."""
     import sim.world as world_module
 
     t_end = 18.0 if quick else 22.0
     w = World(scene_from_mapping({"visible": {"render": False}}, "bench"))
     bd = w.backdrop
     ref = world_module.Backdrop(bd.points_mm, bd.sigma_px / w.scene.thermal.background_heating.spread_mm,
-                                bd.heating, bd.band_width_mm, shadow_tolerance_mm=0.0)
+                                bd.heating, bd.band_width_mm, shadow_tolerance_mm=0.0, tolerance_k=0.0)
     cpu = {"set_light": ([], []), "rise_k": ([], [])}
     cuts = [0, 0]
+    made = [0, 0]
     orig = bd.set_light
 
     def both(t_s, image, projector, centres):
@@ -240,9 +243,11 @@ def backdrop_against_exact(quick: bool) -> list[str]:
             w.advance_to(frame * period)
             maps = []
             for i, b in enumerate((bd, ref)):
+                before = b._made
                 c0 = time.process_time()
                 maps.append(b.rise_k(w.t_s))
                 cpu["rise_k"][i].append(time.process_time() - c0)
+                made[i] += b._made is not before
             err.append(float(np.abs(maps[0] - maps[1]).max()))
             peak = max(peak, float(maps[1].max()))
         w.advance_to(t_tick)
@@ -250,15 +255,16 @@ def backdrop_against_exact(quick: bool) -> list[str]:
         w.set_projector_image(_tophat_image(w, level))
         images += 1
     err = np.array(err)
-    rows = ["| backdrop | shadow cuts | CPU ms per image (set_light), median / mean | CPU ms per thermal frame "
-            "(rise_k), median / mean |",
-            "|---|---|---|---|"]
-    for i, label in enumerate((f"shadow kept within {world_module.SHADOW_TOLERANCE_MM * 1e3:g} um (default)",
-                               "shadow cut at every move")):
+    rows = ["| backdrop | shadow cuts | thermal maps made | CPU ms per image (set_light), median / mean | "
+            "CPU ms per thermal frame (rise_k), median / mean |",
+            "|---|---|---|---|---|"]
+    for i, label in enumerate((f"default: shadow kept within {world_module.SHADOW_TOLERANCE_MM * 1e3:g} um, map kept "
+                               f"within {bd.tolerance_k * 1e3:g} mK", "shadow cut at every move, map at every frame")):
         sl, rk = (np.array(cpu[name][i][1:]) * 1e3 for name in ("set_light", "rise_k"))  # (the first builds samplers)
-        rows.append(f"| {label} | {cuts[i]} of {images} images | {np.median(sl):.3f} / {sl.mean():.3f} | "
-                    f"{np.median(rk):.3f} / {rk.mean():.3f} |")
-    rows += ["", "| default against a shadow cut at every move | value |", "|---|---|",
+        rows.append(f"| {label} | {cuts[i]} of {images} images | {made[i]} of {frame} frames | "
+                    f"{np.median(sl):.3f} / {sl.mean():.3f} | {np.median(rk):.3f} / {rk.mean():.3f} |")
+    rows += ["", "| default against the shadow cut at every move and the map made at every frame | value |",
+             "|---|---|",
              f"| thermal frames compared | {frame} |",
              f"| backdrop rise, peak (K) | {peak:.3f} |",
              f"| error in a thermal frame, max / median of the frames' max (K) | {err.max():.2e} / "

@@ -61,6 +61,8 @@ from sim.material import ROOM_TEMP_C, StripThermal
 __all__ = ["Scheme", "EnergyLedger", "HeatModel"]
 
 _GAMMA = 2.0 - math.sqrt(2.0)
+# TR-BDF2's quadrature weights: on the start and the stage state each, and on the end state (sum 1)
+_TRBDF2_W = (1.0 / (2.0 * (2.0 - _GAMMA)), (1.0 - _GAMMA) / (2.0 - _GAMMA))
 
 
 class Scheme(str, enum.Enum):
@@ -229,6 +231,12 @@ class HeatModel:
                 raise ValueError(f"clamp_temp_c: must be finite, got {clamp_temp_c!r}")
             self.clamp_temp_c = (left, right)
         self._rhs_cache = None  # (absorbed array, p, p_total, b) for read-only absorbed arrays
+        # each clamp face's temperature as a + b T_end: the contact and half a cell in series
+        faces = []
+        for g, t_clamp in zip(self.clamp_conductance_w_k, self.clamp_temp_c):
+            h = self._half_cell_w_k
+            faces.append((t_clamp, 0.0) if math.isinf(g) else (g * t_clamp / (g + h), h / (g + h)))
+        self._faces = tuple(faces)
 
     @property
     def stored_energy_j(self) -> float:
@@ -237,16 +245,9 @@ class HeatModel:
 
     def clamp_face_temps_c(self) -> tuple[float, float]:
         """Temperature of the strip where it enters each clamp (S = 0 and S = L), C."""
+        (a0, b0), (a1, b1) = self._faces
         t = self._temp
-        out = []
-        for end, t_cell in ((0, float(t[0])), (1, float(t[-1]))):
-            g = self.clamp_conductance_w_k[end]
-            if math.isinf(g):
-                out.append(self.clamp_temp_c[end])
-            else:
-                h = self._half_cell_w_k
-                out.append((g * self.clamp_temp_c[end] + h * t_cell) / (g + h))
-        return out[0], out[1]
+        return a0 + b0 * float(t[0]), a1 + b1 * float(t[-1])
 
     def temp_at_mm(self, s_mm: np.ndarray | float) -> np.ndarray:
         """Temperature at material arc lengths ``s_mm`` (any shape, mm in [0, L]), C.
@@ -370,8 +371,16 @@ class HeatModel:
             r -= (cap * alpha0) * t0
             r += ab
             t1 = self._solve(fac, r)
-            w_ends = 1.0 / (2.0 * (2.0 - _GAMMA))
-            states = ((w_ends, t0, s0), (w_ends, t_g, float(t_g.sum())), ((1.0 - _GAMMA) / (2.0 - _GAMMA), t1, None))
+            # the losses with the scheme's weights on the start, stage and end states (they are
+            # linear in T: weighted sums of the states' sums and end cells)
+            s1 = float(t1.sum())
+            w0, w1 = _TRBDF2_W
+            air = self._loss_w_k * (w0 * (s0 + float(t_g.sum())) + w1 * s1 - self.n_cells * self.ambient_c)
+            ends = self._end_w_k
+            left = ends[0] * (w0 * (float(t0[0]) + float(t_g[0])) + w1 * float(t1[0]) - self.clamp_temp_c[0])
+            right = ends[1] * (w0 * (float(t0[-1]) + float(t_g[-1])) + w1 * float(t1[-1]) - self.clamp_temp_c[1])
+            self._close_step(dt, p_total, t1, s1, air, left, right)
+            return
         elif self.scheme is Scheme.BACKWARD_EULER:
             t1 = self._solve(self._factor(dt), cap * t0 + dt * b)
             states = ((1.0, t1, None),)
@@ -388,6 +397,11 @@ class HeatModel:
             air += w * la
             left += w * ll
             right += w * lr
+        self._close_step(dt, p_total, t1, s1, air, left, right)
+
+    def _close_step(self, dt: float, p_total: float, t1: np.ndarray, s1: float, air: float, left: float,
+                    right: float) -> None:
+        """Book a step's flows (mean powers over it, W) and take its end state."""
         self._air_j += dt * air
         self._clamp_j[0] += dt * left
         self._clamp_j[1] += dt * right

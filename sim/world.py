@@ -64,12 +64,13 @@ from sim.scene import Scene, build_optics
 from sim.shape_model import HermiteBasis, ModelReport, ShapeModel, ShapeState
 
 __all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "LIGHT_TOLERANCE_MM",
-           "SHADOW_TOLERANCE_MM"]
+           "SHADOW_TOLERANCE_MM", "BACKDROP_TOLERANCE_NETD"]
 
 QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
 LIGHT_TOLERANCE_MM = 2.5e-3  # the light on the cells is sampled again when one moved more than this (1/8 px)
 LIGHT_MAX_AGE_S = 0.05  # a new image's light falls on the latest solve's shape when it is at most this old
 SHADOW_TOLERANCE_MM = 0.01  # the backdrop's strip shadow is cut again when a cell moved more than this (1/2 px)
+BACKDROP_TOLERANCE_NETD = 0.1  # the backdrop's thermal map is made again when it may have moved by this x NETD
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,7 +105,9 @@ class Backdrop:
     band_width_mm: the strip's apparent width (its shadow). shadow_tolerance_mm: the strip's
     shadow is cut out again for a new image when a cell moved more than this since it was
     last cut (``SHADOW_TOLERANCE_MM``: half a projector pixel, the rasterisation's own
-    resolution; 0: every time the cells move).
+    resolution; 0: every time the cells move). tolerance_k: the thermal map last made is
+    handed out again while no pixel of it can be off by more than this (0: made at every
+    call; :func:`thermal_backdrop` uses ``BACKDROP_TOLERANCE_NETD`` x the camera's NETD).
 
     The state is kept on the projector's blocks (:func:`sim.irradiance.background_irradiance`'s
     0.5 mm blocks): the light's block map is the target, the rise per block approaches it with
@@ -112,11 +115,15 @@ class Backdrop:
     rise interpolated at the pixels, blurred and times the gain, made only when asked for
     (:meth:`rise_k`, at thermal frame times) and only on the pixels that the blocks ever lit
     reach (the blur's reach around them): all three steps are linear and time-invariant, so
-    this is the same rise as relaxing the thermal map of every image, to round-off.
+    this is the same rise as relaxing the thermal map of every image, to round-off. The map
+    is also a contraction in the max norm (interpolation weights and blur kernel are
+    non-negative and sum to at most 1), so while gain x max |block rise - block rise when the
+    map was made| <= tolerance_k no pixel of that map is further than tolerance_k from the
+    exact one, and it is handed out again.
     """
 
     def __init__(self, points_mm: np.ndarray, px_per_mm: float, heating, band_width_mm: float,
-                 shadow_tolerance_mm: float | None = None):
+                 shadow_tolerance_mm: float | None = None, tolerance_k: float = 0.0):
         self.points_mm = points_mm
         self.heating = heating
         self.band_width_mm = band_width_mm
@@ -132,7 +139,9 @@ class Backdrop:
         self._sampler = None  # (projector, BlockSampler at points_mm)
         self._shadow = None  # the strip's shadow, and the centres it was cut at
         self._shadow_centres: np.ndarray | None = None
-        self._map: tuple[float, np.ndarray] | None = None  # (t_s, thermal rise) last made
+        self.tolerance_k = float(tolerance_k)
+        self._map: tuple[float, np.ndarray] | None = None  # (t_s, thermal rise) last handed out
+        self._made: tuple[np.ndarray, np.ndarray] | None = None  # (block rise, thermal map) of the last map made
 
     def advance(self, t_s: float) -> None:
         """Relax towards the current target up to t_s (exact for a constant target)."""
@@ -179,10 +188,18 @@ class Backdrop:
         return bool(np.max(np.abs(centres_mm - self._shadow_ref)) > tol_mm)
 
     def rise_k(self, t_s: float) -> np.ndarray:
-        """(H, W) float32 temperature rise at t_s, K (a copy)."""
+        """(H, W) float32 temperature rise at t_s, K (a copy; within tolerance_k of the exact map)."""
         self.advance(t_s)
         if self._map is None or self._map[0] != self._t_s:
-            self._map = (self._t_s, self._thermal_map())
+            made = self._made
+            rise = self._rise
+            if (made is not None and rise is not None and made[0].shape == rise.shape and self.tolerance_k > 0.0
+                    and float(np.max(np.abs(rise - made[0]))) * self.heating.gain_k_per_w_m2 <= self.tolerance_k):
+                out = made[1]
+            else:
+                out = self._thermal_map()
+                self._made = None if rise is None else (rise.copy(), out)
+            self._map = (self._t_s, out)
         return self._map[1].copy()
 
     def _thermal_map(self) -> np.ndarray:
@@ -222,7 +239,9 @@ def thermal_backdrop(scene, optics, band_width_mm: float) -> "Backdrop | None":
     grid = np.stack(np.meshgrid(np.arange(ww, dtype=np.float64), np.arange(hh, dtype=np.float64)), axis=-1)
     pts = cam.pixel_to_world(grid)
     scale = float(np.median(cam.px_per_mm(pts[::8, ::8].reshape(-1, 2))))
-    return Backdrop(pts, scale, bh, band_width_mm)
+    settings = scene.thermal.settings
+    netd = settings.netd_k if settings.noise else 0.0
+    return Backdrop(pts, scale, bh, band_width_mm, tolerance_k=BACKDROP_TOLERANCE_NETD * netd)
 
 class WorldSample:
     """The world at one time, as a camera snapshot keeps it (:meth:`World.sample`).

@@ -452,7 +452,10 @@ def test_backdrop_on_blocks_equals_the_thermal_map_relaxed_per_image():
     w = World(sc)
     ref_bd = thermal_backdrop(sc, w.optics, w.band_width_mm)
     bd = Backdrop(ref_bd.points_mm, ref_bd.sigma_px / sc.thermal.background_heating.spread_mm,
-                  sc.thermal.background_heating, w.band_width_mm, shadow_tolerance_mm=0.0)
+                  sc.thermal.background_heating, w.band_width_mm, shadow_tolerance_mm=0.0, tolerance_k=0.0)
+    held = Backdrop(ref_bd.points_mm, ref_bd.sigma_px / sc.thermal.background_heating.spread_mm,
+                    sc.thermal.background_heating, w.band_width_mm, shadow_tolerance_mm=0.0, tolerance_k=0.02)
+    assert ref_bd.tolerance_k == pytest.approx(0.1 * sc.thermal.settings.netd_k)
     heating = sc.thermal.background_heating
     s = w.station_s
     masks = [_mask_along(w, np.abs(s) < 0.35, 255), _mask_along(w, (np.abs(s) < 0.35) & (np.abs(s) > 0.1), 120),
@@ -478,6 +481,7 @@ def test_backdrop_on_blocks_equals_the_thermal_map_relaxed_per_image():
             if image is None:
                 target = np.zeros_like(rise)
                 bd.set_light(t, None, proj, centres)
+                held.set_light(t, None, proj, centres)
             else:
                 p = ProjectedImage(image, w.light)
                 bg = background_irradiance(p, proj, centres, w.band_width_mm)
@@ -485,9 +489,12 @@ def test_backdrop_on_blocks_equals_the_thermal_map_relaxed_per_image():
                 e = cv2.GaussianBlur(e, (0, 0), ref_bd.sigma_px, borderType=cv2.BORDER_REPLICATE)
                 target = e.astype(np.float64) * heating.gain_k_per_w_m2
                 bd.set_light(t, p, proj, centres)
+                held.set_light(t, p, proj, centres)
         else:
             expected.append(rise.copy())
             got.append(bd.rise_k(t))
+            # a map handed out again is within its tolerance of the exact one
+            assert float(np.abs(held.rise_k(t) - rise).max()) <= 0.02 + 2e-6 * max(1.0, float(rise.max()))
     peak = max(float(e.max()) for e in expected)
     assert peak > 0.5  # K: the backdrop does heat
     for e, g in zip(expected, got):
@@ -495,6 +502,14 @@ def test_backdrop_on_blocks_equals_the_thermal_map_relaxed_per_image():
         np.testing.assert_allclose(g, e, rtol=0, atol=2e-6 * peak)
     # only the pixels near the lit margins (the blur's reach) are computed; the rest stay 0
     assert np.count_nonzero(got[-1]) < 0.6 * got[-1].size and np.all(got[-1] >= 0.0)
+    # the held map was handed out again at least once (slow relaxation between 6 s and 30 s
+    # moves it by more than 0.02 K; between closer queries it does not)
+    t0 = 40.0
+    first = held.rise_k(t0)
+    again = held.rise_k(t0 + 0.05)
+    assert np.array_equal(again, first) and held._made[1] is held._map[1]  # handed out again
+    exact = bd.rise_k(t0 + 0.05)
+    assert 0.0 < float(np.abs(again - exact).max()) <= 0.02
 
 
 def test_backdrop_shadow_is_cut_again_only_beyond_its_tolerance():
