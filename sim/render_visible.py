@@ -227,7 +227,7 @@ class VisibleRenderer:
         self._stray_cache: tuple | None = None
         self._proj_canvas: np.ndarray | None = None  # the stray light's projector rows as float32 (_load_stray)
         self._proj_owner = None
-        self._proj_rows = slice(0, 0)
+        self._proj_box = (slice(0, 0), slice(0, 0))
         self._static = self._build_static()
         h, w = camera.shape
         self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage over the blocks drawn
@@ -604,9 +604,14 @@ class VisibleRenderer:
         else:
             dyn = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
         if stray is not None:
-            lr0, lr1, lc0, lc1 = stray[0]
-            a0, a1 = max(r0, lr0), min(r1, lr1)
-            b0, b1 = max(c0, lc0), min(c1, lc1)
+            # the light is zero outside the outline's rectangles: only the rows and columns
+            # of those that meet the block's input columns are resampled
+            rects = stray[1]
+            near = rects[(rects[:, 2] < c1) & (rects[:, 3] > c0)]
+            a0 = a1 = b0 = b1 = 0
+            if near.size:
+                a0, a1 = max(r0, int(near[:, 0].min())), min(r1, int(near[:, 1].max()))
+                b0, b1 = max(c0, int(near[:, 2].min())), min(c1, int(near[:, 3].max()))
             if a1 > a0 and b1 > b0:
                 # the lit rows resampled (equal to PlaneRemap.rows on them, and to the whole image's remap)
                 mx, my = self._remap.maps()
@@ -625,9 +630,10 @@ class VisibleRenderer:
 
     def _stray_light(self, projector_image: np.ndarray):
         """The stray light of a projector image, or None if it is all dark: (camera box
-        (r0, r1, c0, c1) holding all of it, None, camera rectangles [(r0, r1, c0, c1)] outside
-        which it is zero, the image's lit rows as float32 levels 0..1, the first of those
-        rows). The last read-only image's result is kept (frames that share an image)."""
+        (r0, r1, c0, c1) holding all of it, the camera rectangles as an (k, 4) int64 array,
+        the rectangles [(r0, r1, c0, c1)] outside which it is zero, (the image's lit box one
+        pixel beyond as uint8 / bool codes, the scale to levels 0..1), the box's first row
+        and column). The last read-only image's result is kept (frames that share an image)."""
         cached = self._stray_cache
         if cached is not None and cached[0] is projector_image:
             return cached[1]
@@ -687,18 +693,21 @@ class VisibleRenderer:
         # projector canvas, when a frame needs them) and are resampled: everything else is
         # dark, and the bilinear samples outside them are zero either way.
         ya, yb = max(0, y0 - 1), min(img.shape[0], y1 + 1)
-        return box, None, rects, (img[ya:yb], np.float32(1.0 / full)), ya
+        xa, xb = max(0, x0 - 1), min(img.shape[1], x1 + 1)
+        # rects as an array, for the rows each block's columns can see lit
+        return box, np.array(rects, dtype=np.int64), rects, (img[ya:yb, xa:xb], np.float32(1.0 / full)), (ya, xa)
 
     def _load_stray(self, stray) -> np.ndarray:
-        """The projector canvas holding ``stray``'s lit rows as float32 levels 0..1 (zero
-        elsewhere): only the previous image's rows are cleared and the new ones converted."""
+        """The projector canvas holding ``stray``'s lit box (one pixel beyond, the bilinear
+        reach) as float32 levels 0..1, zero elsewhere: only the previous image's box is
+        cleared and the new one converted."""
         canvas = self._proj_canvas
         if self._proj_owner is not stray:
             if canvas is None:
                 canvas = self._proj_canvas = np.zeros(self.projector.shape, dtype=np.float32)
-            canvas[self._proj_rows] = 0.0
-            (rows_u8, scale), ya = stray[3], stray[4]
-            rows = slice(ya, ya + rows_u8.shape[0])
-            np.multiply(rows_u8, scale, out=canvas[rows], dtype=np.float32)
-            self._proj_owner, self._proj_rows = stray, rows
+            canvas[self._proj_box] = 0.0
+            (lit_u8, scale), (ya, xa) = stray[3], stray[4]
+            box = (slice(ya, ya + lit_u8.shape[0]), slice(xa, xa + lit_u8.shape[1]))
+            np.multiply(lit_u8, scale, out=canvas[box], dtype=np.float32)
+            self._proj_owner, self._proj_box = stray, box
         return canvas
