@@ -448,6 +448,7 @@ class ShallowBranch:
         self._A0 = np.ascontiguousarray(self._A[0])
         # alpha and v S of many rows in one product (S is symmetric): rows @ [A; S].T
         self._AS_T = np.ascontiguousarray(np.vstack([self._A, self._S]).T)
+        self._halves = self._mirror_tables()
         # every mode excited (the usual case: the imperfection excites all of them): the poles'
         # offsets of the natural and the opposed root's equations, the tail's last
         f0, ft = float(self.f[0]), self.f_tail
@@ -481,6 +482,46 @@ class ShallowBranch:
         self._modal_cache = (v, out)
         return out
 
+    def _mirror_tables(self) -> dict | None:
+        """Half-size tables for a left-right symmetric problem (clamped or pinned ends, knots
+        and grid symmetric about s = 0): mode i's y and its curvature projection have parity
+        (-1)^i and its theta the opposite, and S commutes with the reflection, so with
+        u = v_left + v_right reversed and w = v_left - v_right reversed, alpha of the even
+        modes is A_half u, of the odd ones A_half w, and v S v = u S_u u + w S_w w; the modal
+        theta and y on the grid are the right half's sums, mirrored with the parities. The
+        products then read half the tables (memory, not arithmetic, is what they cost in the
+        loop). Returns None when the problem is not symmetric (checked to 1e-12)."""
+        z, grid, m = self.z, self.grid, self.f.size
+        nz, ng = z.size, grid.size
+        if self.bc is BC.MIXED or nz % 2 or ng % 2 == 0 or m < 2:
+            return None
+        if np.abs(z[::-1] + z).max() > 1e-12 or np.abs(grid[::-1] + grid).max() > 1e-12:
+            return None
+        sign = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)[:, None]  # (-1)^i: y's and A's parity
+
+        def parity_ok(table: np.ndarray, par: np.ndarray) -> bool:
+            return bool(np.all(np.abs(table[:, ::-1] - par * table).max(axis=1) <= 1e-12 * np.abs(table).max(axis=1)))
+
+        if not (parity_ok(self._A, sign) and parity_ok(self._YM, sign) and parity_ok(self._TH, -sign)):
+            return None
+        S = self._S
+        if np.abs(S[::-1, ::-1] - S).max() > 1e-12 * np.abs(S).max():
+            return None
+        h = nz // 2
+        P, QJ = S[:h, :h], S[:h, h:][:, ::-1]
+        s_u = 0.5 * (P + QJ)  # v S v = u S_u u + w S_w w (S_u, S_w symmetric: QJ is)
+        s_w = 0.5 * (P - QJ)
+        c = ng // 2
+        return {
+            "h": h, "c": c,
+            # u @ MU_T: alpha of the even modes, then u S_u (u = v_left + v_right reversed)
+            "MU_T": np.ascontiguousarray(np.vstack([self._A[0::2, :h], 0.5 * (s_u + s_u.T)]).T),
+            "MW_T": np.ascontiguousarray(np.vstack([self._A[1::2, :h], 0.5 * (s_w + s_w.T)]).T),
+            # dc_even @ TY_E, dc_odd @ TY_O: [theta, y] of each parity on the right half (centre on)
+            "TY_E": np.ascontiguousarray(np.hstack([self._TH[0::2, c:], self._YM[0::2, c:]])),
+            "TY_O": np.ascontiguousarray(np.hstack([self._TH[1::2, c:], self._YM[1::2, c:]])),
+        }
+
     def _project(self, v: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
         alpha, tail, excited = self.project_rows(v[None, :])
         return alpha[0], float(tail[0]), excited[0]
@@ -490,9 +531,23 @@ class ShallowBranch:
         unexcited modes 0; tail weight T (k,); excited (k, modes) bool). A mode is excited when
         |alpha_i| > 1e-12 max |v|; a tail below round-off is 0."""
         m = self.f.size
-        prod = vs @ self._AS_T  # (k, modes + n): alpha, then v S
-        alpha = prod[:, :m]
-        s0 = np.einsum("ij,ij->i", prod[:, m:], vs)
+        half = self._halves
+        if half is None:
+            prod = vs @ self._AS_T  # (k, modes + n): alpha, then v S
+            alpha = prod[:, :m]
+            s0 = np.einsum("ij,ij->i", prod[:, m:], vs)
+        else:
+            h = half["h"]
+            left, right = vs[:, :h], vs[:, :h - 1:-1]
+            u = left + right
+            w = left - right
+            pu = u @ half["MU_T"]
+            pw = w @ half["MW_T"]
+            me = (m + 1) // 2
+            alpha = np.empty((vs.shape[0], m))
+            alpha[:, 0::2] = pu[:, :me]
+            alpha[:, 1::2] = pw[:, :m - me]
+            s0 = np.einsum("ij,ij->i", pu[:, me:], u) + np.einsum("ij,ij->i", pw[:, m - me:], w)
         tail = np.maximum(s0 - np.einsum("ij,ij->i", alpha, alpha), 0.0)
         scale = np.maximum(np.maximum(vs.max(axis=1), -vs.min(axis=1)), 1e-300)
         excited = np.abs(alpha) > 1e-12 * scale[:, None]
@@ -579,7 +634,19 @@ class ShallowBranch:
         dc = eq.c - alpha
         m = self.grid.size
         both = self._static(v).ravel()
-        both += dc @ self._THYM
+        half = self._halves
+        if half is None:
+            both += dc @ self._THYM
+        else:
+            c = half["c"]
+            a = dc[0::2] @ half["TY_E"]  # [theta, y] on the right half: theta odd, y even in s
+            b = dc[1::2] @ half["TY_O"]  # theta even, y odd
+            n_half = m - c
+            right = a + b
+            both[c:m] += right[:n_half]
+            both[m + c:] += right[n_half:]
+            both[:c] += (b[:n_half] - a[:n_half])[n_half - 1:0:-1]
+            both[m:m + c] += (a[n_half:] - b[n_half:])[n_half - 1:0:-1]
         # y exactly (the modal integrals), x from the trapezoid of 1 - theta^2 / 2.
         theta, y = both[:m], both[m:]
         x, dx = _shallow_x(self.grid, theta, self.eps)

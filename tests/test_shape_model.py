@@ -140,3 +140,29 @@ def test_hermite_basis_on_grid_nodes_is_the_interpolant():
     off = HermiteBasis(GRID, cells + 1e-4)
     assert off.nodes is None
     np.testing.assert_allclose(off(p, dp), hermite(GRID, p, dp, cells + 1e-4), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("bc", ["clamped", "pinned", "mixed"])
+def test_mirrored_half_tables_give_the_full_products(bc):
+    """With symmetric ends, knots and grid the projection and the modal shape are made from
+    half-size tables (parities of the modes, S commuting with the reflection); they equal the
+    full tables' products to round-off. The mixed ends are not symmetric: full tables."""
+    from sim.shape_model import _ModalEq
+
+    b = ShallowBranch(bc, 0.012, KNOTS)
+    assert (b._halves is None) == (bc == "mixed")
+    rng = np.random.default_rng(6)
+    vs = -5.2 + rng.normal(size=(5, KNOTS.size)) + np.where(np.abs(KNOTS) < 0.35, 2.0, 0.0)
+    alpha, tail, excited = b.project_rows(vs)
+    prod = vs @ b._AS_T
+    m = b.f.size
+    s0 = np.einsum("ij,ij->i", prod[:, m:], vs)
+    np.testing.assert_allclose(alpha, np.where(excited, prod[:, :m], 0.0), rtol=0, atol=1e-13 * np.abs(prod[:, :m]).max())
+    np.testing.assert_allclose(tail, np.maximum(s0 - np.einsum("ij,ij->i", prod[:, :m], prod[:, :m]), 0.0), rtol=0,
+                               atol=1e-14 * s0.max())
+    eq = _ModalEq("natural", 20.0, 1.3 * alpha[0] + 0.01)
+    st = b._shape(eq, vs[0], alpha[0])
+    full = b._static(vs[0]).ravel() + (eq.c - alpha[0]) @ b._THYM
+    n = b.grid.size
+    np.testing.assert_allclose(st.theta, full[:n], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(st.y, full[n:], rtol=0, atol=1e-14)
