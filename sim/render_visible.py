@@ -19,7 +19,9 @@ there, and with noise on a set of complete noisy frames of the empty scene) is c
 in the constructor. A frame copies its backdrop band by band from those noisy frames and
 redraws only where the strip and the stray light change the scene, in blocks of columns
 each as tall as the band within the PSF's reach (the same pixels as the bounding box would
-give), so a 1080p frame costs ~2-3 ms.
+give), the band's coverage written from its edge windows into a persistent canvas over the
+blocks only, into the memory of an earlier frame nobody refers to any more: a 1080p frame
+costs ~2 ms called directly, ~3-3.5 ms in the loop (docs/rendering.md, Benchmark).
 
 Anti-aliasing is exact area coverage (box filter over each pixel) for band edges that are
 straight within a pixel column; with the default settings the rendered band's
