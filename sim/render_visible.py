@@ -58,7 +58,7 @@ from sim.optics import (  # the underscored ones: the public functions without r
     max_px_per_mm,
 )
 
-__all__ = ["VisibleSettings", "VisibleRenderer", "sub_exposure_fractions", "union_coverage"]
+__all__ = ["VisibleSettings", "VisibleRenderer", "sub_exposure_fractions", "union_coverage", "union_windows"]
 
 
 @dataclass(frozen=True)
@@ -189,6 +189,62 @@ def union_coverage(parts: Sequence[Coverage | None]) -> Coverage | None:
             np.minimum(extent[0, cols], p.extent[0], out=extent[0, cols])
             np.maximum(extent[1, cols], p.extent[1], out=extent[1, cols])
     return Coverage(r0, c0, acc, None, extent)
+
+
+def union_windows(parts: Sequence[ColumnWindows | Coverage | None], shape: tuple[int, int]) -> Coverage | None:
+    """:func:`union_coverage` of sub-exposures given (some or all) as edge windows, without
+    assembling each over its bounding box: every part's fully covered rows go into a
+    difference array along the rows (+wsum where they start, -wsum where they end: two
+    scatters per part), its window cells into a second array, and one cumulative sum over
+    the common bounding box adds them up. Equal to union_coverage to float32 round-off.
+    shape: the image's (height, width)."""
+    height = int(shape[0])
+    wins = [p for p in parts if isinstance(p, ColumnWindows) and p.separate]
+    covs = [p.coverage() if isinstance(p, ColumnWindows) and not p.separate else p for p in parts
+            if not (isinstance(p, ColumnWindows) and p.separate)]
+    covs = [c for c in covs if c is not None]
+    if not wins:
+        return union_coverage(covs + [None] * (len(parts) - len(covs)))
+    r0 = min([int(wn.lo[0].min()) for wn in wins] + [c.row0 for c in covs])
+    r1 = max([int(wn.lo[1].max()) + wn.k for wn in wins] + [c.row0 + c.cov.shape[0] for c in covs])
+    c0 = min([wn.col0 for wn in wins] + [c.col0 for c in covs])
+    c1 = max([wn.col0 + wn.ncol for wn in wins] + [c.col0 + c.cov.shape[1] for c in covs])
+    nrow, ncol = r1 - r0, c1 - c0
+    # float32 like union_coverage's sum (64 parts at most: 4e-6 relative round-off)
+    steps = np.zeros((nrow + 1) * ncol, dtype=np.float32)  # row-wise differences of the whole rows
+    cells = np.zeros(nrow * ncol, dtype=np.float32)  # the windows' cells and the assembled parts
+    top = np.full(ncol, r1, dtype=np.int64)
+    bot = np.full(ncol, r0, dtype=np.int64)
+    for wn in wins:
+        lo, k, n = wn.lo, wn.k, wn.ncol
+        cols = np.arange(wn.col0 - c0, wn.col0 - c0 + n)
+        wsum = wn.wsum.astype(np.float32)
+        steps[(lo[0] + k - r0) * ncol + cols] += wsum  # one cell per column and part: no repeats
+        steps[(lo[1] - r0) * ncol + cols] -= wsum
+        flat = (lo[:, :, None] + np.arange(k) - r0) * ncol + cols[:, None]
+        vals = np.empty(wn.area_w.shape)
+        np.subtract(wn.wsum[:, None], wn.area_w[0], out=vals[0])
+        vals[1] = wn.area_w[1]
+        cells[flat.reshape(-1)] += vals.reshape(-1)  # the two windows do not overlap (separate)
+        span = slice(wn.col0 - c0, wn.col0 - c0 + n)
+        np.minimum(top[span], lo[0], out=top[span])
+        np.maximum(bot[span], lo[1] + k, out=bot[span])
+    grid = cells.reshape(nrow, ncol)
+    for c in covs:
+        rows, cs = slice(c.row0 - r0, c.row0 - r0 + c.cov.shape[0]), slice(c.col0 - c0, c.col0 - c0 + c.cov.shape[1])
+        grid[rows, cs] += c.cov
+        ext = c.extent if c.extent is not None else np.array([[c.row0], [c.row0 + c.cov.shape[0]]])
+        np.minimum(top[cs], ext[0], out=top[cs])
+        np.maximum(bot[cs], ext[1], out=bot[cs])
+    grid += np.cumsum(steps.reshape(nrow + 1, ncol)[:-1], axis=0)
+    grid *= np.float32(1.0 / len(parts))
+    a, b = max(0, -r0), min(nrow, height - r0)
+    if b <= a:
+        return None
+    extent = np.empty((2, ncol), dtype=np.int64)
+    np.clip(top, r0 + a, r0 + b, out=extent[0])
+    np.clip(bot, r0 + a, r0 + b, out=extent[1])
+    return Coverage(r0 + a, c0, grid[a:b], None, extent)
 
 
 @dataclass
@@ -383,7 +439,10 @@ class VisibleRenderer:
         parts = []
         for lam in lams:
             _, a, b = band_edges_px(self.camera, line_p.blend(line_c, float(lam)), hw, centre=False)
-            parts.append(band_coverage(a, b, shape, s.sub_columns))
+            win = column_windows(a, b, shape) if windows and s.sub_columns == 1 else None
+            parts.append(win if win is not None else band_coverage(a, b, shape, s.sub_columns))
+        if windows and any(isinstance(p, ColumnWindows) for p in parts):
+            return union_windows(parts, shape)
         return union_coverage(parts)
 
     # -- frames ----------------------------------------------------------------------------

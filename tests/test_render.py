@@ -14,6 +14,7 @@ from labctl.geometry import Homography, PlaneCamera
 from sim.optics import (
     ClampBlock,
     band_coverage,
+    band_edges_px,
     default_rig_optics,
     project_stations,
     rect_coverage,
@@ -706,3 +707,33 @@ def test_radiance_tables_in_float32_are_the_float64_values_rounded():
     np.testing.assert_array_equal(temperature_from_radiance(rad, (8.0, 14.0), np.float32),
                                   temperature_from_radiance(rad).astype(np.float32))
     assert band_radiance(25.0).shape == () and temperature_from_radiance(np.float64(band_radiance(25.0))).shape == ()
+
+
+def test_union_of_windows_is_the_union_of_coverages():
+    """Sub-exposures summed from their edge windows (whole rows as row differences, one
+    cumulative sum) equal union_coverage of the assembled coverages, parts that are
+    assembled coverages or miss the image included."""
+    from sim.optics import column_windows
+    from sim.render_visible import union_coverage, union_windows
+
+    r = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False))
+    cur, prev = arch(200), arch(200) * [1.0, 0.0]
+    line_c, line_p = r.centreline(cur, 4), r.centreline(prev, 4)
+    wins, covs = [], []
+    for lam in np.linspace(0.5, 1.0, 23):
+        _, a, b = band_edges_px(r.camera, line_p.blend(line_c, float(lam)), 0.3, centre=False)
+        wins.append(column_windows(a, b, r.camera.shape))
+        covs.append(band_coverage(a, b, r.camera.shape))
+    mixed = [w if k % 3 else c for k, (w, c) in enumerate(zip(wins, covs))] + [None]
+    for parts, ref_parts in ((wins, covs), (mixed, covs + [None])):
+        got, ref = union_windows(parts, r.camera.shape), union_coverage(ref_parts)
+        full_got = np.zeros(r.camera.shape)
+        full_got[got.rows, got.cols] = got.cov
+        full_ref = np.zeros(r.camera.shape)
+        full_ref[ref.rows, ref.cols] = ref.cov
+        assert np.abs(full_got - full_ref).max() < 1e-6
+        assert np.array_equal(got.extent, ref.extent[:, got.col0 - ref.col0 : got.col0 - ref.col0 + got.cov.shape[1]])
+    # and a motion-blurred frame drawn from them is the one drawn from the assembled union
+    slow = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False))
+    slow._band = lambda st, pv, ef, windows: VisibleRenderer._band(slow, st, pv, ef, windows=False)
+    np.testing.assert_allclose(r.render_expected(cur, prev), slow.render_expected(cur, prev), rtol=0, atol=1e-4)
