@@ -342,6 +342,19 @@ class _Mapping:
             self.homography = projector
             self.to_px = self._apply_homography
 
+    def to_px_rows(self, rows: np.ndarray) -> np.ndarray:
+        """:meth:`to_px` of points given as rows (2, m) (x, y), returned as rows (2, m) (u, v)."""
+        if self.homography is None:
+            return np.ascontiguousarray(self.to_px(rows.T).T)
+        m = self.homography.matrix
+        x, y = rows[0], rows[1]
+        with np.errstate(divide="ignore"):
+            rw = 1.0 / (m[2, 0] * x + m[2, 1] * y + m[2, 2])
+        out = np.empty_like(rows)
+        np.multiply(m[0, 0] * x + m[0, 1] * y + m[0, 2], rw, out=out[0])
+        np.multiply(m[1, 0] * x + m[1, 1] * y + m[1, 2], rw, out=out[1])
+        return out
+
     def _apply_homography(self, points: np.ndarray) -> np.ndarray:
         """``Homography.apply`` for an (m, 2) float64 array, in fewer array operations."""
         m = self.homography.matrix
@@ -390,6 +403,33 @@ def _band_edges(xy: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndarr
     offset[:, 0] = -chord[:, 1] * scale
     offset[:, 1] = chord[:, 0] * scale
     return bounds + offset, bounds - offset
+
+
+def _band_edges_rows(xy: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_band_edges` with coordinates in rows: xy (2, n) contiguous -> (plus, minus),
+    each (2, n + 1) (the same numbers)."""
+    n = xy.shape[1]
+    d = xy[:, 1:] - xy[:, :-1]
+    bounds = np.empty((2, n + 1))
+    np.multiply(d, 0.5, out=bounds[:, 1:-1])
+    bounds[:, 1:-1] += xy[:, :-1]
+    bounds[:, 0] = xy[:, 0] - 0.5 * d[:, 0]
+    bounds[:, -1] = xy[:, -1] + 0.5 * d[:, -1]
+    chord = np.empty((2, n + 1))
+    chord[:, 1:-1] = d
+    chord[:, 0] = d[:, 0]
+    chord[:, -1] = d[:, -1]
+    scale = half_width / np.maximum(np.hypot(chord[0], chord[1]), 1e-12)
+    offset = np.empty_like(bounds)
+    np.multiply(chord[1], scale, out=offset[0])
+    np.negative(offset[0], out=offset[0])
+    np.multiply(chord[0], scale, out=offset[1])
+    return bounds + offset, bounds - offset
+
+
+def _quad_area_rows(q0: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray) -> np.ndarray:
+    """:func:`_quad_area` with each corner's coordinates in rows (2, n)."""
+    return 0.5 * ((q0[0] - q2[0]) * (q1[1] - q3[1]) - (q1[0] - q3[0]) * (q0[1] - q2[1]))
 
 
 def _quad_area(q0: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray) -> np.ndarray:
@@ -441,27 +481,34 @@ class StripSampler:
         if not (band_width_mm > 0 and math.isfinite(band_width_mm)):
             raise ValueError(f"band_width_mm: must be finite and > 0, got {band_width_mm!r}")
         self.centres_mm = centres_mm  # as given (callers may recognise their own array)
-        plus, minus = _band_edges(centres, 0.5 * band_width_mm)
-        self.area_mm2 = np.abs(_quad_area(minus[:-1], minus[1:], plus[1:], plus[:-1]))
+        # the footprints' corners with coordinates in rows ((2, n + 1) arrays: this runs for
+        # every move of the cells, and contiguous rows are what numpy is quick on)
+        plus, minus = _band_edges_rows(np.ascontiguousarray(centres.T), 0.5 * band_width_mm)
+        self.area_mm2 = np.abs(_quad_area_rows(minus[:, :-1], minus[:, 1:], plus[:, 1:], plus[:, :-1]))
         mapping = _Mapping(projector)
-        corners = mapping.to_px(np.concatenate([plus, minus]))
+        n_b = plus.shape[1]
+        corners = mapping.to_px_rows(np.concatenate([plus, minus], axis=1))  # (2, 2 (n + 1))
         # One check covers NaN centres, coincident neighbours (zero-area cells) and points the
         # mapping sends to infinity; nothing non-finite may reach the table look-ups.
         if not (np.isfinite(corners).all() and self.area_mm2.min() > 0.0):
             raise ValueError("centres_mm: centres must be finite, distinct neighbours, and map to finite projector "
                              "pixels")
-        n_b = plus.shape[0]
-        self._pp, self._mp = corners[:n_b], corners[n_b:]
+        pp_rows, mp_rows = corners[:, :n_b], corners[:, n_b:]
+        self._pp, self._mp = pp_rows.T, mp_rows.T  # (n + 1, 2) views
         self.method = method
         self._window: tuple | None = None  # (a0, a1, b0, b1, image w, h, arrays): the last SAT window
         if method == "boxes":
-            # the boxes in SAT coordinates (a = u + 1/2, b = v + 1/2), and their extent
-            self._sat_edges, self._area_px, self.tiles = _box_geometry(self._pp, self._mp, int(tiles_along),
+            # the boxes in SAT coordinates (a = u + 1/2, b = v + 1/2), tile by tile, and their extent
+            self._sat_edges, self._area_px, self.tiles = _box_geometry(pp_rows, mp_rows, int(tiles_along),
                                                                       tiles_across)
             e = self._sat_edges
             self._extent = (float(e[0].min()), float(e[1].max()), float(e[2].min()), float(e[3].max()))
         else:
             self.tiles = (0, 0)
+
+    def _cell_sums(self, box: np.ndarray) -> np.ndarray:
+        """(n,) per cell: the sum of its tiles' values (box: one per box, tile-major order)."""
+        return box.reshape(-1, self._area_px.size).sum(axis=0)
 
     def __call__(self, image: ProjectedImage) -> StripIrradiance:
         if self.method == "exact":
@@ -527,7 +574,7 @@ class StripSampler:
         top = s00 + fa * (s01 - s00)
         corner = top + fb * (s10 + fa * (s11 - s10) - top)
         box = corner[3] - corner[2] - corner[1] + corner[0]
-        return box.reshape(n, -1).sum(axis=1)
+        return self._cell_sums(box)
 
 
 @functools.lru_cache(maxsize=32)
@@ -546,35 +593,42 @@ def _tile_weights(m_l: int, m_w: int) -> np.ndarray:
 
 def _box_geometry(pp: np.ndarray, mp: np.ndarray, m_l: int,
                   m_w: int | None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """The tile boxes of each cell quad: (edges (4, n x tiles) = (a0, a1, b0, b1) in SAT
-    coordinates (u + 1/2, v + 1/2; not clipped), area (n,) px^2 of each quad, (tiles along, across))."""
-    n = pp.shape[0] - 1
-    corners = np.stack([mp[:-1], mp[1:], pp[:-1], pp[1:]], axis=-1)  # (n, 2 (u, v), 4)
+    """The tile boxes of each cell quad from the band's corners pp, mp, each (2, n + 1) rows of
+    (u, v) px: (edges (4, tiles x n) = (a0, a1, b0, b1) in SAT coordinates (u + 1/2, v + 1/2;
+    not clipped), tile-major (box t * n + i is tile t of cell i), area (n,) px^2 of each quad,
+    (tiles along, across))."""
+    n = pp.shape[1] - 1
+    corners = np.empty((4, 2, n))  # (m0, m1, p0, p1) x (u, v) x cell
+    corners[0] = mp[:, :-1]
+    corners[1] = mp[:, 1:]
+    corners[2] = pp[:, :-1]
+    corners[3] = pp[:, 1:]
     if m_w is None:  # square tiles: the band's width over the cell length, at the middle cell
         k = n // 2
-        (m0u, m0v), (m1u, m1v), (p0u, p0v), (p1u, p1v) = mp[k], mp[k + 1], pp[k], pp[k + 1]
+        (m0u, m1u, p0u, p1u), (m0v, m1v, p0v, p1v) = corners[:, :, k].T
         across = math.hypot(p0u - m0u + p1u - m1u, p0v - m0v + p1v - m1v)
         along = math.hypot(m1u - m0u + p1u - p0u, m1v - m0v + p1v - p0v)
         m_w = max(1, int(round(m_l * across / along)))
     tiles = m_l * m_w
-    geo = (corners.reshape(2 * n, 4) @ _tile_weights(m_l, m_w)).reshape(n, 2, 3, tiles)
-    # per tile: centre, along side, across side, each (u, v)
-    area = geo[:, 0, 1] * geo[:, 1, 2]
-    area -= geo[:, 1, 1] * geo[:, 0, 2]
-    np.abs(area, out=area)  # (n, tiles) px^2
+    # per tile: centre, along side, across side, each (u, v) over the cells: (3, tiles, 2, n)
+    geo = (_tile_weights(m_l, m_w).T @ corners.reshape(4, 2 * n)).reshape(3, tiles, 2, n)
+    along_side, across_side = geo[1], geo[2]
+    area = along_side[:, 0] * across_side[:, 1]
+    area -= along_side[:, 1] * across_side[:, 0]
+    np.abs(area, out=area)  # (tiles, n) px^2
     # The box: the tile's centre, the aspect of the tile's bounding box, exactly its area.
     # (Measured against the exact method this beats a box spanning the tile's across side:
     # 1.5% vs 2% worst cell on the default arch, bench/heat.py.)
-    sides = np.abs(geo[:, :, 1:])
-    bxy = sides[:, :, 0] + sides[:, :, 1]  # (n, 2, tiles): the bounding box's width and height
+    sides = np.abs(geo[1:])
+    bxy = sides[0] + sides[1]  # (tiles, 2, n): the bounding box's width and height
     scale = np.sqrt(area / (bxy[:, 0] * bxy[:, 1]))
     scale *= 0.5
-    half = (bxy * scale[:, None]).transpose(1, 0, 2)  # (2, n, tiles)
-    centre = geo[:, :, 0].transpose(1, 0, 2) + 0.5
-    edges = np.empty((2, 2, n, tiles))
-    np.subtract(centre, half, out=edges[:, 0])
-    np.add(centre, half, out=edges[:, 1])
-    return edges.reshape(4, n * tiles), area.sum(axis=1), (m_l, m_w)
+    half = bxy * scale[:, None]
+    centre = geo[0] + 0.5
+    edges = np.empty((2, 2, tiles, n))  # (u, v) x (low, high) x tile x cell
+    np.subtract(centre, half, out=edges[:, 0].transpose(1, 0, 2))
+    np.add(centre, half, out=edges[:, 1].transpose(1, 0, 2))
+    return edges.reshape(4, tiles * n), area.sum(axis=0), (m_l, m_w)
 
 
 def _segment_integrals(image: ProjectedImage, a0: np.ndarray, b0: np.ndarray, a1: np.ndarray,

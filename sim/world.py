@@ -67,7 +67,7 @@ __all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "
            "SHADOW_TOLERANCE_MM", "BACKDROP_TOLERANCE_NETD"]
 
 QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
-LIGHT_TOLERANCE_MM = 2.5e-3  # the light on the cells is sampled again when one moved more than this (1/8 px)
+LIGHT_TOLERANCE_MM = 5e-3  # the light on the cells is sampled again when one moved more than this (1/4 px)
 LIGHT_MAX_AGE_S = 0.05  # a new image's light falls on the latest solve's shape when it is at most this old
 SHADOW_TOLERANCE_MM = 0.01  # the backdrop's strip shadow is cut again when a cell moved more than this (1/2 px)
 BACKDROP_TOLERANCE_NETD = 0.1  # the backdrop's thermal map is made again when it may have moved by this x NETD

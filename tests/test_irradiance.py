@@ -112,14 +112,16 @@ def _exact_reference(image: np.ndarray, rig: Homography, centres: np.ndarray, ce
 
 
 def test_footprints_are_the_controllers_band_edges():
-    from sim.irradiance import _band_edges
+    from sim.irradiance import _band_edges, _band_edges_rows
 
     for geometry in ("straight", "arch", "steep arch"):
         centres, _ = _placed(geometry)
         ours = _band_edges(centres, 0.3)
+        rows = _band_edges_rows(np.ascontiguousarray(centres.T), 0.3)  # (the samplers' layout)
         theirs = band_edges(centres, 0.3)
-        np.testing.assert_allclose(ours[0], theirs[0], rtol=0, atol=1e-13)
-        np.testing.assert_allclose(ours[1], theirs[1], rtol=0, atol=1e-13)
+        for k in (0, 1):
+            np.testing.assert_allclose(ours[k], theirs[k], rtol=0, atol=1e-13)
+            np.testing.assert_allclose(rows[k].T, theirs[k], rtol=0, atol=1e-13)
 
 
 # -- the exact method is exact ---------------------------------------------------------------------
@@ -398,7 +400,7 @@ def test_strip_sampler_on_the_lit_window_equals_the_whole_images_boxes():
                 for smp in (sampler, off):
                     got = smp(proj).irradiance_w_m2
                     n = smp._area_px.size
-                    ref = proj._box_integral(smp._sat_edges - 0.5).reshape(n, -1).sum(axis=1) * proj.w_m2_per_unit
+                    ref = smp._cell_sums(proj._box_integral(smp._sat_edges - 0.5)) * proj.w_m2_per_unit
                     ref /= smp._area_px
                     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-9 * FULL)
     # a dark image, and light only where no box is
