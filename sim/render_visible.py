@@ -247,6 +247,20 @@ def union_windows(parts: Sequence[ColumnWindows | Coverage | None], shape: tuple
     return Coverage(r0 + a, c0, grid[a:b], None, extent)
 
 
+def _runs_flat(start: np.ndarray, stop: np.ndarray, width: int) -> np.ndarray:
+    """Flat indices into an (H, width) array of rows start[c] .. stop[c] - 1 of every
+    column c (start, stop: (width,) int64; empty where stop <= start)."""
+    length = np.maximum(stop - start, 0)
+    total = int(length.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    cols = np.flatnonzero(length)
+    length = length[cols]
+    base = start[cols] * width + cols
+    offsets = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(length) - length, length)
+    return np.repeat(base, length) + offsets * width
+
+
 @dataclass
 class _Static:
     base_dn: np.ndarray  # (H, W) float32, blurred backdrop + clamps, DN
@@ -288,7 +302,10 @@ class VisibleRenderer:
         self._proj_box = (slice(0, 0), slice(0, 0))
         self._static = self._build_static()
         h, w = camera.shape
-        self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage over the blocks drawn
+        self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage (see _fill_canvas)
+        self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())
+        self._canvas_cells = np.zeros(0, np.int64)
+        self._canvas_dirty: list[tuple[int, int, int, int]] = []
         self._row_index = np.arange(h, dtype=np.uint16)[:, None]
         self._band_edges = np.linspace(0, h, self.BACKDROP_BANDS + 1).astype(int)
         self._frame_pool: list[np.ndarray] = []
@@ -615,32 +632,61 @@ class VisibleRenderer:
                 for br0, br1, ic0, ic1, bc0, bc1 in blocks]
 
     def _fill_canvas(self, band: Coverage | ColumnWindows, blocks) -> None:
-        """Write the band's coverage into the canvas over each block's input region."""
+        """Make the canvas hold the band's coverage (zero elsewhere) over each block's input
+        region.
+
+        The canvas keeps the last band drawn from edge windows: per column the rows between
+        its windows (``_canvas_rows``: first and end row, the value of the two end columns)
+        and its window cells (``_canvas_cells``), zero everywhere else but for the rectangles
+        an assembled coverage was copied into (``_canvas_dirty``). A band from windows then
+        changes only the cells that differ: the rows between the windows that were not or
+        are no longer so (about one per column and edge between frames of the loop), the
+        end columns and the window cells; an assembled coverage clears the previous band and
+        is copied over the blocks."""
         canvas = self._canvas
+        flat_canvas = canvas.reshape(-1)
         h, w = self.camera.shape
+        for r0, r1, c0, c1 in self._canvas_dirty:
+            canvas[r0:r1, c0:c1] = 0.0
+        self._canvas_dirty = []
+        flat_canvas[self._canvas_cells] = 0.0
+        first0, end0, ends0 = self._canvas_rows
         if isinstance(band, Coverage):
+            flat_canvas[_runs_flat(first0, end0, w)] = 0.0
+            self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())
+            self._canvas_cells = np.zeros(0, np.int64)
             cov = band.cov
             for r0, r1, c0, c1, _, _ in blocks:
-                canvas[r0:r1, c0:c1] = 0.0
                 a0, a1 = max(r0, band.row0), min(r1, band.row0 + cov.shape[0])
                 b0, b1 = max(c0, band.col0), min(c1, band.col0 + cov.shape[1])
                 if a1 > a0 and b1 > b0:
                     canvas[a0:a1, b0:b1] = cov[a0 - band.row0 : a1 - band.row0, b0 - band.col0 : b1 - band.col0]
+                    self._canvas_dirty.append((a0, a1, b0, b1))
             return
-        # Rows strictly between the two edges' windows are fully covered: row - first < count
-        # in wrapping uint16 arithmetic (zero count outside the band's columns).
+        # Rows strictly between the two edges' windows are fully covered (the end columns by
+        # their width inside the band's square-cut ends).
         lo, k, j0, n = band.lo, band.k, band.col0, band.ncol
-        first = np.zeros(w, dtype=np.uint16)
-        count = np.zeros(w, dtype=np.uint16)
-        first[j0 : j0 + n] = (lo[0] + k).astype(np.uint16)
-        count[j0 : j0 + n] = (lo[1] - lo[0] - k).astype(np.uint16)
-        rows = self._row_index
-        for r0, r1, c0, c1, _, _ in blocks:
-            canvas[r0:r1, c0:c1] = (rows[r0:r1] - first[c0:c1]) < count[c0:c1]
         wsum = band.wsum
-        for j in (0, n - 1):  # the end columns' widths inside the band's square-cut ends
-            if wsum[j] < 1.0 - 1e-12:
-                canvas[max(0, lo[0, j] + k) : min(h, lo[1, j]), j0 + j] *= np.float32(wsum[j])
+        first1 = np.zeros(w, dtype=np.int64)
+        end1 = np.zeros(w, dtype=np.int64)
+        np.clip(lo[0] + k, 0, h, out=first1[j0 : j0 + n])
+        np.clip(lo[1], 0, h, out=end1[j0 : j0 + n])
+        np.maximum(end1, first1, out=end1)
+        ends1 = tuple((j0 + j, np.float32(wsum[j])) for j in sorted({0, n - 1}) if wsum[j] < 1.0 - 1e-12)
+        # columns rewritten whole: the end columns, this frame's and the last one's
+        special = sorted({c for c, _ in ends0} | {c for c, _ in ends1})
+        for c in special:
+            canvas[first0[c] : end0[c], c] = 0.0
+        f0, e0, f1, e1 = first0.copy(), end0.copy(), first1.copy(), end1.copy()
+        f0[special] = e0[special] = f1[special] = e1[special] = 0
+        # the rows that stop being covered, then those that start to be
+        flat_canvas[_runs_flat(f0, np.minimum(e0, f1), w)] = 0.0
+        flat_canvas[_runs_flat(np.maximum(f0, e1), e0, w)] = 0.0
+        flat_canvas[_runs_flat(f1, np.minimum(e1, f0), w)] = 1.0
+        flat_canvas[_runs_flat(np.maximum(f1, e0), e1, w)] = 1.0
+        values = dict(ends1)
+        for c in special:
+            canvas[first1[c] : end1[c], c] = values.get(c, np.float32(1.0))
         # The windows: the upper edge's cells are covered but for their part above it, the
         # lower edge's by their part above it (flat indices into the canvas, both edges at once).
         vals = np.empty(band.area_w.shape)
@@ -650,10 +696,14 @@ class VisibleRenderer:
         flat = cells_r * w
         flat += (j0 + np.arange(n))[:, None]
         if int(lo.min()) >= 0 and int(lo.max()) + k <= h:
-            canvas.reshape(-1)[flat] = vals
+            flat = flat.reshape(-1)
+            flat_canvas[flat] = vals.reshape(-1)
         else:
             ok = (cells_r >= 0) & (cells_r < h)
-            canvas.reshape(-1)[flat[ok]] = vals[ok]
+            flat = flat[ok]
+            flat_canvas[flat] = vals[ok]
+        self._canvas_rows = (first1, end1, ends1)
+        self._canvas_cells = flat
 
     def _block(self, r0: int, r1: int, c0: int, c1: int, bc0: int, bc1: int, strip: bool, stray) -> np.ndarray:
         """Expected DN over rows r0..r1, columns bc0..bc1, from the strip (its coverage in the

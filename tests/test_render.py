@@ -737,3 +737,23 @@ def test_union_of_windows_is_the_union_of_coverages():
     slow = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False))
     slow._band = lambda st, pv, ef, windows: VisibleRenderer._band(slow, st, pv, ef, windows=False)
     np.testing.assert_allclose(r.render_expected(cur, prev), slow.render_expected(cur, prev), rtol=0, atol=1e-4)
+
+
+def test_canvas_kept_between_frames_gives_each_frame_afresh():
+    """The coverage canvas changes only the cells that differ from the last band drawn: any
+    sequence of frames (the band moving, its partly covered end columns moving into the
+    band, sub-exposures, no strip, stray light only, a band running off the top of the
+    image) gives each frame what a fresh renderer gives."""
+    settings = VisibleSettings(noise=False, **FLAT_LIGHT)
+    mask = _lit_mask(arch(201))
+    high = arch(201, 2.78) + [0.0, 12.7]  # the arch's top above the frame's top edge
+    seq = [(arch(201), None, None), (arch(201, 2.7), arch(201, 2.69), None), (arch(201, 2.2), arch(201, 2.7), mask),
+           (None, None, mask), (arch(201, 2.2), None, None), (arch(201, -2.5), None, mask), (high, None, None),
+           (arch(201, 2.5) + [0.3, 0.0], None, None), (arch(201), arch(201, 2.0), None), (arch(201), None, mask),
+           (arch(201) + [-0.3, 0.2], None, None), (arch(201) + [0.2, -0.3], None, None)]  # end columns move inside
+    for clamps in (RIG.clamps, ()):  # without clamps the band's square-cut ends are in view
+        r = VisibleRenderer(RIG.visible, clamps, settings, projector=RIG.projector)
+        for st, prev, proj in seq:
+            got = r.render_expected(st, prev, proj)
+            fresh = VisibleRenderer(RIG.visible, clamps, settings, projector=RIG.projector)
+            np.testing.assert_array_equal(got, fresh.render_expected(st, prev, proj))
