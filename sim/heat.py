@@ -37,8 +37,11 @@ Time integration (``scheme``):
   (1 - z/2) / (1 + z/2) -> -1 for z = rate * dt >> 1, so a sharp mask edge rings from step to
   step at dt of a tick or more. Kept for comparison (bench/heat.py); do not use it in scenes.
 
-The SPD tridiagonal step matrix is factorised with LAPACK ``dpttrf`` and reused while dt is
-unchanged (``dpttrs`` solves in ~1.3 us at N = 200); a step costs ~20-30 us.
+The SPD tridiagonal step matrix is factorised with LAPACK ``dpttrf`` once per dt (kept for
+up to 256 step lengths: the simulated world's steps take ~100; ``dpttrs`` solves in ~1.3 us
+at N = 200), with M - a dt K's diagonal beside it; a read-only absorbed-light array given
+again (the world's, one per projector image and cell set) is checked and converted to the
+right-hand side once. A step costs ~12 us (~20-30 us cache-cold in the closed loop).
 
 Energy: stored energy E = sum_i C' dS T_i. Each step accumulates the absorbed power, the
 loss to air and the loss into each clamp with the quadrature weights of the scheme itself

@@ -34,7 +34,11 @@ the minimum of G = a fold, or at f_1 = a branch point when mode 1 is not excited
 two spikes +-sqrt(eps - ...) theta_0 at f_0 when mode 0 is not excited. Shapes:
 theta = theta0 + sum_i (c_i - alpha_i) theta_i, c_i = alpha_i f_i / (f_i - f); positions
 y = int theta, x = int (1 - theta^2 / 2) (the shallow constraint, so the end lands on the
-clamp). Cost: ~0.25 ms per step. Expected error against the elastica on the same kbar
+clamp). theta0 and y0 come from the cumulative integrals of kbar (O(n), :class:`_StaticShape`);
+with symmetric ends, knots and grid the modal tables are halved by the modes' parities
+(:meth:`ShallowBranch._mirror_tables`); a run of steps is projected in one product and its
+branch proofs made together (:meth:`ShallowBranch.keeps_branch_run`). Cost: ~0.1 ms per
+solved step (root and shape), ~20 us per step proven kept. Expected error against the elastica on the same kbar
 (bench/sim.py): centre height +eps / 3 (+0.38% at eps = 1.2%, +5% at 15%), threshold
 +0.055 eps (+6.1e-4 at 1.2%, +8.6e-3 at 15%).
 

@@ -8,9 +8,8 @@ the scene's persistent imperfection delta sin(2 pi s)), and the shape
 
 1. the light on each heat cell's footprint from the projector image
    (:func:`sim.irradiance.sample_strip`), times the absorptance, at the cells' positions of
-   a recent shape solve (the shape is solved whenever the image changes; sampled again
-   then, or when a solve finds a cell moved by more than ``LIGHT_TOLERANCE_MM``, 0.5 um =
-   1/40 projector pixel);
+   a recent shape solve: sampled once per image, and again when a solve finds a cell moved
+   by more than ``LIGHT_TOLERANCE_MM`` (5 um = 1/4 projector pixel) since;
 2. one heat step (TR-BDF2 by default; absorbed power, loss to air, conduction along the
    strip and into the clamps; exact energy ledger);
 3. kbar at the knots (the two clamp faces and the cell centres) through the calibration
@@ -19,26 +18,32 @@ the scene's persistent imperfection delta sin(2 pi s)), and the shape
 Shape solves are lazy while the arch is quasi-static (its shape depends on kbar alone, not
 on time): the heat is stepped to every event (frame times, projector flips, the clock), but
 the shape is solved only when something needs it -- a frame that will be rendered
-(:meth:`sample` with ``exact=True``), any query of the shape or the truth, or at the latest
-``QS_SOLVE_INTERVAL_S`` (0.1 s, one loop tick) after the previous solve. A solve tracks the
-branch to the newest kbar in one step; if that fails (the branch was lost somewhere in
-between, or a large step did not converge) it replays the heat steps since the previous
-solve one by one, so a branch is lost on exactly the step it would have been lost with a
-solve per step, and the rod starts there. While the rod runs (a snap) every step is solved.
-The coupling is explicit: the light of a step falls on the shape of a solve before it (the
-latest one, give or take 0.5 um: at most 0.1 s old while quasi-static, and never older than
-the image, when the arch moves a few um at most; the step's start during a snap, except
-the first <= 0.1 s of a snap replayed from the heat steps). The steps between two solves are tracked without solving
-when the branch is provably kept (:meth:`sim.shape_model.ShallowBranch.keeps_branch`).
+(:meth:`sample` with ``exact=True``), any query of the shape or the truth, a new projector
+image when the last solve is more than ``LIGHT_MAX_AGE_S`` (50 ms) old, or at the latest
+``QS_SOLVE_INTERVAL_S`` (0.1 s, one loop tick) after the previous solve. A solve tracks every
+heat step since the previous one in order, as a solve per step would (the same warm
+starts): the steps before the last are proven to keep the branch without solving
+(:meth:`sim.shape_model.ShallowBranch.keeps_branch_run`, all of them in a few array
+operations) or tracked without building their shapes, so a branch is lost on exactly the
+step it would have been lost with a solve per step, and the rod starts there. While the rod
+runs (a snap) every step is solved. The coupling is explicit: the light of a step falls on
+the shape of a solve before it (the latest one, give or take 5 um, at most 0.1 s old while
+quasi-static, and at most 50 ms older than the image; the step's start during a snap,
+except the first <= 0.1 s of a snap replayed from the heat steps). Measured against a world
+solving and sampling the light at every step (bench/sim.py): 1.9 mK while quasi-static.
 
 Time is kept as a whole number of ``world.time_quantum_s`` (default 0.1 ms), so step lengths
 come from a finite set and two runs of a scene take bit-identical steps.
 
-Backdrop: when the thermal camera renders and ``thermal.background_heating.gain_k_per_w_m2``
-is non-zero, the world also keeps the backdrop's temperature rise on the thermal camera's
-pixel grid: the projector light that misses the strip (:func:`sim.irradiance.background_irradiance`,
-the strip's shadow cut out) blurred by ``spread_mm`` and times ``gain``, approached with
-time constant ``time_constant_s`` (exact exponential between image changes).
+Backdrop (:class:`Backdrop`): when the thermal camera renders and
+``thermal.background_heating.gain_k_per_w_m2`` is non-zero, the world also keeps the
+backdrop's temperature rise: the projector light that misses the strip
+(:func:`sim.irradiance.background_irradiance`, the strip's shadow cut out, on 0.5 mm
+projector blocks), approached with time constant ``time_constant_s`` (exact exponential
+between image changes) block by block, and mapped to the thermal camera's pixels, blurred by
+``spread_mm`` and times ``gain`` when a thermal frame asks for it (the same rise as mapping
+every image, by linearity; the shadow is cut again past ``SHADOW_TOLERANCE_MM``, and a map is
+handed out again while it cannot be off by more than ``BACKDROP_TOLERANCE_NETD`` x NETD).
 
 Ground truth: :meth:`World.truth` (T, kbar, theta, positions in mm and in each device's
 pixels at any stations), :meth:`World.positions_mm`, :meth:`World.temp_at`,
