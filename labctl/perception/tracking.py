@@ -5,8 +5,8 @@ Pure functions of (image, previous track, strip geometry, visible camera, settin
 Following (a previous track exists)
 -----------------------------------
 Each refinement pass takes the current estimate of the centreline at the stations and
-samples thin strips of pixels across the band along its normals (``cv2.remap`` on a small
-float32 copy of the region the profiles cover: never a whole-frame filter).
+samples thin strips of pixels across the band along its normals (``cv2.remap`` on a float32
+copy of only the blocks of the frame the profiles cover: never a whole-frame filter).
 ``lines_per_profile`` parallel lines per station are averaged into one profile across the
 strip. In each profile:
 
@@ -40,7 +40,7 @@ geometry). A box matched filter across the band (mean of the two flanks minus th
 gives a response per grid cell, normalised by its robust noise; dynamic programming finds the
 best path from the left clamp point to the right one with a bounded slope. Columns with a
 strong response seed the curve, which the refinement passes then take to sub-pixel
-accuracy. Cost: ~12-30 ms at 1080p (bench/perception.py); the follow costs ~2 ms.
+accuracy. Cost: ~8-30 ms at 1080p (bench/perception.py); the follow costs ~1.4 ms.
 
 Outputs: :class:`labctl.track.Track` (what control consumes) and, from
 :func:`track_with_details`, a :class:`TrackDetails` with per-station status bits, world
