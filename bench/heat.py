@@ -83,6 +83,15 @@ def bench_heat(repeats: int) -> None:
     changing = median_time(lambda: model.step(next(dts), light), repeats, 400)
     print(f"\nN = 200, dt alternating between two values (factorisation cache hit every step): "
           f"{changing.us()} us per step.")
+    # as the simulated world drives it: its ~100 step lengths (whole numbers of 0.1 ms up to
+    # 20 ms) and one read-only light array per image, converted once
+    world_dts = itertools.cycle([k * 1e-4 for k in (200, 33, 100, 167, 11, 144, 56, 67, 122, 78, 133, 189)])
+    frozen = lit_profile(200)
+    frozen.setflags(write=False)
+    model = HeatModel(STRIP, 200)
+    as_world = median_time(lambda: model.step(next(world_dts), frozen), repeats, 400)
+    print(f"N = 200 as the world steps it (12 step lengths in turn, a read-only light array): "
+          f"{as_world.us()} us per step.")
 
     n_ref = 2000
     ref3, ref5 = run_scenario(n_ref, 0.001, "tr-bdf2")
@@ -181,6 +190,17 @@ def bench_irradiance(repeats: int) -> None:
 
     proj, centres, _ = kept[("arch", "a")]
     t = median_time(lambda: background_irradiance(proj, h, centres, band), repeats, 5)
+    from sim.irradiance import StripSampler, StripShadow
+    shadow = StripShadow(h, centres, band, 1920, 1080)
+    t_shadow = median_time(lambda: StripShadow(h, centres, band, 1920, 1080), repeats, 5)
+    t_kept = median_time(lambda: background_irradiance(proj, h, centres, band, shadow=shadow), repeats, 5)
+    sampler = StripSampler(h, centres, band)
+    t_init = median_time(lambda: StripSampler(h, centres, band), repeats, 20)
+    t_call = median_time(lambda: sampler(proj), repeats, 20)
+    print(f"\nAs the world uses them (N = 200, light (a), default arch): a StripSampler for new cell positions "
+          f"{t_init.us()} us, a new image on kept cells {t_call.us()} us (the window's table kept on the "
+          f"image); the strip's shadow {t_shadow.ms()} ms per cut, the background map with the shadow kept "
+          f"{t_kept.ms()} ms (CPU / wall).")
     strip = sample_strip(proj, h, centres, band, method="exact")
     bg = background_irradiance(proj, h, centres, band)
     jac = abs(np.linalg.det(h.jacobian(np.array([20.0, 2.0]))))  # px^2 per mm^2

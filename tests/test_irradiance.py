@@ -429,6 +429,11 @@ def test_projected_image_sums_and_lit_box():
     assert lit_box(buf) == (10, 901, 20, 1001)
     gamma = ProjectedImage(img, ProjectorLight(gamma=2.2))
     assert gamma.lit_box == proj.lit_box and gamma.total == pytest.approx(float(gamma.values.sum()))
+    # rows tested 8 pixels a word when they can be, pixel by pixel otherwise: the same boxes
+    odd = np.zeros((50, 61), np.uint8)
+    odd[7, 60] = 3
+    assert lit_box(odd) == (7, 8, 60, 61) and lit_box(img[:, 2:]) == (300, 1080, 1, 1398)
+    assert lit_box(img.astype(bool)) == proj.lit_box and lit_box(img.astype(np.float32)) == proj.lit_box
 
 
 def test_strip_sampler_and_shadow_reuse_give_the_same_light():
