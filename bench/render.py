@@ -34,6 +34,7 @@ its central 70% (a 30 K step with 0.3 mm edges), blur and noise off for the erro
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import sys
 import time
@@ -260,8 +261,7 @@ def visible_table(quick: bool) -> list[str]:
         if key not in renderers:
             renderers[key] = VisibleRenderer(rig.visible, rig.clamps, settings, projector=rig.projector)
         r = renderers[key]
-        quiet = VisibleRenderer.__new__(VisibleRenderer)  # noise-free twin sharing the static layers
-        quiet.__dict__.update(r.__dict__)
+        quiet = copy.copy(r)  # noise-free twin sharing the static layers (its own frame state)
         quiet.settings = VisibleSettings(**{**settings.__dict__, "noise": False})
         delta = r._blur(r._static.strip_delta_dn)
         errs = {}
@@ -294,8 +294,7 @@ def visible_table(quick: bool) -> list[str]:
     down = up * [1.0, -1.0]
     prev = 0.5 * (up + down)  # mid-way through a snap: 1.4 mm (56 px) per frame interval at mid-span
     for step in (0.25, 1.0):
-        rs = VisibleRenderer.__new__(VisibleRenderer)
-        rs.__dict__.update(r.__dict__)
+        rs = copy.copy(r)
         rs.settings = VisibleSettings(max_motion_step_px=step)
         t = median_ms(lambda: rs.render(up, rng, previous_mm=prev), max(3, repeats // 4))
         n_sub = int(min(64, np.ceil(56.0 * rs.settings.exposure_fraction / step)))

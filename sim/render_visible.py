@@ -296,19 +296,10 @@ class VisibleRenderer:
         self.settings = settings or VisibleSettings()
         self.projector = projector
         self._remap = PlaneRemap(projector, camera) if projector is not None else None
-        self._stray_cache: tuple | None = None
-        self._proj_canvas: np.ndarray | None = None  # the stray light's projector rows as float32 (_load_stray)
-        self._proj_owner = None
-        self._proj_box = (slice(0, 0), slice(0, 0))
         self._static = self._build_static()
         h, w = camera.shape
-        self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage (see _fill_canvas)
-        self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())
-        self._canvas_cells = np.zeros(0, np.int64)
-        self._canvas_dirty: list[tuple[int, int, int, int]] = []
-        self._row_index = np.arange(h, dtype=np.uint16)[:, None]
         self._band_edges = np.linspace(0, h, self.BACKDROP_BANDS + 1).astype(int)
-        self._frame_pool: list[np.ndarray] = []
+        self._reset_frame_state()
         self._px_per_mm = max_px_per_mm(camera)
         # Length of the strip's straight continuation hidden inside each clamp.
         # Length of the strip's straight continuation drawn inside each clamp: the clamp hides
@@ -316,6 +307,29 @@ class VisibleRenderer:
         # drawing the clamp's whole length changes no pixel by more than 1e-5 DN).
         clamp_mm = max((b.x_max_mm - b.x_min_mm for b in self.clamps), default=0.0)
         self._extend_mm = (min(clamp_mm, self.HIDDEN_EXTENSION_MM),) * 2
+
+    def __copy__(self) -> "VisibleRenderer":
+        """A renderer sharing the (read-only) static layers, with its own frame state: what
+        a variant with other per-frame settings (noise, motion) may be made from."""
+        new = self.__class__.__new__(self.__class__)
+        new.__dict__.update(self.__dict__)
+        new._reset_frame_state()
+        return new
+
+    def _reset_frame_state(self) -> None:
+        """(Re)create what one frame leaves for the next: the coverage canvas and its
+        bookkeeping, the stray light's projector canvas and cache, the pool of output
+        frames. A renderer's state belongs to it alone: copy.copy makes a fresh one."""
+        h, w = self.camera.shape
+        self._stray_cache: tuple | None = None
+        self._proj_canvas: np.ndarray | None = None  # the stray light's lit box as float32 (_load_stray)
+        self._proj_owner = None
+        self._proj_box = (slice(0, 0), slice(0, 0))
+        self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage (see _fill_canvas)
+        self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())
+        self._canvas_cells = np.zeros(0, np.int64)
+        self._canvas_dirty: list[tuple[int, int, int, int]] = []
+        self._frame_pool: list[np.ndarray] = []
 
     # -- static layers ---------------------------------------------------------------------
     def _illumination(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -757,3 +757,19 @@ def test_canvas_kept_between_frames_gives_each_frame_afresh():
             got = r.render_expected(st, prev, proj)
             fresh = VisibleRenderer(RIG.visible, clamps, settings, projector=RIG.projector)
             np.testing.assert_array_equal(got, fresh.render_expected(st, prev, proj))
+
+
+def test_a_copied_renderer_has_its_own_frame_state():
+    """copy.copy shares the static layers but not the canvases: drawing with the copy and
+    the original in turn gives each its own frames (a variant with other per-frame
+    settings is made this way in bench/render.py)."""
+    import copy
+
+    r = VisibleRenderer(RIG.visible, RIG.clamps, VisibleSettings(noise=False), projector=RIG.projector)
+    twin = copy.copy(r)
+    assert twin._static is r._static and twin._canvas is not r._canvas
+    a, b = arch(201), arch(201, 2.2)
+    first = r.render_expected(a)
+    twin.render_expected(b)
+    np.testing.assert_array_equal(r.render_expected(a), first)
+    np.testing.assert_array_equal(twin.render_expected(a), first)
