@@ -8,9 +8,12 @@ Tables (medians of repeats; CPU / wall ms; see docs/sim.md):
    model, solved at its end, with the parts (light sampling, heat step, shape) timed alone;
    and the world's share of a 9 Hz tick as the rig drives it (heat stepped to every frame
    time, the shape solved lazily, light sampled on a new image);
-2. the lazy world against a world solving its shape at every step, driven alike by the same
-   9 Hz loop through a snap: temperature, positions of exact and interpolated samples,
-   loss time, solves and CPU per tick (the cheaper choice's error against the exact one);
+2. the lazy world (its light tolerance and age included) against a world solving its shape
+   and sampling the light at every step, driven alike by the same 9 Hz loop through a snap:
+   temperature, positions of exact and interpolated samples, loss time, solves and CPU per
+   tick (the cheaper choices' error against the exact coupling); and the thermal backdrop as
+   the world keeps it (shadow and map tolerances) against one cut and mapped at every
+   change, fed the same images: the error in the thermal frames and the cost;
 3. snaps: compute spent per second of simulated snap (rod dynamics, loss -> hand-back);
 4. frames: a visible 1080p frame (noise, motion blur, stray light), a thermal 160 x 120
    (and 640 x 480) frame, as rendered by the devices' ``latest``;
@@ -454,9 +457,11 @@ def main() -> None:
     print(f"bench/sim.py: {machine('scipy', 'cv2')}")
     print("\nWorld step (20 ms, lit top-hat at 10% power)\n")
     print("\n".join(world_steps(repeats)))
-    print("\nThe lazy world against a solve every step (9 Hz loop, wobbling central top-hat ramp through the snap)\n")
+    print("\nThe lazy world against a solve and a light sampling every step (9 Hz loop, wobbling central top-hat "
+          "ramp through the snap)\n")
     print("\n".join(lazy_against_every_step(args.quick)))
-    print("\nThe backdrop's shadow kept within its tolerance against one cut at every move (same images)\n")
+    print("\nThe backdrop as the world keeps it against the shadow cut at every move and the map made at every "
+          "frame (same images)\n")
     print("\n".join(backdrop_against_exact(args.quick)))
     print("\nFrames\n")
     print("\n".join(frames(repeats)))
