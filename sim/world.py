@@ -170,10 +170,11 @@ class Backdrop:
             self._target = None
         else:
             shadow = self._shadow
+            ref = self._shadow_centres
             if (shadow is None or shadow.projector is not projector
                     or (shadow.centres_mm is not centres_mm
-                        and (centres_mm.shape != self._shadow_centres.shape
-                             or not float(np.max(np.abs(centres_mm - self._shadow_centres))) <= self.shadow_tolerance_mm))):
+                        and (centres_mm.shape != ref.shape
+                             or not float(np.max(np.abs(centres_mm - ref))) <= self.shadow_tolerance_mm))):
                 shadow = StripShadow(projector, centres_mm, self.band_width_mm, image.width_px, image.height_px)
                 self._shadow = shadow
                 self._shadow_centres = np.array(centres_mm, dtype=np.float64)

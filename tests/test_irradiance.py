@@ -399,7 +399,6 @@ def test_strip_sampler_on_the_lit_window_equals_the_whole_images_boxes():
                 proj = ProjectedImage(img, light)
                 for smp in (sampler, off):
                     got = smp(proj).irradiance_w_m2
-                    n = smp._area_px.size
                     ref = smp._cell_sums(proj._box_integral(smp._sat_edges - 0.5)) * proj.w_m2_per_unit
                     ref /= smp._area_px
                     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-9 * FULL)

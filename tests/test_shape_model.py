@@ -157,7 +157,8 @@ def test_mirrored_half_tables_give_the_full_products(bc):
     prod = vs @ b._AS_T
     m = b.f.size
     s0 = np.einsum("ij,ij->i", prod[:, m:], vs)
-    np.testing.assert_allclose(alpha, np.where(excited, prod[:, :m], 0.0), rtol=0, atol=1e-13 * np.abs(prod[:, :m]).max())
+    np.testing.assert_allclose(alpha, np.where(excited, prod[:, :m], 0.0), rtol=0,
+                               atol=1e-13 * np.abs(prod[:, :m]).max())
     np.testing.assert_allclose(tail, np.maximum(s0 - np.einsum("ij,ij->i", prod[:, :m], prod[:, :m]), 0.0), rtol=0,
                                atol=1e-14 * s0.max())
     eq = _ModalEq("natural", 20.0, 1.3 * alpha[0] + 0.01)
