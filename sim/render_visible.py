@@ -281,7 +281,11 @@ class VisibleRenderer:
     camera: the visible camera (world mm <-> px). clamps: blocks in front of the strip's
     ends. settings: :class:`VisibleSettings`. projector: the projector's mapping, needed
     only for stray light.
-    The constructor precomputes the static layers (0.2-0.3 s at 1080p).
+    The constructor precomputes the static layers (0.2-0.3 s at 1080p). A frame leaves
+    state for the next (the coverage canvas, the stray light's projector canvas, the pool
+    of output frames): one thread at a time per renderer (the simulated camera's calls all
+    come from the loop's thread); copy.copy gives a renderer sharing the static layers with
+    state of its own.
     """
 
     NOISY_BACKDROPS = 16  # noisy frames of the empty scene kept (with noise on)
