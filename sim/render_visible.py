@@ -58,6 +58,9 @@ from sim.optics import (  # the underscored ones: the public functions without r
     max_px_per_mm,
 )
 
+# sys.getrefcount is exact on CPython with the GIL (what the frame pool relies on)
+_EXACT_REFCOUNTS = sys.implementation.name == "cpython" and getattr(sys, "_is_gil_enabled", lambda: True)()
+
 __all__ = ["VisibleSettings", "VisibleRenderer", "sub_exposure_fractions", "union_coverage", "union_windows"]
 
 
@@ -539,8 +542,12 @@ class VisibleRenderer:
 
     def _new_frame(self) -> np.ndarray:
         """An (H, W) output-dtype array to draw a frame in: a pooled frame nobody else refers
-        to any more (made writeable again), else a new one (kept in the pool)."""
+        to any more (made writeable again), else a new one (kept in the pool). Only where
+        reference counts are exact (CPython with the GIL; a free-threaded build defers them):
+        elsewhere every frame is new."""
         pool = self._frame_pool
+        if not _EXACT_REFCOUNTS:
+            return np.empty(self.camera.shape, dtype=np.dtype(self.settings.dtype))
         for i in range(len(pool)):
             # references: the pool's list and getrefcount's argument
             if sys.getrefcount(pool[i]) <= 2:
