@@ -58,6 +58,7 @@ from labctl.clock import Clock, VirtualClock
 from labctl.errors import DeviceError, DeviceTimeout
 from labctl.frames import FfcState, ShownImage, ThermalFrame, VisibleFrame
 from sim.faults import FaultPlan
+from sim.irradiance import lit_box
 from sim.optics import ClampBlock, rect_coverage
 from sim.render_thermal import ThermalRenderer
 from sim.render_visible import VisibleRenderer
@@ -147,6 +148,8 @@ class _SimCamera(abc.ABC):
     """Timing, snapshots, ``latest`` and counting shared by both cameras."""
 
     name = "camera"
+    #: solve the shape at the frames ``latest`` may return (else interpolate between solves)
+    exact_shape = True
 
     def __init__(self, rig: "SimRig", spec, exposure_fraction: float):
         self.rig = rig
@@ -189,7 +192,7 @@ class _SimCamera(abc.ABC):
         if sampler is None:
             sample = _FixedSample(world.truth(pixels=False))
         else:
-            sample = sampler(now_s is None or t_avail + self.period_s > now_s)
+            sample = sampler(self.exact_shape and (now_s is None or t_avail + self.period_s > now_s))
         snap = self._snapshot(k, t_dev, t_s, t_avail, sample)
         self._previous = sample
         if snap is not None:
@@ -338,6 +341,9 @@ class SimThermalCamera(_SimCamera):
     """The simulated radiometric thermal camera (labctl.devices.ThermalCamera)."""
 
     name = "thermal"
+    # A thermal pixel is 0.29 mm; the shape interpolated between solves is within ~1e-3 mm
+    # (bench/sim.py), so the thermal frames need no solve of their own (~0.3 ms a tick).
+    exact_shape = False
 
     def __init__(self, rig: "SimRig"):
         spec = rig.scene.thermal
@@ -466,6 +472,7 @@ class SimProjector:
                                          f"got {'x'.join(map(str, image.shape))} {image.dtype}")
         copy = np.array(image, copy=True)
         copy.setflags(write=False)
+        lit_box(copy)  # while the copy is in cache: the world and the renderers reuse the box
         seq = int(math.ceil((now + self.latency_s) * self.refresh_hz - 1e-9))
         t_flip = seq / self.refresh_hz
         if self._pending and self._pending[-1][1] == seq:

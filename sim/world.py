@@ -293,6 +293,8 @@ class WorldSample:
 
     def _weights(self) -> tuple[ShapeState, ShapeState | None, float]:
         if self._b is None:
+            self._world.solve()  # the world is at or past this time: its solve hands the shape over
+        if self._b is None:
             raise RuntimeError("WorldSample: the shape after this time has not been solved yet")
         (ta, sa), (tb, sb) = self._a, self._b
         if tb == ta or sb is sa:
