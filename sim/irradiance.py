@@ -390,28 +390,11 @@ class StripIrradiance:
     tiles: tuple[int, int]
 
 
-def _band_edges(xy: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`labctl.mask.band_edges` for a scalar half width (the same construction, to
-    round-off; tests check it), in fewer array operations: it runs once per shape."""
-    d = np.diff(xy, axis=0)
-    bounds = np.empty((xy.shape[0] + 1, 2))
-    bounds[1:-1] = xy[:-1] + 0.5 * d
-    bounds[0] = xy[0] - 0.5 * d[0]
-    bounds[-1] = xy[-1] + 0.5 * d[-1]
-    chord = np.empty_like(bounds)
-    chord[1:-1] = d
-    chord[0] = d[0]
-    chord[-1] = d[-1]
-    scale = half_width / np.maximum(np.hypot(chord[:, 0], chord[:, 1]), 1e-12)
-    offset = np.empty_like(bounds)
-    offset[:, 0] = -chord[:, 1] * scale
-    offset[:, 1] = chord[:, 0] * scale
-    return bounds + offset, bounds - offset
-
-
 def _band_edges_rows(xy: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_band_edges` with coordinates in rows: xy (2, n) contiguous -> (plus, minus),
-    each (2, n + 1) (the same numbers)."""
+    """:func:`labctl.mask.band_edges` for a scalar half width (the same construction, to
+    round-off; tests check it) with coordinates in rows: xy (2, n) contiguous -> (plus,
+    minus), each (2, n + 1), the samplers' layout. Kept apart from labctl's (as fast, but
+    its midpoints and normals round differently, by ~1e-15, and would change every sample)."""
     n = xy.shape[1]
     d = xy[:, 1:] - xy[:, :-1]
     bounds = np.empty((2, n + 1))

@@ -112,15 +112,13 @@ def _exact_reference(image: np.ndarray, rig: Homography, centres: np.ndarray, ce
 
 
 def test_footprints_are_the_controllers_band_edges():
-    from sim.irradiance import _band_edges, _band_edges_rows
+    from sim.irradiance import _band_edges_rows
 
     for geometry in ("straight", "arch", "steep arch"):
         centres, _ = _placed(geometry)
-        ours = _band_edges(centres, 0.3)
         rows = _band_edges_rows(np.ascontiguousarray(centres.T), 0.3)  # (the samplers' layout)
         theirs = band_edges(centres, 0.3)
         for k in (0, 1):
-            np.testing.assert_allclose(ours[k], theirs[k], rtol=0, atol=1e-13)
             np.testing.assert_allclose(rows[k].T, theirs[k], rtol=0, atol=1e-13)
 
 
