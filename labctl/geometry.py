@@ -211,18 +211,20 @@ class BrownConrady:
         """No tangential (decentring) terms: p1 == p2 == 0."""
         return self.p1 == 0.0 and self.p2 == 0.0
 
-    def _distort_normalised(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _radial_gain(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """r2 = x^2 + y^2 and the radial gain g(r2) at normalised (x, y)."""
         r2 = x * x + y * y
-        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        return r2, 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+
+    def _distort_from_gain(self, x: np.ndarray, y: np.ndarray, r2: np.ndarray,
+                           g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.is_radial:  # the tangential terms are exact zeros: the same numbers, fewer operations
             return x * g, y * g
         xd = x * g + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x)
         yd = y * g + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y
         return xd, yd
 
-    def _jacobian_normalised(self, x: np.ndarray, y: np.ndarray):
-        r2 = x * x + y * y
-        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+    def _jacobian_from_gain(self, x: np.ndarray, y: np.ndarray, r2: np.ndarray, g: np.ndarray):
         dg_dr2 = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2)
         # d r2 / dx = 2x, d r2 / dy = 2y
         if self.is_radial:
@@ -233,21 +235,22 @@ class BrownConrady:
         d = g + y * dg_dr2 * 2.0 * y + self.p1 * 6.0 * y + 2.0 * self.p2 * x  # dyd/dy
         return a, b, c, d
 
-    def distort(self, points_px: np.ndarray) -> np.ndarray:
-        """Ideal pixel positions (..., 2) -> distorted (observed) pixel positions (..., 2)."""
-        p = as_points(points_px, "points_px")
-        x, y = self._normalise(p)
-        xd, yd = self._distort_normalised(x, y)
+    def _distort_normalised(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._distort_from_gain(x, y, *self._radial_gain(x, y))
+
+    def _jacobian_normalised(self, x: np.ndarray, y: np.ndarray):
+        return self._jacobian_from_gain(x, y, *self._radial_gain(x, y))
+
+    def _to_pixels(self, p: np.ndarray, xd: np.ndarray, yd: np.ndarray) -> np.ndarray:
+        """Normalised (xd, yd) -> pixels, shaped like ``p`` (..., 2)."""
         out = np.empty_like(p)
         out[..., 0] = xd * self.fx_px + self.cx_px
         out[..., 1] = yd * self.fy_px + self.cy_px
         return out
 
-    def jacobian(self, points_px: np.ndarray) -> np.ndarray:
-        """Derivative of :meth:`distort` at ideal pixels (..., 2): (..., 2, 2)."""
-        p = as_points(points_px, "points_px")
-        x, y = self._normalise(p)
-        a, b, c, d = self._jacobian_normalised(x, y)
+    def _pixel_jacobian(self, p: np.ndarray, a, b, c, d) -> np.ndarray:
+        """The normalised Jacobian entries (a, b, c, d) -> d distorted px / d ideal px, (..., 2, 2)
+        for points ``p`` (..., 2)."""
         jac = np.empty(p.shape[:-1] + (2, 2))
         sx = self.fx_px
         sy = self.fy_px
@@ -257,36 +260,24 @@ class BrownConrady:
         jac[..., 1, 1] = d
         return jac
 
+    def distort(self, points_px: np.ndarray) -> np.ndarray:
+        """Ideal pixel positions (..., 2) -> distorted (observed) pixel positions (..., 2)."""
+        p = as_points(points_px, "points_px")
+        return self._to_pixels(p, *self._distort_normalised(*self._normalise(p)))
+
+    def jacobian(self, points_px: np.ndarray) -> np.ndarray:
+        """Derivative of :meth:`distort` at ideal pixels (..., 2): (..., 2, 2)."""
+        p = as_points(points_px, "points_px")
+        return self._pixel_jacobian(p, *self._jacobian_normalised(*self._normalise(p)))
+
     def distort_with_jacobian(self, points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(:meth:`distort`, :meth:`jacobian`) at ideal pixels (..., 2), normalising once: the
-        same numbers as the two calls."""
+        """(:meth:`distort`, :meth:`jacobian`) at ideal pixels (..., 2), normalising and
+        evaluating r2 and g once: the same numbers as the two calls."""
         p = as_points(points_px, "points_px")
         x, y = self._normalise(p)
-        out = np.empty_like(p)
-        if self.is_radial:
-            # r2 and g once for both (the expressions of _distort_normalised and
-            # _jacobian_normalised, so the same numbers)
-            r2 = x * x + y * y
-            g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-            out[..., 0] = x * g * self.fx_px + self.cx_px
-            out[..., 1] = y * g * self.fy_px + self.cy_px
-            dg_dr2 = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2)
-            xk = x * dg_dr2 * 2.0
-            yk = y * dg_dr2 * 2.0
-            a, b, c, d = g + xk * x, xk * y, yk * x, g + yk * y
-        else:
-            xd, yd = self._distort_normalised(x, y)
-            out[..., 0] = xd * self.fx_px + self.cx_px
-            out[..., 1] = yd * self.fy_px + self.cy_px
-            a, b, c, d = self._jacobian_normalised(x, y)
-        jac = np.empty(p.shape[:-1] + (2, 2))
-        sx = self.fx_px
-        sy = self.fy_px
-        jac[..., 0, 0] = a
-        jac[..., 0, 1] = b * sx / sy
-        jac[..., 1, 0] = c * sy / sx
-        jac[..., 1, 1] = d
-        return out, jac
+        r2, g = self._radial_gain(x, y)
+        out = self._to_pixels(p, *self._distort_from_gain(x, y, r2, g))
+        return out, self._pixel_jacobian(p, *self._jacobian_from_gain(x, y, r2, g))
 
     def undistort(self, points_px: np.ndarray, tol_px: float = 1e-10, max_iter: int = 50) -> np.ndarray:
         """Distorted pixel positions (..., 2) -> ideal pixel positions (..., 2).
@@ -304,22 +295,18 @@ class BrownConrady:
         xd, yd = self._normalise(p)
         tol = tol_px / max(self.fx_px, self.fy_px)
         if self.is_radial:
-            x, y = self._undistort_radial(p, xd, yd, tol, max_iter)
-            out = np.empty_like(p)
-            out[..., 0] = x * self.fx_px + self.cx_px
-            out[..., 1] = y * self.fy_px + self.cy_px
-            return out
-        r2 = xd * xd + yd * yd
-        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+            return self._to_pixels(p, *self._undistort_radial(p, xd, yd, tol, max_iter))
+        _, g = self._radial_gain(xd, yd)
         x = xd / g
         y = yd / g
         for _ in range(max_iter):
-            fx, fy = self._distort_normalised(x, y)
+            r2, g = self._radial_gain(x, y)
+            fx, fy = self._distort_from_gain(x, y, r2, g)
             rx = fx - xd
             ry = fy - yd
             if np.all(np.abs(rx) <= tol) and np.all(np.abs(ry) <= tol):
                 break
-            a, b, c, d = self._jacobian_normalised(x, y)
+            a, b, c, d = self._jacobian_from_gain(x, y, r2, g)
             det = a * d - b * c
             with np.errstate(divide="ignore", invalid="ignore"):
                 x = x - (d * rx - b * ry) / det
@@ -334,9 +321,8 @@ class BrownConrady:
             )
         # Newton can also land on a far branch beyond the fold (the point maps through the
         # centre, g < 0, or onto the decreasing part of the radial curve, det J < 0).
-        r2 = x * x + y * y
-        g = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-        a, b, c, d = self._jacobian_normalised(x, y)
+        r2, g = self._radial_gain(x, y)
+        a, b, c, d = self._jacobian_from_gain(x, y, r2, g)
         bad = ~((g > 0.0) & (a * d - b * c > 0.0))
         if np.any(bad):
             worst = p[bad][0]
@@ -344,10 +330,7 @@ class BrownConrady:
                 f"BrownConrady.undistort: {int(np.sum(bad))} point(s), e.g. ({worst[0]:.3f}, {worst[1]:.3f}) px, "
                 "lie outside the invertible region of the model"
             )
-        out = np.empty_like(p)
-        out[..., 0] = x * self.fx_px + self.cx_px
-        out[..., 1] = y * self.fy_px + self.cy_px
-        return out
+        return self._to_pixels(p, x, y)
 
     def _undistort_radial(self, p: np.ndarray, xd: np.ndarray, yd: np.ndarray, tol: float,
                           max_iter: int) -> tuple[np.ndarray, np.ndarray]:
