@@ -584,8 +584,7 @@ class ShallowBranch:
         # natural root: below the first excited pole F_a, in r = F_a - f > 0
         if idx.size or tail > 0.0:
             fa = f[idx[0]] if idx.size else ft
-            A = np.append(af2[idx], tail * ft * ft)
-            d = np.append(f[idx] - fa, ft - fa)
+            A, d = self._natural_terms(af2, tail, idx, fa)
             lead = math.sqrt(A[0]) if idx.size else math.sqrt(A[-1])
             r = _left_root(A, d, np.ones_like(d), eps, self._guess("natural", fa), 0.5 * lead / math.sqrt(eps),
                            math.inf)
@@ -593,11 +592,7 @@ class ShallowBranch:
                 out.append(self._regular("natural", fa - r, alpha, excited, r))
         if excited[0]:
             # opposed root: the left root in (f_0, min(next excited pole, f_1)), r = f - f_0
-            rest = idx[1:]
-            A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
-            d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
-            sgn = np.full(d.size, -1.0)
-            sgn[0] = 1.0
+            A, d, sgn = self._opposed_terms(af2, tail, idx)
             r = _left_root(A, d, sgn, eps, self._guess("opposed", f[0]), 0.5 * math.sqrt(af2[0]) / math.sqrt(eps),
                            f[1] - f[0])
             if r is not None:
@@ -613,6 +608,27 @@ class ShallowBranch:
                     cs[0] = sign * c0
                     out.append(_ModalEq("spike", float(f[0]), cs))
         return out
+
+    def _natural_terms(self, af2: np.ndarray, tail: float, idx: np.ndarray,
+                       fa: float) -> tuple[np.ndarray, np.ndarray]:
+        """(A, d) of the natural root's equation G(r) = sum A_i / (d_i + r)^2 - eps, r = fa - f,
+        from af2 = (alpha f)^2 (modes,), the tail weight and the excited modes idx (fa: the
+        first excited pole)."""
+        ft = self.f_tail
+        return np.append(af2[idx], tail * ft * ft), np.append(self.f[idx] - fa, ft - fa)
+
+    def _opposed_terms(self, af2: np.ndarray, tail: float,
+                       idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, d, sgn) of the opposed root's equation G(r) = sum A_i / (d_i + sgn_i r)^2 - eps,
+        r = f - f_0, from af2 = (alpha f)^2 (modes,), the tail weight and the excited modes idx
+        (mode 0 among them)."""
+        f, ft = self.f, self.f_tail
+        rest = idx[1:]
+        A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
+        d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
+        sgn = np.full(d.size, -1.0)
+        sgn[0] = 1.0
+        return A, d, sgn
 
     def _guess(self, kind: str, pole: float) -> float | None:
         """The previous state's offset from ``pole`` when it was the same kind of root, else
@@ -727,13 +743,12 @@ class ShallowBranch:
         else:
             idx = np.flatnonzero(excited)
             af2 = (alpha * f) ** 2
-            ft = self.f_tail
         if cur.kind == "natural":
+            sgn = None
             if every:
-                d, sgn = self._d_natural, None
+                d = self._d_natural
             else:
-                A = np.append(af2[idx], tail * ft * ft)
-                d, sgn = np.append(f[idx] - f[0], ft - f[0]), None
+                A, d = self._natural_terms(af2, tail, idx, f[0])
             r = _left_root(A, d, sgn, eps, self._guess("natural", f[0]), 0.5 * math.sqrt(A[0]) / math.sqrt(eps),
                            math.inf)
             eq = None if r is None else self._regular("natural", f[0] - r, alpha, excited, r, every)
@@ -741,11 +756,7 @@ class ShallowBranch:
             if every:
                 d, sgn = self._sd_opposed, None  # (sgn already folded into d)
             else:
-                rest = idx[1:]
-                A = np.concatenate([[af2[0]], af2[rest], [tail * ft * ft]])
-                d = np.concatenate([[0.0], f[rest] - f[0], [ft - f[0]]])
-                sgn = np.full(d.size, -1.0)
-                sgn[0] = 1.0
+                A, d, sgn = self._opposed_terms(af2, tail, idx)
             r = _left_root(A, d, sgn, eps, self._guess("opposed", f[0]), 0.5 * math.sqrt(A[0]) / math.sqrt(eps),
                            f[1] - f[0])
             eq = None if r is None else self._regular("opposed", f[0] + r, alpha, excited, r, every)
