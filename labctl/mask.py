@@ -47,16 +47,14 @@ def band_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> tuple[np
     chord[0] = chord[1]
     chord[-1] = chord[-2]
     chord /= np.maximum(_row_norms(chord), 1e-12)[:, None]
-    offset = np.empty((n + 1, 2))  # the normal (-chord_y, chord_x) times the half width
     if np.ndim(half_width_px) == 0:
-        hw = float(half_width_px)
-        offset[:, 0] = hw * -chord[:, 1]
-        offset[:, 1] = hw * chord[:, 0]
+        hw_b = float(half_width_px)  # the same at every boundary
     else:
         hw = np.broadcast_to(np.asarray(half_width_px, dtype=float), (n,))
         hw_b = np.concatenate([hw[:1], 0.5 * (hw[1:] + hw[:-1]), hw[-1:]])
-        offset[:, 0] = hw_b * -chord[:, 1]
-        offset[:, 1] = hw_b * chord[:, 0]
+    offset = np.empty((n + 1, 2))  # the normal (-chord_y, chord_x) times the half width
+    offset[:, 0] = hw_b * -chord[:, 1]
+    offset[:, 1] = hw_b * chord[:, 0]
     return bounds + offset, bounds - offset
 
 
@@ -98,7 +96,7 @@ def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, end
         passes = ((starts, starts + 1), (ends, ends - 1))
     for end, nxt in passes:
         along = 0.5 * ((plus[nxt] - plus[end]) + (minus[nxt] - minus[end]))
-        length = np.sqrt(along[:, 0] * along[:, 0] + along[:, 1] * along[:, 1])
+        length = _row_norms(along)
         moves = length > 0
         if moves.any():
             e = end[moves]
