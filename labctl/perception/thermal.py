@@ -420,7 +420,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
 
     if not track.found:
         return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
-    from labctl.perception.tracking import _inside_interval, _median, track_world_mm, unit_tangents
+    from labctl.perception.tracking import _dot_rows, _inside_interval, _median, track_world_mm, unit_tangents
 
     try:
         world = track_world_mm(track, calib.visible)
@@ -435,7 +435,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     jt = np.stack([j00 * tx + j01 * ty, j10 * tx + j11 * ty], axis=1)
     jn0 = j00 * -ty + j01 * tx
     jn1 = j10 * -ty + j11 * tx
-    jt_len = np.maximum(np.sqrt(jt[:, 0] * jt[:, 0] + jt[:, 1] * jt[:, 1]), 1e-300)
+    jt_len = np.maximum(np.sqrt(_dot_rows(jt, jt)), 1e-300)
     ut = jt / jt_len[:, None]
     normal = np.stack([-ut[:, 1], ut[:, 0]], axis=1)
     # the band's apparent width across its image (as tracking.apparent_half_width_px)
@@ -514,8 +514,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     clamp_px = _clamp_pixels(cam, tuple(geometry.left_clamp_mm.tolist()), tuple(geometry.right_clamp_mm.tolist()))
     to_left = centre - clamp_px[0]
     to_right = centre - clamp_px[1]
-    d_clamp = np.minimum(np.sqrt(to_left[:, 0] * to_left[:, 0] + to_left[:, 1] * to_left[:, 1]),
-                         np.sqrt(to_right[:, 0] * to_right[:, 0] + to_right[:, 1] * to_right[:, 1]))
+    d_clamp = np.minimum(np.sqrt(_dot_rows(to_left, to_left)), np.sqrt(_dot_rows(to_right, to_right)))
     bits[d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px] |= TH_CLAMP
     bits[(width < cfg.min_width_px) | (coverage < cfg.min_coverage)] |= TH_NARROW
     # The flanks' deviation from the background model, carried into T through the integral
