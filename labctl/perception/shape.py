@@ -292,7 +292,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     resid = theta - recon
     modal_res = float(np.sqrt(np.sum(wts * resid * resid) / max(np.sum(wts), 1e-300)))
     total = float(np.sum(amps * amps))
-    anti = float(np.sum(amps[1::2] ** 2))  # the antisymmetric modes: odd indices
+    anti = float(np.sum(amps[is_antisymmetric_mode(np.arange(m))] ** 2))
     anti_frac = anti / total if total > 0 else math.nan
     # Flat: total amplitude below a tenth of that of the nominal arch, sqrt(eps).
     flat = total < 0.01 * max(geometry.eps, 1e-12)
