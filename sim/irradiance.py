@@ -525,13 +525,7 @@ class StripSampler:
         if kept is not None:
             geometry, flat = kept
         else:
-            if win is None or win[4:] != (w, h) \
-                    or not (win[0] <= need[0] and need[1] <= win[1] and win[2] <= need[2] and need[3] <= win[3]) \
-                    or 2 * (need[1] - need[0] + 2 * pad) * (need[3] - need[2] + 2 * pad) \
-                    < (win[1] - win[0]) * (win[3] - win[2]):
-                geometry = (max(0, need[0] - pad), min(w, need[1] + pad), max(0, need[2] - pad), min(h, need[3] + pad))
-            else:
-                geometry = win[:4]
+            geometry = (max(0, need[0] - pad), min(w, need[1] + pad), max(0, need[2] - pad), min(h, need[3] + pad))
             flat = image.sat_window(*geometry)
         if win is None or win[:4] != geometry or win[4:6] != (w, h):
             a0, a1, b0, b1 = geometry
