@@ -1,5 +1,6 @@
 """The pure pipeline's own bookkeeping (labctl.pipeline): the target temperature it derives
-from kbar* through the calibration curve, and the projector image it keeps between ticks."""
+from kbar* through the calibration curve (its projector image is MaskCanvas's, tested in
+test_mask.py, and the loop's and replay's tests)."""
 
 import numpy as np
 
