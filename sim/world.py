@@ -459,12 +459,7 @@ class World:
             return
         self._pending = []
         q = self.quantum_s
-        knot_t = np.empty((len(pending), self.knots.size))
-        for row, (_, _, temps, faces) in zip(knot_t, pending):
-            row[0], row[-1] = faces
-            row[1:-1] = temps
-        kbar = self.curve.kbar(knot_t).value
-        kbar += self._imperfection
+        kbar = self._kbar_rows([(temps, faces) for _, _, temps, faces in pending])
         steps = [(v, n * q, tick * q) for v, (tick, n, _, _) in zip(kbar, pending)]
         self._shape.advance_steps(steps, lambda k: self._solved(pending[k][0]))
         if self.backdrop is not None and self._shape.dynamic and self.backdrop.needs_new_shadow(self._cells_mm):
@@ -546,11 +541,19 @@ class World:
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._light_cells_mm)
 
     # -- state and truth -----------------------------------------------------------------
+    def _kbar_rows(self, states: list[tuple[np.ndarray, tuple[float, float]]]) -> np.ndarray:
+        """(k, N + 2) kbar at the knots, 1/L, of k heat states (cell temperatures (N,) C,
+        clamp face temperatures C), in one evaluation of the curve."""
+        knot_t = np.empty((len(states), self.knots.size))
+        for row, (temps, faces) in zip(knot_t, states):
+            row[0], row[-1] = faces
+            row[1:-1] = temps
+        kbar = self.curve.kbar(knot_t).value
+        kbar += self._imperfection
+        return kbar
+
     def _kbar_of(self, temps: np.ndarray, faces: tuple[float, float]) -> np.ndarray:
-        knot_t = np.empty(temps.size + 2)
-        knot_t[0], knot_t[-1] = faces
-        knot_t[1:-1] = temps
-        return self.curve.kbar(knot_t).value + self._imperfection
+        return self._kbar_rows([(temps, faces)])[0]
 
     def kbar_nodes(self) -> np.ndarray:
         """(N + 2,) kbar at the knots (left clamp face, cell centres, right clamp face), 1/L."""
