@@ -747,12 +747,8 @@ class ColumnWindows:
             weighted = weighted[r_a:r_b]
         else:
             weighted = None
-        extent = np.empty((2, ncol), dtype=np.int64)  # lo: image rows of each edge's window
-        np.add(lo[1], k, out=extent[1])
-        np.maximum(lo[0], row0 + r_a, out=extent[0])
-        np.maximum(extent[1], row0 + r_a, out=extent[1])
-        np.minimum(extent, row0 + r_b, out=extent)
-        return Coverage(row0 + r_a, j0, cov, weighted, extent)
+        # (the windows' rows clipped to the crop [row0 + r_a, row0 + r_b) are those clipped to the image)
+        return Coverage(row0 + r_a, j0, cov, weighted, self.extent())
 
 
 def _column_coverage(
