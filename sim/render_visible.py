@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import cv2
@@ -430,8 +430,7 @@ class VisibleRenderer:
         previous_mm: (n, 2) centreline one frame interval earlier, or None (no motion).
         exposure_fraction: overrides the settings' value for this frame.
         """
-        band = self._band(stations_mm, previous_mm, exposure_fraction, windows=False)
-        return band
+        return self._band(stations_mm, previous_mm, exposure_fraction, windows=False)
 
     def _band(self, stations_mm, previous_mm, exposure_fraction, windows: bool) -> Coverage | ColumnWindows | None:
         """:meth:`coverage`; with ``windows``, a single position of a band over the image
