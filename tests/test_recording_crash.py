@@ -109,6 +109,8 @@ class _Child:
     def _read(self) -> None:
         for line in self.proc.stdout:
             self.lines.append(line)
+            if not line.endswith("\n"):
+                break  # torn by the SIGKILL mid-print: the writer said nothing complete in it
             if line.startswith("S"):
                 self.started.set()
             elif line.startswith("A "):
