@@ -31,6 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from labctl.geometry import BrownConrady, Homography, PlaneCamera, as_points
+from sim.coverage_kernel import TOO_TALL, assemble_kernel, column_windows_kernel
 
 __all__ = [
     "CameraPose",
@@ -491,12 +492,8 @@ class Coverage:
         return slice(self.col0, self.col0 + self.cov.shape[1])
 
 
-def _sum_sub_columns(a: np.ndarray) -> np.ndarray:
-    """(..., n_sub, ncol, ...) -> sum over the sub-column axis (axis 1), as a loop over it."""
-    out = a[:, 0].copy()
-    for j in range(1, a.shape[1]):
-        out += a[:, j]
-    return out
+_NO_CENTRE = np.empty((0, 2))  # the kernel's value arguments when there are no values
+_NO_VALUES = np.empty(0)
 
 
 def _column_windows(
@@ -534,115 +531,25 @@ def _column_windows(
 
     which divide by nothing but |d| inside the clipped s, so they stay exact for flat chords
     (s is then 0 or 1). Exact for a straight band carrying a linear value.
+    (The computation is :func:`sim.coverage_kernel.column_windows_kernel`: these formulas,
+    compiled, bit-identical to their numpy form in tests/test_coverage_kernel.py.)
     """
-    u_lo = max(ea[0, 0], eb[0, 0], -0.5)
-    u_hi = min(ea[-1, 0], eb[-1, 0], width - 0.5)
-    if not u_hi > u_lo:
-        return None
-    j0 = int(math.floor(u_lo + 0.5))
-    j1 = min(int(math.floor(u_hi + 0.5)), width - 1)
-    if u_hi <= j1 - 0.5:  # ends exactly on a column boundary
-        j1 -= 1
-    ncol = j1 - j0 + 1
-    ns = n_sub
-    bc = (j0 - 0.5) + np.arange(ncol * ns + 1, dtype=np.float64) * (1.0 / ns)
-    np.minimum(bc, u_hi, out=bc)
-    np.maximum(bc, u_lo, out=bc)
-    w = bc[1:] - bc[:-1]  # sub-column widths, px (column j's are j ns .. (j + 1) ns - 1)
-    # Edge heights at the sub-column boundaries, (edge, boundary); edge 0 the upper (smaller v).
-    va = np.interp(bc, ea[:, 0], ea[:, 1])
-    vb = np.interp(bc, eb[:, 0], eb[:, 1])
-    edges = np.empty((2, bc.size))
-    np.minimum(va, vb, out=edges[0])
-    np.maximum(va, vb, out=edges[1])
-    e0, e1 = edges[:, :-1], edges[:, 1:]
-    d = e1 - e0  # (edge, sub-column)
-    hi = np.maximum(e0, e1)
-    ad = np.abs(d)
-    # Rows each edge touches in each pixel column: the sub-columns' extremes.
-    if ns == 1:
-        c_min, c_max = hi - ad, hi
-    else:
-        c_min = (hi - ad).reshape(2, ncol, ns).min(axis=2)
-        c_max = hi.reshape(2, ncol, ns).max(axis=2)
-    lo = np.floor(c_min + 0.5).astype(np.int64)  # first row each edge touches, (edge, column)
-    k = int((np.floor(c_max + 0.5) - lo).max()) + 1
-    separate = bool(np.all(lo[1] >= lo[0] + k))
-    if int(lo.max()) + k - int(lo[0].min()) >= 32767:
-        raise ValueError(f"band_coverage: the band spans {int(lo.max()) + k - int(lo[0].min())} rows; at most 32766 are supported")
     with_values = values is not None
-    # The k + 1 row lines of each edge's window, (edge, 1, column, line), against the
-    # sub-columns' chords, (edge, sub-column, column, 1).
-    lines = (lo - 0.5)[:, None, :, None] + np.arange(k + 1, dtype=np.float64)
-
-    def per_sub(x):  # (edge or 1, ncol * ns) -> (edge or 1, ns, ncol, 1)
-        return x.reshape(x.shape[0], ncol, ns).transpose(0, 2, 1)[..., None]
-
-    # Per line y of each window: p = max(E0, E1) - y, and s = clip(p / |d|, 0, 1), the part
-    # of the sub-column where the chord is below the line (see the docstring).
-    p = per_sub(hi) - lines
-    s = p * per_sub(1.0 / np.maximum(ad, 1e-300))
-    np.minimum(s, 1.0, out=s)
-    np.maximum(s, 0.0, out=s)
-    wt = per_sub(w[None])
-    # w phi = s (w p - (w |d| / 2) s), summed over the sub-columns before the difference
-    # between consecutive lines (the lines are shared by a column's sub-columns).
-    wphi = wt * p
-    wphi -= per_sub(0.5 * w * ad) * s
-    wphi *= s
-    phi_sum = wphi[:, 0] if ns == 1 else _sum_sub_columns(wphi)
-    area_w = phi_sum[..., :-1] - phi_sum[..., 1:]  # (edge, column, row in window): part above the edge
-    wsum = w if ns == 1 else w.reshape(ncol, ns).sum(axis=1)
     if with_values:
-        mids = 0.5 * (bc[:-1] + bc[1:])
-        cu = centre[:, 0]
-        val_b = np.interp(bc, cu, values)
-        vc_b = np.interp(bc, cu, centre[:, 1])
-        val = np.interp(mids, cu, values)
-        v_mid = np.interp(mids, cu, centre[:, 1])
-        q = np.interp(mids, cu, iso)
-        inv_w = 1.0 / np.maximum(w, 1e-12)
-        slope = (vc_b[1:] - vc_b[:-1]) * inv_w
-        grad_c = (val_b[1:] - val_b[:-1]) * inv_w
-        # The value is constant along the projected isolines (the images of the world
-        # normals, du/dv = q), which under perspective are not the image normals.
-        g = -grad_c * q / (1.0 - q * slope)
-        grad_u = grad_c - g * slope
-        # The integral over the part of a window cell above its edge, times the sub-column's
-        # width, is w [G(y) - G(y + 1)] with G = A phi + g psi + gu w omega and
-        # A(y) = val + g (y - v_mid) (the cell's top row line y): A(y) (phi(y) - phi(y + 1))
-        # + g (psi(y) - psi(y + 1) - phi(y + 1)) + gu w (omega(y) - omega(y + 1)). In p and s,
-        # with a0 = val + g (max(E0, E1) - v_mid) and h = gu w sign(d),
-        # G = s (p (a0 + h / 2 - g p / 2) + s (-|d| (a0 / 2 + h / 4) - h p / 2 + s |d| (g |d| / 6 + h / 3))),
-        # evaluated by Horner's rule with the coefficients (times w) per sub-column.
-        a0 = val + g * (hi - v_mid)  # (edge, sub-column)
-        h = (w * grad_u) * np.sign(d)
-        c1 = w * (a0 + 0.5 * h)
-        c2 = w * (-0.5 * g)
-        c3 = w * (-ad * (0.5 * a0 + 0.25 * h))
-        c4 = w * (-0.5 * h)
-        c5 = w * (ad * (g * ad * (1.0 / 6.0) + h * (1.0 / 3.0)))
-        gl = per_sub(c5) * s
-        gl += per_sub(c4) * p
-        gl += per_sub(c3)
-        gl *= s
-        t = per_sub(c2[None]) * p
-        t += per_sub(c1)
-        t *= p
-        gl += t
-        gl *= s
-        g_sum = gl[:, 0] if ns == 1 else _sum_sub_columns(gl)
-        above_w = g_sum[..., :-1] - g_sum[..., 1:]
-        # ... and over a whole cell of row r: sum over sub-columns of w (val + g (r - v_mid)).
-        if ns == 1:
-            base = w * (val - g * v_mid)
-            grad = w * g
-        else:
-            base = (w * (val - g * v_mid)).reshape(ncol, ns).sum(axis=1)
-            grad = (w * g).reshape(ncol, ns).sum(axis=1)
+        centre, values, iso = (np.ascontiguousarray(x, dtype=np.float64) for x in (centre, values, iso))
+    else:
+        centre, values, iso = _NO_CENTRE, _NO_VALUES, _NO_VALUES
+    status, j0, k, lo, wsum, area_w, separate, above_w, base, grad = column_windows_kernel(
+        np.ascontiguousarray(ea, dtype=np.float64), np.ascontiguousarray(eb, dtype=np.float64), int(width),
+        int(height), int(n_sub), centre, values, iso, with_values)
+    if status == 1:
+        return None
+    if status == TOO_TALL:
+        rows = int(lo.max()) + k - int(lo[0].min())
+        raise ValueError(f"band_coverage: the band spans {rows} rows; at most 32766 are supported")
     if not with_values:
         above_w = base = grad = None
-    return ColumnWindows(j0, height, k, lo, wsum, area_w, separate, above_w, base, grad)
+    return ColumnWindows(j0, height, k, lo, wsum, area_w, bool(separate), above_w, base, grad)
 
 
 @dataclass(frozen=True, eq=False)
@@ -689,66 +596,24 @@ class ColumnWindows:
 
     def coverage(self) -> Coverage | None:
         """The assembled :class:`Coverage` over the band's bounding box (cropped to the
-        image), None when it misses the image."""
-        lo, k, wsum, area_w, height = self.lo, self.k, self.wsum, self.area_w, self.height
-        ncol = self.ncol
-        j0 = self.col0
-        separate = self.separate
+        image), None when it misses the image.
+
+        Separate windows: the rows between them are fully covered (the end columns by their
+        width inside the band), the upper window's cells by wsum - area_w[0], the lower's by
+        area_w[1], and the value integral alike (base + grad r over whole cells, base + grad r
+        - above_w[0] and above_w[1] in the windows). Overlapping windows (a band a few pixels
+        wide): per edge the part of every cell above it (whole cells above its window, none
+        below), and their difference. Computed by
+        :func:`sim.coverage_kernel.assemble_kernel` (float32 as numpy rounds it)."""
         with_values = self.above_w is not None
-        above_w, base, grad = self.above_w, self.base, self.grad
-        row0 = int(lo[0].min())
-        nrow = int(lo.max()) + k - row0
-        rows = lo[:, :, None] + np.arange(k)  # (edge, column, row in window): image rows
-        flat = (rows - row0) * ncol  # the same cells as flat indices into a (nrow, ncol) array
-        flat += np.arange(ncol)[:, None]
-        if with_values:
-            rr = np.arange(row0, row0 + nrow, dtype=np.float64)[:, None]
-        if separate:
-            # Rows strictly between the windows are fully covered: row - first < count in
-            # wrapping uint16 arithmetic, one comparison over the region.
-            first = (lo[0] + k - row0).astype(np.uint16)
-            count = (lo[1] - lo[0] - k).astype(np.uint16)
-            cov = ((np.arange(nrow, dtype=np.uint16)[:, None] - first) < count).astype(np.float32)
-            weighted = None
-            if with_values:
-                # base and grad already carry the columns' widths
-                weighted = (cov * (base + grad * rr)).astype(np.float32)
-                wflat = weighted.reshape(-1)
-                wflat[flat[0]] = (base[:, None] + grad[:, None] * rows[0]) - above_w[0]
-                wflat[flat[1]] = above_w[1]
-            if wsum[0] < 1.0 - 1e-12 or wsum[-1] < 1.0 - 1e-12:
-                cov[:, [0, -1]] *= wsum[[0, -1]].astype(np.float32)
-            # upper window: the cell minus its part above the upper edge; lower: the part above.
-            cflat = cov.reshape(-1)
-            cflat[flat[0]] = wsum[:, None] - area_w[0]
-            cflat[flat[1]] = area_w[1]
-        else:
-            # The windows overlap (a band a few pixels wide): per edge, the part of every cell
-            # above it (whole cells above its window, none below), then their difference.
-            rr_i = np.arange(row0, row0 + nrow)[:, None]
-            above = (rr_i[None] < lo[:, None, :]).astype(np.float32)  # (edge, row, column)
-            cells = above * wsum.astype(np.float32)
-            edge_idx = (np.broadcast_to(np.arange(2)[:, None, None], rows.shape), rows - row0,
-                        np.broadcast_to(np.arange(ncol)[:, None], rows.shape))
-            cells[edge_idx] = area_w
-            cov = cells[1] - cells[0]
-            weighted = None
-            if with_values:
-                integ = above * (base + grad * rr).astype(np.float32)
-                integ[edge_idx] = above_w
-                weighted = integ[1] - integ[0]
-        # Crop to the image.
-        r_a = max(0, -row0)
-        r_b = min(nrow, height - row0)
-        if r_b <= r_a:
+        empty = _NO_VALUES.reshape(2, 0, 0) if not with_values else None
+        row0, cov, weighted = assemble_kernel(
+            self.height, self.k, self.lo, self.wsum, self.area_w, self.separate,
+            self.above_w if with_values else empty, self.base if with_values else _NO_VALUES,
+            self.grad if with_values else _NO_VALUES, with_values)
+        if cov.shape[0] == 0:
             return None
-        cov = cov[r_a:r_b]
-        if with_values:
-            weighted = weighted[r_a:r_b]
-        else:
-            weighted = None
-        # (the windows' rows clipped to the crop [row0 + r_a, row0 + r_b) are those clipped to the image)
-        return Coverage(row0 + r_a, j0, cov, weighted, self.extent())
+        return Coverage(int(row0), self.col0, cov, weighted if with_values else None, self.extent())
 
 
 def _column_coverage(

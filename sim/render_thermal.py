@@ -48,6 +48,7 @@ from sim.optics import (
     _refine_centreline,
     _refinement_factor,
 )
+from sim.coverage_kernel import lut_kernel
 from sim.render_visible import sub_exposure_fractions
 
 __all__ = ["ThermalSettings", "ThermalSpot", "ThermalRenderer", "band_radiance", "temperature_from_radiance"]
@@ -74,22 +75,14 @@ def _radiance_tables(band_um: tuple[float, float]):
 
 def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray, dtype=np.float64) -> np.ndarray:
     """Linear interpolation in a table sampled at x0 + k / inv_dx (clamped at its ends),
-    tab[i] + frac * dtab[i] evaluated in float64 and stored as ``dtype`` (same shape as x).
-    In place where it can be, with np.take for the two gathers (half the cost of fancy
-    indexing): ~10 passes over the data."""
+    tab[i] + frac * dtab[i] evaluated in float64 and stored as ``dtype`` (same shape as x),
+    in one compiled pass (:func:`sim.coverage_kernel.lut_kernel`)."""
     x = np.asarray(x)
-    shape = x.shape
-    pos = np.subtract(np.atleast_1d(x), x0, dtype=np.float64)
-    pos *= inv_dx
-    np.maximum(pos, 0.0, out=pos)
-    np.minimum(pos, tab.size - 1.0, out=pos)
-    i = pos.astype(np.intp)
-    pos -= i
-    frac = np.take(dtab, i)
-    frac *= pos
-    out = np.empty(pos.shape, dtype=dtype)
-    np.add(np.take(tab, i), frac, out=out)
-    return out.reshape(shape)
+    if x.dtype not in (np.float32, np.float64):
+        x = x.astype(np.float64)
+    out = np.empty(x.shape, dtype=dtype)
+    lut_kernel(np.ascontiguousarray(x).reshape(-1), float(x0), float(inv_dx), tab, dtab, out.reshape(-1))
+    return out
 
 
 def _check_temperature(t: np.ndarray) -> None:
