@@ -57,7 +57,7 @@ from labctl.calibration_files import CalibrationSet, Header, now_iso
 from labctl.clock import Clock, VirtualClock
 from labctl.errors import DeviceError, DeviceTimeout
 from labctl.frames import FfcState, ShownImage, ThermalFrame, VisibleFrame
-from sim.coverage_kernel import warm_up
+from sim.kernels import warm_up
 from sim.faults import FaultPlan
 from sim.irradiance import lit_box
 from sim.optics import ClampBlock, rect_coverage

@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from labctl.geometry import BrownConrady, Homography, PlaneCamera, as_points
-from sim.coverage_kernel import TOO_TALL, assemble_kernel, column_windows_kernel
+from sim.kernels import TOO_TALL, assemble_kernel, column_windows_kernel
 
 __all__ = [
     "CameraPose",
@@ -531,8 +531,8 @@ def _column_windows(
 
     which divide by nothing but |d| inside the clipped s, so they stay exact for flat chords
     (s is then 0 or 1). Exact for a straight band carrying a linear value.
-    (The computation is :func:`sim.coverage_kernel.column_windows_kernel`: these formulas,
-    compiled, bit-identical to their numpy form in tests/test_coverage_kernel.py.)
+    (The computation is :func:`sim.kernels.column_windows_kernel`: these formulas,
+    compiled, bit-identical to their numpy form in tests/test_kernels.py.)
     """
     with_values = values is not None
     if with_values:
@@ -604,7 +604,7 @@ class ColumnWindows:
         - above_w[0] and above_w[1] in the windows). Overlapping windows (a band a few pixels
         wide): per edge the part of every cell above it (whole cells above its window, none
         below), and their difference. Computed by
-        :func:`sim.coverage_kernel.assemble_kernel` (float32 as numpy rounds it)."""
+        :func:`sim.kernels.assemble_kernel` (float32 as numpy rounds it)."""
         with_values = self.above_w is not None
         empty = _NO_VALUES.reshape(2, 0, 0) if not with_values else None
         row0, cov, weighted = assemble_kernel(

@@ -48,7 +48,7 @@ from sim.optics import (
     _refine_centreline,
     _refinement_factor,
 )
-from sim.coverage_kernel import lut_kernel
+from sim.kernels import lut_kernel
 from sim.render_visible import sub_exposure_fractions
 
 __all__ = ["ThermalSettings", "ThermalSpot", "ThermalRenderer", "band_radiance", "temperature_from_radiance"]
@@ -76,7 +76,7 @@ def _radiance_tables(band_um: tuple[float, float]):
 def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray, dtype=np.float64) -> np.ndarray:
     """Linear interpolation in a table sampled at x0 + k / inv_dx (clamped at its ends),
     tab[i] + frac * dtab[i] evaluated in float64 and stored as ``dtype`` (same shape as x),
-    in one compiled pass (:func:`sim.coverage_kernel.lut_kernel`)."""
+    in one compiled pass (:func:`sim.kernels.lut_kernel`)."""
     x = np.asarray(x)
     if x.dtype not in (np.float32, np.float64):
         x = x.astype(np.float64)

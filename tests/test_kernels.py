@@ -1,4 +1,4 @@
-"""The compiled band-coverage kernels (sim/coverage_kernel.py) against their numpy form.
+"""The compiled band-coverage kernels (sim/kernels.py) against their numpy form.
 
 The renderers' coverage windows, their assembly and the radiance tables' interpolation were
 numpy until the kernels replaced them; the numpy versions are kept here verbatim as the

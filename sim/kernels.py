@@ -1,4 +1,4 @@
-"""The simulator's per-pixel loops, compiled (numba): band coverage and radiance tables.
+"""The simulator's per-pixel loops, compiled (numba): band coverage, radiance tables, lit boxes.
 
 Both renderers rasterise the strip's band once per frame (the thermal camera with the
 temperature integral, a few thousand window cells at 160 x 120; the visible camera its
@@ -15,7 +15,7 @@ frame. Here each is one pass:
 The arithmetic is the numpy version's, operation for operation and in the same order
 (products, the Horner evaluation, the sums over sub-columns, np.interp's formula and its
 special cases, float32 rounding where numpy rounds), so the results are bit-identical to it:
-tests/test_coverage_kernel.py keeps the numpy versions as the reference, and every seeded
+tests/test_kernels.py keeps the numpy versions as the reference, and every seeded
 frame, hence every decision of a seeded run, is what it was.
 
 ``nogil=True``: the kernels release the GIL. ``cache=True``: compiled once per installation
