@@ -388,6 +388,8 @@ def _spline_values(p: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray, 
         raise ValueError(f"refine_centreline: the spline solve failed (LAPACK info {info})")
     m = (n - 1) * factor + 1
     fine = np.linspace(0.0, n - 1.0, m)
+    if factor == 1:  # the knots themselves: the Hermite weights are (1, 0, 0, 0) and (0, 1, 0, 0)
+        return fine, p.copy(), s
     hw = _hermite_weights(factor)
     y0, s0, y1, s1 = p[:-1, None, :], s[:-1, None, :], p[1:, None, :], s[1:, None, :]
     pts = np.empty((m, 2))
