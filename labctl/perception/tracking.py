@@ -65,6 +65,7 @@ import cv2
 import numpy as np
 
 from labctl.geometry import PlaneCamera
+from labctl.perception import profile_kernel
 from labctl.perception.config import PerceptionConfig, TrackingConfig, part
 from labctl.strip import StripGeometry
 from labctl.track import Track
@@ -371,24 +372,6 @@ class _Profiles:
     residual: float = math.nan
 
 
-def _gauss_peak(g_m: np.ndarray, g_0: np.ndarray, g_p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sub-sample peak offset, sigma and peak value of samples (g-, g0, g+) at -1, 0, +1.
-
-    Three-point Gaussian fit (exact for a sampled Gaussian); NaN where the samples are not
-    a positive peak.
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lm, l0, lp = np.log(g_m), np.log(g_0), np.log(g_p)
-        denom = lm - 2.0 * l0 + lp
-        delta = 0.5 * (lm - lp) / denom
-        sigma2 = -1.0 / denom
-        peak = g_0 * np.exp(0.5 * delta * delta / sigma2)
-    bad = ~((g_m > 0) & (g_0 > 0) & (g_p > 0) & (denom < 0) & (np.abs(delta) <= 0.5))
-    delta[bad] = np.nan
-    sigma2[bad] = np.nan
-    return delta, np.sqrt(sigma2), peak
-
-
 def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, height: int) -> np.ndarray:
     """(n, 2) [lo, hi] of t for which start + t * direction lies in the image for every one
     of the m starts (n, m, 2) of a station (direction (n, 2)); lo > hi when never."""
@@ -510,117 +493,26 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     mx = ((base_l[:, :, None, 0] - c0).astype(np.float32) + t32 * nx).reshape(nl * n, k_len)
     my = ((base_l[:, :, None, 1] - r0).astype(np.float32) + t32 * ny).reshape(nl * n, k_len)
     samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(nl, n, k_len)
-    # float32 is exact enough for image levels (24-bit mantissa) and halves the traffic;
-    # the lines summed in order (as a sum over the lines' axis adds them)
-    prof = samples[0].copy()
-    for line in samples[1:]:
-        prof += line
-    prof *= np.float32(1.0 / nl)
-    # Noise of one averaged profile sample, from the spread between the outer lines (they
-    # see the same band; every 4th station is enough) or, with one line, from second
-    # differences.
-    sub = slice(None, None, 4)
-    if noise is None:
-        inside = (t[None, :] >= t_in[sub, 0:1]) & (t[None, :] <= t_in[sub, 1:2])  # (n / 4, K)
-        if nl >= 2:
-            # The outer lines see the same band: their difference is noise, except at the few
-            # samples on edges (robust: the 68th percentile of |difference| is sqrt(2) sigma).
-            diff = np.abs(samples[0, sub, :] - samples[-1, sub, :])[inside]
-            if diff.size:
-                k = int(0.6827 * (diff.size - 1))
-                noise = float(np.partition(diff, k)[k]) / math.sqrt(2.0) / math.sqrt(nl)
-            else:
-                noise = math.nan
-        else:
-            d2 = prof[sub, 2:] - 2.0 * prof[sub, 1:-1] + prof[sub, :-2]
-            noise = _robust_sigma(d2[inside[:, 1:-1]]) / math.sqrt(6.0)
-    noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
-    deriv = np.zeros_like(prof)
-    if cfg.smooth_profiles:
-        # Derivative of the profile smoothed by the binomial [1 4 6 4 1] / 16 (sigma 1 px):
-        # the central difference of it is the 6-tap [1 3 2 -2 -3 -1] / 32 filter. A
-        # near-matched filter for a ~1 px blurred edge: it halves the noise of D and keeps
-        # the edge's derivative Gaussian (the three-point fit stays exact).
-        # ((p[k+3] - p[k-3]) + 3 (p[k+2] - p[k-2]) + 2 (p[k+1] - p[k-1])) / 32, in place
-        core = deriv[:, 3:-3]
-        tmp = np.empty_like(core)
-        np.subtract(prof[:, 6:], prof[:, :-6], out=core)
-        np.subtract(prof[:, 5:-1], prof[:, 1:-5], out=tmp)
-        tmp *= np.float32(3.0)
-        core += tmp
-        np.subtract(prof[:, 4:-2], prof[:, 2:-4], out=tmp)
-        tmp *= np.float32(2.0)
-        core += tmp
-        core *= np.float32(1.0 / 32.0)
-    else:
-        deriv[:, 1:-1] = np.float32(0.5) * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
-    flat = deriv.ravel()  # gathers below index it at row * k_len + column
-    row0 = (np.arange(n) * k_len)[:, None]
-    # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
-    centre_k = reach + np.arange(-search, search + 1)
-    at_centre = row0 + centre_k[None, :]
-    score = flat[at_centre + h_int[:, None]] - flat[at_centre - h_int[:, None]]
-    if cfg.polarity == "dark":
-        pol = 1
-    elif cfg.polarity == "bright":
-        pol = -1
-    else:
-        best_dark = np.maximum(score.max(axis=1), 0.0).sum()
-        best_bright = np.maximum(-score.min(axis=1), 0.0).sum()  # max(-score) = -min(score)
-        pol = 1 if best_dark >= best_bright else -1
-        if polarity_hint and best_dark == best_bright:
-            pol = polarity_hint
-    if pol < 0:
-        score = -score
-    best = score.argmax(axis=1)
-    at_limit = (best == 0) | (best == score.shape[1] - 1)
-    c_k = centre_k[best]
-    # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
-    # edges at once: rows 0 .. n-1 the falling (-pol) edge at c - h, n .. 2n-1 the other.
-    win = np.arange(-ew, ew + 1)
-    centre = np.concatenate([c_k - h_int, c_k + h_int])
-    sign = np.empty(2 * n, dtype=np.float32)
-    sign[:n] = -pol
-    sign[n:] = pol
-    rows2 = np.concatenate([row0[:, 0], row0[:, 0]])
-    idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
-    vals = flat[rows2[:, None] + idx]
-    vals *= sign[:, None]
-    m = idx[np.arange(2 * n), vals.argmax(axis=1)]
-    at = rows2 + m
-    sign64 = sign.astype(np.float64)
-    g_m = sign64 * flat[at - 1].astype(np.float64)
-    g_0 = sign64 * flat[at].astype(np.float64)
-    g_p = sign64 * flat[at + 1].astype(np.float64)
-    delta, sigma, peak = _gauss_peak(g_m, g_0, g_p)
-    pos = t[m] + delta
-    step = peak * math.sqrt(2.0 * math.pi) * sigma
-    spread2 = sigma * math.sqrt(2.0 * math.pi)
-    pa, pb = pos[:n], pos[n:]
-    ha, hb = step[:n], step[n:]
-    ma, mb = m[:n], m[n:]
-    offset = 0.5 * (pa + pb)
-    width_m = pb - pa
-    with np.errstate(invalid="ignore", divide="ignore"):
-        snr = np.minimum(ha, hb) / noise
-        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
-    spread = np.maximum(spread2[:n], spread2[n:])
-    # 3. Tests. Out of frame: a sample the edges used (from 3 before the first edge's peak to
-    # 3 after the second's) or the centre lies outside the image's interval of t.
-    t_lo = t[ma - 3]
-    t_hi = t[mb + 3]
-    used_out = (ma - 3 <= mb + 3) & ((t_lo < t_in[:, 0]) | (t_hi > t_in[:, 1]))
-    out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
-    status[out] |= ST_OUT_OF_FRAME
-    no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
-    status[no_edges & ~out] |= ST_NO_EDGES
-    ok = ~out & ~no_edges
+    # Steps 1-3 on the (n, K) profiles: labctl.perception.profile_kernel (its docstring: the
+    # lines averaged in float32, the noise of one averaged sample from the outer lines'
+    # difference on every 4th station or, with one line, from second differences, the
+    # derivative, the matched edge pair, the polarity, each edge's extremum and its
+    # three-point Gaussian fit, and the tests).
+    pol_mode = {"dark": 1, "bright": -1}.get(cfg.polarity, 0)
+    noise, pol, m, at_limit, g = profile_kernel.edge_samples_kernel(
+        samples, t_in, h_int, search, ew, bool(cfg.smooth_profiles), pol_mode, int(polarity_hint), noise is not None,
+        math.nan if noise is None else float(noise))
+    # the logarithms and the exponential of the Gaussian fit in numpy (its SIMD code, not the
+    # C library's: profile_kernel's docstring)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fit = profile_kernel.gauss_exponent_kernel(np.log(g))
+        exp_fit = np.exp(fit[3])
     exp_w = 2.0 * half_w
-    status[ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)] |= ST_WIDTH
-    status[ok & ~(asym <= cfg.max_edge_asymmetry)] |= ST_ASYMMETRIC
-    status[ok & ~(spread <= cfg.max_edge_spread_px)] |= ST_BLURRED
-    status[ok & at_limit] |= ST_SEARCH_LIMIT
-    return _Profiles(offset, width_m, status, snr, spread, noise, pol)
+    offset, width_m, status, snr, spread = profile_kernel.edge_tests_kernel(
+        g, fit, exp_fit, m, reach, at_limit, t_in, exp_w, cfg.width_tolerance * exp_w, noise,
+        float(cfg.min_edge_snr), float(cfg.max_edge_asymmetry), float(cfg.max_edge_spread_px),
+        (ST_OUT_OF_FRAME, ST_NO_EDGES, ST_WIDTH, ST_ASYMMETRIC, ST_BLURRED, ST_SEARCH_LIMIT))
+    return _Profiles(offset, width_m, status, snr, spread, noise, int(pol))
 
 
 def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfig) -> tuple[np.ndarray, float]:
