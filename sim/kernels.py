@@ -264,6 +264,19 @@ def column_windows_kernel(ea, eb, width, height, ns, centre, values, iso, with_v
 
 
 @njit(cache=True, nogil=True)
+def _above_edge(e, c, r, lo, k, w32, v32, area_w, above_w, with_values):
+    """(part of the cell in image row r, column c above edge e, the value integral over that
+    part), float32: the whole cell (w32, v32) above the edge's window, the window's cell, or
+    nothing below it."""
+    i = r - lo[e, c]
+    if i < 0:
+        return w32, v32
+    if i < k:
+        return np.float32(area_w[e, c, i]), (np.float32(above_w[e, c, i]) if with_values else np.float32(0.0))
+    return np.float32(0.0), np.float32(0.0)
+
+
+@njit(cache=True, nogil=True)
 def assemble_kernel(height, k, lo, wsum, area_w, separate, above_w, base, grad, with_values):
     """:meth:`sim.optics.ColumnWindows.coverage`'s arrays: the covered fraction of each cell
     of the band's bounding box, rows cropped to the image, and with values the integral
@@ -317,30 +330,10 @@ def assemble_kernel(height, k, lo, wsum, area_w, separate, above_w, base, grad, 
         for c in range(ncol):
             w32 = np.float32(wsum[c])
             for r in range(top, top + out_rows):
-                a = np.float32(0.0)
-                b = np.float32(0.0)
-                ia = np.float32(0.0)
-                ib = np.float32(0.0)
                 if with_values:
                     v32 = np.float32(base[c] + grad[c] * np.float64(r))
-                i = r - lo[0, c]
-                if i < 0:
-                    a = w32
-                    if with_values:
-                        ia = v32
-                elif i < k:
-                    a = np.float32(area_w[0, c, i])
-                    if with_values:
-                        ia = np.float32(above_w[0, c, i])
-                i = r - lo[1, c]
-                if i < 0:
-                    b = w32
-                    if with_values:
-                        ib = v32
-                elif i < k:
-                    b = np.float32(area_w[1, c, i])
-                    if with_values:
-                        ib = np.float32(above_w[1, c, i])
+                a, ia = _above_edge(0, c, r, lo, k, w32, v32, area_w, above_w, with_values)
+                b, ib = _above_edge(1, c, r, lo, k, w32, v32, area_w, above_w, with_values)
                 cov[r - top, c] = b - a
                 if with_values:
                     weighted[r - top, c] = ib - ia
