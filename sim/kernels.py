@@ -365,8 +365,10 @@ def warm_up() -> float:
     eb = ea + np.array([0.0, 2.0])
     res = column_windows_kernel(ea, eb, 4, 6, 2, 0.5 * (ea + eb), np.array([1.0, 2.0]), np.zeros(2), True)
     assemble_kernel(6, res[2], res[3], res[4], res[5], res[6], res[7], res[8], res[9], True)
-    tab = np.array([0.0, 1.0, 2.0])
     dtab = np.array([1.0, 1.0, 0.0])
-    for x, dtype in ((np.zeros(2), np.float64), (np.zeros(2, np.float32), np.float32), (np.zeros(2), np.float32)):
-        lut_kernel(x, 0.0, 1.0, tab, dtab, np.empty(2, dtype))
+    read_only = np.array([0.0, 1.0, 2.0])
+    read_only.setflags(write=False)  # the forward radiance table is read-only (a distinct numba type)
+    for tab in (read_only, read_only.copy()):
+        for x, dtype in ((np.zeros(2), np.float64), (np.zeros(2, np.float32), np.float32), (np.zeros(2), np.float32)):
+            lut_kernel(x, 0.0, 1.0, tab, dtab, np.empty(2, dtype))
     return time.perf_counter() - t0

@@ -355,3 +355,26 @@ def test_radiance_tables_lookup_is_bit_identical_to_numpy(in_dtype, out_dtype):
             got = _lut(x, *args, dtype=out_dtype)
             assert got.shape == ref.shape and got.dtype == ref.dtype
             assert np.array_equal(got, ref)
+
+
+def test_warm_up_compiles_what_the_rig_renders_with():
+    """After warm_up (which a rendering SimRig calls when built) the frames of the default
+    scene, a lit mask and motion included, need no further compilation: a first compile in
+    the loop's first tick would look like a stalled loop to the watchdog."""
+    from sim import kernels
+    from sim.devices import SimRig
+    from sim.scene import scene_from_mapping
+
+    assert kernels.warm_up() >= 0.0
+    dispatchers = (kernels.column_windows_kernel, kernels.assemble_kernel, kernels.lut_kernel)
+    compiled = [len(k.signatures) for k in dispatchers]
+    rig = SimRig(scene_from_mapping({}, "warm-up"))
+    rig.clock.sleep_until(0.3)
+    image = np.zeros((1080, 1920), np.uint8)
+    image[400:700, 300:1600] = 255
+    rig.projector.show(image, 0.1)
+    for k in range(1, 6):
+        rig.clock.sleep_until(0.3 + k / 9.0)
+        assert rig.visible.latest(0.2).image.shape == (1080, 1920)
+        assert rig.thermal.latest(0.2).temp_c.shape == (120, 160)
+    assert [len(k.signatures) for k in dispatchers] == compiled
