@@ -41,6 +41,7 @@ import numpy as np
 
 from labctl.geometry import PlaneCamera
 from sim.irradiance import lit_box
+from sim.kernels import fill_canvas_kernel
 from sim.optics import (  # the underscored ones: the public functions without re-checking the stations
     DEFAULT_APPARENT_WIDTH_MM,
     ClampBlock,
@@ -333,7 +334,7 @@ class VisibleRenderer:
         self._proj_owner = None
         self._proj_box = (slice(0, 0), slice(0, 0))
         self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage (see _fill_canvas)
-        self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())
+        self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), np.zeros(0, np.int64))  # + end columns
         self._canvas_cells = np.zeros(0, np.int64)
         self._canvas_dirty: list[tuple[int, int, int, int]] = []
         self._frame_pool: list[np.ndarray] = []
@@ -660,7 +661,8 @@ class VisibleRenderer:
         region.
 
         The canvas keeps the last band drawn from edge windows: per column the rows between
-        its windows (``_canvas_rows``: first and end row, the value of the two end columns)
+        its windows (``_canvas_rows``: first and end row per column, the end columns narrower
+        than a pixel)
         and its window cells (``_canvas_cells``), zero everywhere else but for the rectangles
         an assembled coverage was copied into (``_canvas_dirty``). A band from windows then
         changes only the cells that differ: the rows between the windows that were not or
@@ -669,15 +671,15 @@ class VisibleRenderer:
         is copied over the blocks."""
         canvas = self._canvas
         flat_canvas = canvas.reshape(-1)
-        h, w = self.camera.shape
+        w = self.camera.shape[1]
         for r0, r1, c0, c1 in self._canvas_dirty:
             canvas[r0:r1, c0:c1] = 0.0
         self._canvas_dirty = []
-        flat_canvas[self._canvas_cells] = 0.0
         first0, end0, ends0 = self._canvas_rows
         if isinstance(band, Coverage):
+            flat_canvas[self._canvas_cells] = 0.0
             flat_canvas[_runs_flat(first0, end0, w)] = 0.0
-            self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())
+            self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), np.zeros(0, np.int64))
             self._canvas_cells = np.zeros(0, np.int64)
             cov = band.cov
             for r0, r1, c0, c1, _, _ in blocks:
@@ -687,47 +689,14 @@ class VisibleRenderer:
                     canvas[a0:a1, b0:b1] = cov[a0 - band.row0 : a1 - band.row0, b0 - band.col0 : b1 - band.col0]
                     self._canvas_dirty.append((a0, a1, b0, b1))
             return
-        # Rows strictly between the two edges' windows are fully covered (the end columns by
-        # their width inside the band's square-cut ends).
-        lo, k, j0, n = band.lo, band.k, band.col0, band.ncol
-        wsum = band.wsum
-        first1 = np.zeros(w, dtype=np.int64)
-        end1 = np.zeros(w, dtype=np.int64)
-        np.clip(lo[0] + k, 0, h, out=first1[j0 : j0 + n])
-        np.clip(lo[1], 0, h, out=end1[j0 : j0 + n])
-        np.maximum(end1, first1, out=end1)
-        ends1 = tuple((j0 + j, np.float32(wsum[j])) for j in sorted({0, n - 1}) if wsum[j] < 1.0 - 1e-12)
-        # columns rewritten whole: the end columns, this frame's and the last one's
-        special = sorted({c for c, _ in ends0} | {c for c, _ in ends1})
-        for c in special:
-            canvas[first0[c] : end0[c], c] = 0.0
-        f0, e0, f1, e1 = first0.copy(), end0.copy(), first1.copy(), end1.copy()
-        f0[special] = e0[special] = f1[special] = e1[special] = 0
-        # the rows that stop being covered, then those that start to be
-        flat_canvas[_runs_flat(f0, np.minimum(e0, f1), w)] = 0.0
-        flat_canvas[_runs_flat(np.maximum(f0, e1), e0, w)] = 0.0
-        flat_canvas[_runs_flat(f1, np.minimum(e1, f0), w)] = 1.0
-        flat_canvas[_runs_flat(np.maximum(f1, e0), e1, w)] = 1.0
-        values = dict(ends1)
-        for c in special:
-            canvas[first1[c] : end1[c], c] = values.get(c, np.float32(1.0))
-        # The windows: the upper edge's cells are covered but for their part above it, the
-        # lower edge's by their part above it (flat indices into the canvas, both edges at once).
-        vals = np.empty(band.area_w.shape)
-        np.subtract(wsum[:, None], band.area_w[0], out=vals[0])
-        vals[1] = band.area_w[1]
-        cells_r = lo[:, :, None] + np.arange(k)
-        flat = cells_r * w
-        flat += (j0 + np.arange(n))[:, None]
-        if int(lo.min()) >= 0 and int(lo.max()) + k <= h:
-            flat = flat.reshape(-1)
-            flat_canvas[flat] = vals.reshape(-1)
-        else:
-            ok = (cells_r >= 0) & (cells_r < h)
-            flat = flat[ok]
-            flat_canvas[flat] = vals[ok]
+        # Edge windows: the rows strictly between them are fully covered (the end columns
+        # by their width inside the band's square-cut ends), the upper edge's window cells
+        # but for their part above it, the lower edge's by their part above it; only the
+        # cells that change are written (sim.kernels.fill_canvas_kernel).
+        first1, end1, ends1, _, cells = fill_canvas_kernel(
+            canvas, self._canvas_cells, first0, end0, ends0, band.lo, band.k, band.col0, band.wsum, band.area_w)
         self._canvas_rows = (first1, end1, ends1)
-        self._canvas_cells = flat
+        self._canvas_cells = cells
 
     def _block(self, r0: int, r1: int, c0: int, c1: int, bc0: int, bc1: int, strip: bool, stray) -> np.ndarray:
         """Expected DN over rows r0..r1, columns bc0..bc1, from the strip (its coverage in the

@@ -17,6 +17,7 @@ import pytest
 
 from sim.optics import ColumnWindows, Coverage, _column_windows, band_coverage
 from sim.render_thermal import _lut, _radiance_tables
+from sim.render_visible import VisibleRenderer, VisibleSettings, _runs_flat
 
 
 def _sum_sub_columns(a: np.ndarray) -> np.ndarray:
@@ -378,3 +379,122 @@ def test_warm_up_compiles_what_the_rig_renders_with():
         assert rig.visible.latest(0.2).image.shape == (1080, 1920)
         assert rig.thermal.latest(0.2).temp_c.shape == (120, 160)
     assert [len(k.signatures) for k in dispatchers] == compiled
+
+
+# -- the visible renderer's coverage canvas -------------------------------------------------
+
+
+class _NumpyCanvasRenderer(VisibleRenderer):
+    """The visible renderer with its canvas updated by the numpy code the kernel replaced."""
+
+    def _fill_canvas(self, band, blocks) -> None:
+        """VisibleRenderer._fill_canvas in numpy (sim/render_visible.py before the kernel), verbatim."""
+        canvas = self._canvas
+        flat_canvas = canvas.reshape(-1)
+        h, w = self.camera.shape
+        for r0, r1, c0, c1 in self._canvas_dirty:
+            canvas[r0:r1, c0:c1] = 0.0
+        self._canvas_dirty = []
+        flat_canvas[self._canvas_cells] = 0.0
+        first0, end0, ends0 = self._canvas_rows
+        if isinstance(band, Coverage):
+            flat_canvas[_runs_flat(first0, end0, w)] = 0.0
+            self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())
+            self._canvas_cells = np.zeros(0, np.int64)
+            cov = band.cov
+            for r0, r1, c0, c1, _, _ in blocks:
+                a0, a1 = max(r0, band.row0), min(r1, band.row0 + cov.shape[0])
+                b0, b1 = max(c0, band.col0), min(c1, band.col0 + cov.shape[1])
+                if a1 > a0 and b1 > b0:
+                    canvas[a0:a1, b0:b1] = cov[a0 - band.row0 : a1 - band.row0, b0 - band.col0 : b1 - band.col0]
+                    self._canvas_dirty.append((a0, a1, b0, b1))
+            return
+        # Rows strictly between the two edges' windows are fully covered (the end columns by
+        # their width inside the band's square-cut ends).
+        lo, k, j0, n = band.lo, band.k, band.col0, band.ncol
+        wsum = band.wsum
+        first1 = np.zeros(w, dtype=np.int64)
+        end1 = np.zeros(w, dtype=np.int64)
+        np.clip(lo[0] + k, 0, h, out=first1[j0 : j0 + n])
+        np.clip(lo[1], 0, h, out=end1[j0 : j0 + n])
+        np.maximum(end1, first1, out=end1)
+        ends1 = tuple((j0 + j, np.float32(wsum[j])) for j in sorted({0, n - 1}) if wsum[j] < 1.0 - 1e-12)
+        # columns rewritten whole: the end columns, this frame's and the last one's
+        special = sorted({c for c, _ in ends0} | {c for c, _ in ends1})
+        for c in special:
+            canvas[first0[c] : end0[c], c] = 0.0
+        f0, e0, f1, e1 = first0.copy(), end0.copy(), first1.copy(), end1.copy()
+        f0[special] = e0[special] = f1[special] = e1[special] = 0
+        # the rows that stop being covered, then those that start to be
+        flat_canvas[_runs_flat(f0, np.minimum(e0, f1), w)] = 0.0
+        flat_canvas[_runs_flat(np.maximum(f0, e1), e0, w)] = 0.0
+        flat_canvas[_runs_flat(f1, np.minimum(e1, f0), w)] = 1.0
+        flat_canvas[_runs_flat(np.maximum(f1, e0), e1, w)] = 1.0
+        values = dict(ends1)
+        for c in special:
+            canvas[first1[c] : end1[c], c] = values.get(c, np.float32(1.0))
+        # The windows: the upper edge's cells are covered but for their part above it, the
+        # lower edge's by their part above it (flat indices into the canvas, both edges at once).
+        vals = np.empty(band.area_w.shape)
+        np.subtract(wsum[:, None], band.area_w[0], out=vals[0])
+        vals[1] = band.area_w[1]
+        cells_r = lo[:, :, None] + np.arange(k)
+        flat = cells_r * w
+        flat += (j0 + np.arange(n))[:, None]
+        if int(lo.min()) >= 0 and int(lo.max()) + k <= h:
+            flat = flat.reshape(-1)
+            flat_canvas[flat] = vals.reshape(-1)
+        else:
+            ok = (cells_r >= 0) & (cells_r < h)
+            flat = flat[ok]
+            flat_canvas[flat] = vals[ok]
+        self._canvas_rows = (first1, end1, ends1)
+        self._canvas_cells = flat
+
+
+
+def test_canvas_updates_are_bit_identical_to_numpy():
+    """A sequence of frames through both renderers: an arch rising slowly (edge windows,
+    incremental updates), jumps of many rows without motion blur (windows again), the strip's
+    ends moving by whole columns, a fast snap (motion blur: assembled coverages) and back,
+    with and without the projector's stray light: every frame and the canvas after it equal
+    bit for bit."""
+    from sim.optics import default_rig_optics
+
+    rig = default_rig_optics()
+    settings = VisibleSettings()
+    new = VisibleRenderer(rig.visible, rig.clamps, settings, rig.projector)
+    ref = _NumpyCanvasRenderer(rig.visible, rig.clamps, settings, rig.projector)
+    s = np.linspace(-0.5, 0.5, 201)
+
+    def stations(height_mm, span=0.988, shift_mm=0.0):
+        x = 40.0 * (s + 0.5) * span + shift_mm
+        return np.stack([x, height_mm * np.cos(np.pi * s) ** 2], axis=1)
+
+    # (height mm, span, shift mm, blurred from the previous frame)
+    frames = [(h, 0.988, 0.0, True) for h in np.linspace(2.70, 2.80, 6)]
+    frames += [(2.4, 0.988, 0.0, False), (1.6, 0.985, 0.05, False), (2.8, 0.99, -0.07, False),
+               (2.75, 0.97, 0.3, False), (2.76, 0.97, 0.3, True), (2.76, 0.99, -0.07, False)]
+    frames += [(2.0, 0.988, 0.0, True), (0.5, 0.988, 0.0, True), (-1.5, 0.988, 0.0, True), (-2.6, 0.988, 0.0, True)]
+    frames += [(h, 0.988, 0.0, True) for h in np.linspace(-2.70, -2.75, 4)] + [(-2.2, 0.98, 0.1, False)]
+    light = np.zeros((1080, 1920), np.uint8)
+    light[380:720, 500:1400] = 120
+    light.setflags(write=False)
+    prev = None
+    paths = {"windows": 0, "jumps": 0, "end columns moved": 0}
+    last_ends = None
+    for k, (hgt, span, shift, blurred) in enumerate(frames):
+        cur = stations(hgt, span, shift)
+        image = light if k % 3 else None
+        a = new.render(cur, np.random.default_rng(k), prev if blurred else None, image)
+        b = ref.render(cur, np.random.default_rng(k), prev if blurred else None, image)
+        assert np.array_equal(a, b), k
+        assert np.array_equal(new._canvas, ref._canvas), k
+        if new._canvas_cells.size:
+            paths["windows"] += 1
+            paths["jumps"] += int(not blurred)
+            ends = tuple(new._canvas_rows[2])
+            paths["end columns moved"] += int(last_ends is not None and ends != last_ends)
+            last_ends = ends
+        prev = cur
+    assert min(paths.values()) >= 3, paths  # each path ran (and the coverage path during the snap)
