@@ -28,9 +28,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["column_windows_kernel", "assemble_kernel", "lut_kernel", "fill_canvas_kernel", "warm_up", "TOO_TALL"]
+__all__ = ["column_windows_kernel", "assemble_kernel", "lut_kernel", "fill_canvas_kernel", "warm_up", "MISSES",
+           "TOO_TALL"]
 
-#: ``column_windows_kernel``'s ``status`` when the band spans too many rows (32767 or more)
+#: ``column_windows_kernel``'s ``status``: the band misses the image's columns
+MISSES = 1
+#: ``column_windows_kernel``'s ``status``: the band spans too many rows (32767 or more)
 TOO_TALL = 2
 
 
@@ -87,7 +90,7 @@ def column_windows_kernel(ea, eb, width, height, ns, centre, values, iso, with_v
     isoline slopes ``iso`` (m,)).
 
     Returns (status, j0, k, lo, wsum, area_w, separate, above_w, base, grad): status 0 ok,
-    1 the band misses the image's columns, TOO_TALL the band spans 32767 rows or more; the
+    MISSES the band misses the image's columns, TOO_TALL it spans 32767 rows or more; the
     rest as :class:`sim.optics.ColumnWindows` (lo (2, ncol) int64, wsum (ncol,), area_w and
     above_w (2, ncol, k), base and grad (ncol,); the value arrays empty without values).
     """
@@ -96,7 +99,7 @@ def column_windows_kernel(ea, eb, width, height, ns, centre, values, iso, with_v
     u_lo = max(ea[0, 0], eb[0, 0], -0.5)
     u_hi = min(ea[ea.shape[0] - 1, 0], eb[eb.shape[0] - 1, 0], width - 0.5)
     if not u_hi > u_lo:
-        return 1, 0, 0, np.empty((2, 0), np.int64), empty1, empty3, False, empty3, empty1, empty1
+        return MISSES, 0, 0, np.empty((2, 0), np.int64), empty1, empty3, False, empty3, empty1, empty1
     j0 = int(np.floor(u_lo + 0.5))
     j1 = min(int(np.floor(u_hi + 0.5)), width - 1)
     if u_hi <= j1 - 0.5:
@@ -167,7 +170,14 @@ def column_windows_kernel(ea, eb, width, height, ns, centre, values, iso, with_v
     wsum = np.empty(ncol)
     for c in range(ncol):
         wsum[c] = _reduce_sum(w, c * ns, ns)
-    # value coefficients per sub-column (and edge): the Horner coefficients times the width
+    # The value integral over the part of a window cell above its edge, times the
+    # sub-column's width, is w [G(y) - G(y + 1)] with G = A phi + g psi + gu w omega and
+    # A(y) = val + g (y - v_mid) (the cell's top row line y; sim.optics._column_windows).
+    # In p and s, with a0 = val + g (max(E0, E1) - v_mid) and h = gu w sign(d),
+    # G = s (p (a0 + h / 2 - g p / 2) + s (-|d| (a0 / 2 + h / 4) - h p / 2 + s |d| (g |d| / 6 + h / 3))),
+    # evaluated by Horner's rule with the coefficients (times w) c2 per sub-column and c1, c3,
+    # c4, c5 per sub-column and edge (coef[e, 0..3]);
+    # the value is constant along the projected isolines (du/dv = q), whence g and gu.
     if with_values:
         cu = centre[:, 0]
         val_b = np.empty(nb)
@@ -365,12 +375,12 @@ def warm_up() -> float:
     eb = ea + np.array([0.0, 2.0])
     res = column_windows_kernel(ea, eb, 4, 6, 2, 0.5 * (ea + eb), np.array([1.0, 2.0]), np.zeros(2), True)
     assemble_kernel(6, res[2], res[3], res[4], res[5], res[6], res[7], res[8], res[9], True)
+    tab = np.array([0.0, 1.0, 2.0])
     dtab = np.array([1.0, 1.0, 0.0])
-    read_only = np.array([0.0, 1.0, 2.0])
-    read_only.setflags(write=False)  # the forward radiance table is read-only (a distinct numba type)
-    for tab in (read_only, read_only.copy()):
-        for x, dtype in ((np.zeros(2), np.float64), (np.zeros(2, np.float32), np.float32), (np.zeros(2), np.float32)):
-            lut_kernel(x, 0.0, 1.0, tab, dtab, np.empty(2, dtype))
+    for t in (tab, dtab):  # the radiance tables are read-only (sim.render_thermal): a distinct numba type
+        t.setflags(write=False)
+    for x, dtype in ((np.zeros(2), np.float64), (np.zeros(2, np.float32), np.float32), (np.zeros(2), np.float32)):
+        lut_kernel(x, 0.0, 1.0, tab, dtab, np.empty(2, dtype))
     canvas = np.zeros((6, 4), np.float32)
     no_cells = np.zeros(0, np.int64)
     rows = np.zeros(4, np.int64)

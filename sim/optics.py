@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from labctl.geometry import BrownConrady, Homography, PlaneCamera, as_points
-from sim.kernels import TOO_TALL, assemble_kernel, column_windows_kernel
+from sim.kernels import MISSES, TOO_TALL, assemble_kernel, column_windows_kernel
 
 __all__ = [
     "CameraPose",
@@ -544,7 +544,7 @@ def _column_windows(
     status, j0, k, lo, wsum, area_w, separate, above_w, base, grad = column_windows_kernel(
         np.ascontiguousarray(ea, dtype=np.float64), np.ascontiguousarray(eb, dtype=np.float64), int(width),
         int(height), int(n_sub), centre, values, iso, with_values)
-    if status == 1:
+    if status == MISSES:
         return None
     if status == TOO_TALL:
         rows = int(lo.max()) + k - int(lo[0].min())

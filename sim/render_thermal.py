@@ -69,8 +69,11 @@ def _radiance_tables(band_um: tuple[float, float]):
     temp_c, band = radiance_table(tuple(float(b) for b in band_um))  # the camera model perception inverts
     grid = np.linspace(band[0], band[-1], 1 << 17)
     t_of_l = np.interp(grid, band, temp_c)
-    return (_T_MIN_C, 1.0 / _T_STEP_K, band, np.append(np.diff(band), 0.0),
-            grid[0], 1.0 / (grid[1] - grid[0]), t_of_l, np.append(np.diff(t_of_l), 0.0))
+    tables = (band, np.append(np.diff(band), 0.0), t_of_l, np.append(np.diff(t_of_l), 0.0))
+    for tab in tables:  # shared by every caller of the cache (and one array type for the kernel)
+        tab.setflags(write=False)
+    l_tab, dl_tab, t_tab, dt_tab = tables
+    return (_T_MIN_C, 1.0 / _T_STEP_K, l_tab, dl_tab, grid[0], 1.0 / (grid[1] - grid[0]), t_tab, dt_tab)
 
 
 def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray, dtype=np.float64) -> np.ndarray:
