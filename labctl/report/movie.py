@@ -1,6 +1,6 @@
-"""An MP4 of the visible frames the loop used, with what it saw and did drawn on them.
+"""An MP4 of the frames the loop used, with what it saw and did drawn on them.
 
-Each movie frame is one tick's visible frame (mono, shown in grey) with
+Each movie frame is one tick: on the left its visible frame (mono, shown in grey) with
 
 - the tracked centreline (``track_xy_px``) through the valid stations, in green; stations
   not valid that tick as red dots;
@@ -9,20 +9,27 @@ Each movie frame is one tick's visible frame (mono, shown in grey) with
   (:func:`labctl.mask.band_edges` across the tracked strip width) but in visible pixels, so
   it is exact whatever the visible->projector registration;
 - the recorded projector image (the ``mask`` stream, in projector pixels) as a small inset
-  in the top right corner;
-- a text line: loop time, alpha, centre height, and the interlocks when any is active.
+  in the top right corner, labelled "projector mask";
+- a text line: loop time, alpha, centre height, and the interlocks when any is active;
 
-Frames are written with ``cv2.VideoWriter`` (fourcc 'mp4v'); if that cannot open or writes
-nothing (no MP4 encoder in this OpenCV build), the frames are written as a PNG sequence
-instead, with a warning. ``movie.csv`` beside the movie maps movie frames to ticks.
-Frames wider than ``max_width_px`` are scaled down; odd sizes are padded by one pixel (MPEG-4
-needs even sizes).
+on the right, when the session recorded it, the tick's thermal frame (deg C, the inferno
+colour map over fixed limits for the whole movie, printed on the panel with a colour bar),
+scaled to the visible frame's height and marked "FFC" on ticks whose thermal frame was
+frozen by the camera's flat-field correction.
+
+The file is H.264 (libx264 through PyAV, the ``report`` extra), yuv420p with even
+dimensions, and its index (the ``moov`` atom) before the data (``movflags +faststart``), so
+browsers play it and can start before the whole file has arrived. Without PyAV or its
+H.264 encoder the frames are written as a PNG sequence instead, with a warning.
+``movie.csv`` beside the movie maps movie frames to ticks. Frames wider than
+``max_width_px`` are scaled down; odd sizes are padded by one pixel.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Callable
 
@@ -35,13 +42,19 @@ from labctl.report.data import SessionData
 from labctl.report.figures import write_csv
 from labctl.safety import reasons_from_bits
 
-FOURCC = "mp4v"
+CODEC = "libx264"
+PIX_FMT = "yuv420p"
+#: libx264's constant-rate factor (23 is its default) and speed preset
+X264_OPTIONS = {"crf": "23", "preset": "veryfast"}
 MOVIE_NAME = "movie.mp4"
 SEQUENCE_DIR = "movie_frames"
 CENTRELINE_BGR = (60, 220, 60)
 INVALID_BGR = (40, 40, 230)
 LIT_BGR = (0, 165, 255)
 LIT_OPACITY = 0.6
+LABEL_BGR = (230, 230, 230)
+#: thermal frames sampled (evenly over the movie) to fix the colour limits
+THERMAL_LIMIT_SAMPLES = 24
 
 
 @dataclass(frozen=True)
@@ -52,6 +65,7 @@ class MovieResult:
     n_frames: frames written. size_wh: (width, height) px. fps: frame rate (1 / the median tick
     period: real time when every tick is shown). stride: every stride-th tick with a frame is
     shown. ticks: (n_frames,) the tick of each movie frame. warning: "" or what went wrong.
+    thermal_limits_c: the thermal panel's colour limits (lo, hi) in deg C, None without one.
     """
 
     path: Path
@@ -62,6 +76,22 @@ class MovieResult:
     stride: int
     ticks: np.ndarray
     warning: str = ""
+    thermal_limits_c: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the panels go on a movie frame.
+
+    scale: visible px -> movie px. visible_wh: the scaled visible panel (at x = 0).
+    thermal_wh: the thermal panel (at x = visible_wh[0]; (0, 0) without one), as tall as the
+    visible panel. size_wh: the whole frame, both sides even (yuv420p needs it).
+    """
+
+    scale: float
+    visible_wh: tuple[int, int]
+    thermal_wh: tuple[int, int]
+    size_wh: tuple[int, int]
 
 
 def movie_ticks(data: SessionData, frame_of_tick: np.ndarray, max_frames: int | None) -> tuple[np.ndarray, int]:
@@ -73,12 +103,25 @@ def movie_ticks(data: SessionData, frame_of_tick: np.ndarray, max_frames: int | 
     return usable[::stride], stride
 
 
-def movie_size(frame_hw: tuple[int, int], max_width_px: int) -> tuple[float, tuple[int, int]]:
-    """(scale, (width, height)) of the movie for visible frames of (height, width)."""
-    h, w = frame_hw
-    scale = min(1.0, max_width_px / w) if max_width_px else 1.0
+def movie_layout(visible_hw: tuple[int, int], max_width_px: int,
+                 thermal_hw: tuple[int, int] | None = None) -> Layout:
+    """The layout of movie frames for visible frames of (height, width) and, if given,
+    thermal frames of (height, width) beside them at the same height; the whole frame is
+    scaled down to at most ``max_width_px`` wide (0: no limit)."""
+    h, w = visible_hw
+    tw_unscaled = 0.0 if thermal_hw is None else thermal_hw[1] * h / thermal_hw[0]
+    total = w + tw_unscaled
+    scale = min(1.0, max_width_px / total) if max_width_px else 1.0
     sw, sh = max(2, round(w * scale)), max(2, round(h * scale))
-    return scale, (sw + sw % 2, sh + sh % 2)
+    tw = round(tw_unscaled * scale) if thermal_hw is not None else 0
+    width, height = sw + tw, sh
+    return Layout(scale, (sw, sh), (tw, sh) if tw else (0, 0), (width + width % 2, height + height % 2))
+
+
+def movie_size(frame_hw: tuple[int, int], max_width_px: int) -> tuple[float, tuple[int, int]]:
+    """(scale, (width, height)) of a movie of visible frames of (height, width) alone."""
+    lay = movie_layout(frame_hw, max_width_px)
+    return lay.scale, lay.size_wh
 
 
 def _to_bgr(image: np.ndarray) -> np.ndarray:
@@ -133,6 +176,7 @@ def draw_overlay(image: np.ndarray, *, xy_px: np.ndarray, valid: np.ndarray, lit
             roi[...] = (roi * 0.3).astype(np.uint8)
             roi[small > 0] = LIT_BGR
             cv2.rectangle(canvas, (x0 - 1, y0 - 1), (x0 + inset_w, y0 + inset_h), (200, 200, 200), 1)
+            _label(canvas, "projector mask", (x0, y0 + inset_h + 2), max(0.3, min(0.5, w / 1600)))
     if text:
         font, font_scale = cv2.FONT_HERSHEY_SIMPLEX, max(0.3, min(0.6, w / 1600))
         sizes = [cv2.getTextSize(line, font, font_scale, 1) for line in text]
@@ -145,6 +189,57 @@ def draw_overlay(image: np.ndarray, *, xy_px: np.ndarray, valid: np.ndarray, lit
             y = y0 + (i + 1) * line_h - sizes[i][1] - 1
             cv2.putText(canvas, line, (3, y), font, font_scale, (255, 255, 255), 1, cv2.LINE_AA)
     return canvas
+
+
+def _label(canvas: np.ndarray, text: str, xy_top_left: tuple[int, int], font_scale: float) -> tuple[int, int]:
+    """Write ``text`` with its top left at xy on a darkened box (readable on any image);
+    returns the box's (width, height) px."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (tw, th), base = cv2.getTextSize(text, font, font_scale, 1)
+    x, y = xy_top_left
+    x = max(0, min(x, canvas.shape[1] - tw - 4))
+    roi = canvas[max(0, y):min(canvas.shape[0], y + th + base + 4), x:min(canvas.shape[1], x + tw + 4)]
+    roi[...] = (roi * 0.35).astype(np.uint8)
+    cv2.putText(canvas, text, (x + 2, y + th + 2), font, font_scale, LABEL_BGR, 1, cv2.LINE_AA)
+    return tw + 4, th + base + 4
+
+
+def thermal_limits(r: SessionReader, frame_of_tick: np.ndarray, n_frames: int) -> tuple[float, float]:
+    """Colour limits (lo, hi) in deg C of the thermal panel, fixed for the whole movie: the
+    0.5th and 99.9th percentiles of THERMAL_LIMIT_SAMPLES frames spread over the ticks."""
+    used = frame_of_tick[(frame_of_tick >= 0) & (frame_of_tick < n_frames)]
+    if used.size == 0:
+        return 0.0, 1.0
+    pick = np.unique(used[np.linspace(0, used.size - 1, min(THERMAL_LIMIT_SAMPLES, used.size)).astype(int)])
+    values = np.concatenate([np.asarray(r.frame("thermal", int(i)).image, dtype=np.float32).ravel() for i in pick])
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return 0.0, 1.0
+    lo, hi = (float(v) for v in np.percentile(values, [0.5, 99.9]))
+    return (lo, hi) if hi > lo else (lo - 0.5, lo + 0.5)
+
+
+def draw_thermal(image: np.ndarray, panel_wh: tuple[int, int], limits_c: tuple[float, float],
+                 frozen: bool) -> np.ndarray:
+    """The (h, w, 3) BGR thermal panel: the (H, W) thermal frame in deg C scaled to panel_wh,
+    coloured with inferno between limits_c, with a colour bar and its limits, and "FFC" when
+    the camera's flat-field correction froze the frame."""
+    w, h = panel_wh
+    lo, hi = limits_c
+    t = np.nan_to_num(np.asarray(image, dtype=np.float32), nan=lo)
+    grey = np.clip((t - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
+    grey = cv2.resize(grey, (w, h), interpolation=cv2.INTER_AREA if w < image.shape[1] else cv2.INTER_NEAREST)
+    panel = cv2.applyColorMap(grey, cv2.COLORMAP_INFERNO)
+    fs = max(0.3, min(0.5, w / 900))
+    _bw, bh = _label(panel, f"thermal {lo:.0f} - {hi:.0f} C", (2, 2), fs)
+    bar_w, bar_h = max(16, w // 4), max(3, h // 60)
+    ramp = np.linspace(0, 255, bar_w).astype(np.uint8)[None, :].repeat(bar_h, axis=0)
+    y0 = 2 + bh + 2
+    if y0 + bar_h < h and bar_w + 4 < w:
+        panel[y0:y0 + bar_h, 4:4 + bar_w] = cv2.applyColorMap(ramp, cv2.COLORMAP_INFERNO)
+    if frozen:
+        _label(panel, "FFC: frame frozen", (2, h - bh - 4), fs)
+    return panel
 
 
 def _tick_text(data: SessionData, k: int, stride: int, narrow: bool) -> list[str]:
@@ -161,40 +256,88 @@ def _tick_text(data: SessionData, k: int, stride: int, narrow: bool) -> list[str
     return lines
 
 
-def open_mp4_writer(path: Path, fps: float, size_wh: tuple[int, int]):
-    """cv2.VideoWriter for an MP4 (fourcc 'mp4v'), or None if it does not open."""
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*FOURCC), float(fps), size_wh)
-    if not writer.isOpened():
-        writer.release()
-        return None
-    return writer
+class H264Writer:
+    """An H.264 MP4 written through PyAV: ``write(bgr_frame)`` each frame, then ``close()``.
+
+    Frames are (h, w, 3) uint8 BGR of size_wh; they are encoded by libx264 as yuv420p at
+    ``fps`` (a constant rate, one frame per tick shown) with the index first (faststart).
+    """
+
+    def __init__(self, path: Path, fps: float, size_wh: tuple[int, int]):
+        import av
+
+        if size_wh[0] % 2 or size_wh[1] % 2:
+            raise ValueError(f"{path}: yuv420p needs even frame sizes, got {size_wh}")
+        self.path = path
+        self._av = av
+        self._c = av.open(str(path), mode="w", container_options={"movflags": "+faststart"})
+        try:
+            self._s = self._c.add_stream(CODEC, rate=Fraction(fps).limit_denominator(1000))
+            self._s.width, self._s.height = size_wh
+            self._s.pix_fmt = PIX_FMT
+            self._s.options = dict(X264_OPTIONS)
+        except BaseException:
+            self._c.close()
+            raise
+        self.n = 0
+
+    def write(self, frame_bgr: np.ndarray) -> None:
+        vf = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(frame_bgr), format="bgr24")
+        for packet in self._s.encode(vf):
+            self._c.mux(packet)
+        self.n += 1
+
+    def close(self) -> None:
+        try:
+            for packet in self._s.encode():  # flush the encoder's delayed frames
+                self._c.mux(packet)
+        finally:
+            self._c.close()
+
+
+def open_mp4_writer(path: Path, fps: float, size_wh: tuple[int, int]) -> tuple[H264Writer | None, str]:
+    """(an :class:`H264Writer`, "") or (None, why not: PyAV missing or without libx264)."""
+    try:
+        import av
+    except ImportError:
+        return None, "PyAV (the 'report' extra: pip install '.[report]') is not installed"
+    try:
+        av.codec.Codec(CODEC, "w")
+    except Exception:  # noqa: BLE001 - PyAV raises its own UnknownCodecError
+        return None, f"this PyAV build has no {CODEC} (H.264) encoder"
+    return H264Writer(path, fps, size_wh), ""
 
 
 def count_video_frames(path: Path) -> int:
-    """Frames a video file holds, read back with cv2.VideoCapture (0 if it does not open)."""
-    cap = cv2.VideoCapture(str(path))
+    """Frames a video file holds, counted by decoding it with PyAV (0 if it does not open)."""
     try:
-        if not cap.isOpened():
-            return 0
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        return max(n, 0)
-    finally:
-        cap.release()
+        import av
+
+        with av.open(str(path)) as c:
+            return sum(1 for _ in c.decode(video=0))
+    except Exception:  # noqa: BLE001 - missing, damaged or not a video
+        return 0
 
 
-def _frames(data: SessionData, r: SessionReader, ticks: np.ndarray, stride: int, scale: float,
-            size: tuple[int, int]):
-    """Yield the overlay frame of each tick in ``ticks`` (BGR, size_wh = size)."""
+def _frames(data: SessionData, r: SessionReader, ticks: np.ndarray, stride: int, lay: Layout,
+            thermal_limits_c: tuple[float, float] | None):
+    """Yield the movie frame of each tick in ``ticks`` (BGR, lay.size_wh): the visible panel
+    with its overlay and, with thermal_limits_c, the thermal panel beside it."""
     fot = r.frame_of_tick("visible")[:data.n_ticks]
     mask_fot = r.frame_of_tick("mask")[:data.n_ticks] if "mask" in r.streams else None
     n_mask = data.intact_frames.get("mask", 0)
+    th_fot = r.frame_of_tick("thermal")[:data.n_ticks] if thermal_limits_c is not None else None
+    n_th = data.intact_frames.get("thermal", 0)
+    frozen_all = data["thermal_frozen"].astype(bool) if data.has("thermal_frozen") else None
     n_st = data.n_stations
     xy_all = data["track_xy_px"] if data.has("track_xy_px") else None
     valid_all = data["track_valid"] if data.has("track_valid") else None
     lit_all = data["lit"] if data.has("lit") else None
     width_all = data["track_width_px"] if data.has("track_width_px") else None
-    narrow = size[0] < 480
+    narrow = lay.visible_wh[0] < 480
+    w, h = lay.size_wh
     last_vis, last_img = -1, None
+    last_th, last_panel = (-1, False), None
     for k in ticks:
         vi = int(fot[k])
         if vi != last_vis:  # a repeated (deduplicated) frame is decoded once
@@ -202,13 +345,26 @@ def _frames(data: SessionData, r: SessionReader, ticks: np.ndarray, stride: int,
         mask = None
         if mask_fot is not None and 0 <= mask_fot[k] < n_mask:
             mask = r.frame("mask", int(mask_fot[k])).image
-        yield draw_overlay(
+        vis = draw_overlay(
             last_img,
             xy_px=xy_all[k] if xy_all is not None else np.zeros((0, 2)),
             valid=valid_all[k] if valid_all is not None else np.ones(n_st, bool),
             lit=lit_all[k] if lit_all is not None else np.zeros(n_st, bool),
             width_px=float(width_all[k]) if width_all is not None else math.nan,
-            scale=scale, size_wh=size, mask=mask, text=_tick_text(data, int(k), stride, narrow))
+            scale=lay.scale, size_wh=lay.visible_wh, mask=mask, text=_tick_text(data, int(k), stride, narrow))
+        if th_fot is None and lay.size_wh == lay.visible_wh:
+            yield vis
+            continue
+        frame = np.zeros((h, w, 3), np.uint8)
+        frame[:vis.shape[0], :vis.shape[1]] = vis
+        if th_fot is not None and 0 <= th_fot[k] < n_th:
+            key = (int(th_fot[k]), bool(frozen_all[k]) if frozen_all is not None else False)
+            if key != last_th:
+                last_panel = draw_thermal(r.frame("thermal", key[0]).image, lay.thermal_wh, thermal_limits_c, key[1])
+                last_th = key
+            x0 = lay.visible_wh[0]
+            frame[:last_panel.shape[0], x0:x0 + last_panel.shape[1]] = last_panel
+        yield frame
 
 
 def _write_sequence(frames, seq_dir: Path, progress: Callable[[int], None] | None) -> int:
@@ -226,7 +382,8 @@ def _write_sequence(frames, seq_dir: Path, progress: Callable[[int], None] | Non
 def render_movie(data: SessionData, out_dir: str | Path, *, max_frames: int | None = None,
                  max_width_px: int = 1280, progress: Callable[[int], None] | None = None,
                  on_start: Callable[[int], None] | None = None) -> MovieResult | None:
-    """Write the movie of the session's visible frames into out_dir (see the module docstring).
+    """Write the movie of the session's visible (and thermal) frames into out_dir (see the
+    module docstring).
 
     max_frames: show at most this many ticks (every stride-th; None: all). max_width_px: scale
     wider frames down to this width. progress: called with 1 after each frame; on_start:
@@ -236,41 +393,39 @@ def render_movie(data: SessionData, out_dir: str | Path, *, max_frames: int | No
     out_dir = Path(out_dir)
     if "visible" not in data.streams or data.intact_frames.get("visible", 0) == 0 or data.n_ticks == 0:
         return None
-    with SessionReader(data.path, live=False) as r:
+    with SessionReader(data.path) as r:
         fot = r.frame_of_tick("visible")[:data.n_ticks]
         ticks, stride = movie_ticks(data, fot, max_frames)
         if ticks.size == 0:
             return None
         if on_start is not None:
             on_start(int(ticks.size))
-        scale, size = movie_size(tuple(data.streams["visible"].shape[:2]), max_width_px)
+        limits = None
+        th = data.streams.get("thermal")
+        if th is not None and th.mode == "tick" and data.intact_frames.get("thermal", 0) > 0 and len(th.shape) == 2:
+            limits = thermal_limits(r, r.frame_of_tick("thermal")[:data.n_ticks], data.intact_frames["thermal"])
+        lay = movie_layout(tuple(data.streams["visible"].shape[:2]), max_width_px,
+                           tuple(th.shape[:2]) if limits is not None else None)
         period = float(np.median(np.diff(data.t_s))) if data.n_ticks > 1 else 0.111
         fps = round(1.0 / period, 3) if period > 0 else 9.0
         mp4, seq_dir = out_dir / MOVIE_NAME, out_dir / SEQUENCE_DIR
-        writer = open_mp4_writer(mp4, fps, size)
+        writer, why = open_mp4_writer(mp4, fps, lay.size_wh)
         warning, kind, path = "", "mp4", mp4
         if writer is None:
-            warning = (f"no MP4 encoder available (cv2.VideoWriter with fourcc '{FOURCC}' did not open): "
-                       f"wrote the movie as PNG frames in {seq_dir}")
-            _write_sequence(_frames(data, r, ticks, stride, scale, size), seq_dir, progress)
+            warning = f"no H.264 encoder ({why}): wrote the movie as PNG frames in {seq_dir}"
+            _write_sequence(_frames(data, r, ticks, stride, lay, limits), seq_dir, progress)
             kind, path = "png-sequence", seq_dir
         else:
             try:
-                for frame in _frames(data, r, ticks, stride, scale, size):
+                for frame in _frames(data, r, ticks, stride, lay, limits):
                     writer.write(frame)
                     if progress is not None:
                         progress(1)
             finally:
-                writer.release()
+                writer.close()
             got = count_video_frames(mp4)
-            if got == 0:
-                mp4.unlink(missing_ok=True)
-                warning = (f"the MP4 encoder ('{FOURCC}') wrote no frames: wrote the movie as PNG frames in "
-                           f"{seq_dir}")
-                _write_sequence(_frames(data, r, ticks, stride, scale, size), seq_dir, None)
-                kind, path = "png-sequence", seq_dir
-            elif got != ticks.size:
+            if got != ticks.size:
                 warning = f"{mp4} holds {got} frames but {ticks.size} were written"
     write_csv(out_dir / "movie.csv", [("frame", np.arange(ticks.size)), ("tick", ticks),
                                       ("t_s", data.t_s[ticks]), ("visible_frame", fot[ticks])])
-    return MovieResult(path, kind, int(ticks.size), size, fps, stride, ticks, warning)
+    return MovieResult(path, kind, int(ticks.size), lay.size_wh, fps, stride, ticks, warning, limits)
