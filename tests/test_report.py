@@ -150,15 +150,14 @@ def test_summary_json_matches_the_session(session, report):
 
 
 def test_movie_has_one_frame_per_tick_at_the_frame_size(session, report):
+    import av
+
     assert report.movie.kind == "mp4" and report.movie.n_frames == session.n_ticks
-    cap = cv2.VideoCapture(str(report.out_dir / "movie.mp4"))
-    assert cap.isOpened()
-    assert (cap.get(cv2.CAP_PROP_FRAME_WIDTH), cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (160, 120)
-    n = 0
-    while cap.read()[0]:
-        n += 1
-    cap.release()
-    assert n == session.n_ticks
+    with av.open(str(report.out_dir / "movie.mp4")) as c:
+        frames = [f for f in c.decode(video=0)]
+    # the visible frame (160 x 120) and the thermal frame (160 x 120) beside it
+    assert {(f.width, f.height) for f in frames} == {(320, 120)}
+    assert len(frames) == session.n_ticks
     index = read_csv(report.out_dir / "movie.csv")
     np.testing.assert_array_equal(index["tick"], np.arange(session.n_ticks))
 
@@ -194,13 +193,13 @@ def test_overlay_draws_the_lit_stations_along_the_centreline_and_the_invalid_one
 
 
 def test_movie_falls_back_to_png_frames_without_an_encoder(session, tmp_path, monkeypatch):
-    monkeypatch.setattr(M, "open_mp4_writer", lambda *a, **k: None)
+    monkeypatch.setitem(sys.modules, "av", None)  # PyAV not installed
     data = load_session(session.path)
     res = M.render_movie(data, tmp_path, max_frames=10)
-    assert res.kind == "png-sequence" and "no MP4 encoder" in res.warning
+    assert res.kind == "png-sequence" and "no H.264 encoder" in res.warning and "'.[report]'" in res.warning
     files = sorted(res.path.glob("frame_*.png"))
     assert len(files) == res.n_frames == len(range(0, session.n_ticks, math.ceil(session.n_ticks / 10)))
-    assert cv2.imread(str(files[0])).shape == (120, 160, 3)
+    assert cv2.imread(str(files[0])).shape == (120, 320, 3)
     assert not (tmp_path / "movie.mp4").exists()
 
 
@@ -327,6 +326,9 @@ def test_movie_size_scales_down_and_pads_to_even():
     assert M.movie_size((1080, 1920), 1280) == (2 / 3, (1280, 720))
     assert M.movie_size((121, 161), 1280) == (1.0, (162, 122))
     assert M.movie_size((120, 160), 0) == (1.0, (160, 120))
+    # with a 640 x 480 thermal frame beside a 1080p one: 1920 + 1440 px scaled to 1280 wide
+    lay = M.movie_layout((1080, 1920), 1280, (480, 640))
+    assert lay.size_wh == (1280, 412) and lay.visible_wh == (731, 411) and lay.thermal_wh == (549, 411)
 
 
 def test_progress_bar_on_a_terminal_counts_to_the_total():
@@ -432,8 +434,12 @@ def test_report_of_a_simulated_session_agrees_with_the_loop(sim_session, tmp_pat
     snaps = read_csv(out / "hysteresis_snaps.csv")
     assert snaps["tick"].astype(int).tolist() == np.flatnonzero(events).tolist()
     assert np.load(out / "kymograph_temp_c.npz")["temp_c"].shape == (s["ticks"], n_st)
+    with SessionReader(path) as r:
+        th_hw = r.streams["thermal"].shape
+    lay = M.movie_layout(vis_hw, 1280, th_hw)
     cap = cv2.VideoCapture(str(out / "movie.mp4"))
     size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
     cap.release()
-    assert size == (vis_hw[1], vis_hw[0])
+    assert size == lay.size_wh and size[0] <= 1280
+    assert lay.visible_wh[1] == lay.thermal_wh[1] == size[1]
     assert M.count_video_frames(out / "movie.mp4") == len(range(0, s["ticks"], math.ceil(s["ticks"] / 20)))

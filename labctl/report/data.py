@@ -20,12 +20,13 @@ import numpy as np
 from labctl.recording import SessionFileError, SessionReader
 from labctl.recording.reader import StreamInfo
 from labctl.safety import REASONS
+from labctl.tick import EVENT_BITS as TICK_EVENT_BITS
 from labctl.tick import STAGES
 
 #: the per-tick fields the report reads (others, e.g. curvature, are left in the file)
 REPORT_FIELDS = (
     "t_loop_s", "t_wall_s", "visible_t_device_s", "visible_counter", "thermal_t_device_s", "thermal_counter",
-    "thermal_frozen", "thermal_fresh", "acquire_ms", "show_ms", "late", "alpha_per_L", "alpha_measured_per_L",
+    "thermal_frozen", "thermal_ffc_state", "thermal_fresh", "acquire_ms", "show_ms", "late", "alpha_per_L", "alpha_measured_per_L",
     "weights", "segment",
     "events", "track_xy_px", "track_valid", "track_quality", "track_found", "track_width_px",
     "centre_height_L", "shape_state", "mode_amplitudes", "temp_c", "temp_valid", "kbar_per_L", "kbar_valid",
@@ -33,8 +34,8 @@ REPORT_FIELDS = (
     *(f"stage_ms_{s}" for s in STAGES),
 )
 
-#: bits of the ``events`` field (labctl.pipeline): bit value -> snap direction
-EVENT_BITS = {1: "down", 2: "up"}
+#: bits of the ``events`` field (labctl.tick.EVENT_BITS): bit value -> (kind, direction)
+EVENT_BITS = {bit: tuple(name.split("-")) for name, bit in TICK_EVENT_BITS.items()}
 
 #: snap heights are medians over at most this many ticks on each side of the event
 SNAP_WINDOW_TICKS = 5
@@ -47,7 +48,8 @@ AGE_TOLERANCE_S = 1e-3
 
 @dataclass(frozen=True)
 class Snap:
-    """One snap the loop detected (an ``events`` bit).
+    """One transition the loop detected (an ``events`` bit): kind "snap" (a fast jump) or
+    "continuous" (a slow crossing, labctl.transitions).
 
     tick: the tick that saw it (row index). t_s: its loop time, s. alpha_per_L: the programme
     amplitude at that tick, 1/L. alpha_measured_per_L: the amplitude the material realised just
@@ -66,6 +68,7 @@ class Snap:
     h_before_L: float
     h_after_L: float
     alpha_measured_per_L: float = math.nan
+    kind: str = "snap"
 
 
 @dataclass
@@ -78,7 +81,10 @@ class SessionData:
     state: "completed" / "aborted" / "failed" (the exit status), "running" or "incomplete"
     (no exit status: crashed or killed). warnings: one line per thing the report could not
     trust or had to assume. streams: {name: StreamInfo}; intact_frames: {stream: readable
-    leading frames}. protocol: the parsed protocol snapshot, or None (protocol_note says why).
+    leading frames}. protocol: the parsed protocol snapshot, or None (protocol_note says why);
+    protocol_file_profiles: indices of its profiles read from files (stood in for, see
+    :func:`_protocol_from_snapshots`). arch: {"eps", "bc", "from"} of the arch that ran (the
+    scene snapshot's, else the protocol's), None without either.
     """
 
     path: Path
@@ -102,6 +108,9 @@ class SessionData:
     protocol: Any = None
     protocol_note: str = ""
     missing_fields: list[str] = field(default_factory=list)
+    protocol_file_profiles: tuple[int, ...] = ()
+    arch: dict[str, Any] | None = None
+    _theory: Any = field(default=None, repr=False)
 
     def has(self, *names: str) -> bool:
         return all(n in self.ticks for n in names)
@@ -122,7 +131,8 @@ class SessionData:
 
     @property
     def crashed(self) -> bool:
-        return self.exit_status is None
+        """No exit status and no live writer: the run crashed or was killed."""
+        return self.exit_status is None and self.state != "running"
 
 
 def _one_line(text: str) -> str:
@@ -142,7 +152,9 @@ def load_session(path: str | Path, decode_frames: bool = False) -> SessionData:
     from labctl.replay import check_session_fields
 
     path = Path(path)
-    with SessionReader(path, live=False) as r:
+    # the reader tells a live writer from a dead one (pid and heartbeat): a running session is
+    # read in SWMR mode, a crashed one through its patched superblock
+    with SessionReader(path) as r:
         check_session_fields(r)
         warnings: list[str] = []
         n = r.n_ticks
@@ -155,9 +167,12 @@ def load_session(path: str | Path, decode_frames: bool = False) -> SessionData:
             intact_frames = dict(rep.intact_frames)
         for p in r.problems:
             warnings.append(_one_line(p))
-        if r.exit_status is None:
-            warnings.insert(0, f"the session has no exit status (the run crashed or was killed, or is still "
-                               f"running): reporting its {n} intact ticks")
+        if r.exit_status is None and r.live:
+            warnings.insert(0, f"the session is still being written (its writer, pid {r.writer_pid}, is running): "
+                               f"reporting the {n} ticks committed so far")
+        elif r.exit_status is None:
+            warnings.insert(0, f"the session has no exit status (the writer crashed or was killed): "
+                               f"reporting its {n} intact ticks")
         ticks: dict[str, np.ndarray] = {}
         units: dict[str, str] = {}
         missing = [f for f in REPORT_FIELDS if f not in r.fields]
@@ -170,14 +185,15 @@ def load_session(path: str | Path, decode_frames: bool = False) -> SessionData:
             warnings.append("fields not recorded (their figures are left out or partial): " + ", ".join(missing))
         n_st = _n_stations(r.fields)
         snapshot_names = r.snapshot_names
-        protocol, note = _protocol_from_snapshots(r)
+        protocol, note, file_profiles = _protocol_from_snapshots(r)
+        arch = _arch_from_snapshots(r, protocol)
         data = SessionData(
             path=path, n_ticks=n, ticks=ticks, units=units, s=np.linspace(-0.5, 0.5, n_st), state=r.state,
             exit_status=r.exit_status, exit_message=r.exit_message, opened_as=r.opened_as,
             problems=list(r.problems), warnings=warnings, streams=r.streams, intact_frames=intact_frames,
             metadata=dict(r.metadata), software_version=r.software_version, created_utc=r.created_utc,
             late_commits=r.late_commits, snapshot_names=snapshot_names, protocol=protocol, protocol_note=note,
-            missing_fields=missing)
+            missing_fields=missing, protocol_file_profiles=file_profiles, arch=arch)
     if protocol is None and note:
         data.warnings.append(note)
     return data
@@ -193,12 +209,14 @@ def _n_stations(fields) -> int:
 
 
 def _protocol_from_snapshots(r: SessionReader):
-    """The protocol the run used, parsed from its snapshot ("protocol" or "protocol*"), or
-    (None, why not). Profile files named by the protocol need not exist any more."""
+    """(protocol, "", file_profiles): the protocol the run used, parsed from its snapshot
+    ("protocol" or "protocol*"), or (None, why not, ()). Profile files named by the protocol
+    need not exist any more: they are stood in for by a built-in profile (the programme is
+    what matters here) and their indices are returned in file_profiles."""
     names = [n for n in r.snapshot_names if n == "protocol"] or \
         [n for n in r.snapshot_names if n.startswith("protocol")]
     if not names:
-        return None, "no protocol snapshot in the session: hold segments are taken as ticks of constant programme"
+        return None, "no protocol snapshot in the session: hold segments are taken as ticks of constant programme", ()
     import yaml
 
     from labctl.config import Section, parse_yaml_text
@@ -211,19 +229,103 @@ def _protocol_from_snapshots(r: SessionReader):
         raw = parse_yaml_text(snap.text)  # as the run read it (YAML 1.2 floats)
         if not isinstance(raw, dict):
             raise ValueError("the top level is not a mapping")
+        file_profiles = []
         for i, prof in enumerate(raw.get("profiles") or []):
             if isinstance(prof, dict) and prof.get("name") == "file":
                 # only the programme matters here: stand in a built-in profile for a file one
                 raw["profiles"][i] = {"name": "mode0"}
-        return parse_protocol(Section(raw, where)), ""
+                file_profiles.append(i)
+        return parse_protocol(Section(raw, where)), "", tuple(file_profiles)
     except (ConfigError, ValueError, yaml.YAMLError, UnicodeDecodeError) as exc:
         return None, (f"the protocol snapshot {where} does not parse ({_one_line(exc)}): hold segments are "
-                      "taken as ticks of constant programme")
+                      "taken as ticks of constant programme"), ()
+
+
+def _arch_from_snapshots(r: SessionReader, protocol) -> dict[str, Any] | None:
+    """{"eps", "bc", "from"} of the arch that ran: the session's scene snapshot (a simulated
+    run's scene) when it has one that parses, else the protocol's eps and bc."""
+    if "scene" in r.snapshot_names:
+        try:
+            from labctl.config import parse_yaml_text
+            from sim.scene import scene_from_mapping
+
+            scene = scene_from_mapping(parse_yaml_text(r.snapshot("scene").text) or {}, f"{r.path}:/config/scene")
+            return {"eps": float(scene.eps), "bc": scene.bc.value, "from": "the session's scene"}
+        except Exception:  # noqa: BLE001 - a damaged scene snapshot: fall back to the protocol
+            pass
+    if protocol is None:
+        return None
+    return {"eps": float(protocol.eps), "bc": protocol.bc, "from": "the protocol"}
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """One theory threshold line: profile (its label), kind "ideal" (the profile as given, with
+    the model the arch's eps needs) or "realisable" (heating only, clamp keep-out: shallow
+    theory), alpha_per_L (signed), transition (e.g. "asymmetric-snap", "continuous"), model."""
+
+    profile: str
+    profile_index: int
+    kind: str
+    alpha_per_L: float
+    transition: str
+    model: str
+
+
+def theory(data: SessionData) -> tuple[list[Threshold], str]:
+    """The theory's thresholds for the arch that ran (:func:`labctl.cli._experiment.predictions`
+    with :attr:`SessionData.arch`), and a one-line note of what they are for ("" if none).
+
+    Ideal: +-alpha_c of each profile (clamped ends: the way back is the mirror image) with the
+    model the arch's eps needs; realisable: both signs for what the rig can apply. Profiles
+    read from files are left out (the report does not have them). Computed once per data.
+    """
+    if data._theory is not None:
+        return data._theory
+    out: list[Threshold] = []
+    note = ""
+    if data.protocol is not None and data.arch is not None:
+        from labctl.cli._experiment import predictions
+
+        arch = data.arch
+        keepout_L = None
+        length = data.metadata.get("strip_length_mm")
+        if isinstance(length, (int, float)) and not isinstance(length, bool) and length > 0:
+            keepout_L = data.protocol.control.clamp_keepout_mm / float(length)
+        try:
+            rows = predictions(data.protocol, eps=arch["eps"], bc=arch["bc"], keepout_L=keepout_L)
+        except Exception as exc:  # noqa: BLE001 - the figure is drawn without theory, and says why
+            rows, note = [], f"no theory: {_one_line(exc)}"
+        for i, row in enumerate(rows):
+            if i in data.protocol_file_profiles:
+                continue
+            model = row["model"]
+            ideal = row.get(model)
+            if ideal is not None:
+                a = float(ideal["alpha_per_L"])
+                signs = (1.0, -1.0) if row["bc"] == "clamped" else (1.0,)
+                out += [Threshold(row["profile"], i, "ideal", sg * a, ideal["transition"], model) for sg in signs]
+            for side in ("positive", "negative"):
+                th = (row.get("realisable") or {}).get(side)
+                if th is not None:
+                    out.append(Threshold(row["profile"], i, "realisable", float(th["alpha_per_L"]),
+                                         th["transition"], "shallow"))
+        if not note:
+            model = rows[0]["model"] if rows else "shallow"
+            note = f"theory: eps {arch['eps']:g}, {arch['bc']} ({arch['from']}), {model} model"
+    data._theory = (out, note)
+    return data._theory
 
 
 # -- derived quantities --------------------------------------------------------------------
 def snaps(data: SessionData) -> list[Snap]:
     """Every snap of the session, in tick order (see :class:`Snap`)."""
+    return [x for x in transitions(data) if x.kind == "snap"]
+
+
+def transitions(data: SessionData) -> list[Snap]:
+    """Every transition of the session (snaps and continuous ones), in tick order; heights
+    before/after are never taken across another transition."""
     if not data.has("events"):
         return []
     ev = data["events"].astype(np.int64)
@@ -237,7 +339,7 @@ def snaps(data: SessionData) -> list[Snap]:
     ticks = [k for k, _ in rows]
     out = []
     for i, (k, bit) in enumerate(rows):
-        direction = EVENT_BITS[bit]
+        kind, direction = EVENT_BITS[bit]
         new = -1 if direction == "down" else 1
         lo = ticks[i - 1] if i > 0 else 0
         hi = ticks[i + 1] if i + 1 < len(rows) else data.n_ticks
@@ -246,7 +348,7 @@ def snaps(data: SessionData) -> list[Snap]:
         prior = am[max(lo, k - SNAP_WINDOW_TICKS):k]
         prior = prior[np.isfinite(prior)]
         out.append(Snap(k, float(t[k]), float(alpha[k]), direction, _nanmedian(h[before]), _nanmedian(h[after]),
-                        float(prior[-1]) if prior.size else math.nan))
+                        float(prior[-1]) if prior.size else math.nan, kind))
     return out
 
 
@@ -352,6 +454,28 @@ def allowed_stations(data: SessionData) -> tuple[np.ndarray, dict[str, Any]]:
     info = {"clamp_keepout_mm": keepout, "strip_length_mm": length, "strip_length_from": source,
             "keepout_from": "protocol" if data.protocol is not None else "default"}
     return np.abs(data.s) <= 0.5 - keepout / length, info
+
+
+def ffc_ticks(data: SessionData) -> np.ndarray:
+    """(n_ticks,) bool: ticks whose thermal frame the camera's flat-field correction froze
+    (``thermal_frozen``, or ``thermal_ffc_state`` IN_PROGRESS: the shutter closed)."""
+    from labctl.frames import FfcState
+
+    out = np.zeros(data.n_ticks, dtype=bool)
+    if data.has("thermal_frozen"):
+        out |= data["thermal_frozen"].astype(bool)
+    if data.has("thermal_ffc_state"):
+        out |= data["thermal_ffc_state"].astype(np.int64) == int(FfcState.IN_PROGRESS)
+    return out
+
+
+def runs(active: np.ndarray) -> list[tuple[int, int]]:
+    """[(first, last)] tick indices of each run of True in a bool series."""
+    a = np.asarray(active, dtype=bool)
+    if not a.any():
+        return []
+    d = np.diff(np.concatenate([[0], a.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), (np.flatnonzero(d == -1) - 1).tolist()))
 
 
 def safety_matrix(data: SessionData) -> tuple[list[str], np.ndarray]:

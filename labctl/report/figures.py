@@ -108,10 +108,14 @@ def read_csv(path: str | Path) -> dict[str, np.ndarray]:
 
 # -- helpers ----------------------------------------------------------------------------------
 def _mark_snaps(ax, snaps: list[D.Snap], label: bool = True) -> None:
-    for i, sn in enumerate(snaps):
-        ax.axvline(sn.t_s, color=SNAP_COLOURS[sn.direction], lw=0.9, ls="--", alpha=0.8,
-                   label=f"snap {sn.direction}" if label and i == [x.direction for x in snaps].index(sn.direction)
-                   else None)
+    """A vertical line at each transition (dashed: snap, dotted: continuous), the first of
+    each kind and direction labelled for the legend."""
+    seen = set()
+    for sn in snaps:
+        key = (sn.kind, sn.direction)
+        ax.axvline(sn.t_s, color=SNAP_COLOURS[sn.direction], lw=0.9, ls="--" if sn.kind == "snap" else ":",
+                   alpha=0.8, label=f"{sn.kind} {sn.direction}" if label and key not in seen else None)
+        seen.add(key)
 
 
 def _robust_limits(a: np.ndarray, symmetric: bool = False) -> tuple[float, float, str]:
@@ -175,18 +179,41 @@ def _kymo_display(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return out
 
 
-def _kymograph(data: SessionData, out_dir: Path, stem: str, values: np.ndarray, title: str, label: str,
-               cmap: str, extra: dict[str, np.ndarray], symmetric: bool = False,
-               limits: tuple[float, float] | None = None, stored: np.ndarray | None = None) -> list[Path]:
-    """Draw one kymograph (time across, material station up) and save it with its NPZ (which
-    holds ``stored`` if given, e.g. the bool map behind a 0/1 float image, else ``values``)."""
+FFC_COLOUR = "#17becf"
+
+
+def ffc_note(data: SessionData, ffc: np.ndarray) -> str:
+    """What the FFC marks mean, one line (with whether the projector was dark then)."""
+    n = int(ffc.sum())
+    dark = data["dark"].astype(bool) if data.has("dark") else np.zeros(data.n_ticks, bool)
+    n_eps = len(D.runs(ffc))
+    held = " and the projector was held dark" if n and dark[ffc].all() else \
+        f"; the projector was dark on {int(dark[ffc].sum())} of them" if n else ""
+    return (f"FFC ({n_eps} period{'s' * (n_eps != 1)}, {n} ticks): the thermal camera's flat-field correction "
+            f"froze its frame (shutter closed), so T was not measured{held}")
+
+
+def _mark_ffc(ax, t: np.ndarray, ffc: np.ndarray, period: float) -> list:
+    """Shade each FFC period over its ticks' times (half a period either side) on ``ax``;
+    returns the patches (gid "ffc:<first tick>:<last tick>")."""
+    out = []
+    for a, b in D.runs(ffc):
+        p = ax.axvspan(t[a] - 0.5 * period, t[b] + 0.5 * period, color=FFC_COLOUR, alpha=0.9, lw=0)
+        p.set_gid(f"ffc:{a}:{b}")
+        out.append(p)
+    return out
+
+
+def draw_kymograph(data: SessionData, values: np.ndarray, title: str, label: str, cmap: str,
+                   symmetric: bool = False, limits: tuple[float, float] | None = None):
+    """One kymograph Figure (time across, material station up): (figure, {"ax", "legend",
+    "ffc_ax" (None when the session has no FFC), "ffc_patches"}). The legend (transitions, FFC)
+    sits above the map, outside it; FFC periods are shaded on a strip above the map and
+    explained in a note under it."""
     import matplotlib
+    from matplotlib.patches import Patch
 
     t = data.t_s
-    npz = out_dir / f"{stem}.npz"
-    # uncompressed: zlib would cost ~0.3 s per map of 5000 x 201 float32 and save only ~30 %
-    np.savez(npz, t_s=t, tick=data["tick"], s_L=data.s,
-             **{stem.split("kymograph_", 1)[-1]: values if stored is None else stored}, **extra)
     idx, _c, t0, t1 = time_columns(t)
     shown = _kymo_display(values, idx)
     if limits is None:
@@ -197,31 +224,152 @@ def _kymograph(data: SessionData, out_dir: Path, stem: str, values: np.ndarray, 
         below, above = bool(x.size and x.min() < lo), bool(x.size and x.max() > hi)
         extend = "both" if below and above else "min" if below else "max" if above else "neither"
     cm = matplotlib.colormaps[cmap].with_extremes(bad="0.82")
-    fig = _figure(9.0, 4.2, layout=None)
-    ax = fig.add_axes((0.08, 0.14, 0.78, 0.78))
-    cax = fig.add_axes((0.875, 0.14, 0.018, 0.78))
+    ffc = D.ffc_ticks(data)
+    fig = _figure(9.0, 4.6, layout=None)
+    ax = fig.add_axes((0.08, 0.17, 0.78, 0.64))
+    cax = fig.add_axes((0.875, 0.17, 0.018, 0.64))
     s0, s1 = float(data.s[0]), float(data.s[-1])
     ds = (s1 - s0) / max(1, data.n_stations - 1)
     im = ax.imshow(shown, origin="lower", aspect="auto", interpolation="nearest", cmap=cm, vmin=lo, vmax=hi,
                    extent=(t0, t1, s0 - 0.5 * ds, s1 + 0.5 * ds))
-    _mark_snaps(ax, D.snaps(data))
+    _mark_snaps(ax, D.transitions(data))
     ax.set_xlabel("loop time t (s)")
     ax.set_ylabel("material station s (L)")
-    ax.set_title(title)
+    ax.set_title(title, loc="left", fontsize=10, pad=22 if ffc.any() else 6)
     cb = fig.colorbar(im, cax=cax, extend=extend)
     cb.set_label(label)
-    if D.snaps(data):
-        ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    handles, names = ax.get_legend_handles_labels()
+    ffc_ax, patches = None, []
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.111
+    if ffc.any():
+        ffc_ax = fig.add_axes((0.08, 0.815, 0.78, 0.03), sharex=ax)
+        patches = _mark_ffc(ffc_ax, t, ffc, period)
+        ffc_ax.set_yticks([])
+        ffc_ax.set_ylabel("FFC", rotation=0, ha="right", va="center", fontsize=8)
+        ffc_ax.tick_params(axis="x", labelbottom=False, length=0)
+        for side in ("top", "right", "left"):
+            ffc_ax.spines[side].set_visible(False)
+        handles.append(Patch(color=FFC_COLOUR, label="thermal FFC"))
+        names.append("thermal FFC")
+    ax.set_xlim(t0, t1)
+    legend = None
+    if handles:
+        legend = fig.legend(handles, names, loc="lower right", bbox_to_anchor=(0.86, 0.86), ncol=len(handles),
+                            fontsize=8, frameon=False, borderaxespad=0.0)
+    notes = []
     if np.isnan(values).any():
-        ax.text(1.0, -0.1, "grey: not valid", transform=ax.transAxes, fontsize=8, color="0.35", va="top", ha="right")
+        notes.append("grey: not valid")
+    if ffc.any():
+        notes.append(ffc_note(data, ffc))
+    if notes:
+        fig.text(0.08, 0.01, "; ".join(notes), fontsize=7, color="0.3", va="bottom", ha="left", wrap=True)
+    return fig, {"ax": ax, "legend": legend, "ffc_ax": ffc_ax, "ffc_patches": patches, "image": im}
+
+
+def _kymograph(data: SessionData, out_dir: Path, stem: str, values: np.ndarray, title: str, label: str,
+               cmap: str, extra: dict[str, np.ndarray], symmetric: bool = False,
+               limits: tuple[float, float] | None = None, stored: np.ndarray | None = None) -> list[Path]:
+    """Draw one kymograph (:func:`draw_kymograph`) and save it with its NPZ (which holds
+    ``stored`` if given, e.g. the bool map behind a 0/1 float image, else ``values``, and the
+    per-tick ``ffc`` flags)."""
+    npz = out_dir / f"{stem}.npz"
+    # uncompressed: zlib would cost ~0.3 s per map of 5000 x 201 float32 and save only ~30 %
+    np.savez(npz, t_s=data.t_s, tick=data["tick"], s_L=data.s, ffc=D.ffc_ticks(data),
+             **{stem.split("kymograph_", 1)[-1]: values if stored is None else stored}, **extra)
+    fig, _parts = draw_kymograph(data, values, title, label, cmap, symmetric, limits)
     return [_save(fig, out_dir / f"{stem}.png"), npz]
 
 
 # -- the figures ------------------------------------------------------------------------------
+THEORY_STYLE = {"ideal": dict(color="k", lw=1.0, ls="-", alpha=0.75),
+                "realisable": dict(color="#9467bd", lw=1.2, ls="--", alpha=0.9)}
+#: a realisable threshold this close to the ideal one (1/L) is drawn once, as both
+SAME_THRESHOLD_PER_L = 1e-3
+
+
+def _theory_lines(ax, thresholds: list[D.Threshold], axis: str = "x") -> list:
+    """Draw each threshold as a line at its alpha (vertical for axis "x", horizontal for "y");
+    each line's gid is "theory:<kind>:<profile index>:<alpha>" (kind "ideal", "realisable" or
+    "ideal+realisable" when the two coincide). Returns the lines."""
+    lines = []
+    ideal = [t for t in thresholds if t.kind == "ideal"]
+    for t in thresholds:
+        kind = t.kind
+        if kind == "realisable" and any(i.profile_index == t.profile_index and
+                                        abs(i.alpha_per_L - t.alpha_per_L) < SAME_THRESHOLD_PER_L for i in ideal):
+            continue
+        if kind == "ideal" and any(r.kind == "realisable" and r.profile_index == t.profile_index and
+                                   abs(r.alpha_per_L - t.alpha_per_L) < SAME_THRESHOLD_PER_L for r in thresholds):
+            kind = "ideal+realisable"
+        style = THEORY_STYLE["ideal" if kind.startswith("ideal") else "realisable"]
+        draw = ax.axvline if axis == "x" else ax.axhline
+        ln = draw(t.alpha_per_L, zorder=2, **style)
+        ln.set_gid(f"theory:{kind}:{t.profile_index}:{t.alpha_per_L:.6g}")
+        lines.append(ln)
+    return lines
+
+
+def _theory_legend_handles(thresholds: list[D.Threshold], lines: list) -> list:
+    """Legend entries for the theory lines drawn (one per kind, with its values)."""
+    from matplotlib.lines import Line2D
+
+    out = []
+    for kind, what in (("ideal", "theory, profile as given"), ("realisable", "theory, as the rig applies it")):
+        drawn = [ln for ln in lines if ln.get_gid().split(":")[1].startswith(kind) or
+                 (kind == "realisable" and "+realisable" in ln.get_gid())]
+        if not drawn:
+            continue
+        values = sorted({float(ln.get_gid().rsplit(":", 1)[1]) for ln in drawn})
+        model = next((t.model for t in thresholds if t.kind == kind), "shallow")
+        out.append(Line2D([], [], **THEORY_STYLE[kind],
+                          label=f"{what} ({model}): " + ", ".join(f"{v:+.3f}" for v in values) + "/L"))
+    return out
+
+
+def separate_labels(fig, texts: list, pad_px: float = 2.0) -> None:
+    """Move text annotations (``textcoords="offset points"``) apart so that their boxes do not
+    overlap: taken from the lowest up, each label is lifted just above every label already
+    placed that it overlaps (labels only move up, so each stays above its own point's
+    height and the pass ends)."""
+    if len(texts) < 2:
+        return
+    to_pt = 72.0 / fig.dpi
+    order = sorted(range(len(texts)), key=lambda i: label_boxes(fig, [texts[i]])[0].y0)
+    placed: list = []
+    for i in order:
+        box = label_boxes(fig, [texts[i]])[0]
+        lift = 0.0
+        moved = True
+        while moved:
+            moved = False
+            for other in placed:
+                if box.x1 + pad_px <= other.x0 or other.x1 + pad_px <= box.x0 or \
+                        box.y1 + lift + pad_px <= other.y0 or other.y1 + pad_px <= box.y0 + lift:
+                    continue
+                lift = max(lift, other.y1 + pad_px - box.y0)
+                moved = True
+        if lift:
+            dx, dy = texts[i].xyann
+            texts[i].xyann = (dx, dy + lift * to_pt)
+            box = label_boxes(fig, [texts[i]])[0]
+        placed.append(box)
+
+
+def label_boxes(fig, texts: list) -> list:
+    """The display-space boxes of the text of ``texts`` (an Annotation's own extent would
+    include its leader line, which grows as the text moves away)."""
+    from matplotlib.text import Text
+
+    renderer = fig.canvas.get_renderer()
+    return [Text.get_window_extent(t, renderer) for t in texts]
+
+
 def _loop_panel(fig, ax, x: np.ndarray, h: np.ndarray, t: np.ndarray, snaps: list[D.Snap],
-                snap_x: list[float], xlabel: str, title: str, colourbar: bool) -> None:
+                snap_x: list[float], xlabel: str, title: str, colourbar: bool,
+                thresholds: list[D.Threshold] = ()) -> list:
     """One hysteresis panel: h against x as a line coloured by time, each snap an arrow from
-    its height before to after at ``snap_x``, labelled with its t and x."""
+    its height before to after at ``snap_x``, labelled with its t and x, and the theory's
+    threshold lines. Returns the snap labels (Annotations)."""
     from matplotlib.collections import LineCollection
 
     ok = np.isfinite(x) & np.isfinite(h)
@@ -237,23 +385,30 @@ def _loop_panel(fig, ax, x: np.ndarray, h: np.ndarray, t: np.ndarray, snaps: lis
             cb = fig.colorbar(lc, ax=ax, pad=0.01)
             cb.set_label("loop time t (s)")
         ax.plot(x[ok], h[ok], ".", ms=1.5, color="0.3", alpha=0.4, zorder=1)
+    labels = []
     for sn, sx in zip(snaps, snap_x):
         if not np.isfinite(sx):
             continue
         c = SNAP_COLOURS[sn.direction]
-        if np.isfinite([sn.h_before_L, sn.h_after_L]).all():
+        if sn.kind == "snap" and np.isfinite([sn.h_before_L, sn.h_after_L]).all():
             ax.annotate("", xy=(sx, sn.h_after_L), xytext=(sx, sn.h_before_L),
                         arrowprops=dict(arrowstyle="->", color=c, lw=1.6))
-        y = sn.h_before_L if np.isfinite(sn.h_before_L) else (h[sn.tick] if np.isfinite(h[sn.tick]) else 0.0)
-        ax.plot([sx], [y], marker="o", color=c, ms=6, zorder=5)
+        y = sn.h_before_L if sn.kind == "snap" and np.isfinite(sn.h_before_L) else \
+            (h[sn.tick] if np.isfinite(h[sn.tick]) else 0.0)
+        ax.plot([sx], [y], marker="o" if sn.kind == "snap" else "D", color=c, ms=6, zorder=5)
         right = sx > 0
-        ax.annotate(f"snap {sn.direction}\nt = {sn.t_s:.1f} s\nα = {sx:+.3f}/L", xy=(sx, y),
-                    xytext=(-10 if right else 10, 0), textcoords="offset points", ha="right" if right else "left",
-                    va="center", fontsize=8, color=c)
+        labels.append(ax.annotate(
+            f"{sn.kind} {sn.direction}\nt = {sn.t_s:.1f} s\nα = {sx:+.3f}/L", xy=(sx, y),
+            xytext=(-10 if right else 10, 0), textcoords="offset points", ha="right" if right else "left",
+            va="center", fontsize=8, color=c, bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8),
+            arrowprops=dict(arrowstyle="-", color=c, lw=0.6, alpha=0.6), zorder=6))
     fin_x = np.concatenate([x[ok], [v for v in snap_x if np.isfinite(v)]])
+    drawn = _theory_lines(ax, list(thresholds))
+    th_x = [ln.get_xdata()[0] for ln in drawn]
     if fin_x.size:
-        pad_x = 0.05 * max(1e-9, np.ptp(fin_x)) or 0.1
-        ax.set_xlim(fin_x.min() - pad_x, fin_x.max() + pad_x)
+        lo, hi = float(np.min(np.concatenate([fin_x, th_x]))), float(np.max(np.concatenate([fin_x, th_x])))
+        pad_x = 0.05 * max(1e-9, hi - lo) or 0.1
+        ax.set_xlim(lo - pad_x, hi + pad_x)
     if ok.any():
         pad_h = 0.08 * max(1e-9, np.ptp(h[ok])) or 0.01
         ax.set_ylim(h[ok].min() - pad_h, h[ok].max() + pad_h)
@@ -262,29 +417,203 @@ def _loop_panel(fig, ax, x: np.ndarray, h: np.ndarray, t: np.ndarray, snaps: lis
     ax.set_xlabel(xlabel)
     ax.set_ylabel("centre height h (L)")
     ax.set_title(title, fontsize=10)
+    handles = _theory_legend_handles(list(thresholds), drawn)
+    if handles:
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.14), fontsize=7, frameon=False)
+    return labels
+
+
+def weights_vary(data: SessionData) -> bool:
+    """Whether the programme moved the profile weights (a morph): then alpha alone does not
+    say where the programme is, and the hysteresis figure shows the route instead."""
+    if not data.has("weights"):
+        return False
+    w = data["weights"].astype(float).reshape(data.n_ticks, -1)
+    return w.shape[1] > 1 and bool(np.any(np.nanmax(w, axis=0) - np.nanmin(w, axis=0) > 1e-6))
+
+
+def programme_progress(data: SessionData) -> tuple[np.ndarray, list[str]]:
+    """(n_ticks,) where each tick is in the programme: the recorded segment index plus the
+    fraction of the segment elapsed since its first tick (so segment k spans [k, k+1)), and
+    one short name per segment ("ramp 3", "morph", "hold"...; from the protocol, else "seg k").
+
+    The fraction is of the segment's planned length (the protocol's timeline; a segment ended
+    early by an event stops short of 1); without a protocol, of its recorded ticks' span. A
+    tick's progress depends only on the ticks up to it, so a truncated session's is a prefix."""
+    seg = data["segment"].astype(np.int64) if data.has("segment") else np.zeros(data.n_ticks, np.int64)
+    t = data.t_s
+    prog = np.zeros(data.n_ticks)
+    n_seg = int(seg.max()) + 1 if seg.size else 0
+    segs = data.protocol.program.segments if data.protocol is not None else ()
+    planned = [t1 - t0 for t0, t1, *_ in data.protocol.program.timeline()] if segs else []
+    for k in range(n_seg):
+        idx = np.flatnonzero(seg == k)
+        if idx.size == 0:
+            continue
+        t0 = t[idx[0]]
+        length = planned[k] if k < len(planned) and np.isfinite(planned[k]) and planned[k] > 0 else \
+            (t[idx[-1]] - t0 if not segs else 0.0)
+        prog[idx] = k + (np.clip((t[idx] - t0) / length, 0.0, 0.999) if length > 0 else 0.0)
+    names = []
+    for k in range(n_seg):
+        if k < len(segs):
+            sg = segs[k]
+            extra = f" {sg.target_alpha_per_L:g}" if sg.kind == "ramp" and sg.target_alpha_per_L is not None else ""
+            names.append(sg.kind + extra)
+        elif segs and k == len(segs):
+            names.append("end")  # the tick after the last segment (the programme finished)
+        else:
+            names.append(f"seg {k}")
+    return prog, names
+
+
+def draw_hysteresis(data: SessionData):
+    """The hysteresis Figure (see :func:`fig_hysteresis`), or None without alpha and h.
+
+    Returns (figure, {"snap_labels": [Annotation], "theory_lines": [Line2D], "axes": [...]})."""
+    if not data.has("alpha_per_L", "centre_height_L"):
+        return None
+    t = data.t_s
+    a = data["alpha_per_L"].astype(float)
+    am = data["alpha_measured_per_L"].astype(float) if data.has("alpha_measured_per_L") else \
+        np.full(data.n_ticks, np.nan)
+    h = data["centre_height_L"].astype(float)
+    snaps = D.transitions(data)
+    n_snaps = sum(x.kind == "snap" for x in snaps)
+    counted = f"{n_snaps} snap{'s' * (n_snaps != 1)}" + (f", {len(snaps) - n_snaps} continuous" if
+                                                         len(snaps) > n_snaps else "")
+    thresholds, note = D.theory(data)
+    if weights_vary(data):
+        return _draw_route(data, a, h, t, snaps, thresholds, note, counted)
+    measured = bool(np.isfinite(am).any())
+    fig = _figure(13.0 if measured else 7.5, 5.8)
+    axs = fig.subplots(1, 2, sharey=True) if measured else [fig.add_subplot()]
+    labels = _loop_panel(fig, axs[0], a, h, t, snaps, [s.alpha_per_L for s in snaps], "programme amplitude α (1/L)",
+                         "against the programme's α", colourbar=not measured, thresholds=thresholds)
+    if measured:
+        labels += _loop_panel(fig, axs[1], am, h, t, snaps, [s.alpha_measured_per_L for s in snaps],
+                              "measured amplitude α_meas of kbar on the profile (1/L)", "against the measured α",
+                              colourbar=True, thresholds=thresholds)
+    fig.suptitle(f"Hysteresis loop: centre height against α ({counted})" + (f"\n{note}" if note else ""), fontsize=11)
+    fig.canvas.draw()  # lay out first: label boxes are measured in the final layout
+    fig.set_layout_engine("none")
+    separate_labels(fig, labels)
+    lines = [ln for ax in axs for ln in ax.lines if (ln.get_gid() or "").startswith("theory:")]
+    return fig, {"snap_labels": labels, "theory_lines": lines, "axes": list(axs)}
+
+
+def _draw_route(data: SessionData, a, h, t, snaps, thresholds, note, counted):
+    """The hysteresis figure of a programme that morphs profiles: left, the route in the plane
+    of the first two profiles' amplitudes (α w_0, α w_1), coloured by the centre height, with
+    each profile's theory thresholds on its own axis; right, h against programme progress."""
+    from matplotlib.collections import LineCollection
+
+    w = data["weights"].astype(float).reshape(data.n_ticks, -1)
+    comp = a[:, None] * w  # (n, n_profiles) the amplitude given to each profile, 1/L
+    names = [p.label for p in data.protocol.profiles] if data.protocol is not None else \
+        [f"profile {i}" for i in range(w.shape[1])]
+    fig = _figure(13.0, 5.8)
+    ax0, ax1 = fig.subplots(1, 2)
+    x, y = comp[:, 0], comp[:, 1]
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(h)
+    hmax = float(np.nanmax(np.abs(h))) if np.isfinite(h).any() else 1.0
+    if ok.sum() >= 2:
+        pts = np.stack([x, y], axis=1)
+        seg = np.stack([pts[:-1], pts[1:]], axis=1)
+        good = ok[:-1] & ok[1:]
+        lc = LineCollection(seg[good], cmap="coolwarm", linewidths=2.0)
+        lc.set_array(h[:-1][good])
+        lc.set_clim(-hmax, hmax)
+        ax0.add_collection(lc)
+        cb = fig.colorbar(lc, ax=ax0, pad=0.01)
+        cb.set_label("centre height h (L)")
+    lines = []
+    for axis, i in (("x", 0), ("y", 1)):
+        lines += _theory_lines(ax0, [th for th in thresholds if th.profile_index == i], axis=axis)
+    labels = []
+    for sn in snaps:
+        c = SNAP_COLOURS[sn.direction]
+        ax0.plot([x[sn.tick]], [y[sn.tick]], "o" if sn.kind == "snap" else "D", color=c, ms=6, zorder=5)
+        labels.append(ax0.annotate(f"{sn.kind} {sn.direction}\nt = {sn.t_s:.1f} s", xy=(x[sn.tick], y[sn.tick]),
+                                   xytext=(8, 0), textcoords="offset points", fontsize=8, color=c, va="center",
+                                   bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8)))
+    vals = np.concatenate([x[ok], y[ok]])
+    ths = [th.alpha_per_L for th in thresholds if th.profile_index in (0, 1)]
+    allv = np.concatenate([vals, ths]) if vals.size else np.asarray(ths, float)
+    if allv.size:
+        lo, hi = float(np.min(allv)), float(np.max(allv))
+        pad = 0.06 * max(hi - lo, 1e-9) or 0.1
+        ax0.set_xlim(lo - pad, hi + pad)
+        ax0.set_ylim(lo - pad, hi + pad)
+    ax0.set_aspect("equal", adjustable="box")
+    ax0.axhline(0.0, color="0.6", lw=0.6)
+    ax0.axvline(0.0, color="0.6", lw=0.6)
+    ax0.set_xlabel(f"α w_0: amplitude on {names[0]} (1/L)")
+    ax0.set_ylabel(f"α w_1: amplitude on {names[1]} (1/L)")
+    ax0.set_title("the programme's route (colour: centre height)", fontsize=10)
+    handles = _theory_legend_handles(thresholds, lines)
+    if handles:
+        ax0.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.14), fontsize=7, frameon=False,
+                   title="each profile's threshold on its own axis", title_fontsize=7)
+    prog, seg_names = programme_progress(data)
+    okp = np.isfinite(h)
+    ax1.plot(prog[okp], h[okp], color="k", lw=1.2)
+    for k, name in enumerate(seg_names):
+        ax1.axvline(k, color="0.8", lw=0.6)
+        ax1.text(k + 0.5, 1.0, name, transform=ax1.get_xaxis_transform(), ha="center", va="bottom", fontsize=7,
+                 rotation=30)
+    for sn in snaps:
+        ax1.plot([prog[sn.tick]], [h[sn.tick]], "o" if sn.kind == "snap" else "D", color=SNAP_COLOURS[sn.direction],
+                 ms=6)
+        labels.append(ax1.annotate(f"{sn.kind} {sn.direction}", xy=(prog[sn.tick], h[sn.tick]), xytext=(6, 6),
+                                   textcoords="offset points", fontsize=8, color=SNAP_COLOURS[sn.direction],
+                                   bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8)))
+    ax1.axhline(0.0, color="0.6", lw=0.6)
+    ax1.set_xlim(0, max(1, len(seg_names)))
+    ax1.set_xticks(np.arange(len(seg_names)) + 0.5, [str(k) for k in range(len(seg_names))], fontsize=8)
+    ax1.set_xlabel("programme progress (segment; each spans its recorded ticks)")
+    ax1.set_ylabel("centre height h (L)")
+    ax1.set_title("centre height along the programme", fontsize=10, pad=28)
+    fig.suptitle(f"The programme's route: α held while the profile morphs ({counted})"
+                 + (f"\n{note}" if note else ""), fontsize=11)
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
+    separate_labels(fig, labels)
+    return fig, {"snap_labels": labels, "theory_lines": lines, "axes": [ax0, ax1]}
 
 
 def fig_hysteresis(data: SessionData, out_dir: Path) -> list[Path]:
-    """Centre height against alpha, coloured by time, snaps marked with their t and alpha; when
+    """Centre height against alpha, coloured by time, snaps marked with their t and alpha, and
+    the theory's thresholds for the arch that ran (:func:`labctl.report.data.theory`); when
     the session records it, a second panel against the measured amplitude (what the material
-    realised: the programme's alpha minus the thermal lag).
+    realised: the programme's alpha minus the thermal lag). A programme that morphs profiles
+    (alpha held while the weights change) is shown as its route instead (:func:`_draw_route`).
 
     Data: hysteresis.csv (per tick: tick, t_s, alpha_per_L, alpha_measured_per_L,
-    centre_height_L, shape_state) and hysteresis_snaps.csv (tick, t_s, alpha_per_L,
-    alpha_measured_per_L, direction, h_before_L, h_after_L).
+    centre_height_L, shape_state, progress, and alpha_w<i>_per_L: the amplitude on each
+    profile), hysteresis_snaps.csv (tick, t_s, alpha_per_L, alpha_measured_per_L, direction,
+    h_before_L, h_after_L, kind: "snap" or "continuous"; every transition) and hysteresis_theory.csv (profile_index, profile, kind,
+    alpha_per_L, transition, model).
     """
-    if not data.has("alpha_per_L", "centre_height_L"):
+    drawn = draw_hysteresis(data)
+    if drawn is None:
         return []
+    fig, _parts = drawn
     t = data.t_s
     a = data["alpha_per_L"].astype(float)
     am = data["alpha_measured_per_L"].astype(float) if data.has("alpha_measured_per_L") else \
         np.full(data.n_ticks, np.nan)
     h = data["centre_height_L"].astype(float)
     state = data["shape_state"].astype(np.int64) if data.has("shape_state") else np.zeros(data.n_ticks, np.int64)
-    snaps = D.snaps(data)
-    p1 = write_csv(out_dir / "hysteresis.csv", [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a),
-                                                ("alpha_measured_per_L", am), ("centre_height_L", h),
-                                                ("shape_state", state)])
+    prog, _names = programme_progress(data)
+    cols = [("tick", data["tick"]), ("t_s", t), ("alpha_per_L", a), ("alpha_measured_per_L", am),
+            ("centre_height_L", h), ("shape_state", state), ("progress", prog)]
+    if data.has("weights"):
+        w = data["weights"].astype(float).reshape(data.n_ticks, -1)
+        cols += [(f"alpha_w{i}_per_L", a * w[:, i]) for i in range(w.shape[1])]
+    snaps = D.transitions(data)
+    thresholds, _note = D.theory(data)
+    p1 = write_csv(out_dir / "hysteresis.csv", cols)
     p2 = write_csv(out_dir / "hysteresis_snaps.csv", [
         ("tick", np.array([s.tick for s in snaps], dtype=np.int64)),
         ("t_s", np.array([s.t_s for s in snaps], dtype=float)),
@@ -292,18 +621,16 @@ def fig_hysteresis(data: SessionData, out_dir: Path) -> list[Path]:
         ("alpha_measured_per_L", np.array([s.alpha_measured_per_L for s in snaps], dtype=float)),
         ("direction", np.array([s.direction for s in snaps], dtype=str)),
         ("h_before_L", np.array([s.h_before_L for s in snaps], dtype=float)),
-        ("h_after_L", np.array([s.h_after_L for s in snaps], dtype=float))])
-    measured = bool(np.isfinite(am).any())
-    fig = _figure(13.0 if measured else 7.5, 5.2)
-    axs = fig.subplots(1, 2, sharey=True) if measured else [fig.add_subplot()]
-    _loop_panel(fig, axs[0], a, h, t, snaps, [s.alpha_per_L for s in snaps], "programme amplitude α (1/L)",
-                "against the programme's α", colourbar=not measured)
-    if measured:
-        _loop_panel(fig, axs[1], am, h, t, snaps, [s.alpha_measured_per_L for s in snaps],
-                    "measured amplitude α_meas of kbar on the profile (1/L)", "against the measured α",
-                    colourbar=True)
-    fig.suptitle(f"Hysteresis loop: centre height against α ({len(snaps)} snap{'s' * (len(snaps) != 1)})")
-    return [_save(fig, out_dir / "hysteresis.png"), p1, p2]
+        ("h_after_L", np.array([s.h_after_L for s in snaps], dtype=float)),
+        ("kind", np.array([s.kind for s in snaps], dtype=str))])
+    p3 = write_csv(out_dir / "hysteresis_theory.csv", [
+        ("profile_index", np.array([x.profile_index for x in thresholds], dtype=np.int64)),
+        ("profile", np.array([x.profile.replace(",", ";") for x in thresholds], dtype=str)),
+        ("kind", np.array([x.kind for x in thresholds], dtype=str)),
+        ("alpha_per_L", np.array([x.alpha_per_L for x in thresholds], dtype=float)),
+        ("transition", np.array([x.transition for x in thresholds], dtype=str)),
+        ("model", np.array([x.model for x in thresholds], dtype=str))])
+    return [_save(fig, out_dir / "hysteresis.png"), p1, p2, p3]
 
 
 def fig_kymographs(data: SessionData, out_dir: Path) -> list[Path]:
@@ -375,7 +702,7 @@ def fig_modes(data: SessionData, out_dir: Path) -> list[Path]:
             ("centre_height_L", h)]
     cols += [(f"a{i}", m[:, i]) for i in range(m.shape[1])]
     p = write_csv(out_dir / "modes.csv", cols)
-    snaps = D.snaps(data)
+    snaps = D.transitions(data)
     fig = _figure(9.0, 6.0)
     ax0, ax1 = fig.subplots(2, 1, sharex=True, height_ratios=[1, 1.6])
     ax0.plot(t, a, color="k", lw=1.2, label="α (programme)")
@@ -401,51 +728,89 @@ def fig_modes(data: SessionData, out_dir: Path) -> list[Path]:
     return [_save(fig, out_dir / "modes.png"), p]
 
 
-def fig_timing(data: SessionData, out_dir: Path) -> list[Path]:
-    """The pipeline's compute time per stage, stacked, over time; late ticks marked.
+def _binned(t: np.ndarray, series: list[np.ndarray], per: int, how) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Bins of ``per`` ticks: their mean time and ``how`` (e.g. np.nanmedian) of each series."""
+    if per == 1:
+        return t, [np.nan_to_num(v) for v in series]
+    nb = t.size // per
+    tb = t[:nb * per].reshape(nb, per).mean(axis=1)
+    return tb, [how(np.nan_to_num(v)[:nb * per].reshape(nb, per), axis=1) for v in series]
 
-    Data: timing.csv (tick, t_s, acquire_ms, stage_ms_<stage>..., show_ms, compute_ms, late).
-    """
+
+def draw_timing(data: SessionData):
+    """The timing Figure, or None without stage times: (figure, {"budget": axes, "stages":
+    axes, "period_s": the median tick period}).
+
+    Top ("budget"): the stacked stage times and acquire + compute + show against the tick
+    period (a horizontal line at it; the axis always reaches it). Bottom ("stages"): the
+    same stack zoomed to the compute times, rare spikes counted above the axis."""
     st = D.stage_ms(data)
     if not st:
-        return []
+        return None
     t = data.t_s
     comp = D.compute_ms(data)
+    lat = D.latency_ms(data)
     late = data["late"].astype(bool) if data.has("late") else np.zeros(data.n_ticks, bool)
-    acq = data["acquire_ms"].astype(float) if data.has("acquire_ms") else np.full(data.n_ticks, np.nan)
-    show = data["show_ms"].astype(float) if data.has("show_ms") else np.full(data.n_ticks, np.nan)
-    cols = [("tick", data["tick"]), ("t_s", t), ("acquire_ms", acq)]
-    cols += [(f"stage_ms_{k}", v) for k, v in st.items()]
-    cols += [("show_ms", show), ("compute_ms", comp), ("late", late)]
-    p = write_csv(out_dir / "timing.csv", cols)
-    fig = _figure(9.0, 4.5)
-    ax = fig.add_subplot()
+    period_s = float(np.median(np.diff(t))) if t.size > 1 else 0.111
+    period_ms = 1e3 * period_s
     per = max(1, math.ceil(t.size / MAX_TIMING_BINS))
-    if per == 1:
-        ax.stackplot(t, *[np.nan_to_num(v) for v in st.values()], labels=list(st), lw=0, step="mid")
-        how = ""
-    else:  # a long run: the median of each stage over bins of `per` ticks, and the bins' maxima
-        nb = t.size // per
-        tb = t[:nb * per].reshape(nb, per).mean(axis=1)
-        med = [np.nanmedian(np.nan_to_num(v)[:nb * per].reshape(nb, per), axis=1) for v in st.values()]
-        ax.stackplot(tb, *med, labels=list(st), lw=0, step="mid")
-        ax.plot(tb, np.nanmax(comp[:nb * per].reshape(nb, per), axis=1), color="k", lw=0.5, alpha=0.6,
-                drawstyle="steps-mid", label=f"max of {per} ticks")
-        how = f" (medians over {per} ticks)"
+    how = f" (medians over {per} ticks)" if per > 1 else ""
+    fig = _figure(9.0, 6.6)
+    ax0, ax1 = fig.subplots(2, 1, sharex=True, height_ratios=[1, 1.3])
+    tb, med = _binned(t, list(st.values()), per, np.nanmedian)
+    for ax in (ax0, ax1):
+        ax.stackplot(tb, *med, labels=list(st) if ax is ax1 else (), lw=0, step="mid")
+    if per > 1:
+        _tb, (cmax,) = _binned(t, [comp], per, np.nanmax)
+        ax1.plot(tb, cmax, color="k", lw=0.5, alpha=0.6, drawstyle="steps-mid", label=f"max of {per} ticks")
+    if np.isfinite(lat).any():
+        _tb, (lmax,) = _binned(t, [lat], per, np.nanmax)
+        ax0.plot(tb, lmax, color="#ff7f0e", lw=0.8, drawstyle="steps-mid",
+                 label="acquire + compute + show" + (f" (max of {per} ticks)" if per > 1 else ""))
+    ax0.axhline(period_ms, color="#d62728", lw=1.2, ls="--", label=f"tick period {period_ms:.0f} ms")
+    lat_top = float(np.nanmax(lat)) if np.isfinite(lat).any() else 0.0
+    top0 = 1.15 * max(period_ms, min(lat_top, 3 * period_ms))
+    ax0.set_ylim(0, top0)
+    if late.any():
+        ax0.plot(t[late], np.full(int(late.sum()), 0.95 * top0), "v", color="#d62728", ms=5,
+                 label=f"late tick ({int(late.sum())})")
+    ax0.set_ylabel("time per tick (ms)")
+    ax0.set_title(f"Tick time against the {period_ms:.0f} ms period{how}", fontsize=10)
+    ax0.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ylim = _robust_top(comp)
     above = comp > ylim
     if above.any():
-        ax.plot(t[above], np.full(int(above.sum()), 0.97 * ylim), "^", color="k", ms=4, mfc="none",
-                label=f"above the axis ({int(above.sum())}, max {np.nanmax(comp):.0f} ms)")
-    if late.any():
-        ax.plot(t[late], np.full(int(late.sum()), 0.9 * ylim), "v", color="#d62728", ms=5,
-                label=f"late tick ({int(late.sum())})")
-    ax.set_ylim(0, ylim)
-    ax.set_xlabel("loop time t (s)")
-    ax.set_ylabel("compute time (ms)")
-    ax.set_title(f"Tick compute time per pipeline stage, stacked{how}")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="stage", title_fontsize=8)
-    ax.set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1)
+        ax1.plot(t[above], np.full(int(above.sum()), 0.97 * ylim), "^", color="k", ms=4, mfc="none",
+                 label=f"above the axis ({int(above.sum())}, max {np.nanmax(comp):.0f} ms)")
+    ax1.set_ylim(0, ylim)
+    ax1.set_xlabel("loop time t (s)")
+    ax1.set_ylabel("compute time (ms)")
+    ax1.set_title("compute per pipeline stage, stacked (zoomed)", fontsize=10)
+    ax1.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="stage", title_fontsize=8)
+    ax1.set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1)
+    return fig, {"budget": ax0, "stages": ax1, "period_s": period_s}
+
+
+def fig_timing(data: SessionData, out_dir: Path) -> list[Path]:
+    """The pipeline's compute time per stage, stacked, over time, against the tick period
+    (:func:`draw_timing`); late ticks marked.
+
+    Data: timing.csv (tick, t_s, acquire_ms, stage_ms_<stage>..., show_ms, compute_ms,
+    latency_ms, late).
+    """
+    drawn = draw_timing(data)
+    if drawn is None:
+        return []
+    fig, _parts = drawn
+    st = D.stage_ms(data)
+    late = data["late"].astype(bool) if data.has("late") else np.zeros(data.n_ticks, bool)
+    acq = data["acquire_ms"].astype(float) if data.has("acquire_ms") else np.full(data.n_ticks, np.nan)
+    show = data["show_ms"].astype(float) if data.has("show_ms") else np.full(data.n_ticks, np.nan)
+    cols = [("tick", data["tick"]), ("t_s", data.t_s), ("acquire_ms", acq)]
+    cols += [(f"stage_ms_{k}", v) for k, v in st.items()]
+    cols += [("show_ms", show), ("compute_ms", D.compute_ms(data)), ("latency_ms", D.latency_ms(data)),
+             ("late", late)]
+    p = write_csv(out_dir / "timing.csv", cols)
     return [_save(fig, out_dir / "timing.png"), p]
 
 
@@ -551,7 +916,13 @@ def fig_lit_fraction(data: SessionData, out_dir: Path) -> list[Path]:
     ax.plot(t, lit, color="#ff7f0e", lw=1.2, drawstyle="steps-mid", label="lit (after the interlocks)")
     if dark.any():
         ax.fill_between(t, 0, 1, where=dark, step="mid", color="k", alpha=0.15, lw=0, label="projector dark")
-    _mark_snaps(ax, D.snaps(data))
+    ffc = D.ffc_ticks(data)
+    if ffc.any():
+        period = float(np.median(np.diff(t))) if t.size > 1 else 0.111
+        for i, patch in enumerate(_mark_ffc(ax, t, ffc, period)):
+            patch.set_alpha(0.35)
+            patch.set_label("thermal FFC (T not measured)" if i == 0 else None)
+    _mark_snaps(ax, D.transitions(data))
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("loop time t (s)")
     ax.set_ylabel("fraction of stations")

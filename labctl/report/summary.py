@@ -130,7 +130,8 @@ def _num(x: float | None, fmt: str) -> str:
 def summary_text(s: dict[str, Any], *, warnings: bool = True) -> str:
     """The summary as a few lines of text (with its warnings unless ``warnings`` is False)."""
     lines = [f"session {s['session']}"]
-    status = s["exit_status"] or "none (crashed, killed or still running)"
+    status = s["exit_status"] or ("none yet (still being written)" if s["state"] == "running"
+                                  else "none (the writer crashed or was killed)")
     lines.append(f"exit status: {status}" + (f": {s['exit_message']}" if s["exit_message"] else ""))
     for w in s["warnings"] if warnings else ():
         lines.append(f"warning: {w}")
