@@ -300,7 +300,7 @@ def test_resume_after_killing_the_driver(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(out)]) == 2  # without --resume DIR is not reused
     assert "--resume" in capsys.readouterr().err
     assert main(["sweep", str(path), "--out", str(out), "--resume", "--workers", "1"]) == 0
-    said = capsys.readouterr().out
+    said = capsys.readouterr().err  # the plan is a diagnostic (logging, stderr)
     assert f"48 points (theory), {len(parts)} already done, {48 - len(parts)} to run" in said, said
     after = {p.name: p.stat().st_mtime_ns for p in (out / store.PARTS).glob("*.parquet")}
     assert len(after) == 48
@@ -309,7 +309,7 @@ def test_resume_after_killing_the_driver(tmp_path, capsys):
     assert table.column("point").to_pylist() == list(range(48))
     assert set(table.column("status").to_pylist()) == {"ok"}
     assert main(["sweep", str(path), "--out", str(out), "--resume"]) == 0
-    assert "48 already done, 0 to run" in capsys.readouterr().out
+    assert "48 already done, 0 to run" in capsys.readouterr().err
 
     other = tmp_path / "other.yaml"
     other.write_text(path.read_text().replace("0.008", "0.009"))

@@ -13,9 +13,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
+import logging
 import tempfile
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 ORDER = 35
 
@@ -219,8 +221,9 @@ def _calibration(reader, override, load_calibration_set):
 
 
 def _print(report: dict) -> None:
+    """The replay's verdict on stdout; its notes (what it could not compare) as warnings."""
     for note in report["notes"]:
-        print(f"note: {note}", file=sys.stderr)
+        log.warning("%s", note)
     if report["decisions_match"]:
         print(f"replayed {report['ticks']} ticks: every decision matches the recording")
         return

@@ -1,21 +1,25 @@
 """``labctl report``: figures, a movie and a summary of a session file.
 
-    labctl report SESSION.h5 --out DIR [--no-movie] [--max-frames N] [--max-width PX] [--json]
+    labctl report SESSION.h5 --out DIR [--no-movie] [--max-frames N] [--max-width PX] [--json] [--quiet]
 
 Writes into DIR: the figures (PNG, each with its CSV/NPZ data), movie.mp4 (the visible frames
 with the tracked centreline and the lit stations), summary.json and summary.txt; see
-docs/reports.md. Prints the text summary (or, with ``--json``, the summary JSON) on stdout,
-the progress and any warning on stderr. A crashed session (no exit status) is reported from
-its intact ticks, with a warning. A missing or unreadable file is a one-line error, exit 2.
+docs/reports.md. Prints the text summary (or, with ``--json``, the summary JSON) on stdout;
+the progress (not with ``--quiet``) and any warning (through :mod:`logging`) on stderr. A
+crashed session (no exit status) is reported from its intact ticks, with a warning; a session
+whose writer is still running, from the ticks committed so far. A missing or unreadable file is a one-line error, exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 
 from labctl.errors import UsageError
+
+log = logging.getLogger(__name__)
 
 ORDER = 40
 #: warnings printed on stderr; the rest are in summary.txt / summary.json
@@ -39,6 +43,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-width", metavar="PX", type=int, default=1280,
                    help="scale wider visible frames down to this width in the movie (default 1280)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON instead of text")
+    p.add_argument("--quiet", action="store_true", help="no progress (warnings are still shown)")
     p.set_defaults(handler=run)
 
 
@@ -57,17 +62,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: exists and is not a folder")
     try:
         rep = render_report(args.session, out, movie=not args.no_movie, max_frames=args.max_frames,
-                            max_width_px=args.max_width)
+                            max_width_px=args.max_width, progress=not args.quiet)
     except SessionFileError as exc:
         raise UsageError(" ".join(str(exc).split())) from None
     except OSError as exc:
         raise UsageError(f"{exc.filename or out}: cannot write the report ({exc.strerror or exc})") from None
     shown = rep.warnings if len(rep.warnings) <= MAX_WARNINGS_SHOWN else rep.warnings[:MAX_WARNINGS_SHOWN - 1]
     for w in shown:
-        print(f"labctl report: warning: {w}", file=sys.stderr)
+        log.warning("%s", w)
     if len(shown) < len(rep.warnings):
-        print(f"labctl report: warning: ... and {len(rep.warnings) - len(shown)} more (all in "
-              f"{out / 'summary.txt'})", file=sys.stderr)
+        log.warning("... and %d more (all in %s)", len(rep.warnings) - len(shown), out / "summary.txt")
     if args.json:
         print(json.dumps(rep.summary, indent=2, allow_nan=False))
     else:

@@ -12,15 +12,17 @@ driver as they arrive (:mod:`labctl.sweep.store`), so a killed driver loses no f
 
 from __future__ import annotations
 
+import logging
 import os
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+from labctl.progress import Progress
 from labctl.sweep import store
 from labctl.sweep.points import PointTask, run_point, tasks_of
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -33,54 +35,6 @@ class SweepOutcome:
     ran: int
     failed: int
     dashboard: str | None
-
-
-class Progress:
-    """Points done / total, failures and ETA on one line (rewritten in place on a terminal,
-    one line every ``every_s`` otherwise)."""
-
-    def __init__(self, total: int, done: int, stream: TextIO, every_s: float = 5.0):
-        self.total = total
-        self.done = done
-        self.start_done = done
-        self.failed = 0
-        self.stream = stream
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
-        self.every_s = every_s
-        self.t0 = time.monotonic()
-        self.last_print = -1e9
-
-    def line(self) -> str:
-        ran = self.done - self.start_done
-        elapsed = time.monotonic() - self.t0
-        left = self.total - self.done
-        eta = "-" if ran == 0 else _duration(elapsed / ran * left)
-        return f"{self.done}/{self.total} points done, {self.failed} failed, ETA {eta} (elapsed {_duration(elapsed)})"
-
-    def update(self, failed: bool) -> None:
-        self.done += 1
-        self.failed += int(failed)
-        now = time.monotonic()
-        if self.tty:
-            self.stream.write("\r" + self.line() + "\033[K")
-        elif now - self.last_print >= self.every_s or self.done == self.total:
-            self.stream.write(self.line() + "\n")
-            self.last_print = now
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _duration(s: float) -> str:
-    s = int(round(s))
-    if s < 60:
-        return f"{s} s"
-    if s < 3600:
-        return f"{s // 60} min {s % 60:02d} s"
-    return f"{s // 3600} h {s % 3600 // 60:02d} min"
 
 
 def open_client(scheduler: str | None, workers: int | None):
@@ -133,19 +87,22 @@ def run_sweep(sweep, out: str | Path, *, scheduler: str | None = None, workers: 
               resume: bool = False, stream: TextIO | None = None) -> SweepOutcome:
     """Run every point of ``sweep`` that has no part in ``out`` yet; returns the outcome.
 
-    ``workers`` applies to the local cluster only (an existing cluster has its own)."""
-    stream = stream or sys.stdout
+    ``workers`` applies to the local cluster only (an existing cluster has its own). The plan
+    and the cluster are logged (logger ``labctl.sweep.runner``); the points' progress is a
+    :class:`labctl.progress.Progress` on ``stream`` (default stderr)."""
     out = Path(out)
     store.prepare(out, sweep, resume=resume)
     tasks = tasks_of(sweep)
     done = store.done_ids(out)
     todo = [t for t in tasks if t.point_id not in done]
     skipped = len(tasks) - len(todo)
-    print(f"sweep {sweep.name}: {len(tasks)} points ({sweep.model}), {skipped} already done, {len(todo)} to run",
-          file=stream, flush=True)
+    log.info("sweep %s: %d points (%s), %d already done, %d to run", sweep.name, len(tasks), sweep.model, skipped,
+             len(todo))
     dashboard = None
     if todo:
-        dashboard = _run_tasks(todo, out, scheduler, workers, Progress(len(tasks), skipped, stream), stream)
+        progress = Progress(len(tasks), f"sweep {sweep.name}", unit="point", stream=stream)
+        progress.set(skipped)
+        dashboard = _run_tasks(todo, out, scheduler, workers, progress)
     store.write_results(out)
     table = store.read_table(out)
     failed = sum(1 for s in table.column("status").to_pylist() if s != "ok") if table.num_rows else 0
@@ -153,18 +110,19 @@ def run_sweep(sweep, out: str | Path, *, scheduler: str | None = None, workers: 
 
 
 def _run_tasks(todo: list[PointTask], out: Path, scheduler: str | None, workers: int | None,
-               progress: Progress, stream: TextIO) -> str | None:
+               progress: Progress) -> str | None:
     from distributed import as_completed
 
     client, cluster = open_client(scheduler, workers)
     try:
         n_workers = len(client.scheduler_info().get("workers", {}))
         where = f"scheduler {client.scheduler.address}" if scheduler else "a local cluster"
-        print(f"on {where} with {n_workers} worker(s)", file=stream, flush=True)
+        log.info("on %s with %d worker(s)", where, n_workers)
         dashboard = dashboard_address(client)
         if dashboard:
-            print(f"dashboard: {dashboard}", file=stream, flush=True)
+            log.info("dashboard: %s", dashboard)
         futures = {client.submit(run_point, t, key=f"labctl-sweep-{t.point_id}", pure=False): t for t in todo}
+        failed = 0
         try:
             for future in as_completed(futures):
                 task = futures.pop(future)
@@ -173,10 +131,15 @@ def _run_tasks(todo: list[PointTask], out: Path, scheduler: str | None, workers:
                 except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the point kept killing workers
                     row = _failed_row(task, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
                 store.write_part(out, row)
-                progress.update(row["status"] != "ok")
+                failed += row["status"] != "ok"
+                progress.update(1, f"{failed} failed")
                 future.release()
-        finally:
+        except BaseException:
+            progress.close(finished=False)
+            raise
+        else:
             progress.close()
+        finally:
             if futures:
                 client.cancel(list(futures))
         return dashboard
