@@ -513,6 +513,7 @@ def _draw_route(data: SessionData, a, h, t, snaps, thresholds, note, counted):
     names = [p.label for p in data.protocol.profiles] if data.protocol is not None else \
         [f"profile {i}" for i in range(w.shape[1])]
     fig = _figure(13.0, 5.8)
+    fig.get_layout_engine().set(wspace=0.08)
     ax0, ax1 = fig.subplots(1, 2)
     x, y = comp[:, 0], comp[:, 1]
     ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(h)
@@ -571,7 +572,7 @@ def _draw_route(data: SessionData, a, h, t, snaps, thresholds, note, counted):
     ax1.axhline(0.0, color="0.6", lw=0.6)
     ax1.set_xlim(0, max(1, len(seg_names)))
     ax1.set_xticks(np.arange(len(seg_names)) + 0.5, [str(k) for k in range(len(seg_names))], fontsize=8)
-    ax1.set_xlabel("programme progress (segment; each spans its recorded ticks)")
+    ax1.set_xlabel("programme progress (segment k runs from k to k+1 over its planned length)")
     ax1.set_ylabel("centre height h (L)")
     ax1.set_title("centre height along the programme", fontsize=10, pad=28)
     fig.suptitle(f"The programme's route: α held while the profile morphs ({counted})"

@@ -248,8 +248,11 @@ def _tick_text(data: SessionData, k: int, stride: int, narrow: bool) -> list[str
     h = float(data["centre_height_L"][k]) if data.has("centre_height_L") else math.nan
     hs = f"{h:+.4f} L" if math.isfinite(h) else "n/a"
     speed = f" x{stride}" if stride > 1 else ""
-    first = f"t {t:.1f} s{speed}  alpha {a:+.3f}/L  h {hs}"
-    lines = [f"t {t:.1f} s{speed}", f"alpha {a:+.3f}/L h {hs}"] if narrow else [first]
+    w = ""
+    if data.has("weights") and data["weights"].ndim == 2 and data["weights"].shape[1] > 1:
+        w = " w " + "/".join(f"{x:.2f}" for x in data["weights"][k])  # the profile weights (a morph)
+    first = f"t {t:.1f} s{speed}  alpha {a:+.3f}/L{w}  h {hs}"
+    lines = [f"t {t:.1f} s{speed}", f"alpha {a:+.3f}/L{w} h {hs}"] if narrow else [first]
     bits = int(data["safety_bits"][k]) if data.has("safety_bits") else 0
     if bits:
         lines.append("DARK: " + ",".join(reasons_from_bits(bits)))
