@@ -38,6 +38,7 @@ import numpy as np
 
 from labctl.mask import band_edges, lit_runs
 from labctl.recording import SessionReader
+from labctl.report import data as D
 from labctl.report.data import SessionData
 from labctl.report.figures import write_csv
 from labctl.safety import reasons_from_bits
@@ -220,10 +221,10 @@ def thermal_limits(r: SessionReader, frame_of_tick: np.ndarray, n_frames: int) -
 
 
 def draw_thermal(image: np.ndarray, panel_wh: tuple[int, int], limits_c: tuple[float, float],
-                 frozen: bool) -> np.ndarray:
-    """The (h, w, 3) BGR thermal panel: the (H, W) thermal frame in deg C scaled to panel_wh,
-    coloured with inferno between limits_c, with a colour bar and its limits, and "FFC" when
-    the camera's flat-field correction froze the frame."""
+                 frozen: bool, unit: str = "C") -> np.ndarray:
+    """The (h, w, 3) BGR thermal panel: the (H, W) thermal frame (deg C, or the stream's
+    ``unit``) scaled to panel_wh, coloured with inferno between limits_c, with a colour bar
+    and its limits, and "FFC" when the camera's flat-field correction froze the frame."""
     w, h = panel_wh
     lo, hi = limits_c
     t = np.nan_to_num(np.asarray(image, dtype=np.float32), nan=lo)
@@ -231,7 +232,7 @@ def draw_thermal(image: np.ndarray, panel_wh: tuple[int, int], limits_c: tuple[f
     grey = cv2.resize(grey, (w, h), interpolation=cv2.INTER_AREA if w < image.shape[1] else cv2.INTER_NEAREST)
     panel = cv2.applyColorMap(grey, cv2.COLORMAP_INFERNO)
     fs = max(0.3, min(0.5, w / 900))
-    _bw, bh = _label(panel, f"thermal {lo:.0f} - {hi:.0f} C", (2, 2), fs)
+    _bw, bh = _label(panel, f"thermal {lo:.0f} - {hi:.0f} {unit}", (2, 2), fs)
     bar_w, bar_h = max(16, w // 4), max(3, h // 60)
     ramp = np.linspace(0, 255, bar_w).astype(np.uint8)[None, :].repeat(bar_h, axis=0)
     y0 = 2 + bh + 2
@@ -331,7 +332,9 @@ def _frames(data: SessionData, r: SessionReader, ticks: np.ndarray, stride: int,
     n_mask = data.intact_frames.get("mask", 0)
     th_fot = r.frame_of_tick("thermal")[:data.n_ticks] if thermal_limits_c is not None else None
     n_th = data.intact_frames.get("thermal", 0)
-    frozen_all = data["thermal_frozen"].astype(bool) if data.has("thermal_frozen") else None
+    frozen_all = D.ffc_ticks(data) if th_fot is not None else None
+    unit = {"degC": "C", "": "C"}.get(data.streams["thermal"].unit, data.streams["thermal"].unit) \
+        if th_fot is not None else ""
     n_st = data.n_stations
     xy_all = data["track_xy_px"] if data.has("track_xy_px") else None
     valid_all = data["track_valid"] if data.has("track_valid") else None
@@ -363,7 +366,8 @@ def _frames(data: SessionData, r: SessionReader, ticks: np.ndarray, stride: int,
         if th_fot is not None and 0 <= th_fot[k] < n_th:
             key = (int(th_fot[k]), bool(frozen_all[k]) if frozen_all is not None else False)
             if key != last_th:
-                last_panel = draw_thermal(r.frame("thermal", key[0]).image, lay.thermal_wh, thermal_limits_c, key[1])
+                last_panel = draw_thermal(r.frame("thermal", key[0]).image, lay.thermal_wh, thermal_limits_c, key[1],
+                                          unit)
                 last_th = key
             x0 = lay.visible_wh[0]
             frame[:last_panel.shape[0], x0:x0 + last_panel.shape[1]] = last_panel
