@@ -2,12 +2,13 @@
 
     labctl report SESSION.h5 --out DIR [--no-movie] [--max-frames N] [--max-width PX] [--json] [--quiet]
 
-Writes into DIR: the figures (PNG, each with its CSV/NPZ data), movie.mp4 (the visible frames
-with the tracked centreline and the lit stations), summary.json and summary.txt; see
-docs/reports.md. Prints the text summary (or, with ``--json``, the summary JSON) on stdout;
+Writes into DIR: the figures (PNG, each with its CSV/NPZ data), movie.mp4 (H.264: the visible
+frames with the tracked centreline and the lit stations, beside the thermal frames),
+summary.json and summary.txt; see docs/reports.md. Prints the text summary (or, with ``--json``, the summary JSON) on stdout;
 the progress (not with ``--quiet``) and any warning (through :mod:`logging`) on stderr. A
 crashed session (no exit status) is reported from its intact ticks, with a warning; a session
-whose writer is still running, from the ticks committed so far. A missing or unreadable file is a one-line error, exit 2.
+whose writer is still running, from the ticks committed so far. A missing or unreadable file
+is a one-line error, exit 2.
 """
 
 from __future__ import annotations
@@ -31,9 +32,10 @@ def register(subparsers) -> None:
         "report",
         help="figures, movie and summary of a session file",
         description="Render a session file's report: the hysteresis loop (centre height against alpha, snaps "
-                    "marked), kymographs of T, kbar, the target and the error, mode amplitudes, tick timing and "
-                    "latency, lit fraction and safety state over time, an MP4 of the visible frames with the "
-                    "tracked centreline and the lit stations, and a text/JSON summary.",
+                    "marked, the theory's thresholds drawn), kymographs of T, kbar, the target and the error, "
+                    "mode amplitudes, tick timing and latency, lit fraction and safety state over time, an "
+                    "H.264 MP4 of the visible frames with the tracked centreline and the lit stations beside "
+                    "the thermal frames, and a text/JSON summary.",
     )
     p.add_argument("session", metavar="SESSION.h5", help="the session file (complete, crashed or truncated)")
     p.add_argument("--out", metavar="DIR", required=True, help="folder to write the report into (created if missing)")

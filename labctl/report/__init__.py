@@ -7,9 +7,10 @@
 Modules: :mod:`~labctl.report.data` (the session's intact ticks as arrays and what is derived
 from them), :mod:`~labctl.report.summary` (summary.json / summary.txt),
 :mod:`~labctl.report.figures` (PNG figures with their CSV/NPZ data; matplotlib, the
-``report`` extra, imported only there), :mod:`~labctl.report.movie` (movie.mp4 of the visible
-frames with the track and the lit stations); its progress bar is :mod:`labctl.progress`, as
-every command's. What each file shows: docs/reports.md. Command line: ``labctl report``.
+``report`` extra, imported only there), :mod:`~labctl.report.movie` (movie.mp4, H.264
+through PyAV, of the visible frames with the track and the lit stations beside the thermal
+frames); its progress bar is :mod:`labctl.progress`, as every command's. What each file
+shows: docs/reports.md. Command line: ``labctl report``.
 """
 
 from __future__ import annotations
