@@ -4,11 +4,11 @@
 
 Writes into DIR: the figures (PNG, each with its CSV/NPZ data), movie.mp4 (H.264: the visible
 frames with the tracked centreline and the lit stations, beside the thermal frames),
-summary.json and summary.txt; see docs/reports.md. Prints the text summary (or, with ``--json``, the summary JSON) on stdout;
-the progress (not with ``--quiet``) and any warning (through :mod:`logging`) on stderr. A
-crashed session (no exit status) is reported from its intact ticks, with a warning; a session
-whose writer is still running, from the ticks committed so far. A missing or unreadable file
-is a one-line error, exit 2.
+summary.json and summary.txt; see docs/reports.md. Prints the text summary (or, with
+``--json``, the summary JSON) on stdout; the progress (not with ``--quiet``) and any warning
+(through :mod:`logging`) on stderr. A crashed session (no exit status) is reported from its
+intact ticks, with a warning; a session whose writer is still running, from the ticks
+committed so far. A missing or unreadable file is a one-line error, exit 2.
 """
 
 from __future__ import annotations

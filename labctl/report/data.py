@@ -26,7 +26,8 @@ from labctl.tick import STAGES
 #: the per-tick fields the report reads (others, e.g. curvature, are left in the file)
 REPORT_FIELDS = (
     "t_loop_s", "t_wall_s", "visible_t_device_s", "visible_counter", "thermal_t_device_s", "thermal_counter",
-    "thermal_frozen", "thermal_ffc_state", "thermal_fresh", "acquire_ms", "show_ms", "late", "alpha_per_L", "alpha_measured_per_L",
+    "thermal_frozen", "thermal_ffc_state", "thermal_fresh", "acquire_ms", "show_ms", "late", "alpha_per_L",
+    "alpha_measured_per_L",
     "weights", "segment",
     "events", "track_xy_px", "track_valid", "track_quality", "track_found", "track_width_px",
     "centre_height_L", "shape_state", "mode_amplitudes", "temp_c", "temp_valid", "kbar_per_L", "kbar_valid",

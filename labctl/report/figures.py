@@ -592,9 +592,9 @@ def fig_hysteresis(data: SessionData, out_dir: Path) -> list[Path]:
 
     Data: hysteresis.csv (per tick: tick, t_s, alpha_per_L, alpha_measured_per_L,
     centre_height_L, shape_state, progress, and alpha_w<i>_per_L: the amplitude on each
-    profile), hysteresis_snaps.csv (tick, t_s, alpha_per_L, alpha_measured_per_L, direction,
-    h_before_L, h_after_L, kind: "snap" or "continuous"; every transition) and hysteresis_theory.csv (profile_index, profile, kind,
-    alpha_per_L, transition, model).
+    profile), hysteresis_snaps.csv (every transition: tick, t_s, alpha_per_L,
+    alpha_measured_per_L, direction, h_before_L, h_after_L, kind "snap" or "continuous") and
+    hysteresis_theory.csv (profile_index, profile, kind, alpha_per_L, transition, model).
     """
     drawn = draw_hysteresis(data)
     if drawn is None:
