@@ -186,7 +186,8 @@ class Loop:
 
     period_s: tick period (111 ms: the thermal camera's rate). frame_timeout_s: how long to
     wait for a frame before that counts as a device error. watchdog_timeout_s: wall time
-    without a tick before the watchdog darkens the projector. sinks: receive every tick.
+    without a tick, from the end of the first tick on, before the watchdog darkens the
+    projector. sinks: receive every tick.
     status: called with each tick's output and timing (the live status line). commands: the
     operator's pause / resume / stop, taken at the start of each tick. max_dark_fraction: a
     programme that finished with the interlocks holding the projector dark for more than
@@ -227,7 +228,6 @@ class Loop:
         last = None  # (output, timing, frames) of the last tick the sinks were given
         try:
             projector.dark()
-            watchdog.start()
             while True:
                 deadline = t_start + k * self.period_s
                 clock.sleep_until(deadline)
@@ -265,7 +265,12 @@ class Loop:
                     self._record_final_dark(sinks, k, (out, timing, vis, th), t_loop, REASONS["device-error"])
                     break
                 a3 = time.perf_counter()
-                watchdog.kick()
+                # armed once the first tick is done: nothing is lit before it, and the first
+                # tick's acquisition (a whole-frame search) may take seconds on a loaded machine
+                if k == 0:
+                    watchdog.start()
+                else:
+                    watchdog.kick()
                 compute_ms = 1e3 * (a2 - a1)
                 # late: the tick's own work (pipeline and projector; getting the latest frames is
                 # near-instant on the rig, and in simulation is the world's cost, not ours) ended

@@ -144,6 +144,29 @@ def test_watchdog_darkens_a_stalled_loop():
     assert sim_rig.projector.dark_count >= 2 and sim_rig.projector.is_dark
 
 
+def test_a_slow_first_tick_does_not_trip_the_watchdog():
+    """The first tick (the tracker's whole-frame acquisition, seconds on a loaded machine) runs
+    before the watchdog is armed: nothing is lit before it. A stall after it still trips it."""
+    proto = protocol(HEAT)
+    sim_rig = SimRig(default_scene())
+    pipe = build_pipeline(proto, sim_rig.calibration, sim_rig.scene.geometry, sim_rig.projector.size_px,
+                          ambient_c=sim_rig.scene.heat.ambient_c)
+    step = pipe.step
+    calls = []
+
+    def slow_first_step(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            time.sleep(0.6)  # three watchdog timeouts
+        return step(*args, **kwargs)
+
+    pipe.step = slow_first_step
+    rig = Rig("sim", sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
+    result = Loop(rig, pipe, watchdog_timeout_s=0.2).run()
+    assert result.exit_status == "completed", result.message
+    assert len(calls) > 40
+
+
 def test_a_run_compiles_nothing_once_the_rig_and_the_pipeline_are_built():
     """Every compiled kernel the loop uses (the simulator's, the cameras' maps, the pipeline's)
     is compiled or loaded when the rig and the pipeline are built, never in a tick: a compile

@@ -33,7 +33,7 @@ def session(tmp_path_factory):
     proto.write_text(SHORT)
     out = d / "run.h5"
     code = main(["sim", str(proto), "--out", str(out), "--quiet"])
-    assert code in (0, 1)  # a loaded machine may end it early on the watchdog: still a whole file
+    assert code == 0
     return out
 
 
