@@ -12,7 +12,7 @@ process (so matplotlib's import is counted, as a user running the command pays i
     load      reading the intact ticks (SessionReader) into arrays
     summary   summary.json / summary.txt
     figures   every figure and its CSV/NPZ
-    movie     the MP4 (frames decoded from the session, overlay drawn, mp4v encoded)
+    movie     the MP4 (frames decoded from the session, overlay drawn, H.264 encoded with PyAV)
     total     the whole command, process start to exit
 
 Movie rows add the encoded frame rate. The machine is shared: numbers are taken under
