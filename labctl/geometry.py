@@ -477,7 +477,8 @@ class PlaneCamera:
 
     def px_per_mm(self, points_mm: np.ndarray) -> np.ndarray:
         """Local linear scale sqrt(|det J|) at ``points_mm`` (..., 2): (...,) px per mm."""
-        return np.sqrt(np.abs(np.linalg.det(self.jacobian(points_mm))))
+        j = self.jacobian(points_mm)
+        return np.sqrt(np.abs(j[..., 0, 0] * j[..., 1, 1] - j[..., 0, 1] * j[..., 1, 0]))
 
     def contains(self, points_px: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
         """Boolean (...,): pixel positions inside the image (pixel areas), shrunk by ``margin_px``."""

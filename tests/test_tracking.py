@@ -320,54 +320,6 @@ def test_stages_accept_the_whole_perception_config_and_reuse_world_positions(up_
     assert out.n == CFG.n_stations and ps.rms(errors_px(out, eq)[np.abs(out.s) < AWAY]) <= 0.1
 
 
-@pytest.mark.parametrize("shift_mm", [0.0, 10.0])
-def test_profiles_read_only_the_blocks_near_the_strip(shift_mm, monkeypatch):
-    # Converting only each block's box of the frame (the rest of the float copy is left
-    # unset) must give exactly the profiles of converting the whole box, also where the
-    # samples leave the frame and the border replication reads the frame's edge: every
-    # pixel the bilinear samples read is set, and to the frame's value.
-    import cv2
-
-    from labctl.perception import tracking as tr_mod
-
-    eq = ps.arch("up")
-    cam = ps.shifted_visible(shift_mm) if shift_mm else CAM
-    img = ps.render_visible(ps.stations_mm(eq), seed=17, camera=cam)
-    prior = track(img, None, GEO, cam, CFG)
-    moved = Track(prior.s, prior.xy_px + [0.0, 3.0], prior.tangent_rad, prior.valid, prior.width_px, prior.quality)
-    float_roi, remap = tr_mod._float_roi, cv2.remap
-    seen: dict[str, np.ndarray] = {}
-    calls = []
-
-    def roi_recorded(img_, corners_x, corners_y, r0, r1, c0, c1):
-        seen["roi"] = float_roi(img_, corners_x, corners_y, r0, r1, c0, c1)
-        seen["whole"] = img_[r0:r1, c0:c1].astype(np.float32)
-        return seen["roi"]
-
-    def remap_checked(src, mx, my, *args, **kwargs):
-        if src is seen.get("roi"):
-            whole = seen["whole"]
-            fx = np.floor(mx).astype(np.int64)
-            fy = np.floor(my).astype(np.int64)
-            for dx in (0, 1):
-                for dy in (0, 1):
-                    cols = np.clip(fx + dx, 0, src.shape[1] - 1)
-                    rows = np.clip(fy + dy, 0, src.shape[0] - 1)
-                    assert np.array_equal(src[rows, cols], whole[rows, cols])
-            calls.append(src.shape)
-        return remap(src, mx, my, *args, **kwargs)
-
-    monkeypatch.setattr(tr_mod, "_float_roi", roi_recorded)
-    monkeypatch.setattr(cv2, "remap", remap_checked)
-    blocks = track_with_details(img, moved, GEO, cam, CFG)
-    assert calls
-    monkeypatch.setattr(tr_mod, "_ROI_BLOCK", 10 ** 6)  # one block: the whole box
-    whole = track_with_details(img, moved, GEO, cam, CFG)
-    assert blocks[0].found and np.array_equal(blocks[0].xy_px, whole[0].xy_px)
-    assert np.array_equal(blocks[1].station_flags, whole[1].station_flags)
-    assert np.array_equal(blocks[1].edge_snr, whole[1].edge_snr, equal_nan=True)
-
-
 # -- the profile analysis on frames of known truth -------------------------------------------
 # An analytic band across the frame: rows v, a dark (or bright) band between a = v0 - w/2
 # and b = v0 + w/2 with Gaussian-blurred edges of sigma px (the image of a step through a

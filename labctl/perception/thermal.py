@@ -574,6 +574,22 @@ def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.n
                      borderMode=cv2.BORDER_REPLICATE)
 
 
+@functools.lru_cache(maxsize=64)
+def _band_pass(k_len: int, k_first: int, k_last: int, box: int, gap: int) -> np.ndarray:
+    """(K, S) the registration's band-pass response at centres k_first .. k_last of a
+    profile of K samples: the sum over a box of ``box`` samples at the centre minus the mean
+    of the sums over the boxes ``gap`` samples either side, each box clipped to the
+    profile. Read-only; cached."""
+    centres = np.arange(k_first, k_last + 1)
+    out = np.zeros((k_len, centres.size))
+    for shift, weight in ((0, 1.0), (-gap, -0.5), (gap, -0.5)):
+        for j, k in enumerate(centres):
+            lo = min(max(k + shift - box // 2, 0), k_len)
+            out[lo:min(lo + box, k_len), j] += weight
+    out.setflags(write=False)
+    return out
+
+
 def _registration(p: np.ndarray, idx: np.ndarray, t: np.ndarray, step: float, width: np.ndarray,
                   normal: np.ndarray, r_int_all: float, deg: int, radiometric: bool, band: tuple[float, float],
                   cfg: ThermalConfig) -> tuple[np.ndarray, int, bool]:
@@ -598,16 +614,12 @@ def _registration(p: np.ndarray, idx: np.ndarray, t: np.ndarray, step: float, wi
     if idx.size < cfg.registration_min_stations or reach < 1:
         return nan2, 0, False
     m, k_len = p.shape
-    # 1: the band-pass response from cumulative sums (boxes at k, k - gap and k + gap, each
-    # clipped to the profile) at the offsets within the search range
+    # 1: the band-pass response at the offsets within the search range: one linear map of
+    # the profiles (boxes at k, k - gap and k + gap, each clipped to the profile)
     box = max(1, round(_median(width[idx]) / step))
     gap = box + max(1, round((2.0 * cfg.psf_sigma_px + 1.0) / step))
-    csum = np.zeros((m, k_len + 1))
-    np.cumsum(p, axis=1, out=csum[:, 1:])
     ks = np.flatnonzero(np.abs(t) <= cfg.registration_search_px)
-    lo = np.minimum(np.maximum(ks + np.array([[0], [-gap], [gap]]) - box // 2, 0), k_len)  # (3, S)
-    sums = csum[:, np.minimum(lo + box, k_len)] - csum[:, lo]  # (m, 3, S)
-    resp = sums[:, 0] - 0.5 * (sums[:, 1] + sums[:, 2])
+    resp = p @ _band_pass(k_len, int(ks[0]), int(ks[-1]), box, gap)  # (m, S)
     best = np.abs(resp).argmax(axis=1)
     kp = ks[best]
     peak = t[kp]
@@ -637,11 +649,13 @@ def _registration(p: np.ndarray, idx: np.ndarray, t: np.ndarray, step: float, wi
     drift_vec = nan2
     for _ in range(3):
         weighted = nrm.T * (wts * use)  # (2, k): the stations in use, weighted
-        a = weighted @ nrm
-        a += np.eye(2) * 1e-6 * (a[0, 0] + a[1, 1])
-        rhs = weighted @ offs
-        det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]  # the 2 x 2 solve by Cramer's rule
-        drift_vec = np.array([a[1, 1] * rhs[0] - a[0, 1] * rhs[1], a[0, 0] * rhs[1] - a[1, 0] * rhs[0]]) / det
+        (a00, a01), (a10, a11) = (weighted @ nrm).tolist()
+        ridge = 1e-6 * (a00 + a11)  # a little ridge for an unobservable axis
+        a00 += ridge
+        a11 += ridge
+        r0, r1 = (weighted @ offs).tolist()
+        det = a00 * a11 - a01 * a10  # the 2 x 2 solve by Cramer's rule
+        drift_vec = np.array([(a11 * r0 - a01 * r1) / det, (a00 * r1 - a10 * r0) / det])
         res = np.abs(offs - nrm @ drift_vec)
         new_use = res <= max(0.3, 4.0 * 1.4826 * _median(res[use]))
         if np.array_equal(new_use, use) or np.count_nonzero(new_use) < cfg.registration_min_stations:

@@ -6,7 +6,7 @@ Following (a previous track exists)
 -----------------------------------
 Each refinement pass takes the current estimate of the centreline at the stations and
 samples thin strips of pixels across the band along its normals (``cv2.remap`` on a float32
-copy of only the blocks of the frame the profiles cover: never a whole-frame filter).
+copy of the box of the frame the profiles cover: never a whole-frame filter).
 ``lines_per_profile`` parallel lines per station are averaged into one profile across the
 strip. In each profile:
 
@@ -397,9 +397,18 @@ def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, heig
         inside = (starts >= 0.0) & (starts <= top)
         lo = np.where(flat, np.where(inside, -np.inf, np.inf), lo)
         hi = np.where(flat, np.where(inside, np.inf, -np.inf), hi)
-    # the largest lo and the smallest hi over the starts and the two axes
+    # the largest lo and the smallest hi over the starts and the two axes (elementwise over
+    # the m * 2 columns: a reduction along a short axis costs more)
     n = starts.shape[0]
-    return np.stack([lo.reshape(n, -1).max(axis=1), hi.reshape(n, -1).min(axis=1)], axis=1)
+    lo = lo.reshape(n, -1)
+    hi = hi.reshape(n, -1)
+    out = np.empty((n, 2))
+    np.copyto(out[:, 0], lo[:, 0])
+    np.copyto(out[:, 1], hi[:, 0])
+    for j in range(1, lo.shape[1]):
+        np.maximum(out[:, 0], lo[:, j], out=out[:, 0])
+        np.minimum(out[:, 1], hi[:, j], out=out[:, 1])
+    return out
 
 
 def _median(x: np.ndarray) -> float:
@@ -409,40 +418,6 @@ def _median(x: np.ndarray) -> float:
         return float(np.partition(x, k)[k])
     part = np.partition(x, (k - 1, k))
     return float(0.5 * (part[k - 1] + part[k]))
-
-
-#: stations per block whose bounding box is converted to float32 for the profile sampling
-_ROI_BLOCK = 12
-
-
-def _float_roi(img: np.ndarray, corners_x: np.ndarray, corners_y: np.ndarray, r0: int, r1: int, c0: int,
-               c1: int) -> np.ndarray:
-    """A float32 copy of img[r0:r1, c0:c1] that holds the image only near the samples.
-
-    corners_x, corners_y: (n * 4,) the four corners (u, v) of each station's patch of
-    samples, station by station (absolute px); r0:r1, c0:c1 the box of all of them (clipped
-    to the frame). The region around each block of ``_ROI_BLOCK`` stations (their bounding
-    box, a pixel beyond the bilinear reach) is converted; the rest of the copy is never read
-    by cv2.remap with BORDER_REPLICATE (a patch lies inside its corners' box; a sample
-    beyond the frame reads the clamped pixel, which is in its block's clipped box), so it is
-    left unset. The box of a curved strip is mostly empty: converting only the blocks reads
-    a fraction of the frame.
-    """
-    roi = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
-    starts = np.arange(0, corners_x.size, 4 * _ROI_BLOCK)
-    # Clipped so that a block beyond the frame keeps the edge pixels that the border
-    # replication reads in its place (never an empty box).
-    lo_x = np.floor(np.minimum.reduceat(corners_x, starts)).astype(np.int64) - 1
-    hi_x = np.ceil(np.maximum.reduceat(corners_x, starts)).astype(np.int64) + 2
-    lo_y = np.floor(np.minimum.reduceat(corners_y, starts)).astype(np.int64) - 1
-    hi_y = np.ceil(np.maximum.reduceat(corners_y, starts)).astype(np.int64) + 2
-    lo_x = np.clip(lo_x, c0, c1 - 1)
-    hi_x = np.clip(hi_x, c0 + 1, c1)
-    lo_y = np.clip(lo_y, r0, r1 - 1)
-    hi_y = np.clip(hi_y, r0 + 1, r1)
-    for xa, xb, ya, yb in zip(lo_x.tolist(), hi_x.tolist(), lo_y.tolist(), hi_y.tolist()):
-        roi[ya - r0:yb - r0, xa - c0:xb - c0] = img[ya:yb, xa:xb]
-    return roi
 
 
 def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
@@ -473,10 +448,11 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     # along each line the inside part is the interval of t where both coordinates are in.
     t_in = _inside_interval(base[:, [0, -1], :], normals_px, width, height)  # (n, 2): lo, hi
     # Remap from a float32 copy of the region the samples cover only (the bounding box of
-    # the corner samples of every station's patch).
+    # the corner samples of every station's patch: one conversion of the box costs less
+    # than converting only the parts of it near the strip, block by block).
     ends = t[[0, -1]][None, None, :]
-    corners_x = (base[:, [0, -1], 0][:, :, None] + ends * normals_px[:, None, None, 0]).reshape(n * 4)
-    corners_y = (base[:, [0, -1], 1][:, :, None] + ends * normals_px[:, None, None, 1]).reshape(n * 4)
+    corners_x = base[:, [0, -1], 0, None] + ends * normals_px[:, None, None, 0]
+    corners_y = base[:, [0, -1], 1, None] + ends * normals_px[:, None, None, 1]
     c0 = max(0, int(math.floor(corners_x.min())) - 1)
     c1 = min(width, int(math.ceil(corners_x.max())) + 2)
     r0 = max(0, int(math.floor(corners_y.min())) - 1)
@@ -484,7 +460,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     if c1 <= c0 or r1 <= r0:
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    roi = _float_roi(img, corners_x, corners_y, r0, r1, c0, c1)
+    roi = img[r0:r1, c0:c1].astype(np.float32)
     # Sample maps line-major (nl, n, K): each line's profiles are a contiguous block.
     t32 = t.astype(np.float32)
     base_l = base.transpose(1, 0, 2)
@@ -545,22 +521,30 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     centre_k = reach + np.arange(-search, search + 1)
     at_centre = row0 + centre_k[None, :]
     score = flat[at_centre + h_int[:, None]] - flat[at_centre - h_int[:, None]]
+    stations = np.arange(n)
+    # each station's best centre for either polarity (argmax / argmin point at the first
+    # NaN of a row that holds one, and at an infinity: the value there tells a row with
+    # non-finite samples, NaN / inf pixels of a float frame)
+    best_dark_k = score.argmax(axis=1)
+    best_bright_k = score.argmin(axis=1)
     if cfg.polarity == "dark":
         pol = 1
     elif cfg.polarity == "bright":
         pol = -1
     else:
         # each station's best score of either sign, summed; a station whose profile holds
-        # non-finite samples (NaN / inf pixels of a float frame) does not vote
-        votes = np.where(np.isfinite(score).all(axis=1)[:, None], score, 0.0)
-        best_dark = np.maximum(votes.max(axis=1), 0.0).sum()
-        best_bright = np.maximum(-votes.min(axis=1), 0.0).sum()  # max(-score) = -min(score)
+        # non-finite samples does not vote
+        top = score[stations, best_dark_k]
+        bottom = score[stations, best_bright_k]
+        finite = np.isfinite(top) & np.isfinite(bottom)
+        best_dark = np.maximum(np.where(finite, top, 0.0), 0.0).sum()
+        best_bright = np.maximum(np.where(finite, -bottom, 0.0), 0.0).sum()
         pol = 1 if best_dark >= best_bright else -1
         if polarity_hint and best_dark == best_bright:
             pol = polarity_hint
     if pol < 0:
         score = -score
-    best = score.argmax(axis=1)
+    best = best_dark_k if pol > 0 else best_bright_k  # the first maximum of -score is the first minimum
     at_limit = (best == 0) | (best == score.shape[1] - 1)
     c_k = centre_k[best]
     # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
