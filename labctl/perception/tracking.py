@@ -605,11 +605,14 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     # Second differences of the offsets' local trend: compare with the mean of the two
     # neighbours on each side (robust median of four).
     pad = np.concatenate([d[:1].repeat(2), d, d[-1:].repeat(2)])
-    neigh = np.stack([pad[0:-4], pad[1:-3], pad[3:-1], pad[4:]], axis=1)
-    neigh.sort(axis=1)
     # The linear trend through the four neighbours at the centre is their mean for uniform
     # spacing; the median (mean of the middle two) guards against a neighbouring outlier.
-    resid = d - 0.5 * (neigh[:, 1] + neigh[:, 2])
+    # The middle two of the four by a sorting network's compare-exchanges (elementwise: a
+    # sort along a 4-long axis costs twice as much).
+    a, b, c, e = pad[0:-4], pad[1:-3], pad[3:-1], pad[4:]
+    low = np.maximum(np.minimum(a, b), np.minimum(c, e))  # the larger of the two minima
+    high = np.minimum(np.maximum(a, b), np.maximum(c, e))  # the smaller of the two maxima
+    resid = d - 0.5 * (np.minimum(low, high) + np.maximum(low, high))
     sig = _robust_sigma(resid)
     bad = (np.abs(resid) > cfg.outlier_px) & (np.abs(resid) > cfg.outlier_mad * max(sig, 1e-9))
     status = status.copy()
