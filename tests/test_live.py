@@ -295,3 +295,80 @@ def test_view_of_a_recorded_session_serves_any_tick_and_refuses_controls(tmp_pat
         assert c.post("/api/control/pause").status_code == 409
     finally:
         source.close()
+
+
+def test_the_server_process_copies_a_view_only_when_asked_and_serves_the_loops_ticks(client):
+    """labctl sim/run --live: the loop's ticks reach the server process through shared
+    memory; no view is copied before a page asks, and what is served is the loop's tick."""
+    from multiprocessing import shared_memory
+
+    import cv2
+    import threading
+
+    from labctl.live import process as lp
+
+    proto = parse_protocol(Section({"protocol": "live-shm", "profiles": [{"name": "rect", "width": 0.7}],
+                                    "program": [{"ramp_to": 1.0, "duration": 4.0}]}, "live.yaml"))
+    sim_rig = SimRig(default_scene())
+    pipe = build_pipeline(proto, sim_rig.calibration, sim_rig.scene.geometry, sim_rig.projector.size_px,
+                          ambient_c=sim_rig.scene.heat.ambient_c)
+    commands = OperatorCommands()
+    port = free_port()
+    live = lp.LiveProcess(RunInfo(proto.name, proto.duration_s, pipe.stations, pipe.allowed), commands,
+                          sim_rig.calibration, "127.0.0.1", port).start()
+    base = f"http://127.0.0.1:{port}"
+    names = [live._shared.name]
+    polling = threading.Event()
+    done = threading.Event()
+
+    def poll():
+        polling.wait()
+        while not done.is_set():
+            get_json(base + "/api/status")
+
+    poller = threading.Thread(target=poll, daemon=True)
+    poller.start()
+
+    class Record:  # what the loop had each tick; from tick 12 on a page polls
+        ticks: dict = {}
+        views_before_asked = None
+
+        def tick(self, k, out, timing, vis, th):
+            self.ticks[k] = (out.t_s, out.alpha_per_L, np.array(out.kbar_per_L), np.array(out.lit),
+                             np.array(out.track.xy_px), vis.image[::4, ::4].copy(), np.array(th.temp_c))
+            if k == 11:
+                self.views_before_asked = int(live._header[lp._SEQ])
+                polling.set()
+
+    rec = Record()
+    rig = Rig("sim", sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
+    result = None
+    try:
+        result = Loop(rig, pipe, sinks=(live, rec), commands=commands).run()
+        done.set()
+        poller.join(10)
+        assert rec.views_before_asked == 0  # nobody asked: the loop copied no view
+        written = int(live._header[lp._SEQ])
+        assert 0 < written <= result.ticks - 12
+        st = get_json(base + "/api/status")
+        k = st["tick"]
+        t_s, alpha, kbar, lit, xy, vis, th = rec.ticks[k]
+        assert st["t_s"] == pytest.approx(t_s, abs=1e-9) and st["alpha_per_L"] == pytest.approx(alpha, abs=1e-9)
+        body = get_json(f"{base}/api/tick/{k}")
+        got = np.array([np.nan if v is None else v for v in body["stations"]["kbar_per_L"]])
+        np.testing.assert_allclose(got, np.where(np.isfinite(kbar), kbar, np.nan), atol=1e-5)
+        assert body["stations"]["lit"] == lit.tolist()
+        with urllib.request.urlopen(f"{base}/api/frame/visible.png?tick={k}", timeout=10) as r:
+            png = cv2.imdecode(np.frombuffer(r.read(), np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(png, vis)  # the loop's frame at 1/4, exactly
+        hist = get_json(base + "/api/history?since=0")["rows"]
+        assert len(hist) == result.ticks and hist[k][0] == pytest.approx(t_s, abs=1e-6)
+        names.append(live._layout.name)
+    finally:
+        done.set()
+        polling.set()
+        live.close(result.exit_status if result is not None else "failed")
+    assert not live.alive
+    for name in names:  # the shared memory is gone with the run
+        with pytest.raises(FileNotFoundError):
+            shared_memory.SharedMemory(name=name)

@@ -24,6 +24,8 @@ from labctl.tick import event_names
 VIEWER_TIMEOUT_S = 3.0
 #: hysteresis history kept (ticks): 12 h at 9 Hz
 HISTORY_TICKS = 400_000
+#: views kept by tick, so that a page's frame requests get the tick its arrays came from
+RECENT_VIEWS = 4
 
 
 @dataclass
@@ -68,6 +70,7 @@ class ViewSource:
         self._last_viewer = last_viewer
         self._lock = threading.Lock()
         self._latest: TickView | None = None
+        self._recent: dict[int, TickView] = {}  # the newest few views by tick (a page asks for a tick's frames after its arrays)
         self._history = np.full((HISTORY_TICKS, 4), np.nan)  # t_s, alpha, alpha measured, centre height
         self._n = 0
         self.transitions: list[dict] = []
@@ -84,21 +87,33 @@ class ViewSource:
                 self._n += m
             self.transitions = list(transitions)
             if kind == "tick":
-                self._latest = payload
+                self._keep(payload)
             elif kind == "end":
                 self.finished, self.exit_status = True, payload
+
+    def _keep(self, view: TickView) -> None:
+        """(under the lock) view is the newest."""
+        self._latest = view
+        self._recent[view.tick] = view
+        while len(self._recent) > RECENT_VIEWS:
+            self._recent.pop(next(iter(self._recent)))
 
     def touch(self) -> None:
         """A viewer asked for something: frames are copied for it from the next tick on."""
         self._last_viewer.value = time.monotonic()
+
+    async def fresh(self) -> None:
+        """Before answering for the newest tick: nothing to wait for here (see SharedViewSource)."""
 
     def latest(self) -> TickView | None:
         with self._lock:
             return self._latest
 
     def tick_at(self, k: int | None) -> TickView | None:
-        """The newest tick (a running loop has no other)."""
-        return self.latest()
+        """Tick k if it is among the newest few views, else the newest (a running loop keeps
+        no other)."""
+        with self._lock:
+            return self._recent.get(k, self._latest) if k is not None else self._latest
 
     def history(self, since: int = 0) -> np.ndarray:
         """(m, 4) rows (t_s, alpha, alpha measured, centre height) from tick ``since`` on."""

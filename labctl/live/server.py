@@ -133,6 +133,7 @@ def build_app(source, token: str | None):
         return JSONResponse(source.info.as_json())
 
     async def status(request: Request):
+        await source.fresh()
         body = source_status(source)
         if "since" in request.query_params:  # the page's one request a cycle: the new history rows too
             try:
@@ -143,6 +144,8 @@ def build_app(source, token: str | None):
         return JSONResponse(body)
 
     async def tick(request: Request):
+        if request.path_params.get("tick") in (None, "latest"):
+            await source.fresh()
         view, refused = view_of(request)
         if refused is not None:
             return refused

@@ -62,6 +62,9 @@ class SessionSource:
                 self.reader.refresh()
                 self._last_refresh = time.monotonic()
 
+    async def fresh(self) -> None:
+        """A recorded tick is as fresh as the file (touch re-reads a growing one)."""
+
     @property
     def finished(self) -> bool:
         return self.reader.state != "running"
