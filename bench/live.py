@@ -1,27 +1,43 @@
-"""What the live view costs the loop: tick compute and late ticks with 0 and 3 viewers.
+"""What the live view costs the loop: tick compute, loop CPU and late ticks with 0 and 3 viewers.
 
-    python bench/live.py [--seconds 60] [--repeats 2]
+    python bench/live.py [--seconds 40] [--repeats 2] [--modes none,live0,browsers]
+                         [--browser-cpus 1] [--compare /path/to/other/python]
 
 Runs ``labctl sim`` on a ramp-and-hold protocol paced to the wall clock (``--realtime``: the
-loop at 9 Hz, as on the rig), once without ``--live`` and once with it and three headless
-chromium pages open on the page (Debian's chromium, driven by Playwright, at the lowest CPU
-priority: they stand in for a laptop in the lab), alternating, and prints the tick compute
-median / p99 (the pipeline's wall time per tick, ms), the loop process's CPU per tick over
-the period (the live view's server is another process), and the late ticks of each run. The page polls as fast as it draws (one request of each kind in flight), so three pages
-are ~3 x 4 requests per tick period.
+loop at 9 Hz, as on the rig), in each of the chosen modes, alternating, and prints per run
+the tick compute median / p99 (the pipeline's wall time per tick, ms), the loop process's
+CPU per tick over the period (the live view's server is another process), the late ticks,
+and the CPU per tick period of the server process and of the viewers (sampled from /proc).
+
+Modes:
+
+- ``none``: no ``--live``.
+- ``live0``: ``--live``, nobody looking.
+- ``http``: ``--live`` and three Python clients doing what the page does (the status every
+  100 ms; a new tick's arrays and two frames), at the lowest priority: the server's and the
+  loop's share of serving three viewers, with no browser drawing anything.
+- ``browsers``: ``--live`` and three headless chromium pages (Debian's chromium, driven by
+  Playwright) at the lowest priority, on the same cores as the loop unless
+  ``--browser-cpus`` pins them (``taskset``), standing in for a laptop in the lab.
+
+``--compare PYTHON`` runs every mode with that interpreter's labctl too (a "before"
+checkout), alternating with this one.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import socket
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import urllib.request
 from pathlib import Path
 
 PROTOCOL = """protocol: live-bench
@@ -31,16 +47,23 @@ program:
   - {hold: %(hold)s}
 """
 
-
-#: the browsers stand in for a laptop in the lab: on this 2-core machine they run at the
-#: lowest priority, so what is measured is what the view costs the loop, not the CPU three
-#: renderers take from it
-NICE_CHROMIUM = Path(tempfile.gettempdir()) / "labctl-bench-nice-chromium"
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+VIEWERS = 3
 
 
-def nice_chromium() -> None:
-    NICE_CHROMIUM.write_text(f'#!/bin/sh\nexec nice -n 19 {shutil.which("chromium")} "$@"\n')
-    NICE_CHROMIUM.chmod(0o755)
+def viewer_launcher(cpus: str | None) -> Path:
+    """A chromium wrapper at the lowest priority (pinned to ``cpus`` if given).
+
+    Chromium sets its own threads' priorities: run as root it puts its compositor and IO
+    threads at nice -8 and the rest at 0, whatever nice it was started with. Without
+    CAP_SYS_NICE (dropped here with setpriv) it cannot, and stays at 19.
+    """
+    path = Path(tempfile.gettempdir()) / f"labctl-bench-chromium-{cpus or 'any'}"
+    pin = f"taskset -c {cpus} " if cpus else ""
+    nocap = "setpriv --bounding-set=-sys_nice --inh-caps=-sys_nice " if os.geteuid() == 0 else ""
+    path.write_text(f'#!/bin/sh\nexec {pin}{nocap}nice -n 19 {shutil.which("chromium")} "$@"\n')
+    path.chmod(0o755)
+    return path
 
 
 def free_port() -> int:
@@ -49,63 +72,191 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run(protocol: Path, viewers: int, out: Path) -> dict:
+class TreeCPU:
+    """Samples the CPU (s) of every process below the given roots once a second; the last
+    sample of each pid is its total (a process's CPU is only readable while it lives)."""
+
+    def __init__(self):
+        self.last: dict[int, tuple[str, float]] = {}
+        self.first: dict[int, float] = {}  # CPU already spent when sampling began (start-up)
+        self.roots: dict[int, str] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    started = False
+
+    def start(self):
+        self.started = True
+        self._sample()
+        self.first = {pid: cpu for pid, (_, cpu) in self.last.items()}
+        self._thread.start()
+        return self
+
+    def stop(self) -> dict[str, float]:
+        self._sample()
+        self._stop.set()
+        self._thread.join()
+        out: dict[str, float] = {}
+        for pid, (label, cpu) in self.last.items():
+            out[label] = out.get(label, 0.0) + cpu - self.first.get(pid, 0.0)
+        return out
+
+    def _run(self):
+        while not self._stop.wait(1.0):
+            self._sample()
+
+    def _sample(self):
+        parent, cpu = {}, {}
+        for d in os.listdir("/proc"):
+            if not d.isdigit():
+                continue
+            try:
+                stat = Path(f"/proc/{d}/stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            parent[int(d)] = int(fields[1])
+            cpu[int(d)] = (int(fields[11]) + int(fields[12])) / CLK_TCK
+        for pid in cpu:
+            if pid in self.roots:
+                continue  # the loop (its own summary says its CPU) and this script
+            p, label = parent.get(pid, 0), None
+            while p > 1 and label is None:
+                label = self.roots.get(p)
+                p = parent.get(p, 0)
+            if label is not None:
+                self.last[pid] = (label, cpu[pid])
+
+
+def http_viewer(base: str, stop: threading.Event) -> None:
+    """What the page asks for: the status every 100 ms; a new tick's arrays and frames."""
+    seen, since = None, 0
+    while not stop.is_set():
+        try:
+            with urllib.request.urlopen(f"{base}/api/status?since={since}", timeout=10) as r:
+                st = json.loads(r.read())
+            since += len(st["history"]["rows"])
+            if st["tick"] is not None and st["tick"] != seen:
+                with urllib.request.urlopen(f"{base}/api/tick/latest", timeout=10) as r:
+                    tick = json.loads(r.read())["tick"]
+                for which in ("visible", "thermal"):
+                    with urllib.request.urlopen(f"{base}/api/frame/{which}.png?tick={tick}", timeout=10) as r:
+                        r.read()
+                seen = st["tick"]
+        except OSError:
+            pass
+        stop.wait(0.1)
+
+
+def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot: Path | None) -> dict:
     port = free_port()
-    cmd = [sys.executable, "-m", "labctl", "sim", str(protocol), "--realtime", "--quiet", "--summary-json", str(out)]
-    if viewers:
+    cmd = [python, "-m", "labctl", "sim", str(protocol), "--realtime", "--quiet", "--summary-json", str(out)]
+    if mode != "none":
         cmd += ["--live", f"127.0.0.1:{port}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    cpu = TreeCPU()
+    # below the sim: its server process; anything else below this script: the viewers (the
+    # HTTP clients, or Playwright's driver and chromium)
+    cpu.roots.update({proc.pid: "server", os.getpid(): "viewers"})
     browser = pw = None
+    stop = threading.Event()
+    clients = []
     try:
-        if viewers:
+        if mode != "none":
             while "live view:" not in (line := proc.stdout.readline()):
                 if not line and proc.poll() is not None:
                     raise RuntimeError("labctl sim ended before the live view started")
+        cpu.start()
+        if mode == "http":
+            script = ("import sys, threading; sys.path.insert(0, %r); import live as b; s = threading.Event(); "
+                      "ts = [threading.Thread(target=b.http_viewer, args=(%r, s)) for _ in range(%d)]; "
+                      "[t.start() for t in ts]; sys.stdin.read(); s.set()"
+                      % (str(Path(__file__).parent), f"http://127.0.0.1:{port}", VIEWERS))
+            viewer = subprocess.Popen(["nice", "-n", "19", sys.executable, "-c", script], stdin=subprocess.PIPE)
+            clients.append(viewer)
+        elif mode == "browsers":
             from playwright.sync_api import sync_playwright
 
             pw = sync_playwright().start()
-            browser = pw.chromium.launch(executable_path=str(NICE_CHROMIUM), headless=True, args=[
+            browser = pw.chromium.launch(executable_path=str(launcher), headless=True, args=[
                 "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"])
-            for _ in range(viewers):
-                browser.new_page().goto(f"http://127.0.0.1:{port}/")
+            pages = [browser.new_page() for _ in range(VIEWERS)]
+            for page in pages:
+                page.goto(f"http://127.0.0.1:{port}/")
+            if shot is not None:
+                time.sleep(float(os.environ.get("BENCH_SHOT_AFTER_S", "30")))
+                pages[0].screenshot(path=str(shot), full_page=True)
         proc.wait()
     finally:
+        stop.set()
+        for c in clients:
+            c.stdin.close()
+            c.wait(10)
+        shares = cpu.stop() if cpu.started else {}
         if browser is not None:
             browser.close()
             pw.stop()
         if proc.poll() is None:
             proc.kill()
-    return json.loads(out.read_text())
+    summary = json.loads(out.read_text())
+    summary["cpu_share"] = {k: v / summary["wall_s"] for k, v in shares.items()}  # CPU s per s of the run (after start-up)
+    return summary
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=60.0, help="experiment length of each run, s")
+    ap.add_argument("--seconds", type=float, default=40.0, help="experiment length of each run, s")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--modes", default="none,browsers", help="comma-separated: none, live0, http, browsers")
+    ap.add_argument("--browser-cpus", default=None, help="taskset CPU list for the browsers (default: any)")
+    ap.add_argument("--compare", default=None, help="another interpreter whose labctl runs alternately")
+    ap.add_argument("--screenshot", default=None, help="save one page's screenshot here (a browsers run)")
     args = ap.parse_args()
-    nice_chromium()
+    launcher = viewer_launcher(args.browser_cpus)
     tmp = Path(tempfile.mkdtemp(prefix="labctl-bench-live-"))
     proto = tmp / "p.yaml"
     proto.write_text(PROTOCOL % {"ramp": args.seconds / 2, "hold": args.seconds / 2})
-    rows = {0: [], 3: []}
+    modes = args.modes.split(",")
+    pythons = {"this": sys.executable, **({"compare": args.compare} if args.compare else {})}
+    rows: dict[tuple[str, str], list[dict]] = {}
+    shot = Path(args.screenshot) if args.screenshot else None
     for r in range(args.repeats):
-        for viewers in (0, 3):
-            s = run(proto, viewers, tmp / f"s{viewers}_{r}.json")
-            rows[viewers].append(s)
-    print(f"# bench/live.py: {args.seconds:g} s paced runs, {args.repeats} each, alternating; "
-          f"{time.strftime('%Y-%m-%d %H:%M')}")
-    print("| viewers | tick compute median (ms) | p99 (ms) | loop process CPU per tick / period | late ticks | ticks |")
-    print("|---|---|---|---|---|---|")
-    for viewers, runs in rows.items():
-        med = [s["tick_compute_ms"]["median"] for s in runs]
-        p99 = [s["tick_compute_ms"]["p99"] for s in runs]
-        cpu = [s["cpu_per_tick_over_period"] for s in runs]
-        print(f"| {viewers} | {', '.join(f'{m:.3f}' for m in med)} | {', '.join(f'{p:.2f}' for p in p99)} | "
-              f"{', '.join(f'{c:.4f}' for c in cpu)} | {', '.join(str(s['late_ticks']) for s in runs)} | "
-              f"{runs[0]['ticks']} |")
-    m0 = statistics.median(s["tick_compute_ms"]["median"] for s in rows[0])
-    m3 = statistics.median(s["tick_compute_ms"]["median"] for s in rows[3])
-    print(f"\nmedian of medians: {m0:.3f} ms without viewers, {m3:.3f} ms with three ({100 * (m3 / m0 - 1):+.1f} %)")
+        for mode in modes:
+            for label, python in pythons.items():
+                s = run(python, proto, mode, tmp / f"s_{label}_{mode}_{r}.json", launcher,
+                        shot if (mode == "browsers" and label == "this" and r == 0) else None)
+                rows.setdefault((label, mode), []).append(s)
+                print(f"  {label} {mode} run {r}: median {s['tick_compute_ms']['median']:.3f} ms, "
+                      f"loop CPU/period {s['cpu_per_tick_over_period']:.4f}, {os.getloadavg()[0]:.1f} load",
+                      file=sys.stderr, flush=True)
+    print(f"# bench/live.py: {args.seconds:g} s paced runs, {args.repeats} each, alternating; browsers on "
+          f"CPUs {args.browser_cpus or 'any'} at nice 19; {time.strftime('%Y-%m-%d %H:%M')}; "
+          f"load {os.getloadavg()[0]:.1f}")
+    print("| labctl | mode | tick compute median (ms) | p99 (ms) | loop CPU per tick / period | late ticks | "
+          "server CPU share | viewers' CPU share | ticks |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (label, mode), runs in rows.items():
+        def share(key):
+            return ", ".join(f"{s['cpu_share'].get(key, 0.0):.3f}" for s in runs)
+        def each(get, fmt):
+            return ", ".join(format(get(s), fmt) for s in runs)
+        print(f"| {label} | {mode} | {each(lambda s: s['tick_compute_ms']['median'], '.3f')} | "
+              f"{each(lambda s: s['tick_compute_ms']['p99'], '.2f')} | "
+              f"{each(lambda s: s['cpu_per_tick_over_period'], '.4f')} | {each(lambda s: s['late_ticks'], 'd')} | "
+              f"{share('server')} | {share('viewers')} | {runs[0]['ticks']} |")
+    print()
+    for label in pythons:
+        base = rows.get((label, modes[0]))
+        if not base:
+            continue
+        m0 = statistics.median(s["tick_compute_ms"]["median"] for s in base)
+        c0 = statistics.median(s["cpu_per_tick_over_period"] for s in base)
+        for mode in modes[1:]:
+            runs = rows[(label, mode)]
+            m = statistics.median(s["tick_compute_ms"]["median"] for s in runs)
+            c = statistics.median(s["cpu_per_tick_over_period"] for s in runs)
+            print(f"{label}: {mode} against {modes[0]}: tick compute {m0:.3f} -> {m:.3f} ms ({100 * (m / m0 - 1):+.1f} %), "
+                  f"loop CPU per tick / period {c0:.4f} -> {c:.4f} ({100 * (c / c0 - 1):+.1f} %)")
 
 
 if __name__ == "__main__":

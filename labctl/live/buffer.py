@@ -2,9 +2,9 @@
 
 :class:`ViewSource` holds the newest tick's view (one slot: newest wins, nothing queues),
 the hysteresis history and the transitions, and hands the page's controls on; the server
-(:mod:`labctl.live.server`) reads only it. ``labctl sim/run --live`` feed one in a server
-process of its own (:mod:`labctl.live.process`); :class:`LiveBuffer` feeds one from the
-loop's own thread (tests, embedding). Either way nothing blocks on the viewer: a slow
+(:mod:`labctl.live.server`) reads only it. ``labctl sim/run --live`` serve from a process
+of its own that reads the loop's ticks from shared memory (:mod:`labctl.live.process`);
+:class:`LiveBuffer` feeds one from the loop's own thread (tests, embedding). Either way nothing blocks on the viewer: a slow
 browser reads an older tick, a vanished one is never waited for.
 """
 
@@ -55,12 +55,13 @@ class ViewSource:
     """What the live view's server reads (:mod:`labctl.live.server`): the newest tick's view,
     the hysteresis history, the transitions, how the run ended, and where the controls go.
 
-    It is fed messages (kind, payload, history rows, transitions): ("tick", TickView, ...),
-    ("rows", None, ...) or ("end", exit status, ...) by :meth:`take` (a :class:`LiveBuffer` in the loop's
-    process, or :mod:`labctl.live.process` in the server's). info: the RunInfo.
-    calibration: places the stations on the thermal frame. submit(name): hands a control on
-    (the loop's OperatorCommands, or the queue back to it). last_viewer: an object whose
-    ``value`` gets the time of the last request (frames are copied only while it is recent).
+    A :class:`LiveBuffer` (the loop's own process) feeds it messages through :meth:`take`:
+    ("tick", TickView, history rows, transitions), ("rows", None, ...) or ("end", exit status,
+    ...); :class:`labctl.live.process.SharedViewSource` (the server process of ``--live``)
+    reads the loop's shared memory instead. info: the RunInfo. calibration: places the
+    stations on the thermal frame. submit(name): hands a control on (the loop's
+    OperatorCommands, or the queue back to it). last_viewer: an object whose ``value`` gets
+    the time of the last request (frames are copied only while it is recent).
     """
 
     def __init__(self, info: RunInfo, calibration, submit, last_viewer):

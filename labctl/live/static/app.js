@@ -95,31 +95,82 @@ function profilePlot(id, s, measured, valid, target, label) {
   ctx.fillStyle = "#c52"; ctx.fillText("measured", c.width - 55, 20);
 }
 
+// The hysteresis plot: the history's lines are drawn once onto an offscreen canvas and only
+// the new rows are added each tick; the whole is redrawn only when the axes' ranges grow.
+const loopPlot = {base: null, drawn: 0, xr: null, yr: null, X: null, Y: null, lo: [Infinity, Infinity], hi: [-Infinity, -Infinity]};
+
+function grow(i, v) {
+  if (v === null || !isFinite(v)) return;
+  if (v < loopPlot.lo[i]) loopPlot.lo[i] = v;
+  if (v > loopPlot.hi[i]) loopPlot.hi[i] = v;
+}
+
+function padded(lo, hi) {
+  if (!isFinite(lo)) return [0, 1];
+  if (hi - lo < 1e-9) { lo -= 1; hi += 1; }
+  const p = (hi - lo) * 0.08;
+  return [lo - p, hi + p];
+}
+
+function segments(ctx, from, col, X, Y, colour, width) {
+  ctx.strokeStyle = colour; ctx.lineWidth = width; ctx.beginPath();
+  let pen = false;
+  for (let i = Math.max(0, from - 1); i < history.length; i++) {
+    const x = history[i][col], y = history[i][3];
+    if (x === null || y === null) { pen = false; continue; }
+    if (pen) ctx.lineTo(X(x), Y(y)); else ctx.moveTo(X(x), Y(y));
+    pen = true;
+  }
+  ctx.stroke();
+}
+
 function hysteresisPlot(t) {
   const c = $("loop"), ctx = c.getContext("2d");
-  const a = history.map((r) => r[1]), am = history.map((r) => r[2]), h = history.map((r) => r[3]);
-  const th = Object.values(info.thresholds || {});
-  const xr = range(a.concat(am, th, th.map((x) => -x))), yr = range(h.concat([0]));
-  const {X, Y, m} = axes(ctx, c.width, c.height, xr, yr, "alpha (1/L)", "centre height (L)");
-  ctx.setLineDash([4, 4]); ctx.strokeStyle = "#888";
-  for (const t of th) for (const v of [t, -t]) {
-    ctx.beginPath(); ctx.moveTo(X(v), m.t); ctx.lineTo(X(v), c.height - m.b); ctx.stroke();
+  for (let i = loopPlot.drawn; i < history.length; i++) {
+    grow(0, history[i][1]); grow(0, history[i][2]); grow(1, history[i][3]);
   }
-  ctx.setLineDash([]);
-  line(ctx, am, h, X, Y, "rgba(230,120,30,0.8)", 1);
-  ctx.strokeStyle = "#bbb"; ctx.beginPath(); ctx.moveTo(m.l, Y(0)); ctx.lineTo(c.width - m.r, Y(0)); ctx.stroke();
-  line(ctx, a, h, X, Y, "#25c", 1.5);
+  const th = Object.values(info.thresholds || {});
+  for (const v of th) { grow(0, v); grow(0, -v); }
+  grow(1, 0);
+  const xr = padded(loopPlot.lo[0], loopPlot.hi[0]), yr = padded(loopPlot.lo[1], loopPlot.hi[1]);
+  // a range that grew: widen it by a quarter at once, so that a ramp redraws the whole rarely
+  const inside = (r, o) => o && r[0] >= o[0] && r[1] <= o[1];
+  if (!loopPlot.base || !inside(xr, loopPlot.xr) || !inside(yr, loopPlot.yr)) {
+    const widen = (r) => { const w = 0.25 * (r[1] - r[0]); return [r[0] - (loopPlot.base ? w : 0), r[1] + (loopPlot.base ? w : 0)]; };
+    loopPlot.xr = widen(xr); loopPlot.yr = widen(yr);
+    loopPlot.base = loopPlot.base || document.createElement("canvas");
+    loopPlot.base.width = c.width; loopPlot.base.height = c.height;
+    const b = loopPlot.base.getContext("2d");
+    const {X, Y, m} = axes(b, c.width, c.height, loopPlot.xr, loopPlot.yr, "alpha (1/L)", "centre height (L)");
+    loopPlot.X = X; loopPlot.Y = Y;
+    b.setLineDash([4, 4]); b.strokeStyle = "#888";
+    for (const t of th) for (const v of [t, -t]) {
+      b.beginPath(); b.moveTo(X(v), m.t); b.lineTo(X(v), c.height - m.b); b.stroke();
+    }
+    b.setLineDash([]);
+    b.strokeStyle = "#bbb"; b.beginPath(); b.moveTo(m.l, Y(0)); b.lineTo(c.width - m.r, Y(0)); b.stroke();
+    b.fillStyle = "#25c"; b.fillText("programme", c.width - 130, 20);
+    b.fillStyle = "rgb(230,120,30)"; b.fillText("measured", c.width - 60, 20);
+    loopPlot.drawn = 0;
+  }
+  const b = loopPlot.base.getContext("2d");
+  segments(b, loopPlot.drawn, 2, loopPlot.X, loopPlot.Y, "rgba(230,120,30,0.8)", 1);
+  segments(b, loopPlot.drawn, 1, loopPlot.X, loopPlot.Y, "#25c", 1.5);
+  loopPlot.drawn = history.length;
+  ctx.clearRect(0, 0, c.width, c.height);
+  ctx.drawImage(loopPlot.base, 0, 0);
   if (t && t.alpha_per_L !== null && t.centre_height_L !== null) {   // the tick on view
     ctx.fillStyle = "#d22"; ctx.beginPath();
-    ctx.arc(X(t.alpha_per_L), Y(t.centre_height_L), 4, 0, 2 * Math.PI); ctx.fill();
+    ctx.arc(loopPlot.X(t.alpha_per_L), loopPlot.Y(t.centre_height_L), 4, 0, 2 * Math.PI); ctx.fill();
   }
-  ctx.fillStyle = "#25c"; ctx.fillText("programme", c.width - 130, 20);
-  ctx.fillStyle = "rgb(230,120,30)"; ctx.fillText("measured", c.width - 60, 20);
 }
 
 function drawVisible(img, t) {
   const c = $("visible"), ctx = c.getContext("2d");
-  if (img) { c.width = img.width; c.height = img.height; ctx.drawImage(img, 0, 0); }
+  if (img) {
+    if (c.width !== img.width || c.height !== img.height) { c.width = img.width; c.height = img.height; }
+    ctx.drawImage(img, 0, 0);
+  }
   else { ctx.fillStyle = "#333"; ctx.fillRect(0, 0, c.width, c.height); }
   const xy = t.stations.track_xy_px, valid = t.stations.track_valid, lit = t.stations.lit;
   ctx.lineWidth = 9; ctx.strokeStyle = "rgba(255,150,0,0.75)"; ctx.beginPath();  // the lit mask
@@ -143,7 +194,7 @@ function drawThermal(img, t) {
   const c = $("thermal"), ctx = c.getContext("2d");
   if (!img) { ctx.fillStyle = "#333"; ctx.fillRect(0, 0, c.width, c.height); return; }
   const k = Math.max(1, Math.floor(320 / img.width));
-  c.width = img.width * k; c.height = img.height * k;
+  if (c.width !== img.width * k || c.height !== img.height * k) { c.width = img.width * k; c.height = img.height * k; }
   ctx.imageSmoothingEnabled = false; ctx.drawImage(img, 0, 0, c.width, c.height);
   const xy = t.stations.thermal_xy_px || [], valid = t.stations.temp_valid;
   for (let i = 0; i < xy.length; i += 5) {
@@ -170,15 +221,22 @@ function showStatus(st, t) {
     ["tick compute", `${fmtn(st.compute_ms, 2)} ms; late ticks ${st.late_ticks}` +
       (st.frames_dropped != null ? `; camera frames not used ${st.frames_dropped}` : "")],
   ];
-  $("status").tBodies[0].innerHTML = rows.map((r) => `<tr><td>${r[0]}</td><td>${r[1]}</td></tr>`).join("");
-  $("transitions").innerHTML = (st.transitions || []).map(
-    (e) => `<li>${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L</li>`).join("");
-  $("tick").textContent = st.tick;
+  // the DOM is touched only where the text changed (each change costs the browser a layout)
+  setHTML($("status").tBodies[0], rows.map((r) => `<tr><td>${r[0]}</td><td>${r[1]}</td></tr>`).join(""));
+  setHTML($("transitions"), (st.transitions || []).map(
+    (e) => `<li>${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L</li>`).join(""));
+  if ($("tick").textContent !== String(st.tick)) $("tick").textContent = st.tick;
   for (const b of ["pause", "resume", "stop"]) $(b).disabled = st.mode !== "live" || st.finished;
 }
+const shown = new WeakMap();
+function setHTML(el, html) { if (shown.get(el) !== html) { el.innerHTML = html; shown.set(el, html); } }
 const fmtn = (v, d) => v === null || v === undefined ? "–" : v.toFixed(d ?? 3);
 
 // -- the update cycle ---------------------------------------------------------------------
+// One cycle at a time (a slow browser drops ticks, it never queues requests): the status
+// with the new history rows; then, only for a tick not drawn yet, its arrays and its two
+// frames, and everything is redrawn once. A cycle with no new tick draws nothing.
+let shownStatus = "";
 async function update() {
   try {
     const st = await getJSON(`/api/status?since=${history.length}`);
@@ -189,27 +247,26 @@ async function update() {
       if (follow) slider.value = slider.max;
       want = slider.value;
     }
-    history = history.concat(st.history.rows);
-    let t = drawn.view;
+    for (const row of st.history.rows) history.push(row);
     const wanted = want === "latest" ? st.tick : Number(want);
+    let t = drawn.view, fresh = false;
     if (st.tick !== null && wanted !== drawn.tick) {   // only a new tick is fetched and drawn
       t = await getJSON(`/api/tick/${want}`);
-      drawn.view = t;
-      {
-        const [vis, th] = await Promise.all([
-          t.frames.visible ? loadImage(`/api/frame/visible.png?tick=${t.tick}`).catch(() => null) : null,
-          t.frames.thermal ? loadImage(`/api/frame/thermal.png?tick=${t.tick}`).catch(() => null) : null]);
-        drawVisible(vis, t); drawThermal(th, t);
-        const s = info.stations_s;
-        profilePlot("temp", s, t.stations.temp_c, t.stations.temp_valid, t.stations.target_temp_c, "T (C)");
-        profilePlot("kbar", s, t.stations.kbar_per_L, t.stations.kbar_valid, t.stations.target_kbar_per_L, "kbar (1/L)");
-        drawn.tick = t.tick; drawn.images += (vis ? 1 : 0);
-        document.body.dataset.drawnTick = t.tick;
-        document.body.dataset.images = drawn.images;
-      }
+      const [vis, th] = await Promise.all([
+        t.frames.visible ? loadImage(`/api/frame/visible.png?tick=${t.tick}`).catch(() => null) : null,
+        t.frames.thermal ? loadImage(`/api/frame/thermal.png?tick=${t.tick}`).catch(() => null) : null]);
+      drawVisible(vis, t); drawThermal(th, t);
+      const s = info.stations_s;
+      profilePlot("temp", s, t.stations.temp_c, t.stations.temp_valid, t.stations.target_temp_c, "T (C)");
+      profilePlot("kbar", s, t.stations.kbar_per_L, t.stations.kbar_valid, t.stations.target_kbar_per_L, "kbar (1/L)");
+      drawn.view = t; drawn.tick = t.tick; drawn.images += (vis ? 1 : 0);
+      document.body.dataset.drawnTick = t.tick;
+      document.body.dataset.images = drawn.images;
+      fresh = true;
     }
-    hysteresisPlot(t);
-    showStatus(st, t);
+    if (fresh || st.history.rows.length) hysteresisPlot(t);
+    const key = JSON.stringify([st.tick, st.paused, st.finished, st.exit_status, st.late_ticks, st.transitions, t && t.tick]);
+    if (fresh || key !== shownStatus) { showStatus(st, t); shownStatus = key; }
   } catch (e) {
     $("control-reply").textContent = "view: " + e.message;
   } finally {
