@@ -22,6 +22,11 @@ Modes:
 
 ``--compare PYTHON`` runs every mode with that interpreter's labctl too (a "before"
 checkout), alternating with this one.
+
+``--handoff`` measures instead the loop process's own CPU per tick for the live view: one
+real tick handed to ``LiveProcess.tick`` 400 times at 50 Hz, a page asking for every tick or
+nobody asking; the call's thread time plus every other thread of the process (a queue's
+feeder thread pickles in the loop's process). With ``--compare`` for the other checkout too.
 """
 
 from __future__ import annotations
@@ -203,6 +208,67 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
     return summary
 
 
+def threads_cpu(skip: int) -> dict[str, float]:
+    """CPU (s) of each thread of this process but ``skip`` (a native thread id), by tid."""
+    out = {}
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) == skip:
+            continue
+        try:
+            st = Path(f"/proc/self/task/{tid}/stat").read_text()
+        except OSError:
+            continue
+        f = st[st.rindex(")") + 2:].split()
+        out[tid] = (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+def handoff(asking: bool, n: int = 400) -> dict:
+    """One line of --handoff (see the module docstring)."""
+    here = Path(__file__).resolve().parent  # bench/sim.py would hide the sim package
+    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != here]
+    from labctl.cli._experiment import build_pipeline
+    from labctl.config import Section
+    from labctl.live.buffer import RunInfo
+    from labctl.live import process as lp
+    from labctl.loop import OperatorCommands, TickTiming
+    from labctl.protocol import parse_protocol
+    from sim.devices import SimRig
+    from sim.scene import default_scene
+
+    proto = parse_protocol(Section({"protocol": "m", "profiles": [{"name": "rect", "width": 0.7}],
+                                    "program": [{"ramp_to": 1.0, "duration": 10}]}, "m.yaml"))
+    rig = SimRig(default_scene())
+    pipe = build_pipeline(proto, rig.calibration, rig.scene.geometry, rig.projector.size_px,
+                          ambient_c=rig.scene.heat.ambient_c)
+    vis, th = rig.visible.latest(1.0), rig.thermal.latest(1.0)
+    out = pipe.step(0.5, vis, th)
+    timing = TickTiming(0.5, 0.0, 0.1, 3.0, 0.1, False)
+    live = lp.LiveProcess(RunInfo("m", 10.0, pipe.stations, pipe.allowed), OperatorCommands(), rig.calibration,
+                          "127.0.0.1", free_port()).start()
+    me = threading.get_native_id()
+    new = hasattr(lp, "_WANT")  # the shared-memory hand-over; else the one-slot queue's viewer clock
+    total = 0.0
+    before = threads_cpu(me)
+    for k in range(n):
+        if asking:
+            if new:
+                live._header[lp._WANT] = 1
+            else:
+                live._last_viewer.value = time.monotonic()
+        t0 = time.thread_time()
+        live.tick(k, out, timing, vis, th)
+        total += time.thread_time() - t0
+        time.sleep(0.02)
+    time.sleep(0.5)
+    after = threads_cpu(me)
+    others = sum(after[t] - before[t] for t in after if t in before) + sum(after[t] for t in after if t not in before)
+    live.close("completed")
+    return {"python": sys.executable, "asking": asking, "calls": n,
+            "tick_call_ms": round(1e3 * total / n, 4), "other_threads_ms_per_call": round(1e3 * others / n, 4),
+            "loop_process_ms_per_call": round(1e3 * (total + others) / n, 4)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=40.0, help="experiment length of each run, s")
@@ -211,7 +277,20 @@ def main() -> None:
     ap.add_argument("--browser-cpus", default=None, help="taskset CPU list for the browsers (default: any)")
     ap.add_argument("--compare", default=None, help="another interpreter whose labctl runs alternately")
     ap.add_argument("--screenshot", default=None, help="save one page's screenshot here (a browsers run)")
+    ap.add_argument("--handoff", action="store_true", help="the loop process's CPU per tick for the view")
+    ap.add_argument("--handoff-one", choices=("asking", "nobody"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.handoff_one:
+        print(json.dumps(handoff(args.handoff_one == "asking")))
+        return
+    if args.handoff:
+        for r in range(args.repeats):
+            for python in [sys.executable] + ([args.compare] if args.compare else []):
+                for how in ("nobody", "asking"):  # a process each: the other checkout's labctl
+                    res = subprocess.run([python, __file__, "--handoff-one", how], capture_output=True, text=True,
+                                         cwd=tempfile.gettempdir())
+                    print(res.stdout.strip().splitlines()[-1] if res.returncode == 0 else res.stderr[-500:], flush=True)
+        return
     launcher = viewer_launcher(args.browser_cpus)
     tmp = Path(tempfile.mkdtemp(prefix="labctl-bench-live-"))
     proto = tmp / "p.yaml"
