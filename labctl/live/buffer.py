@@ -2,9 +2,9 @@
 
 :class:`ViewSource` holds the newest tick's view (one slot: newest wins, nothing queues),
 the hysteresis history and the transitions, and hands the page's controls on; the server
-(:mod:`labctl.live.server`) reads only it. ``labctl sim/run --live`` feed one in a server
-process of its own (:mod:`labctl.live.process`); :class:`LiveBuffer` feeds one from the
-loop's own thread (tests, embedding). Either way nothing blocks on the viewer: a slow
+(:mod:`labctl.live.server`) reads only it. ``labctl sim/run --live`` serve from a process
+of its own that reads the loop's ticks from shared memory (:mod:`labctl.live.process`);
+:class:`LiveBuffer` feeds one from the loop's own thread (tests, embedding). Either way nothing blocks on the viewer: a slow
 browser reads an older tick, a vanished one is never waited for.
 """
 
@@ -24,6 +24,8 @@ from labctl.tick import event_names
 VIEWER_TIMEOUT_S = 3.0
 #: hysteresis history kept (ticks): 12 h at 9 Hz
 HISTORY_TICKS = 400_000
+#: views kept by tick, so that a page's frame requests get the tick its arrays came from
+RECENT_VIEWS = 4
 
 
 @dataclass
@@ -53,12 +55,13 @@ class ViewSource:
     """What the live view's server reads (:mod:`labctl.live.server`): the newest tick's view,
     the hysteresis history, the transitions, how the run ended, and where the controls go.
 
-    It is fed messages (kind, payload, history rows, transitions): ("tick", TickView, ...),
-    ("rows", None, ...) or ("end", exit status, ...) by :meth:`take` (a :class:`LiveBuffer` in the loop's
-    process, or :mod:`labctl.live.process` in the server's). info: the RunInfo.
-    calibration: places the stations on the thermal frame. submit(name): hands a control on
-    (the loop's OperatorCommands, or the queue back to it). last_viewer: an object whose
-    ``value`` gets the time of the last request (frames are copied only while it is recent).
+    A :class:`LiveBuffer` (the loop's own process) feeds it messages through :meth:`take`:
+    ("tick", TickView, history rows, transitions), ("rows", None, ...) or ("end", exit status,
+    ...); :class:`labctl.live.process.SharedViewSource` (the server process of ``--live``)
+    reads the loop's shared memory instead. info: the RunInfo. calibration: places the
+    stations on the thermal frame. submit(name): hands a control on (the loop's
+    OperatorCommands, or the queue back to it). last_viewer: an object whose ``value`` gets
+    the time of the last request (frames are copied only while it is recent).
     """
 
     def __init__(self, info: RunInfo, calibration, submit, last_viewer):
@@ -68,6 +71,7 @@ class ViewSource:
         self._last_viewer = last_viewer
         self._lock = threading.Lock()
         self._latest: TickView | None = None
+        self._recent: dict[int, TickView] = {}  # the newest few views by tick (a page asks for a tick's frames after its arrays)
         self._history = np.full((HISTORY_TICKS, 4), np.nan)  # t_s, alpha, alpha measured, centre height
         self._n = 0
         self.transitions: list[dict] = []
@@ -84,21 +88,33 @@ class ViewSource:
                 self._n += m
             self.transitions = list(transitions)
             if kind == "tick":
-                self._latest = payload
+                self._keep(payload)
             elif kind == "end":
                 self.finished, self.exit_status = True, payload
+
+    def _keep(self, view: TickView) -> None:
+        """(under the lock) view is the newest."""
+        self._latest = view
+        self._recent[view.tick] = view
+        while len(self._recent) > RECENT_VIEWS:
+            self._recent.pop(next(iter(self._recent)))
 
     def touch(self) -> None:
         """A viewer asked for something: frames are copied for it from the next tick on."""
         self._last_viewer.value = time.monotonic()
+
+    async def fresh(self) -> None:
+        """Before answering for the newest tick: nothing to wait for here (see SharedViewSource)."""
 
     def latest(self) -> TickView | None:
         with self._lock:
             return self._latest
 
     def tick_at(self, k: int | None) -> TickView | None:
-        """The newest tick (a running loop has no other)."""
-        return self.latest()
+        """Tick k if it is among the newest few views, else the newest (a running loop keeps
+        no other)."""
+        with self._lock:
+            return self._recent.get(k, self._latest) if k is not None else self._latest
 
     def history(self, since: int = 0) -> np.ndarray:
         """(m, 4) rows (t_s, alpha, alpha measured, centre height) from tick ``since`` on."""
