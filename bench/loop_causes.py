@@ -71,7 +71,7 @@ def ls_amplitude(kbar: np.ndarray, q: np.ndarray) -> float:
 def analyse_realised(s: np.ndarray, kbar: np.ndarray, q: np.ndarray, bc: str, eps: float,
                      imperfection_per_L: float) -> dict:
     """The shallow theory of the realised pattern kbar(s) (imperfection removed)."""
-    from sim import profiles as P
+    from labctl import profiles as P
     from sim.shallow import analyse
     from sim.shallow_projection import project
 
@@ -107,6 +107,8 @@ def main(argv=None) -> int:
     ap.add_argument("protocol", nargs="?", help="protocol file (default: the built-in central-70% loop)")
     ap.add_argument("--scene", help="scene file (default: examples/scenes/default.yaml)")
     ap.add_argument("--json", help="write the events as JSON here")
+    ap.add_argument("--rows-out", help="write every tick's programme alpha, true kbar, measured-station mask, "
+                                       "lit stations and true centre height here (.npz)")
     ap.add_argument("--profiles-out", help="write the realised kbar at each event as YAML profile files "
                                            "with this prefix (for labctl theory --profile-file)")
     args = ap.parse_args(argv)
@@ -160,6 +162,11 @@ def main(argv=None) -> int:
                 p = Path(f"{args.profiles_out}{len(events)}.yaml")
                 pat = rows[j]["kbar"] - scene.imperfection_per_L * np.sin(2 * np.pi * s)
                 p.write_text(json.dumps({"s": s.tolist(), "p": pat.tolist()}) + "\n")
+    if args.rows_out:
+        np.savez_compressed(args.rows_out, s=s, t_s=[r["t_s"] for r in rows], alpha=[r["alpha"] for r in rows],
+                            kbar=np.array([r["kbar"] for r in rows]), valid=np.array([r["valid"] for r in rows]),
+                            lit_fraction=[r["lit_fraction"] for r in rows], h_mm=[r["h_mm"] for r in rows],
+                            weights=np.array([r["weights"] for r in rows]), profiles=profiles)
     for e in events:
         a_c = "n/a" if e["A_c"] is None else f"{e['A_c']:+.3f}"
         ptp_c = "n/a" if e["ptp_c"] is None else f"{e['ptp_c']:.3f}"

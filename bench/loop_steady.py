@@ -82,7 +82,7 @@ def state_jump(s: np.ndarray, kbar: np.ndarray, bc: str, eps: float) -> tuple[fl
     state that is lost, just below the threshold of the pattern kbar(s) scaled uniformly, and of
     the stable state left just above it (the nearest to the lost one), per the shallow theory; a
     continuous transition gives two values near 0, a snap a jump. None without a threshold."""
-    from sim import profiles as P
+    from labctl import profiles as P
     from sim.shallow import ShallowModel
 
     model = ShallowModel(P.from_samples(s, kbar), bc)
@@ -105,7 +105,7 @@ def threshold(sign: float, q_cells, s_cells, curve, m, ambient_c, upper, bc, eps
     shallow threshold."""
     from scipy.optimize import brentq
 
-    from sim import profiles as P
+    from labctl import profiles as P
     from sim.shallow import analyse
 
     def margin(a):
@@ -139,7 +139,7 @@ def main(argv=None) -> int:
     from sim.bc import BC
     from sim.heat import HeatModel
     from sim.modes import curvature_profile
-    from sim.profiles import top_hat
+    from labctl.profiles import top_hat
     from sim.scene import default_scene, load_scene
 
     scene = load_scene(args.scene) if args.scene else default_scene()

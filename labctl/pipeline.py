@@ -26,7 +26,7 @@ from labctl.program import ProgramRunner
 from labctl.protocol import Protocol
 from labctl.safety import SafetyInputs, SafetyLimits, SafetyState, evaluate
 from labctl.strip import StripGeometry
-from labctl.targets import realise
+from labctl.targets import realise, realise_holding_mode0
 from labctl.tick import TickOutput, event_bits
 from labctl.transitions import TransitionState, detect as detect_transition, nominal_height_L
 from labctl.track import Track
@@ -139,6 +139,12 @@ class Pipeline:
         clamp_value = max(self.mask_value, round(255 * ctl.clamp_power))
         self.levels = np.where(np.abs(self.stations) > 0.5 - clamp_zone_L, clamp_value, self.mask_value).astype(np.uint8)
         self.open_loop_ends = ctl.end_zones == "open-loop"
+        #: (n,) the clamped arch's mode-0 curvature at the stations (control.hold_mode0), else None
+        self.kappa0 = None
+        if ctl.hold_mode0:
+            from sim.modes import mode_table
+
+            self.kappa0 = mode_table(protocol.bc, 1).kappa(self.stations)[0]
         self._canvas = MaskCanvas(projector_shape, self.mask_value)
         #: the projector image (the same array every tick, redrawn in place)
         self.mask = self._canvas.image
@@ -196,11 +202,16 @@ class Pipeline:
         seg_index = self.runner.segment_index  # after state(): a transition tick is the new segment's
         weights = np.asarray(prog.weights, dtype=float)
         q = weights @ self.profiles
-        tgt = realise(prog.alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot,
-                      base=self.protocol.target.base, affine=self.protocol.target.affine)
+        usable = self.allowed & tr.valid & use.valid
+        if self.kappa0 is None:
+            tgt = realise(prog.alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot,
+                          base=self.protocol.target.base, affine=self.protocol.target.affine)
+        else:
+            tgt = realise_holding_mode0(prog.alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot, usable,
+                                        self.kappa0, base=self.protocol.target.base,
+                                        affine=self.protocol.target.affine)
         target_temp = self._target_temperature(tgt.kbar_per_L)
         alpha_measured = measured_amplitude(recon.kbar_per_L, q, recon.valid & self.allowed)
-        usable = self.allowed & tr.valid & use.valid
         on, st.controller_state = self.controller.decide(use.temp_c, target_temp, usable, st.controller_state)
         if self.open_loop_ends:
             on = light_end_zones(on, usable, self.allowed & tr.valid)

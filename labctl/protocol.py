@@ -109,6 +109,7 @@ class ControlSpec:
     clamp_power: float = 0.7
     clamp_zone_mm: float = 3.0
     end_zones: str = "open-loop"
+    hold_mode0: bool = False
 
 
 @dataclass(frozen=True)
@@ -198,7 +199,10 @@ def parse_protocol(sec: Section) -> Protocol:
         clamp_power=ctl.number("clamp_power", default=ControlSpec.clamp_power, min=1.0 / 255, max=1.0),
         clamp_zone_mm=ctl.number("clamp_zone_mm", default=ControlSpec.clamp_zone_mm, min=0.0, max=20.0),
         end_zones=ctl.choice("end_zones", ("open-loop", "dark"), default=ControlSpec.end_zones),
+        hold_mode0=ctl.boolean("hold_mode0", default=ControlSpec.hold_mode0),
     )
+    if control.hold_mode0 and bc != "clamped":
+        raise ctl.error("hold_mode0", True, "the clamp zone model holds the mode-0 content of clamped ends only")
     ctl.reject_unknown()
 
     tgt = sec.section("target")

@@ -148,3 +148,62 @@ def find_unreachable(t_s: np.ndarray, alpha_per_L: np.ndarray, weights: np.ndarr
     if current is not None:
         out.append(Unreachable(*current))
     return out
+
+
+def end_zone_model(kbar_per_L: np.ndarray, measured: np.ndarray, kbar_clamp: float) -> np.ndarray:
+    """The kbar the rig is expected to realise for the target ``kbar_per_L`` (n,): the target
+    up to the outermost measured station at each end (feedback holds those), and ``kbar_clamp``
+    beyond it, next to the clamps, where thermal sampling sees nothing: that zone (the
+    keep-out, never lit, and about a station more) is held at the clamps' temperature by
+    their heat sink (docs/loop.md: on the default scene this model's mode-0 content is within
+    5 % of the true pattern's). measured: (n,) bool. Unchanged when no station is measured.
+    """
+    out = np.array(kbar_per_L, dtype=float)
+    idx = np.flatnonzero(measured)
+    if idx.size:
+        out[:idx[0]] = kbar_clamp
+        out[idx[-1] + 1:] = kbar_clamp
+    return out
+
+
+def realise_holding_mode0(alpha_per_L: float, q: np.ndarray, s: np.ndarray, kbar_cold: float, kbar_hot: float,
+                          measured: np.ndarray, kappa0: np.ndarray, *, base: str | float = "auto",
+                          affine: bool = False, iterations: int = 4) -> Target:
+    """The least-heating target (:func:`realise`) plus g kappa0(s), with g chosen so that the
+    mode-0 content of what the rig is expected to realise (:func:`end_zone_model`: the cold
+    clamp zones that no station measures) equals that of the plain target.
+
+    The mode-0 content of a pattern k(s) is sum_j w_j k_j kappa0_j (w_j the stations' cell
+    widths), the projection on the clamped arch's mode-0 curvature kappa0 (n,): the part of a
+    stimulus that opposes or favours the up state. The clamps hold the hot end of an odd
+    pattern (mode 1) cold, which adds an even part and turns its continuous transition into a
+    fold; the correction moves that content back with the stations that feedback holds.
+    measured: (n,) bool, the stations the controller measures. g is found by a fixed-point
+    iteration on the (piecewise linear) content; the base is re-chosen each time, so the
+    result is as reachable as :func:`realise` makes it. Returns the corrected target.
+    """
+    q = np.asarray(q, dtype=float)
+    kappa0 = np.asarray(kappa0, dtype=float)
+    plain = realise(alpha_per_L, q, s, kbar_cold, kbar_hot, base=base, affine=affine)
+    measured = np.asarray(measured, dtype=bool)
+    if not measured.any() or alpha_per_L == 0.0:
+        return plain
+    w = station_widths(s)
+    want = float(np.dot(w, plain.kbar_per_L * kappa0))
+    norm = float(np.dot(w[measured], kappa0[measured] ** 2))
+    u = alpha_per_L * q
+    g, tgt = 0.0, plain
+    for _ in range(iterations):
+        got = float(np.dot(w, end_zone_model(tgt.kbar_per_L, measured, kbar_cold) * kappa0))
+        g += (want - got) / norm
+        tgt = realise(1.0, u + g * kappa0, s, kbar_cold, kbar_hot, base=base, affine=affine)
+    return tgt
+
+
+def station_widths(s: np.ndarray) -> np.ndarray:
+    """(n,) the length of arch each station stands for: from the midpoint with its left
+    neighbour to the midpoint with its right one, the end stations' cells reaching s = -1/2
+    and +1/2 (s (n,) ascending in [-1/2, 1/2])."""
+    s = np.asarray(s, dtype=float)
+    edges = np.concatenate(([-0.5], 0.5 * (s[1:] + s[:-1]), [0.5]))
+    return np.diff(edges)

@@ -73,3 +73,61 @@ def test_find_unreachable_reports_when_and_where():
     assert st.t0_s == pytest.approx(8.1) and st.t1_s == pytest.approx(10.0)
     assert -0.35 <= st.s_lo < -0.34 and 0.34 < st.s_hi <= 0.35
     assert st.worst_excess_per_L == pytest.approx(6.0 - 4.8)
+
+
+def _mode1_and_kappa0(n=201):
+    from labctl.profiles import cell_averages, get_profile
+    from sim.modes import mode_table
+
+    s = np.linspace(-0.5, 0.5, n)
+    return s, cell_averages(get_profile("mode1"), s), mode_table("clamped", 1).kappa(s)[0]
+
+
+def test_station_widths_tile_the_arch():
+    from labctl.targets import station_widths
+
+    s = np.linspace(-0.5, 0.5, 201)
+    w = station_widths(s)
+    assert w.sum() == pytest.approx(1.0) and w[0] == pytest.approx(0.5 / 200) and w[100] == pytest.approx(1 / 200)
+
+
+def test_end_zone_model_puts_the_stations_beyond_the_outermost_measured_at_the_clamp_value():
+    from labctl.targets import end_zone_model
+
+    k = np.arange(7.0)
+    measured = np.array([0, 1, 1, 0, 1, 1, 0], bool)  # an interior hole is not a clamp zone
+    assert np.array_equal(end_zone_model(k, measured, -1.0), [-1, 1, 2, 3, 4, 5, -1])
+    assert np.array_equal(end_zone_model(k, np.zeros(7, bool), -1.0), k)
+
+
+def test_holding_mode0_gives_the_expected_realisation_the_targets_mode0_content():
+    from labctl.targets import end_zone_model, realise_holding_mode0, station_widths
+
+    s, q, kappa0 = _mode1_and_kappa0()
+    w = station_widths(s)
+    measured = np.abs(s) <= 0.47
+    content = lambda k: float(np.dot(w, k * kappa0))  # noqa: E731
+    for alpha in (0.5, 2.06, -2.06):
+        plain = realise(alpha, q, s, COLD, HOT)
+        held = realise_holding_mode0(alpha, q, s, COLD, HOT, measured, kappa0)
+        # mode 1 has no mode-0 content; the cold clamp zones add some (the hot end held at COLD)
+        assert abs(content(plain.kbar_per_L)) < 1e-9 * abs(alpha)
+        assert abs(content(end_zone_model(plain.kbar_per_L, measured, COLD))) > 0.1 * abs(alpha)
+        # held: what the rig is expected to realise has the target's content again (to the
+        # fixed point's convergence), and the correction is a multiple of kappa0 (plus a constant)
+        assert abs(content(end_zone_model(held.kbar_per_L, measured, COLD))) < 1e-4 * abs(alpha)
+        d = held.kbar_per_L - plain.kbar_per_L
+        g = np.polyfit(kappa0, d, 1)
+        assert np.allclose(np.polyval(g, kappa0), d, atol=1e-12) and held.reachable.all()
+        assert held.heating_per_L.min() == pytest.approx(0.0, abs=1e-12)  # still the least heating
+
+
+def test_holding_mode0_changes_nothing_without_measured_stations_or_amplitude():
+    from labctl.targets import realise_holding_mode0
+
+    s, q, kappa0 = _mode1_and_kappa0()
+    plain = realise(1.0, q, s, COLD, HOT)
+    assert np.array_equal(realise_holding_mode0(1.0, q, s, COLD, HOT, np.zeros(s.size, bool), kappa0).kbar_per_L,
+                          plain.kbar_per_L)
+    zero = realise_holding_mode0(0.0, q, s, COLD, HOT, np.ones(s.size, bool), kappa0)
+    assert np.allclose(zero.kbar_per_L, COLD)
