@@ -54,6 +54,8 @@ class TruthSink:
         self.rows.append({"t_s": out.t_s, "alpha": out.alpha_per_L, "alpha_measured": out.alpha_measured_per_L,
                           "weights": np.array(out.weights, dtype=float), "kbar": kbar, "temp": temp,
                           "valid": np.array(out.kbar_valid, dtype=bool),
+                          "temp_measured": np.array(out.temp_c, dtype=float),
+                          "target_kbar": np.array(out.target_kbar_per_L, dtype=float),
                           "h_mm": shape.state.centre_height * world.length_mm,
                           "world_snaps": shape.report.snaps, "model": shape.report.in_use,
                           "lit_fraction": float(np.mean(out.lit))})
@@ -166,7 +168,10 @@ def main(argv=None) -> int:
         np.savez_compressed(args.rows_out, s=s, t_s=[r["t_s"] for r in rows], alpha=[r["alpha"] for r in rows],
                             kbar=np.array([r["kbar"] for r in rows]), valid=np.array([r["valid"] for r in rows]),
                             lit_fraction=[r["lit_fraction"] for r in rows], h_mm=[r["h_mm"] for r in rows],
-                            weights=np.array([r["weights"] for r in rows]), profiles=profiles)
+                            weights=np.array([r["weights"] for r in rows]), profiles=profiles,
+                            temp=np.array([r["temp"] for r in rows]),
+                            temp_measured=np.array([r["temp_measured"] for r in rows]),
+                            target_kbar=np.array([r["target_kbar"] for r in rows]))
     for e in events:
         a_c = "n/a" if e["A_c"] is None else f"{e['A_c']:+.3f}"
         ptp_c = "n/a" if e["ptp_c"] is None else f"{e['ptp_c']:.3f}"

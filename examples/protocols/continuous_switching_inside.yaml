@@ -19,4 +19,5 @@ program:
   - {ramp_to: 0.0, rate: 0.02}
   - {hold: 5}
 limits: {max_temp_c: 85}
-control: {controller: bang-bang, hysteresis_k: 0.2, power: 0.4}
+# the same controller as continuous_switching.yaml
+control: {controller: bang-bang, hysteresis_k: 0.2, power: 0.4, hold_mode0: true}

@@ -13,5 +13,6 @@ program:
   - {ramp_to: 0.0, rate: 0.02}
   - {hold: 5}
 limits: {max_temp_c: 85}
-# mode 1 is antisymmetric: no mirror pairing here
-control: {controller: bang-bang, hysteresis_k: 0.2, power: 0.4}
+# mode 1 is antisymmetric: no mirror pairing here. hold_mode0: the clamps' cold zones would add
+# a down-favouring mode-0 part and turn the continuous transition into a fold (docs/loop.md)
+control: {controller: bang-bang, hysteresis_k: 0.2, power: 0.4, hold_mode0: true}
