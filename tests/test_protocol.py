@@ -40,6 +40,7 @@ def test_minimal_protocol_gets_documented_defaults(tmp_path):
     ("limits: {max_temp: 80}\n", "limits.max_temp", "80"),
     ("control: {controller: pid}\n", "control.controller", "pid"),
     ("target: {affine: true}\nbc: pinned\n", "target.affine", "True"),
+    ("control: {hold_mode0: true}\nbc: pinned\n", "control.hold_mode0", "True"),
     ("recording: {compression: zip}\n", "recording.compression", "zip"),
     ("colour: red\n", "colour", "red"),
 ])
