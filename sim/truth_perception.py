@@ -9,8 +9,13 @@ for each frame it takes the world's state at that frame's exposure (the camera's
 - the track: the true centreline at the pipeline's stations, projected into the visible
   camera (every station valid, quality 1, the true apparent width);
 - the shape: :func:`labctl.perception.measure_shape` of that track (exact points);
-- the temperature: the true strip temperature at the stations, valid everywhere, fresh when
-  the thermal frame is new.
+- the temperature: the true strip temperature at the stations, fresh when the thermal frame
+  is new, and valid where thermal sampling can measure it: not at the stations whose centre
+  in the thermal camera (the calibration's) lies within ``clamp_exclusion_px +
+  along_half_px`` of a clamp point, perception's own clamp rule
+  (:func:`labctl.perception.sample_temperature`, flag "clamp"; ~1.0-1.2 mm at each clamp on
+  the default rig). The controller then lights those end stations open-loop as it does on
+  the rendered rig (:func:`labctl.pipeline.light_end_zones`).
 
 What is left out is exactly perception's error (noise, blur, partial views, registration),
 which the rendered scenes are for. Control, safety, the mask and the world are unchanged.
@@ -21,7 +26,8 @@ from __future__ import annotations
 import numpy as np
 
 from labctl.perception import PerceptionConfig, measure_shape
-from labctl.perception.thermal import ThermalSample, ThermalState
+from labctl.perception.config import ThermalConfig, part
+from labctl.perception.thermal import TH_CLAMP, ThermalSample, ThermalState, _clamp_pixels
 from labctl.track import Track
 
 
@@ -39,6 +45,18 @@ class TruthPerception:
         self.geometry = geometry
         self.perception = perception
         self.stations = geometry.stations(perception.n_stations)
+        th = part(perception, "thermal", ThermalConfig)
+        self._clamp_reach_px = float(th.clamp_exclusion_px + th.along_half_px)
+
+    def near_clamp(self, world_mm: np.ndarray) -> np.ndarray:
+        """(n,) bool: the stations at world_mm (n, 2) that thermal sampling flags "clamp" (their
+        centre in the calibration's thermal camera within the clamp reach of a clamp point)."""
+        g = self.geometry
+        cam = self.calibration.thermal
+        clamp_px = _clamp_pixels(cam, tuple(g.left_clamp_mm.tolist()), tuple(g.right_clamp_mm.tolist()))
+        centre = cam.world_to_pixel(world_mm)
+        d_clamp = np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
+        return d_clamp < self._clamp_reach_px
 
     def __call__(self, visible, thermal, prev_track: Track | None, thermal_state: ThermalState | None):
         """(track, shape measures, thermal sample, thermal state) of this tick's frames."""
@@ -58,10 +76,12 @@ class TruthPerception:
         th_truth = self.rig.thermal.truth_for(thermal, pixels=False)
         temp = np.interp(s, th_truth.s, th_truth.temp_c)
         n = s.size
-        sample = ThermalSample(temp_c=temp, valid=np.ones(n, bool), fresh=fresh,
+        clamp = self.near_clamp(world_mm)  # (where the track puts the stations, as perception)
+        flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)
+        sample = ThermalSample(temp_c=temp, valid=~clamp, fresh=fresh,
                                stale_reason=None if fresh else "repeated-counter", registration_drift_px=0.0,
                                drift_exceeded=False, coverage=np.ones(n), width_px=np.full(n, np.nan),
-                               background_c=np.full(n, np.nan), station_flags=np.zeros(n, np.uint16),
+                               background_c=np.full(n, np.nan), station_flags=flags,
                                drift_vector_px=np.zeros(2), registration_stations=n, counter=int(thermal.counter),
                                t_device_s=float(thermal.t_device_s))
         last = sample if fresh else (thermal_state.last_fresh if thermal_state is not None else None)

@@ -38,7 +38,14 @@ def test_truth_perception_hands_the_pipeline_the_worlds_truth():
             xy_true = np.stack([np.interp(pipe.stations, truth.s, truth.xy_mm[:, i]) for i in (0, 1)], axis=1)
             # the track is the true centreline, projected (to the camera model's round-off)
             assert np.allclose(out.track.xy_px, cal.visible.world_to_pixel(xy_true), atol=1e-9)
-            assert out.track.valid.all() and out.track.found and out.temp_valid.all()
+            assert out.track.valid.all() and out.track.found
+            # the temperature is valid but where thermal sampling flags "clamp": the ends only,
+            # the last ~1.0-1.2 mm at each clamp (2.5 + 1 thermal px of 0.29 mm)
+            assert np.array_equal(out.temp_valid, ~perceive.near_clamp(xy_true))
+            inside = np.flatnonzero(out.temp_valid)
+            assert out.temp_valid[inside[0]:inside[-1] + 1].all()
+            end_mm = (0.5 - np.abs(pipe.stations[[inside[0], inside[-1]]])) * geo.length_mm
+            assert np.all((0.8 < end_mm) & (end_mm < 1.5)), end_mm
             t_true = np.interp(pipe.stations, *(lambda t: (t.s, t.temp_c))(sim_rig.thermal.truth_for(thermal, False)))
             assert np.allclose(out.temp_c, t_true, atol=1e-12)
             # the shape measure of exact points: the true centre height to the fit's accuracy
