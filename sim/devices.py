@@ -111,6 +111,10 @@ class _FixedSample:
     def xy_mm(self) -> np.ndarray | None:
         return self._truth.xy_mm
 
+    @property
+    def station_temp_c(self) -> np.ndarray:
+        return self._truth.temp_c
+
 
 @dataclass(eq=False)
 class _Snapshot:
@@ -254,6 +258,15 @@ class _SimCamera(abc.ABC):
         self.rig.sync()
         now = self.rig.clock.now_s()
         return self._appended - sum(1 for s in self._history if s.t_avail_s > now)
+
+    def sample_for(self, frame):
+        """The world's state at the end of ``frame``'s exposure, as the device keeps it
+        (:class:`sim.world.WorldSample`: ``xy_mm`` and ``station_temp_c`` at the scene's stations,
+        ``temp_at``, ``truth()``); matched as :meth:`truth_for` matches."""
+        for snap in reversed(self._history):
+            if snap.t_device_s == frame.t_device_s:
+                return (snap.source or snap).sample
+        raise KeyError(f"{self.name}: no snapshot of the frame at t = {frame.t_device_s!r} s in the history")
 
     def truth_for(self, frame, pixels: bool = True) -> Truth:
         """The ground truth (with pixel projections unless ``pixels`` is False) at the end of
@@ -401,8 +414,8 @@ class SimThermalCamera(_SimCamera):
             img = np.empty((0, 0), dtype=np.float32)
         else:
             rng = np.random.default_rng([self._seed, _DEVICE_IDS[self.name], snap.counter])
-            tr = snap.truth
-            img = self.renderer.render(tr.xy_mm, tr.temp_c, snap.background_c, rng, snap.clamp_temp_c,
+            smp = snap.sample  # (the positions and temperatures only: the rest of its truth is not drawn)
+            img = self.renderer.render(smp.xy_mm, smp.station_temp_c, snap.background_c, rng, snap.clamp_temp_c,
                                        snap.previous_mm)
         img.setflags(write=False)
         snap.frame = ThermalFrame(img, snap.t_device_s, snap.counter, snap.ffc_state, False, snap.t_avail_s)

@@ -4,7 +4,7 @@ A theory-level scene (``render: false`` for both cameras, examples/scenes/theory
 models heat and shape only: its cameras deliver frames with empty images, so the pipeline
 cannot track or sample them. :class:`TruthPerception` stands in for stages 2-3 of the tick:
 for each frame it takes the world's state at that frame's exposure (the camera's
-``truth_for``), and hands the pipeline what perfect tracking and thermal sampling would:
+``sample_for``: positions and temperatures at the scene's stations), and hands the pipeline what perfect tracking and thermal sampling would:
 
 - the track: the true centreline at the pipeline's stations, projected into the visible
   camera (every station valid, quality 1, the true apparent width);
@@ -60,9 +60,12 @@ class TruthPerception:
 
     def __call__(self, visible, thermal, prev_track: Track | None, thermal_state: ThermalState | None):
         """(track, shape measures, thermal sample, thermal state) of this tick's frames."""
-        truth = self.rig.visible.truth_for(visible, pixels=False)
+        # the frames' world states, at the scene's stations (the world's own), read as the
+        # renderers would draw them and interpolated to the pipeline's stations
+        scene_s = self.rig.world.station_s
+        xy = self.rig.visible.sample_for(visible).xy_mm
         s = self.stations
-        world_mm = np.stack([np.interp(s, truth.s, truth.xy_mm[:, 0]), np.interp(s, truth.s, truth.xy_mm[:, 1])], 1)
+        world_mm = np.stack([np.interp(s, scene_s, xy[:, 0]), np.interp(s, scene_s, xy[:, 1])], 1)
         cam = self.calibration.visible
         xy_px = cam.world_to_pixel(world_mm)
         d = np.gradient(xy_px, axis=0)
@@ -73,8 +76,12 @@ class TruthPerception:
                       half_width_px=half_w)
         shape = measure_shape(track, self.geometry, cam, self.perception)
         fresh = thermal_state is None or thermal.counter != thermal_state.last_counter
-        th_truth = self.rig.thermal.truth_for(thermal, pixels=False)
-        temp = np.interp(s, th_truth.s, th_truth.temp_c)
+        th = self.rig.thermal.sample_for(thermal)
+        # read as the thermal renderer reads it (positions, then temperatures): the positions
+        # resolve an interpolated sample with a shape solve now, and the world's later light
+        # falls on that solve, exactly as on the rendered rig
+        th.xy_mm
+        temp = np.interp(s, scene_s, th.station_temp_c)
         n = s.size
         clamp = self.near_clamp(world_mm)  # (where the track puts the stations, as perception)
         flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)

@@ -261,7 +261,7 @@ class WorldSample:
     t_s: world time, s.
     """
 
-    __slots__ = ("_world", "tick", "t_s", "_temps", "_faces", "_a", "_b", "_xy", "_truth", "_kbar")
+    __slots__ = ("_world", "tick", "t_s", "_temps", "_faces", "_a", "_b", "_xy", "_truth", "_kbar", "_station_temp")
 
     def __init__(self, world: "World", tick: int, temps: np.ndarray, faces: tuple[float, float],
                  solved: tuple[int, ShapeState], exact: bool):
@@ -275,6 +275,7 @@ class WorldSample:
         self._xy = None
         self._truth = None
         self._kbar = None
+        self._station_temp = None
 
     @property
     def exact(self) -> bool:
@@ -325,6 +326,13 @@ class WorldSample:
         ts = np.concatenate([[self._faces[0]], self._temps, [self._faces[1]]])
         return np.interp((np.asarray(s, dtype=float) + 0.5) * w.length_mm, w._temp_xs_mm, ts)
 
+    @property
+    def station_temp_c(self) -> np.ndarray:
+        """(n_stations,) temperature at the scene's stations, C (what the renderers draw)."""
+        if self._station_temp is None:
+            self._station_temp = self.temp_at(self._world.station_s)
+        return self._station_temp
+
     def kbar_nodes(self) -> np.ndarray:
         if self._kbar is None:
             self._kbar = self._world._kbar_of(self._temps, self._faces)
@@ -348,7 +356,7 @@ class WorldSample:
                 theta += lam * (sb.theta_at(s) - theta)
                 h += lam * (sb.centre_height * w.length_mm - h)
             kbar = np.interp(s, w.knots, self.kbar_nodes())
-            self._truth = Truth(self.t_s, s, self.xy_mm, theta, self.temp_at(s), kbar, h,
+            self._truth = Truth(self.t_s, s, self.xy_mm, theta, self.station_temp_c, kbar, h,
                                 "up" if h > 0 else "down", self.model, None)
         return self._truth
 
