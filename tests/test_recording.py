@@ -427,14 +427,14 @@ def test_recorder_thread_backlog_and_failure():
 
 # -- damaged files ---------------------------------------------------------------------------
 def test_unknown_major_version_is_refused(tmp_path):
-    p = tmp_path / "v2.h5"
+    p = tmp_path / "v3.h5"
     _write_run(p, n=2)
     with h5py.File(p, "r+") as f:
-        f.attrs[S.ATTR_FORMAT_VERSION] = "2.0"
-    with pytest.raises(SessionFileError, match=r"v2\.h5: session format version 2\.0 is not supported"):
+        f.attrs[S.ATTR_FORMAT_VERSION] = "3.0"
+    with pytest.raises(SessionFileError, match=r"v3\.h5: session format version 3\.0 is not supported"):
         SessionReader(p)
     with h5py.File(p, "r+") as f:
-        f.attrs[S.ATTR_FORMAT_VERSION] = "1.7"  # a newer minor version is read
+        f.attrs[S.ATTR_FORMAT_VERSION] = "2.7"  # a newer minor version is read
     assert SessionReader(p).n_ticks == 2
 
 

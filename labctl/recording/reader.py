@@ -205,7 +205,9 @@ class Snapshot:
 
 @dataclass(frozen=True)
 class StreamInfo:
-    """A stored frame stream. n_frames: whole frames; dropped_count: frames the writer dropped."""
+    """A stored frame stream. n_frames: whole frames; dropped_count: frames the writer dropped;
+    roi_block_px: 0 when every frame is stored whole, else the block size of its
+    region-of-interest frames (:meth:`SessionReader.frame` rebuilds them full size)."""
 
     name: str
     shape: tuple[int, ...]
@@ -216,6 +218,7 @@ class StreamInfo:
     dropped_count: int
     unit: str
     description: str
+    roi_block_px: int = 0
 
 
 @dataclass(frozen=True)
@@ -375,10 +378,10 @@ class SessionReader:
         version = S.parse_format_version(version_text)
         if version is None:
             raise self._fail(f"format_version {version_text!r} is not of the form MAJOR.MINOR")
-        if version[0] != S.FORMAT_VERSION[0]:
+        if version[0] not in S.READABLE_MAJORS:
             raise self._fail(
                 f"session format version {version_text} is not supported: this labctl reads "
-                f"{S.FORMAT_VERSION[0]}.x (use the labctl version that wrote the file)"
+                f"{' and '.join(f'{m}.x' for m in S.READABLE_MAJORS)} (use the labctl version that wrote the file)"
             )
         self.format_version = version
         for group in (S.TICKS, S.STREAMS, S.SESSION, S.CONFIG):
@@ -412,6 +415,8 @@ class SessionReader:
             if not isinstance(ds, h5py.Dataset) or ds.ndim < 1:
                 raise self._fail(f"/{S.TICKS}/{key} is not a per-tick dataset")
         self._streams = {key: f[S.STREAMS][key] for key in f[S.STREAMS]}
+        self._roi_block_px = {key: int(g.attrs.get("roi_block_px", 0)) for key, g in self._streams.items()}
+        self._keyframe_cache: dict[str, tuple[int, np.ndarray]] = {}
         self._read_markers()
 
     def _scalar(self, ds, what: str):
@@ -429,7 +434,7 @@ class SessionReader:
                 raise self._fail(f"dataset /{S.SESSION}/{key} is missing")
         for name, g in self._streams.items():
             for key in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK,
-                        S.FRAMES_COMPLETE, S.DROPPED_COUNT, S.DROPPED_COUNTER):
+                        S.FRAMES_COMPLETE, S.DROPPED_COUNT, S.DROPPED_COUNTER) + self._roi_keys(name):
                 if key not in g:
                     raise self._fail(f"dataset /{S.STREAMS}/{name}/{key} is missing")
         # markers first, extents after: the writer flushes data before it writes a marker (and
@@ -457,7 +462,8 @@ class SessionReader:
             done = frames_done[name]
             if done < 0:
                 raise self._fail(f"/{S.STREAMS}/{name}/{S.FRAMES_COMPLETE} is {done}, not a number of frames")
-            have = min(g[k].shape[0] for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK))
+            have = min(g[k].shape[0] for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK)
+                       + self._roi_keys(name))
             if have < done:
                 self._note(f"stream {name!r}: frames_complete is {done} but only {have} frames are stored")
             self._n_frames[name] = min(done, have)
@@ -469,6 +475,9 @@ class SessionReader:
         self.end_utc = _as_str(self._scalar(sess[S.END_UTC], "end time")) if status else ""
         self.late_commits = int(self._scalar(sess[S.LATE_COMMITS], "late_commits"))
         self.heartbeat_unix_s = float(self._scalar(sess[S.HEARTBEAT], "heartbeat"))
+
+    def _roi_keys(self, stream: str) -> tuple[str, ...]:
+        return (S.ROI_BLOCKS, S.KEYFRAME) if self._roi_block_px.get(stream) else ()
 
     def _note(self, problem: str) -> None:
         if problem not in self.problems:
@@ -574,7 +583,7 @@ class SessionReader:
             out[name] = StreamInfo(
                 name, d.shape[1:], d.dtype, _as_str(g.attrs.get("mode", "")), _as_str(g.attrs.get("compression", "")),
                 self._n_frames[name], int(self._scalar(g[S.DROPPED_COUNT], f"stream {name!r} dropped_count")),
-                _as_str(d.attrs.get("unit", "")), _as_str(d.attrs.get("description", "")))
+                _as_str(d.attrs.get("unit", "")), _as_str(d.attrs.get("description", "")), self._roi_block_px[name])
         return out
 
     def n_frames(self, stream: str) -> int:
@@ -597,6 +606,18 @@ class SessionReader:
             raise IndexError(f"{self.path}: stream {stream!r} has {n} whole frames; index {index} is out of range")
         what = f"stream {stream!r} frame {i}"
         image = self._read(g[S.FRAMES], i, what)
+        roi = self.frame_roi(stream, i)
+        if roi is not None:  # the frame's blocks over the keyframe it names
+            key = int(self._read(g[S.KEYFRAME], i, what))
+            if not 0 <= key < i:
+                raise self._fail(f"{what}: its keyframe index {key} is not an earlier frame (damaged)")
+            cached = self._keyframe_cache.get(stream)
+            if cached is None or cached[0] != key:
+                if self.frame_roi(stream, key) is not None:
+                    raise self._fail(f"{what}: its keyframe {key} is not a full frame (damaged)")
+                cached = (key, self._read(g[S.FRAMES], key, f"stream {stream!r} frame {key}"))
+                self._keyframe_cache[stream] = cached
+            image = np.where(S.expand_blocks(roi, self._roi_block_px[stream], image.shape), image, cached[1])
         return StoredFrame(
             image,
             float(self._read(g[S.FRAME_T_DEVICE], i, what)),
@@ -605,6 +626,16 @@ class SessionReader:
             int(self._read(g[S.FRAME_TICK], i, what)),
             i,
         )
+
+    def frame_roi(self, stream: str, index: int) -> np.ndarray | None:
+        """(BY, BX) bool: the blocks of ``roi_block_px`` pixels frame ``index`` of ``stream``
+        holds (the rest of :meth:`frame`'s image is its keyframe's); None for a full frame."""
+        g = self._stream(stream)
+        b = self._roi_block_px[stream]
+        if not b:
+            return None
+        blocks = self._read(g[S.ROI_BLOCKS], int(index), f"stream {stream!r} roi_blocks[{index}]").astype(bool)
+        return None if blocks.all() else blocks
 
     def frame_of_tick(self, stream: str) -> np.ndarray:
         """(n_ticks,) int64: index into ``stream`` of the frame each whole tick used, -1 for none."""
@@ -665,9 +696,9 @@ class SessionReader:
             n = self._n_frames[name]
             ok = n
             try:
-                for k in (S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK):
+                for k in (S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK) + self._roi_keys(name):
                     g[k][:n]
-            except OSError as exc:
+            except (OSError, ValueError, RuntimeError) as exc:
                 problems.append(f"stream {name!r} per-frame metadata is unreadable ({exc})")
                 ok = 0
             d = g[S.FRAMES]

@@ -16,6 +16,10 @@ Layout (one HDF5 file per run, ``libver='latest'``, written in SWMR mode)::
     /streams/<name>/t_device_s, counter, t_host_s, tick    (n_frames,) per-frame metadata
     /streams/<name>/frame_of_tick   (n_rows,) int64: frame index each tick used, -1 for none
     /streams/<name>/frames_complete () int64: number of whole frames (commit marker)
+    /streams/<name>/roi_blocks     (n_frames, BY, BX) uint8: ROI streams only, 1 for each block of
+                                   roi_block_px x roi_block_px pixels the frame holds
+    /streams/<name>/keyframe       (n_frames,) int64: ROI streams only, the full frame whose pixels
+                                   stand outside the frame's blocks (the frame itself when full)
     /streams/<name>/dropped_count   () int64; dropped_counter (n,) int64
     /session/ticks_complete    () int64: number of whole ticks (the commit marker)
     /session/heartbeat_unix_s  () float64: wall clock of the last commit or idle beat
@@ -38,8 +42,12 @@ import numpy as np
 from labctl.errors import BadInput, LabctlError
 
 FORMAT_NAME = "labctl-session"
-#: (major, minor). Readers refuse another major; a minor bump only adds things old readers ignore.
-FORMAT_VERSION = (1, 0)
+#: (major, minor). Readers refuse a major they do not know; a minor bump only adds things old
+#: readers ignore. 2.0: frame streams may hold region-of-interest frames (only the blocks listed
+#: in ``roi_blocks`` are the frame's pixels; the rest is zero in the file and is the keyframe's).
+FORMAT_VERSION = (2, 0)
+#: the major versions this labctl reads (1.x files have full frames only)
+READABLE_MAJORS = (1, 2)
 
 # -- groups -------------------------------------------------------------------------------
 CONFIG = "config"
@@ -76,6 +84,8 @@ FRAME_OF_TICK = "frame_of_tick"
 FRAMES_COMPLETE = "frames_complete"
 DROPPED_COUNT = "dropped_count"
 DROPPED_COUNTER = "dropped_counter"
+ROI_BLOCKS = "roi_blocks"  # ROI streams: which blocks of the frame are stored
+KEYFRAME = "keyframe"  # ROI streams: the full frame that fills the rest
 
 # -- /session datasets (pre-created: nothing may be created once SWMR has started) -------
 TICKS_COMPLETE = "ticks_complete"
@@ -210,6 +220,12 @@ class StreamSpec:
     dedupe_counter: "tick" streams only - a frame whose counter equals the previous stored
         frame's counter is not stored again (the tick points at the earlier copy).
     unit, description: as for :class:`FieldSpec` (unit of the pixel values).
+    roi_block_px: 0 (every frame is stored whole), or the side of the square blocks a frame's
+        region of interest is made of (2-D streams): a frame handed over with ``roi`` (a bool
+        block mask, see :class:`StreamFrame`) is stored with the pixels outside its blocks set
+        to zero (they compress to almost nothing), a frame without one is a full frame (a
+        keyframe); the reader rebuilds a region-of-interest frame as the last keyframe with
+        the frame's blocks pasted in.
     """
 
     name: str
@@ -221,6 +237,7 @@ class StreamSpec:
     dedupe_counter: bool = True
     unit: str = ""
     description: str = ""
+    roi_block_px: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME_RE.match(self.name):
@@ -238,6 +255,16 @@ class StreamSpec:
             )
         if not isinstance(self.capacity_frames, int) or self.capacity_frames < 1:
             raise RecordingError(f"{what}: capacity_frames {self.capacity_frames!r} must be an integer >= 1")
+        if not isinstance(self.roi_block_px, int) or self.roi_block_px < 0:
+            raise RecordingError(f"{what}: roi_block_px {self.roi_block_px!r} must be an integer >= 0")
+        if self.roi_block_px and len(self.shape) != 2:
+            raise RecordingError(f"{what}: region-of-interest frames need a 2-D frame shape, not {self.shape}")
+
+    @property
+    def roi_grid(self) -> tuple[int, int]:
+        """(BY, BX): the number of ROI blocks down and across a frame (ROI streams only)."""
+        b = self.roi_block_px
+        return (-(-self.shape[0] // b), -(-self.shape[1] // b))
 
     @property
     def frame_bytes(self) -> int:
@@ -253,12 +280,15 @@ class StreamFrame:
     t_device_s: device timestamp, s (NaN if the device has none).
     counter: device frame counter (or the loop's own sequence number for masks).
     t_host_s: host clock time the frame reached labctl, s (NaN if unknown).
+    roi: for a stream with ``roi_block_px``: (BY, BX) bool, the blocks of ``image`` to store
+        (the region of interest); None stores the whole frame (a keyframe).
     """
 
     image: np.ndarray
     t_device_s: float
     counter: int
     t_host_s: float = math.nan
+    roi: np.ndarray | None = None
 
 
 def check_snapshot_name(name: Any) -> str:
@@ -329,3 +359,9 @@ def resolve_compression(name: str) -> tuple[str, dict[str, Any]]:
     cname, level = ("zstd", 1) if "zstd" in name else ("lz4", 5)
     shuffle = hdf5plugin.Blosc.BITSHUFFLE if name.endswith("bitshuffle") else hdf5plugin.Blosc.SHUFFLE
     return name, dict(hdf5plugin.Blosc(cname=cname, clevel=level, shuffle=shuffle))
+
+
+def expand_blocks(blocks: np.ndarray, block_px: int, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the pixels of a frame of ``shape`` inside the (BY, BX) ``blocks``."""
+    b = int(block_px)
+    return np.repeat(np.repeat(np.asarray(blocks, dtype=bool), b, axis=0), b, axis=1)[:shape[0], :shape[1]]

@@ -189,7 +189,7 @@ def as_stream_frame(obj: Any, what: str) -> StreamFrame:
     """A :class:`StreamFrame` from a StreamFrame, a :class:`labctl.frames.VisibleFrame` or
     :class:`~labctl.frames.ThermalFrame` (anything with image/temp_c, t_device_s and counter)."""
     if isinstance(obj, StreamFrame):
-        return obj
+        return obj  # keeps its roi
     image = getattr(obj, "image", None)
     if image is None:
         image = getattr(obj, "temp_c", None)
@@ -251,9 +251,14 @@ class _H5Sink:
         self.streams = streams
         self.sg = {name: f[S.STREAMS][name] for name in streams}
         self.stream_ds = {
-            name: {k: g[k] for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK)}
+            name: {k: g[k] for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK)
+                   + ((S.ROI_BLOCKS, S.KEYFRAME) if streams[name].roi_block_px else ())}
             for name, g in self.sg.items()
         }
+        # ROI streams: index of the last full frame, and the blocks of the last stored frame
+        # (None: it was full)
+        self.last_keyframe: dict[str, int] = {name: -1 for name in streams}
+        self.last_roi: dict[str, np.ndarray | None] = {name: None for name in streams}
         self.n_frames = {name: 0 for name in streams}
         self.n_dropped_rows = {name: 0 for name in streams}
         self.last_counter: dict[str, int | None] = {name: None for name in streams}
@@ -273,7 +278,23 @@ class _H5Sink:
     def _append_frame(self, stream: str, fr: StreamFrame, tick: int) -> int:
         i = self.n_frames[stream]
         d = self.stream_ds[stream]
-        self._append(d[S.FRAMES], i, fr.image)
+        spec = self.streams[stream]
+        if spec.roi_block_px:
+            roi = fr.roi
+            if roi is not None and (roi.all() or self.last_keyframe[stream] < 0):
+                roi = None  # every block, or nothing yet to fill the rest from: a full frame
+            if roi is None:
+                self._append(d[S.FRAMES], i, fr.image)
+                self._append(d[S.ROI_BLOCKS], i, np.ones(spec.roi_grid, dtype=np.uint8))
+                self.last_keyframe[stream] = i
+            else:
+                inside = S.expand_blocks(roi, spec.roi_block_px, spec.shape)
+                self._append(d[S.FRAMES], i, np.where(inside, fr.image, np.zeros((), spec.dtype)))
+                self._append(d[S.ROI_BLOCKS], i, roi.astype(np.uint8))
+            self._append(d[S.KEYFRAME], i, self.last_keyframe[stream])
+            self.last_roi[stream] = roi
+        else:
+            self._append(d[S.FRAMES], i, fr.image)
         self._append(d[S.FRAME_T_DEVICE], i, fr.t_device_s)
         self._append(d[S.FRAME_COUNTER], i, fr.counter)
         self._append(d[S.FRAME_T_HOST], i, fr.t_host_s)
@@ -307,12 +328,19 @@ class _H5Sink:
             fr = job.frames.get(name)
             if fr is None:
                 idx = -1
-            elif spec.dedupe_counter and self.last_counter[name] == int(fr.counter):
+            elif spec.dedupe_counter and self.last_counter[name] == int(fr.counter) and self._covers(name, fr.roi):
                 idx = self.n_frames[name] - 1
             else:
                 idx = self._append_frame(name, fr, n)
             self._append(self.sg[name][S.FRAME_OF_TICK], n, idx)
         self.n_ticks = n + 1
+
+    def _covers(self, stream: str, roi: np.ndarray | None) -> bool:
+        """The last stored frame of ``stream`` holds every pixel ``roi`` asks for."""
+        if not self.streams[stream].roi_block_px:
+            return True
+        last = self.last_roi[stream]  # None: the full frame, which holds every pixel
+        return last is None or (roi is not None and np.array_equal(roi, last))
 
     def write_stream_frame(self, stream: str, item: StreamFrame) -> None:
         self.check_space()
@@ -461,10 +489,11 @@ class SessionWriter:
 
     def declare_stream(self, name: str, shape: tuple[int, ...], dtype: Any, *, mode: str = "tick",
                        compression: str = S.DEFAULT_FRAME_COMPRESSION, capacity_frames: int = 32,
-                       dedupe_counter: bool = True, unit: str = "", description: str = "") -> StreamSpec:
+                       dedupe_counter: bool = True, unit: str = "", description: str = "",
+                       roi_block_px: int = 0) -> StreamSpec:
         """Declare a frame stream (see :class:`~labctl.recording.schema.StreamSpec`)."""
         spec = StreamSpec(name, tuple(shape), dtype, mode, compression, capacity_frames, dedupe_counter,
-                          unit, description)
+                          unit, description, roi_block_px)
         self._add_stream(spec)
         return spec
 
@@ -606,6 +635,16 @@ class SessionWriter:
             g.attrs["compression"] = used
             g.attrs["dedupe_counter"] = bool(spec.dedupe_counter)
             g.attrs["capacity_frames"] = int(spec.capacity_frames)
+            g.attrs["roi_block_px"] = int(spec.roi_block_px)
+            if spec.roi_block_px:
+                by, bx = spec.roi_grid
+                r = g.create_dataset(S.ROI_BLOCKS, shape=(0, by, bx), maxshape=(None, by, bx), chunks=(1, by, bx),
+                                     dtype="u1", **kwargs)
+                r.attrs["description"] = (f"1 for each {spec.roi_block_px} x {spec.roi_block_px} px block the frame "
+                                          "holds; the other pixels are zero here and are the keyframe's")
+                k = g.create_dataset(S.KEYFRAME, shape=(0,), maxshape=(None,), chunks=(S.FRAME_META_CHUNK_ROWS,),
+                                     dtype="i8")
+                k.attrs["description"] = "index of the full frame that fills the pixels outside roi_blocks"
             for key, dt, unit, desc in (
                 (S.FRAME_T_DEVICE, "f8", "s", "device timestamp of the frame"),
                 (S.FRAME_COUNTER, "i8", "count", "device frame counter"),
@@ -662,7 +701,16 @@ class SessionWriter:
             img = img.astype(spec.dtype)
         elif self._copy_frames:
             img = img.copy()
-        return StreamFrame(img, float(fr.t_device_s), int(fr.counter), float(fr.t_host_s))
+        roi = fr.roi
+        if roi is not None:
+            if not spec.roi_block_px:
+                raise RecordingError(f"{self.path}: stream {spec.name!r}: a frame with a region of interest needs a "
+                                     "stream declared with roi_block_px")
+            roi = np.array(roi, dtype=bool, copy=True)
+            if roi.shape != spec.roi_grid:
+                raise RecordingError(f"{self.path}: stream {spec.name!r}: roi shape {roi.shape} is not the "
+                                     f"{spec.roi_grid} blocks of {spec.roi_block_px} px of its frames")
+        return StreamFrame(img, float(fr.t_device_s), int(fr.counter), float(fr.t_host_s), roi)
 
     def append_tick(self, values: Mapping[str, Any], frames: Mapping[str, Any] | None = None) -> int:
         """Record one tick; returns its index (0, 1, ...). Call from one thread (the loop).
