@@ -47,6 +47,29 @@ def check_session_fields(reader: SessionReader, required: tuple[str, ...] = ()) 
     reader.check_fields(expected, required)
 
 
+def recorded_stations(pipeline_snapshot: dict, geometry, where: str) -> np.ndarray:
+    """(n,) the stations s_j (L) the recorded run used: the pipeline snapshot's ``stations``
+    (written since session format 2.0), else the geometry's for the recorded station count.
+    ConfigError naming ``where`` when the stored list is not n increasing values in [-1/2, 1/2]."""
+    from labctl.errors import ConfigError
+
+    n = int(pipeline_snapshot["perception"]["tracking"]["n_stations"])
+    stored = pipeline_snapshot.get("stations")
+    if stored is None:
+        return geometry.stations(n)
+    s = stored.get("s") if isinstance(stored, dict) else None
+    unit = stored.get("unit") if isinstance(stored, dict) else None
+    try:
+        arr = np.asarray(s, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = np.zeros(0)
+    if unit != "L" or arr.shape != (n,) or not np.isfinite(arr).all() or np.any(np.diff(arr) <= 0) \
+            or arr[0] < -0.5 - 1e-12 or arr[-1] > 0.5 + 1e-12:
+        raise ConfigError(where, "stations", f"{arr.size} values, unit {unit!r}",
+                          f"must be the {n} increasing stations s_j in [-1/2, 1/2], unit 'L'")
+    return arr
+
+
 class EndOfRecording(ReplayError):
     """The replay asked for a tick after the last recorded (intact) one: the normal end."""
 

@@ -8,12 +8,15 @@ reads the same names back.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from labctl.tick import STAGES, TickOutput
+from labctl.recording.schema import DEFAULT_FRAME_COMPRESSION, StreamFrame, paste_blocks
 from labctl.recording.writer import SessionWriter
 
 SESSION_KIND = "labctl-run"
@@ -65,6 +68,174 @@ def tick_fields(n: int, n_modes: int, n_profiles: int) -> list[tuple[str, tuple[
     return f
 
 
+#: a full visible and thermal frame (a keyframe) is recorded at least this often, s of loop
+#: time: a frame of the whole scene for reports and videos every 10 s costs ~6 MB per minute
+#: at 1080p (1.25 MB a frame), a tenth of what region-of-interest frames save
+KEYFRAME_INTERVAL_S = 10.0
+#: side of the blocks region-of-interest frames are made of, px, and of the cells the band is
+#: drawn on (visible; thermal). Measured on the default run's frames (1080p, band of 34.5 px
+#: radius): 8 px blocks keep 148 000 px and take 1.6 ms to find, 16 px blocks 164 000 px
+#: (1.0 ms); drawn on 1 px cells 138 000 px in 4.6 ms.
+VISIBLE_ROI_BLOCK_PX, VISIBLE_ROI_CELL_PX = 8, 2
+THERMAL_ROI_BLOCK_PX, THERMAL_ROI_CELL_PX = 4, 1
+#: the filter of region-of-interest streams when the protocol keeps the default one: on a
+#: region-of-interest frame (zeros outside its blocks) Blosc Zstd 1 with bit shuffle stores
+#: 90 kB where LZ4 stores 115 kB, in less CPU time (4.7 against 6.7 ms), and 2 MB of zeros in
+#: 1.7 kB where LZ4 needs 8.4 kB (the masks)
+ROI_COMPRESSION = "blosc-zstd-1-bitshuffle"
+
+
+def _same(a: Any, b: Any) -> bool:
+    """a and b are equal, field by field for dataclasses, NaN equal to NaN."""
+    if dataclasses.is_dataclass(a) and type(a) is type(b):
+        return all(_same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape or a.dtype.kind != b.dtype.kind:
+            return False
+        return bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)
+
+
+def band_blocks(lines_px: list[np.ndarray], radius_px: float, shape: tuple[int, int], block_px: int,
+                cell_px: int = 1) -> np.ndarray:
+    """(BY, BX) bool: the blocks of ``block_px`` that hold a pixel within ``radius_px`` of
+    one of the polylines ``lines_px`` (each (n, 2) u, v in px; non-finite points are left
+    out) of a frame of ``shape`` (H, W). Conservative: the band is drawn on a grid of
+    ``cell_px`` px cells (a divisor of ``block_px``), one cell wider than ``radius_px``."""
+    import cv2
+
+    h, w = shape
+    by, bx = -(-h // block_px), -(-w // block_px)
+    q = min(int(cell_px), block_px)
+    per = -(-block_px // q)
+    grid = np.zeros((by * per, bx * per), dtype=np.uint8)
+    r_cells = int(math.ceil(radius_px / q)) + 1
+    for pts in lines_px:
+        pts = np.asarray(pts, dtype=np.float64)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if pts.shape[0] == 0:
+            continue
+        # cell coordinates with 4 fractional bits; pixel centres at integer px
+        fixed = np.rint((pts / q) * 16.0).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(grid, [fixed], False, 1, thickness=2 * r_cells + 1, lineType=cv2.LINE_8, shift=4)
+        for x, y in fixed.reshape(-1, 2)[[0, -1]]:  # round caps at the ends
+            cv2.circle(grid, (int(x), int(y)), r_cells * 16, 1, thickness=-1, lineType=cv2.LINE_8, shift=4)
+    return grid.reshape(by, per, bx, per).any(axis=(1, 3))
+
+
+def roi_reach_px(perception) -> tuple[float, float]:
+    """How far beyond the band's apparent half width perception reads a frame while it
+    follows the strip, (visible px, thermal px), for a
+    :class:`~labctl.perception.PerceptionConfig`: the tracker samples ceil(search_px) +
+    ceil(edge_window_px) + 6 px (plus the half width) along each normal, on lines up to
+    (lines_per_profile - 1) / 2 x line_spacing_px along the strip; the thermal sampler
+    integrate_margin_px + background_px + registration_search_px along the normal and
+    along_half_px along the strip; both read bilinearly (1 px more)."""
+    tr, th = perception.tracking, perception.thermal
+    visible = (math.ceil(tr.search_px) + math.ceil(tr.edge_window_px) + 6
+               + 0.5 * (tr.lines_per_profile - 1) * tr.line_spacing_px + 1.0)
+    thermal = th.integrate_margin_px + th.background_px + th.registration_search_px + th.along_half_px + 1.0
+    return float(visible), float(thermal)
+
+
+class FrameRegions:
+    """Which part of each tick's visible and thermal frames the session stores.
+
+    The loop's perception reads the visible frame only near the strip when it follows it
+    (profiles across the band, ``TrackingConfig.search_px`` plus the band's half width plus
+    the edge windows from the previous track: :mod:`labctl.perception.tracking`), and the
+    thermal frame only near the stations. A region-of-interest frame holds the blocks within
+    that reach of the previous and the current track, and nothing else; a full frame (a
+    keyframe) is stored at the start, every ``keyframe_interval_s`` of loop time, and whenever
+    the tracker acquired the strip from scratch (it then reads the whole frame) or lost it.
+
+    Every region-of-interest frame is checked before it is handed over: the tracker (and the
+    thermal sampler) run again on the frame as the reader will rebuild it (the last keyframe
+    with the region pasted in) and must give exactly the track (sample) the loop got; where
+    they do not, the full frame is stored. So replay reproduces every tick's perception, and
+    thus every decision, by construction. ``fallbacks`` counts those ticks.
+
+    calibration, geometry, perception: the pipeline's. pipeline: the running pipeline (its
+    thermal state before each tick is what the check of the thermal frame starts from).
+    """
+
+    def __init__(self, pipeline, keyframe_interval_s: float = KEYFRAME_INTERVAL_S):
+        self.pipeline = pipeline
+        self.keyframe_interval_s = float(keyframe_interval_s)
+        self._visible_reach_px, self._thermal_reach_px = roi_reach_px(pipeline.perception)
+        self._prev_track = None
+        self._prev_thermal_state = None
+        self._visible_key = None  # (image) of the last visible keyframe handed over
+        self._thermal_key = None
+        self._last_key_t_s = -math.inf
+        self.fallbacks = {"visible": 0, "thermal": 0}
+        self.keyframes = {"visible": 0, "thermal": 0}
+
+    def _visible_radius_px(self, trk) -> float:
+        half_w = trk.half_width_px if trk.half_width_px is not None else np.array([0.5 * trk.width_px])
+        hw = float(np.nanmax(half_w)) if np.isfinite(half_w).any() else 0.0
+        return self._visible_reach_px + math.ceil(hw)
+
+    def frames(self, t_s: float, out: TickOutput, visible, thermal) -> tuple[StreamFrame, StreamFrame]:
+        """The visible and thermal StreamFrames to record for this tick (each with its roi,
+        None for a full frame)."""
+        from labctl.perception import sample_temperature, track
+
+        pl = self.pipeline
+        cal, geo, cfg = pl.calibration, pl.geometry, pl.perception
+        prev, cur = self._prev_track, out.track
+        prev_state = self._prev_thermal_state
+        self._prev_track = cur
+        self._prev_thermal_state = pl.state.thermal_state
+        key_due = t_s - self._last_key_t_s >= self.keyframe_interval_s
+        followed = (prev is not None and prev.found and prev.n >= 4 and cur.found and "reacquired" not in cur.flags
+                    and self._visible_key is not None and self._thermal_key is not None)
+        vis_roi = th_roi = None
+        if followed and not key_due:
+            shape = visible.image.shape
+            blocks = band_blocks([prev.xy_px, cur.xy_px], max(self._visible_radius_px(prev),
+                                                              self._visible_radius_px(cur)),
+                                 shape, VISIBLE_ROI_BLOCK_PX, VISIBLE_ROI_CELL_PX)
+            rebuilt = paste_blocks(blocks, VISIBLE_ROI_BLOCK_PX, np.asarray(visible.image), self._visible_key)
+            if blocks.all():
+                pass  # the region is the whole frame: a keyframe
+            elif _same(track(rebuilt, prev, geo, cal.visible, cfg), cur):
+                vis_roi = blocks
+            else:
+                self.fallbacks["visible"] += 1
+            th_img = np.asarray(thermal.temp_c)
+            th_lines, th_half_px = [], 0.0
+            for trk in (prev, cur):
+                world = trk.world_mm if trk.world_mm is not None else cal.visible.pixel_to_world(trk.xy_px)
+                px, jac = cal.thermal.world_to_pixel_with_jacobian(world)
+                th_lines.append(px)
+                th_half_px = max(th_half_px, 0.5 * geo.band_width_mm * float(np.nanmax(np.abs(jac))))
+            tblocks = band_blocks(th_lines, th_half_px + self._thermal_reach_px, th_img.shape, THERMAL_ROI_BLOCK_PX,
+                                  THERMAL_ROI_CELL_PX)
+            th_rebuilt = paste_blocks(tblocks, THERMAL_ROI_BLOCK_PX, th_img, self._thermal_key)
+            frame = dataclasses.replace(thermal, temp_c=th_rebuilt)
+            if not tblocks.all() and _same(sample_temperature(frame, cur, cal, geo, cfg, prev_state)[0],
+                                           sample_temperature(thermal, cur, cal, geo, cfg, prev_state)[0]):
+                th_roi = tblocks
+            elif not tblocks.all():
+                self.fallbacks["thermal"] += 1
+        if key_due or not followed:
+            self._last_key_t_s = t_s
+        if vis_roi is None:
+            self._visible_key = visible.image
+            self.keyframes["visible"] += 1
+        if th_roi is None:
+            self._thermal_key = np.asarray(thermal.temp_c)
+            self.keyframes["thermal"] += 1
+        return (StreamFrame(visible.image, visible.t_device_s, visible.counter, getattr(visible, "t_host_s", math.nan),
+                            vis_roi),
+                StreamFrame(thermal.temp_c, thermal.t_device_s, thermal.counter, getattr(thermal, "t_host_s", math.nan),
+                            th_roi))
+
+
 class SessionRecorder:
     """A TickSink writing each tick (and the frames it used) to a session file.
 
@@ -72,23 +243,34 @@ class SessionRecorder:
     visible_shape, thermal_shape, projector_shape: (H, W) of each stream. frames: record the
     visible and thermal frames the loop used (always the masks). compression: frame filter.
     snapshots: {name: path or bytes} of configuration files. metadata: run attributes.
+    regions: a :class:`FrameRegions` over the running pipeline: record region-of-interest
+    visible and thermal frames with keyframes (None: every frame whole).
     """
 
     def __init__(self, path: str | Path, *, n_stations: int, n_modes: int, n_profiles: int,
                  visible_shape: tuple[int, int], visible_dtype: Any, thermal_shape: tuple[int, int],
                  projector_shape: tuple[int, int], frames: bool = True, compression: str = "blosc-lz4-bitshuffle",
                  snapshots: Mapping[str, Any] | None = None, metadata: Mapping[str, Any] | None = None,
-                 overwrite: bool = False, high_rate_visible: bool = False, high_rate_capacity: int = 32):
+                 overwrite: bool = False, high_rate_visible: bool = False, high_rate_capacity: int = 32,
+                 regions: FrameRegions | None = None):
         self.writer = SessionWriter(path, snapshots=snapshots, metadata={"kind": SESSION_KIND, **(metadata or {})},
                                     overwrite=overwrite)
         for name, shape, dtype, unit, desc in tick_fields(n_stations, n_modes, n_profiles):
             self.writer.declare_field(name, shape, dtype, unit, desc)
         self.frames = frames
+        self.regions = regions if frames else None
+        roi = self.regions is not None
+        if roi and compression == DEFAULT_FRAME_COMPRESSION:
+            compression = ROI_COMPRESSION
         if frames:
             self.writer.declare_stream("visible", visible_shape, visible_dtype, compression=compression,
-                                       unit="DN", description="visible frame each tick used")
+                                       unit="DN", description="visible frame each tick used"
+                                       + (" (region of interest and keyframes)" if roi else ""),
+                                       roi_block_px=VISIBLE_ROI_BLOCK_PX if roi else 0)
             self.writer.declare_stream("thermal", thermal_shape, "f4", compression=compression,
-                                       unit="degC", description="thermal frame each tick used")
+                                       unit="degC", description="thermal frame each tick used"
+                                       + (" (region of interest and keyframes)" if roi else ""),
+                                       roi_block_px=THERMAL_ROI_BLOCK_PX if roi else 0)
         self.writer.declare_stream("mask", projector_shape, "u1", compression=compression,
                                    description="projector image each tick showed (0 when dark)", dedupe_counter=False)
         self.high_rate = high_rate_visible
@@ -121,12 +303,12 @@ class SessionRecorder:
             "safety_bits": np.uint16(out.safety_bits), "dark": out.dark,
         }
         values.update({f"stage_ms_{s}": out.stage_ms.get(s, np.nan) for s in STAGES})
-        from labctl.recording.schema import StreamFrame
-
         mask = out.mask if not out.dark else np.zeros_like(out.mask)
         frames: dict[str, Any] = {"mask": StreamFrame(mask.copy(), timing.t_loop_s, self._mask_counter)}
         self._mask_counter += 1
-        if self.frames:
+        if self.regions is not None:
+            frames["visible"], frames["thermal"] = self.regions.frames(timing.t_loop_s, out, visible, thermal)
+        elif self.frames:
             frames["visible"] = visible
             frames["thermal"] = thermal
         self.writer.append_tick(values, frames)

@@ -140,3 +140,18 @@ def test_band_blocks_hold_every_pixel_within_the_radius(block, cell):
     # by design, one of rounding to cells) and a block adds at most its diagonal
     far = (dist > radius + 3 * cell + np.sqrt(2) * block).reshape(shape)
     assert not inside[far].any()
+
+
+@pytest.mark.parametrize("shape", [(40, 56), (42, 61)])
+def test_paste_blocks_takes_the_pixels_inside_the_blocks(shape):
+    rng = np.random.default_rng(3)
+    blocks = rng.random((-(-shape[0] // B), -(-shape[1] // B))) < 0.4
+    a = rng.normal(size=shape).astype(np.float32)
+    b = np.full(shape, np.nan, np.float32)
+    got = S.paste_blocks(blocks, B, a, b)
+    inside = np.zeros(shape, bool)
+    for i, j in zip(*np.nonzero(blocks)):
+        inside[i * B:(i + 1) * B, j * B:(j + 1) * B] = True
+    np.testing.assert_array_equal(got[inside], a[inside])
+    assert np.isnan(got[~inside]).all() and got.dtype == np.float32
+    assert (S.paste_blocks(blocks, B, a, 0)[~inside] == 0).all()

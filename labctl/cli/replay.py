@@ -61,6 +61,7 @@ def _replay(args, path, reader) -> int:
     from labctl.protocol import parse_protocol
     from labctl.replay import (REPLAY_FIELDS, DecisionComparer, EndOfRecording, ReplayError, ReplayRig,
                                check_session_fields, replayable_ticks)
+    from labctl.replay import recorded_stations as replay_stations
     from labctl.strip import StripGeometry
 
     check_session_fields(reader, REPLAY_FIELDS)
@@ -127,7 +128,7 @@ def _replay(args, path, reader) -> int:
     pipeline = X.build_pipeline(protocol, calibration, geometry, replay.projector.size_px, ambient_c=ambient,
                                 perception=perception)
     stop = StopRequest()
-    recorded_stations = geometry.stations(int(pipe_cfg["perception"]["tracking"]["n_stations"]))
+    recorded_stations = replay_stations(pipe_cfg, geometry, f"{path}:/config/pipeline")
     masks = (lambda k: reader.frame_at_tick("mask", k).image) if "mask" in reader.streams else (lambda k: None)
     if "mask" not in reader.streams:
         notes.append("the session has no mask stream: the projector images are not compared")

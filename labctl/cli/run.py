@@ -26,6 +26,9 @@ def register(subparsers) -> None:
                    help="session file (default: sessions/PROTOCOL-YYYYmmdd-HHMMSS.h5; every real run is recorded)")
     p.add_argument("--no-record", action="store_true", help="do not record the run (simulated rigs only)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
+    p.add_argument("--full-frames", action="store_true",
+                   help="record every visible and thermal frame whole (default: the strip's region of interest, "
+                        "with a whole frame every 10 s; see docs/session-format.md)")
     p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
     p.add_argument("--dry-run", action="store_true", help="check devices and calibration, print the programme; "
                                                           "light nothing")
@@ -51,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).exists() and not args.overwrite:
         raise UsageError(f"--out {args.out}: the file exists (use --overwrite to replace it)")
     if args.dry_run:
-        return _dry_run(protocol, rig_file)
+        return _dry_run(protocol, rig_file, args.out, args.full_frames)
     if args.no_record and rig_file.backend == "hardware":
         raise UsageError("--no-record: a run on the real rig is always recorded")
     if args.out is None and not args.no_record:
@@ -77,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     metadata.update({k: getattr(args, k) for k in ("operator", "sample", "note") if getattr(args, k)})
     result = X.run_experiment(protocol, rig, calibration, geometry, ambient_c=ambient, out=args.out,
                               snapshots=snapshots, metadata=metadata, overwrite=args.overwrite,
-                              status=not args.quiet, live=args.live, arch=info["arch"],
+                              status=not args.quiet, live=args.live, full_frames=args.full_frames, arch=info["arch"],
                               truth_perception=info.get("truth_perception"))
     summary = result.summary()
     summary["theory"] = X.predictions(protocol, **info["arch"])
@@ -131,7 +134,7 @@ def open_rig(rig_file):
                                                "arch": {"eps": float(rig_file.strip.eps), "bc": None}}
 
 
-def _dry_run(protocol, rig_file) -> int:
+def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = False) -> int:
     from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
     from labctl.errors import ConfigError
@@ -139,7 +142,7 @@ def _dry_run(protocol, rig_file) -> int:
 
     print(f"rig {rig_file.name} ({rig_file.backend})")
     ok = True
-    curve = None
+    curve = cal = None
     if rig_file.backend == "hardware":
         from hardware.rig import probe
 
@@ -172,5 +175,20 @@ def _dry_run(protocol, rig_file) -> int:
         ambient = rig_file.ambient_c if rig_file.ambient_c is not None else 22.0
         reach = X.reachability(protocol, curve, ambient, stations, X.profiles_at(protocol, stations))
     print("\n".join(X.dry_run_lines(protocol, X.predictions(protocol, **arch), reach, curve)))
+    if cal is None and rig_file.backend == "sim":
+        from sim.devices import ideal_calibration
+
+        cal = ideal_calibration(scene)
+    if cal is None:
+        print("session: expected size unknown without a calibration set (it gives the cameras' sizes)")
+    else:
+        cfg = PerceptionConfig()
+
+        def estimate(full: bool):
+            return X.expected_session_bytes(protocol, cal, geometry, n_stations=cfg.n_stations,
+                                            n_modes=cfg.shape.basis_size, full_frames=full)
+
+        out = out or str(Path("sessions") / f"{protocol.name}.h5")
+        print("\n".join(X.session_size_lines(out, estimate(full_frames), estimate(True))))
     print("dry run: " + ("every check passed" if ok else "PROBLEMS found (see above)"))
     return 0 if ok else 1

@@ -28,6 +28,9 @@ def register(subparsers) -> None:
     p.add_argument("--calibration", metavar="DIR", help="calibration set to use (default: the simulator's truth)")
     p.add_argument("--out", metavar="SESSION.h5", help="record the run to this session file")
     p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
+    p.add_argument("--full-frames", action="store_true",
+                   help="record every visible and thermal frame whole (default: the strip's region of interest, "
+                        "with a whole frame every 10 s; see docs/session-format.md)")
     p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
     p.add_argument("--realtime", action="store_true", help="pace the virtual clock to the wall clock")
     p.add_argument("--dry-run", action="store_true", help="validate and print the programme, reachability and "
@@ -89,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     truth = X.truth_perception_for(scene, sim_rig)
     result = X.run_experiment(protocol, rig, calibration, scene.geometry, ambient_c=ambient, out=args.out,
                               snapshots=snapshots, metadata=metadata, overwrite=args.overwrite,
-                              status=not args.quiet, live=args.live, truth_perception=truth,
+                              status=not args.quiet, live=args.live, full_frames=args.full_frames, truth_perception=truth,
                               arch=_arch(scene))
     summary = result.summary()
     summary["theory"] = X.predictions(protocol, **_arch(scene))
@@ -137,11 +140,32 @@ def _dry_run(protocol, scene, args) -> int:
         log.warning("the protocol says bc %s, eps %g; the scene's arch (bc %s, eps %g) is what runs and what "
                     "the theory below is for", protocol.bc, protocol.eps, scene.bc.value, scene.eps)
     print("\n".join(X.dry_run_lines(protocol, preds, reach, scene.kbar_curve)))
+    print("\n".join(_session_lines(protocol, scene, args)))
     if reach["unreachable"] and not args.allow_unreachable:
         print("the run would refuse to start: the programme leaves the material's range "
               "(--allow-unreachable runs it anyway)")
         return EXIT_BAD_INPUT
     return 0
+
+
+def _session_lines(protocol, scene, args) -> list[str]:
+    """The dry run's lines on the session file --out would write (the expected size and the
+    space where it goes; see labctl.cli._experiment.session_size_lines)."""
+    from labctl.calibration_files import load_calibration_set
+    from labctl.cli import _experiment as X
+    from labctl.perception import PerceptionConfig
+    from sim.devices import ideal_calibration
+
+    calibration = load_calibration_set(args.calibration) if args.calibration else ideal_calibration(scene)
+    cfg = PerceptionConfig()
+    frames = protocol.recording.frames and scene.visible.render and scene.thermal.render
+
+    def estimate(full: bool):
+        return X.expected_session_bytes(protocol, calibration, scene.geometry, n_stations=cfg.n_stations,
+                                        n_modes=cfg.shape.basis_size, full_frames=full, frames=frames)
+
+    lines = X.session_size_lines(args.out, estimate(args.full_frames), estimate(True))
+    return lines if args.out else [lines[0].replace("session:", "session (with --out):", 1), *lines[1:]]
 
 
 def _unreachable(protocol, scene) -> list[str]:

@@ -617,7 +617,7 @@ class SessionReader:
                     raise self._fail(f"{what}: its keyframe {key} is not a full frame (damaged)")
                 cached = (key, self._read(g[S.FRAMES], key, f"stream {stream!r} frame {key}"))
                 self._keyframe_cache[stream] = cached
-            image = np.where(S.expand_blocks(roi, self._roi_block_px[stream], image.shape), image, cached[1])
+            image = S.paste_blocks(roi, self._roi_block_px[stream], image, cached[1])
         return StoredFrame(
             image,
             float(self._read(g[S.FRAME_T_DEVICE], i, what)),

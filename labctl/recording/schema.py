@@ -365,3 +365,17 @@ def expand_blocks(blocks: np.ndarray, block_px: int, shape: tuple[int, int]) -> 
     """(H, W) bool: the pixels of a frame of ``shape`` inside the (BY, BX) ``blocks``."""
     b = int(block_px)
     return np.repeat(np.repeat(np.asarray(blocks, dtype=bool), b, axis=0), b, axis=1)[:shape[0], :shape[1]]
+
+
+def paste_blocks(blocks: np.ndarray, block_px: int, inside: np.ndarray, outside: np.ndarray | float) -> np.ndarray:
+    """A new (H, W) array: ``inside``'s pixels within the (BY, BX) ``blocks`` of ``block_px``,
+    ``outside``'s (an array of the same shape, or a scalar) elsewhere. Frames whose sides
+    are multiples of the block size go through a (BY, b, BX, b) view, without an (H, W) mask."""
+    h, w = inside.shape
+    b = int(block_px)
+    blocks = np.asarray(blocks, dtype=bool)
+    if h % b == 0 and w % b == 0:
+        sel = blocks[:, None, :, None]
+        out4 = outside.reshape(h // b, b, w // b, b) if isinstance(outside, np.ndarray) else outside
+        return np.where(sel, inside.reshape(h // b, b, w // b, b), out4).astype(inside.dtype, copy=False).reshape(h, w)
+    return np.where(expand_blocks(blocks, b, (h, w)), inside, outside).astype(inside.dtype, copy=False)

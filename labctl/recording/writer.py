@@ -288,8 +288,7 @@ class _H5Sink:
                 self._append(d[S.ROI_BLOCKS], i, np.ones(spec.roi_grid, dtype=np.uint8))
                 self.last_keyframe[stream] = i
             else:
-                inside = S.expand_blocks(roi, spec.roi_block_px, spec.shape)
-                self._append(d[S.FRAMES], i, np.where(inside, fr.image, np.zeros((), spec.dtype)))
+                self._append(d[S.FRAMES], i, S.paste_blocks(roi, spec.roi_block_px, fr.image, 0))
                 self._append(d[S.ROI_BLOCKS], i, roi.astype(np.uint8))
             self._append(d[S.KEYFRAME], i, self.last_keyframe[stream])
             self.last_roi[stream] = roi
