@@ -112,7 +112,7 @@ def band_blocks(lines_px: list[np.ndarray], radius_px: float, shape: tuple[int, 
     q = min(int(cell_px), block_px)
     per = -(-block_px // q)
     grid = np.zeros((by * per, bx * per), dtype=np.uint8)
-    r_cells = int(math.ceil(radius_px / q)) + 1
+    r_cells = int(math.ceil(max(0.0, radius_px) / q)) + 1
     for pts in lines_px:
         pts = np.asarray(pts, dtype=np.float64)
         pts = pts[np.isfinite(pts).all(axis=1)]
@@ -127,16 +127,22 @@ def band_blocks(lines_px: list[np.ndarray], radius_px: float, shape: tuple[int, 
 
 
 def roi_reach_px(perception) -> tuple[float, float]:
-    """How far beyond the band's apparent half width perception reads a frame while it
-    follows the strip, (visible px, thermal px), for a
-    :class:`~labctl.perception.PerceptionConfig`: the tracker samples ceil(search_px) +
-    ceil(edge_window_px) + 6 px (plus the half width) along each normal, on lines up to
-    (lines_per_profile - 1) / 2 x line_spacing_px along the strip; the thermal sampler
+    """How far beyond the band's apparent half width a region of interest reaches, (visible
+    px, thermal px), for a :class:`~labctl.perception.PerceptionConfig`.
+
+    Visible: out to the edge windows, ceil(edge_window_px) px beyond the edges, plus 2 px
+    of the profiles' smoothing and derivative, (lines_per_profile - 1) / 2 x
+    line_spacing_px along the strip and 1 px of bilinear reads. The track is made of the
+    two edges of each profile (an extremum of the derivative within the edge windows and a
+    three-point fit around it); the profiles reach further, search_px on either side, but
+    there only the static backdrop lies, the same in the keyframe, and it decides nothing
+    as long as the edge pair stands out (the check of :class:`FrameRegions` stores the full
+    frame of any tick where it did). Thermal: all the sampler reads,
     integrate_margin_px + background_px + registration_search_px along the normal and
-    along_half_px along the strip; both read bilinearly (1 px more)."""
+    along_half_px along the strip, plus 1 px of bilinear reads (the background fitted on the
+    flanks sets T, so nothing there may come from another frame)."""
     tr, th = perception.tracking, perception.thermal
-    visible = (math.ceil(tr.search_px) + math.ceil(tr.edge_window_px) + 6
-               + 0.5 * (tr.lines_per_profile - 1) * tr.line_spacing_px + 1.0)
+    visible = math.ceil(tr.edge_window_px) + 2 + 0.5 * (tr.lines_per_profile - 1) * tr.line_spacing_px + 1.0
     thermal = th.integrate_margin_px + th.background_px + th.registration_search_px + th.along_half_px + 1.0
     return float(visible), float(thermal)
 
@@ -145,10 +151,10 @@ class FrameRegions:
     """Which part of each tick's visible and thermal frames the session stores.
 
     The loop's perception reads the visible frame only near the strip when it follows it
-    (profiles across the band, ``TrackingConfig.search_px`` plus the band's half width plus
-    the edge windows from the previous track: :mod:`labctl.perception.tracking`), and the
-    thermal frame only near the stations. A region-of-interest frame holds the blocks within
-    that reach of the previous and the current track, and nothing else; a full frame (a
+    (profiles across the band around the previous track: :mod:`labctl.perception.tracking`),
+    and the thermal frame only near the stations. A region-of-interest frame holds the
+    blocks within :func:`roi_reach_px` (plus the band's half width) of the previous and the
+    current track, and nothing else; a full frame (a
     keyframe) is stored at the start, every ``keyframe_interval_s`` of loop time, and whenever
     the tracker acquired the strip from scratch (it then reads the whole frame) or lost it.
 

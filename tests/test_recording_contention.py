@@ -112,8 +112,13 @@ def test_full_disk_ends_failed_with_the_reason_and_a_readable_file(tmp_path):
     proto = tmp_path / "p.yaml"
     proto.write_text(LONG % (600, "true"))
     out = tmp_path / "df.h5"
-    limit = 20 << 20
-    proc = _sim(proto, "--out", out, preexec_fn=_limited(limit))
+    # the disk fills while the run goes on (a run the disk cannot hold from the start is refused
+    # before it starts, below): once the session is written, its writer's file-size limit is
+    # lowered to 20 MB beyond what it holds
+    proc = _sim(proto, "--out", out)
+    _wait_for_ticks(out, 3, proc)
+    limit = out.stat().st_size + (20 << 20)
+    resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 1, err
     assert "Segmentation" not in err and "Fatal" not in err and "Exception ignored" not in err and "Traceback" not in err
