@@ -22,6 +22,14 @@ Three measurements per setting (one compression for every frame stream), medians
    and the time close() + fsync take at the end. The setting "off" runs the same threads
    without a recorder: the baseline for the loop's compute time.
 
+3. region-of-interest frames (``--roi``; ``--roi-only`` runs this alone): 1080p mono8 frames
+   written with a region of interest (the blocks of labctl.session.band_blocks within 46.5 px
+   of the arch's centreline, what the loop's session keeps, and a whole keyframe every 500
+   frames: 10 s at 50 fps) against whole frames: the frame rate the recorder sustains unpaced
+   (a tick stream, as the loop's visible frames), and a camera thread offering them at 50 fps
+   to a free-running stream (queue of 32): frames written per second and dropped. Each with
+   blosc-zstd-1-bitshuffle (the region-of-interest default) and blosc-lz4-bitshuffle.
+
 Frames are synthetic but realistic: a smooth vignetted background, a bright strip band along
 an arch and Gaussian noise (sigma 2.5 DN), the noise being what limits lossless compression.
 Runs write to --dir (default: the system temp dir) and delete their files. Writes go through
@@ -185,6 +193,83 @@ def capacity(setting: str, vis: list[np.ndarray], directory: Path, n_frames: int
     return n_frames / dt, n_frames * H * W / dt / 1e6, cpu / n_frames * 1e3
 
 
+# -- 3: region-of-interest frames -------------------------------------------------------------
+ROI_BLOCK_PX, ROI_CELL_PX, ROI_RADIUS_PX, ROI_KEY_EVERY = 8, 2, 46.5, 500
+
+
+def roi_pool(vis: list[np.ndarray]) -> list[np.ndarray]:
+    """The (BY, BX) blocks within ROI_RADIUS_PX of each pool frame's strip centreline."""
+    from labctl.session import band_blocks
+
+    x = np.arange(0, W, 8, dtype=float)
+    return [band_blocks([np.stack([x, arch_centre_row(x, 0.8 * k)], axis=1)], ROI_RADIUS_PX, (H, W), ROI_BLOCK_PX,
+                        ROI_CELL_PX) for k in range(len(vis))]
+
+
+def _roi_frame(vis, rois, i: int, roi: bool) -> StreamFrame:
+    use = roi and i % ROI_KEY_EVERY != 0
+    return StreamFrame(vis[i % POOL], i * 0.02, i, roi=rois[i % POOL] if use else None)
+
+
+def roi_capacity(setting: str, vis, rois, roi: bool, directory: Path, n_frames: int) -> tuple[float, float]:
+    """(frames/s, MB of file per 1000 frames) a tick stream absorbs unpaced."""
+    path = directory / f"roicap-{setting}.h5"
+    w = SessionWriter(path, commit_wait_s=10.0, max_pending_ticks=4, overwrite=True)
+    w.declare_stream("visible", (H, W), "u1", compression=setting, roi_block_px=ROI_BLOCK_PX)
+    w.start()
+    t0 = time.perf_counter()
+    for i in range(n_frames):
+        w.append_tick({}, frames={"visible": _roi_frame(vis, rois, i, roi)})
+    w.close()
+    dt = time.perf_counter() - t0
+    size = path.stat().st_size
+    path.unlink()
+    return n_frames / dt, size / n_frames * 1000 / 1e6
+
+
+def roi_paced(setting: str, vis, rois, roi: bool, directory: Path, seconds: float) -> tuple[float, int, int]:
+    """(frames written per s, frames dropped, frames offered): a camera thread offering 1080p
+    frames at 50 fps to a free-running stream (queue of 32)."""
+    path = directory / f"roi50-{setting}.h5"
+    w = SessionWriter(path, overwrite=True)
+    w.declare_stream("visible50", (H, W), "u1", mode="free", compression=setting, capacity_frames=32,
+                     roi_block_px=ROI_BLOCK_PX)
+    w.start()
+    t0 = time.perf_counter()
+    n = int(seconds * FPS_FREE)
+    for i in range(n):
+        delay = t0 + i / FPS_FREE - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        w.offer_frame("visible50", _roi_frame(vis, rois, i, roi))
+    st = w.stats()["streams"]["visible50"]
+    w.close()
+    dt = time.perf_counter() - t0  # until everything offered is written
+    path.unlink()
+    return (n - st["dropped"]) / dt, int(st["dropped"]), int(st["offered"])
+
+
+def roi_table(pools: dict, directory: Path, repeats: int, seconds: float, n_frames: int) -> None:
+    vis, rois = pools["vis"], roi_pool(pools["vis"])
+    kept = np.mean([r.mean() for r in rois])
+    cases = [(s, roi) for s in ("blosc-zstd-1-bitshuffle", "blosc-lz4-bitshuffle") for roi in (True, False)]
+    res: dict = {c: [] for c in cases}
+    for _ in range(repeats):
+        for c in cases:  # interleaved
+            res[c].append((*roi_capacity(c[0], vis, rois, c[1], directory, n_frames),
+                           *roi_paced(c[0], vis, rois, c[1], directory, seconds)))
+    print(f"\nregion of interest: {100 * kept:.1f} % of the 1080p frame's {ROI_BLOCK_PX} px blocks, a keyframe every "
+          f"{ROI_KEY_EVERY} frames; median of {repeats} (50 fps: {seconds:g} s runs, dropped per repeat)\n")
+    print("| frames | setting | capacity fps (unpaced) | MB per 1000 frames | 50 fps: written fps | 50 fps: dropped |")
+    print("|---|---|---|---|---|---|")
+    for (setting, roi), rows in res.items():
+        a = np.array([r[:3] for r in rows], dtype=float)
+        med = np.median(a, axis=0)
+        dropped = "/".join(f"{r[3]} of {r[4]}" for r in rows)
+        print(f"| {'region of interest' if roi else 'whole'} | {setting} | {med[0]:.0f} | {med[1]:.0f} | {med[2]:.1f} "
+              f"| {dropped} |")
+
+
 # -- 2: the lab workload ---------------------------------------------------------------------
 class _NoRecorder:
     """Stands in for the writer in the baseline run (setting "off"): the same threads, no file."""
@@ -306,6 +391,8 @@ def main() -> None:
                     help="comma-separated compression settings; 'off' runs the same threads without recording")
     ap.add_argument("--dir", default=tempfile.gettempdir())
     ap.add_argument("--quick", action="store_true", help="4 s runs, 1 repeat, 40 capacity frames")
+    ap.add_argument("--roi", action="store_true", help="also measure region-of-interest frames (table 3)")
+    ap.add_argument("--roi-only", action="store_true", help="measure region-of-interest frames only")
     args = ap.parse_args()
     if args.quick:
         args.seconds, args.repeats, args.capacity_frames = 4.0, 1, 40
@@ -321,6 +408,9 @@ def main() -> None:
     print(f"# workload: {FPS_FREE:g} fps 1080p mono8 free stream + {TICK_HZ:g} Hz ticks (1080p visible, "
           f"1080p bool mask, {TH_W}x{TH_H} float32 thermal, 16 fields): {raw / 1e6:.0f} MB/s raw; "
           f"{args.seconds:g} s runs, median of {args.repeats}; dir {directory}\n")
+    if args.roi_only:
+        roi_table(pools, directory, args.repeats, args.seconds, args.capacity_frames)
+        return
 
     codec_settings = [s for s in settings if s != "off"]
     kinds = {"visible": pools["vis"], "thermal": pools["th"], "mask": pools["mask"]}
@@ -368,6 +458,8 @@ def main() -> None:
     print("\nCPU ms / frame: process CPU time per 1080p frame in the capacity run; lab CPU cores: process CPU "
           "time / run length (all threads: loop, camera, recorder); file MB/s: file size / run length (the disk "
           "bandwidth the run needs); ratio: raw bytes / file size; dropped: per repeat.")
+    if args.roi:
+        roi_table(pools, directory, args.repeats, args.seconds, args.capacity_frames)
 
 
 if __name__ == "__main__":

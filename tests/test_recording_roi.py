@@ -52,6 +52,7 @@ def test_roi_frames_are_rebuilt_from_their_blocks_and_the_last_keyframe(tmp_path
                 np.testing.assert_array_equal(r.frame_roi("visible", i), roi)
             np.testing.assert_array_equal(got, expected)
         assert not r.verify(decode_frames=True).problems
+        assert r.keyframes("visible").tolist() == [0, 3]
     with h5py.File(p, "r") as f:  # in the file: zero outside the blocks, the keyframe named
         raw = f["streams/visible/frames"][1]
         assert not raw[~expand_blocks(rois[1], B, (H, W))].any()

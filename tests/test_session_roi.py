@@ -56,6 +56,12 @@ def test_default_session_stores_regions_of_interest_and_replays_every_decision(t
         pipe = json.loads(r.snapshot("pipeline").data)
         assert pipe["stations"]["unit"] == "L" and len(pipe["stations"]["s"]) == pipe["perception"]["tracking"]["n_stations"]
         assert pipe["stations"]["s"][0] == -0.5 and pipe["stations"]["s"][-1] == 0.5
+    from labctl.cli.info import session_info
+
+    info = session_info(out)
+    assert info["format_version"] == "2.0" and info["streams"]["visible"]["region_of_interest"]
+    assert info["streams"]["visible"]["keyframes"] == 1 and info["streams"]["mask"] == {
+        **info["streams"]["mask"], "frames": info["ticks"]}
     report = _replay(out, capsys)
     assert report["decisions_match"] and report["mismatched_ticks"] == 0
     # T and kbar are recorded as float32: the replayed float64 values equal them to its rounding

@@ -45,6 +45,13 @@ def session_info(path: str | Path) -> dict:
                     transitions.append({"event": name, "t_s": round(float(t[k]), 3),
                                         "alpha_per_L": round(float(alpha[k]), 4)})
         meta = dict(r.metadata)
+        frames = {}
+        for name, st in r.streams.items():
+            entry = {"frames": st.n_frames, "shape": list(st.shape), "compression": st.compression}
+            if st.roi_block_px:
+                entry.update(region_of_interest=True, block_px=st.roi_block_px,
+                             keyframes=int(r.keyframes(name).size))
+            frames[name] = entry
         return {
             "session": str(path), "size_bytes": path.stat().st_size, "state": r.state,
             "exit_status": r.exit_status, "message": r.exit_message,
@@ -54,6 +61,7 @@ def session_info(path: str | Path) -> dict:
             "operator": meta.get("operator"), "sample": meta.get("sample"), "note": meta.get("note"),
             "ticks": n, "duration_s": round(float(t[-1]), 3) if n else 0.0,
             "transitions": transitions, "software_version": r.software_version,
+            "format_version": f"{r.format_version[0]}.{r.format_version[1]}", "streams": frames,
             "problems": list(r.problems),
         }
 
@@ -74,6 +82,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"  ended: {info['state']}" + (f" ({info['message']})" if info["message"] else ""))
     events = ", ".join(f"{e['event']} at {e['t_s']:.1f} s, alpha {e['alpha_per_L']:+.3f}/L" for e in info["transitions"])
     print(f"  transitions: {events or 'none'}")
+    parts = []
+    for name, st in info["streams"].items():
+        how = (f"region of interest ({st['block_px']} px blocks), {st['keyframes']} keyframes"
+               if st.get("region_of_interest") else "whole")
+        parts.append(f"{name} {st['frames']} ({how})")
+    print(f"  frames: {'; '.join(parts) or 'none'} (format {info['format_version']})")
     for problem in info["problems"]:
         print(f"  problem: {problem}")
     return 0

@@ -637,6 +637,16 @@ class SessionReader:
         blocks = self._read(g[S.ROI_BLOCKS], int(index), f"stream {stream!r} roi_blocks[{index}]").astype(bool)
         return None if blocks.all() else blocks
 
+    def keyframes(self, stream: str) -> np.ndarray:
+        """(k,) int64: the indices of ``stream``'s full frames (every frame of a stream that
+        stores whole frames only)."""
+        g = self._stream(stream)
+        n = self._n_frames[stream]
+        if not self._roi_block_px[stream]:
+            return np.arange(n, dtype=np.int64)
+        keys = self._read(g[S.KEYFRAME], np.s_[:n], f"stream {stream!r} keyframe")
+        return np.flatnonzero(keys == np.arange(n)).astype(np.int64)
+
     def frame_of_tick(self, stream: str) -> np.ndarray:
         """(n_ticks,) int64: index into ``stream`` of the frame each whole tick used, -1 for none."""
         g = self._stream(stream)
