@@ -70,6 +70,49 @@ def recorded_stations(pipeline_snapshot: dict, geometry, where: str) -> np.ndarr
     return arr
 
 
+def recorded_calibration(reader: SessionReader):
+    """The CalibrationSet the recorded run used, from its ``used_calibration`` snapshot
+    (written since session format 2.0, also for the simulator's truth); None for an older
+    session. ConfigError naming the snapshot when it is damaged."""
+    import json
+    import tempfile
+    from pathlib import Path
+
+    import yaml
+
+    from labctl.calibration_files import CalibrationSet, load_plane_camera
+    from labctl.config import Section
+    from labctl.errors import ConfigError
+    from labctl.kbar_curve import KbarCurve
+
+    if "used_calibration" not in reader.snapshot_names:
+        return None
+    where = f"{reader.path}:/config/used_calibration"
+    snap = reader.snapshot("used_calibration")
+    try:
+        if not snap.intact:
+            raise ValueError("it does not match its stored checksum")
+        data = json.loads(snap.data.decode("utf-8"))
+        if not isinstance(data, dict):
+            raise ValueError("not a mapping")
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ConfigError(where, "<text>", f"{len(snap.data)} bytes", f"damaged snapshot ({exc})") from None
+    cams, headers = {}, {}
+    with tempfile.TemporaryDirectory(prefix="labctl-replay-cal-") as tmp:
+        for name in ("visible", "thermal", "projector"):
+            if not isinstance(data.get(name), dict):
+                raise ConfigError(where, name, type(data.get(name)).__name__, "must be a plane-camera calibration")
+            f = Path(tmp) / f"{name}.yaml"
+            f.write_text(yaml.safe_dump(data[name], sort_keys=False))
+            cams[name], headers[name] = load_plane_camera(f, check=False)
+    if not isinstance(data.get("kbar_curve"), dict):
+        raise ConfigError(where, "kbar_curve", type(data.get("kbar_curve")).__name__, "must be a kbar(T) curve")
+    curve = KbarCurve.from_section(Section(data["kbar_curve"], where, "kbar_curve"))
+    latency = data.get("latency_s")
+    return CalibrationSet(cams["visible"], cams["thermal"], cams["projector"], curve,
+                          float("nan") if latency is None else float(latency), headers, None)
+
+
 class EndOfRecording(ReplayError):
     """The replay asked for a tick after the last recorded (intact) one: the normal end."""
 

@@ -137,3 +137,21 @@ def test_a_run_the_disk_cannot_hold_is_refused_before_it_starts(tmp_path):
     dry = subprocess.run(cmd + ["--dry-run"], capture_output=True, text=True, cwd=ROOT,
                          preexec_fn=_limited(9_000_000), timeout=300)
     assert "session: expected size ~" in dry.stdout and "would be refused" in dry.stdout
+
+
+def test_replay_uses_the_recorded_scene_and_calibration_not_the_current_defaults(tmp_path, capsys, monkeypatch):
+    out = _sim(tmp_path, "recorded")
+    with SessionReader(out) as r:
+        scene = json.loads(r.snapshot("scene_used").data)["scene"]
+        cal = json.loads(r.snapshot("used_calibration").data)
+    # the built-in default scene, every value written out
+    assert scene["name"] == "lab-default" and scene["geometry"]["eps"] == 0.012 and scene["bc"] == "clamped"
+    assert scene["visible"]["fps"] == 50.0 and "homography_mm_to_px" in cal["visible"]
+    # were replay to rebuild the default scene from the code, a changed default would change
+    # the calibration and every decision; it uses the recorded one
+    import sim.scene
+
+    changed = sim.scene.scene_from_mapping({"strip": {"eps": 0.02}})
+    monkeypatch.setattr(sim.scene, "default_scene", lambda: changed)
+    report = _replay(out, capsys)
+    assert report["decisions_match"] and report["mismatched_ticks"] == 0

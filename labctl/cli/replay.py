@@ -202,6 +202,11 @@ def _calibration(reader, override, load_calibration_set):
     """The calibration the recorded run used: its snapshot files, or the simulator's truth."""
     if override:
         return load_calibration_set(override)
+    from labctl.replay import recorded_calibration
+
+    recorded = recorded_calibration(reader)  # the calibration the run used, written out in full
+    if recorded is not None:
+        return recorded
     cal_files = [n for n in reader.snapshot_names if n.startswith("calibration_")]
     if cal_files:  # the loader reads a folder: a private one, removed once read
         with tempfile.TemporaryDirectory(prefix="labctl-replay-cal-") as tmp:

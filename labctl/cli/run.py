@@ -73,10 +73,13 @@ def run(args: argparse.Namespace) -> int:
     snapshots = {"protocol": Path(args.protocol), "rig": Path(args.rig)}  # the writer records each resolved path
     if rig_file.scene is not None:
         snapshots["scene"] = rig_file.scene
+    if "scene_used" in info:
+        snapshots["scene_used"] = info["scene_used"]
     if calibration.folder is not None:
         for f in sorted(Path(calibration.folder).glob("*.yaml")):
             snapshots[f"calibration_{f.stem}"] = f
-    metadata = {**{k: str(v) for k, v in info.items() if k not in ("arch", "truth_perception")}, "protocol": protocol.name, "rig": rig_file.name}
+    metadata = {**{k: str(v) for k, v in info.items() if k not in ("arch", "truth_perception", "scene_used")},
+                "protocol": protocol.name, "rig": rig_file.name}
     metadata.update({k: getattr(args, k) for k in ("operator", "sample", "note") if getattr(args, k)})
     result = X.run_experiment(protocol, rig, calibration, geometry, ambient_c=ambient, out=args.out,
                               snapshots=snapshots, metadata=metadata, overwrite=args.overwrite,
@@ -112,7 +115,7 @@ def open_rig(rig_file):
         truth = X.truth_perception_for(scene, sim_rig)
         return rig, cal, scene.geometry, ambient, {"backend": "sim", "scene": scene.name,
                                                    "arch": {"eps": float(scene.eps), "bc": scene.bc.value},
-                                                   "truth_perception": truth}
+                                                   "truth_perception": truth, "scene_used": X.scene_snapshot(scene)}
     if rig_file.calibration_dir is None or not rig_file.calibration_dir.is_dir():
         raise ConfigError(rig_file.source, "calibration.dir", str(rig_file.calibration_dir),
                           "a real rig needs a calibration set: run `labctl calibrate all --rig ...` first")

@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     snapshots = {"protocol": proto_path}  # the writer records the resolved path with the bytes
     if args.scene:
         snapshots["scene"] = Path(args.scene)
+    snapshots["scene_used"] = X.scene_snapshot(scene)  # every value, also of the built-in default
     if args.calibration:
         for f in sorted(Path(args.calibration).glob("*.yaml")):
             snapshots[f"calibration_{f.stem}"] = f
