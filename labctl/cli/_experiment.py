@@ -264,9 +264,9 @@ def finite_or_none(x: float) -> float | None:
 
 #: stored bytes per pixel, measured on the simulated rig's frames (docs/session-format.md,
 #: "Session size"): visible mono8 frames with 2.5 DN of noise, Blosc Zstd 1 bit shuffle, in a
-#: region of interest (0.65) and whole (0.56); LZ4 bit shuffle whole (0.60); float32 thermal
+#: region of interest (0.68) and whole (0.56); LZ4 bit shuffle whole (0.60); float32 thermal
 #: frames (2.7 either way); projector masks, mostly zeros (0.0018 Zstd, 0.0052 LZ4)
-_BYTES_PER_PX = {"visible_roi": 0.65, "visible_full_zstd": 0.56, "visible_full": 0.60, "thermal": 2.7,
+_BYTES_PER_PX = {"visible_roi": 0.68, "visible_full_zstd": 0.56, "visible_full": 0.60, "thermal": 2.7,
                  "mask_zstd": 0.0018, "mask": 0.0052}
 #: the tick period the session size is estimated for, s
 PERIOD_S = 0.111
@@ -286,8 +286,8 @@ def expected_session_bytes(protocol: Protocol, calibration, geometry, *, n_stati
     defaults)."""
     from labctl.perception import PerceptionConfig
     from labctl.recording.schema import DEFAULT_FRAME_COMPRESSION
-    from labctl.session import (KEYFRAME_INTERVAL_S, THERMAL_ROI_BLOCK_PX, VISIBLE_ROI_BLOCK_PX, roi_reach_px,
-                                tick_fields)
+    from labctl.session import (KEYFRAME_INTERVAL_S, THERMAL_ROI_BLOCK_PX, THERMAL_ROI_CELL_PX, VISIBLE_ROI_BLOCK_PX,
+                                VISIBLE_ROI_CELL_PX, roi_reach_px, tick_fields)
 
     frames = protocol.recording.frames if frames is None else frames
     n_ticks = int(math.ceil(protocol.duration_s / PERIOD_S)) + 1
@@ -309,15 +309,16 @@ def expected_session_bytes(protocol: Protocol, calibration, geometry, *, n_stati
         x = np.linspace(geometry.left_clamp_mm[0], geometry.right_clamp_mm[0], 101)
         line_mm = np.stack([x, np.zeros_like(x)], axis=1)
 
-        def band_px(camera, radius_px: float, block_px: int) -> float:
+        def band_px(camera, radius_px: float, block_px: int, cell_px: int) -> float:
+            # the band drawn one cell wider than the radius, rounded out to whole blocks
             px, jac = camera.world_to_pixel_with_jacobian(line_mm)
             length_px = float(np.sum(np.hypot(*np.diff(px, axis=0).T)))
             half_w = 0.5 * geometry.band_width_mm * float(np.max(np.abs(jac)))
-            return length_px * (2.0 * (radius_px + half_w) + block_px)
+            return length_px * (2.0 * (radius_px + half_w + cell_px + block_px))
 
         reach_vis, reach_th = roi_reach_px(perception or PerceptionConfig())
-        vis_px = min(vh * vw, band_px(calibration.visible, reach_vis, VISIBLE_ROI_BLOCK_PX))
-        th_px = min(th * tw, band_px(calibration.thermal, reach_th, THERMAL_ROI_BLOCK_PX))
+        vis_px = min(vh * vw, band_px(calibration.visible, reach_vis, VISIBLE_ROI_BLOCK_PX, VISIBLE_ROI_CELL_PX))
+        th_px = min(th * tw, band_px(calibration.thermal, reach_th, THERMAL_ROI_BLOCK_PX, THERMAL_ROI_CELL_PX))
         out["visible"] = int((n_ticks - n_key) * vis_px * _BYTES_PER_PX["visible_roi"]
                              + n_key * vh * vw * _BYTES_PER_PX["visible_full_zstd" if zstd else "visible_full"])
         out["thermal"] = int(((n_ticks - n_key) * th_px + n_key * th * tw) * _BYTES_PER_PX["thermal"])
