@@ -23,7 +23,7 @@ Three measurements per setting (one compression for every frame stream), medians
    without a recorder: the baseline for the loop's compute time.
 
 3. region-of-interest frames (``--roi``; ``--roi-only`` runs this alone): 1080p mono8 frames
-   written with a region of interest (the blocks of labctl.session.band_blocks within 46.5 px
+   written with a region of interest (the blocks of labctl.session.band_blocks within 20.5 px
    of the arch's centreline, what the loop's session keeps, and a whole keyframe every 500
    frames: 10 s at 50 fps) against whole frames: the frame rate the recorder sustains unpaced
    (a tick stream, as the loop's visible frames), and a camera thread offering them at 50 fps
@@ -194,7 +194,7 @@ def capacity(setting: str, vis: list[np.ndarray], directory: Path, n_frames: int
 
 
 # -- 3: region-of-interest frames -------------------------------------------------------------
-ROI_BLOCK_PX, ROI_CELL_PX, ROI_RADIUS_PX, ROI_KEY_EVERY = 8, 2, 46.5, 500
+ROI_BLOCK_PX, ROI_CELL_PX, ROI_RADIUS_PX, ROI_KEY_EVERY = 8, 2, 20.5, 500
 
 
 def roi_pool(vis: list[np.ndarray]) -> list[np.ndarray]:
