@@ -211,20 +211,22 @@ def _roi_frame(vis, rois, i: int, roi: bool) -> StreamFrame:
     return StreamFrame(vis[i % POOL], i * 0.02, i, roi=rois[i % POOL] if use else None)
 
 
-def roi_capacity(setting: str, vis, rois, roi: bool, directory: Path, n_frames: int) -> tuple[float, float]:
-    """(frames/s, MB of file per 1000 frames) a tick stream absorbs unpaced."""
+def roi_capacity(setting: str, vis, rois, roi: bool, directory: Path, n_frames: int) -> tuple[float, float, float]:
+    """(frames/s, MB of file per 1000 frames, process CPU ms per frame) a tick stream absorbs unpaced."""
     path = directory / f"roicap-{setting}.h5"
     w = SessionWriter(path, commit_wait_s=10.0, max_pending_ticks=4, overwrite=True)
     w.declare_stream("visible", (H, W), "u1", compression=setting, roi_block_px=ROI_BLOCK_PX)
     w.start()
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     for i in range(n_frames):
         w.append_tick({}, frames={"visible": _roi_frame(vis, rois, i, roi)})
     w.close()
     dt = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
     size = path.stat().st_size
     path.unlink()
-    return n_frames / dt, size / n_frames * 1000 / 1e6
+    return n_frames / dt, size / n_frames * 1000 / 1e6, cpu / n_frames * 1e3
 
 
 def roi_paced(setting: str, vis, rois, roi: bool, directory: Path, seconds: float) -> tuple[float, int, int]:
@@ -260,14 +262,16 @@ def roi_table(pools: dict, directory: Path, repeats: int, seconds: float, n_fram
                            *roi_paced(c[0], vis, rois, c[1], directory, seconds)))
     print(f"\nregion of interest: {100 * kept:.1f} % of the 1080p frame's {ROI_BLOCK_PX} px blocks, a keyframe every "
           f"{ROI_KEY_EVERY} frames; median of {repeats} (50 fps: {seconds:g} s runs, dropped per repeat)\n")
-    print("| frames | setting | capacity fps (unpaced) | MB per 1000 frames | 50 fps: written fps | 50 fps: dropped |")
-    print("|---|---|---|---|---|---|")
+    print("| frames | setting | capacity fps (unpaced) | CPU ms / frame | MB per 1000 frames | 50 fps: written fps "
+          "| 50 fps: dropped |")
+    print("|---|---|---|---|---|---|---|")
     for (setting, roi), rows in res.items():
-        a = np.array([r[:3] for r in rows], dtype=float)
-        med = np.median(a, axis=0)
-        dropped = "/".join(f"{r[3]} of {r[4]}" for r in rows)
-        print(f"| {'region of interest' if roi else 'whole'} | {setting} | {med[0]:.0f} | {med[1]:.0f} | {med[2]:.1f} "
-              f"| {dropped} |")
+        med = np.median(np.array([r[:4] for r in rows], dtype=float), axis=0)
+        dropped = "/".join(f"{r[4]} of {r[5]}" for r in rows)
+        print(f"| {'region of interest' if roi else 'whole'} | {setting} | {med[0]:.0f} | {med[2]:.1f} | {med[1]:.0f} "
+              f"| {med[3]:.1f} | {dropped} |")
+    print("\nCPU ms / frame: process CPU time per frame unpaced (all threads), which depends much less on the "
+          "machine's load than the rates.")
 
 
 # -- 2: the lab workload ---------------------------------------------------------------------
