@@ -63,6 +63,7 @@ def _replay(args, path, reader) -> int:
     from labctl.protocol import parse_protocol
     from labctl.replay import (REPLAY_FIELDS, DecisionComparer, EndOfRecording, ReplayError, ReplayRig,
                                check_session_fields, replayable_ticks)
+    from labctl.replay import recorded_stations as replay_stations
     from labctl.strip import StripGeometry
 
     check_session_fields(reader, REPLAY_FIELDS)
@@ -129,7 +130,7 @@ def _replay(args, path, reader) -> int:
     pipeline = X.build_pipeline(protocol, calibration, geometry, replay.projector.size_px, ambient_c=ambient,
                                 perception=perception)
     stop = StopRequest()
-    recorded_stations = geometry.stations(int(pipe_cfg["perception"]["tracking"]["n_stations"]))
+    recorded_stations = replay_stations(pipe_cfg, geometry, f"{path}:/config/pipeline")
     masks = (lambda k: reader.frame_at_tick("mask", k).image) if "mask" in reader.streams else (lambda k: None)
     if "mask" not in reader.streams:
         notes.append("the session has no mask stream: the projector images are not compared")
@@ -203,6 +204,11 @@ def _calibration(reader, override, load_calibration_set):
     """The calibration the recorded run used: its snapshot files, or the simulator's truth."""
     if override:
         return load_calibration_set(override)
+    from labctl.replay import recorded_calibration
+
+    recorded = recorded_calibration(reader)  # the calibration the run used, written out in full
+    if recorded is not None:
+        return recorded
     cal_files = [n for n in reader.snapshot_names if n.startswith("calibration_")]
     if cal_files:  # the loader reads a folder: a private one, removed once read
         with tempfile.TemporaryDirectory(prefix="labctl-replay-cal-") as tmp:
