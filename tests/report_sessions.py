@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -230,6 +231,12 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
             cols[key].append(v)
         k += 1
         if kill_after_ticks is not None and k >= kill_after_ticks:
+            # a crash of a run whose writer kept up (the loop waits only 50 ms for a commit, so on
+            # a loaded machine the writer may be further behind; tests/test_recording_crash.py
+            # holds the writer's own guarantee): what is tested here is reading the intact ticks
+            deadline = time.monotonic() + 60.0
+            while rec.writer.stats()["ticks_committed"] < k - 1 and time.monotonic() < deadline:
+                time.sleep(0.005)
             os.kill(os.getpid(), signal.SIGKILL)
     rec.close(status, "programme finished" if status == "completed" else "synthetic abort")
     truth.n_ticks = k
