@@ -211,6 +211,11 @@ def _fit_utf8(text: str, n_bytes: int) -> bytes:
     return raw[:n_bytes].decode("utf-8", "ignore").encode("utf-8")
 
 
+def _one_line(error: BaseException) -> str:
+    """An error's text on one line (HDF5's write errors span two)."""
+    return " ".join(str(error).split())
+
+
 def library_versions() -> str:
     import h5py
 
@@ -246,6 +251,7 @@ class _H5Sink:
         self.fd = fd  # the locked descriptor of the same file: its size, cheaply
         self.max_tick_bytes = 0
         self._size_before: int | None = None
+        self._reserved_to = 0  # the session file's blocks are allocated up to here (bytes)
         ticks = f[S.TICKS]
         self.tick_ds = {name: ticks[name] for name in (*S.BUILTIN_TICK_FIELDS, *fields)}
         self.streams = streams
@@ -284,14 +290,31 @@ class _H5Sink:
 
     def check_space(self) -> int:
         """Raise DiskFull unless the reserve (MIN_RESERVE_BYTES + 4 x the largest tick so far)
-        is left; returns the file's size. A write that fails for want of space leaves HDF5 in
-        a state it cannot close from, so writing stops while the reserve is still there."""
-        size = os.fstat(self.fd).st_size
-        left, why = space_left_bytes(self.path, size)
+        is left, and hold that reserve: the blocks past HDF5's end of file are allocated in the
+        session file itself (``posix_fallocate``), so another process filling the disk, or a
+        quota, cannot take them before this tick's writes and the closing metadata land there.
+        Returns HDF5's size of the file, bytes.
+
+        A write that fails for want of space leaves HDF5 in a state it cannot close from (the
+        failed close frees the file but leaves its datasets' ids, and the library's exit
+        handler then closes those: a segfault), so writing stops while the reserve is held."""
+        size = self.f.id.get_filesize()
         need = MIN_RESERVE_BYTES + 4 * self.max_tick_bytes
+        on_disk = os.fstat(self.fd).st_size
+        left, why = space_left_bytes(self.path, on_disk)
+        left += max(0, on_disk - size)  # held already, in the file
         if left < need:
             raise DiskFull(f"only {left / 1e6:.1f} MB left ({why}), less than the {need / 1e6:.1f} MB kept in reserve; "
                            f"recording stopped after {self.n_ticks} ticks")
+        if self._reserved_to < size + need:
+            try:
+                os.posix_fallocate(self.fd, size, need)
+            except OSError as exc:
+                if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+                    raise
+                raise DiskFull(f"the {need / 1e6:.1f} MB kept in reserve could not be held ({exc.strerror}); "
+                               f"recording stopped after {self.n_ticks} ticks") from None
+            self._reserved_to = size + need
         return size
 
     def write_tick(self, job: _TickJob) -> None:
@@ -342,7 +365,7 @@ class _H5Sink:
         self.heartbeat_ds[()] = time.time()
         self.f.flush()
         if self._size_before is not None:
-            self.max_tick_bytes = max(self.max_tick_bytes, os.fstat(self.fd).st_size - self._size_before)
+            self.max_tick_bytes = max(self.max_tick_bytes, self.f.id.get_filesize() - self._size_before)
             self._size_before = None
 
     def heartbeat(self) -> None:
@@ -767,7 +790,8 @@ class SessionWriter:
         error = self._thread.error
         if error is not None:
             status = "failed"
-            message = f"recording failed: {type(error).__name__}: {error}" + (f"; {message}" if message else "")
+            why = f"recording failed: {type(error).__name__}: {_one_line(error)}"
+            message = why + (f"; {message}" if message and why not in message else "")
         try:
             self._sink.finalize(status, message)
             self.exit_status = status
@@ -776,13 +800,23 @@ class SessionWriter:
         finally:
             try:
                 self._file.close()
+                self._release_reserve()
             except Exception as exc:  # noqa: BLE001
                 error = error or exc
             finally:
                 os.close(self._lock_fd)
                 self._lock_fd = None
         if error is not None:
-            raise RecordingError(f"{self.path}: recording failed: {type(error).__name__}: {error}") from error
+            raise RecordingError(f"{self.path}: recording failed: {type(error).__name__}: {_one_line(error)}") from error
+
+    def _release_reserve(self) -> None:
+        """Give back the blocks reserved past HDF5's end of file (see ``_H5Sink.check_space``):
+        the closed file ends at the end-of-file address its superblock records."""
+        from labctl.recording.reader import read_superblock
+
+        sb = read_superblock(self.path)
+        if sb is not None and os.fstat(self._lock_fd).st_size > sb.base_address + sb.eof_address:
+            os.ftruncate(self._lock_fd, sb.base_address + sb.eof_address)
 
     def __enter__(self) -> "SessionWriter":
         """``with SessionWriter(...) as w:`` declare, ``w.start()``, append; the exit status is

@@ -1,0 +1,69 @@
+"""A full disk that arrives between two free-space checks, as real processes.
+
+The run's free-space check (statvfs and ``ulimit -f``, before every tick) is blinded here,
+as it is when another process takes the space right after the check: what must still hold
+is the space the writer reserved in the session file itself. Under ``ulimit -f`` at several
+sizes (so the failure lands at file creation, the first ticks, or later) every run ends
+``failed`` with the reason on one line, exit 1, no crash and no "Exception ignored" spam,
+and the ticks before the failure are readable.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from labctl.recording import SessionReader
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+PROTOCOL = """
+protocol: short
+profiles: [{name: rect, width: 0.7}]
+program:
+  - {hold: 0.5}
+  - {ramp_to: 2.0, rate: 1.0}
+  - {hold: 30}
+recording: {frames: true}
+"""
+BLIND = """
+import sys
+import labctl.recording.writer as W
+W.space_left_bytes = lambda path, current_size=None: (1 << 60, "blinded")
+from labctl.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _limited(limit_bytes: int):
+    def pre():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+    return pre
+
+
+@pytest.mark.parametrize("limit_kib", [64, 1024, 8192, 20480])
+def test_a_write_refused_between_two_checks_ends_failed_never_a_crash(tmp_path, limit_kib):
+    proto = tmp_path / "p.yaml"
+    proto.write_text(PROTOCOL)
+    out = tmp_path / "df.h5"
+    proc = subprocess.run([sys.executable, "-c", BLIND, "sim", str(proto), "--out", str(out), "--quiet"], cwd=ROOT,
+                          env=ENV, capture_output=True, text=True, timeout=600, preexec_fn=_limited(limit_kib << 10))
+    err = proc.stderr
+    assert proc.returncode == 1, err
+    for bad in ("Segmentation", "Fatal", "Exception ignored", "Traceback", "Can't"):
+        assert bad not in err, err
+    assert "kept in reserve could not be held (File too large)" in err and err.count("\n") == 1, err
+    with SessionReader(out) as r:
+        assert r.state == "failed" and r.opened_as == "closed", r.exit_message
+        assert "reserve" in r.exit_message
+        if limit_kib >= 8192:
+            assert r.n_ticks >= 1
+        assert r.verify(decode_frames=True).ok
+    assert out.stat().st_size <= limit_kib << 10
