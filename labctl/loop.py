@@ -145,6 +145,11 @@ class StopRequest:
     def __init__(self) -> None:
         self._event = threading.Event()
         self.reason = ""
+        #: a second SIGINT came: the run is to end at once, and the command with "interrupted"
+        self.hard = False
+        #: the run is ending (the loop has returned or raised): signals are only noted, so
+        #: nothing interrupts darkening the projector and closing the recording
+        self.ending = False
 
     def set(self, reason: str) -> None:
         self.reason = reason
@@ -304,14 +309,20 @@ class Loop:
                                           f"{100 * self.max_dark_fraction:.0f} %; ticks per reason: {reasons})")
                     break
         except BaseException as exc:
+            self.stop.ending = True
             projector.dark()
             result.exit_status = "aborted" if isinstance(exc, KeyboardInterrupt) else "failed"
-            result.message = f"{type(exc).__name__}: {exc}"
+            if isinstance(exc, KeyboardInterrupt):
+                result.message = ("interrupted at once (a second SIGINT)" if self.stop.hard
+                                  else "interrupted (KeyboardInterrupt)")
+            else:
+                result.message = f"{type(exc).__name__}: {exc}"
             if isinstance(exc, KeyboardInterrupt) and last is not None and not last[0].dark:
                 # (a replay's end of recording is an exception too: only an interrupt is recorded)
                 self._record_final_dark(sinks, result.ticks, last, clock.now_s() - t_start, REASONS["interrupted"])
             raise
         finally:
+            self.stop.ending = True
             projector.dark()
             watchdog.stop()
             result.wall_s = time.monotonic() - wall0
@@ -353,12 +364,19 @@ class Loop:
 
 def install_signal_handlers(stop: StopRequest) -> Callable[[], None]:
     """SIGINT/SIGTERM end the run as ``aborted`` at the next tick; returns a function that
-    restores the previous handlers. A second SIGINT raises KeyboardInterrupt at once."""
+    restores the previous handlers. A second SIGINT sets ``stop.hard`` and, while the loop
+    runs, raises KeyboardInterrupt at once (once: a third one is only noted), which the loop
+    ends on (projector dark, the final dark tick recorded); once ``stop.ending`` is set it
+    raises nothing."""
     previous = {}
 
     def handler(signum, frame):
         if stop.is_set() and signum == signal.SIGINT:
-            raise KeyboardInterrupt
+            raise_now = not stop.hard and not stop.ending
+            stop.hard = True
+            if raise_now:
+                raise KeyboardInterrupt
+            return
         stop.set(f"stopped by {signal.Signals(signum).name}")
 
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -143,10 +143,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"labctl: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
+        if argv is None:
+            _ignore_sigint()
         print("labctl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
         return 0
+    finally:
+        if argv is None:
+            _ignore_sigint()
+
+
+def _ignore_sigint() -> None:
+    """The command is over (its files closed); what is left is the interpreter's exit, which
+    puts back the default SIGINT disposition early: a Ctrl-C then would kill the process by
+    the signal instead of letting it exit with its code."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 if __name__ == "__main__":  # pragma: no cover

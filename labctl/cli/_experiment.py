@@ -439,7 +439,7 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
             raise
         return result
     finally:
-        restore()
+        stop.ending = True  # a signal from here on is only noted: nothing interrupts the closing
         try:
             rig.projector.dark()
         finally:
@@ -457,6 +457,9 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
                 else:
                     recorder.close(res.exit_status, res.message)
             sys.stderr.flush()
+            restore()
+        if stop.hard:  # a second SIGINT while the run was ending: the command ends "interrupted"
+            raise KeyboardInterrupt
 
 
 def drift_check(rig, calibration, rig_name: str, limit_px: float = 1.0) -> str:

@@ -1,0 +1,81 @@
+"""Two SIGINTs close together, as real processes, at start-up, during the loop and while the
+run is ending: one line on the terminal, exit 130 (or 3 when Python delivered the two as one),
+no traceback, and a recording that is closed, ends on a dark tick and replays."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from labctl.recording import SessionReader
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+PROTOCOL = """
+protocol: long
+profiles: [{name: rect, width: 0.7}]
+program:
+  - {hold: 0.5}
+  - {ramp_to: 2.0, rate: 1.0}
+  - {hold: 3600}
+recording: {frames: %s}
+"""
+
+
+def _ticks(path: Path) -> int:
+    try:
+        with SessionReader(path) as r:
+            return r.n_ticks
+    except Exception:  # noqa: BLE001 - not yet in SWMR mode
+        return 0
+
+
+def _double_sigint(tmp_path, frames: bool, after_ticks: int | None, gap_s: float, startup_s: float = 0.0):
+    proto = tmp_path / "p.yaml"
+    proto.write_text(PROTOCOL % ("true" if frames else "false"))
+    out = tmp_path / "s.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--out", str(out), "--quiet"],
+                            cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if after_ticks is None:
+        time.sleep(startup_s)
+    else:
+        deadline = time.monotonic() + 300
+        while _ticks(out) < after_ticks and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGINT)
+    time.sleep(gap_s)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and "Exception ignored" not in err, err
+    assert err.count("\n") <= 1, err
+    return proc.returncode, err, out
+
+
+def test_double_sigint_during_start_up_exits_130_with_one_line(tmp_path):
+    rc, err, out = _double_sigint(tmp_path, False, None, 0.002, startup_s=0.5)
+    assert rc == 130 and err == "labctl: interrupted\n", (rc, err)
+
+
+@pytest.mark.parametrize("gap_s", [0.002, 0.3])
+def test_double_sigint_during_the_run_ends_dark_closed_and_replayable(tmp_path, gap_s):
+    rc, err, out = _double_sigint(tmp_path, True, 5, gap_s)
+    # 2 ms apart, Python may run the handler once for both (its signal flag is set twice
+    # before the main thread looks): then the run ends "aborted" at the next tick (3)
+    assert rc == 130 or (gap_s < 0.1 and rc == 3), (rc, err)
+    if rc == 130:
+        assert err == "labctl: interrupted\n", err
+    with SessionReader(out) as r:
+        assert r.opened_as == "closed" and r.state == "aborted", r.exit_message
+        last = r.ticks(r.n_ticks - 1)
+        assert bool(last["dark"][-1]) and not last["lit"][-1].any()
+        assert r.verify(decode_frames=True).ok
+    replay = subprocess.run([sys.executable, "-m", "labctl", "replay", str(out)], cwd=ROOT, env=ENV,
+                            capture_output=True, text=True, timeout=600)
+    assert replay.returncode == 0, replay.stdout[-2000:] + replay.stderr[-2000:]
