@@ -63,6 +63,31 @@ MIN_RESERVE_BYTES = 2 * 1024 * 1024
 #: each dataset's chunk cache in the writer: two of the largest tick-field chunks
 CHUNK_CACHE_BYTES = 2 * S.TICK_CHUNK_TARGET_BYTES
 
+#: allocations of at least this many bytes get their own mapping (glibc's M_MMAP_THRESHOLD)
+MALLOC_MMAP_THRESHOLD_BYTES = 256 * 1024
+
+
+def fix_malloc_mmap_threshold(threshold_bytes: int = MALLOC_MMAP_THRESHOLD_BYTES) -> bool:
+    """Fix glibc's mmap threshold for this process; True if set (False: not glibc).
+
+    Each frame a recorder writes makes a few frame-sized buffers (the HDF5 filter's input
+    and output, the frame's copy) that are freed on another thread than the one that made
+    them. glibc raises its mmap threshold to the size of the first such buffer it frees, so
+    later ones come from the heap arenas, where the small blocks allocated between them keep
+    the freed space from ever being returned: a process recording a 1 MB mask per tick grew
+    by ~100 MB per experiment-hour (bench/recording_memory.py) although nothing was kept. A
+    fixed threshold gives each large buffer its own mapping, returned when freed.
+    """
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        return False
+    M_MMAP_THRESHOLD = -3
+    return bool(mallopt(M_MMAP_THRESHOLD, int(threshold_bytes)))
+
 
 class SessionInUse(RecordingError, BadInput):
     """The session file is being written by a live process; nothing was touched."""
@@ -569,6 +594,8 @@ class SessionWriter:
             self._lock_fd = None
             raise
         self._file = f
+        if self._streams:
+            fix_malloc_mmap_threshold()
         self._sink = _H5Sink(f, self._fields, self._streams, self.path, self._lock_fd)
         self._thread = RecorderThread(
             self._sink, max_pending_ticks=self._max_pending, commit_interval_s=self._commit_interval_s
