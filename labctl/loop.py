@@ -311,15 +311,19 @@ class Loop:
         except BaseException as exc:
             self.stop.ending = True
             projector.dark()
-            result.exit_status = "aborted" if isinstance(exc, KeyboardInterrupt) else "failed"
-            if isinstance(exc, KeyboardInterrupt):
+            # a second SIGINT raised inside a compiled kernel comes out as that kernel's SystemError
+            interrupted = isinstance(exc, KeyboardInterrupt) or self.stop.hard
+            result.exit_status = "aborted" if interrupted else "failed"
+            if interrupted:
                 result.message = ("interrupted at once (a second SIGINT)" if self.stop.hard
                                   else "interrupted (KeyboardInterrupt)")
             else:
                 result.message = f"{type(exc).__name__}: {exc}"
-            if isinstance(exc, KeyboardInterrupt) and last is not None and not last[0].dark:
+            if interrupted and last is not None and not last[0].dark:
                 # (a replay's end of recording is an exception too: only an interrupt is recorded)
                 self._record_final_dark(sinks, result.ticks, last, clock.now_s() - t_start, REASONS["interrupted"])
+            if interrupted and not isinstance(exc, KeyboardInterrupt):
+                raise KeyboardInterrupt from exc
             raise
         finally:
             self.stop.ending = True

@@ -67,8 +67,9 @@ def test_double_sigint_during_start_up_exits_130_with_one_line(tmp_path):
 def test_double_sigint_during_the_run_ends_dark_closed_and_replayable(tmp_path, gap_s):
     rc, err, out = _double_sigint(tmp_path, True, 5, gap_s)
     # 2 ms apart, Python may run the handler once for both (its signal flag is set twice
-    # before the main thread looks): then the run ends "aborted" at the next tick (3)
-    assert rc == 130 or (gap_s < 0.1 and rc == 3), (rc, err)
+    # before the main thread looks); 300 ms apart, the run may have ended and the command
+    # finished before the second: then the run ends "aborted" at the next tick (3)
+    assert rc in (130, 3), (rc, err)
     if rc == 130:
         assert err == "labctl: interrupted\n", err
     with SessionReader(out) as r:
