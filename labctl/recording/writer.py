@@ -63,6 +63,31 @@ MIN_RESERVE_BYTES = 2 * 1024 * 1024
 #: each dataset's chunk cache in the writer: two of the largest tick-field chunks
 CHUNK_CACHE_BYTES = 2 * S.TICK_CHUNK_TARGET_BYTES
 
+#: allocations of at least this many bytes get their own mapping (glibc's M_MMAP_THRESHOLD)
+MALLOC_MMAP_THRESHOLD_BYTES = 256 * 1024
+
+
+def fix_malloc_mmap_threshold(threshold_bytes: int = MALLOC_MMAP_THRESHOLD_BYTES) -> bool:
+    """Fix glibc's mmap threshold for this process; True if set (False: not glibc).
+
+    Each frame a recorder writes makes a few frame-sized buffers (the HDF5 filter's input
+    and output, the frame's copy) that are freed on another thread than the one that made
+    them. glibc raises its mmap threshold to the size of the first such buffer it frees, so
+    later ones come from the heap arenas, where the small blocks allocated between them keep
+    the freed space from ever being returned: a process recording a 1 MB mask per tick grew
+    by ~100 MB per experiment-hour (bench/recording_memory.py) although nothing was kept. A
+    fixed threshold gives each large buffer its own mapping, returned when freed.
+    """
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        return False
+    M_MMAP_THRESHOLD = -3
+    return bool(mallopt(M_MMAP_THRESHOLD, int(threshold_bytes)))
+
 
 class SessionInUse(RecordingError, BadInput):
     """The session file is being written by a live process; nothing was touched."""
@@ -211,6 +236,11 @@ def _fit_utf8(text: str, n_bytes: int) -> bytes:
     return raw[:n_bytes].decode("utf-8", "ignore").encode("utf-8")
 
 
+def _one_line(error: BaseException) -> str:
+    """An error's text on one line (HDF5's write errors span two)."""
+    return " ".join(str(error).split())
+
+
 def library_versions() -> str:
     import h5py
 
@@ -246,6 +276,7 @@ class _H5Sink:
         self.fd = fd  # the locked descriptor of the same file: its size, cheaply
         self.max_tick_bytes = 0
         self._size_before: int | None = None
+        self._reserved_to = 0  # the session file's blocks are allocated up to here (bytes)
         ticks = f[S.TICKS]
         self.tick_ds = {name: ticks[name] for name in (*S.BUILTIN_TICK_FIELDS, *fields)}
         self.streams = streams
@@ -304,14 +335,31 @@ class _H5Sink:
 
     def check_space(self) -> int:
         """Raise DiskFull unless the reserve (MIN_RESERVE_BYTES + 4 x the largest tick so far)
-        is left; returns the file's size. A write that fails for want of space leaves HDF5 in
-        a state it cannot close from, so writing stops while the reserve is still there."""
-        size = os.fstat(self.fd).st_size
-        left, why = space_left_bytes(self.path, size)
+        is left, and hold that reserve: the blocks past HDF5's end of file are allocated in the
+        session file itself (``posix_fallocate``), so another process filling the disk, or a
+        quota, cannot take them before this tick's writes and the closing metadata land there.
+        Returns HDF5's size of the file, bytes.
+
+        A write that fails for want of space leaves HDF5 in a state it cannot close from (the
+        failed close frees the file but leaves its datasets' ids, and the library's exit
+        handler then closes those: a segfault), so writing stops while the reserve is held."""
+        size = self.f.id.get_filesize()
         need = MIN_RESERVE_BYTES + 4 * self.max_tick_bytes
+        on_disk = os.fstat(self.fd).st_size
+        left, why = space_left_bytes(self.path, on_disk)
+        left += max(0, on_disk - size)  # held already, in the file
         if left < need:
             raise DiskFull(f"only {left / 1e6:.1f} MB left ({why}), less than the {need / 1e6:.1f} MB kept in reserve; "
                            f"recording stopped after {self.n_ticks} ticks")
+        if self._reserved_to < size + need:
+            try:
+                os.posix_fallocate(self.fd, size, need)
+            except OSError as exc:
+                if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+                    raise
+                raise DiskFull(f"the {need / 1e6:.1f} MB kept in reserve could not be held ({exc.strerror}); "
+                               f"recording stopped after {self.n_ticks} ticks") from None
+            self._reserved_to = size + need
         return size
 
     def write_tick(self, job: _TickJob) -> None:
@@ -369,7 +417,7 @@ class _H5Sink:
         self.heartbeat_ds[()] = time.time()
         self.f.flush()
         if self._size_before is not None:
-            self.max_tick_bytes = max(self.max_tick_bytes, os.fstat(self.fd).st_size - self._size_before)
+            self.max_tick_bytes = max(self.max_tick_bytes, self.f.id.get_filesize() - self._size_before)
             self._size_before = None
 
     def heartbeat(self) -> None:
@@ -574,6 +622,8 @@ class SessionWriter:
             self._lock_fd = None
             raise
         self._file = f
+        if self._streams:
+            fix_malloc_mmap_threshold()
         self._sink = _H5Sink(f, self._fields, self._streams, self.path, self._lock_fd)
         self._thread = RecorderThread(
             self._sink, max_pending_ticks=self._max_pending, commit_interval_s=self._commit_interval_s
@@ -814,7 +864,8 @@ class SessionWriter:
         error = self._thread.error
         if error is not None:
             status = "failed"
-            message = f"recording failed: {type(error).__name__}: {error}" + (f"; {message}" if message else "")
+            why = f"recording failed: {type(error).__name__}: {_one_line(error)}"
+            message = why + (f"; {message}" if message and why not in message else "")
         try:
             self._sink.finalize(status, message)
             self.exit_status = status
@@ -823,13 +874,23 @@ class SessionWriter:
         finally:
             try:
                 self._file.close()
+                self._release_reserve()
             except Exception as exc:  # noqa: BLE001
                 error = error or exc
             finally:
                 os.close(self._lock_fd)
                 self._lock_fd = None
         if error is not None:
-            raise RecordingError(f"{self.path}: recording failed: {type(error).__name__}: {error}") from error
+            raise RecordingError(f"{self.path}: recording failed: {type(error).__name__}: {_one_line(error)}") from error
+
+    def _release_reserve(self) -> None:
+        """Give back the blocks reserved past HDF5's end of file (see ``_H5Sink.check_space``):
+        the closed file ends at the end-of-file address its superblock records."""
+        from labctl.recording.reader import read_superblock
+
+        sb = read_superblock(self.path)
+        if sb is not None and os.fstat(self._lock_fd).st_size > sb.base_address + sb.eof_address:
+            os.ftruncate(self._lock_fd, sb.base_address + sb.eof_address)
 
     def __enter__(self) -> "SessionWriter":
         """``with SessionWriter(...) as w:`` declare, ``w.start()``, append; the exit status is
