@@ -3,9 +3,9 @@
 The run's free-space check (statvfs and ``ulimit -f``, before every tick) is blinded here,
 as it is when another process takes the space right after the check: what must still hold
 is the space the writer reserved in the session file itself. Under ``ulimit -f`` at several
-sizes (so the failure lands at file creation, the first ticks, or later) every run ends
-``failed`` with the reason on one line, exit 1, no crash and no "Exception ignored" spam,
-and the ticks before the failure are readable.
+sizes every run ends with the reason on one line, exit 1, no crash and no "Exception ignored"
+spam: below the space a session holds at its start the run is refused and leaves no file;
+above it the run ends ``failed`` and the ticks before the failure are readable.
 """
 
 from __future__ import annotations
@@ -59,7 +59,12 @@ def test_a_write_refused_between_two_checks_ends_failed_never_a_crash(tmp_path, 
     assert proc.returncode == 1, err
     for bad in ("Segmentation", "Fatal", "Exception ignored", "Traceback", "Can't"):
         assert bad not in err, err
-    assert "kept in reserve could not be held (File too large)" in err and err.count("\n") == 1, err
+    assert err.count("\n") == 1, err
+    if limit_kib < 8192:  # below the space a session holds at its start (writer.MIN_FREE_TO_START_BYTES)
+        assert "a session needs to start could not be held (File too large)" in err, err
+        assert not out.exists()  # refused before anything was recorded: no empty session left
+        return
+    assert "kept in reserve could not be held (File too large)" in err, err
     with SessionReader(out) as r:
         assert r.state == "failed" and r.opened_as == "closed", r.exit_message
         assert "reserve" in r.exit_message

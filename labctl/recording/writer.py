@@ -610,6 +610,16 @@ class SessionWriter:
             except OSError as exc:
                 raise RecordingError(f"{self.path}: cannot create the session file: {exc}") from None
             try:
+                # hold the start's space in the file before HDF5 writes the layout and the
+                # snapshots into it: a write that fails leaves HDF5 unable to close (see
+                # _H5Sink.check_space)
+                try:
+                    os.posix_fallocate(self._lock_fd, 0, MIN_FREE_TO_START_BYTES)
+                except OSError as exc:
+                    if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+                        raise
+                    raise DiskFull(f"{self.path}: the {MIN_FREE_TO_START_BYTES / 1e6:.0f} MB a session needs to start "
+                                   f"could not be held ({exc.strerror})") from None
                 self._create_layout(f)
                 f.flush()
                 f.swmr_mode = True
