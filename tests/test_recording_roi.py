@@ -156,3 +156,20 @@ def test_paste_blocks_takes_the_pixels_inside_the_blocks(shape):
     np.testing.assert_array_equal(got[inside], a[inside])
     assert np.isnan(got[~inside]).all() and got.dtype == np.float32
     assert (S.paste_blocks(blocks, B, a, 0)[~inside] == 0).all()
+
+
+@pytest.mark.parametrize("shape, block_px, dtype", [((1080, 1920), 8, np.uint8), ((120, 160), 4, np.float32),
+                                                    ((37, 53), 4, np.float64), ((9, 7), 4, np.uint16)])
+def test_paste_blocks_takes_each_block_from_inside_and_the_rest_from_outside(shape, block_px, dtype):
+    """Against a per-block loop; sides that are not multiples of the block size included."""
+    rng = np.random.default_rng(1)
+    by, bx = -(-shape[0] // block_px), -(-shape[1] // block_px)
+    blocks = rng.random((by, bx)) > 0.6
+    inside, outside = ((rng.random(shape) * 200).astype(dtype) for _ in range(2))
+    expected_in = np.zeros(shape, bool)
+    for i, j in zip(*np.nonzero(blocks)):
+        expected_in[i * block_px:(i + 1) * block_px, j * block_px:(j + 1) * block_px] = True
+    assert np.array_equal(expand_blocks(blocks, block_px, shape), expected_in)
+    for out in (outside, 0):
+        got = S.paste_blocks(blocks, block_px, inside, out)
+        assert got.dtype == dtype and np.array_equal(got, np.where(expected_in, inside, out))
