@@ -15,7 +15,7 @@ import pytest
 from scipy.integrate import quad
 
 import perception_scenes as ps
-from labctl.frames import FfcState
+from labctl.frames import FfcState, ThermalFrame
 from labctl.geometry import Homography, PlaneCamera
 from labctl.perception import ReconstructConfig, ThermalConfig, reconstruct_kbar, sample_temperature, track
 from labctl.perception.thermal import (
@@ -631,3 +631,50 @@ def test_temperatures_beyond_the_radiance_table_are_clamped_not_invalid():
     img[img > 24.5] = 700.0
     s, _ = sample_temperature(replace(frame, temp_c=img), drawn_track(cal), cal, GEO, CFG)
     assert np.nanmax(s.temp_c) <= 600.0 + EXACT_K
+
+
+def test_sampling_error_does_not_depend_on_the_arch_state():
+    """The same temperature along the strip, sampled on an up-state arch under mode-1
+    stimulation and on its down-state partner (the point reflection through the centre: the
+    down state under the same antisymmetric pattern), exact tracks, no noise. The sampling
+    error differs between the two shapes only by the pixel grid's phase under the ~2 px band
+    (per station up to ~0.2 K), never as a bias: means over 10 stations (2 mm) agree within
+    0.05 K and over either half within 0.02 K (the closed loop on mode 1 had raised a
+    suspected state bias of 0.04-0.14 K over half the strip; docs/perception.md)."""
+    from labctl.track import Track
+
+    eq = ps.arch("midsnap")
+    span = ps.L_MM * (1.0 - ps.EPS)
+
+    def up(s):
+        return ps.world_mm(eq, s)
+
+    def down(s):
+        p = ps.world_mm(eq, -np.asarray(s))
+        return np.stack([span - p[:, 0], -p[:, 1]], axis=1)
+
+    def temp(s):  # a mode-1-like pattern: the right half 30 K above the left, a 1.2 mm step
+        return ps.AMBIENT_C + 15.0 * (1.0 + np.tanh((np.asarray(s) + 0.05) / 0.03))
+
+    renderer = ps.thermal_renderer(settings=ThermalSettings(noise=False))
+    calib = ps.calibration()
+    s = np.linspace(-0.5, 0.5, 201)
+    s_draw = np.linspace(-0.5, 0.5, 401)
+    errors = []
+    for shape in (up, down):
+        img = renderer.render(shape(s_draw), temp(s_draw), ps.AMBIENT_C, None)
+        frame = ThermalFrame(temp_c=img, t_device_s=1.0, counter=1, ffc_state=FfcState.COMPLETE, frozen=False)
+        world = shape(s)
+        px = calib.visible.world_to_pixel(world)
+        d = np.gradient(px, axis=0)
+        trk = Track(s=s, xy_px=px, tangent_rad=np.arctan2(d[:, 1], d[:, 0]), valid=np.ones(s.size, bool),
+                    width_px=24.0, quality=1.0, world_mm=world)
+        sample, _ = sample_temperature(frame, trk, calib, GEO, CFG, None)
+        assert sample.valid.sum() >= 0.9 * s.size
+        errors.append(np.where(sample.valid, sample.temp_c - temp(s), np.nan))
+    assert np.array_equal(np.isnan(errors[0]), np.isnan(errors[1]))
+    diff = (errors[1] - errors[0])[~np.isnan(errors[0])]
+    runs = np.convolve(diff, np.ones(10) / 10, mode="valid")
+    assert np.abs(runs).max() <= 0.05
+    half = s[~np.isnan(errors[0])] < 0
+    assert abs(diff[half].mean()) <= 0.02 and abs(diff[~half].mean()) <= 0.02
