@@ -117,7 +117,7 @@ class Pipeline:
                                   f"the profiles are not mirror-symmetric (|p(s) - p(-s)| up to {asym:.3g}); "
                                   "mirrored decisions would change the stimulus")
         self.controller = controller or make_controller(protocol.control.controller, protocol.control.hysteresis_k,
-                                                        protocol.control.mirror)
+                                                        protocol.control.mirror, protocol.control.switch_spread_k)
         self.runner = ProgramRunner(protocol.program)
         curve = calibration.kbar_curve
         self.kbar_cold = float(curve.kbar(settings.ambient_c).value)

@@ -98,6 +98,8 @@ class ControlSpec:
     sensitive to kbar (docs/loop.md). end_zones: "open-loop" lights the stations next to the
     clamps that thermal sampling cannot measure (the last ~1 mm, where the band meets the
     clamp) as their nearest measured neighbour is lit; "dark" never lights them.
+    switch_spread_k: full width of fixed per-station offsets of the switching thresholds, K
+    (labctl.control.BangBang.spread_k: spreads the stations' switching phases; 0: none).
     """
 
     controller: str = "bang-bang"
@@ -110,6 +112,7 @@ class ControlSpec:
     clamp_zone_mm: float = 3.0
     end_zones: str = "open-loop"
     hold_mode0: bool = False
+    switch_spread_k: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -200,6 +203,7 @@ def parse_protocol(sec: Section) -> Protocol:
         clamp_zone_mm=ctl.number("clamp_zone_mm", default=ControlSpec.clamp_zone_mm, min=0.0, max=20.0),
         end_zones=ctl.choice("end_zones", ("open-loop", "dark"), default=ControlSpec.end_zones),
         hold_mode0=ctl.boolean("hold_mode0", default=ControlSpec.hold_mode0),
+        switch_spread_k=ctl.number("switch_spread_k", default=ControlSpec.switch_spread_k, min=0.0, max=20.0),
     )
     if control.hold_mode0 and bc != "clamped":
         raise ctl.error("hold_mode0", True, "the clamp zone model holds the mode-0 content of clamped ends only")
