@@ -420,11 +420,12 @@ def test_uniform_field_reads_its_temperature_everywhere():
 def test_a_step_along_the_strip_is_resolved_to_its_footprint():
     """The strip at 40 C left of u = 80 px and 30 C right of it: stations whose sample
     lines (+-along_half_px) and their bilinear neighbours stay on one side read that side's
-    temperature exactly."""
+    temperature exactly (the raw footprint: the second-order correction along the strip, whose
+    stencil spans +-3 stations, is off)."""
     cal = drawn_calibration(60.2)
     frame = drawn_frame(60.2, 0.6 * THERMAL_PX_PER_MM, lambda u: np.where(u < 80.0, 40.0, 30.0))
     trk = drawn_track(cal)
-    s, _ = sample_temperature(frame, trk, cal, GEO, CFG)
+    s, _ = sample_temperature(frame, trk, cal, GEO, replace(CFG, footprint_correction=False))
     u = cal.thermal.world_to_pixel(cal.visible.pixel_to_world(trk.xy_px))[:, 0]
     clear = CFG.along_half_px + 1.0
     left, right = u < 80.0 - 0.5 - clear, u > 80.0 - 0.5 + clear  # the step lies between columns 79 and 80
@@ -678,3 +679,43 @@ def test_sampling_error_does_not_depend_on_the_arch_state():
     assert np.abs(runs).max() <= 0.05
     half = s[~np.isnan(errors[0])] < 0
     assert abs(diff[half].mean()) <= 0.02 and abs(diff[~half].mean()) <= 0.02
+
+
+def test_footprint_correction_reads_the_fall_into_the_clamps():
+    """The strip's temperature falls by ~20 K over its last ~1.5 mm into a clamp at ambient
+    (as the closed loop holds it: a decay length of 0.5 mm at each end, a 1.2 mm step in the
+    middle), on a mode-1 arch, exact track, no noise. The raw sample averages T over the
+    footprint along the strip and reads low where T bends (sigma^2 T'' / 2: 0.2-0.5 K at
+    the outermost measured stations); the correction (footprint_correction) brings the
+    outermost six measured stations at each end within 0.15 K RMS and the whole strip within
+    0.05 K RMS (measured: 0.038 K; 0.074 K without)."""
+    from labctl.track import Track
+
+    eq = ps.arch("midsnap")
+
+    def temp(s):
+        s = np.asarray(s)
+        core = ps.AMBIENT_C + 13.0 + 10.0 * np.tanh((s + 0.05) / 0.03)
+        return ps.AMBIENT_C + (core - ps.AMBIENT_C) * (1.0 - np.exp(-np.clip(0.5 - np.abs(s), 0.0, None) / 0.0125))
+
+    renderer = ps.thermal_renderer(settings=ThermalSettings(noise=False))
+    calib = ps.calibration()
+    s = np.linspace(-0.5, 0.5, 201)
+    s_draw = np.linspace(-0.5, 0.5, 801)
+    img = renderer.render(ps.world_mm(eq, s_draw), temp(s_draw), ps.AMBIENT_C, None)
+    frame = ThermalFrame(temp_c=img, t_device_s=1.0, counter=1, ffc_state=FfcState.COMPLETE, frozen=False)
+    world = ps.world_mm(eq, s)
+    px = calib.visible.world_to_pixel(world)
+    d = np.gradient(px, axis=0)
+    trk = Track(s=s, xy_px=px, tangent_rad=np.arctan2(d[:, 1], d[:, 0]), valid=np.ones(s.size, bool),
+                width_px=24.0, quality=1.0, world_mm=world)
+    out = {}
+    for on in (False, True):
+        sample, _ = sample_temperature(frame, trk, calib, GEO, replace(CFG, footprint_correction=on), None)
+        idx = np.flatnonzero(sample.valid)
+        assert idx.size >= 0.9 * s.size
+        err = sample.temp_c[idx] - temp(s[idx])
+        ends = np.concatenate([err[:6], err[-6:]])
+        out[on] = (ps.rms(ends), ps.rms(err))
+    assert out[False][0] > 0.15  # without it the ends read low (measured 0.18 K RMS; with it 0.09 K)
+    assert out[True][0] <= 0.15 and out[True][1] <= 0.05

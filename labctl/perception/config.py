@@ -246,6 +246,9 @@ class ThermalConfig:
         ("registration-unchecked"); every registration_stride-th station is used (the
         translation is an average: 2 halves the cost). drift_limit_px: largest acceptable normal misregistration
         (thermal px); beyond it every station is invalid ("registration-drift").
+    footprint_correction: undo the averaging along the strip over each station's footprint to
+        second order (labctl.perception.thermal.footprint_correction: T - sigma^2 T'' / 2;
+        it reads up to ~1 K low next to a clamp without it).
     """
 
     mixing: str = "radiance"
@@ -267,6 +270,7 @@ class ThermalConfig:
     registration_min_stations: int = 10
     registration_stride: int = 2
     drift_limit_px: float = 0.75
+    footprint_correction: bool = True
 
     def __post_init__(self) -> None:
         _integer(self, "lines", 1, 21)

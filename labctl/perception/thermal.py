@@ -79,6 +79,7 @@ __all__ = [
     "ThermalSample",
     "ThermalState",
     "sample_temperature",
+    "footprint_correction",
     "peak_coverage",
     "band_radiance",
     "radiance_temperature",
@@ -498,6 +499,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     bg_err = np.maximum(bg_rms * (2.0 * r_int_all) / width, np.abs(level - alt_level)) * dt_dl
     bits[~(bg_err <= cfg.max_background_error_k)] |= TH_BACKGROUND
     temp = np.where((bits & TH_OUT_OF_FRAME) == 0, temp, np.nan)
+    if cfg.footprint_correction:
+        temp = footprint_correction(temp, bits == 0, world, jac, along, wl32, float(cfg.psf_sigma_px))
 
     # -- registration check (module docstring) -----------------------------------------------
     cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & (t[0] >= t_in[:, 0]) & (t[-1] <= t_in[:, 1])
@@ -522,6 +525,66 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
                            station_flags=bits, drift_vector_px=drift_vec, registration_stations=n_reg,
                            counter=int(frame.counter), t_device_s=float(frame.t_device_s), flags=tuple(flags))
     return done(sample)
+
+
+#: stations either side of the second difference the footprint correction takes (3: 0.6 mm on
+#: the default strip, about two thermal pixels at 160 x 120: beyond the pixel grid's phase
+#: ripple, which a one-station stencil amplifies)
+FOOTPRINT_STENCIL = 3
+
+
+def footprint_variance_px2(along_px: np.ndarray, weights: np.ndarray, psf_sigma_px: float) -> float:
+    """Variance along the strip of the footprint one station's temperature is averaged over,
+    thermal px^2: the sample lines (offsets ``along_px`` (nl,), weights (nl,) summing to 1),
+    the pixel's box (1/12), the bilinear interpolation between pixels (a triangle: 1/6) and
+    the PSF (sigma^2)."""
+    w = np.asarray(weights, dtype=np.float64)
+    return float(np.dot(w, np.asarray(along_px, dtype=np.float64) ** 2)) + 1.0 / 12.0 + 1.0 / 6.0 + psf_sigma_px ** 2
+
+
+def footprint_correction(temp_c: np.ndarray, ok: np.ndarray, world_mm: np.ndarray, jac: np.ndarray,
+                         along_px: np.ndarray, weights: np.ndarray, psf_sigma_px: float,
+                         stencil: int = FOOTPRINT_STENCIL) -> np.ndarray:
+    """The sampled temperatures with the footprint's averaging along the strip undone to
+    second order: T_j - sigma_j^2 T''_j / 2.
+
+    A station's sample is the mean of T over a footprint along the strip of variance
+    sigma^2 (:func:`footprint_variance_px2`, converted to mm^2 by the camera's scale along
+    the strip |J t|), so it reads sigma^2 T'' / 2 off where the profile bends: low by up to
+    ~1 K within 1.5 mm of a clamp, where the strip falls by ~20 K into the clamp's cold
+    (docs/loop.md). T'' is the second difference over +-``stencil`` stations (by arc
+    length along ``world_mm``), where those three stations are ``ok``; a measured station
+    without it (the ends of a measured run) takes the nearest one's within ``stencil``.
+    temp_c: (n,) C; ok: (n,) bool; world_mm: (n, 2); jac: (n, 2, 2) thermal px per mm.
+    Returns (n,) float64 (unchanged where ok is False or no T'' is available).
+    """
+    temp = np.asarray(temp_c, dtype=np.float64)
+    n = temp.size
+    m = int(stencil)
+    if n < 2 * m + 1:
+        return temp.copy()
+    tw = unit_tangents(world_mm)
+    jt = np.einsum("nij,nj->ni", jac, tw)
+    var_mm2 = footprint_variance_px2(along_px, weights, psf_sigma_px) / np.einsum("ij,ij->i", jt, jt)
+    arc = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", d := np.diff(world_mm, axis=0), d)))])
+    i = np.arange(m, n - m)
+    h0, h1 = arc[i] - arc[i - m], arc[i + m] - arc[i]
+    good = ok[i - m] & ok[i] & ok[i + m]
+    d2 = np.full(n, np.nan)
+    d2[i[good]] = (2.0 * (temp[i - m] * h1 - temp[i] * (h0 + h1) + temp[i + m] * h0) / (h0 * h1 * (h0 + h1)))[good]
+    # stations without their own T'': the nearest station's within the stencil (inner first)
+    for k in range(1, m + 1):
+        miss = ok & np.isnan(d2)
+        if not miss.any():
+            break
+        for shift in (k, -k):
+            src_idx = np.arange(n) + shift
+            inside = (src_idx >= 0) & (src_idx < n)
+            take = miss & inside
+            take[take] &= np.isfinite(d2[src_idx[take]])
+            d2[take] = d2[src_idx[take]]
+            miss &= ~take
+    return np.where(ok & np.isfinite(d2), temp - 0.5 * var_mm2 * np.nan_to_num(d2), temp)
 
 
 def _band_image(world_mm: np.ndarray, jac: np.ndarray, band_width_mm: float
