@@ -367,9 +367,11 @@ def _gauss_peak(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     -1, 0, +1 (each (m,), in sample units and the samples' units).
 
     Three-point Gaussian fit (exact for a sampled Gaussian): the logarithms lie on a
-    parabola. NaN offset and sigma where the samples are not a positive peak.
+    parabola. NaN offset, sigma and peak where the samples are not a positive peak.
     """
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # where the samples are not a positive peak the logarithms and the exponent may be
+    # infinite or NaN: those entries are set to NaN below
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         lm, l0, lp = np.log(g)
         denom = lm - 2.0 * l0 + lp
         delta = 0.5 * (lm - lp) / denom
@@ -378,6 +380,7 @@ def _gauss_peak(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         bad = ~((g.min(axis=0) > 0) & (denom < 0) & (np.abs(delta) <= 0.5))
     delta[bad] = np.nan
     sigma2[bad] = np.nan
+    peak[bad] = np.nan
     return delta, np.sqrt(sigma2), peak
 
 
