@@ -223,8 +223,13 @@ class FrameRegions:
                                   THERMAL_ROI_CELL_PX)
             th_rebuilt = paste_blocks(tblocks, THERMAL_ROI_BLOCK_PX, th_img, self._thermal_key)
             frame = dataclasses.replace(thermal, temp_c=th_rebuilt)
-            if not tblocks.all() and _same(sample_temperature(frame, cur, cal, geo, cfg, prev_state)[0],
-                                           sample_temperature(thermal, cur, cal, geo, cfg, prev_state)[0]):
+            # what the loop got from this frame: the pipeline's own sample when the frame was
+            # fresh this tick, else sampled again from the same state
+            if pl.state.last_thermal_new_t_s == t_s and pl.state.last_sample is not None:
+                got = pl.state.last_sample
+            else:
+                got = sample_temperature(thermal, cur, cal, geo, cfg, prev_state)[0]
+            if not tblocks.all() and _same(sample_temperature(frame, cur, cal, geo, cfg, prev_state)[0], got):
                 th_roi = tblocks
             elif not tblocks.all():
                 self.fallbacks["thermal"] += 1
