@@ -27,10 +27,8 @@ p(s) by :func:`labctl.profiles.resolve` when the arrays at the stations are made
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from labctl.config import Section, load_yaml
 from labctl.profiles import NAMES, profile_label
@@ -269,15 +267,3 @@ def describe(protocol: Protocol) -> list[str]:
 
 def _fmt_w(w: tuple[float, ...]) -> str:
     return "(" + ", ".join(f"{x:.2f}" for x in w) + ")"
-
-
-def to_jsonable(protocol: Protocol) -> dict[str, Any]:
-    """A summary of the protocol for JSON output."""
-    lo, hi = protocol.program.alpha_range()
-    return {
-        "protocol": protocol.name, "bc": protocol.bc, "eps": protocol.eps,
-        "profiles": [p.label for p in protocol.profiles],
-        "duration_s": protocol.duration_s if math.isfinite(protocol.duration_s) else None,
-        "alpha_range_per_L": [lo, hi],
-        "segments": len(protocol.program.segments),
-    }

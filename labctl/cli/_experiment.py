@@ -256,10 +256,6 @@ def print_summary(summary: dict[str, Any], out=None, *, simulated: bool = True) 
         print(f"session: {out}")
 
 
-def finite_or_none(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
-
-
 # -- the session's size -------------------------------------------------------------------
 
 #: stored bytes per pixel, measured on the simulated rig's frames (docs/session-format.md,

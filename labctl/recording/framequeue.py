@@ -152,10 +152,6 @@ class RecorderThread:
 
     # -- producer side -----------------------------------------------------------------
     @property
-    def submitted_ticks(self) -> int:
-        return self._submitted
-
-    @property
     def committed_ticks(self) -> int:
         with self._cond:
             return self._committed

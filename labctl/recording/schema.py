@@ -266,10 +266,6 @@ class StreamSpec:
         b = self.roi_block_px
         return (-(-self.shape[0] // b), -(-self.shape[1] // b))
 
-    @property
-    def frame_bytes(self) -> int:
-        return int(np.prod(self.shape, dtype=np.int64)) * self.dtype.itemsize
-
 
 @dataclass(frozen=True, slots=True)
 class StreamFrame:

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from labctl.recording import SessionFileError, SessionReader
+from labctl.recording import SessionReader
 from labctl.recording.reader import StreamInfo
 from labctl.safety import REASONS
 from labctl.tick import EVENT_BITS as TICK_EVENT_BITS
@@ -494,13 +494,3 @@ def episodes(active: np.ndarray) -> np.ndarray:
     if a.size == 0:
         return np.zeros(0, dtype=np.int64)
     return np.flatnonzero(a & ~np.concatenate([[False], a[:-1]]))
-
-
-def load_or_usage_error(path: str | Path) -> SessionData:
-    """:func:`load_session`, with every failure to read the file as one SessionFileError line."""
-    try:
-        return load_session(path)
-    except SessionFileError:
-        raise
-    except (OSError, KeyError, ValueError) as exc:
-        raise SessionFileError(str(path), f"not readable as a session ({type(exc).__name__}: {_one_line(exc)})") from None
