@@ -80,3 +80,88 @@ def test_double_sigint_during_the_run_ends_dark_closed_and_replayable(tmp_path, 
     replay = subprocess.run([sys.executable, "-m", "labctl", "replay", str(out)], cwd=ROOT, env=ENV,
                             capture_output=True, text=True, timeout=600)
     assert replay.returncode == 0, replay.stdout[-2000:] + replay.stderr[-2000:]
+
+
+def _python(code: str, tmp_path: Path) -> subprocess.CompletedProcess:
+    """Run ``code`` as ``python -m`` does ``labctl`` (``-c`` and a script file exit through
+    another path of CPython's, which never kills the process by the signal)."""
+    (tmp_path / "probe.py").write_text(code)
+    env = {**ENV, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}"}
+    return subprocess.run([sys.executable, "-m", "probe"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120)
+
+
+HANDLED_INSIDE_A_STRING_EXEC = """
+import sys
+from labctl import _interrupt
+try:
+    exec("raise KeyboardInterrupt")  # as a Ctrl-C inside dataclasses' generated methods
+except KeyboardInterrupt:
+    %s
+sys.exit(130)
+"""
+
+
+def test_a_handled_interrupt_that_passed_a_string_exec_still_exits_with_its_code(tmp_path):
+    # CPython marks that KeyboardInterrupt unhandled and kills the process by SIGINT at exit
+    assert _python(HANDLED_INSIDE_A_STRING_EXEC % "pass", tmp_path).returncode == -signal.SIGINT
+    done = _python(HANDLED_INSIDE_A_STRING_EXEC % "_interrupt.forget_unhandled_interrupt()", tmp_path)
+    assert done.returncode == 130 and done.stderr == "", done.stderr
+
+
+def test_an_interrupt_dropped_inside_a_finaliser_is_raised_again_in_the_main_thread(tmp_path):
+    code = """
+import signal, sys
+from labctl import _interrupt
+_interrupt.install()
+class Finalised:
+    def __del__(self):
+        signal.raise_signal(signal.SIGINT)  # the Ctrl-C lands inside __del__
+try:
+    Finalised()
+    import time
+    time.sleep(60)
+except KeyboardInterrupt:
+    print("interrupted")
+    sys.exit(0)
+print("the interrupt was lost")
+sys.exit(1)
+"""
+    done = _python(code, tmp_path)
+    assert done.returncode == 0 and done.stdout == "interrupted\n" and done.stderr == "", (done.stdout, done.stderr)
+
+
+def test_a_second_sigint_while_the_first_travels_up_is_dropped(tmp_path):
+    code = """
+import signal, sys
+from labctl import _interrupt
+_interrupt.install()
+try:
+    signal.raise_signal(signal.SIGINT)
+except KeyboardInterrupt:
+    signal.raise_signal(signal.SIGINT)  # a second Ctrl-C inside the first one's handling
+    print("handled once")
+"""
+    done = _python(code, tmp_path)
+    assert done.returncode == 0 and done.stdout == "handled once\n", (done.stdout, done.stderr)
+
+
+def test_an_interrupt_wrapped_by_another_error_ends_the_command_as_interrupted(monkeypatch, capsys):
+    import labctl.cli as cli
+
+    def build_parser():
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:  # as type.__new__ wraps an error in __set_name__
+            raise RuntimeError("Error calling __set_name__") from exc
+
+    monkeypatch.setattr(cli, "build_parser", build_parser)
+    assert cli.main(["sim", "--dry-run"]) == 130
+    assert capsys.readouterr().err == "labctl: interrupted\n"
+
+    def failing_parser():
+        raise RuntimeError("a real failure")
+
+    monkeypatch.setattr(cli, "build_parser", failing_parser)
+    with pytest.raises(RuntimeError, match="a real failure"):
+        cli.main(["sim", "--dry-run"])

@@ -31,6 +31,7 @@ import pkgutil  # noqa: E402
 import re  # noqa: E402
 import sys  # noqa: E402
 
+from labctl import _interrupt
 from labctl._version import __version__
 from labctl.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, BadInput, LabctlError, UsageError
 
@@ -128,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``labctl`` console script; returns the process exit code."""
+    if argv is None:  # the process's own command line
+        _interrupt.install()
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -143,26 +146,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"labctl: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        if argv is None:
-            _ignore_sigint()
-        print("labctl: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted(argv)
+    except Exception as exc:
+        # a Ctrl-C can reach here wrapped, as the cause of another error: raised while a class
+        # was being built (RuntimeError "Error calling __set_name__") or inside a compiled
+        # kernel's call back into Python (SystemError)
+        if not _interrupt.caused_by_interrupt(exc):
+            raise
+        return _interrupted(argv)
     except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
         return 0
     finally:
         if argv is None:
-            _ignore_sigint()
+            _interrupt.ignore_further_sigint()
 
 
-def _ignore_sigint() -> None:
-    """The command is over (its files closed); what is left is the interpreter's exit, which
-    puts back the default SIGINT disposition early: a Ctrl-C then would kill the process by
-    the signal instead of letting it exit with its code."""
-    import signal
-    import threading
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _interrupted(argv: list[str] | None) -> int:
+    if argv is None:  # the process's own command line: nothing may follow but the exit
+        _interrupt.ignore_further_sigint()
+        _interrupt.forget_unhandled_interrupt()
+    print("labctl: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover
