@@ -36,6 +36,14 @@ def _ticks(path: Path) -> int:
         return 0
 
 
+def _maps(pid: int, name: str) -> bool:
+    """Whether the process has a shared object whose path contains ``name`` mapped."""
+    try:
+        return name in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
 def _double_sigint(tmp_path, frames: bool, after_ticks: int | None, gap_s: float, startup_s: float = 0.0):
     proto = tmp_path / "p.yaml"
     proto.write_text(PROTOCOL % ("true" if frames else "false"))
@@ -43,6 +51,12 @@ def _double_sigint(tmp_path, frames: bool, after_ticks: int | None, gap_s: float
     proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--out", str(out), "--quiet"],
                             cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if after_ticks is None:
+        # start-up proper: labctl's SIGINT handling is in place (installed before anything
+        # imports numpy) and the command is building its run; Python's own start-up before that
+        # is not labctl's to handle
+        deadline = time.monotonic() + 300
+        while not _maps(proc.pid, "_multiarray_umath") and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
         time.sleep(startup_s)
     else:
         deadline = time.monotonic() + 300
@@ -59,7 +73,7 @@ def _double_sigint(tmp_path, frames: bool, after_ticks: int | None, gap_s: float
 
 
 def test_double_sigint_during_start_up_exits_130_with_one_line(tmp_path):
-    rc, err, out = _double_sigint(tmp_path, False, None, 0.002, startup_s=0.5)
+    rc, err, out = _double_sigint(tmp_path, False, None, 0.002, startup_s=0.2)
     assert rc == 130 and err == "labctl: interrupted\n", (rc, err)
 
 
