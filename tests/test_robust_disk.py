@@ -72,3 +72,34 @@ def test_a_write_refused_between_two_checks_ends_failed_never_a_crash(tmp_path, 
             assert r.n_ticks >= 1
         assert r.verify(decode_frames=True).ok
     assert out.stat().st_size <= limit_kib << 10
+
+
+BLIND_RESERVE_TOO = """
+import sys
+import labctl.recording.writer as W
+W.space_left_bytes = lambda path, current_size=None: (1 << 60, "blinded")
+W._H5Sink.check_space = lambda self, *a, **k: None  # as a write failing for a reason no reserve covers
+from labctl.cli import main
+sys.argv = ["labctl", *sys.argv[1:]]
+sys.exit(main())
+"""
+
+
+def test_a_write_that_fails_inside_hdf5_ends_with_the_reason_never_a_crash(tmp_path):
+    # HDF5 cannot close a file after a failed write and its exit handler segfaults on what is
+    # left (exit 139 before): the process leaves without it, the ticks before stay readable
+    proto = tmp_path / "p.yaml"
+    proto.write_text(PROTOCOL)
+    out = tmp_path / "df.h5"
+    proc = subprocess.run([sys.executable, "-c", BLIND_RESERVE_TOO, "sim", str(proto), "--out", str(out), "--quiet"],
+                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600,
+                          preexec_fn=_limited(20480 << 10))
+    err = proc.stderr
+    assert proc.returncode == 1, (proc.returncode, err)
+    for bad in ("Segmentation", "Fatal", "Exception ignored", "Traceback"):
+        assert bad not in err, err
+    assert err.count("\n") == 1 and "recording failed" in err and "File too large" in err, err
+    replay = subprocess.run([sys.executable, "-m", "labctl", "replay", str(out)], cwd=ROOT, env=ENV,
+                            capture_output=True, text=True, timeout=600)
+    assert replay.returncode == 0, replay.stdout[-2000:] + replay.stderr[-2000:]
+    assert "every decision matches the recording" in replay.stdout, replay.stdout

@@ -131,6 +131,25 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``labctl`` console script; returns the process exit code."""
     if argv is None:  # the process's own command line
         _interrupt.install()
+    code = _run_command(argv)
+    if argv is None:
+        _leave_now_if_hdf5_cannot_close(code)
+    return code
+
+
+def _leave_now_if_hdf5_cannot_close(code: int) -> None:
+    """A session's HDF5 write failed mid-write (the reason is already on the terminal): its
+    file is closed as far as HDF5 can, and HDF5's exit handler would segfault on the rest.
+    Leave with the command's code without running it."""
+    writer = sys.modules.get("labctl.recording.writer")
+    if writer is None or not writer.hdf5_left_unclosable():
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def _run_command(argv: list[str] | None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)

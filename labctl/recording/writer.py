@@ -93,6 +93,16 @@ class SessionInUse(RecordingError, BadInput):
     """The session file is being written by a live process; nothing was touched."""
 
 
+_HDF5_LEFT_UNCLOSABLE: list[str] = []  # sessions whose HDF5 write failed in this process
+
+
+def hdf5_left_unclosable() -> list[str]:
+    """The sessions of this process whose writing HDF5 failed mid-write (not a refusal of
+    labctl's, such as DiskFull): the process must then leave without HDF5's exit handler
+    (``os._exit`` once everything else is closed), which would crash on them."""
+    return list(_HDF5_LEFT_UNCLOSABLE)
+
+
 class DiskFull(RecordingError):
     """Too little space is left for the session file (disk, quota or file-size limit)."""
 
@@ -872,6 +882,10 @@ class SessionWriter:
                 "left without an exit status (it reads as crashed)"
             )
         error = self._thread.error
+        if error is not None and not isinstance(error, RecordingError):
+            # HDF5 itself failed mid-write: it cannot close this file any more, and its exit
+            # handler would segfault closing what is left (h5py #914, #2160; HDF5 #6601)
+            _HDF5_LEFT_UNCLOSABLE.append(str(self.path))
         if error is not None:
             status = "failed"
             why = f"recording failed: {type(error).__name__}: {_one_line(error)}"
