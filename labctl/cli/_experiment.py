@@ -328,7 +328,15 @@ SPACE_RESERVE_FRACTION = 0.25
 
 
 def _mb(n_bytes: float) -> str:
-    return f"{n_bytes / 1e6:,.0f} MB" if n_bytes < 10e9 else f"{n_bytes / 1e9:,.1f} GB"
+    if n_bytes < 10e9:
+        return f"{n_bytes / 1e6:,.0f} MB"
+    if n_bytes < 1e15:
+        return f"{n_bytes / 1e9:,.1f} GB"
+    return f"{n_bytes / 1e9:.1e} GB"  # a programme no disk holds (e.g. a ramp that never ends)
+
+
+def _count(n: int) -> str:
+    return f"{n}" if n < 10**15 else f"{float(n):.1e}"
 
 
 def session_space(out, estimate: dict[str, Any]) -> dict[str, Any]:
@@ -367,7 +375,7 @@ def session_size_lines(out, estimate: dict[str, Any], full_estimate: dict[str, A
     frames (``full_estimate``), and the space where it goes."""
     how = "whole frames" if estimate["full_frames"] else "region-of-interest frames and keyframes"
     parts = ", ".join(f"{k} {_mb(estimate[k])}" for k in ("visible", "thermal", "mask", "ticks"))
-    lines = [f"session: expected size ~{_mb(estimate['total'])} for at most {estimate['n_ticks']} ticks ({how}: {parts})"]
+    lines = [f"session: expected size ~{_mb(estimate['total'])} for at most {_count(estimate['n_ticks'])} ticks ({how}: {parts})"]
     if full_estimate is not None and not estimate["full_frames"]:
         lines.append(f"  with --full-frames: ~{_mb(full_estimate['total'])}")
     sp = session_space(out, estimate)
