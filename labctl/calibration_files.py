@@ -132,16 +132,21 @@ def plane_camera_to_dict(camera: PlaneCamera, header: Header) -> dict[str, Any]:
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` so that a crash never leaves half a file and nothing can be
-    redirected: the text goes to a new file of unpredictable name in the same folder (created
-    with O_EXCL: an existing file or symbolic link there is never opened), is synced, made
+    """Write ``text`` (UTF-8) to ``path`` as :func:`write_bytes_atomic` does."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` so that a crash never leaves half a file and nothing can be
+    redirected: the bytes go to a new file of unpredictable name in the same folder (created
+    with O_EXCL: an existing file or symbolic link there is never opened), are synced, made
     readable (0644) and renamed over ``path`` (``os.replace`` replaces a symbolic link at
     ``path`` itself instead of following it)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fchmod(fh.fileno(), 0o644)
             os.fsync(fh.fileno())

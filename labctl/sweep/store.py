@@ -15,24 +15,15 @@ parts (the truth; ``results.parquet`` is a convenience copy), and :func:`done_id
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
+from labctl.calibration_files import write_bytes_atomic
 from labctl.errors import UsageError
 
 PARTS = "parts"
 MANIFEST = "sweep.json"
 RESULTS = "results.parquet"
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def prepare(out: Path, sweep, *, resume: bool) -> None:
@@ -53,8 +44,8 @@ def prepare(out: Path, sweep, *, resume: bool) -> None:
     if not manifest.exists():
         from labctl._version import __version__
 
-        _atomic_write_bytes(out / "sweep.yaml", Path(sweep.file).read_bytes())
-        _atomic_write_bytes(manifest, (json.dumps({
+        write_bytes_atomic(out / "sweep.yaml", Path(sweep.file).read_bytes())
+        write_bytes_atomic(manifest, (json.dumps({
             "name": sweep.name, "file": sweep.file, "digest": sweep.digest, "model": sweep.model,
             "points": len(sweep.points), "parameters": list(sweep.parameters),
             "figures": [{"name": f.name, "path": f.path, "theory": f.theory} for f in sweep.figures],
@@ -71,7 +62,7 @@ def write_part(out: Path, row: dict[str, Any]) -> Path:
     buf = io.BytesIO()
     pq.write_table(pa.Table.from_pylist([row]), buf)
     path = out / PARTS / f"{row['point_id']}.parquet"
-    _atomic_write_bytes(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())
     return path
 
 
@@ -113,5 +104,5 @@ def write_results(out: Path) -> Path:
     buf = io.BytesIO()
     pq.write_table(read_table(out), buf)
     path = out / RESULTS
-    _atomic_write_bytes(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())
     return path
