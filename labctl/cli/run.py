@@ -14,6 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
+from labctl.cli._run_options import add_run_options
+
 ORDER = 30
 
 
@@ -25,21 +27,11 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="SESSION.h5",
                    help="session file (default: sessions/PROTOCOL-YYYYmmdd-HHMMSS.h5; every real run is recorded)")
     p.add_argument("--no-record", action="store_true", help="do not record the run (simulated rigs only)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
-    p.add_argument("--full-frames", action="store_true",
-                   help="record every visible and thermal frame whole (default: the strip's region of interest, "
-                        "with a whole frame every 10 s; see docs/session-format.md)")
-    p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
     p.add_argument("--dry-run", action="store_true", help="check devices and calibration, print the programme; "
                                                           "light nothing")
     p.add_argument("--skip-drift-check", action="store_true",
                    help="do not check the projector<->camera mapping against the calibration before the run")
-    p.add_argument("--quiet", action="store_true", help="no status line")
-    p.add_argument("--operator", help="who ran it (stored in the session's /metadata; labctl info shows it)")
-    p.add_argument("--sample", help="the sample's id (stored in /metadata)")
-    p.add_argument("--note", help="a free-text note (stored in /metadata)")
-    p.add_argument("--live", metavar="[HOST:]PORT", help="serve the live view of the run on this address "
-                                                       "(127.0.0.1 unless HOST says; other hosts need the printed token)")
+    add_run_options(p)
     p.set_defaults(handler=run)
 
 

@@ -15,6 +15,8 @@ import json
 import logging
 from pathlib import Path
 
+from labctl.cli._run_options import add_run_options
+
 ORDER = 20
 
 log = logging.getLogger(__name__)
@@ -27,11 +29,6 @@ def register(subparsers) -> None:
     p.add_argument("--scene", help="scene file (default: the lab's rig, examples/scenes/default.yaml)")
     p.add_argument("--calibration", metavar="DIR", help="calibration set to use (default: the simulator's truth)")
     p.add_argument("--out", metavar="SESSION.h5", help="record the run to this session file")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
-    p.add_argument("--full-frames", action="store_true",
-                   help="record every visible and thermal frame whole (default: the strip's region of interest, "
-                        "with a whole frame every 10 s; see docs/session-format.md)")
-    p.add_argument("--summary-json", metavar="F", help="write the run summary as JSON to F")
     p.add_argument("--realtime", action="store_true", help="pace the virtual clock to the wall clock")
     p.add_argument("--dry-run", action="store_true", help="validate and print the programme, reachability and "
                                                           "the theory's thresholds; run nothing")
@@ -39,12 +36,7 @@ def register(subparsers) -> None:
                    help="run a programme whose targets the material cannot reach (refused otherwise)")
     p.add_argument("--skip-drift-check", action="store_true",
                    help="with --calibration: do not check the projector<->camera mapping before the run")
-    p.add_argument("--quiet", action="store_true", help="no status line")
-    p.add_argument("--operator", help="who ran it (stored in the session's /metadata; labctl info shows it)")
-    p.add_argument("--sample", help="the sample's id (stored in /metadata)")
-    p.add_argument("--note", help="a free-text note (stored in /metadata)")
-    p.add_argument("--live", metavar="[HOST:]PORT", help="serve the live view of the run on this address "
-                                                       "(127.0.0.1 unless HOST says; other hosts need the printed token)")
+    add_run_options(p)
     p.set_defaults(handler=run)
 
 
