@@ -58,7 +58,8 @@ class TruthSink:
                           "target_kbar": np.array(out.target_kbar_per_L, dtype=float),
                           "h_mm": shape.state.centre_height * world.length_mm,
                           "world_snaps": shape.report.snaps, "model": shape.report.in_use,
-                          "lit_fraction": float(np.mean(out.lit))})
+                          "lit_fraction": float(np.mean(out.lit)), "lit": np.array(out.lit, dtype=bool),
+                          "target_temp": np.array(out.target_temp_c, dtype=float)})
 
     def close(self) -> None:
         pass
@@ -141,6 +142,10 @@ def main(argv=None) -> int:
     print(f"{proto_path.name} on {args.scene or 'default scene'}: {result.exit_status}, {result.ticks} ticks; "
           f"pipeline snaps: " + (", ".join(f"{d} at alpha {a:+.3f}" for _, a, d, _ in result.snaps) or "none")
           + f"; world snaps {sim_rig.world.report.snaps}")
+    summary = result.summary()
+    print("transitions: " + (", ".join(f"{r['kind']} {r['direction']} at alpha {r['alpha']:+.3f} (t {r['t_s']:.1f} s)"
+                                       for r in summary["transitions"]) or "none")
+          + f"; final state {summary['final_state']}")
 
     events = []
     for i in range(1, len(rows)):
@@ -171,7 +176,9 @@ def main(argv=None) -> int:
                             weights=np.array([r["weights"] for r in rows]), profiles=profiles,
                             temp=np.array([r["temp"] for r in rows]),
                             temp_measured=np.array([r["temp_measured"] for r in rows]),
-                            target_kbar=np.array([r["target_kbar"] for r in rows]))
+                            target_kbar=np.array([r["target_kbar"] for r in rows]),
+                            lit=np.array([r["lit"] for r in rows]),
+                            target_temp=np.array([r["target_temp"] for r in rows]))
     for e in events:
         a_c = "n/a" if e["A_c"] is None else f"{e['A_c']:+.3f}"
         ptp_c = "n/a" if e["ptp_c"] is None else f"{e['ptp_c']:.3f}"
@@ -187,6 +194,8 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({"protocol": str(proto_path), "scene": args.scene,
                                                "pipeline_snaps": result.snaps,
+                                               "transitions": summary["transitions"],
+                                               "final_state": summary["final_state"],
                                                "world_snaps": sim_rig.world.report.snaps,
                                                "events": events}, indent=2) + "\n")
     return 0

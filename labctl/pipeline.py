@@ -26,7 +26,8 @@ from labctl.program import ProgramRunner
 from labctl.protocol import Protocol
 from labctl.safety import SafetyInputs, SafetyLimits, SafetyState, evaluate
 from labctl.strip import StripGeometry
-from labctl.targets import realise, realise_holding_mode0
+from labctl.targets import (measured_temperatures, mode0_amplitude, realise, realise_holding_mode0, station_widths,
+                            trim_mode0)
 from labctl.tick import TickOutput, event_bits
 from labctl.transitions import TransitionState, detect as detect_transition, nominal_height_L
 from labctl.track import Track
@@ -77,6 +78,9 @@ class PipelineState:
     paused_total_s: float = 0.0
     #: loop time at which the current pause began, s (None: running)
     paused_since_t_s: float | None = None
+    #: control.mode0_trim_s: the trim's mode-0 amplitude (1/L) and the loop time of its last step
+    mode0_trim_per_L: float = 0.0
+    mode0_trim_t_s: float | None = None
     #: the operator asked for a pause (taken at the next tick) / a resume
     pause_requested: bool = False
 
@@ -145,6 +149,7 @@ class Pipeline:
             from sim.modes import mode_table
 
             self.kappa0 = mode_table(protocol.bc, 1).kappa(self.stations)[0]
+        self._widths = station_widths(self.stations)
         self._canvas = MaskCanvas(projector_shape, self.mask_value)
         #: the projector image (the same array every tick, redrawn in place)
         self.mask = self._canvas.image
@@ -207,9 +212,11 @@ class Pipeline:
             tgt = realise(prog.alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot,
                           base=self.protocol.target.base, affine=self.protocol.target.affine)
         else:
+            if self.protocol.control.mode0_trim_s and sample.fresh:
+                self._step_mode0_trim(t_s, prog.alpha_per_L, q, use.temp_c, usable)
             tgt = realise_holding_mode0(prog.alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot, usable,
                                         self.kappa0, base=self.protocol.target.base,
-                                        affine=self.protocol.target.affine)
+                                        affine=self.protocol.target.affine, trim_alpha0_per_L=st.mode0_trim_per_L)
         target_temp = self._target_temperature(tgt.kbar_per_L)
         alpha_measured = measured_amplitude(recon.kbar_per_L, q, recon.valid & self.allowed)
         on, st.controller_state = self.controller.decide(use.temp_c, target_temp, usable, st.controller_state)
@@ -258,6 +265,24 @@ class Pipeline:
     def paused(self) -> bool:
         return self.state.paused_since_t_s is not None
 
+    def _step_mode0_trim(self, t_s: float, alpha_per_L: float, q: np.ndarray, temp_c: np.ndarray,
+                         measured: np.ndarray) -> None:
+        """control.mode0_trim_s: one step of the integral trim (labctl.targets.trim_mode0) on a
+        fresh thermal sample: the plain target's mode-0 amplitude less that of the kbar the rig
+        is measured to realise (the calibration curve at labctl.targets.measured_temperatures,
+        the clamps at ambient)."""
+        st = self.state
+        if st.mode0_trim_t_s is not None and measured.any():
+            plain = realise(alpha_per_L, q, self.stations, self.kbar_cold, self.kbar_hot,
+                            base=self.protocol.target.base, affine=self.protocol.target.affine)
+            temp = measured_temperatures(temp_c, measured, self.stations, self.settings.ambient_c)
+            kbar = np.asarray(self.calibration.kbar_curve.kbar(temp).value, dtype=float)
+            error = (mode0_amplitude(plain.kbar_per_L, self.kappa0, self._widths)
+                     - mode0_amplitude(kbar, self.kappa0, self._widths))
+            st.mode0_trim_per_L = trim_mode0(st.mode0_trim_per_L, error, t_s - st.mode0_trim_t_s,
+                                             self.protocol.control.mode0_trim_s, MODE0_TRIM_LIMIT_PER_L)
+        st.mode0_trim_t_s = t_s
+
     def _target_temperature(self, kbar_per_L: np.ndarray) -> np.ndarray:
         """T*(S_j) = the calibration curve's inverse at the target kbar*(S_j) (n,), C.
 
@@ -271,6 +296,12 @@ class Pipeline:
         temp.setflags(write=False)
         self._last_target = (key, temp)
         return temp
+
+
+#: the largest mode-0 amplitude the trim (control.mode0_trim_s) may add, 1/L: a few times what
+#: the hold's model misses on the default scene (docs/loop.md), far below a threshold's
+#: mode-0 amplitude (1.05 sqrt(eps) = 0.11/L at eps = 1.2 %)
+MODE0_TRIM_LIMIT_PER_L = 0.01
 
 
 def light_end_zones(on: np.ndarray, measured: np.ndarray, allowed: np.ndarray) -> np.ndarray:

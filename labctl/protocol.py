@@ -98,6 +98,10 @@ class ControlSpec:
     clamp) as their nearest measured neighbour is lit; "dark" never lights them.
     switch_spread_k: full width of fixed per-station offsets of the switching thresholds, K
     (labctl.control.BangBang.spread_k: spreads the stations' switching phases; 0: none).
+    mode0_trim_s: with hold_mode0, the time constant (s) of an integral trim of the target's
+    mode-0 content on the content the rig is measured to realise (labctl.targets.trim_mode0:
+    it takes up what the hold's model misses, e.g. stations that full "on" leaves short of
+    their target); 0: no trim.
     """
 
     controller: str = "bang-bang"
@@ -111,6 +115,7 @@ class ControlSpec:
     end_zones: str = "open-loop"
     hold_mode0: bool = False
     switch_spread_k: float = 0.0
+    mode0_trim_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -202,7 +207,10 @@ def parse_protocol(sec: Section) -> Protocol:
         end_zones=ctl.choice("end_zones", ("open-loop", "dark"), default=ControlSpec.end_zones),
         hold_mode0=ctl.boolean("hold_mode0", default=ControlSpec.hold_mode0),
         switch_spread_k=ctl.number("switch_spread_k", default=ControlSpec.switch_spread_k, min=0.0, max=20.0),
+        mode0_trim_s=ctl.number("mode0_trim_s", default=ControlSpec.mode0_trim_s, min=0.0, max=3600.0),
     )
+    if control.mode0_trim_s and not control.hold_mode0:
+        raise ctl.error("mode0_trim_s", control.mode0_trim_s, "the mode-0 trim needs hold_mode0: true")
     if control.hold_mode0 and bc != "clamped":
         raise ctl.error("hold_mode0", True, "the clamp zone model holds the mode-0 content of clamped ends only")
     ctl.reject_unknown()

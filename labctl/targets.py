@@ -168,7 +168,7 @@ def end_zone_model(kbar_per_L: np.ndarray, measured: np.ndarray, kbar_clamp: flo
 
 def realise_holding_mode0(alpha_per_L: float, q: np.ndarray, s: np.ndarray, kbar_cold: float, kbar_hot: float,
                           measured: np.ndarray, kappa0: np.ndarray, *, base: str | float = "auto",
-                          affine: bool = False, iterations: int = 4) -> Target:
+                          affine: bool = False, iterations: int = 4, trim_alpha0_per_L: float = 0.0) -> Target:
     """The least-heating target (:func:`realise`) plus g kappa0(s), with g chosen so that the
     mode-0 content of what the rig is expected to realise (:func:`end_zone_model`: the cold
     clamp zones that no station measures) equals that of the plain target.
@@ -180,7 +180,10 @@ def realise_holding_mode0(alpha_per_L: float, q: np.ndarray, s: np.ndarray, kbar
     fold; the correction moves that content back with the stations that feedback holds.
     measured: (n,) bool, the stations the controller measures. g is found by a fixed-point
     iteration on the (piecewise linear) content; the base is re-chosen each time, so the
-    result is as reachable as :func:`realise` makes it. Returns the corrected target.
+    result is as reachable as :func:`realise` makes it. trim_alpha0_per_L: a mode-0 amplitude
+    (:func:`mode0_amplitude`, 1/L) added to what the expected realisation is given (the
+    controller's integral trim on the measured realisation, :func:`trim_mode0`; 0: none).
+    Returns the corrected target.
     """
     q = np.asarray(q, dtype=float)
     kappa0 = np.asarray(kappa0, dtype=float)
@@ -189,7 +192,7 @@ def realise_holding_mode0(alpha_per_L: float, q: np.ndarray, s: np.ndarray, kbar
     if not measured.any() or alpha_per_L == 0.0:
         return plain
     w = station_widths(s)
-    want = float(np.dot(w, plain.kbar_per_L * kappa0))
+    want = float(np.dot(w, (plain.kbar_per_L + trim_alpha0_per_L * kappa0) * kappa0))
     norm = float(np.dot(w[measured], kappa0[measured] ** 2))
     u = alpha_per_L * q
     g, tgt = 0.0, plain
@@ -207,3 +210,40 @@ def station_widths(s: np.ndarray) -> np.ndarray:
     s = np.asarray(s, dtype=float)
     edges = np.concatenate(([-0.5], 0.5 * (s[1:] + s[:-1]), [0.5]))
     return np.diff(edges)
+
+
+def mode0_amplitude(kbar_per_L: np.ndarray, kappa0: np.ndarray, w: np.ndarray) -> float:
+    """The mode-0 amplitude of a pattern kbar (n,), 1/L: its projection on the clamped arch's
+    mode-0 curvature kappa0 (n,), sum_j w_j kbar_j kappa0_j / sum_j w_j kappa0_j^2, w (n,) the
+    stations' cell widths (:func:`station_widths`). For kappa0 normalised as sim.modes does
+    (<kappa0^2> = 2 f_0) this is PHYSICS.md section 3's alpha_0."""
+    return float(np.dot(w, np.asarray(kbar_per_L, dtype=float) * kappa0) / np.dot(w, kappa0 * kappa0))
+
+
+def measured_temperatures(temp_c: np.ndarray, measured: np.ndarray, s: np.ndarray, clamp_temp_c: float) -> np.ndarray:
+    """The strip's temperature at every station (n,), C, as far as the controller knows it:
+    the measurement on the measured stations, linear interpolation across interior stations
+    without one, and beyond the outermost measured station at each end (the clamp zone that
+    thermal sampling cannot see) a straight line from that station's measurement to
+    ``clamp_temp_c`` at the clamp, s = -+1/2. temp_c, measured (bool), s: (n,), s ascending
+    in [-1/2, 1/2]. All NaN when no station is measured."""
+    temp_c = np.asarray(temp_c, dtype=float)
+    s = np.asarray(s, dtype=float)
+    idx = np.flatnonzero(np.asarray(measured, dtype=bool) & np.isfinite(temp_c))
+    if idx.size == 0:
+        return np.full(s.shape, np.nan)
+    a, b = idx[0], idx[-1]
+    out = np.interp(s, s[idx], temp_c[idx])
+    out[:a] = clamp_temp_c + (temp_c[a] - clamp_temp_c) * (s[:a] + 0.5) / (s[a] + 0.5)
+    out[b + 1:] = clamp_temp_c + (temp_c[b] - clamp_temp_c) * (0.5 - s[b + 1:]) / (0.5 - s[b])
+    return out
+
+def trim_mode0(trim_alpha0_per_L: float, error_alpha0_per_L: float, dt_s: float, time_constant_s: float,
+               limit_per_L: float) -> float:
+    """One step of the integral trim of the target's mode-0 amplitude, 1/L: the trim moves by
+    error * dt / tau (error = the plain target's :func:`mode0_amplitude` less that of the
+    kbar the rig is measured to realise: the calibration curve at :func:`measured_temperatures`) and stays within +-limit (no wind-up while the target is
+    out of reach). Returns the new trim; unchanged for a non-finite error or dt <= 0."""
+    if not (np.isfinite(error_alpha0_per_L) and dt_s > 0.0):
+        return trim_alpha0_per_L
+    return float(np.clip(trim_alpha0_per_L + error_alpha0_per_L * dt_s / time_constant_s, -limit_per_L, limit_per_L))

@@ -42,6 +42,7 @@ def test_minimal_protocol_gets_documented_defaults(tmp_path):
     ("target: {affine: true}\nbc: pinned\n", "target.affine", "True"),
     ("control: {hold_mode0: true}\nbc: pinned\n", "control.hold_mode0", "True"),
     ("control: {switch_spread_k: -0.5}\n", "control.switch_spread_k", "-0.5"),
+    ("control: {mode0_trim_s: 5}\n", "control.mode0_trim_s", "5"),
     ("recording: {compression: zip}\n", "recording.compression", "zip"),
     ("colour: red\n", "colour", "red"),
 ])

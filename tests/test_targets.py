@@ -131,3 +131,49 @@ def test_holding_mode0_changes_nothing_without_measured_stations_or_amplitude():
                           plain.kbar_per_L)
     zero = realise_holding_mode0(0.0, q, s, COLD, HOT, np.ones(s.size, bool), kappa0)
     assert np.allclose(zero.kbar_per_L, COLD)
+
+
+def test_mode0_amplitude_projects_on_kappa0():
+    from labctl.targets import mode0_amplitude, station_widths
+
+    s, q, kappa0 = _mode1_and_kappa0()
+    w = station_widths(s)
+    assert mode0_amplitude(0.3 * kappa0 + 2.0, kappa0, w) == pytest.approx(0.3, rel=1e-3)  # a constant is orthogonal
+    assert abs(mode0_amplitude(q, kappa0, w)) < 1e-9  # mode 1 has no mode-0 part
+
+
+def test_measured_temperatures_run_straight_to_the_clamp_beyond_the_outermost_measured_station():
+    from labctl.targets import measured_temperatures
+
+    s = np.linspace(-0.5, 0.5, 11)  # stations 0.1 apart
+    temp = np.full(11, np.nan)
+    measured = np.zeros(11, bool)
+    measured[[2, 3, 5, 8]] = True
+    temp[[2, 3, 5, 8]] = [30.0, 32.0, 36.0, 40.0]
+    out = measured_temperatures(temp, measured, s, 20.0)
+    # left: 20 at s = -0.5 to 30 at s = -0.3; interior hole at 4 interpolated; right: 40 at 0.3 to 20 at 0.5
+    assert np.allclose(out, [20, 25, 30, 32, 34, 36, 36 + 4 / 3, 36 + 8 / 3, 40, 30, 20])
+    assert np.isnan(measured_temperatures(temp, np.zeros(11, bool), s, 20.0)).all()
+
+
+def test_trim_mode0_integrates_the_error_within_its_limit():
+    from labctl.targets import trim_mode0
+
+    assert trim_mode0(0.001, 0.002, 0.5, 5.0, 0.01) == pytest.approx(0.001 + 0.002 * 0.1)
+    assert trim_mode0(0.009, 0.1, 1.0, 1.0, 0.01) == 0.01
+    assert trim_mode0(-0.009, -0.1, 1.0, 1.0, 0.01) == -0.01
+    assert trim_mode0(0.003, float("nan"), 1.0, 1.0, 0.01) == 0.003
+    assert trim_mode0(0.003, 0.1, 0.0, 1.0, 0.01) == 0.003
+
+
+def test_holding_mode0_with_a_trim_adds_that_mode0_amplitude_to_the_expected_realisation():
+    from labctl.targets import end_zone_model, mode0_amplitude, realise_holding_mode0, station_widths
+
+    s, q, kappa0 = _mode1_and_kappa0()
+    w = station_widths(s)
+    measured = np.abs(s) <= 0.47
+    for alpha, trim in ((2.06, 0.002), (2.06, -0.002), (-1.0, 0.001)):
+        held = realise_holding_mode0(alpha, q, s, COLD, HOT, measured, kappa0, trim_alpha0_per_L=trim)
+        got = mode0_amplitude(end_zone_model(held.kbar_per_L, measured, COLD), kappa0, w)
+        assert got == pytest.approx(trim, abs=1e-4 * abs(alpha) / (2 * 4 * np.pi ** 2))
+        assert held.reachable.all()
