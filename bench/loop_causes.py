@@ -59,7 +59,10 @@ class TruthSink:
                           "h_mm": shape.state.centre_height * world.length_mm,
                           "world_snaps": shape.report.snaps, "model": shape.report.in_use,
                           "lit_fraction": float(np.mean(out.lit)), "lit": np.array(out.lit, dtype=bool),
-                          "target_temp": np.array(out.target_temp_c, dtype=float)})
+                          "target_temp": np.array(out.target_temp_c, dtype=float),
+                          "track_found": bool(out.track.found), "track_valid": int(np.sum(out.track.valid)),
+                          "temp_valid": int(np.sum(out.temp_valid)), "h_measured_L": float(out.centre_height_L),
+                          "registration_drift_px": float(out.registration_drift_px)})
 
     def close(self) -> None:
         pass
@@ -178,7 +181,11 @@ def main(argv=None) -> int:
                             temp_measured=np.array([r["temp_measured"] for r in rows]),
                             target_kbar=np.array([r["target_kbar"] for r in rows]),
                             lit=np.array([r["lit"] for r in rows]),
-                            target_temp=np.array([r["target_temp"] for r in rows]))
+                            target_temp=np.array([r["target_temp"] for r in rows]),
+                            track_found=[r["track_found"] for r in rows], track_valid=[r["track_valid"] for r in rows],
+                            temp_valid=[r["temp_valid"] for r in rows],
+                            h_measured_L=[r["h_measured_L"] for r in rows],
+                            registration_drift_px=[r["registration_drift_px"] for r in rows])
     for e in events:
         a_c = "n/a" if e["A_c"] is None else f"{e['A_c']:+.3f}"
         ptp_c = "n/a" if e["ptp_c"] is None else f"{e['ptp_c']:.3f}"
