@@ -515,9 +515,7 @@ class VisibleRenderer:
         share one pixel's noise with probability 1 / NOISY_BACKDROPS); the region itself
         is drawn with fresh noise from the bank at the frame's random offset and sign.
 
-        The returned array is the caller's: the renderer reuses the memory of an earlier
-        frame only once nothing else refers to that frame any more (its reference count),
-        which spares the page faults of a fresh 2 MB allocation per frame.
+        The returned array is a new one, the caller's (the renderer keeps no reference).
         """
         s = self.settings
         st = self._static
