@@ -197,13 +197,16 @@ class Loop:
     operator's pause / resume / stop, taken at the start of each tick. max_dark_fraction: a
     programme that finished with the interlocks holding the projector dark for more than
     this share of its ticks did not run the experiment it describes: it ends ``failed``.
+    station_light: hand the projector each tick's lit stations
+    (``projector.show_station_light(pipeline.station_light(out))``, a simulated projector for a
+    scene that renders no frames) instead of the mask image.
     """
 
     def __init__(self, rig: Rig, pipeline: Pipeline, *, period_s: float = 0.111, frame_timeout_s: float = 0.5,
                  watchdog_timeout_s: float = 2.0, sinks: tuple[TickSink, ...] = (),
                  status: Callable[[TickOutput, TickTiming], None] | None = None,
                  stop: StopRequest | None = None, commands: OperatorCommands | None = None,
-                 max_dark_fraction: float = 0.25):
+                 max_dark_fraction: float = 0.25, station_light: bool = False):
         self.rig = rig
         self.pipeline = pipeline
         self.period_s = period_s
@@ -214,6 +217,7 @@ class Loop:
         self.stop = stop or StopRequest()
         self.commands = commands or OperatorCommands()
         self.max_dark_fraction = max_dark_fraction
+        self.station_light = station_light
         #: (loop time s, command, who) of every operator command taken
         self.command_log: list[tuple[float, str, str]] = []
 
@@ -261,6 +265,8 @@ class Loop:
                 try:
                     if out.dark:
                         projector.dark()
+                    elif self.station_light:
+                        projector.show_station_light(self.pipeline.station_light(out), timeout_s=self.frame_timeout_s)
                     else:
                         projector.show(out.mask, timeout_s=self.frame_timeout_s)
                 except DeviceError as exc:
@@ -351,7 +357,8 @@ class Loop:
         must not hide the error that ended the run."""
         out, timing, vis, th = last
         final = dataclasses.replace(out, t_s=t_loop_s, lit=np.zeros_like(out.lit), dark=True, abort=True,
-                                    safety_bits=out.safety_bits | bits, events=0, mask=np.zeros_like(out.mask),
+                                    safety_bits=out.safety_bits | bits, events=0,
+                                    mask=None if out.mask is None else np.zeros_like(out.mask),
                                     stage_ms={})
         timing = dataclasses.replace(timing, t_loop_s=t_loop_s)
         for sink in sinks:

@@ -31,6 +31,21 @@ from labctl.tick import TickOutput, event_bits
 from labctl.transitions import TransitionState, detect as detect_transition, nominal_height_L
 from labctl.track import Track
 
+
+@dataclass(frozen=True)
+class StationLight:
+    """What a tick lights, station by station, in material coordinates (for a simulated
+    projector that takes it in place of the mask image, sim.devices.SimProjector).
+
+    s: (n,) the stations, units of L. level: (n,) uint8 projector code of each station (0:
+    off; its footprint is the mask's, from midpoint to midpoint with its neighbours).
+    half_width_mm: half the lit width across the centreline, mm.
+    """
+
+    s: np.ndarray
+    level: np.ndarray
+    half_width_mm: float
+
 @dataclass(frozen=True)
 class PipelineSettings:
     """Settings of the pipeline that are not the protocol's.
@@ -93,8 +108,11 @@ class Pipeline:
     def __init__(self, protocol: Protocol, profiles_at_stations: np.ndarray, calibration: CalibrationSet,
                  geometry: StripGeometry, perception: PerceptionConfig, projector_shape: tuple[int, int],
                  settings: PipelineSettings = PipelineSettings(), controller: Controller | None = None,
-                 perceive=None):
+                 perceive=None, draw_mask: bool = True):
         self.protocol = protocol
+        #: draw the projector image every tick (False: TickOutput.mask is None, and the
+        #: projector takes :meth:`station_light` instead; nothing may then need the image)
+        self.draw_mask = draw_mask
         #: stages 2-3 from somewhere other than the frames (None: track and sample the frames):
         #: perceive(visible, thermal, prev_track, thermal_state) -> (track, shape measures,
         #: thermal sample, thermal state), e.g. sim.truth_perception for scenes that render none
@@ -223,7 +241,9 @@ class Pipeline:
         lit = on if not verdict.dark else np.zeros_like(on)
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 
-        if tr.found:
+        if not self.draw_mask:
+            pass
+        elif tr.found:
             half_width_px = 0.5 * tr.width_px + self.protocol.control.mask_margin_mm * _px_per_mm(cal, tr)
             self._canvas.draw(lit, tr.xy_px, half_width_px, cal.visible_to_projector, self.levels)
         else:
@@ -240,7 +260,16 @@ class Pipeline:
             registration_drift_px=float(sample.registration_drift_px),
             kbar_per_L=recon.kbar_per_L, kbar_valid=recon.valid, target_kbar_per_L=tgt.kbar_per_L,
             target_temp_c=target_temp, reachable=tgt.reachable, on=on, lit=lit,
-            safety_bits=verdict.bits, dark=verdict.dark, abort=verdict.abort, stage_ms=ms, mask=self.mask)
+            safety_bits=verdict.bits, dark=verdict.dark, abort=verdict.abort, stage_ms=ms,
+            mask=self.mask if self.draw_mask else None)
+
+    def station_light(self, out: TickOutput) -> StationLight:
+        """The light of a tick's lit stations (``out.lit`` at :attr:`levels`) in material
+        coordinates, over the strip's apparent width plus the mask margin on each side: what
+        the mask draws along a perfect track."""
+        level = np.where(out.lit, self.levels, np.uint8(0))
+        return StationLight(self.stations, level,
+                            0.5 * self.geometry.band_width_mm + self.protocol.control.mask_margin_mm)
 
     @property
     def finished(self) -> bool:

@@ -19,7 +19,10 @@ any clock given), a :class:`sim.faults.FaultPlan` and three devices that impleme
 - :class:`SimProjector` (``Projector``): accepts exactly what a real one does, a
   (1080, 1920) bool or uint8 array (anything else is a :class:`~labctl.errors.DeviceError`),
   copies it, and puts it on the DMD at the first vblank (``refresh_hz``) at or after
-  ``now + latency_s``; ``dark()`` turns the light off at once and never raises.
+  ``now + latency_s``; ``dark()`` turns the light off at once and never raises. For a scene
+  that renders no frames it also takes the light station by station
+  (:meth:`SimProjector.show_station_light`, :meth:`sim.world.World.set_station_light`) with
+  the same timing: no image is drawn or sampled.
 
 Time only moves when the loop's clock does; the world is stepped lazily, up to the clock's
 time, whenever a device is called (or :meth:`SimRig.sync`). The world's heat is stepped
@@ -466,10 +469,14 @@ class SimProjector:
         return self._pending[0][0] if self._pending else math.inf
 
     def on_event(self, t_s: float, now_s: float | None = None) -> None:
-        t_flip, seq, image = self._pending.pop(0)
-        self.rig.world.set_projector_image(image)
+        t_flip, seq, shown = self._pending.pop(0)
+        if isinstance(shown, np.ndarray):
+            self.rig.world.set_projector_image(shown)
+            self.last_image = shown
+        else:
+            self.rig.world.set_station_light(shown)
+            self.last_image = None
         self.flip_count += 1
-        self.last_image = image
         self.log.append((t_flip, seq, self.rig.world.projector_level))
 
     def show(self, image: np.ndarray, timeout_s: float) -> ShownImage:
@@ -486,13 +493,30 @@ class SimProjector:
             self.rejected_count += 1
             raise DeviceError(self.name, f"image must be {shape[0]} x {shape[1]} bool or uint8, "
                                          f"got {'x'.join(map(str, image.shape))} {image.dtype}")
-        copy = read_only_copy(image)  # its lit box known to the world and the renderers
+        return self._queue(now, read_only_copy(image))  # its lit box known to the world and the renderers
+
+    def show_station_light(self, light, timeout_s: float) -> ShownImage:
+        """Queue the light of each station, in material coordinates, for the next vblank
+        (:meth:`sim.world.World.set_station_light`: ``light.s``, ``light.level`` uint8,
+        ``light.half_width_mm``), in place of an image: what a mask drawn along a perfect track
+        would light, for a scene that renders no frames. Returns its flip time as
+        :meth:`show` does. DeviceError when the world cannot take it (a modelled backdrop)."""
+        now = self.rig.clock.now_s()
+        if self._closed:
+            raise DeviceError(self.name, "the projector is closed")
+        self.rig.faults.raise_if_failing(self.name, now)
+        if self.rig.world.backdrop is not None:
+            raise DeviceError(self.name, "station light needs a scene without the projector-heated backdrop "
+                                         "(thermal.render false)")
+        return self._queue(now, light)
+
+    def _queue(self, now: float, shown) -> ShownImage:
         seq = int(math.ceil((now + self.latency_s) * self.refresh_hz - 1e-9))
         t_flip = seq / self.refresh_hz
         if self._pending and self._pending[-1][1] == seq:
-            self._pending[-1] = (t_flip, seq, copy)  # one flip per vblank: the newer image wins
+            self._pending[-1] = (t_flip, seq, shown)  # one flip per vblank: the newer image wins
         else:
-            self._pending.append((t_flip, seq, copy))
+            self._pending.append((t_flip, seq, shown))
         self.shown_count += 1
         return ShownImage(t_flip, seq)
 

@@ -91,6 +91,7 @@ __all__ = [
     "lit_box",
     "LitImage",
     "read_only_copy",
+    "station_footprints",
 ]
 
 
@@ -992,3 +993,35 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
         return np.where(total > 0, 1.0 - remainder / np.where(total > 0, total, 1.0), 0.0)
 
     return BackgroundIrradiance(irr, bsz, w, h, mapping, fraction)
+
+
+def station_footprints(station_s: np.ndarray, n_cells: int) -> np.ndarray:
+    """(n_cells, n) share of each heat cell's length that each station's footprint covers.
+
+    The footprints are the mask's (:func:`labctl.mask.band_edges`) taken in material
+    coordinates: station j covers the material from the midpoint with its left neighbour to
+    the midpoint with its right neighbour, the end stations half a station beyond them. The
+    cells tile the strip, -1/2 .. 1/2 (units of L), in ``n_cells`` equal cells. Row i sums
+    to the share of cell i under some station (1 inside the strip).
+
+    station_s: (n,) increasing stations, units of L, n >= 2.
+
+    Examples
+    --------
+    >>> station_footprints(np.array([-0.5, 0.0, 0.5]), 4)
+    array([[1., 0., 0.],
+           [0., 1., 0.],
+           [0., 1., 0.],
+           [0., 0., 1.]])
+    """
+    s = np.asarray(station_s, dtype=np.float64)
+    if s.ndim != 1 or s.size < 2 or not np.all(np.diff(s) > 0):
+        raise ValueError(f"station_s must be (n >= 2,) increasing, got shape {s.shape}")
+    bounds = np.empty(s.size + 1)
+    bounds[1:-1] = 0.5 * (s[1:] + s[:-1])
+    bounds[0] = s[0] - (bounds[1] - s[0])
+    bounds[-1] = s[-1] + (s[-1] - bounds[-2])
+    edges = np.linspace(-0.5, 0.5, n_cells + 1)
+    lo = np.maximum(edges[:-1, None], bounds[None, :-1])
+    hi = np.minimum(edges[1:, None], bounds[None, 1:])
+    return np.maximum(hi - lo, 0.0) * n_cells

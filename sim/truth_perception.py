@@ -7,7 +7,8 @@ for each frame it takes the world's state at that frame's exposure (the camera's
 ``sample_for``: positions and temperatures at the scene's stations), and hands the pipeline what perfect tracking and thermal sampling would:
 
 - the track: the true centreline at the pipeline's stations, projected into the visible
-  camera (every station valid, quality 1, the true apparent width);
+  camera (every station valid, quality 1, the true apparent width: the strip's
+  ``band_width_mm`` at the centre station's scale);
 - the shape: :func:`labctl.perception.measure_shape` of that track (exact points);
 - the temperature: the true strip temperature at the stations, fresh when the thermal frame
   is new, and valid where thermal sampling can measure it: not at the stations whose centre
@@ -18,7 +19,10 @@ for each frame it takes the world's state at that frame's exposure (the camera's
   the rendered rig (:func:`labctl.pipeline.light_end_zones`).
 
 What is left out is exactly perception's error (noise, blur, partial views, registration),
-which the rendered scenes are for. Control, safety, the mask and the world are unchanged.
+which the rendered scenes are for. Control and safety are unchanged; the loop lights the
+strip station by station (:meth:`sim.world.World.set_station_light`: the light of a mask
+drawn along this perfect track), so the thermal frame's sample needs its temperatures only,
+not its shape.
 """
 
 from __future__ import annotations
@@ -47,14 +51,22 @@ class TruthPerception:
         self.stations = geometry.stations(perception.n_stations)
         th = part(perception, "thermal", ThermalConfig)
         self._clamp_reach_px = float(th.clamp_exclusion_px + th.along_half_px)
+        g = geometry
+        self._clamp_px = _clamp_pixels(calibration.thermal, tuple(g.left_clamp_mm.tolist()),
+                                       tuple(g.right_clamp_mm.tolist()))
+        n = self.stations.size
+        self._valid = np.ones(n, bool)
+        self._valid.setflags(write=False)
+        self._nan = np.full(n, np.nan)
+        self._nan.setflags(write=False)
+        self._ones = np.ones(n)
+        self._ones.setflags(write=False)
 
     def near_clamp(self, world_mm: np.ndarray) -> np.ndarray:
         """(n,) bool: the stations at world_mm (n, 2) that thermal sampling flags "clamp" (their
         centre in the calibration's thermal camera within the clamp reach of a clamp point)."""
-        g = self.geometry
-        cam = self.calibration.thermal
-        clamp_px = _clamp_pixels(cam, tuple(g.left_clamp_mm.tolist()), tuple(g.right_clamp_mm.tolist()))
-        centre = cam.world_to_pixel(world_mm)
+        clamp_px = self._clamp_px
+        centre = self.calibration.thermal.world_to_pixel(world_mm)
         d_clamp = np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
         return d_clamp < self._clamp_reach_px
 
@@ -68,27 +80,26 @@ class TruthPerception:
         world_mm = np.stack([np.interp(s, scene_s, xy[:, 0]), np.interp(s, scene_s, xy[:, 1])], 1)
         cam = self.calibration.visible
         xy_px = cam.world_to_pixel(world_mm)
-        d = np.gradient(xy_px, axis=0)
+        d = np.empty_like(xy_px)  # np.gradient along the stations: central differences, one-sided at the ends
+        d[1:-1] = xy_px[2:] - xy_px[:-2]
+        d[0] = xy_px[1] - xy_px[0]
+        d[-1] = xy_px[-1] - xy_px[-2]
         px_per_mm = float(cam.px_per_mm(world_mm[s.size // 2]))
-        half_w = np.full(s.size, 0.5 * self.geometry.width_mm * px_per_mm)
-        track = Track(s=s, xy_px=xy_px, tangent_rad=np.arctan2(d[:, 1], d[:, 0]), valid=np.ones(s.size, bool),
-                      width_px=float(2 * half_w[0]), quality=1.0, found=True, world_mm=world_mm,
-                      half_width_px=half_w)
+        width_px = self.geometry.band_width_mm * px_per_mm
+        track = Track(s=s, xy_px=xy_px, tangent_rad=np.arctan2(d[:, 1], d[:, 0]), valid=self._valid,
+                      width_px=width_px, quality=1.0, found=True, world_mm=world_mm,
+                      half_width_px=np.full(s.size, 0.5 * width_px))
         shape = measure_shape(track, self.geometry, cam, self.perception)
         fresh = thermal_state is None or thermal.counter != thermal_state.last_counter
         th = self.rig.thermal.sample_for(thermal)
-        # read as the thermal renderer reads it (positions, then temperatures): the positions
-        # resolve an interpolated sample with a shape solve now, and the world's later light
-        # falls on that solve, exactly as on the rendered rig
-        th.xy_mm
         temp = np.interp(s, scene_s, th.station_temp_c)
         n = s.size
         clamp = self.near_clamp(world_mm)  # (where the track puts the stations, as perception)
         flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)
         sample = ThermalSample(temp_c=temp, valid=~clamp, fresh=fresh,
                                stale_reason=None if fresh else "repeated-counter", registration_drift_px=0.0,
-                               drift_exceeded=False, coverage=np.ones(n), width_px=np.full(n, np.nan),
-                               background_c=np.full(n, np.nan), station_flags=flags,
+                               drift_exceeded=False, coverage=self._ones, width_px=self._nan,
+                               background_c=self._nan, station_flags=flags,
                                drift_vector_px=np.zeros(2), registration_stations=n, counter=int(thermal.counter),
                                t_device_s=float(thermal.t_device_s))
         last = sample if fresh else (thermal_state.last_fresh if thermal_state is not None else None)

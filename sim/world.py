@@ -32,6 +32,16 @@ quasi-static, and at most 50 ms older than the image; the step's start during a 
 except the first <= 0.1 s of a snap replayed from the heat steps). Measured against a world
 solving and sampling the light at every step (bench/sim.py): 1.9 mK while quasi-static.
 
+Station light (:meth:`World.set_station_light`): a scene that renders no frames can be lit
+station by station instead of by a projector image, the light given in material
+coordinates (each station's level over its share of the strip,
+:func:`sim.irradiance.station_footprints`, across the band as far as the lit half width
+reaches). That is the light a mask drawn along a perfect track puts on the strip while the
+arch is quasi-static, without its rasterisation (edges to 1/2 projector px = 0.01 mm) and
+without the mask's one-frame lag behind a moving strip during a snap. The light then does
+not depend on the shape, so the shape is solved only when something asks for it (at most
+``STATION_LIGHT_SOLVE_INTERVAL_S`` apart, which bounds the heat steps kept for it).
+
 Time is kept as a whole number of ``world.time_quantum_s`` (default 0.1 ms), so step lengths
 come from a finite set and two runs of a scene take bit-identical steps.
 
@@ -63,16 +73,18 @@ import numpy as np
 
 from labctl.errors import ConfigError
 from sim.heat import EnergyLedger, HeatModel
-from sim.irradiance import ProjectedImage, StripSampler, StripShadow, background_irradiance
+from sim.irradiance import ProjectedImage, StripSampler, StripShadow, background_irradiance, station_footprints
 from sim.optics import ProjectedStations, RigOptics
 from sim.scene import Scene, build_optics
 from sim.shape_model import ModelReport, ShapeModel
 from sim.shape_state import HermiteBasis, ShapeState
 
-__all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "LIGHT_TOLERANCE_MM",
+__all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "STATION_LIGHT_SOLVE_INTERVAL_S",
+           "LIGHT_TOLERANCE_MM",
            "SHADOW_TOLERANCE_MM", "BACKDROP_TOLERANCE_NETD"]
 
 QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
+STATION_LIGHT_SOLVE_INTERVAL_S = 1.0  # the same under station light (the light does not follow the shape), s
 LIGHT_TOLERANCE_MM = 5e-3  # the light on the cells is sampled again when one moved more than this (1/4 px)
 LIGHT_MAX_AGE_S = 0.05  # a new image's light falls on the latest solve's shape when it is at most this old
 SHADOW_TOLERANCE_MM = 0.01  # the backdrop's strip shadow is cut again when a cell moved more than this (1/2 px)
@@ -388,6 +400,7 @@ class World:
         self.quantum_s = scene.world.time_quantum_s
         self.max_steps = max(1, int(round(scene.world.max_dt_s / self.quantum_s)))
         self._solve_every = max(1, int(round(QS_SOLVE_INTERVAL_S / self.quantum_s)))
+        self._solve_every_station_light = max(1, int(round(STATION_LIGHT_SOLVE_INTERVAL_S / self.quantum_s)))
         self._tick = 0
         self.steps = 0  # heat steps
         self.solves = 0  # shape solves (quasi-static or rod steps)
@@ -395,6 +408,9 @@ class World:
         self._projected: ProjectedImage | None = None
         self._absorbed: np.ndarray | None = None  # light absorbed per cell for the image and cells now, W/m^2
         self._dark = np.zeros(h.n_cells)
+        self._station_light = None  # the station light shown (set_station_light), None when an image or dark
+        self._light_by_stations = False  # lit by stations since the last image: the light never follows the shape
+        self._footprints: tuple[np.ndarray, np.ndarray] | None = None  # (station s, station_footprints)
         self._dark.setflags(write=False)
         self.station_s = np.linspace(-0.5, 0.5, scene.shape.stations)
         try:
@@ -436,7 +452,9 @@ class World:
 
     def _step(self, n_ticks: int) -> None:
         dt = n_ticks * self.quantum_s
-        if self._projected is not None:
+        if self._station_light is not None:
+            self.heat.step(dt, self._absorbed)
+        elif self._projected is not None:
             if self._absorbed is None:
                 sampler = self._light_sampler
                 if sampler is None or sampler.centres_mm is not self._light_cells_mm:
@@ -453,7 +471,8 @@ class World:
         self._tick += n_ticks
         self.steps += 1
         self._pending.append((self._tick, n_ticks, self.heat.temp_view_c, self.heat.clamp_face_temps_c()))
-        if self._shape.dynamic or self._tick - self._solved_tick >= self._solve_every:
+        every = self._solve_every_station_light if self._light_by_stations else self._solve_every
+        if self._shape.dynamic or self._tick - self._solved_tick >= every:
             self.solve()
 
     # -- the shape -----------------------------------------------------------------------
@@ -481,7 +500,7 @@ class World:
         state = self._shape.state
         cells = self._positions_of(state, self._cell_basis)
         self._cells_mm = cells
-        if float(np.max(np.abs(cells - self._light_cells_mm))) > LIGHT_TOLERANCE_MM:
+        if self._station_light is None and float(np.max(np.abs(cells - self._light_cells_mm))) > LIGHT_TOLERANCE_MM:
             self._light_cells_mm = cells
             self._absorbed = None
         if self._waiting:
@@ -513,7 +532,10 @@ class World:
     # -- the projector's light ---------------------------------------------------------------
     @property
     def projector_level(self) -> float:
-        """Mean irradiance of the image shown, as a fraction of full power (0 when dark)."""
+        """Mean irradiance of the image shown, as a fraction of full power (0 when dark); under
+        station light, the mean over the strip's cells."""
+        if self._station_light is not None and self.light.full_power_w_m2 > 0:
+            return float(self._absorbed.mean()) / (self.absorptance * self.light.full_power_w_m2)
         if self._projected is None or self.light.full_power_w_m2 == 0:
             return 0.0
         return self._projected.mean_irradiance_w_m2 / self.light.full_power_w_m2
@@ -537,9 +559,13 @@ class World:
             projected = ProjectedImage(img, self.light)
             if projected.dark:
                 image = None
-        if (self._tick - self._solved_tick) * self.quantum_s > LIGHT_MAX_AGE_S or self._shape.dynamic:
+        if image is not None:
+            self._light_by_stations = False
+        if not self._light_by_stations and ((self._tick - self._solved_tick) * self.quantum_s > LIGHT_MAX_AGE_S
+                                            or self._shape.dynamic):
             self.solve()  # the new light falls on the shape of now (and the old light's steps are tracked first)
         self._absorbed = None
+        self._station_light = None
         if image is None:
             self._image = None
             self._projected = None
@@ -548,6 +574,40 @@ class World:
             self._projected = projected
         if self.backdrop is not None:
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._light_cells_mm)
+
+    def set_station_light(self, light) -> None:
+        """Light the strip station by station from the current time on (module docstring).
+
+        light: ``s`` (n,) increasing stations, units of L; ``level`` (n,) uint8 projector code
+        of each station (0: off), mapped to irradiance as the projector maps an image's codes
+        (:class:`sim.irradiance.ProjectorLight`); ``half_width_mm``: half the lit width across
+        the centreline (the band is covered by min(1, 2 half_width / band width)). None or
+        all levels 0: dark. Not with a modelled backdrop (it needs the image's light that
+        misses the strip): ValueError.
+        """
+        if self.backdrop is not None:
+            raise ValueError("station light: this world models the projector-heated backdrop, which needs "
+                             "the projector's image (set_projector_image)")
+        level = None if light is None else np.asarray(light.level)
+        if level is None or not level.any():
+            self.set_projector_image(None)
+            return
+        s = np.asarray(light.s, dtype=np.float64)
+        if level.shape != s.shape:
+            raise ValueError(f"station light: level {level.shape} and s {s.shape} differ in shape")
+        fp = self._footprints
+        if fp is None or fp[0].shape != s.shape or not np.array_equal(fp[0], s):
+            fp = (s.copy(), station_footprints(s, self.heat.n_cells))
+            self._footprints = fp
+        across = min(1.0, 2.0 * float(light.half_width_mm) / self.band_width_mm)
+        absorbed = fp[1] @ self.light.irradiance_w_m2(level)
+        absorbed *= self.absorptance * across
+        absorbed.setflags(write=False)
+        self._image = None
+        self._projected = None
+        self._absorbed = absorbed
+        self._station_light = light
+        self._light_by_stations = True
 
     # -- state and truth -----------------------------------------------------------------
     def _kbar_rows(self, states: list[tuple[np.ndarray, tuple[float, float]]]) -> np.ndarray:

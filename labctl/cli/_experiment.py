@@ -389,7 +389,7 @@ def default_protocol_path():
 
 
 def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px: tuple[int, int], *,
-                   ambient_c: float, perception=None, perceive=None):
+                   ambient_c: float, perception=None, perceive=None, draw_mask: bool = True):
     """The pipeline for a protocol on a rig: stations, profiles at the stations, settings."""
     from labctl.perception import PerceptionConfig
     from labctl.pipeline import Pipeline, PipelineSettings
@@ -398,7 +398,7 @@ def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px:
     stations = geometry.stations(cfg.n_stations)
     w, h = projector_size_px
     return Pipeline(protocol, profiles_at(protocol, stations), calibration, geometry, cfg, (h, w),
-                    PipelineSettings(ambient_c=ambient_c), perceive=perceive)
+                    PipelineSettings(ambient_c=ambient_c), perceive=perceive, draw_mask=draw_mask)
 
 
 def truth_perception_for(scene, sim_rig):
@@ -414,8 +414,9 @@ def truth_perception_for(scene, sim_rig):
                          "both cameras' frames or the world's truth (set render the same for both)")
     from sim.truth_perception import TruthPerception
 
-    log.info("scene %s renders no frames: the loop perceives the world's truth "
-             "(perfect tracking and thermal sampling; frames are not recorded)", scene.name)
+    log.info("scene %s renders no frames: the loop perceives the world's truth and lights the strip "
+             "station by station (perfect tracking, thermal sampling and mask; frames are not recorded)",
+             scene.name)
     return lambda cal, geo, cfg: TruthPerception(sim_rig, cal, geo, cfg)
 
 
@@ -573,8 +574,12 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
         from labctl.perception import PerceptionConfig
 
         perceive = truth_perception(calibration, geometry, perception or PerceptionConfig())
+    # on the world's truth the projector takes the lit stations (sim.world.World.set_station_light);
+    # the mask image is drawn only for the session record and the live view
+    station_light = truth_perception is not None and hasattr(rig.projector, "show_station_light")
     pipeline = build_pipeline(protocol, calibration, geometry, rig.projector.size_px, ambient_c=ambient_c,
-                              perception=perception, perceive=perceive)
+                              perception=perception, perceive=perceive,
+                              draw_mask=not station_light or out is not None or live is not None)
     snapshots = {**(snapshots or {}), "pipeline": pipeline_snapshot(pipeline),
                  "used_calibration": calibration_snapshot(calibration)}
     recorder = None
@@ -616,7 +621,7 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
             line = StatusLine(protocol.duration_s, label=protocol.name,
                               at_most=any(seg.until is not None for seg in protocol.program.segments))
         loop = Loop(rig, pipeline, sinks=sinks, status=line, stop=stop,
-                    commands=live_view.commands if live_view is not None else None)
+                    commands=live_view.commands if live_view is not None else None, station_light=station_light)
         try:
             result = loop.run()
         except BaseException:
