@@ -68,3 +68,15 @@ def test_labctl_sim_on_the_theory_only_scene_snaps_like_the_rendered_rig(tmp_pat
     # a fast ramp (0.1/L per s) lags: each snap within 25 % beyond theory's 2.357/L
     down, up = s["snaps"][0]["alpha"], s["snaps"][1]["alpha"]
     assert 2.357 * 0.9 < down < 2.357 * 1.25 and -2.357 * 1.25 < up < -2.357 * 0.9
+
+
+def test_a_high_rate_recording_on_a_scene_that_renders_no_frames_is_refused(tmp_path, capsys):
+    proto = tmp_path / "hr.yaml"
+    proto.write_text((ROOT / "bench/protocols/central70_fast.yaml").read_text().replace(
+        "recording: {frames: true}", "recording: {frames: true, high_rate_visible_fps: 9.0}"))
+    assert "high_rate_visible_fps: 9.0" in proto.read_text()
+    code = main(["sim", str(proto), "--scene", str(THEORY_ONLY), "--quiet", "--out", str(tmp_path / "s.h5")])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "recording.high_rate_visible_fps" in err and "renders no frames" in err and "hr.yaml" in err
+    assert not (tmp_path / "s.h5").exists()

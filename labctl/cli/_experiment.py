@@ -571,7 +571,16 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
         log.warning("%s", w)
     perceive = None
     if truth_perception is not None:  # a scene that renders no frames: perception from its truth
+        from labctl.errors import ConfigError
         from labctl.perception import PerceptionConfig
+
+        if out is not None and protocol.recording.high_rate_visible_fps is not None:
+            raise ConfigError(protocol.source, "recording.high_rate_visible_fps", protocol.recording.high_rate_visible_fps,
+                              "the scene renders no frames (render: false): there is no visible stream to record; "
+                              "remove the field or use a scene that renders")
+        if out is not None and protocol.recording.frames:
+            log.info("recording.frames: the scene renders no frames; the session records every tick "
+                     "(the world's truth as perceived, decisions, masks) without frames")
 
         perceive = truth_perception(calibration, geometry, perception or PerceptionConfig())
     # on the world's truth the projector takes the lit stations (sim.world.World.set_station_light);
