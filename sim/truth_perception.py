@@ -55,6 +55,9 @@ class TruthPerception:
         self._clamp_px = _clamp_pixels(calibration.thermal, tuple(g.left_clamp_mm.tolist()),
                                        tuple(g.right_clamp_mm.tolist()))
         n = self.stations.size
+        scene_s = sim_rig.world.station_s
+        #: the pipeline's stations are the scene's (the default): the world's values are taken as they are
+        self._same_stations = scene_s.shape == self.stations.shape and bool(np.array_equal(scene_s, self.stations))
         self._valid = np.ones(n, bool)
         self._valid.setflags(write=False)
         self._nan = np.full(n, np.nan)
@@ -77,7 +80,10 @@ class TruthPerception:
         scene_s = self.rig.world.station_s
         xy = self.rig.visible.sample_for(visible).xy_mm
         s = self.stations
-        world_mm = np.stack([np.interp(s, scene_s, xy[:, 0]), np.interp(s, scene_s, xy[:, 1])], 1)
+        if self._same_stations:
+            world_mm = xy
+        else:
+            world_mm = np.stack([np.interp(s, scene_s, xy[:, 0]), np.interp(s, scene_s, xy[:, 1])], 1)
         cam = self.calibration.visible
         xy_px = cam.world_to_pixel(world_mm)
         d = np.empty_like(xy_px)  # np.gradient along the stations: central differences, one-sided at the ends
@@ -92,7 +98,7 @@ class TruthPerception:
         shape = measure_shape(track, self.geometry, cam, self.perception)
         fresh = thermal_state is None or thermal.counter != thermal_state.last_counter
         th = self.rig.thermal.sample_for(thermal)
-        temp = np.interp(s, scene_s, th.station_temp_c)
+        temp = th.station_temp_c if self._same_stations else np.interp(s, scene_s, th.station_temp_c)
         n = s.size
         clamp = self.near_clamp(world_mm)  # (where the track puts the stations, as perception)
         flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)
