@@ -494,15 +494,17 @@ class World:
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
 
     def _solved(self, tick: int) -> None:
-        """The shape was built at ``tick``: the cells' positions, and the samples waiting for it."""
+        """The shape was built at ``tick``: the cells' positions (for an image's light; not
+        needed under station light), and the samples waiting for it."""
         self._solved_tick = tick
         self.solves += 1
         state = self._shape.state
-        cells = self._positions_of(state, self._cell_basis)
-        self._cells_mm = cells
-        if self._station_light is None and float(np.max(np.abs(cells - self._light_cells_mm))) > LIGHT_TOLERANCE_MM:
-            self._light_cells_mm = cells
-            self._absorbed = None
+        if not self._light_by_stations:
+            cells = self._positions_of(state, self._cell_basis)
+            self._cells_mm = cells
+            if float(np.max(np.abs(cells - self._light_cells_mm))) > LIGHT_TOLERANCE_MM:
+                self._light_cells_mm = cells
+                self._absorbed = None
         if self._waiting:
             keep = []
             for smp in self._waiting:
@@ -559,8 +561,11 @@ class World:
             projected = ProjectedImage(img, self.light)
             if projected.dark:
                 image = None
-        if image is not None:
+        if image is not None and self._light_by_stations:
+            # the cells' positions were not kept under station light: the image falls on the shape of now
             self._light_by_stations = False
+            self.solve()
+            self._cells_mm = self._light_cells_mm = self._positions_of(self._shape.state, self._cell_basis)
         if not self._light_by_stations and ((self._tick - self._solved_tick) * self.quantum_s > LIGHT_MAX_AGE_S
                                             or self._shape.dynamic):
             self.solve()  # the new light falls on the shape of now (and the old light's steps are tracked first)

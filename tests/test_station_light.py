@@ -150,3 +150,27 @@ def test_projector_flips_station_light_at_the_next_vblank():
     rig.sync()
     assert rig.projector.flip_count == 1 and rig.projector.last_image is None
     assert rig.world.projector_level > 0.0
+
+
+def test_an_image_after_station_light_falls_on_the_shape_of_now():
+    """Switching from station light to an image: the image's light is sampled on the cells'
+    positions of the current shape (not kept while lit by stations), the same light as in a
+    world lit by that image from the start at that shape."""
+    scene = load_scene(THEORY_ONLY)
+    n = 81
+    s = np.linspace(-0.5, 0.5, n)
+    lit = np.abs(s) <= 0.35
+    world = World(scene)
+    world.set_station_light(StationLight(s, np.where(lit, np.uint8(255), 0), 0.45))
+    world.advance_to(20.0)  # the arch moves under the light (kbar rises at the centre)
+    xy_now = world.positions_mm(s)
+    image = np.zeros((world.light.height_px, world.light.width_px), np.uint8)
+    draw_mask(lit, xy_now, 0.45, world.optics.projector.world_to_pixel, image, 255)
+    e0 = world.energy().absorbed_j
+    world.set_projector_image(image)
+    world.advance_to(21.0)
+    # the mask drawn along the shape of now lights the same material: the same power, to the
+    # rasterisation of its two ends (0.5 %, as against the station light above)
+    expected = world.absorptance * world.light.full_power_w_m2 * lit.sum() / (n - 1) * world.length_mm * 1e-3 \
+        * world.band_width_mm * 1e-3
+    assert world.energy().absorbed_j - e0 == pytest.approx(expected, rel=5e-3)
