@@ -80,3 +80,31 @@ def test_a_high_rate_recording_on_a_scene_that_renders_no_frames_is_refused(tmp_
     assert code != 0
     assert "recording.high_rate_visible_fps" in err and "renders no frames" in err and "hr.yaml" in err
     assert not (tmp_path / "s.h5").exists()
+
+
+def test_the_loop_lights_the_truth_scene_station_by_station_without_a_mask():
+    """Loop(station_light=True) with a pipeline that draws no mask: every tick hands the
+    projector the lit stations (no image reaches the world), and the strip heats by exactly
+    the light of the stations lit."""
+    sim_rig = SimRig(load_scene(THEORY_ONLY))
+    proto = parse_protocol(Section({"protocol": "t", "profiles": [{"name": "rect", "width": 0.7}],
+                                    "program": [{"step_to": 1.5}, {"hold": 3.0}]}, "t.yaml"))
+    geo, cal = sim_rig.scene.geometry, sim_rig.calibration
+    perceive = TruthPerception(sim_rig, cal, geo, PerceptionConfig())
+    pipe = build_pipeline(proto, cal, geo, sim_rig.projector.size_px, ambient_c=sim_rig.scene.heat.ambient_c,
+                          perceive=perceive, draw_mask=False)
+    outs = []
+
+    class Keep:
+        def tick(self, k, out, timing, visible, thermal):
+            assert out.mask is None
+            assert sim_rig.world.projector_image is None  # the world never sees an image
+            outs.append(out)
+
+    rig = Rig("sim", sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
+    result = Loop(rig, pipe, sinks=(Keep(),), station_light=True).run()
+    assert result.exit_status == "completed"
+    assert any(o.lit.any() for o in outs) and sim_rig.projector.flip_count > 0
+    assert sim_rig.projector.last_image is None and sim_rig.world.energy().absorbed_j > 0.0
+    light = pipe.station_light(outs[-1])
+    assert np.array_equal(light.level > 0, outs[-1].lit) and np.all(light.level[outs[-1].lit] == pipe.levels[outs[-1].lit])
