@@ -9,7 +9,8 @@ reports the realtime factor (simulated s per wall s) and the process CPU per tic
 (``time.process_time``: steadier than wall time on a shared machine), medians of the
 repeats, with a per-stage CPU breakdown of one tick: the world (heat steps, shape solves,
 the light on the strip), truth perception, the rest of the pipeline (reconstruct, decide),
-the projector mask, the projector call and the loop's own bookkeeping (status, sinks,
+the projector mask, the projector call (and the station light handed to it instead of the
+mask, sim.world.World.set_station_light) and the loop's own bookkeeping (status, sinks,
 clock). The stages are timed by wrapping the methods in ``time.process_time`` counters (one
 counter per call: a few microseconds each, included in the stage they wrap).
 """
@@ -79,8 +80,8 @@ def run_once(scene_path: Path, protocol_path: Path | None, stages: bool):
         for cam in (sim_rig.visible, sim_rig.thermal):
             counters.wrap(cam, "latest", "acquire")
         counters.wrap(sim_rig.projector, "show", "projector")
-        if hasattr(sim_rig.projector, "show_stations"):
-            counters.wrap(sim_rig.projector, "show_stations", "projector")
+        if hasattr(sim_rig.projector, "show_station_light"):
+            counters.wrap(sim_rig.projector, "show_station_light", "projector")
         orig_build = X.build_pipeline
 
         def build(*a, **k):
@@ -89,6 +90,8 @@ def run_once(scene_path: Path, protocol_path: Path | None, stages: bool):
             if p.perceive is not None:
                 counters.wrap(p, "perceive", "truth perception")
             counters.wrap(p._canvas, "draw", "mask")
+            if hasattr(p, "station_light"):
+                counters.wrap(p, "station_light", "projector")
             return p
 
         X.build_pipeline = build
