@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import socket
@@ -54,6 +55,7 @@ program:
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 VIEWERS = 3
+THREADS = False  # --threads
 
 
 def viewer_launcher(cpus: str | None) -> Path:
@@ -85,6 +87,9 @@ class TreeCPU:
         self.last: dict[int, tuple[str, float]] = {}
         self.first: dict[int, float] = {}  # CPU already spent when sampling began (start-up)
         self.roots: dict[int, str] = {}
+        self.thread_last: dict[tuple, float] = {}
+        self.thread_first: dict[tuple, float] = {}
+        self.started_threads = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -92,19 +97,26 @@ class TreeCPU:
 
     def start(self):
         self.started = True
+        self.t0 = time.monotonic()
         self._sample()
         self.first = {pid: cpu for pid, (_, cpu) in self.last.items()}
+        self.started_threads = True
         self._thread.start()
         return self
 
     def stop(self) -> dict[str, float]:
+        """CPU s per s of the sampled period, by label; "viewers" is the sum of "viewers:*"."""
         self._sample()
+        wall_s = time.monotonic() - self.t0
         self._stop.set()
         self._thread.join()
         out: dict[str, float] = {}
         for pid, (label, cpu) in self.last.items():
             out[label] = out.get(label, 0.0) + cpu - self.first.get(pid, 0.0)
-        return out
+            if label.startswith("viewers:"):
+                out["viewers"] = out.get("viewers", 0.0) + cpu - self.first.get(pid, 0.0)
+        self.wall_s = wall_s
+        return {k: v / wall_s for k, v in out.items()}
 
     def _run(self):
         while not self._stop.wait(1.0):
@@ -130,7 +142,49 @@ class TreeCPU:
                 label = self.roots.get(p)
                 p = parent.get(p, 0)
             if label is not None:
+                if label == "viewers":
+                    label = "viewers:" + process_kind(pid)
+                    if self.threads:
+                        self._sample_threads(pid, label[8:])
                 self.last[pid] = (label, cpu[pid])
+
+    threads = False  # also sample the viewers' threads (``thread_cpu``: "kind/thread name" -> CPU s)
+
+    def _sample_threads(self, pid: int, kind: str) -> None:
+        try:
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            return
+        for tid in tids:
+            try:
+                stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+            except OSError:
+                continue
+            name = stat[stat.index("(") + 1:stat.rindex(")")]
+            f = stat[stat.rindex(")") + 2:].split()
+            key = (int(tid), f"{kind}/{name.rstrip('0123456789')}")
+            self.thread_last[key] = (int(f[11]) + int(f[12])) / CLK_TCK
+            self.thread_first.setdefault(key, self.thread_last[key] if not self.started_threads else 0.0)
+
+    def thread_cpu(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for (tid, key), cpu in self.thread_last.items():
+            out[key] = out.get(key, 0.0) + cpu - self.thread_first.get((tid, key), 0.0)
+        return out
+
+
+def process_kind(pid: int) -> str:
+    """A viewer process's kind: chromium's ``--type`` (renderer, gpu-process, utility, ...),
+    "browser" for chromium's main process, else "driver" (Playwright's node, HTTP clients)."""
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()  # chromium rewrites its title
+    except OSError:
+        return "gone"
+    kinds = [a[7:].decode() for a in argv if a.startswith(b"--type=")]
+    if kinds:
+        return kinds[0]
+    exe = Path(argv[0].decode(errors="replace")).name if argv and argv[0] else ""
+    return "browser" if "chrom" in exe else "driver"
 
 
 def http_viewer(base: str, stop: threading.Event) -> None:
@@ -153,17 +207,20 @@ def http_viewer(base: str, stop: threading.Event) -> None:
         stop.wait(0.1)
 
 
-def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot: Path | None) -> dict:
+def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot: Path | None,
+        viewers: int = VIEWERS) -> dict:
     port = free_port()
     cmd = [python, "-m", "labctl", "sim", str(protocol), "--realtime", "--quiet", "--summary-json", str(out)]
     if mode != "none":
         cmd += ["--live", f"127.0.0.1:{port}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     cpu = TreeCPU()
+    cpu.threads = THREADS
     # below the sim: its server process; anything else below this script: the viewers (the
     # HTTP clients, or Playwright's driver and chromium)
     cpu.roots.update({proc.pid: "server", os.getpid(): "viewers"})
     browser = pw = None
+    pages, drawn = [], 0
     stop = threading.Event()
     clients = []
     try:
@@ -171,12 +228,13 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
             while "live view:" not in (line := proc.stdout.readline()):
                 if not line and proc.poll() is not None:
                     raise RuntimeError("labctl sim ended before the live view started")
-        cpu.start()
+        if mode != "browsers":
+            cpu.start()
         if mode == "http":
             script = ("import sys, threading; sys.path.insert(0, %r); import live as b; s = threading.Event(); "
                       "ts = [threading.Thread(target=b.http_viewer, args=(%r, s)) for _ in range(%d)]; "
                       "[t.start() for t in ts]; sys.stdin.read(); s.set()"
-                      % (str(Path(__file__).parent), f"http://127.0.0.1:{port}", VIEWERS))
+                      % (str(Path(__file__).parent), f"http://127.0.0.1:{port}", viewers))
             viewer = subprocess.Popen(["nice", "-n", "19", sys.executable, "-c", script], stdin=subprocess.PIPE)
             clients.append(viewer)
         elif mode == "browsers":
@@ -185,26 +243,37 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
             pw = sync_playwright().start()
             browser = pw.chromium.launch(executable_path=str(launcher), headless=True, args=[
                 "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"])
-            pages = [browser.new_page() for _ in range(VIEWERS)]
+            pages = [browser.new_page() for _ in range(viewers)]
             for page in pages:
                 page.goto(f"http://127.0.0.1:{port}/")
+            for page in pages:  # sampled from the first drawn tick on: the pages' steady cost
+                page.wait_for_function("Number(document.body.dataset.images || 0) >= 1", timeout=120_000)
+            cpu.start()
+            drawn0 = [int(p.evaluate("Number(document.body.dataset.images || 0)")) for p in pages]
             if shot is not None:
                 time.sleep(float(os.environ.get("BENCH_SHOT_AFTER_S", "30")))
                 pages[0].screenshot(path=str(shot), full_page=True)
         proc.wait()
+        if pages:  # the frames each page drew while sampled: CPU per drawn tick does not depend on starving
+            drawn = sum(int(p.evaluate("Number(document.body.dataset.images || 0)")) - d for p, d in zip(pages, drawn0))
     finally:
         stop.set()
         for c in clients:
             c.stdin.close()
             c.wait(10)
         shares = cpu.stop() if cpu.started else {}
+        threads = {k: v / cpu.wall_s for k, v in cpu.thread_cpu().items()} if cpu.started else {}
         if browser is not None:
             browser.close()
             pw.stop()
         if proc.poll() is None:
             proc.kill()
     summary = json.loads(out.read_text())
-    summary["cpu_share"] = {k: v / summary["wall_s"] for k, v in shares.items()}  # CPU s per s of the run (after start-up)
+    summary["cpu_share"] = shares  # CPU s per s of the sampled period (after start-up)
+    summary["thread_share"] = threads
+    if drawn:
+        summary["draws_per_s"] = drawn / cpu.wall_s  # all pages together
+        summary["viewers_ms_per_draw"] = 1e3 * shares.get("viewers", 0.0) / summary["draws_per_s"]
     return summary
 
 
@@ -275,6 +344,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--modes", default="none,browsers", help="comma-separated: none, live0, http, browsers")
     ap.add_argument("--browser-cpus", default=None, help="taskset CPU list for the browsers (default: any)")
+    ap.add_argument("--viewers", type=int, default=VIEWERS, help="pages (or HTTP clients) of a viewing run")
+    ap.add_argument("--threads", action="store_true", help="print the viewers' busiest threads too")
     ap.add_argument("--compare", default=None, help="another interpreter whose labctl runs alternately")
     ap.add_argument("--screenshot", default=None, help="save one page's screenshot here (a browsers run)")
     ap.add_argument("--handoff", action="store_true", help="the loop process's CPU per tick for the view")
@@ -291,6 +362,8 @@ def main() -> None:
                                          cwd=tempfile.gettempdir())
                     print(res.stdout.strip().splitlines()[-1] if res.returncode == 0 else res.stderr[-500:], flush=True)
         return
+    global THREADS
+    THREADS = args.threads
     launcher = viewer_launcher(args.browser_cpus)
     tmp = Path(tempfile.mkdtemp(prefix="labctl-bench-live-"))
     proto = tmp / "p.yaml"
@@ -303,7 +376,7 @@ def main() -> None:
         for mode in modes:
             for label, python in pythons.items():
                 s = run(python, proto, mode, tmp / f"s_{label}_{mode}_{r}.json", launcher,
-                        shot if (mode == "browsers" and label == "this" and r == 0) else None)
+                        shot if (mode == "browsers" and label == "this" and r == 0) else None, args.viewers)
                 rows.setdefault((label, mode), []).append(s)
                 print(f"  {label} {mode} run {r}: median {s['tick_compute_ms']['median']:.3f} ms, "
                       f"loop CPU/period {s['cpu_per_tick_over_period']:.4f}, {os.getloadavg()[0]:.1f} load",
@@ -323,6 +396,31 @@ def main() -> None:
               f"{each(lambda s: s['tick_compute_ms']['p99'], '.2f')} | "
               f"{each(lambda s: s['cpu_per_tick_over_period'], '.4f')} | {each(lambda s: s['late_ticks'], 'd')} | "
               f"{share('server')} | {share('viewers')} | {runs[0]['ticks']} |")
+    kinds = sorted({k for runs in rows.values() for s in runs for k in s["cpu_share"] if k.startswith("viewers:")})
+    if kinds:
+        print(f"\nThe viewers' CPU (% of one core) per page ({args.viewers} pages), by process, and the server's per page:")
+        print("| labctl | mode | " + " | ".join(k.split(":", 1)[1] for k in kinds)
+              + " | all, per page | server per page | ticks drawn per s per page | viewers' CPU ms per drawn tick |")
+        print("|---|---|" + "---|" * (len(kinds) + 4))
+        for (label, mode), runs in rows.items():
+            if mode == "none":
+                continue
+            def pct(key):
+                return ", ".join(f"{100 * s['cpu_share'].get(key, 0.0) / args.viewers:.1f}" for s in runs)
+            draws = ", ".join(f"{s.get('draws_per_s', 0.0) / args.viewers:.2f}" for s in runs)
+            per = ", ".join(f"{s.get('viewers_ms_per_draw', math.nan):.1f}" for s in runs)
+            print(f"| {label} | {mode} | " + " | ".join(pct(k) for k in kinds)
+                  + f" | {pct('viewers')} | {pct('server')} | {draws} | {per} |")
+    if args.threads:
+        for (label, mode), runs in rows.items():
+            total: dict[str, float] = {}
+            for s in runs:
+                for k, v in s["thread_share"].items():
+                    total[k] = total.get(k, 0.0) + v / len(runs)
+            top = sorted(total.items(), key=lambda kv: -kv[1])[:12]
+            if top:
+                print(f"\n{label} {mode}: the viewers' busiest threads, % of one core per page: "
+                      + ", ".join(f"{k} {100 * v / args.viewers:.1f}" for k, v in top))
     print()
     for label in pythons:
         base = rows.get((label, modes[0]))

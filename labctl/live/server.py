@@ -7,6 +7,8 @@
     GET  /api/tick/latest      the newest tick's per-station arrays (``/api/tick/K`` for a recorded one)
     GET  /api/history?since=K  (t_s, alpha, alpha measured, centre height) rows from tick K on
     GET  /api/frame/visible.png?tick=K, /api/frame/thermal.png?tick=K
+    GET  /api/view?after=K&since=H[&tick=T]
+                               the page's one request a tick (see :func:`view_parts`)
     POST /api/control/{pause,resume,stop}
 
 Access: on a loopback address every request is served; on any other address each request
@@ -18,11 +20,13 @@ commands through :class:`labctl.loop.OperatorCommands`.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import hmac
 import json
 import ipaddress
 import secrets
+import struct
 import threading
 import time
 from importlib import resources
@@ -33,6 +37,10 @@ import numpy as np
 from labctl.errors import UsageError
 
 STATIC = ("index.html", "app.js", "style.css")
+#: /api/view waits at most this long for a tick newer than the page's (then answers the status alone)
+VIEW_WAIT_S = 1.0
+#: the visible frame of /api/view: JPEG of this quality (a grey 480 x 270 frame: ~10 kB, 0.3 ms)
+VIEW_JPEG_QUALITY = 85
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8", ".css": "text/css"}
 
 
@@ -85,19 +93,28 @@ def build_app(source, token: str | None):
     encoded = _PerTick()
     from starlette.applications import Starlette
     from starlette.middleware import Middleware
-    from starlette.middleware.base import BaseHTTPMiddleware
     from starlette.requests import Request
     from starlette.responses import JSONResponse, Response
     from starlette.routing import Route
 
-    class TokenCheck(BaseHTTPMiddleware):
-        async def dispatch(self, request: Request, call_next):
-            if token is not None:
-                given = request.query_params.get("token") or request.headers.get("x-labctl-token") or ""
-                if not hmac.compare_digest(given.encode(), token.encode()):
-                    return JSONResponse({"error": "a token is required on this address"}, status_code=403)
-            source.touch()
-            return await call_next(request)
+    class TokenCheck:
+        """Every request: the token (if the bind needs one), then tell the source a viewer asked.
+        Plain ASGI (Starlette's BaseHTTPMiddleware costs a task group per request)."""
+
+        def __init__(self, app):
+            self.app = app
+
+        async def __call__(self, scope, receive, send):
+            if scope["type"] == "http":
+                if token is not None:
+                    request = Request(scope)
+                    given = request.query_params.get("token") or request.headers.get("x-labctl-token") or ""
+                    if not hmac.compare_digest(given.encode(), token.encode()):
+                        refused = JSONResponse({"error": "a token is required on this address"}, status_code=403)
+                        await refused(scope, receive, send)
+                        return
+                source.touch()
+            await self.app(scope, receive, send)
 
     def static(name: str):
         data = resources.files("labctl.live").joinpath("static", name).read_bytes()
@@ -171,6 +188,29 @@ def build_app(source, token: str | None):
             return JSONResponse({"error": f"no {which} frame in this tick"}, status_code=404)
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
+    async def page_view(request: Request):
+        try:
+            after = int(request.query_params.get("after", "-1"))
+            since = max(0, int(request.query_params.get("since", "0")))
+            want = tick_of(request)
+        except (ValueError, _BadRequest) as exc:
+            return JSONResponse({"error": f"after, since and tick must be integers: {exc}"}, status_code=400)
+        if want is None:  # the newest tick: wait for one newer than the page's, a few ticks at most
+            t0 = time.monotonic()
+            while not source.finished and time.monotonic() - t0 < VIEW_WAIT_S:
+                newest = source.latest()
+                if newest is not None and newest.tick > after:
+                    break
+                await asyncio.sleep(0.02)
+                source.touch()  # the server process: takes the loop's new view, asks for the next
+        view = source.tick_at(want)
+        status = source_status(source)
+        status["history"] = {"since": since, "rows": _rows(source.history(since))}
+        parts = [json.dumps(status, allow_nan=False).encode()]
+        if view is not None and view.tick != after:
+            parts += encoded.get(view, "view", lambda: view_parts(source, view))
+        return Response(_framed(parts), media_type="application/octet-stream", headers={"Cache-Control": "no-store"})
+
     async def control(request: Request):
         name = request.path_params["name"]
         if name not in ("pause", "resume", "stop"):
@@ -184,7 +224,7 @@ def build_app(source, token: str | None):
     routes = [Route(f"/{'' if n == 'index.html' else n}", static(n)) for n in STATIC]
     routes += [
         Route("/api/info", info), Route("/api/status", status), Route("/api/history", history),
-        Route("/api/tick/{tick}", tick), Route("/api/frame/{which:str}.png", frame),
+        Route("/api/tick/{tick}", tick), Route("/api/frame/{which:str}.png", frame), Route("/api/view", page_view),
         Route("/api/control/{name:str}", control, methods=["POST"]),
     ]
     return Starlette(routes=routes, middleware=[Middleware(TokenCheck)])
@@ -245,6 +285,24 @@ def encode_frame(view, which: str) -> bytes | None:
         return None
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     return buf.tobytes() if ok else None
+
+
+def view_parts(source, view) -> list[bytes]:
+    """What /api/view adds after the status for a tick the page has not drawn: the tick's
+    JSON (as /api/tick/K), its visible frame as JPEG and its thermal frame as PNG (each b""
+    if the tick has none). Made once a tick, whatever the number of pages."""
+    tick_json = json.dumps(view.as_json(thermal_stations(source, view)), allow_nan=False).encode()
+    visible = b""
+    if view.visible is not None:
+        ok, buf = cv2.imencode(".jpg", view.visible, [cv2.IMWRITE_JPEG_QUALITY, VIEW_JPEG_QUALITY])
+        visible = buf.tobytes() if ok else b""
+    return [tick_json, visible, encode_frame(view, "thermal") or b""]
+
+
+def _framed(parts: list[bytes]) -> bytes:
+    """The body of /api/view: each part as a little-endian uint32 length, then its bytes
+    (status JSON, then, for a new tick, tick JSON, visible JPEG, thermal PNG)."""
+    return b"".join(struct.pack("<I", len(p)) + p for p in parts)
 
 
 def _rows(a: np.ndarray) -> list:

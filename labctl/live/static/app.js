@@ -233,44 +233,83 @@ function setHTML(el, html) { if (shown.get(el) !== html) { el.innerHTML = html; 
 const fmtn = (v, d) => v === null || v === undefined ? "–" : v.toFixed(d ?? 3);
 
 // -- the update cycle ---------------------------------------------------------------------
-// One cycle at a time (a slow browser drops ticks, it never queues requests): the status
-// with the new history rows; then, only for a tick not drawn yet, its arrays and its two
-// frames, and everything is redrawn once. A cycle with no new tick draws nothing.
-let shownStatus = "";
+// One request a tick (/api/view), one at a time: the server answers when the loop has a tick
+// newer than the one drawn, with the status, the new history rows and, for that tick, its
+// arrays and its two frames in one body. A slow browser asks less often (it drops ticks,
+// never queues them); a hidden tab asks nothing. The frames are decoded off the main thread
+// (createImageBitmap) and everything is drawn once, in the next animation frame.
+function parts(buf) {
+  const out = [], view = new DataView(buf);
+  for (let at = 0; at + 4 <= buf.byteLength;) {
+    const n = view.getUint32(at, true);
+    out.push(new Uint8Array(buf, at + 4, n)); at += 4 + n;
+  }
+  return out;
+}
+const text = new TextDecoder();
+const json = (bytes) => JSON.parse(text.decode(bytes));
+const bitmap = (bytes, type) => bytes && bytes.length ? createImageBitmap(new Blob([bytes], {type})).catch(() => null) : null;
+const nextFrame = () => new Promise((resolve) => requestAnimationFrame(resolve));
+const pause = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
+
+let shownStatus = "", runEnded = false;
+async function cycle() {
+  let path = `/api/view?after=${drawn.tick}&since=${history.length}`;
+  if (info.mode === "recorded") {
+    const slider = $("slider");
+    path += `&tick=${slider.value}`;
+  }
+  const r = await fetch(q(path), {cache: "no-store"});
+  if (!r.ok) throw new Error("/api/view: " + r.status);
+  const [stBytes, tickBytes, visBytes, thBytes] = parts(await r.arrayBuffer());
+  const st = json(stBytes);
+  runEnded = st.finished;
+  for (const row of st.history.rows) history.push(row);
+  if (info.mode === "recorded") {
+    const slider = $("slider");
+    slider.max = Math.max(0, st.n_ticks - 1);
+    if (follow) slider.value = slider.max;
+  }
+  let t = drawn.view, fresh = false, vis = null, th = null;
+  if (tickBytes && tickBytes.length) {
+    t = json(tickBytes);
+    [vis, th] = await Promise.all([bitmap(visBytes, "image/jpeg"), bitmap(thBytes, "image/png")]);
+    fresh = true;
+  }
+  const key = JSON.stringify([st.tick, st.paused, st.finished, st.exit_status, st.late_ticks, st.transitions, t && t.tick]);
+  if (!fresh && !st.history.rows.length && key === shownStatus) return false;
+  await nextFrame();
+  if (fresh) {
+    drawVisible(vis, t); drawThermal(th, t);
+    if (vis) vis.close();
+    if (th) th.close();
+    const s = info.stations_s;
+    profilePlot("temp", s, t.stations.temp_c, t.stations.temp_valid, t.stations.target_temp_c, "T (C)");
+    profilePlot("kbar", s, t.stations.kbar_per_L, t.stations.kbar_valid, t.stations.target_kbar_per_L, "kbar (1/L)");
+    drawn.view = t; drawn.tick = t.tick; drawn.images += (vis ? 1 : 0);
+    document.body.dataset.drawnTick = t.tick;
+    document.body.dataset.images = drawn.images;
+  }
+  if (fresh || st.history.rows.length) hysteresisPlot(t);
+  if (fresh || key !== shownStatus) { showStatus(st, t); shownStatus = key; }
+  return fresh;
+}
+
 async function update() {
-  try {
-    const st = await getJSON(`/api/status?since=${history.length}`);
-    let want = "latest";
-    if (info.mode === "recorded") {
-      const slider = $("slider");
-      slider.max = Math.max(0, st.n_ticks - 1);
-      if (follow) slider.value = slider.max;
-      want = slider.value;
+  for (;;) {
+    if (document.hidden) {  // nothing is asked or drawn for a tab nobody sees
+      await new Promise((resolve) => document.addEventListener("visibilitychange", resolve, {once: true}));
+      continue;
     }
-    for (const row of st.history.rows) history.push(row);
-    const wanted = want === "latest" ? st.tick : Number(want);
-    let t = drawn.view, fresh = false;
-    if (st.tick !== null && wanted !== drawn.tick) {   // only a new tick is fetched and drawn
-      t = await getJSON(`/api/tick/${want}`);
-      const [vis, th] = await Promise.all([
-        t.frames.visible ? loadImage(`/api/frame/visible.png?tick=${t.tick}`).catch(() => null) : null,
-        t.frames.thermal ? loadImage(`/api/frame/thermal.png?tick=${t.tick}`).catch(() => null) : null]);
-      drawVisible(vis, t); drawThermal(th, t);
-      const s = info.stations_s;
-      profilePlot("temp", s, t.stations.temp_c, t.stations.temp_valid, t.stations.target_temp_c, "T (C)");
-      profilePlot("kbar", s, t.stations.kbar_per_L, t.stations.kbar_valid, t.stations.target_kbar_per_L, "kbar (1/L)");
-      drawn.view = t; drawn.tick = t.tick; drawn.images += (vis ? 1 : 0);
-      document.body.dataset.drawnTick = t.tick;
-      document.body.dataset.images = drawn.images;
-      fresh = true;
+    let fresh = false;
+    try {
+      fresh = await cycle();
+    } catch (e) {
+      $("control-reply").textContent = "view: " + e.message;
+      await pause(1000);
     }
-    if (fresh || st.history.rows.length) hysteresisPlot(t);
-    const key = JSON.stringify([st.tick, st.paused, st.finished, st.exit_status, st.late_ticks, st.transitions, t && t.tick]);
-    if (fresh || key !== shownStatus) { showStatus(st, t); shownStatus = key; }
-  } catch (e) {
-    $("control-reply").textContent = "view: " + e.message;
-  } finally {
-    setTimeout(update, 100);
+    // live: the server paced the request to the loop; a recorded or ended view asks again soon
+    if (!fresh && (info.mode === "recorded" || drawn.view === null || runEnded)) await pause(100);
   }
 }
 
