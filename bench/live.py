@@ -187,6 +187,14 @@ def process_kind(pid: int) -> str:
     return "browser" if "chrom" in exe else "driver"
 
 
+def main_thread(cdp) -> dict[str, float]:
+    """A page's renderer main thread so far (s): all its tasks, and of them script, style,
+    layout (Chromium's Performance.getMetrics)."""
+    m = {x["name"]: x["value"] for x in cdp.send("Performance.getMetrics")["metrics"]}
+    return {"task": m["TaskDuration"], "script": m["ScriptDuration"], "style": m["RecalcStyleDuration"],
+            "layout": m["LayoutDuration"]}
+
+
 def http_viewer(base: str, stop: threading.Event) -> None:
     """What the page asks for: the status every 100 ms; a new tick's arrays and frames."""
     seen, since = None, 0
@@ -220,7 +228,7 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
     # HTTP clients, or Playwright's driver and chromium)
     cpu.roots.update({proc.pid: "server", os.getpid(): "viewers"})
     browser = pw = None
-    pages, drawn = [], 0
+    pages, drawn, main = [], 0, {}
     stop = threading.Event()
     clients = []
     try:
@@ -250,12 +258,17 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
                 page.wait_for_function("Number(document.body.dataset.images || 0) >= 1", timeout=120_000)
             cpu.start()
             drawn0 = [int(p.evaluate("Number(document.body.dataset.images || 0)")) for p in pages]
+            cdps = [p.context.new_cdp_session(p) for p in pages]
+            for c in cdps:
+                c.send("Performance.enable")
+            main0 = [main_thread(c) for c in cdps]
             if shot is not None:
                 time.sleep(float(os.environ.get("BENCH_SHOT_AFTER_S", "30")))
                 pages[0].screenshot(path=str(shot), full_page=True)
         proc.wait()
         if pages:  # the frames each page drew while sampled: CPU per drawn tick does not depend on starving
             drawn = sum(int(p.evaluate("Number(document.body.dataset.images || 0)")) - d for p, d in zip(pages, drawn0))
+            main = {k: sum(main_thread(c)[k] - m0[k] for c, m0 in zip(cdps, main0)) for k in main0[0]}
     finally:
         stop.set()
         for c in clients:
@@ -274,6 +287,7 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
     if drawn:
         summary["draws_per_s"] = drawn / cpu.wall_s  # all pages together
         summary["viewers_ms_per_draw"] = 1e3 * shares.get("viewers", 0.0) / summary["draws_per_s"]
+        summary["main_thread_ms_per_draw"] = {k: 1e3 * v / drawn for k, v in main.items()}
     return summary
 
 
@@ -411,6 +425,11 @@ def main() -> None:
             per = ", ".join(f"{s.get('viewers_ms_per_draw', math.nan):.1f}" for s in runs)
             print(f"| {label} | {mode} | " + " | ".join(pct(k) for k in kinds)
                   + f" | {pct('viewers')} | {pct('server')} | {draws} | {per} |")
+    for (label, mode), runs in rows.items():
+        per = [s["main_thread_ms_per_draw"] for s in runs if s.get("main_thread_ms_per_draw")]
+        if per:
+            print(f"{label} {mode}: a page's main thread per drawn tick (ms): "
+                  + "; ".join(", ".join(f"{k} {v:.2f}" for k, v in m.items()) for m in per))
     if args.threads:
         for (label, mode), runs in rows.items():
             total: dict[str, float] = {}

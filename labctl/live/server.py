@@ -39,8 +39,8 @@ from labctl.errors import UsageError
 STATIC = ("index.html", "app.js", "style.css")
 #: /api/view waits at most this long for a tick newer than the page's (then answers the status alone)
 VIEW_WAIT_S = 1.0
-#: the visible frame of /api/view: JPEG of this quality (a grey 480 x 270 frame: ~10 kB, 0.3 ms)
-VIEW_JPEG_QUALITY = 85
+#: the frames of /api/view: JPEG of this quality (a grey 480 x 270 frame: ~11 kB in 0.2 ms)
+VIEW_JPEG_QUALITY = 88
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8", ".css": "text/css"}
 
 
@@ -267,20 +267,23 @@ def thermal_stations(source, view) -> np.ndarray | None:
     return out
 
 
-def encode_frame(view, which: str) -> bytes | None:
-    """The tick's visible (grey) or thermal (colour-mapped, 5-95 % range) frame as PNG."""
+def frame_image(view, which: str) -> np.ndarray | None:
+    """The tick's visible frame (grey, downscaled) or its thermal frame colour-mapped over
+    its 1-99.5 % range (BGR uint8), or None if the tick has none."""
     if which == "visible":
-        img = view.visible
-    elif which == "thermal":
-        if view.thermal is None:
-            return None
-        t = np.asarray(view.thermal, dtype=np.float32)
-        finite = t[np.isfinite(t)]
-        lo, hi = (np.percentile(finite, [1, 99.5]) if finite.size else (0.0, 1.0))
-        scaled = np.clip((np.nan_to_num(t, nan=lo) - lo) / max(hi - lo, 1e-6), 0, 1)
-        img = cv2.applyColorMap((255 * scaled).astype(np.uint8), cv2.COLORMAP_INFERNO)
-    else:
+        return view.visible
+    if which != "thermal" or view.thermal is None:
         return None
+    t = np.asarray(view.thermal, dtype=np.float32)
+    finite = t[np.isfinite(t)]
+    lo, hi = (np.percentile(finite, [1, 99.5]) if finite.size else (0.0, 1.0))
+    scaled = np.clip((np.nan_to_num(t, nan=lo) - lo) / max(hi - lo, 1e-6), 0, 1)
+    return cv2.applyColorMap((255 * scaled).astype(np.uint8), cv2.COLORMAP_INFERNO)
+
+
+def encode_frame(view, which: str) -> bytes | None:
+    """The tick's visible or thermal frame (:func:`frame_image`) as PNG (lossless: scripts)."""
+    img = frame_image(view, which)
     if img is None:
         return None
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
@@ -289,19 +292,21 @@ def encode_frame(view, which: str) -> bytes | None:
 
 def view_parts(source, view) -> list[bytes]:
     """What /api/view adds after the status for a tick the page has not drawn: the tick's
-    JSON (as /api/tick/K), its visible frame as JPEG and its thermal frame as PNG (each b""
-    if the tick has none). Made once a tick, whatever the number of pages."""
+    JSON (as /api/tick/K), then its visible and thermal frames as JPEG (each b"" if the tick
+    has none; JPEG: a tenth of the bytes of PNG on a noisy camera frame, ten times faster to
+    make). Made once a tick, whatever the number of pages."""
     tick_json = json.dumps(view.as_json(thermal_stations(source, view)), allow_nan=False).encode()
-    visible = b""
-    if view.visible is not None:
-        ok, buf = cv2.imencode(".jpg", view.visible, [cv2.IMWRITE_JPEG_QUALITY, VIEW_JPEG_QUALITY])
-        visible = buf.tobytes() if ok else b""
-    return [tick_json, visible, encode_frame(view, "thermal") or b""]
+    frames = []
+    for which in ("visible", "thermal"):
+        img = frame_image(view, which)
+        ok, buf = (False, None) if img is None else cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, VIEW_JPEG_QUALITY])
+        frames.append(buf.tobytes() if ok else b"")
+    return [tick_json, *frames]
 
 
 def _framed(parts: list[bytes]) -> bytes:
     """The body of /api/view: each part as a little-endian uint32 length, then its bytes
-    (status JSON, then, for a new tick, tick JSON, visible JPEG, thermal PNG)."""
+    (status JSON, then, for a new tick, tick JSON, visible JPEG, thermal JPEG)."""
     return b"".join(struct.pack("<I", len(p)) + p for p in parts)
 
 

@@ -53,7 +53,7 @@ function ticks(r) {
   const s = span / step > 20 ? step * 5 : span / step > 8 ? step * 2 : step;
   const values = [];
   for (let v = Math.ceil(r[0] / s) * s; v <= r[1] + 1e-12; v += s) values.push(v);
-  return {values, decimals: Math.max(0, -Math.floor(Math.log10(s) + 1e-9))};
+  return {values, step: s, decimals: Math.max(0, -Math.floor(Math.log10(s) + 1e-9))};
 }
 
 function range(values, pad) {
@@ -76,23 +76,46 @@ function line(ctx, xs, ys, X, Y, colour, width) {
   ctx.stroke();
 }
 
+// A range snapped outward to its axis ticks: it changes only when the data cross a tick,
+// so the axes (text is the dear part of a canvas) are redrawn rarely.
+function snapped(values) {
+  const r = range(values), s = ticks(r).step;
+  return [Math.floor(r[0] / s) * s, Math.ceil(r[1] / s) * s];
+}
+
+// T(S) or kbar(S): the axes, the keep-out and the legend on an offscreen canvas, made again
+// only when the range changes; each tick draws that and the two lines.
+const profileBase = {};
 function profilePlot(id, s, measured, valid, target, label) {
   const c = $(id), ctx = c.getContext("2d");
-  const yr = range(measured.concat(target));
-  const {X, Y, m} = axes(ctx, c.width, c.height, [-0.5, 0.5], yr, "s (material arc length / L)", label);
-  // the clamp keep-out, shaded
-  ctx.fillStyle = "rgba(120,120,120,0.15)";
-  for (let i = 0; i < s.length; i++) {
-    if (!info.allowed[i]) ctx.fillRect(X(s[i]) - 1, m.t, 2.5, c.height - m.t - m.b);
+  const yr = snapped(measured.map((v, i) => valid[i] ? v : null).concat(target));
+  let base = profileBase[id];
+  if (!base || base.yr[0] !== yr[0] || base.yr[1] !== yr[1]) {
+    const canvas = (base && base.canvas) || document.createElement("canvas");
+    canvas.width = c.width; canvas.height = c.height;
+    const b = canvas.getContext("2d");
+    const {X, Y, m} = axes(b, c.width, c.height, [-0.5, 0.5], yr, "s (material arc length / L)", label);
+    b.fillStyle = "rgba(120,120,120,0.15)";   // the clamp keep-out, shaded
+    for (let i = 0; i < s.length; i++) {
+      if (!info.allowed[i]) b.fillRect(X(s[i]) - 1, m.t, 2.5, c.height - m.t - m.b);
+    }
+    b.fillStyle = "#2a7"; b.fillText("target", c.width - 100, 20);
+    b.fillStyle = "#c52"; b.fillText("measured", c.width - 55, 20);
+    base = profileBase[id] = {canvas, yr, X, Y, m};
   }
+  const {X, Y, m} = base;
+  ctx.clearRect(0, 0, c.width, c.height);
+  ctx.drawImage(base.canvas, 0, 0);
   line(ctx, s, target, X, Y, "#2a7", 2);
   line(ctx, s, measured.map((v, i) => valid[i] ? v : null), X, Y, "#c52", 1.5);
-  ctx.fillStyle = "#888";   // invalid stations: crosses on the axis
+  ctx.strokeStyle = "#888"; ctx.lineWidth = 1; ctx.beginPath();   // invalid stations: crosses on the axis
+  const y0 = c.height - m.b - 5;
   for (let i = 0; i < s.length; i++) {
-    if (!valid[i]) { ctx.fillText("x", X(s[i]) - 3, c.height - m.b - 2); }
+    if (valid[i]) continue;
+    const x = X(s[i]);
+    ctx.moveTo(x - 2.5, y0 - 2.5); ctx.lineTo(x + 2.5, y0 + 2.5); ctx.moveTo(x - 2.5, y0 + 2.5); ctx.lineTo(x + 2.5, y0 - 2.5);
   }
-  ctx.fillStyle = "#2a7"; ctx.fillText("target", c.width - 100, 20);
-  ctx.fillStyle = "#c52"; ctx.fillText("measured", c.width - 55, 20);
+  ctx.stroke();
 }
 
 // The hysteresis plot: the history's lines are drawn once onto an offscreen canvas and only
@@ -221,12 +244,19 @@ function showStatus(st, t) {
     ["tick compute", `${fmtn(st.compute_ms, 2)} ms; late ticks ${st.late_ticks}` +
       (st.frames_dropped != null ? `; camera frames not used ${st.frames_dropped}` : "")],
   ];
-  // the DOM is touched only where the text changed (each change costs the browser a layout)
-  setHTML($("status").tBodies[0], rows.map((r) => `<tr><td>${r[0]}</td><td>${r[1]}</td></tr>`).join(""));
+  // the DOM is touched only where a text changed (each change costs the browser a layout)
+  const body = $("status").tBodies[0];
+  if (body.rows.length !== rows.length) {
+    body.innerHTML = rows.map((r) => `<tr><td>${r[0]}</td><td></td></tr>`).join("");
+  }
+  rows.forEach((r, i) => setHTML(body.rows[i].cells[1], r[1]));
   setHTML($("transitions"), (st.transitions || []).map(
     (e) => `<li>${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L</li>`).join(""));
   if ($("tick").textContent !== String(st.tick)) $("tick").textContent = st.tick;
-  for (const b of ["pause", "resume", "stop"]) $(b).disabled = st.mode !== "live" || st.finished;
+  for (const b of ["pause", "resume", "stop"]) {
+    const off = st.mode !== "live" || st.finished;
+    if ($(b).disabled !== off) $(b).disabled = off;
+  }
 }
 const shown = new WeakMap();
 function setHTML(el, html) { if (shown.get(el) !== html) { el.innerHTML = html; shown.set(el, html); } }
@@ -273,7 +303,7 @@ async function cycle() {
   let t = drawn.view, fresh = false, vis = null, th = null;
   if (tickBytes && tickBytes.length) {
     t = json(tickBytes);
-    [vis, th] = await Promise.all([bitmap(visBytes, "image/jpeg"), bitmap(thBytes, "image/png")]);
+    [vis, th] = await Promise.all([bitmap(visBytes, "image/jpeg"), bitmap(thBytes, "image/jpeg")]);
     fresh = true;
   }
   const key = JSON.stringify([st.tick, st.paused, st.finished, st.exit_status, st.late_ticks, st.transitions, t && t.tick]);
