@@ -1,7 +1,8 @@
 """What the live view costs the loop: tick compute, loop CPU and late ticks with 0 and 3 viewers.
 
-    python bench/live.py [--seconds 40] [--repeats 2] [--modes none,live0,browsers]
-                         [--browser-cpus 1] [--compare /path/to/other/python]
+    python bench/live.py [--seconds 40] [--repeats 2] [--modes none,live0,browsers] [--viewers 3]
+                         [--browser-cpus 1] [--browser-args "..."] [--threads]
+                         [--compare /path/to/other/python]
 
 Runs ``labctl sim`` on a ramp-and-hold protocol paced to the wall clock (``--realtime``: the
 loop at 9 Hz, as on the rig), in each of the chosen modes, alternating, and prints per run
@@ -19,6 +20,16 @@ Modes:
 - ``browsers``: ``--live`` and three headless chromium pages (Debian's chromium, driven by
   Playwright) at the lowest priority, on the same cores as the loop unless
   ``--browser-cpus`` pins them (``taskset``), standing in for a laptop in the lab.
+
+The default (``--modes none,browsers``) alternates no viewer and three pages and ends with
+the tick compute median of each and their ratio. For the viewing runs it prints too what
+the pages cost, sampled from their first drawn tick on: the CPU (% of one core, per page)
+of chromium's processes by kind (browser, renderer, gpu-process, utility: the network
+service; "driver" is Playwright's), the server process's per page, the ticks each page drew
+per second and the viewers' CPU per drawn tick (which does not depend on how much a loaded
+machine starved the pages), and a page's main-thread time per drawn tick (Chromium's
+Performance.getMetrics: wall time of its tasks, and of them style and layout).
+``--threads`` adds the pages' busiest threads. ``--browser-args`` adds chromium flags.
 
 ``--compare PYTHON`` runs every mode with that interpreter's labctl too (a "before"
 checkout), alternating with this one.
@@ -56,6 +67,7 @@ program:
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 VIEWERS = 3
 THREADS = False  # --threads
+BROWSER_ARGS: list[str] = []  # --browser-args
 
 
 def viewer_launcher(cpus: str | None) -> Path:
@@ -250,7 +262,7 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
 
             pw = sync_playwright().start()
             browser = pw.chromium.launch(executable_path=str(launcher), headless=True, args=[
-                "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"])
+                "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run", *BROWSER_ARGS])
             pages = [browser.new_page() for _ in range(viewers)]
             for page in pages:
                 page.goto(f"http://127.0.0.1:{port}/")
@@ -359,6 +371,7 @@ def main() -> None:
     ap.add_argument("--modes", default="none,browsers", help="comma-separated: none, live0, http, browsers")
     ap.add_argument("--browser-cpus", default=None, help="taskset CPU list for the browsers (default: any)")
     ap.add_argument("--viewers", type=int, default=VIEWERS, help="pages (or HTTP clients) of a viewing run")
+    ap.add_argument("--browser-args", default="", help="more chromium flags for the pages (space-separated)")
     ap.add_argument("--threads", action="store_true", help="print the viewers' busiest threads too")
     ap.add_argument("--compare", default=None, help="another interpreter whose labctl runs alternately")
     ap.add_argument("--screenshot", default=None, help="save one page's screenshot here (a browsers run)")
@@ -376,8 +389,8 @@ def main() -> None:
                                          cwd=tempfile.gettempdir())
                     print(res.stdout.strip().splitlines()[-1] if res.returncode == 0 else res.stderr[-500:], flush=True)
         return
-    global THREADS
-    THREADS = args.threads
+    global THREADS, BROWSER_ARGS
+    THREADS, BROWSER_ARGS = args.threads, args.browser_args.split()
     launcher = viewer_launcher(args.browser_cpus)
     tmp = Path(tempfile.mkdtemp(prefix="labctl-bench-live-"))
     proto = tmp / "p.yaml"

@@ -126,6 +126,42 @@ def test_api_serves_status_tick_history_and_frames_as_valid_json(fed_buffer, cli
     assert c.get("/api/info").json()["thresholds"] == {"rect (theory)": 2.357}
 
 
+def view_parts(body: bytes) -> list[bytes]:
+    """/api/view's body split into its parts (each a little-endian uint32 length, then it)."""
+    out, at = [], 0
+    while at < len(body):
+        n = int.from_bytes(body[at:at + 4], "little")
+        out.append(body[at + 4:at + 4 + n])
+        at += 4 + n
+    assert at == len(body)
+    return out
+
+
+def test_the_pages_one_request_a_tick_carries_status_arrays_and_both_frames(fed_buffer, client):
+    import cv2
+
+    c = client(fed_buffer)
+    last = fed_buffer.n_ticks() - 1
+    r = c.get(f"/api/view?after=-1&since={last - 1}")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    status, tick, visible, thermal = view_parts(r.content)
+    st = json.loads(status)
+    assert st["tick"] == last and st["finished"] and len(st["history"]["rows"]) == 2
+    assert json.loads(tick) == c.get("/api/tick/latest").json()  # the same arrays as the API's
+    for jpeg, shape in ((visible, (270, 480)), (thermal, (120, 160))):
+        assert jpeg[:2] == b"\xff\xd8"  # JPEG
+        assert cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_UNCHANGED).shape[:2] == shape
+    # the thermal JPEG is the colour map the PNG shows (JPEG's loss: a few levels)
+    png = cv2.imdecode(np.frombuffer(c.get("/api/frame/thermal.png").content, np.uint8), cv2.IMREAD_COLOR)
+    jpg = cv2.imdecode(np.frombuffer(thermal, np.uint8), cv2.IMREAD_COLOR)
+    assert np.median(np.abs(png.astype(int) - jpg.astype(int))) <= 8
+    # the tick already drawn: the status alone (the run has ended, so no wait)
+    again = view_parts(c.get(f"/api/view?after={last}&since={last + 1}").content)
+    assert len(again) == 1 and json.loads(again[0])["history"]["rows"] == []
+    assert c.get("/api/view?after=x").status_code == 400
+    assert c.get("/api/view?tick=-1").status_code == 400
+
+
 def test_bad_requests_get_a_clear_4xx(fed_buffer, client):
     c = client(fed_buffer)
     assert c.get("/api/tick/abc").status_code == 400
