@@ -188,10 +188,14 @@ function hysteresisPlot(t) {
   }
 }
 
+// an ImageBitmap's or a VideoFrame's (ImageDecoder's) size
+const size = (img) => img.displayWidth ? [img.displayWidth, img.displayHeight] : [img.width, img.height];
+
 function drawVisible(img, t) {
   const c = $("visible"), ctx = c.getContext("2d");
   if (img) {
-    if (c.width !== img.width || c.height !== img.height) { c.width = img.width; c.height = img.height; }
+    const [w, h] = size(img);
+    if (c.width !== w || c.height !== h) { c.width = w; c.height = h; }
     ctx.drawImage(img, 0, 0);
   }
   else { ctx.fillStyle = "#333"; ctx.fillRect(0, 0, c.width, c.height); }
@@ -216,8 +220,8 @@ function drawVisible(img, t) {
 function drawThermal(img, t) {
   const c = $("thermal"), ctx = c.getContext("2d");
   if (!img) { ctx.fillStyle = "#333"; ctx.fillRect(0, 0, c.width, c.height); return; }
-  const k = Math.max(1, Math.floor(320 / img.width));
-  if (c.width !== img.width * k || c.height !== img.height * k) { c.width = img.width * k; c.height = img.height * k; }
+  const [w, h] = size(img), k = Math.max(1, Math.floor(320 / w));
+  if (c.width !== w * k || c.height !== h * k) { c.width = w * k; c.height = h * k; }
   ctx.imageSmoothingEnabled = false; ctx.drawImage(img, 0, 0, c.width, c.height);
   const xy = t.stations.thermal_xy_px || [], valid = t.stations.temp_valid;
   for (let i = 0; i < xy.length; i += 5) {
@@ -278,7 +282,21 @@ function parts(buf) {
 }
 const text = new TextDecoder();
 const json = (bytes) => JSON.parse(text.decode(bytes));
-const bitmap = (bytes, type) => bytes && bytes.length ? createImageBitmap(new Blob([bytes], {type})).catch(() => null) : null;
+// A frame's JPEG bytes decoded off the main thread: WebCodecs' ImageDecoder where there is one
+// (no Blob: a Blob is registered with the browser process, a round trip a frame), else
+// createImageBitmap of a Blob. Either gives something drawImage takes and close() frees.
+async function bitmap(bytes, type) {
+  if (!bytes || !bytes.length) return null;
+  try {
+    if (typeof ImageDecoder === "function") {
+      const decoder = new ImageDecoder({data: bytes, type});
+      try { return (await decoder.decode()).image; } finally { decoder.close(); }
+    }
+    return await createImageBitmap(new Blob([bytes], {type}));
+  } catch (e) {
+    return null;
+  }
+}
 const nextFrame = () => new Promise((resolve) => requestAnimationFrame(resolve));
 const pause = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
