@@ -13,7 +13,7 @@ stores into shared memory, and nothing at all for the frames unless the server a
   (one ``np.copyto`` per array, no pickling, no allocation) and clears it. So the loop
   copies at most one view a tick, none while nobody asks, and never waits: a slow
   server just means the slot is not asked for.
-- Encoding (JSON, PNG) and the thermal colour map are the server's, never the loop's.
+- Encoding (JSON, PNG, JPEG) and the thermal colour map are the server's, never the loop's.
 - The page's controls come back through a queue that a thread of the loop's process drains
   into its :class:`~labctl.loop.OperatorCommands` (pause, resume, stop: nothing can light);
   transitions and the run's end go the other way through a queue (a few per run).
