@@ -53,7 +53,7 @@ function ticks(r) {
   const s = span / step > 20 ? step * 5 : span / step > 8 ? step * 2 : step;
   const values = [];
   for (let v = Math.ceil(r[0] / s) * s; v <= r[1] + 1e-12; v += s) values.push(v);
-  return {values, decimals: Math.max(0, -Math.floor(Math.log10(s) + 1e-9))};
+  return {values, step: s, decimals: Math.max(0, -Math.floor(Math.log10(s) + 1e-9))};
 }
 
 function range(values, pad) {
@@ -76,23 +76,46 @@ function line(ctx, xs, ys, X, Y, colour, width) {
   ctx.stroke();
 }
 
+// A range snapped outward to its axis ticks: it changes only when the data cross a tick,
+// so the axes (text is the dear part of a canvas) are redrawn rarely.
+function snapped(values) {
+  const r = range(values), s = ticks(r).step;
+  return [Math.floor(r[0] / s) * s, Math.ceil(r[1] / s) * s];
+}
+
+// T(S) or kbar(S): the axes, the keep-out and the legend on an offscreen canvas, made again
+// only when the range changes; each tick draws that and the two lines.
+const profileBase = {};
 function profilePlot(id, s, measured, valid, target, label) {
   const c = $(id), ctx = c.getContext("2d");
-  const yr = range(measured.concat(target));
-  const {X, Y, m} = axes(ctx, c.width, c.height, [-0.5, 0.5], yr, "s (material arc length / L)", label);
-  // the clamp keep-out, shaded
-  ctx.fillStyle = "rgba(120,120,120,0.15)";
-  for (let i = 0; i < s.length; i++) {
-    if (!info.allowed[i]) ctx.fillRect(X(s[i]) - 1, m.t, 2.5, c.height - m.t - m.b);
+  const yr = snapped(measured.map((v, i) => valid[i] ? v : null).concat(target));
+  let base = profileBase[id];
+  if (!base || base.yr[0] !== yr[0] || base.yr[1] !== yr[1]) {
+    const canvas = (base && base.canvas) || document.createElement("canvas");
+    canvas.width = c.width; canvas.height = c.height;
+    const b = canvas.getContext("2d");
+    const {X, Y, m} = axes(b, c.width, c.height, [-0.5, 0.5], yr, "s (material arc length / L)", label);
+    b.fillStyle = "rgba(120,120,120,0.15)";   // the clamp keep-out, shaded
+    for (let i = 0; i < s.length; i++) {
+      if (!info.allowed[i]) b.fillRect(X(s[i]) - 1, m.t, 2.5, c.height - m.t - m.b);
+    }
+    b.fillStyle = "#2a7"; b.fillText("target", c.width - 100, 20);
+    b.fillStyle = "#c52"; b.fillText("measured", c.width - 55, 20);
+    base = profileBase[id] = {canvas, yr, X, Y, m};
   }
+  const {X, Y, m} = base;
+  ctx.clearRect(0, 0, c.width, c.height);
+  ctx.drawImage(base.canvas, 0, 0);
   line(ctx, s, target, X, Y, "#2a7", 2);
   line(ctx, s, measured.map((v, i) => valid[i] ? v : null), X, Y, "#c52", 1.5);
-  ctx.fillStyle = "#888";   // invalid stations: crosses on the axis
+  ctx.strokeStyle = "#888"; ctx.lineWidth = 1; ctx.beginPath();   // invalid stations: crosses on the axis
+  const y0 = c.height - m.b - 5;
   for (let i = 0; i < s.length; i++) {
-    if (!valid[i]) { ctx.fillText("x", X(s[i]) - 3, c.height - m.b - 2); }
+    if (valid[i]) continue;
+    const x = X(s[i]);
+    ctx.moveTo(x - 2.5, y0 - 2.5); ctx.lineTo(x + 2.5, y0 + 2.5); ctx.moveTo(x - 2.5, y0 + 2.5); ctx.lineTo(x + 2.5, y0 - 2.5);
   }
-  ctx.fillStyle = "#2a7"; ctx.fillText("target", c.width - 100, 20);
-  ctx.fillStyle = "#c52"; ctx.fillText("measured", c.width - 55, 20);
+  ctx.stroke();
 }
 
 // The hysteresis plot: the history's lines are drawn once onto an offscreen canvas and only
@@ -165,10 +188,14 @@ function hysteresisPlot(t) {
   }
 }
 
+// an ImageBitmap's or a VideoFrame's (ImageDecoder's) size
+const size = (img) => img.displayWidth ? [img.displayWidth, img.displayHeight] : [img.width, img.height];
+
 function drawVisible(img, t) {
   const c = $("visible"), ctx = c.getContext("2d");
   if (img) {
-    if (c.width !== img.width || c.height !== img.height) { c.width = img.width; c.height = img.height; }
+    const [w, h] = size(img);
+    if (c.width !== w || c.height !== h) { c.width = w; c.height = h; }
     ctx.drawImage(img, 0, 0);
   }
   else { ctx.fillStyle = "#333"; ctx.fillRect(0, 0, c.width, c.height); }
@@ -193,8 +220,8 @@ function drawVisible(img, t) {
 function drawThermal(img, t) {
   const c = $("thermal"), ctx = c.getContext("2d");
   if (!img) { ctx.fillStyle = "#333"; ctx.fillRect(0, 0, c.width, c.height); return; }
-  const k = Math.max(1, Math.floor(320 / img.width));
-  if (c.width !== img.width * k || c.height !== img.height * k) { c.width = img.width * k; c.height = img.height * k; }
+  const [w, h] = size(img), k = Math.max(1, Math.floor(320 / w));
+  if (c.width !== w * k || c.height !== h * k) { c.width = w * k; c.height = h * k; }
   ctx.imageSmoothingEnabled = false; ctx.drawImage(img, 0, 0, c.width, c.height);
   const xy = t.stations.thermal_xy_px || [], valid = t.stations.temp_valid;
   for (let i = 0; i < xy.length; i += 5) {
@@ -221,56 +248,116 @@ function showStatus(st, t) {
     ["tick compute", `${fmtn(st.compute_ms, 2)} ms; late ticks ${st.late_ticks}` +
       (st.frames_dropped != null ? `; camera frames not used ${st.frames_dropped}` : "")],
   ];
-  // the DOM is touched only where the text changed (each change costs the browser a layout)
-  setHTML($("status").tBodies[0], rows.map((r) => `<tr><td>${r[0]}</td><td>${r[1]}</td></tr>`).join(""));
+  // the DOM is touched only where a text changed (each change costs the browser a layout)
+  const body = $("status").tBodies[0];
+  if (body.rows.length !== rows.length) {
+    body.innerHTML = rows.map((r) => `<tr><td>${r[0]}</td><td></td></tr>`).join("");
+  }
+  rows.forEach((r, i) => setHTML(body.rows[i].cells[1], r[1]));
   setHTML($("transitions"), (st.transitions || []).map(
     (e) => `<li>${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L</li>`).join(""));
   if ($("tick").textContent !== String(st.tick)) $("tick").textContent = st.tick;
-  for (const b of ["pause", "resume", "stop"]) $(b).disabled = st.mode !== "live" || st.finished;
+  for (const b of ["pause", "resume", "stop"]) {
+    const off = st.mode !== "live" || st.finished;
+    if ($(b).disabled !== off) $(b).disabled = off;
+  }
 }
 const shown = new WeakMap();
 function setHTML(el, html) { if (shown.get(el) !== html) { el.innerHTML = html; shown.set(el, html); } }
 const fmtn = (v, d) => v === null || v === undefined ? "–" : v.toFixed(d ?? 3);
 
 // -- the update cycle ---------------------------------------------------------------------
-// One cycle at a time (a slow browser drops ticks, it never queues requests): the status
-// with the new history rows; then, only for a tick not drawn yet, its arrays and its two
-// frames, and everything is redrawn once. A cycle with no new tick draws nothing.
-let shownStatus = "";
-async function update() {
+// One request a tick (/api/view), one at a time: the server answers when the loop has a tick
+// newer than the one drawn, with the status, the new history rows and, for that tick, its
+// arrays and its two frames in one body. A slow browser asks less often (it drops ticks,
+// never queues them); a hidden tab asks nothing. The frames are decoded off the main thread
+// (createImageBitmap) and everything is drawn once, in the next animation frame.
+function parts(buf) {
+  const out = [], view = new DataView(buf);
+  for (let at = 0; at + 4 <= buf.byteLength;) {
+    const n = view.getUint32(at, true);
+    out.push(new Uint8Array(buf, at + 4, n)); at += 4 + n;
+  }
+  return out;
+}
+const text = new TextDecoder();
+const json = (bytes) => JSON.parse(text.decode(bytes));
+// A frame's JPEG bytes decoded off the main thread: WebCodecs' ImageDecoder where there is one
+// (no Blob: a Blob is registered with the browser process, a round trip a frame), else
+// createImageBitmap of a Blob. Either gives something drawImage takes and close() frees.
+async function bitmap(bytes, type) {
+  if (!bytes || !bytes.length) return null;
   try {
-    const st = await getJSON(`/api/status?since=${history.length}`);
-    let want = "latest";
-    if (info.mode === "recorded") {
-      const slider = $("slider");
-      slider.max = Math.max(0, st.n_ticks - 1);
-      if (follow) slider.value = slider.max;
-      want = slider.value;
+    if (typeof ImageDecoder === "function") {
+      const decoder = new ImageDecoder({data: bytes, type});
+      try { return (await decoder.decode()).image; } finally { decoder.close(); }
     }
-    for (const row of st.history.rows) history.push(row);
-    const wanted = want === "latest" ? st.tick : Number(want);
-    let t = drawn.view, fresh = false;
-    if (st.tick !== null && wanted !== drawn.tick) {   // only a new tick is fetched and drawn
-      t = await getJSON(`/api/tick/${want}`);
-      const [vis, th] = await Promise.all([
-        t.frames.visible ? loadImage(`/api/frame/visible.png?tick=${t.tick}`).catch(() => null) : null,
-        t.frames.thermal ? loadImage(`/api/frame/thermal.png?tick=${t.tick}`).catch(() => null) : null]);
-      drawVisible(vis, t); drawThermal(th, t);
-      const s = info.stations_s;
-      profilePlot("temp", s, t.stations.temp_c, t.stations.temp_valid, t.stations.target_temp_c, "T (C)");
-      profilePlot("kbar", s, t.stations.kbar_per_L, t.stations.kbar_valid, t.stations.target_kbar_per_L, "kbar (1/L)");
-      drawn.view = t; drawn.tick = t.tick; drawn.images += (vis ? 1 : 0);
-      document.body.dataset.drawnTick = t.tick;
-      document.body.dataset.images = drawn.images;
-      fresh = true;
-    }
-    if (fresh || st.history.rows.length) hysteresisPlot(t);
-    const key = JSON.stringify([st.tick, st.paused, st.finished, st.exit_status, st.late_ticks, st.transitions, t && t.tick]);
-    if (fresh || key !== shownStatus) { showStatus(st, t); shownStatus = key; }
+    return await createImageBitmap(new Blob([bytes], {type}));
   } catch (e) {
-    $("control-reply").textContent = "view: " + e.message;
-  } finally {
-    setTimeout(update, 100);
+    return null;
+  }
+}
+const nextFrame = () => new Promise((resolve) => requestAnimationFrame(resolve));
+const pause = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
+
+let shownStatus = "", runEnded = false;
+async function cycle() {
+  let path = `/api/view?after=${drawn.tick}&since=${history.length}`;
+  if (info.mode === "recorded") {
+    const slider = $("slider");
+    path += `&tick=${slider.value}`;
+  }
+  const r = await fetch(q(path), {cache: "no-store"});
+  if (!r.ok) throw new Error("/api/view: " + r.status);
+  const [stBytes, tickBytes, visBytes, thBytes] = parts(await r.arrayBuffer());
+  const st = json(stBytes);
+  runEnded = st.finished;
+  for (const row of st.history.rows) history.push(row);
+  if (info.mode === "recorded") {
+    const slider = $("slider");
+    slider.max = Math.max(0, st.n_ticks - 1);
+    if (follow) slider.value = slider.max;
+  }
+  let t = drawn.view, fresh = false, vis = null, th = null;
+  if (tickBytes && tickBytes.length) {
+    t = json(tickBytes);
+    [vis, th] = await Promise.all([bitmap(visBytes, "image/jpeg"), bitmap(thBytes, "image/jpeg")]);
+    fresh = true;
+  }
+  const key = JSON.stringify([st.tick, st.paused, st.finished, st.exit_status, st.late_ticks, st.transitions, t && t.tick]);
+  if (!fresh && !st.history.rows.length && key === shownStatus) return false;
+  await nextFrame();
+  if (fresh) {
+    drawVisible(vis, t); drawThermal(th, t);
+    if (vis) vis.close();
+    if (th) th.close();
+    const s = info.stations_s;
+    profilePlot("temp", s, t.stations.temp_c, t.stations.temp_valid, t.stations.target_temp_c, "T (C)");
+    profilePlot("kbar", s, t.stations.kbar_per_L, t.stations.kbar_valid, t.stations.target_kbar_per_L, "kbar (1/L)");
+    drawn.view = t; drawn.tick = t.tick; drawn.images += (vis ? 1 : 0);
+    document.body.dataset.drawnTick = t.tick;
+    document.body.dataset.images = drawn.images;
+  }
+  if (fresh || st.history.rows.length) hysteresisPlot(t);
+  if (fresh || key !== shownStatus) { showStatus(st, t); shownStatus = key; }
+  return fresh;
+}
+
+async function update() {
+  for (;;) {
+    if (document.hidden) {  // nothing is asked or drawn for a tab nobody sees
+      await new Promise((resolve) => document.addEventListener("visibilitychange", resolve, {once: true}));
+      continue;
+    }
+    let fresh = false;
+    try {
+      fresh = await cycle();
+    } catch (e) {
+      $("control-reply").textContent = "view: " + e.message;
+      await pause(1000);
+    }
+    // live: the server paced the request to the loop; a recorded or ended view asks again soon
+    if (!fresh && (info.mode === "recorded" || drawn.view === null || runEnded)) await pause(100);
   }
 }
 
