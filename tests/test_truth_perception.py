@@ -21,14 +21,21 @@ ROOT = Path(__file__).resolve().parent.parent
 THEORY_ONLY = ROOT / "examples/scenes/theory_only.yaml"
 
 
-def test_truth_perception_hands_the_pipeline_the_worlds_truth():
+def _step_then_hold_on_the_truth_scene(**pipeline_options):
+    """The theory-only scene's rig and a pipeline on its truth for: step to 1.5/L, hold 3 s."""
     sim_rig = SimRig(load_scene(THEORY_ONLY))
     proto = parse_protocol(Section({"protocol": "t", "profiles": [{"name": "rect", "width": 0.7}],
                                     "program": [{"step_to": 1.5}, {"hold": 3.0}]}, "t.yaml"))
     geo, cal = sim_rig.scene.geometry, sim_rig.calibration
     perceive = TruthPerception(sim_rig, cal, geo, PerceptionConfig())
     pipe = build_pipeline(proto, cal, geo, sim_rig.projector.size_px, ambient_c=sim_rig.scene.heat.ambient_c,
-                          perceive=perceive)
+                          perceive=perceive, **pipeline_options)
+    return sim_rig, pipe
+
+
+def test_truth_perception_hands_the_pipeline_the_worlds_truth():
+    sim_rig, pipe = _step_then_hold_on_the_truth_scene()
+    geo, cal, perceive = sim_rig.scene.geometry, sim_rig.calibration, pipe.perceive
     seen = []
 
     class Check:
@@ -86,13 +93,7 @@ def test_the_loop_lights_the_truth_scene_station_by_station_without_a_mask():
     """Loop(station_light=True) with a pipeline that draws no mask: every tick hands the
     projector the lit stations (no image reaches the world), and the strip heats by exactly
     the light of the stations lit."""
-    sim_rig = SimRig(load_scene(THEORY_ONLY))
-    proto = parse_protocol(Section({"protocol": "t", "profiles": [{"name": "rect", "width": 0.7}],
-                                    "program": [{"step_to": 1.5}, {"hold": 3.0}]}, "t.yaml"))
-    geo, cal = sim_rig.scene.geometry, sim_rig.calibration
-    perceive = TruthPerception(sim_rig, cal, geo, PerceptionConfig())
-    pipe = build_pipeline(proto, cal, geo, sim_rig.projector.size_px, ambient_c=sim_rig.scene.heat.ambient_c,
-                          perceive=perceive, draw_mask=False)
+    sim_rig, pipe = _step_then_hold_on_the_truth_scene(draw_mask=False)
     outs = []
 
     class Keep:
