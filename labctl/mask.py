@@ -21,6 +21,19 @@ import numpy as np
 _SHIFT = 4  # fractional bits of cv2.fillPoly's fixed-point vertices (1/16 px)
 
 
+def station_boundaries(x: np.ndarray) -> np.ndarray:
+    """The boundaries of the stations' footprints along the strip: (n + 1, ...) float64 from
+    x (n, ...), n >= 2, the stations' positions in order (material s, or image points).
+    Boundary k is the midpoint of stations k-1 and k; boundaries 0 and n lie half a station
+    beyond the end stations."""
+    x = np.asarray(x, dtype=float)
+    bounds = np.empty((x.shape[0] + 1,) + x.shape[1:])
+    bounds[1:-1] = 0.5 * (x[1:] + x[:-1])
+    bounds[0] = x[0] - (bounds[1] - x[0])
+    bounds[-1] = x[-1] + (x[-1] - bounds[-2])
+    return bounds
+
+
 def band_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The two long edges of the strip's footprint at the station boundaries.
 
@@ -34,12 +47,7 @@ def band_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> tuple[np
     if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] < 2:
         raise ValueError(f"xy_px must have shape (n >= 2, 2), got {xy.shape}")
     n = xy.shape[0]
-    bounds = np.empty((n + 1, 2))
-    mid = bounds[1:-1]
-    np.add(xy[1:], xy[:-1], out=mid)
-    mid *= 0.5
-    bounds[0] = xy[0] - (mid[0] - xy[0])
-    bounds[-1] = xy[-1] + (xy[-1] - mid[-1])
+    bounds = station_boundaries(xy)
     # Normals at the boundaries from the chord of the neighbouring stations (the end
     # boundaries take the end chords).
     chord = np.empty((n + 1, 2))

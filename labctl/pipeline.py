@@ -248,12 +248,10 @@ class Pipeline:
         lit = on if not verdict.dark else np.zeros_like(on)
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 
-        if not self.draw_mask:
-            pass
-        elif tr.found:
+        if self.draw_mask and tr.found:
             half_width_px = 0.5 * tr.width_px + self.protocol.control.mask_margin_mm * _px_per_mm(cal, tr)
             self._canvas.draw(lit, tr.xy_px, half_width_px, cal.visible_to_projector, self.levels)
-        else:
+        elif self.draw_mask:
             self._canvas.clear()
         ms["mask"] = 1e3 * (clock() - t5)
         st.prev_track = tr

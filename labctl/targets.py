@@ -238,11 +238,13 @@ def measured_temperatures(temp_c: np.ndarray, measured: np.ndarray, s: np.ndarra
     out[b + 1:] = clamp_temp_c + (temp_c[b] - clamp_temp_c) * (0.5 - s[b + 1:]) / (0.5 - s[b])
     return out
 
+
 def trim_mode0(trim_alpha0_per_L: float, error_alpha0_per_L: float, dt_s: float, time_constant_s: float,
                limit_per_L: float) -> float:
     """One step of the integral trim of the target's mode-0 amplitude, 1/L: the trim moves by
     error * dt / tau (error = the plain target's :func:`mode0_amplitude` less that of the
-    kbar the rig is measured to realise: the calibration curve at :func:`measured_temperatures`) and stays within +-limit (no wind-up while the target is
+    kbar the rig is measured to realise: the calibration curve at
+    :func:`measured_temperatures`) and stays within +-limit (no wind-up while the target is
     out of reach). Returns the new trim; unchanged for a non-finite error or dt <= 0."""
     if not (np.isfinite(error_alpha0_per_L) and dt_s > 0.0):
         return trim_alpha0_per_L

@@ -75,7 +75,7 @@ import cv2
 import numpy as np
 
 from labctl.geometry import Homography, PlaneCamera, as_points
-from labctl.mask import band_edges
+from labctl.mask import band_edges, station_boundaries
 from sim.material import FULL_POWER_W_M2
 
 __all__ = [
@@ -998,7 +998,7 @@ def background_irradiance(image: ProjectedImage, projector: Homography | PlaneCa
 def station_footprints(station_s: np.ndarray, n_cells: int) -> np.ndarray:
     """(n_cells, n) share of each heat cell's length that each station's footprint covers.
 
-    The footprints are the mask's (:func:`labctl.mask.band_edges`) taken in material
+    The footprints are the mask's (:func:`labctl.mask.station_boundaries`) taken in material
     coordinates: station j covers the material from the midpoint with its left neighbour to
     the midpoint with its right neighbour, the end stations half a station beyond them. The
     cells tile the strip, -1/2 .. 1/2 (units of L), in ``n_cells`` equal cells. Row i sums
@@ -1017,10 +1017,7 @@ def station_footprints(station_s: np.ndarray, n_cells: int) -> np.ndarray:
     s = np.asarray(station_s, dtype=np.float64)
     if s.ndim != 1 or s.size < 2 or not np.all(np.diff(s) > 0):
         raise ValueError(f"station_s must be (n >= 2,) increasing, got shape {s.shape}")
-    bounds = np.empty(s.size + 1)
-    bounds[1:-1] = 0.5 * (s[1:] + s[:-1])
-    bounds[0] = s[0] - (bounds[1] - s[0])
-    bounds[-1] = s[-1] + (s[-1] - bounds[-2])
+    bounds = station_boundaries(s)
     edges = np.linspace(-0.5, 0.5, n_cells + 1)
     lo = np.maximum(edges[:-1, None], bounds[None, :-1])
     hi = np.minimum(edges[1:, None], bounds[None, 1:])
