@@ -27,7 +27,8 @@ def profiles_at(protocol: Protocol, stations: np.ndarray) -> np.ndarray:
                      for p in protocol.profiles])
 
 
-def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int = 4001) -> dict[str, Any]:
+def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int = 4001,
+                          hold_mode0: bool = False) -> dict[str, Any]:
     """Thresholds of the stimulation the rig can actually apply, for each sign of alpha.
 
     Heating only raises kbar, and stations within ``keepout_L`` of a clamp are never lit: with
@@ -35,15 +36,20 @@ def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int
     keep-out zones. On clamped ends the edge pattern of a top-hat loses exactly the curvature
     near the clamps that matters most for the way back (top-hat 0.7 at 1.2%: 2.36/L ideal,
     3.02/L with a 1 mm keep-out), so this, not the ideal profile, is what a run is compared
-    with. Returns {"positive": {...}, "negative": {...}} with alpha_per_L signed."""
+    with. ``hold_mode0`` (the protocol's control.hold_mode0, clamped ends): the controller adds
+    g kappa0 to the lit part so that the pattern's mode-0 content is that of the pattern
+    without the keep-out (:func:`_hold_mode0`). Returns {"positive": {...}, "negative": {...}} with alpha_per_L
+    signed."""
     from sim.shallow import analyse
 
     s = np.linspace(-0.5, 0.5, n)
     q = cell_averages(profile, s)  # mirror-exact, unlike point values at a jump
     allowed = np.abs(s) <= 0.5 - keepout_L + 1e-12
     out: dict[str, Any] = {}
-    for name, pattern, sign in (("positive", q - q.min(), 1.0), ("negative", q.max() - q, -1.0)):
-        pattern = np.where(allowed, pattern, 0.0)
+    for name, full, sign in (("positive", q - q.min(), 1.0), ("negative", q.max() - q, -1.0)):
+        pattern = np.where(allowed, full, 0.0)
+        if hold_mode0 and np.ptp(pattern) > 0.0:
+            pattern = _hold_mode0(pattern, full, s, allowed, bc)
         if np.ptp(pattern) == 0.0:
             out[name] = None
             continue
@@ -54,6 +60,41 @@ def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int
             "alpha_per_L": sign * th.alpha / scale, "transition": th.transition.value,
             "opposes": res.extras.get("opposes")}
     return out
+
+
+def _hold_mode0(pattern: np.ndarray, full: np.ndarray, s: np.ndarray, allowed: np.ndarray, bc: str) -> np.ndarray:
+    """(n,) the heating-only pattern (n,) on the grid s (n,) plus g kappa0 on the lit part
+    (``allowed``, n bool), raised to be >= 0 there and 0 elsewhere, with g such that its
+    mode-0 content (:func:`labctl.targets.mode0_amplitude`, to 1e-12 of the pattern's span) is
+    that of ``full`` (n,), the pattern lit everywhere: what ``control.hold_mode0`` asks the
+    controller to realise (:func:`labctl.targets.realise_holding_mode0`)."""
+    from scipy.optimize import brentq
+
+    from labctl.targets import mode0_amplitude, station_widths
+    from sim.modes import mode_table
+
+    kappa0 = mode_table(bc, 1).kappa(s)[0]
+    w = station_widths(s)
+
+    def held(g: float) -> np.ndarray:
+        u = pattern + g * kappa0
+        return np.where(allowed, u - u[allowed].min(), 0.0)
+
+    want = mode0_amplitude(full, kappa0, w)
+
+    def content(g: float) -> float:
+        return mode0_amplitude(held(g), kappa0, w) - want
+
+    span = float(np.ptp(pattern))
+    step = span / float(np.ptp(kappa0))
+    lo, hi = -step, step
+    for _ in range(60):
+        if content(lo) * content(hi) <= 0.0:
+            break
+        lo, hi = 2.0 * lo, 2.0 * hi
+    else:
+        raise ValueError("hold_mode0: no lit pattern has the mode-0 content asked for (the keep-out leaves too little)")
+    return held(brentq(content, lo, hi, xtol=1e-12 * step))
 
 
 #: PHYSICS.md: the shallow theory is good to a few percent up to eps ~ 5%; above, the nonlinear model
@@ -92,7 +133,8 @@ def predictions(protocol: Protocol, *, eps: float | None = None, bc: str | None 
         row["shallow"] = None if th is None else {
             "alpha_per_L": th.alpha, "alpha_per_sqrt_eps": th.alpha_per_sqrt_eps, "f": th.f,
             "transition": th.transition.value}
-        row["realisable"] = realisable_thresholds(prof, bc, eps, keepout_L)
+        row["realisable"] = realisable_thresholds(prof, bc, eps, keepout_L,
+                                                  hold_mode0=protocol.control.hold_mode0 and bc == "clamped")
         if nonlinear:
             from sim.continuation import analyse as nl_analyse
 
@@ -214,8 +256,8 @@ def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
                          f"alpha = +{th['alpha_per_L']:.3f}/L ({th['alpha_per_sqrt_eps']:.2f} sqrt(eps), "
                          f"f = {th['f']:.2f}){back}")
         real = row.get("realisable") or {}
-        parts = [f"{v['alpha_per_L']:+.3f}/L ({v['transition']}, from the {'up' if v['opposes'] == 'up' else 'down'} "
-                 f"state)" for v in real.values() if v]
+        parts = [f"{v['alpha_per_L']:+.3f}/L ({v['transition']}, from "
+                 + (f"the {v['opposes']} state)" if v["opposes"] else "either state)") for v in real.values() if v]
         if parts:
             lines.append("  as the rig can apply it (heating only, clamp keep-out; shallow): " + ", ".join(parts))
     return lines
