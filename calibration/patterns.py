@@ -284,10 +284,6 @@ class CardLayout:
         """(n, 2) world mm of every dot centre."""
         return self.grid.positions()
 
-    def radii_mm(self) -> np.ndarray:
-        """(n,) printed radius of every dot, mm."""
-        return np.where(self.grid.is_marker(), 0.5 * self.marker_diameter_mm, 0.5 * self.dot_diameter_mm)
-
 
 def default_card_layout() -> CardLayout:
     """The card the simulator's rig uses: 27 x 15 dots at 2 mm from world (-6, -14) mm, so it

@@ -655,10 +655,6 @@ class Equilibrium:
         """m(-1/2), 1/L (B/L in dimensional terms: the moment the left clamp applies)."""
         return float(self.m[0])
 
-    @property
-    def clamp_moment_right(self) -> float:
-        return float(self.m[-1])
-
     def sample(self, s: np.ndarray | float) -> Sample:
         """theta, m, kappa, x, y at arc lengths s (any shape), spectrally interpolated;
         the kbar part of theta is added exactly."""

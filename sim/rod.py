@@ -471,11 +471,6 @@ class Rod:
         """Tangent angle at the nodes :attr:`s_nodes`, (N+1,), rad (0 at clamps)."""
         return self.grid.theta_nodes(self._theta)
 
-    @property
-    def angular_velocity(self) -> np.ndarray:
-        """d theta / dt of the segments over the last step, (N,), rad/T_b."""
-        return self._w.copy()
-
     def positions(self) -> tuple[np.ndarray, np.ndarray]:
         """Node positions (x, y), each (N+1,), L; the ends at (-+(1-eps)/2, 0)."""
         return self.grid.positions(self._theta, self.eps)
