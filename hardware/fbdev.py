@@ -18,6 +18,7 @@ import ctypes
 import errno
 import math
 import os
+from contextlib import suppress
 
 import numpy as np
 
@@ -192,23 +193,17 @@ class FbdevOutput:
     def _release(self) -> None:
         self._view = None
         if self._mm is not None:
-            try:
+            with suppress(BufferError, ValueError):
                 self._mm.close()
-            except (BufferError, ValueError):
-                pass
             self._mm = None
         if self._fd is not None:
-            try:
+            with suppress(OSError):
                 self._sys.close(self._fd)
-            except OSError:
-                pass
             self._fd = None
 
     def close(self) -> None:
         if self._fd is None:
             return
-        try:
+        with suppress(DeviceError, TypeError, ValueError):
             self.dark(0.0)
-        except (DeviceError, TypeError, ValueError):
-            pass
         self._release()

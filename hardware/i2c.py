@@ -30,6 +30,7 @@ import os
 import queue
 import threading
 import time
+from contextlib import suppress
 from typing import Protocol
 
 from hardware.linux_io import Syscalls, errno_name
@@ -227,8 +228,6 @@ class I2cDevice:
         self._jobs.put(None)
         self._worker.join(timeout=0.5)
         if not self._worker.is_alive():
-            try:
+            with suppress(OSError):
                 self._sys.close(self._fd)
-            except OSError:
-                pass
         # A worker stuck in the kernel keeps the fd; it is a daemon thread and exits with it.

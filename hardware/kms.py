@@ -22,6 +22,7 @@ import math
 import os
 import struct
 import time
+from contextlib import suppress
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -543,40 +544,28 @@ class KmsOutput:
 
     def _release(self) -> None:
         for buf in self._buffers:
-            try:
+            with suppress(OSError):
                 self._sys.ioctl(self._fd, DRM_IOCTL_MODE_RMFB, ctypes.c_uint(buf.fb_id))
-            except OSError:
-                pass
             buf.pixels = None  # drop the numpy view so the mapping can close
-            try:
+            with suppress(BufferError, ValueError):
                 buf.mapping.close()
-            except (BufferError, ValueError):
-                pass
-            try:
+            with suppress(OSError):
                 self._sys.ioctl(self._fd, DRM_IOCTL_MODE_DESTROY_DUMB, DrmModeDestroyDumb(buf.handle))
-            except OSError:
-                pass
         self._buffers = []
         if self._fd is not None:
             if self._master:
-                try:
+                with suppress(OSError):
                     self._sys.ioctl(self._fd, DRM_IOCTL_DROP_MASTER, 0)
-                except OSError:
-                    pass
-            try:
+            with suppress(OSError):
                 self._sys.close(self._fd)
-            except OSError:
-                pass
             self._fd = None
 
     def close(self) -> None:
         """Leave the output dark and release the buffers and the card."""
         if self._fd is None:
             return
-        try:
+        with suppress(DeviceError):
             self.dark(0.1)
-        except DeviceError:
-            pass
         self._release()
 
 

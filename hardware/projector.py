@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import atexit
 import weakref
+from contextlib import suppress
 from typing import Protocol
 
 import numpy as np
@@ -170,14 +171,10 @@ class DmdProjector:
 
     def _release(self) -> None:
         if self.control is not None:
-            try:
+            with suppress(Exception):
                 self.control.transport.close()
-            except Exception:  # noqa: BLE001
-                pass
-        try:
+        with suppress(Exception):
             self.output.close()
-        except Exception:  # noqa: BLE001
-            pass
 
     def close(self) -> None:
         """Leave the projector dark (verified where possible) and release it. Raises

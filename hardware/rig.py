@@ -18,6 +18,7 @@ Tests inject fakes through :class:`Transports`; the defaults are the real ones.
 from __future__ import annotations
 
 import math
+from contextlib import suppress
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
@@ -319,10 +320,8 @@ def open_projector(spec: ProjectorSpec, t: Transports | None = None):
         # DmdProjector darkens and releases what it was given; this covers a failure before it.
         if control is not None:
             control.transport.close()
-        try:
+        with suppress(Exception):
             output.close()
-        except Exception:  # noqa: BLE001
-            pass
         raise
 
 
@@ -339,10 +338,8 @@ def open_devices(devices_section: Section, *, transports: Transports | None = No
         thermal = open_thermal(rig.thermal, t)
     except BaseException:
         for dev in reversed(opened):
-            try:
+            with suppress(LabctlError):
                 dev.close()
-            except LabctlError:
-                pass
         raise
     return visible, thermal, projector
 

@@ -41,6 +41,7 @@ import errno
 import math
 import os
 import time
+from contextlib import suppress
 from dataclasses import dataclass
 
 import numpy as np
@@ -317,26 +318,20 @@ class V4l2MmapCapture:
         if self._fd is None:
             return
         if self._streaming:
-            try:
+            with suppress(OSError):
                 self._sys.ioctl(self._fd, VIDIOC_STREAMOFF, ctypes.c_int(V4L2_BUF_TYPE_VIDEO_CAPTURE))
-            except OSError:
-                pass
             self._streaming = False
         for m in self._maps:
-            try:
+            with suppress(BufferError, ValueError):
                 m.close()
-            except (BufferError, ValueError):
-                pass
         self._maps = []
         self._close_fd()
 
     # -- internals ---------------------------------------------------------------------
     def _close_fd(self) -> None:
         if self._fd is not None:
-            try:
+            with suppress(OSError):
                 self._sys.close(self._fd)
-            except OSError:
-                pass
             self._fd = None
 
     def _get_format(self) -> None:

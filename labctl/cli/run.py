@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from contextlib import suppress
 from pathlib import Path
 
 from labctl.cli._run_options import add_run_options
@@ -118,10 +119,8 @@ def open_rig(rig_file):
 
     def close() -> None:
         for dev in (projector, visible, thermal):
-            try:
+            with suppress(Exception):  # close everything we can
                 dev.close()
-            except Exception:  # noqa: BLE001 - close everything we can
-                pass
 
     rig = Rig(rig_file.name, visible, thermal, projector, WallClock(), close)
     ambient = rig_file.ambient_c if rig_file.ambient_c is not None else 22.0
