@@ -310,15 +310,10 @@ class ReadCommand:
 # --------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------
-def _u8(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 0xFF:
-        raise ValueError(f"{name} must be an integer 0..255 (got {value!r})")
-    return value
-
-
-def _u16(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 0xFFFF:
-        raise ValueError(f"{name} must be an integer 0..65535 (got {value!r})")
+def _uint(name: str, value: int, top: int) -> int:
+    """``value`` if it is an int in 0..top, else ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= top:
+        raise ValueError(f"{name} must be an integer 0..{top} (got {value!r})")
     return value
 
 
@@ -382,10 +377,8 @@ def write_led_max_current(red: int, green: int, blue: int) -> bytes:
 
 def write_labb(control: LabbControl, sharpness_strength: int = 0, strength_setting: int = 0) -> bytes:
     """Local-area brightness boost: byte 1 = control (bits 0-1) | sharpness (bits 4-7)."""
-    if isinstance(sharpness_strength, bool) or not isinstance(sharpness_strength, int) or not 0 <= sharpness_strength <= 15:
-        raise ValueError(f"sharpness_strength must be an integer 0..15 (got {sharpness_strength!r})")
-    first = (LabbControl(control) & 0x3) | (sharpness_strength << 4)
-    return bytes([Opcode.WRITE_LABB, first, _u8("strength_setting", strength_setting)])
+    first = (LabbControl(control) & 0x3) | (_uint("sharpness_strength", sharpness_strength, 15) << 4)
+    return bytes([Opcode.WRITE_LABB, first, _uint("strength_setting", strength_setting, 0xFF)])
 
 
 def write_caic(max_lumens_gain: float, clipping_threshold: float, *, gain_display_enable: bool = False,
@@ -413,26 +406,28 @@ def write_curtain(enable: bool, color: Color = Color.BLACK) -> bytes:
 
 
 def write_input_image_size(width: int, height: int) -> bytes:
-    return bytes([Opcode.WRITE_INPUT_IMAGE_SIZE]) + struct.pack("<HH", _u16("width", width), _u16("height", height))
+    return bytes([Opcode.WRITE_INPUT_IMAGE_SIZE]) + struct.pack("<HH", _uint("width", width, 0xFFFF),
+                                                                _uint("height", height, 0xFFFF))
 
 
 # --------------------------------------------------------------------------------------
 # read decoders
 # --------------------------------------------------------------------------------------
-def decode_operating_mode(reply: bytes) -> OperatingMode:
-    (value,) = _check_length("operating mode", reply, 1)
+def _decode_enum(name: str, kind: type[enum.IntEnum], reply: bytes):
+    """A one-byte reply as a member of ``kind`` (DecodeError naming ``name`` otherwise)."""
+    (value,) = _check_length(name, reply, 1)
     try:
-        return OperatingMode(value)
+        return kind(value)
     except ValueError:
-        raise DecodeError(f"operating mode: unknown value 0x{value:02X}") from None
+        raise DecodeError(f"{name}: unknown value 0x{value:02X}") from None
+
+
+def decode_operating_mode(reply: bytes) -> OperatingMode:
+    return _decode_enum("operating mode", OperatingMode, reply)
 
 
 def decode_led_control_method(reply: bytes) -> LedControlMethod:
-    (value,) = _check_length("LED control method", reply, 1)
-    try:
-        return LedControlMethod(value)
-    except ValueError:
-        raise DecodeError(f"LED control method: unknown value 0x{value:02X}") from None
+    return _decode_enum("LED control method", LedControlMethod, reply)
 
 
 def decode_led_enable(reply: bytes) -> LedEnable:
@@ -449,11 +444,7 @@ def decode_led_current(reply: bytes) -> LedCurrent:
 
 
 def decode_external_video_format(reply: bytes) -> ExternalVideoFormat:
-    (value,) = _check_length("external video source format", reply, 1)
-    try:
-        return ExternalVideoFormat(value)
-    except ValueError:
-        raise DecodeError(f"external video source format: unknown value 0x{value:02X}") from None
+    return _decode_enum("external video source format", ExternalVideoFormat, reply)
 
 
 def decode_labb(reply: bytes) -> LabbState:
