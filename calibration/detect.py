@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calibration.fit import apply_matrix
 from calibration.patterns import MarkedGrid
 
 __all__ = [
@@ -270,11 +271,6 @@ def _fit_map(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return np.vstack([sol.T, [0.0, 0.0, 1.0]])
 
 
-def _map(m: np.ndarray, p: np.ndarray) -> np.ndarray:
-    q = np.c_[p, np.ones(p.shape[0])] @ m.T
-    return q[:, :2] / q[:, 2:3]
-
-
 def match_marked_grid(blobs: Blobs, grid: MarkedGrid, *, marker_score: str = "mass", match_fraction: float = 0.3,
                       grow_step: float = 2.0, l_tolerance: float = 0.15, min_matches: int = 8) -> GridMatch:
     """Match detected blobs to the dots of a marked grid (module docstring).
@@ -308,10 +304,11 @@ def match_marked_grid(blobs: Blobs, grid: MarkedGrid, *, marker_score: str = "ma
         b = np.fromiter(matched.values(), dtype=np.int64)
         m = _fit_map(ij_all[g], blobs.xy_px[b])
         cand = np.flatnonzero(dist_ij <= radius)
-        pred = _map(m, ij_all[cand])
+        ij = ij_all[cand]
+        pred = apply_matrix(m, ij)
         # local pitch in the image: the map's Jacobian along i and j at each candidate
-        step_i = np.linalg.norm(_map(m, ij_all[cand] + [0.5, 0.0]) - _map(m, ij_all[cand] - [0.5, 0.0]), axis=1)
-        step_j = np.linalg.norm(_map(m, ij_all[cand] + [0.0, 0.5]) - _map(m, ij_all[cand] - [0.0, 0.5]), axis=1)
+        step_i, step_j = (np.linalg.norm(apply_matrix(m, ij + d) - apply_matrix(m, ij - d), axis=1)
+                          for d in ([0.5, 0.0], [0.0, 0.5]))
         tol = match_fraction * np.minimum(step_i, step_j)
         ok = np.isfinite(pred).all(axis=1)
         dist, nearest = tree.query(np.where(ok[:, None], pred, 0.0))

@@ -131,7 +131,8 @@ def _normaliser(p: np.ndarray) -> np.ndarray:
     return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
 
 
-def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+def apply_matrix(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(n, 2) points ``p`` through the (3, 3) projective map ``m``."""
     w = m[2, 0] * p[:, 0] + m[2, 1] * p[:, 1] + m[2, 2]
     return np.stack([(m[0, 0] * p[:, 0] + m[0, 1] * p[:, 1] + m[0, 2]) / w,
                      (m[1, 0] * p[:, 0] + m[1, 1] * p[:, 1] + m[1, 2]) / w], axis=1)
@@ -214,14 +215,14 @@ def fit_homography(src: np.ndarray, dst: np.ndarray, *, ransac_threshold: float,
     h_cv, consensus = _consensus(a, b, ransac_threshold)
     ta = _normaliser(a)
     tb = _normaliser(b)
-    an = _apply(ta, a)
+    an = apply_matrix(ta, a)
     hn0 = tb @ h_cv @ np.linalg.inv(ta)
     hn0 = hn0 / hn0[2, 2]
     tb_inv = np.linalg.inv(tb)
 
     def residual(x, idx):
         hn = np.append(x, 1.0).reshape(3, 3)
-        return _apply(tb_inv @ hn, an[idx]) - b[idx]
+        return apply_matrix(tb_inv @ hn, an[idx]) - b[idx]
 
     x, keep = _robust_solve(residual, hn0.ravel()[:8], a.shape[0], consensus, outlier_sigma, floor)
     m = tb_inv @ np.append(x, 1.0).reshape(3, 3) @ ta
@@ -278,7 +279,7 @@ def fit_plane_camera(world_mm: np.ndarray, px: np.ndarray, size_px: tuple[int, i
     cx, cy = 0.5 * (width - 1), 0.5 * (height - 1)
     tw = _normaliser(w)
     tp = _normaliser(p)
-    wn = _apply(tw, w)
+    wn = apply_matrix(tw, w)
     tp_inv = np.linalg.inv(tp)
     hn0 = tp @ h_cv @ np.linalg.inv(tw)
     hn0 = (hn0 / hn0[2, 2]).ravel()[:8]
@@ -290,7 +291,7 @@ def fit_plane_camera(world_mm: np.ndarray, px: np.ndarray, size_px: tuple[int, i
 
         def residual(x, idx, keys=keys):
             hom = tp_inv @ np.append(x[:8], 1.0).reshape(3, 3)
-            ideal = _apply(hom, wn[idx])
+            ideal = apply_matrix(hom, wn[idx])
             if keys:
                 d = _distortion(dict(zip(keys, x[8:])), f, cx, cy)
                 ideal = d.distort(ideal)
