@@ -71,7 +71,7 @@ def _rig_calibration_dir(path: str) -> Path:
 
 
 def _load_rig(path: str):
-    """(rig name, targets factory, card layout or None, default cantilever or None) from a rig file."""
+    """(rig name, backend "sim" or "hardware", the scene (sim) or None, the file's Section)."""
     from labctl.config import load_yaml
     from labctl.errors import UsageError
 
@@ -83,8 +83,7 @@ def _load_rig(path: str):
     if backend == "sim":
         from sim.scene import load_scene
 
-        scene = load_scene(sec.path_value("scene"))
-        return name, backend, scene, sec
+        return name, backend, load_scene(sec.path_value("scene")), sec
     return name, backend, None, sec
 
 
@@ -216,18 +215,12 @@ def _run_thermal(targets, card, out: Path, progress) -> list[str]:
 
 
 def _run_kbar(targets, fixture, out: Path, args, progress) -> list[str]:
-    import dataclasses
-
     from calibration.kbar_curve import KbarSettings, calibrate_kbar
 
     cams = _need(out, ("visible", "thermal", "projector"), "kbar")
-    s = KbarSettings(strip_id=args.strip_id or targets.rig)
-    if args.kbar_t_max is not None:
-        s = dataclasses.replace(s, t_max_c=args.kbar_t_max)
-    if args.kbar_max_step is not None:
-        s = dataclasses.replace(s, max_step_per_L=args.kbar_max_step)
-    if args.kbar_no_cooling:
-        s = dataclasses.replace(s, cooling_every=0)
+    given = {"t_max_c": args.kbar_t_max, "max_step_per_L": args.kbar_max_step,
+             "cooling_every": 0 if args.kbar_no_cooling else None}
+    s = KbarSettings(strip_id=args.strip_id or targets.rig, **{k: v for k, v in given.items() if v is not None})
     res = calibrate_kbar(targets.bench("cantilever"), fixture, cams["visible"], cams["thermal"], cams["projector"],
                          settings=s, progress=progress)
     res.save(out)
