@@ -39,6 +39,14 @@ def quiet(_message: str) -> None:
     """A progress callback that says nothing."""
 
 
+def mean_image(images: list[np.ndarray]) -> np.ndarray:
+    """(H, W) float32 mean of equal-shape images, summed in float64."""
+    acc = np.zeros(images[0].shape, dtype=np.float64)
+    for image in images:
+        acc += image
+    return (acc / len(images)).astype(np.float32)
+
+
 @dataclass
 class Bench:
     """The devices a procedure drives.
@@ -127,19 +135,12 @@ class Bench:
 
     def mean_visible(self, n: int, after_s: float) -> np.ndarray:
         """(H, W) float32 mean of ``n`` visible frames (see :meth:`visible_frames`)."""
-        frames = self.visible_frames(n, after_s)
-        acc = np.zeros(frames[0].image.shape, dtype=np.float64)
-        for f in frames:
-            acc += f.image
-        return (acc / len(frames)).astype(np.float32)
+        return mean_image([f.image for f in self.visible_frames(n, after_s)])
 
     def mean_thermal(self, n: int, after_s: float) -> tuple[np.ndarray, ThermalFrame]:
         """((H, W) float32 mean temperature of ``n`` live thermal frames, C; the last frame)."""
         frames = self.thermal_frames(n, after_s)
-        acc = np.zeros(frames[0].temp_c.shape, dtype=np.float64)
-        for f in frames:
-            acc += f.temp_c
-        return (acc / len(frames)).astype(np.float32), frames[-1]
+        return mean_image([f.temp_c for f in frames]), frames[-1]
 
     def close(self) -> None:
         """Projector dark (never raises)."""

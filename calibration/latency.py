@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration import Bench, Progress, quiet
+from calibration import Bench, Progress, mean_image, quiet
 from labctl.calibration_files import CalibrationRejected, Header, check_header, now_iso, write_text_atomic
 from calibration.patterns import rect_image
 
@@ -127,11 +127,7 @@ def _mean_after(bench: Bench, n: int, t_on_s: float) -> np.ndarray:
     stamp is its first USB packet's arrival, after exposure and readout), so the first such
     frame is dropped: the next one's exposure starts a period later, after ``t_on_s``
     whenever exposure plus readout fit in one frame period."""
-    frames = bench.visible_frames(n + 1, t_on_s)[1:]
-    acc = np.zeros(frames[0].image.shape, dtype=np.float64)
-    for f in frames:
-        acc += f.image
-    return (acc / len(frames)).astype(np.float32)
+    return mean_image([f.image for f in bench.visible_frames(n + 1, t_on_s)[1:]])
 
 
 def measure_latency(bench: Bench, *, settings: LatencySettings = LatencySettings(), limits: dict | None = None,
