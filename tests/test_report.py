@@ -24,10 +24,25 @@ from labctl.cli import main
 from labctl.report import load_session, render_report
 from labctl.report import data as D
 from labctl.report import movie as M
-from labctl.report.figures import read_csv
 from tests.report_sessions import ALPHA_C, make_hysteresis_session
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """A CSV written by :func:`labctl.report.figures.write_csv` as {header: array} (numbers as float, else str)."""
+    lines = Path(path).read_text().splitlines()
+    names = lines[0].split(",")
+    rows = [ln.split(",") for ln in lines[1:]]
+    out = {}
+    for j, name in enumerate(names):
+        col = [r[j] for r in rows]
+        try:
+            out[name] = np.array([float(x) for x in col])
+        except ValueError:
+            out[name] = np.array(col)
+    return out
+
 
 PNGS = ("hysteresis", "kymograph_temp_c", "kymograph_kbar_per_L", "kymograph_target_kbar_per_L",
         "kymograph_error_per_L", "kymograph_lit", "modes", "timing", "latency", "lit_fraction", "safety")

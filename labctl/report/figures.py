@@ -91,21 +91,6 @@ def write_csv(path: Path, columns: Sequence[tuple[str, np.ndarray]], fmt: dict[s
     return path
 
 
-def read_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """A CSV written by :func:`write_csv` as {header: array} (numbers as float, else str)."""
-    lines = Path(path).read_text().splitlines()
-    names = lines[0].split(",")
-    rows = [ln.split(",") for ln in lines[1:]]
-    out = {}
-    for j, name in enumerate(names):
-        col = [r[j] for r in rows]
-        try:
-            out[name] = np.array([float(x) for x in col])
-        except ValueError:
-            out[name] = np.array(col)
-    return out
-
-
 # -- helpers ----------------------------------------------------------------------------------
 def _mark_snaps(ax, snaps: list[D.Snap], label: bool = True) -> None:
     """A vertical line at each transition (dashed: snap, dotted: continuous), the first of
