@@ -267,16 +267,20 @@ class KbarCurve:
         return self._sign > 0
 
     # -- evaluation ----------------------------------------------------------------------
+    def _segments(self, temp_c: np.ndarray | float):
+        """(T float64, T clipped to the calibrated range, its cubic piece's index, T - the
+        piece's start), each of ``temp_c``'s shape."""
+        t = np.asarray(temp_c, dtype=np.float64)
+        tc = np.clip(t, self.temps_c[0], self.temps_c[-1])
+        k = np.searchsorted(self._t_inner, tc, side="right")
+        return t, tc, k, tc - self._t_left[k]
+
     def kbar(self, temp_c: np.ndarray | float) -> CurveValues:
         """kbar at temperatures ``temp_c`` (any shape, C): (kbar_per_L, out_of_range).
 
         Outside the calibrated range the value is the end value and ``out_of_range`` is True.
         """
-        t = np.asarray(temp_c, dtype=np.float64)
-        lo, hi = self.temps_c[0], self.temps_c[-1]
-        tc = np.clip(t, lo, hi)
-        k = np.searchsorted(self._t_inner, tc, side="right")
-        x = tc - self._t_left[k]
+        t, tc, k, x = self._segments(temp_c)
         value = self._c0[k] + x * (self._c1[k] + x * (self._c2[k] + x * self._c3[k]))
         return CurveValues(value, t != tc)  # clipped, or NaN
 
@@ -286,11 +290,7 @@ class KbarCurve:
         Outside the calibrated range the derivative of the clamped curve, 0, is returned (and
         flagged). At an interior knot the (continuous) derivative of the interpolant.
         """
-        t = np.asarray(temp_c, dtype=np.float64)
-        lo, hi = self.temps_c[0], self.temps_c[-1]
-        tc = np.clip(t, lo, hi)
-        k = np.searchsorted(self._t_inner, tc, side="right")
-        x = tc - self._t_left[k]
+        t, tc, k, x = self._segments(temp_c)
         value = self._c1[k] + x * (2.0 * self._c2[k] + x * (3.0 * self._c3[k]))
         out = t != tc  # clipped, or NaN
         value = np.where(out & (tc == tc), 0.0, value)  # flat outside the range; NaN stays NaN
