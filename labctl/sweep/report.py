@@ -133,9 +133,7 @@ def _maps(png: Path, name: str, params: list[str], xs: list[np.ndarray], y: np.n
             ax.set_ylabel(params[1])
             ax.set_title(f"{name} ({what})" + (f"\n{title}" if title else ""), fontsize=9)
             cb = fig.colorbar(mappable, ax=ax)
-            if ycats:
-                cb.set_ticks(range(len(ycats)))
-                cb.set_ticklabels(ycats)
+            _category_ticks(cb.set_ticks, cb.set_ticklabels, ycats)
     _save(fig, png)
 
 
