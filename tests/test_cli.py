@@ -215,3 +215,17 @@ def test_an_unreachable_programme_is_refused_unless_asked(tmp_path, capsys):
     assert "cannot reach" in capsys.readouterr().err
     # asked for: it runs (the interlocks hold the strip below max_temp_c)
     assert main(["sim", str(proto), "--quiet", "--allow-unreachable"]) in (0, 1)
+
+
+def test_output_into_a_closed_pipe_ends_quietly_with_success():
+    # `labctl ... | head`: the reader has gone before labctl writes (closed here at once, so
+    # every write meets the closed pipe)
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", "--dry-run"], cwd=root,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=600) == 0, err
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err

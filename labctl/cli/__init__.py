@@ -166,6 +166,9 @@ def _run_command(argv: list[str] | None) -> int:
         return EXIT_FAILED
     except KeyboardInterrupt:
         return _interrupted(argv)
+    except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
+        _stdout_to_devnull()
+        return 0
     except Exception as exc:
         # a Ctrl-C can reach here wrapped, as the cause of another error: raised while a class
         # was being built (RuntimeError "Error calling __set_name__") or inside a compiled
@@ -173,11 +176,17 @@ def _run_command(argv: list[str] | None) -> int:
         if not _interrupt.caused_by_interrupt(exc):
             raise
         return _interrupted(argv)
-    except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
-        return 0
     finally:
         if argv is None:
             _interrupt.ignore_further_sigint()
+
+
+def _stdout_to_devnull() -> None:
+    """Point stdout at /dev/null, so that the interpreter's flush at exit does not meet the
+    closed pipe again (the Python documentation's note on SIGPIPE)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
 
 
 def _interrupted(argv: list[str] | None) -> int:
