@@ -172,6 +172,7 @@ class Pipeline:
         #: the projector image (the same array every tick, redrawn in place)
         self.mask = self._canvas.image
         self._last_target: tuple[np.ndarray, np.ndarray] | None = None  # (kbar*, T*) of the last tick
+        self._station_light_s: np.ndarray | None = None  # the stations of station_light, read-only
         n = self.stations.size
         self.state = PipelineState(controller_state=self.controller.initial_state(n),
                                    safety_state=SafetyState.initial(n))
@@ -273,8 +274,12 @@ class Pipeline:
         coordinates, over the strip's apparent width plus the mask margin on each side: what
         the mask draws along a perfect track."""
         level = np.where(out.lit, self.levels, np.uint8(0))
-        return StationLight(self.stations, level,
-                            0.5 * self.geometry.band_width_mm + self.protocol.control.mask_margin_mm)
+        s = self._station_light_s
+        if s is None:
+            # one read-only copy of the stations for every tick's light (the projector may keep it)
+            s = self._station_light_s = self.stations.copy()
+            s.setflags(write=False)
+        return StationLight(s, level, 0.5 * self.geometry.band_width_mm + self.protocol.control.mask_margin_mm)
 
     @property
     def finished(self) -> bool:

@@ -64,6 +64,7 @@ from sim.material import ROOM_TEMP_C, StripThermal
 __all__ = ["Scheme", "EnergyLedger", "HeatModel"]
 
 _GAMMA = 2.0 - math.sqrt(2.0)
+_dpttrs = lapack.dpttrs  # (bound once: the step calls it twice)
 # TR-BDF2's BDF2 stage coefficients on the stage and start states
 _ALPHA1 = 1.0 / (_GAMMA * (2.0 - _GAMMA))
 _ALPHA0 = (1.0 - _GAMMA) ** 2 / (_GAMMA * (2.0 - _GAMMA))
@@ -326,7 +327,7 @@ class HeatModel:
         return f
 
     def _solve(self, factors: tuple[np.ndarray, np.ndarray], rhs: np.ndarray) -> np.ndarray:
-        x, info = lapack.dpttrs(factors[0], factors[1], rhs)
+        x, info = _dpttrs(factors[0], factors[1], rhs)
         if info != 0:
             raise np.linalg.LinAlgError(f"heat solve failed (dpttrs info {info})")
         return x
@@ -360,23 +361,24 @@ class HeatModel:
         cap = self._capacity_j_k
         s0 = self._temp_sum
         if self.scheme is Scheme.TR_BDF2:
-            a = 0.5 * _GAMMA
-            adt = a * dt
-            fac = self._factor(adt)
+            adt = (0.5 * _GAMMA) * dt
+            df, ef, diag = self._factor(adt)
             ab = adt * b
             # the trapezoidal stage (M + a dt K) t_g = (M - a dt K) t0 + 2 a dt b, K t0
             # written out (tridiagonal)
-            r = fac[2] * t0
+            r = diag * t0
             ac = adt * self._couple_w_k
             r[1:] += ac * t0[:-1]
             r[:-1] += ac * t0[1:]
             r += 2.0 * ab
-            t_g = self._solve(fac, r)
+            t_g, info_g = _dpttrs(df, ef, r)
             # then BDF2: (M + a dt K) t1 = cap (alpha1 t_g - alpha0 t0) + a dt b
             r = (cap * _ALPHA1) * t_g
             r -= (cap * _ALPHA0) * t0
             r += ab
-            t1 = self._solve(fac, r)
+            t1, info = _dpttrs(df, ef, r)
+            if info_g or info:
+                raise np.linalg.LinAlgError(f"heat solve failed (dpttrs info {info_g or info})")
             # the losses with the scheme's weights on the start, stage and end states (they are
             # linear in T: weighted sums of the states' sums and end cells)
             s1 = float(t1.sum())
