@@ -7,12 +7,16 @@ Each repeat runs the built-in central-70% hysteresis protocol in this process (t
 ``labctl sim --scene examples/scenes/theory_only.yaml --quiet`` runs, start-up excluded) and
 reports the realtime factor (simulated s per wall s) and the process CPU per tick
 (``time.process_time``: steadier than wall time on a shared machine), medians of the
-repeats, with a per-stage CPU breakdown of one tick: the world (heat steps, shape solves,
-the light on the strip), truth perception, the rest of the pipeline (reconstruct, decide),
-the projector mask, the projector call (and the station light handed to it instead of the
-mask, sim.world.World.set_station_light) and the loop's own bookkeeping (status, sinks,
-clock). The stages are timed by wrapping the methods in ``time.process_time`` counters (one
-counter per call: a few microseconds each, included in the stage they wrap).
+repeats, with a per-stage CPU breakdown of one tick: the world (heat steps, quasi-static
+shape solves, the rod while a snap runs, the light on the strip), truth perception (its
+shape measures, labctl.perception.measure_shape, apart), the pipeline (kbar reconstruction,
+target temperatures, safety, the rest of decide), the projector mask, the projector call
+(and the station light handed to it instead of the mask, sim.world.World.set_station_light)
+and the loop's own bookkeeping (status, sinks, clock). The stages are timed by wrapping the
+methods in ``time.process_time`` counters (one counter per call: a few microseconds each,
+included in the stage they wrap). ``--calls`` also counts the Python-level calls per tick
+(cProfile, one more run): with ~1 us of interpreter and numpy dispatch each, their number is
+the floor of the tick's CPU.
 """
 
 from __future__ import annotations
@@ -77,12 +81,24 @@ def run_once(scene_path: Path, protocol_path: Path | None, stages: bool):
             if hasattr(w, name):
                 counters.wrap(w, name, {"advance_to": "world heat", "solve": "world shape"}.get(name, "world light"))
         counters.wrap(w.heat, "step", "world heat")
+        counters.wrap(w._shape, "advance", "world rod (snaps)")  # (advance_steps hands the rod's steps to it)
         for cam in (sim_rig.visible, sim_rig.thermal):
             counters.wrap(cam, "latest", "acquire")
         counters.wrap(sim_rig.projector, "show", "projector")
         if hasattr(sim_rig.projector, "show_station_light"):
             counters.wrap(sim_rig.projector, "show_station_light", "projector")
         orig_build = X.build_pipeline
+        import labctl.pipeline as pipeline_module
+
+        modules = [(pipeline_module, name, stage) for name, stage in (
+            ("reconstruct_kbar", "pipeline kbar"), ("evaluate", "pipeline safety"))
+            if hasattr(pipeline_module, name)]
+        import sim.truth_perception as truth_module
+
+        if hasattr(truth_module, "measure_shape"):
+            modules.append((truth_module, "measure_shape", "truth shape measures"))
+        for mod, name, stage in modules:
+            counters.wrap(mod, name, stage)
 
         def build(*a, **k):
             p = orig_build(*a, **k)
@@ -90,6 +106,8 @@ def run_once(scene_path: Path, protocol_path: Path | None, stages: bool):
             if p.perceive is not None:
                 counters.wrap(p, "perceive", "truth perception")
             counters.wrap(p._canvas, "draw", "mask")
+            if hasattr(p, "_target_temperature"):
+                counters.wrap(p, "_target_temperature", "pipeline target T")
             if hasattr(p, "station_light"):
                 counters.wrap(p, "station_light", "projector")
             return p
@@ -97,6 +115,8 @@ def run_once(scene_path: Path, protocol_path: Path | None, stages: bool):
         X.build_pipeline = build
     else:
         orig_build = None
+        modules = []
+    originals = [(mod, name, getattr(mod, name)) for mod, name, _ in modules]
     try:
         cpu0, wall0 = time.process_time(), time.perf_counter()
         result = X.run_experiment(protocol, rig, sim_rig.calibration, scene.geometry, ambient_c=scene.heat.ambient_c,
@@ -105,6 +125,8 @@ def run_once(scene_path: Path, protocol_path: Path | None, stages: bool):
     finally:
         if orig_build is not None:
             X.build_pipeline = orig_build
+        for mod, name, fn in originals:
+            setattr(mod, name, fn)
     return result, cpu, wall, counters.cpu_s, sim_rig.world
 
 
@@ -113,6 +135,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--scene", type=Path, default=SCENE)
     ap.add_argument("--protocol", type=Path, default=None)
+    ap.add_argument("--calls", action="store_true", help="also count the Python-level calls per tick (cProfile)")
     args = ap.parse_args()
     print(machine("scipy"))
     rtf, cpu_tick = [], []
@@ -133,8 +156,18 @@ def main() -> None:
     accounted = 0.0
     for name, s in sorted(stages.items(), key=lambda kv: -kv[1]):
         accounted += s
-        print(f"  {name:18s} {1e3 * s / n:7.3f} ms")
-    print(f"  {'loop and rest':18s} {1e3 * (cpu - accounted) / n:7.3f} ms")
+        print(f"  {name:22s} {1e3 * s / n:7.3f} ms")
+    print(f"  {'loop and rest':22s} {1e3 * (cpu - accounted) / n:7.3f} ms")
+    if args.calls:
+        import cProfile
+        import pstats
+
+        prof = cProfile.Profile()
+        prof.enable()
+        result = run_once(args.scene, args.protocol, stages=False)[0]
+        prof.disable()
+        calls = sum(v[1] for v in pstats.Stats(prof).stats.values())
+        print(f"\nPython-level calls per tick (cProfile): {calls / result.ticks:.0f}")
 
 
 if __name__ == "__main__":
