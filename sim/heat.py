@@ -371,12 +371,12 @@ class HeatModel:
             r[1:] += ac * t0[:-1]
             r[:-1] += ac * t0[1:]
             r += 2.0 * ab
-            t_g, info_g = _dpttrs(df, ef, r)
+            t_g, info_g = _dpttrs(df, ef, r, overwrite_b=1)  # (in place: r is the step's own)
             # then BDF2: (M + a dt K) t1 = cap (alpha1 t_g - alpha0 t0) + a dt b
             r = (cap * _ALPHA1) * t_g
             r -= (cap * _ALPHA0) * t0
             r += ab
-            t1, info = _dpttrs(df, ef, r)
+            t1, info = _dpttrs(df, ef, r, overwrite_b=1)
             if info_g or info:
                 raise np.linalg.LinAlgError(f"heat solve failed (dpttrs info {info_g or info})")
             # the losses with the scheme's weights on the start, stage and end states (they are
