@@ -89,6 +89,34 @@ def test_station_light_energy_is_the_lit_area_times_the_power():
     assert world2.energy().absorbed_j == pytest.approx(0.5 * expected_j, rel=1e-12)
 
 
+def test_a_station_light_given_again_is_the_same_light():
+    """Each tick hands the world a new StationLight; one equal to the last (the same read-only
+    stations, levels and width) keeps the last one's absorbed array, and a different one does
+    not: the absorbed energy over a sequence of lights is each one's lit area x power x time."""
+    world = World(load_scene(THEORY_ONLY))
+    n = 81
+    s = np.linspace(-0.5, 0.5, n)
+    s.setflags(write=False)
+    half_width_mm = 0.5 * world.band_width_mm + 0.15
+    first, second = np.zeros(n, bool), np.zeros(n, bool)
+    first[20:61] = True  # 41 stations lit
+    second[30:41] = True  # 11
+    level = 170
+    ds = 1.0 / (n - 1)
+    power = world.absorptance * world.light.full_power_w_m2 * level / 255.0 * world.band_width_mm * 1e-3
+    expected_j, t_s, previous = 0.0, 0.0, None
+    for lit, dt_s, same in ((first, 1.0, False), (first, 0.5, True), (second, 0.5, False), (first, 0.5, False)):
+        world.set_station_light(StationLight(s, np.where(lit, np.uint8(level), np.uint8(0)), half_width_mm))
+        assert (world._absorbed is previous) == same
+        previous = world._absorbed
+        t_s += dt_s
+        world.advance_to(t_s)
+        expected_j += power * lit.sum() * ds * world.length_mm * 1e-3 * dt_s
+    ledger = world.energy()
+    assert ledger.absorbed_j == pytest.approx(expected_j, rel=1e-12)
+    assert abs(ledger.residual_j) <= 1e-12 * ledger.absorbed_j
+
+
 def test_station_light_matches_a_mask_drawn_along_the_true_shape():
     """The projector-image path (the mask rasterised along the true centreline, integrated
     over the cells' footprints) and the station light heat the strip alike: total absorbed
