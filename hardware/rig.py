@@ -35,6 +35,19 @@ VISIBLE_DRIVERS = ("v4l2",)
 THERMAL_DRIVERS = ("purethermal", "y16")
 OUTPUT_KINDS = ("kms", "fbdev")
 FOURCCS = ("GREY", "Y16", "YUYV", "MJPG")
+#: a thermal camera's default exposure_offset_s (labctl.frames, "Exposure time"), s: a
+#: PureThermal board sends a frame after reading it whole from the Lepton and uvcvideo
+#: stamps its first USB packet, at least one sensor frame (~37 ms at ~26 Hz) after the
+#: exposure, whose content lags the scene by the bolometer's time constant (~12 ms);
+#: unverified on the rig (docs/hardware.md: how to measure it)
+DEFAULT_THERMAL_EXPOSURE_OFFSET_S = -0.05
+
+
+def default_visible_exposure_offset_s(fps: float) -> float:
+    """A visible camera's default exposure_offset_s, s: uvcvideo stamps the start of exposure
+    (HARDWARE.md), the exposure's middle is half an exposure later, and the exposure is
+    taken as half the frame period (0.25 / fps, 5 ms at 50 fps; an error of at most that)."""
+    return 0.25 / fps
 
 
 @dataclass
@@ -72,6 +85,7 @@ class VisibleSpec:
     height: int
     fps: float
     options: dict = field(default_factory=dict)
+    exposure_offset_s: float = 0.0  # the exposure's middle minus the frame's stamp (labctl.frames)
 
 
 @dataclass
@@ -86,6 +100,7 @@ class ThermalSpec:
     conversion: str
     options: dict = field(default_factory=dict)
     tlinear_resolution_k: float | None = None  # checked against each frame's telemetry row C
+    exposure_offset_s: float = DEFAULT_THERMAL_EXPOSURE_OFFSET_S  # the exposure's middle minus the stamp
 
 
 @dataclass
@@ -147,6 +162,8 @@ def parse_visible(sec: Section) -> VisibleSpec:
         fps=sec.number("fps", min=0.0, min_inclusive=False, max=1000.0),
         options=_stream_options(sec),
     )
+    spec.exposure_offset_s = sec.number("exposure_offset_s", default_visible_exposure_offset_s(spec.fps),
+                                        min=-1.0, max=1.0)
     sec.reject_unknown()
     return spec
 
@@ -181,6 +198,7 @@ def parse_thermal(sec: Section) -> ThermalSpec:
                            sec.integer("height", min=1, max=16384),
                            sec.number("fps", min=0.0, min_inclusive=False, max=1000.0), None,
                            LinearY16(scale, offset), f"T = raw * {scale:g} + {offset:g}", options)
+    spec.exposure_offset_s = sec.number("exposure_offset_s", DEFAULT_THERMAL_EXPOSURE_OFFSET_S, min=-1.0, max=1.0)
     sec.reject_unknown()
     return spec
 
@@ -269,7 +287,7 @@ def open_visible(spec: VisibleSpec, t: Transports | None = None):
 
     t = t or Transports()
     return V4l2Camera(spec.device, spec.fourcc, spec.width, spec.height, spec.fps, name="visible",
-                      **_stream_kwargs(spec.options, t))
+                      exposure_offset_s=spec.exposure_offset_s, **_stream_kwargs(spec.options, t))
 
 
 def open_thermal(spec: ThermalSpec, t: Transports | None = None):
@@ -279,7 +297,8 @@ def open_thermal(spec: ThermalSpec, t: Transports | None = None):
     return Y16ThermalCamera(spec.device, to_celsius=spec.to_celsius, width=spec.width, height=spec.height,
                             fps=spec.fps, telemetry=spec.telemetry, telemetry_rows=2,
                             tlinear_resolution_k=spec.tlinear_resolution_k, name="thermal",
-                            driver=spec.driver, **_stream_kwargs(spec.options, t))
+                            driver=spec.driver, exposure_offset_s=spec.exposure_offset_s,
+                            **_stream_kwargs(spec.options, t))
 
 
 def open_output(spec: OutputSpec, t: Transports | None = None):

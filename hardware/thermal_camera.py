@@ -104,8 +104,10 @@ class Y16ThermalCamera:
     def __init__(self, device: str, *, to_celsius: Callable[[np.ndarray], np.ndarray], width: int = 160,
                  height: int = 120, fps: float = 9.0, telemetry: TelemetryLocation | None = None,
                  telemetry_rows: int = 2, tlinear_resolution_k: float | None = None, freeze_after_s: float = 0.5,
-                 name: str = "thermal", driver: str = "y16", **stream_options):
+                 name: str = "thermal", driver: str = "y16", exposure_offset_s: float = 0.0, **stream_options):
         self.name = name
+        #: the middle of a frame's exposure minus its t_device_s, s (labctl.frames, "Exposure time")
+        self.exposure_offset_s = float(exposure_offset_s)
         self.driver = driver
         self.width, self.height = int(width), int(height)
         self.telemetry = telemetry

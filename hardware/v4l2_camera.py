@@ -28,17 +28,19 @@ class V4l2Camera:
 
     device: ``/dev/videoN``; fourcc: GREY (8-bit), Y16 (16-bit), YUYV (luma kept) or MJPG
     (decoded to grey); width, height, fps: the mode, read back and checked at open.
-    Other keyword arguments go to :class:`hardware.uvc_capture.UvcStream` (timeouts,
+    exposure_offset_s: the middle of a frame's exposure minus its ``t_device_s``, s, as the rig
+    file states it (labctl.frames, "Exposure time"). Other keyword arguments go to :class:`hardware.uvc_capture.UvcStream` (timeouts,
     ``capture_factory`` for tests).
     """
 
     def __init__(self, device: str, fourcc: str, width: int, height: int, fps: float, *, name: str = "visible",
-                 **stream_options):
+                 exposure_offset_s: float = 0.0, **stream_options):
         fourcc = normalise_fourcc(fourcc)
         if fourcc not in VISIBLE_FOURCCS:
             raise ValueError(f"visible camera FOURCC must be one of {', '.join(f.strip() for f in VISIBLE_FOURCCS)} "
                              f"(got {fourcc.strip()!r})")
         self.name = name
+        self.exposure_offset_s = float(exposure_offset_s)
         self.mode = CaptureMode(fourcc, int(width), int(height), float(fps))
         self._period_s = 1.0 / self.mode.fps
         self._counter = -1

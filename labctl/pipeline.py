@@ -10,6 +10,7 @@ of recorded frames with the same configuration reproduces the same decisions exa
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -17,7 +18,7 @@ import numpy as np
 
 from labctl.calibration_files import CalibrationSet
 from labctl.control import Controller, make_controller
-from labctl.frames import ThermalFrame, VisibleFrame
+from labctl.frames import ThermalFrame, VisibleFrame, exposure_time_s
 from labctl.mask import MaskCanvas
 from labctl.perception import (PerceptionConfig, measure_shape, reconstruct_kbar, sample_temperature, track)
 from labctl.perception.thermal import ThermalSample, ThermalState
@@ -54,11 +55,17 @@ class PipelineSettings:
     ambient_c: the strip's temperature with nothing lit, C (sets kbar_cold of the target).
     max_stale_s: a camera with no new frame for this long trips the interlock, s.
     min_track_quality: below this tracking counts as lost.
+    visible_exposure_offset_s, thermal_exposure_offset_s: each camera's stated middle of
+        the exposure minus its frames' ``t_device_s``, s (labctl.frames, "Exposure time"):
+        the thermal frame is sampled, and its registration checked, on the visible track
+        interpolated to the thermal exposure's time (:func:`track_at`).
     """
 
     ambient_c: float = 22.0
     max_stale_s: float = 0.5
     min_track_quality: float = 0.5
+    visible_exposure_offset_s: float = 0.0
+    thermal_exposure_offset_s: float = 0.0
 
 
 @dataclass
@@ -67,6 +74,9 @@ class PipelineState:
     elsewhere).
 
     prev_track: last tick's track (the tracker follows from it; None: acquire from scratch).
+    visible_tracks: the last :data:`TRACK_HISTORY` visible tracks with the middle of their
+        frame's exposure, ((t_exposure_s, track), ...) oldest first, device clock, s: the
+        thermal frame is sampled on them interpolated to its own exposure (:func:`track_at`).
     thermal_state: thermal sampling's frame bookkeeping (last fresh sample, stale count).
     last_sample: the last sample of a fresh thermal frame (control uses it while frames are
         stale). controller_state: (n,) the controller's per-station memory (bang-bang
@@ -81,6 +91,7 @@ class PipelineState:
     """
 
     prev_track: Track | None = None
+    visible_tracks: tuple[tuple[float, Track], ...] = ()
     thermal_state: ThermalState | None = None
     last_sample: ThermalSample | None = None
     controller_state: np.ndarray | None = None
@@ -199,7 +210,10 @@ class Pipeline:
             t1 = clock(); ms["track"] = 1e3 * (t1 - t0)
             shape = measure_shape(tr, geo, cal.visible, cfg)
             t2 = clock(); ms["shape"] = 1e3 * (t2 - t1)
-            sample, st.thermal_state = sample_temperature(thermal, tr, cal, geo, cfg, st.thermal_state)
+            st.visible_tracks = remember_track(st.visible_tracks,
+                                               exposure_time_s(visible, self.settings.visible_exposure_offset_s), tr)
+            tr_thermal = track_at(st.visible_tracks, exposure_time_s(thermal, self.settings.thermal_exposure_offset_s))
+            sample, st.thermal_state = sample_temperature(thermal, tr_thermal, cal, geo, cfg, st.thermal_state)
             t3 = clock(); ms["sample"] = 1e3 * (t3 - t2)
         if sample.fresh:
             st.last_sample = sample
@@ -329,6 +343,66 @@ class Pipeline:
 #: the hold's model misses on the default scene (docs/loop.md), far below a threshold's
 #: mode-0 amplitude (1.05 sqrt(eps) = 0.11/L at eps = 1.2 %)
 MODE0_TRIM_LIMIT_PER_L = 0.01
+
+
+#: visible tracks kept for pairing with the thermal frame (PipelineState.visible_tracks): at
+#: the loop's 9 Hz, 0.67 s, several times a thermal frame's age (one period, 0.115 s, plus
+#: its latency)
+TRACK_HISTORY = 6
+#: the longest a thermal exposure may lie outside the kept tracks' span before the stamps are
+#: taken as not on one clock (then the newest track is used), s
+TRACK_TIME_TOLERANCE_S = 0.5
+
+
+def remember_track(history: tuple[tuple[float, Track], ...], t_exposure_s: float,
+                   tr: Track) -> tuple[tuple[float, Track], ...]:
+    """``history`` with ``tr`` (whose frame's exposure is at ``t_exposure_s``) as its newest
+    entry: it replaces the newest entry of the same exposure (the same frame tracked again),
+    else it is appended and the history cut to :data:`TRACK_HISTORY` entries. A time that
+    is not finite, or earlier than the newest entry's (a restarted device clock), starts the
+    history again."""
+    if history and history[-1][0] == t_exposure_s:
+        return history[:-1] + ((t_exposure_s, tr),)
+    if not math.isfinite(t_exposure_s) or (history and t_exposure_s < history[-1][0]):
+        return ((t_exposure_s, tr),)
+    return (history + ((t_exposure_s, tr),))[-TRACK_HISTORY:]
+
+
+def track_at(history: tuple[tuple[float, Track], ...], t_s: float) -> Track:
+    """The visible track at time ``t_s`` (device clock, s) from ``history`` ((t_exposure_s,
+    track), ... oldest first, at least one entry): linear in time between the two tracks
+    around t_s, station by station (the stations are material points), or the nearest track
+    beyond the history's ends.
+
+    Interpolated: ``xy_px``, ``world_mm``, ``half_width_px``, the tangent angles (the shorter
+    way round) and ``width_px``; ``valid`` where both tracks are, ``quality`` the lower,
+    ``flags`` both. Between a found and a lost track, or tracks of other stations, the
+    nearer one. The newest track when t_s is not finite or lies more than
+    :data:`TRACK_TIME_TOLERANCE_S` outside the history (the two cameras' stamps are then not
+    on one clock).
+    """
+    times = np.array([t for t, _ in history])
+    newest = history[-1][1]
+    if not math.isfinite(t_s) or not (times[0] - TRACK_TIME_TOLERANCE_S <= t_s <= times[-1] + TRACK_TIME_TOLERANCE_S):
+        return newest
+    if t_s >= times[-1]:
+        return newest
+    if t_s <= times[0]:
+        return history[0][1]
+    i = int(np.searchsorted(times, t_s, side="right")) - 1
+    (ta, a), (tb, b) = history[i], history[i + 1]
+    lam = (t_s - ta) / (tb - ta)
+    if not (a.found and b.found) or a.n != b.n or not np.array_equal(a.s, b.s):
+        return a if lam < 0.5 else b
+
+    def mix(x, y):
+        return None if x is None or y is None else x + lam * (y - x)
+
+    turn = np.angle(np.exp(1j * (b.tangent_rad - a.tangent_rad)))
+    return Track(a.s, mix(a.xy_px, b.xy_px), a.tangent_rad + lam * turn, a.valid & b.valid,
+                 float(mix(a.width_px, b.width_px)), min(a.quality, b.quality), True,
+                 tuple(dict.fromkeys(a.flags + b.flags)), mix(a.world_mm, b.world_mm),
+                 mix(a.half_width_px, b.half_width_px))
 
 
 def light_end_zones(on: np.ndarray, measured: np.ndarray, allowed: np.ndarray) -> np.ndarray:

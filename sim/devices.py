@@ -5,7 +5,8 @@ any clock given), a :class:`sim.faults.FaultPlan` and three devices that impleme
 :mod:`labctl.devices` structurally:
 
 - :class:`SimVisibleCamera` (``VisibleCamera``): frame k's exposure starts at
-  ``phase_s + k / fps`` (the frame's ``t_device_s``), lasts ``exposure_fraction / fps``, and
+  ``phase_s + k / fps`` (the frame's ``t_device_s``; ``exposure_offset_s``, the exposure's
+  middle after it, is half the exposure), lasts ``exposure_fraction / fps``, and
   the frame is available ``latency_s`` after the exposure ends (``t_host_s``). It is
   rendered from the world's state at the end of its exposure, with motion blur from the
   state one frame earlier and stray light from the projector image shown then
@@ -178,6 +179,13 @@ class _SimCamera(abc.ABC):
     # -- timing ----------------------------------------------------------------------------
     def t_start(self, k: int) -> float:
         return self.spec.phase_s + k * self.period_s
+
+    @property
+    def exposure_offset_s(self) -> float:
+        """The middle of a frame's exposure minus its ``t_device_s``, s (labctl.frames,
+        "Exposure time"): the stamp is the exposure's start, and the image is the strip over
+        the exposure (rendered at its end, blurred back over it), so half an exposure."""
+        return 0.5 * self.exposure_s
 
     @property
     def next_event_s(self) -> float:

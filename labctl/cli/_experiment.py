@@ -397,16 +397,30 @@ def default_protocol_path():
 
 
 def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px: tuple[int, int], *,
-                   ambient_c: float, perception=None, perceive=None, draw_mask: bool = True):
-    """The pipeline for a protocol on a rig: stations, profiles at the stations, settings."""
+                   ambient_c: float, perception=None, perceive=None, draw_mask: bool = True,
+                   exposure_offsets_s: tuple[float, float] = (0.0, 0.0)):
+    """The pipeline for a protocol on a rig: stations, profiles at the stations, settings.
+
+    exposure_offsets_s: the (visible, thermal) cameras' stated exposure offsets
+    (:func:`exposure_offsets`; labctl.frames, "Exposure time")."""
     from labctl.perception import PerceptionConfig
     from labctl.pipeline import Pipeline, PipelineSettings
 
     cfg = perception or PerceptionConfig()
     stations = geometry.stations(cfg.n_stations)
     w, h = projector_size_px
+    settings = PipelineSettings(ambient_c=ambient_c, visible_exposure_offset_s=float(exposure_offsets_s[0]),
+                                thermal_exposure_offset_s=float(exposure_offsets_s[1]))
     return Pipeline(protocol, profiles_at(protocol, stations), calibration, geometry, cfg, (h, w),
-                    PipelineSettings(ambient_c=ambient_c), perceive=perceive, draw_mask=draw_mask)
+                    settings, perceive=perceive, draw_mask=draw_mask)
+
+
+def exposure_offsets(rig) -> tuple[float, float]:
+    """(visible, thermal) ``exposure_offset_s`` the rig's cameras state (labctl.frames,
+    "Exposure time"); 0 for a camera that states none (its stamps taken as the exposure's
+    middle)."""
+    return (float(getattr(rig.visible, "exposure_offset_s", 0.0)),
+            float(getattr(rig.thermal, "exposure_offset_s", 0.0)))
 
 
 def truth_perception_for(scene, sim_rig):
@@ -596,7 +610,8 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
     station_light = truth_perception is not None and hasattr(rig.projector, "show_station_light")
     pipeline = build_pipeline(protocol, calibration, geometry, rig.projector.size_px, ambient_c=ambient_c,
                               perception=perception, perceive=perceive,
-                              draw_mask=not station_light or out is not None or live is not None)
+                              draw_mask=not station_light or out is not None or live is not None,
+                              exposure_offsets_s=exposure_offsets(rig))
     snapshots = {**(snapshots or {}), "pipeline": pipeline_snapshot(pipeline),
                  "used_calibration": calibration_snapshot(calibration)}
     recorder = None

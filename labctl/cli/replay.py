@@ -112,7 +112,10 @@ def _replay(args, path, reader) -> int:
     protocol = parse_protocol(Section(proto_raw, proto_where))
     geometry = _geometry(StripGeometry, pipe_sec.section("geometry"))
     calibration = _calibration(reader, args.calibration, load_calibration_set)
-    ambient = pipe_sec.section("settings").number("ambient_c", min=-50.0, max=200.0)
+    settings_sec = pipe_sec.section("settings")
+    ambient = settings_sec.number("ambient_c", min=-50.0, max=200.0)
+    offsets = tuple(settings_sec.number(f"{cam}_exposure_offset_s", 0.0, min=-10.0, max=10.0)
+                    for cam in ("visible", "thermal"))
     shape = tuple(int(v) for v in pipe_sec.array("projector_shape", length=2))
     if min(shape) < 1:
         raise pipe_sec.error("projector_shape", list(shape), "must be two positive sizes")
@@ -128,7 +131,7 @@ def _replay(args, path, reader) -> int:
     replay = ReplayRig.open(reader, 0.111, shape, n_ticks)
     rig = Rig("replay", replay.visible, replay.thermal, replay.projector, replay.clock)
     pipeline = X.build_pipeline(protocol, calibration, geometry, replay.projector.size_px, ambient_c=ambient,
-                                perception=perception)
+                                perception=perception, exposure_offsets_s=offsets)
     stop = StopRequest()
     recorded_stations = replay_stations(pipe_cfg, geometry, f"{path}:/config/pipeline")
     masks = (lambda k: reader.frame_at_tick("mask", k).image) if "mask" in reader.streams else (lambda k: None)

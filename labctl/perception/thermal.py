@@ -56,7 +56,10 @@ its size is the registration drift. Beyond ``drift_limit_px`` every station is
 invalid ("registration-drift"): the calibration no longer puts the strip on the right
 pixels. With too few contrasting stations the check is skipped ("registration-unchecked").
 The along-clamp component is seen through the arch's tilted parts; a flat strip leaves it
-unobservable (and the fit then keeps it near zero).
+unobservable (and the fit then keeps it near zero). The track must be where the strip was
+during the thermal frame's exposure: a track of another moment reads the arch's motion as
+drift (the pipeline passes the visible track interpolated to the thermal exposure's time,
+labctl.pipeline.track_at).
 """
 
 from __future__ import annotations
