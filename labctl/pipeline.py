@@ -25,7 +25,7 @@ from labctl.perception.thermal import ThermalSample, ThermalState
 from labctl.perception.tracking import track_world_mm
 from labctl.program import ProgramRunner
 from labctl.protocol import Protocol
-from labctl.safety import SafetyInputs, SafetyLimits, SafetyState, evaluate
+from labctl.safety import SafetyInputs, SafetyLimits, SafetyState, evaluate, predicted_temperatures
 from labctl.strip import StripGeometry
 from labctl.targets import (measured_temperatures, mode0_amplitude, realise, realise_holding_mode0, station_widths,
                             trim_mode0)
@@ -59,6 +59,15 @@ class PipelineSettings:
         the exposure minus its frames' ``t_device_s``, s (labctl.frames, "Exposure time"):
         the thermal frame is sampled, and its registration checked, on the visible track
         interpolated to the thermal exposure's time (:func:`track_at`).
+    ffc_hold_s: through a flat-field correction that the last fresh thermal frame announced
+        ("imminent"), the projector is not darkened for up to this long after the freeze
+        begins (HARDWARE.md: a freeze lasts 1-3 s); instead the last
+        :data:`FFC_HOLD_CYCLE_TICKS` ticks' light is shown again in turn, with the
+        over-temperature interlock on labctl.safety.predicted_temperatures (the largest
+        heating rate measured in the run x :data:`FFC_HEATING_MARGIN`). Longer freezes,
+        unannounced ones, and ones before any heating rate was measured go dark
+        (thermal-stale). 0: every freeze goes dark. docs/loop.md, "Through the flat-field
+        correction".
     """
 
     ambient_c: float = 22.0
@@ -66,6 +75,7 @@ class PipelineSettings:
     min_track_quality: float = 0.5
     visible_exposure_offset_s: float = 0.0
     thermal_exposure_offset_s: float = 0.0
+    ffc_hold_s: float = 3.0
 
 
 @dataclass
@@ -109,6 +119,19 @@ class PipelineState:
     mode0_trim_t_s: float | None = None
     #: the operator asked for a pause (taken at the next tick) / a resume
     pause_requested: bool = False
+    #: the last FFC_HOLD_CYCLE_TICKS ticks' light outside an FFC hold, oldest first ((n,) bool each)
+    recent_lit: tuple[np.ndarray, ...] = ()
+    #: the previous tick's light and loop time, s
+    prev_lit: np.ndarray | None = None
+    prev_t_s: float | None = None
+    #: (n,) each station's lit time since the last fresh thermal sample, s; (n,) lit on every tick since
+    lit_since_fresh_s: np.ndarray | None = None
+    lit_throughout: np.ndarray | None = None
+    #: the largest heating rate measured on a lit station, K/s (NaN: none yet)
+    heating_bound_k_per_s: float = math.nan
+    #: the loop time the current thermal freeze began (None: no freeze) and its held ticks
+    ffc_hold_since_t_s: float | None = None
+    ffc_hold_ticks: int = 0
 
 
 class Pipeline:
@@ -215,10 +238,12 @@ class Pipeline:
             tr_thermal = track_at(st.visible_tracks, exposure_time_s(thermal, self.settings.thermal_exposure_offset_s))
             sample, st.thermal_state = sample_temperature(thermal, tr_thermal, cal, geo, cfg, st.thermal_state)
             t3 = clock(); ms["sample"] = 1e3 * (t3 - t2)
+        self._account_heating(t_s, sample)
         if sample.fresh:
             st.last_sample = sample
             st.last_thermal_new_t_s = t_s
         use = st.last_sample if st.last_sample is not None else sample
+        holding = self._ffc_hold(t_s, sample)
         recon = reconstruct_kbar(use, cal.kbar_curve)
         t4 = clock(); ms["reconstruct"] = 1e3 * (t4 - t3)
 
@@ -251,15 +276,28 @@ class Pipeline:
                                         affine=self.protocol.target.affine, trim_alpha0_per_L=st.mode0_trim_per_L)
         target_temp = self._target_temperature(tgt.kbar_per_L)
         alpha_measured = measured_amplitude(recon.kbar_per_L, q, recon.valid & self.allowed)
-        on, st.controller_state = self.controller.decide(use.temp_c, target_temp, usable, st.controller_state)
-        if self.open_loop_ends:
-            on = light_end_zones(on, usable, self.allowed & tr.valid)
+        safety_temp = use.temp_c
+        if holding:
+            # an announced FFC freeze: the last cycle of decisions again, the interlock on a
+            # conservative prediction (PipelineSettings.ffc_hold_s)
+            on = st.recent_lit[st.ffc_hold_ticks % len(st.recent_lit)] & self.allowed & tr.valid
+            st.ffc_hold_ticks += 1
+            ahead_s = t_s - st.prev_t_s  # this tick's light, for about one period
+            safety_temp = predicted_temperatures(use.temp_c, st.lit_since_fresh_s + on * ahead_s,
+                                                 FFC_HEATING_MARGIN * st.heating_bound_k_per_s)
+        else:
+            on, st.controller_state = self.controller.decide(use.temp_c, target_temp, usable, st.controller_state)
+            if self.open_loop_ends:
+                on = light_end_zones(on, usable, self.allowed & tr.valid)
         verdict, st.safety_state = evaluate(SafetyInputs(
-            t_s=t_s, temp_c=use.temp_c, temp_valid=use.valid, track_found=tr.found, track_quality=tr.quality,
+            t_s=t_s, temp_c=safety_temp, temp_valid=use.valid, track_found=tr.found, track_quality=tr.quality,
             visible_age_s=t_s - st.last_visible_new_t_s, thermal_age_s=t_s - st.last_thermal_new_t_s,
             thermal_frozen=bool(thermal.frozen), on=on,
-            extra_bits=extra_safety_bits), st.safety_state, self.limits)
+            extra_bits=extra_safety_bits, ffc_hold=holding), st.safety_state, self.limits)
         lit = on if not verdict.dark else np.zeros_like(on)
+        if not holding:
+            st.recent_lit = (st.recent_lit + (lit,))[-FFC_HOLD_CYCLE_TICKS:]
+        st.prev_lit, st.prev_t_s = lit, t_s
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 
         if self.draw_mask and tr.found:
@@ -306,6 +344,54 @@ class Pipeline:
     def paused(self) -> bool:
         return self.state.paused_since_t_s is not None
 
+    def _account_heating(self, t_s: float, sample: ThermalSample) -> None:
+        """Each station's lit time since the last fresh thermal sample (the previous tick's
+        light, for the time since that tick), and on a fresh sample the largest heating rate
+        yet measured: (T_new - T_old) / dt over the stations valid in both samples and lit on
+        every tick between them (a lower estimate of the rate while lit: the frames lag the
+        light). What :meth:`_ffc_hold`'s prediction needs."""
+        st = self.state
+        n = self.stations.size
+        if st.lit_since_fresh_s is None:
+            st.lit_since_fresh_s = np.zeros(n)
+            st.lit_throughout = np.zeros(n, dtype=bool)
+        if st.prev_lit is not None and st.prev_t_s is not None:
+            st.lit_since_fresh_s = st.lit_since_fresh_s + st.prev_lit * (t_s - st.prev_t_s)
+            st.lit_throughout = st.lit_throughout & st.prev_lit
+        if not sample.fresh:
+            return
+        last = st.last_sample
+        dt = t_s - st.last_thermal_new_t_s
+        if last is not None and dt > 0 and last.temp_c.shape == sample.temp_c.shape:
+            both = st.lit_throughout & last.valid & sample.valid
+            if both.any():
+                rate = float(np.max((sample.temp_c[both] - last.temp_c[both]) / dt))
+                if not math.isfinite(st.heating_bound_k_per_s) or rate > st.heating_bound_k_per_s:
+                    st.heating_bound_k_per_s = rate
+        # the last tick's light may postdate this frame's exposure: count it as not yet seen
+        last_tick_s = 0.0 if st.prev_t_s is None else t_s - st.prev_t_s
+        st.lit_since_fresh_s = np.zeros(n) if st.prev_lit is None else st.prev_lit * last_tick_s
+        st.lit_throughout = np.ones(n, dtype=bool)
+
+    def _ffc_hold(self, t_s: float, sample: ThermalSample) -> bool:
+        """Whether this tick holds the decisions through an announced flat-field correction
+        (PipelineSettings.ffc_hold_s): the frame is frozen (FFC in progress or the device's
+        freeze flag), the last fresh frame announced the FFC ("ffc-imminent"), the freeze
+        began at most ``ffc_hold_s`` ago, the heating rate has been measured, and there is a
+        cycle of decisions to hold."""
+        st = self.state
+        frozen = not sample.fresh and sample.stale_reason in ("frozen", "ffc-in-progress")
+        if not frozen:
+            st.ffc_hold_since_t_s = None
+            st.ffc_hold_ticks = 0
+            return False
+        if st.ffc_hold_since_t_s is None:
+            st.ffc_hold_since_t_s = t_s
+        announced = st.last_sample is not None and "ffc-imminent" in st.last_sample.flags
+        return bool(announced and self.settings.ffc_hold_s > 0 and t_s - st.ffc_hold_since_t_s <= self.settings.ffc_hold_s
+                    and math.isfinite(st.heating_bound_k_per_s) and st.heating_bound_k_per_s > 0 and st.recent_lit
+                    and st.prev_t_s is not None)
+
     def _step_mode0_trim(self, t_s: float, alpha_per_L: float, q: np.ndarray, temp_c: np.ndarray,
                          measured: np.ndarray) -> None:
         """control.mode0_trim_s: one step of the integral trim (labctl.targets.trim_mode0) on a
@@ -344,6 +430,13 @@ class Pipeline:
 #: mode-0 amplitude (1.05 sqrt(eps) = 0.11/L at eps = 1.2 %)
 MODE0_TRIM_LIMIT_PER_L = 0.01
 
+
+#: ticks of light an FFC hold shows again in turn (PipelineSettings.ffc_hold_s): ~1 s at 9 Hz,
+#: about one bang-bang on/off cycle of a station, so each station keeps its duty
+FFC_HOLD_CYCLE_TICKS = 9
+#: the factor on the largest heating rate measured, for the prediction during an FFC hold:
+#: the measured rate is low by the frames' lag behind the light
+FFC_HEATING_MARGIN = 2.0
 
 #: visible tracks kept for pairing with the thermal frame (PipelineState.visible_tracks): at
 #: the loop's 9 Hz, 0.67 s, several times a thermal frame's age (one period, 0.115 s, plus

@@ -7,6 +7,16 @@ projector dark only while they last; over-temperature latches until the hottest 
 ``rearm_k`` below the limit; a device error, a stalled loop or the run-time limit abort the run.
 
 Reasons are bits of one integer so each tick's safety state records as a single number.
+
+Through an announced flat-field correction
+------------------------------------------
+A thermal camera freezes its video for 1-3 s at each flat-field correction (HARDWARE.md),
+announced ~2 s ahead. On such a freeze (``ffc_hold``: the pipeline has checked that the last
+fresh frame announced it and that the freeze is within its stated longest duration) the
+thermal-stale interlock does not trip; instead the over-temperature interlock judges a
+conservative prediction (:func:`predicted_temperatures`: every station's last measured
+temperature plus its lit time since that measurement times an upper bound on the heating
+rate, no cooling), so over-temperature stays impossible while nothing is measured.
 """
 
 from __future__ import annotations
@@ -93,6 +103,9 @@ class SafetyInputs:
     track_found, track_quality: from tracking. visible_age_s, thermal_age_s: loop time since
     each camera last delivered a new frame, s. thermal_frozen: the camera reports a freeze.
     device_error: message of a device fault this tick, or None. on: (n,) controller decision.
+    ffc_hold: the thermal camera is in an announced flat-field-correction freeze within its
+        stated duration (module docstring): thermal-stale does not trip, and temp_c must then
+        be the conservative prediction (:func:`predicted_temperatures`).
     """
 
     t_s: float
@@ -106,6 +119,16 @@ class SafetyInputs:
     on: np.ndarray
     device_error: str | None = None
     extra_bits: int = 0
+    ffc_hold: bool = False
+
+
+def predicted_temperatures(temp_c: np.ndarray, lit_s: np.ndarray, heating_k_per_s: float) -> np.ndarray:
+    """An upper bound on each station's temperature while nothing is measured, C (n,):
+    ``temp_c`` (the last measured, C) + ``lit_s`` (each station's lit time since, s) x
+    ``heating_k_per_s`` (an upper bound on the rate a lit station heats at, K/s; cooling and
+    conduction from hotter neighbours within it are ignored, so the bound holds while the
+    rate bound does)."""
+    return np.asarray(temp_c, dtype=float) + np.asarray(lit_s, dtype=float) * float(heating_k_per_s)
 
 
 def evaluate(x: SafetyInputs, state: SafetyState, limits: SafetyLimits) -> tuple[Verdict, SafetyState]:
@@ -123,7 +146,7 @@ def evaluate(x: SafetyInputs, state: SafetyState, limits: SafetyLimits) -> tuple
         bits |= REASONS["tracking-lost"]
     if x.visible_age_s > limits.max_stale_s:
         bits |= REASONS["visible-stale"]
-    if x.thermal_frozen or x.thermal_age_s > limits.max_stale_s:
+    if not x.ffc_hold and (x.thermal_frozen or x.thermal_age_s > limits.max_stale_s):
         bits |= REASONS["thermal-stale"]
     if x.device_error is not None:
         bits |= REASONS["device-error"]
