@@ -2,8 +2,9 @@
 
 :class:`Pipeline` runs track -> shape -> thermal sample -> kbar -> programme -> target ->
 controller -> safety -> mask on plain data. Every stage is a pure function of its inputs and
-of the state the pipeline carries from tick to tick (previous track, thermal state,
-controller state, programme position, interlock state); a pipeline never touches a device, a
+of the state the pipeline carries from tick to tick (previous tracks, thermal state,
+controller state, programme position, interlock state, the light of the last cycle and the
+heating rate for a flat-field-correction hold); a pipeline never touches a device, a
 clock or a file. The same code therefore runs live, in simulation and in replay, and replay
 of recorded frames with the same configuration reproduces the same decisions exactly.
 """
