@@ -13,10 +13,12 @@ Through an announced flat-field correction
 A thermal camera freezes its video for 1-3 s at each flat-field correction (HARDWARE.md),
 announced ~2 s ahead. On such a freeze (``ffc_hold``: the pipeline has checked that the last
 fresh frame announced it and that the freeze is within its stated longest duration) the
-thermal-stale interlock does not trip; instead the over-temperature interlock judges a
-conservative prediction (:func:`predicted_temperatures`: every station's last measured
-temperature plus its lit time since that measurement times an upper bound on the heating
-rate, no cooling), so over-temperature stays impossible while nothing is measured.
+thermal-stale interlock does not trip while a conservative prediction
+(:func:`predicted_temperatures`: every station's last measured temperature plus its lit time
+since that measurement times an upper bound on the heating rate, no cooling) stays within
+``max_temp_c``; once it does not, thermal-stale trips as for any frozen frame (dark; a
+prediction does not latch over-temperature). So over-temperature stays impossible while
+nothing is measured.
 """
 
 from __future__ import annotations
@@ -104,8 +106,9 @@ class SafetyInputs:
     each camera last delivered a new frame, s. thermal_frozen: the camera reports a freeze.
     device_error: message of a device fault this tick, or None. on: (n,) controller decision.
     ffc_hold: the thermal camera is in an announced flat-field-correction freeze within its
-        stated duration (module docstring): thermal-stale does not trip, and temp_c must then
-        be the conservative prediction (:func:`predicted_temperatures`).
+        stated duration (module docstring): temp_c must then be the conservative prediction
+        (:func:`predicted_temperatures`), and thermal-stale trips only when it exceeds
+        max_temp_c.
     """
 
     t_s: float
@@ -136,7 +139,11 @@ def evaluate(x: SafetyInputs, state: SafetyState, limits: SafetyLimits) -> tuple
     bits = x.extra_bits
     hottest = float(np.max(x.temp_c[x.temp_valid])) if np.any(x.temp_valid) else -np.inf
     latched = state.overtemp_latched
-    if hottest > limits.max_temp_c:
+    if x.ffc_hold and hottest > limits.max_temp_c:
+        # a prediction, not a measurement: the hold ends (dark as for any frozen frame);
+        # nothing is latched that was never measured
+        bits |= REASONS["thermal-stale"]
+    elif hottest > limits.max_temp_c:
         latched = True
     elif latched and hottest < limits.max_temp_c - limits.rearm_k:
         latched = False

@@ -95,17 +95,19 @@ def test_no_hold_when_switched_off(frames):
     assert all(o.dark for o in outs[FRESH_TICKS:])
 
 
-def test_the_prediction_trips_over_temperature_within_the_hold(frames):
+def test_the_prediction_ends_the_hold_before_it_could_pass_the_limit(frames):
     # last measured 33.3 C, the bound 2 x the measured rate on stations lit all the time:
-    # the prediction passes 40 C within the hold, and over-temperature latches
+    # the prediction passes 40 C within the hold; from that tick on, dark (thermal-stale, not
+    # a latched over-temperature: nothing was measured over the limit)
     max_temp_c = 40.0
     pipe = pipeline(max_temp_c=max_temp_c)
     outs = run(pipe, frames, True, 25)
     frozen = outs[FRESH_TICKS:]
-    tripped = [k for k, o in enumerate(frozen) if o.safety_bits & REASONS["over-temperature"]]
-    assert tripped, "the prediction must trip over-temperature"
+    tripped = [k for k, o in enumerate(frozen) if o.dark]
+    assert tripped, "the prediction must end the hold"
     first = tripped[0]
     assert first > 0 and all(not o.dark for o in frozen[:first]) and all(o.dark for o in frozen[first:])
+    assert all(o.safety_bits == REASONS["thermal-stale"] for o in frozen[first:])
     # the prediction at held tick j: the last measured temperature + the bound x the lit time
     # (the tick before the last fresh one, the last fresh one, j held ticks and the one ahead)
     bound = FFC_HEATING_MARGIN * pipe.state.heating_bound_k_per_s

@@ -80,3 +80,17 @@ def test_watchdog_fires_once_when_not_kicked():
         assert wd.fired.wait(timeout=5.0)
     assert len(calls) == 1
     assert REASONS["watchdog"] == 32
+
+
+def test_a_prediction_over_the_limit_during_an_ffc_hold_goes_dark_without_latching():
+    from labctl.safety import predicted_temperatures
+
+    st = SafetyState.initial(N)
+    pred = predicted_temperatures(np.full(N, 70.0), np.array([0.0, 0.5, 1.0, 0.0, 0.0]), 12.0)
+    np.testing.assert_allclose(pred, [70, 76, 82, 70, 70])
+    v, st = evaluate(inputs(temp_c=pred, thermal_frozen=True, ffc_hold=True), st, LIM)  # 82 > 80
+    assert v.dark and v.reasons == ("thermal-stale",) and not st.overtemp_latched
+    v, st = evaluate(inputs(temp_c=pred - 5.0, thermal_frozen=True, ffc_hold=True), st, LIM)  # 77: held, lit
+    assert not v.dark
+    v, st = evaluate(inputs(temp_c=pred - 5.0, thermal_frozen=True), st, LIM)  # no hold: a frozen frame
+    assert v.dark and v.reasons == ("thermal-stale",)
