@@ -2,10 +2,11 @@
 vanishes continuously, without a snap) in the simulated rig, on a fast version of
 examples/protocols/mode1_continuous.yaml (default scene; the controller holding the mode-0
 content with its trim on the measured realisation and spread switching thresholds,
-control.hold_mode0, mode0_trim_s, switch_spread_k). Only the first transition is held: beyond
-the threshold the height wanders about zero, and ticks on which thermal sampling's
-registration check rejects the moving arch leave the strip unlit (docs/loop.md, "The mode-0
-trim on the measured realisation"), so what follows is not the controller's to fix."""
+control.hold_mode0, mode0_trim_s, switch_spread_k; the thermal frame sampled on the track at
+its own exposure, and the decisions held through the thermal camera's flat-field correction).
+One transition: the arch leaves the up state continuously near the threshold and, the trim
+holding the realised mode-0 part slightly up-favouring, comes back to it the same way on the
+ramp down (docs/loop.md, "Mode 1 now")."""
 
 import json
 from pathlib import Path
@@ -22,6 +23,7 @@ def test_mode1_leaves_the_up_state_continuously_near_the_threshold(tmp_path):
     s = json.loads(out.read_text())
     assert code == 0 and s["exit_status"] == "completed"
     assert s["snaps"] == []
+    assert len(s["transitions"]) == 1 and s["final_state"] == "up"
     first = s["transitions"][0]
     assert (first["direction"], first["kind"]) == ("down", "continuous")
     # issue 16: within 10 % of the threshold (a ramp of 0.04/L per s through it lags a little)

@@ -1,6 +1,6 @@
 # examples/protocols/mode1_continuous.yaml with fast ramps away from the transition (0.1/L per s)
 # and 0.04/L per s from 1.6/L to 2.6/L (~75 s of experiment), for the test of its outcome
-# (no snap, one continuous transition, ends down: tests/test_mode1_outcome.py).
+# (no snap, one continuous transition, ends up: tests/test_mode1_outcome.py).
 protocol: mode1-fast
 description: Mode-1 curvature ramp through the continuous transition, fast (tests)
 bc: clamped
