@@ -2,14 +2,16 @@
 
 :class:`Pipeline` runs track -> shape -> thermal sample -> kbar -> programme -> target ->
 controller -> safety -> mask on plain data. Every stage is a pure function of its inputs and
-of the state the pipeline carries from tick to tick (previous track, thermal state,
-controller state, programme position, interlock state); a pipeline never touches a device, a
+of the state the pipeline carries from tick to tick (previous tracks, thermal state,
+controller state, programme position, interlock state, the light of the last cycle and the
+heating rate for a flat-field-correction hold); a pipeline never touches a device, a
 clock or a file. The same code therefore runs live, in simulation and in replay, and replay
 of recorded frames with the same configuration reproduces the same decisions exactly.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -17,14 +19,14 @@ import numpy as np
 
 from labctl.calibration_files import CalibrationSet
 from labctl.control import Controller, make_controller
-from labctl.frames import ThermalFrame, VisibleFrame
+from labctl.frames import ThermalFrame, VisibleFrame, exposure_time_s
 from labctl.mask import MaskCanvas
 from labctl.perception import (PerceptionConfig, measure_shape, reconstruct_kbar, sample_temperature, track)
 from labctl.perception.thermal import ThermalSample, ThermalState
 from labctl.perception.tracking import track_world_mm
 from labctl.program import ProgramRunner
 from labctl.protocol import Protocol
-from labctl.safety import SafetyInputs, SafetyLimits, SafetyState, evaluate
+from labctl.safety import SafetyInputs, SafetyLimits, SafetyState, evaluate, predicted_temperatures
 from labctl.strip import StripGeometry
 from labctl.targets import (measured_temperatures, mode0_amplitude, realise, realise_holding_mode0, station_widths,
                             trim_mode0)
@@ -54,11 +56,27 @@ class PipelineSettings:
     ambient_c: the strip's temperature with nothing lit, C (sets kbar_cold of the target).
     max_stale_s: a camera with no new frame for this long trips the interlock, s.
     min_track_quality: below this tracking counts as lost.
+    visible_exposure_offset_s, thermal_exposure_offset_s: each camera's stated middle of
+        the exposure minus its frames' ``t_device_s``, s (labctl.frames, "Exposure time"):
+        the thermal frame is sampled, and its registration checked, on the visible track
+        interpolated to the thermal exposure's time (:func:`track_at`).
+    ffc_hold_s: through a flat-field correction that the last fresh thermal frame announced
+        ("imminent"), the projector is not darkened for up to this long after the freeze
+        begins (HARDWARE.md: a freeze lasts 1-3 s); instead the last
+        :data:`FFC_HOLD_CYCLE_TICKS` ticks' light is shown again in turn, with the
+        over-temperature interlock on labctl.safety.predicted_temperatures (the largest
+        heating rate measured in the run x :data:`FFC_HEATING_MARGIN`). Longer freezes,
+        unannounced ones, and ones before any heating rate was measured go dark
+        (thermal-stale). 0: every freeze goes dark. docs/loop.md, "Through the flat-field
+        correction".
     """
 
     ambient_c: float = 22.0
     max_stale_s: float = 0.5
     min_track_quality: float = 0.5
+    visible_exposure_offset_s: float = 0.0
+    thermal_exposure_offset_s: float = 0.0
+    ffc_hold_s: float = 3.0
 
 
 @dataclass
@@ -67,6 +85,9 @@ class PipelineState:
     elsewhere).
 
     prev_track: last tick's track (the tracker follows from it; None: acquire from scratch).
+    visible_tracks: the last :data:`TRACK_HISTORY` visible tracks with the middle of their
+        frame's exposure, ((t_exposure_s, track), ...) oldest first, device clock, s: the
+        thermal frame is sampled on them interpolated to its own exposure (:func:`track_at`).
     thermal_state: thermal sampling's frame bookkeeping (last fresh sample, stale count).
     last_sample: the last sample of a fresh thermal frame (control uses it while frames are
         stale). controller_state: (n,) the controller's per-station memory (bang-bang
@@ -81,6 +102,7 @@ class PipelineState:
     """
 
     prev_track: Track | None = None
+    visible_tracks: tuple[tuple[float, Track], ...] = ()
     thermal_state: ThermalState | None = None
     last_sample: ThermalSample | None = None
     controller_state: np.ndarray | None = None
@@ -98,6 +120,19 @@ class PipelineState:
     mode0_trim_t_s: float | None = None
     #: the operator asked for a pause (taken at the next tick) / a resume
     pause_requested: bool = False
+    #: the last FFC_HOLD_CYCLE_TICKS ticks' light outside an FFC hold, oldest first ((n,) bool each)
+    recent_lit: tuple[np.ndarray, ...] = ()
+    #: the previous tick's light and loop time, s
+    prev_lit: np.ndarray | None = None
+    prev_t_s: float | None = None
+    #: (n,) each station's lit time since the last fresh thermal sample, s; (n,) lit on every tick since
+    lit_since_fresh_s: np.ndarray | None = None
+    lit_throughout: np.ndarray | None = None
+    #: the largest heating rate measured on a lit station, K/s (NaN: none yet)
+    heating_bound_k_per_s: float = math.nan
+    #: the loop time the current thermal freeze began (None: no freeze) and its held ticks
+    ffc_hold_since_t_s: float | None = None
+    ffc_hold_ticks: int = 0
 
 
 class Pipeline:
@@ -200,12 +235,17 @@ class Pipeline:
             t1 = clock(); ms["track"] = 1e3 * (t1 - t0)
             shape = measure_shape(tr, geo, cal.visible, cfg)
             t2 = clock(); ms["shape"] = 1e3 * (t2 - t1)
-            sample, st.thermal_state = sample_temperature(thermal, tr, cal, geo, cfg, st.thermal_state)
+            st.visible_tracks = remember_track(st.visible_tracks,
+                                               exposure_time_s(visible, self.settings.visible_exposure_offset_s), tr)
+            tr_thermal = track_at(st.visible_tracks, exposure_time_s(thermal, self.settings.thermal_exposure_offset_s))
+            sample, st.thermal_state = sample_temperature(thermal, tr_thermal, cal, geo, cfg, st.thermal_state)
             t3 = clock(); ms["sample"] = 1e3 * (t3 - t2)
+        self._account_heating(t_s, sample)
         if sample.fresh:
             st.last_sample = sample
             st.last_thermal_new_t_s = t_s
         use = st.last_sample if st.last_sample is not None else sample
+        holding = self._ffc_hold(t_s, sample)
         recon = reconstruct_kbar(use, cal.kbar_curve)
         t4 = clock(); ms["reconstruct"] = 1e3 * (t4 - t3)
 
@@ -238,15 +278,28 @@ class Pipeline:
                                         affine=self.protocol.target.affine, trim_alpha0_per_L=st.mode0_trim_per_L)
         target_temp = self._target_temperature(tgt.kbar_per_L)
         alpha_measured = measured_amplitude(recon.kbar_per_L, q, recon.valid & self.allowed)
-        on, st.controller_state = self.controller.decide(use.temp_c, target_temp, usable, st.controller_state)
-        if self.open_loop_ends:
-            on = light_end_zones(on, usable, self.allowed & tr.valid)
+        safety_temp = use.temp_c
+        if holding:
+            # an announced FFC freeze: the last cycle of decisions again, the interlock on a
+            # conservative prediction (PipelineSettings.ffc_hold_s)
+            on = st.recent_lit[st.ffc_hold_ticks % len(st.recent_lit)] & self.allowed & tr.valid
+            st.ffc_hold_ticks += 1
+            ahead_s = t_s - st.prev_t_s  # this tick's light, for about one period
+            safety_temp = predicted_temperatures(use.temp_c, st.lit_since_fresh_s + on * ahead_s,
+                                                 FFC_HEATING_MARGIN * st.heating_bound_k_per_s)
+        else:
+            on, st.controller_state = self.controller.decide(use.temp_c, target_temp, usable, st.controller_state)
+            if self.open_loop_ends:
+                on = light_end_zones(on, usable, self.allowed & tr.valid)
         verdict, st.safety_state = evaluate(SafetyInputs(
-            t_s=t_s, temp_c=use.temp_c, temp_valid=use.valid, track_found=tr.found, track_quality=tr.quality,
+            t_s=t_s, temp_c=safety_temp, temp_valid=use.valid, track_found=tr.found, track_quality=tr.quality,
             visible_age_s=t_s - st.last_visible_new_t_s, thermal_age_s=t_s - st.last_thermal_new_t_s,
             thermal_frozen=bool(thermal.frozen), on=on,
-            extra_bits=extra_safety_bits), st.safety_state, self.limits)
+            extra_bits=extra_safety_bits, ffc_hold=holding), st.safety_state, self.limits)
         lit = on if not verdict.dark else np.zeros_like(on)
+        if not holding:
+            st.recent_lit = (st.recent_lit + (lit,))[-FFC_HOLD_CYCLE_TICKS:]
+        st.prev_lit, st.prev_t_s = lit, t_s
         t5 = clock(); ms["decide"] = 1e3 * (t5 - t4)
 
         if self.draw_mask and tr.found:
@@ -297,6 +350,54 @@ class Pipeline:
     def paused(self) -> bool:
         return self.state.paused_since_t_s is not None
 
+    def _account_heating(self, t_s: float, sample: ThermalSample) -> None:
+        """Each station's lit time since the last fresh thermal sample (the previous tick's
+        light, for the time since that tick), and on a fresh sample the largest heating rate
+        yet measured: (T_new - T_old) / dt over the stations valid in both samples and lit on
+        every tick between them (a lower estimate of the rate while lit: the frames lag the
+        light). What :meth:`_ffc_hold`'s prediction needs."""
+        st = self.state
+        n = self.stations.size
+        if st.lit_since_fresh_s is None:
+            st.lit_since_fresh_s = np.zeros(n)
+            st.lit_throughout = np.zeros(n, dtype=bool)
+        if st.prev_lit is not None and st.prev_t_s is not None:
+            st.lit_since_fresh_s = st.lit_since_fresh_s + st.prev_lit * (t_s - st.prev_t_s)
+            st.lit_throughout = st.lit_throughout & st.prev_lit
+        if not sample.fresh:
+            return
+        last = st.last_sample
+        dt = t_s - st.last_thermal_new_t_s
+        if last is not None and dt > 0 and last.temp_c.shape == sample.temp_c.shape:
+            both = st.lit_throughout & last.valid & sample.valid
+            if both.any():
+                rate = float(np.max((sample.temp_c[both] - last.temp_c[both]) / dt))
+                if not math.isfinite(st.heating_bound_k_per_s) or rate > st.heating_bound_k_per_s:
+                    st.heating_bound_k_per_s = rate
+        # the last tick's light may postdate this frame's exposure: count it as not yet seen
+        last_tick_s = 0.0 if st.prev_t_s is None else t_s - st.prev_t_s
+        st.lit_since_fresh_s = np.zeros(n) if st.prev_lit is None else st.prev_lit * last_tick_s
+        st.lit_throughout = np.ones(n, dtype=bool)
+
+    def _ffc_hold(self, t_s: float, sample: ThermalSample) -> bool:
+        """Whether this tick holds the decisions through an announced flat-field correction
+        (PipelineSettings.ffc_hold_s): the frame is frozen (FFC in progress or the device's
+        freeze flag), the last fresh frame announced the FFC ("ffc-imminent"), the freeze
+        began at most ``ffc_hold_s`` ago, the heating rate has been measured, and there is a
+        cycle of decisions to hold."""
+        st = self.state
+        frozen = not sample.fresh and sample.stale_reason in ("frozen", "ffc-in-progress")
+        if not frozen:
+            st.ffc_hold_since_t_s = None
+            st.ffc_hold_ticks = 0
+            return False
+        if st.ffc_hold_since_t_s is None:
+            st.ffc_hold_since_t_s = t_s
+        announced = st.last_sample is not None and "ffc-imminent" in st.last_sample.flags
+        return bool(announced and self.settings.ffc_hold_s > 0 and t_s - st.ffc_hold_since_t_s <= self.settings.ffc_hold_s
+                    and math.isfinite(st.heating_bound_k_per_s) and st.heating_bound_k_per_s > 0 and st.recent_lit
+                    and st.prev_t_s is not None)
+
     def _step_mode0_trim(self, t_s: float, alpha_per_L: float, q: np.ndarray, temp_c: np.ndarray,
                          measured: np.ndarray) -> None:
         """control.mode0_trim_s: one step of the integral trim (labctl.targets.trim_mode0) on a
@@ -334,6 +435,73 @@ class Pipeline:
 #: the hold's model misses on the default scene (docs/loop.md), far below a threshold's
 #: mode-0 amplitude (1.05 sqrt(eps) = 0.11/L at eps = 1.2 %)
 MODE0_TRIM_LIMIT_PER_L = 0.01
+
+
+#: ticks of light an FFC hold shows again in turn (PipelineSettings.ffc_hold_s): ~1 s at 9 Hz,
+#: about one bang-bang on/off cycle of a station, so each station keeps its duty
+FFC_HOLD_CYCLE_TICKS = 9
+#: the factor on the largest heating rate measured, for the prediction during an FFC hold:
+#: the measured rate is low by the frames' lag behind the light
+FFC_HEATING_MARGIN = 2.0
+
+#: visible tracks kept for pairing with the thermal frame (PipelineState.visible_tracks): at
+#: the loop's 9 Hz, 0.67 s, several times a thermal frame's age (one period, 0.115 s, plus
+#: its latency)
+TRACK_HISTORY = 6
+#: the longest a thermal exposure may lie outside the kept tracks' span before the stamps are
+#: taken as not on one clock (then the newest track is used), s
+TRACK_TIME_TOLERANCE_S = 0.5
+
+
+def remember_track(history: tuple[tuple[float, Track], ...], t_exposure_s: float,
+                   tr: Track) -> tuple[tuple[float, Track], ...]:
+    """``history`` with ``tr`` (whose frame's exposure is at ``t_exposure_s``) as its newest
+    entry: it replaces the newest entry of the same exposure (the same frame tracked again),
+    else it is appended and the history cut to :data:`TRACK_HISTORY` entries. A time that
+    is not finite, or earlier than the newest entry's (a restarted device clock), starts the
+    history again."""
+    if history and history[-1][0] == t_exposure_s:
+        return history[:-1] + ((t_exposure_s, tr),)
+    if not math.isfinite(t_exposure_s) or (history and t_exposure_s < history[-1][0]):
+        return ((t_exposure_s, tr),)
+    return (history + ((t_exposure_s, tr),))[-TRACK_HISTORY:]
+
+
+def track_at(history: tuple[tuple[float, Track], ...], t_s: float) -> Track:
+    """The visible track at time ``t_s`` (device clock, s) from ``history`` ((t_exposure_s,
+    track), ... oldest first, at least one entry): linear in time between the two tracks
+    around t_s, station by station (the stations are material points), or the nearest track
+    beyond the history's ends.
+
+    Interpolated: ``xy_px``, ``world_mm``, ``half_width_px``, the tangent angles (the shorter
+    way round) and ``width_px``; ``valid`` where both tracks are, ``quality`` the lower,
+    ``flags`` both. Between a found and a lost track, or tracks of other stations, the
+    nearer one. The newest track when t_s is not finite or lies more than
+    :data:`TRACK_TIME_TOLERANCE_S` outside the history (the two cameras' stamps are then not
+    on one clock).
+    """
+    times = np.array([t for t, _ in history])
+    newest = history[-1][1]
+    if not math.isfinite(t_s) or not (times[0] - TRACK_TIME_TOLERANCE_S <= t_s <= times[-1] + TRACK_TIME_TOLERANCE_S):
+        return newest
+    if t_s >= times[-1]:
+        return newest
+    if t_s <= times[0]:
+        return history[0][1]
+    i = int(np.searchsorted(times, t_s, side="right")) - 1
+    (ta, a), (tb, b) = history[i], history[i + 1]
+    lam = (t_s - ta) / (tb - ta)
+    if not (a.found and b.found) or a.n != b.n or not np.array_equal(a.s, b.s):
+        return a if lam < 0.5 else b
+
+    def mix(x, y):
+        return None if x is None or y is None else x + lam * (y - x)
+
+    turn = np.angle(np.exp(1j * (b.tangent_rad - a.tangent_rad)))
+    return Track(a.s, mix(a.xy_px, b.xy_px), a.tangent_rad + lam * turn, a.valid & b.valid,
+                 float(mix(a.width_px, b.width_px)), min(a.quality, b.quality), True,
+                 tuple(dict.fromkeys(a.flags + b.flags)), mix(a.world_mm, b.world_mm),
+                 mix(a.half_width_px, b.half_width_px))
 
 
 def light_end_zones(on: np.ndarray, measured: np.ndarray, allowed: np.ndarray) -> np.ndarray:
