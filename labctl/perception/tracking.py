@@ -258,8 +258,10 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
     else:
         h0, h1 = h[:-1, None], h[1:, None]
         tan[1:-1] = (h1 * delta[:-1] + h0 * delta[1:]) / (h0 + h1)
-        tan[0] = ((2 * h[0] + h[1]) * delta[0] - h[0] * delta[1]) / (h[0] + h[1])
-        tan[-1] = ((2 * h[-1] + h[-2]) * delta[-1] - h[-1] * delta[-2]) / (h[-1] + h[-2])
+        if start_tangent is None:
+            tan[0] = ((2 * h[0] + h[1]) * delta[0] - h[0] * delta[1]) / (h[0] + h[1])
+        if end_tangent is None:
+            tan[-1] = ((2 * h[-1] + h[-2]) * delta[-1] - h[-1] * delta[-2]) / (h[-1] + h[-2])
     if start_tangent is not None:
         tan[0] = start_tangent
     if end_tangent is not None:
@@ -414,6 +416,27 @@ def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, heig
     return out
 
 
+def _sample_maps(base: np.ndarray, normals: np.ndarray, t: np.ndarray, x0: float, y0: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.remap`` maps (x, y) of samples along lines, line-major: (nl * n, K) float32 each.
+
+    base: (n, nl, 2) the lines' centres, px; normals: (n, 2) each station's direction; t: (K,)
+    offsets along it, px; (x0, y0): the origin of the region sampled (subtracted). Row
+    l n + i holds line l of station i: sample k is base[i, l] - (x0, y0) + t[k] normals[i]
+    (the start in float64, cast; the offsets in float32). Built as outer products of
+    contiguous vectors (a broadcast over a length-1 axis costs several times more).
+    """
+    n, nl = base.shape[0], base.shape[1]
+    start = (base.transpose(1, 0, 2) - np.array([x0, y0], dtype=np.float64)).astype(np.float32).reshape(nl * n, 2)
+    direction = np.tile(normals.astype(np.float32), (nl, 1))  # (nl * n, 2)
+    t32 = t.astype(np.float32)
+    mx = np.multiply.outer(direction[:, 0], t32)
+    mx += start[:, 0, None]
+    my = np.multiply.outer(direction[:, 1], t32)
+    my += start[:, 1, None]
+    return mx, my
+
+
 def _median(x: np.ndarray) -> float:
     """``np.median`` of a 1-D array without NaNs (the same number, by one partition)."""
     k = x.size // 2
@@ -464,13 +487,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
     roi = img[r0:r1, c0:c1].astype(np.float32)
-    # Sample maps line-major (nl, n, K): each line's profiles are a contiguous block.
-    t32 = t.astype(np.float32)
-    base_l = base.transpose(1, 0, 2)
-    nx = normals_px[None, :, None, 0].astype(np.float32)
-    ny = normals_px[None, :, None, 1].astype(np.float32)
-    mx = ((base_l[:, :, None, 0] - c0).astype(np.float32) + t32 * nx).reshape(nl * n, k_len)
-    my = ((base_l[:, :, None, 1] - r0).astype(np.float32) + t32 * ny).reshape(nl * n, k_len)
+    mx, my = _sample_maps(base, normals_px, t, c0, r0)
     samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(nl, n, k_len)
     # float32 is exact enough for image levels (24-bit mantissa) and halves the traffic;
     # the lines summed in order (as a sum over the lines' axis adds them)
