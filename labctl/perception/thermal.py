@@ -71,7 +71,7 @@ import numpy as np
 from labctl.calibration_files import CalibrationSet
 from labctl.frames import FfcState, ThermalFrame
 from labctl.perception.config import PerceptionConfig, ThermalConfig, part
-from labctl.perception.tracking import _inside_interval, _median, track_world_mm, unit_tangents
+from labctl.perception.tracking import _inside_interval, _median, _sample_maps, track_world_mm, unit_tangents
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -237,32 +237,38 @@ def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndar
     return out
 
 
+@dataclass(frozen=True)
+class _InterpTables:
+    """The radiance table's columns as :func:`np.interp` takes them, (m,) float64 each:
+    temp_c, radiance, and dT / dL (K per radiance unit: central differences, one-sided at
+    the ends). Writeable arrays that nothing writes to: ``np.interp`` copies a read-only
+    table on every call (its contiguous-array conversion asks for a writeable one)."""
+
+    temp_c: np.ndarray
+    radiance: np.ndarray
+    inverse_slope: np.ndarray
+
+
 @functools.lru_cache(maxsize=4)
-def _inverse_slope_table(band_um: tuple[float, float]) -> np.ndarray:
-    """dT / dL (K per radiance unit) at the radiance table's temperatures (central
-    differences, one-sided at the ends), for :func:`np.interp` in the table. Read-only."""
+def _interp_tables(band_um: tuple[float, float]) -> _InterpTables:
     temps, rad = radiance_table(band_um)
-    slope = 1.0 / np.gradient(rad, temps)
-    slope.setflags(write=False)
-    return slope
+    return _InterpTables(temps.copy(), rad.copy(), 1.0 / np.gradient(rad, temps))
 
 
 def radiance_temperature(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
     """Inverse of :func:`band_radiance`: the black-body temperature (C) of an in-band
     radiance (any shape; clamped to -60 .. 600 C)."""
-    temps, rad = radiance_table(tuple(float(b) for b in band_um))
-    return np.interp(np.asarray(radiance, dtype=np.float64), rad, temps)
+    tab = _interp_tables(tuple(float(b) for b in band_um))
+    return np.interp(np.asarray(radiance, dtype=np.float64), tab.radiance, tab.temp_c)
 
 
 @functools.lru_cache(maxsize=8)
 def _coverage_table(psf_sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
     """peak_coverage on widths 0 .. 64 px every 1/64 px (linear interpolation in it is good
-    to ~1e-5)."""
+    to ~1e-5), for :func:`np.interp` (writeable arrays that nothing writes to: see
+    :class:`_InterpTables`)."""
     w = np.arange(0, 64 * 64 + 1) / 64.0
-    c = peak_coverage(w, psf_sigma_px)
-    w.setflags(write=False)
-    c.setflags(write=False)
-    return w, c
+    return w, peak_coverage(w, psf_sigma_px)
 
 
 def peak_coverage(width_px: np.ndarray, psf_sigma_px: float) -> np.ndarray:
@@ -477,7 +483,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     alt_level = prof @ alt.base + (prof @ alt.excess) * (step / width)
     if radiometric:
         temp, background = radiance_temperature(np.concatenate([level, b0]), band).reshape(2, n)
-        dt_dl = np.interp(temp, radiance_table(band)[0], _inverse_slope_table(band))  # K per radiance unit
+        tab = _interp_tables(band)
+        dt_dl = np.interp(temp, tab.temp_c, tab.inverse_slope)  # K per radiance unit
     else:
         temp, background, dt_dl = level, b0, 1.0
     cov_w, cov_c = _coverage_table(float(cfg.psf_sigma_px))
@@ -542,6 +549,14 @@ def footprint_variance_px2(along_px: np.ndarray, weights: np.ndarray, psf_sigma_
     return float(np.dot(w, np.asarray(along_px, dtype=np.float64) ** 2)) + 1.0 / 12.0 + 1.0 / 6.0 + psf_sigma_px ** 2
 
 
+@functools.lru_cache(maxsize=8)
+def _nearest_first(m: int) -> np.ndarray:
+    """(2m,) station offsets +1, -1, +2, -2, ..., +m, -m (nearest first). Read-only; cached."""
+    out = np.array([sign * k for k in range(1, m + 1) for sign in (1, -1)], dtype=np.intp)
+    out.setflags(write=False)
+    return out
+
+
 def footprint_correction(temp_c: np.ndarray, ok: np.ndarray, world_mm: np.ndarray, jac: np.ndarray,
                          along_px: np.ndarray, weights: np.ndarray, psf_sigma_px: float,
                          stencil: int = FOOTPRINT_STENCIL) -> np.ndarray:
@@ -564,26 +579,23 @@ def footprint_correction(temp_c: np.ndarray, ok: np.ndarray, world_mm: np.ndarra
     if n < 2 * m + 1:
         return temp.copy()
     tw = unit_tangents(world_mm)
-    jt = np.einsum("nij,nj->ni", jac, tw)
-    var_mm2 = footprint_variance_px2(along_px, weights, psf_sigma_px) / np.einsum("ij,ij->i", jt, jt)
-    arc = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", d := np.diff(world_mm, axis=0), d)))])
+    jt0 = jac[:, 0, 0] * tw[:, 0] + jac[:, 0, 1] * tw[:, 1]  # J t, px per mm of arc
+    jt1 = jac[:, 1, 0] * tw[:, 0] + jac[:, 1, 1] * tw[:, 1]
+    var_mm2 = footprint_variance_px2(along_px, weights, psf_sigma_px) / (jt0 * jt0 + jt1 * jt1)
+    d = np.diff(world_mm, axis=0)
+    arc = np.zeros(n)
+    np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), out=arc[1:])
     i = np.arange(m, n - m)
     h0, h1 = arc[i] - arc[i - m], arc[i + m] - arc[i]
     good = ok[i - m] & ok[i] & ok[i + m]
-    d2 = np.full(n, np.nan)
-    d2[i[good]] = (2.0 * (temp[i - m] * h1 - temp[i] * (h0 + h1) + temp[i + m] * h0) / (h0 * h1 * (h0 + h1)))[good]
-    # stations without their own T'': the nearest station's within the stencil (inner first)
-    for k in range(1, m + 1):
-        miss = ok & np.isnan(d2)
-        if not miss.any():
-            break
-        for shift in (k, -k):
-            src_idx = np.arange(n) + shift
-            inside = (src_idx >= 0) & (src_idx < n)
-            take = miss & inside
-            take[take] &= np.isfinite(d2[src_idx[take]])
-            d2[take] = d2[src_idx[take]]
-            miss &= ~take
+    d2 = np.full(n + 2 * m, np.nan)  # padded by m NaNs at each end
+    d2[m + i[good]] = (2.0 * (temp[i - m] * h1 - temp[i] * (h0 + h1) + temp[i + m] * h0) / (h0 * h1 * (h0 + h1)))[good]
+    # stations without their own T'': the nearest station's within the stencil (inner
+    # first, the right neighbour before the left), one gather of the 2m candidates (2m, n)
+    cand = d2[_nearest_first(m)[:, None] + np.arange(m, n + m)]
+    first = np.argmax(np.isfinite(cand), axis=0)
+    own = d2[m:n + m]
+    d2 = np.where(np.isnan(own), cand[first, np.arange(n)], own)
     return np.where(ok & np.isfinite(d2), temp - 0.5 * var_mm2 * np.nan_to_num(d2), temp)
 
 
@@ -619,7 +631,6 @@ def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.n
     (nl * n, K) float32 samples, line-major (line l of station i is row l n + i).
     """
     h, w = img.shape
-    n, nl = base.shape[0], base.shape[1]
     ends = t[[0, -1]]
     cx = base[:, [0, -1], 0, None] + ends * normal[:, None, None, 0]
     cy = base[:, [0, -1], 1, None] + ends * normal[:, None, None, 1]
@@ -629,12 +640,8 @@ def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.n
     r1 = min(max(math.ceil(float(cy.max())) + 2, r0 + 1), h)
     roi = img[r0:r1, c0:c1]
     src = _image_radiance(roi, band_um) if radiometric else roi.astype(np.float32)
-    base_l = base.transpose(1, 0, 2) - np.array([c0, r0], dtype=np.float64)  # (nl, n, 2) in the region
-    t32 = t.astype(np.float32)
-    mx = base_l[:, :, None, 0].astype(np.float32) + t32 * normal[None, :, None, 0].astype(np.float32)
-    my = base_l[:, :, None, 1].astype(np.float32) + t32 * normal[None, :, None, 1].astype(np.float32)
-    return cv2.remap(src, mx.reshape(nl * n, t.size), my.reshape(nl * n, t.size), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
+    mx, my = _sample_maps(base, normal, t, c0, r0)
+    return cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 @functools.lru_cache(maxsize=64)
