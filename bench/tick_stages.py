@@ -10,6 +10,17 @@ loop's process CPU (all threads) and the main thread's, and the run's summary li
 checkout can be measured: run this file with that checkout's interpreter from its directory
 (``cd /work/base && .venv/bin/python /path/to/bench/tick_stages.py``); a stage whose entry
 point that checkout lacks is left out.
+
+    python bench/tick_stages.py [PROTOCOL] --capture F.pkl [--every 10 --count 120]
+    python bench/tick_stages.py --replay F.pkl [--repeats 5]
+
+``--capture`` keeps the inputs of every ``every``-th tick (both frames, the previous track,
+the thermal state, the decision) and the pipeline's calibration, geometry and settings, and
+stops after ``count``. ``--replay`` runs tracking, thermal sampling and mask drawing of this
+checkout on them: process CPU per call (median of the repeats). Its measured loop runs
+through ``itertools.starmap``, so ``valgrind --tool=callgrind --toggle-collect=starmap_next
+python bench/tick_stages.py --replay F.pkl --repeats 1 --only track`` counts the
+instructions of that loop alone (independent of the machine's load).
 """
 
 from __future__ import annotations
@@ -92,12 +103,118 @@ def _install() -> list[str]:
     return missing
 
 
+def _capture(argv: list[str], path: str, every: int, count: int) -> None:
+    """Run ``labctl sim`` keeping the pipeline inputs of every ``every``-th tick (module docstring)."""
+    import pickle
+
+    import labctl.pipeline as pipeline_mod
+    from labctl.cli import main as cli_main
+
+    step = pipeline_mod.Pipeline.step
+    kept: list[dict] = []
+    ticks = [0]
+
+    class _Enough(Exception):
+        pass
+
+    def keeping(self, t_s, visible, thermal, extra_safety_bits=0):
+        ticks[0] += 1
+        keep = ticks[0] % every == 0 and self.state.prev_track is not None
+        if keep:
+            tick = dict(visible=visible, thermal=thermal, prev_track=self.state.prev_track,
+                        thermal_state=self.state.thermal_state)
+        out = step(self, t_s, visible, thermal, extra_safety_bits)
+        if keep:
+            tick["lit"] = out.lit.copy()
+            kept.append(tick)
+            if len(kept) == count:
+                kept[0]["pipeline"] = dict(calibration=self.calibration, geometry=self.geometry,
+                                           perception=self.perception, levels=self.levels,
+                                           mask_value=self.mask_value, shape=self.mask.shape,
+                                           margin_mm=self.protocol.control.mask_margin_mm)
+                with open(path, "wb") as f:
+                    pickle.dump(kept, f)
+                raise _Enough
+        return out
+
+    pipeline_mod.Pipeline.step = keeping
+    try:
+        cli_main(argv)
+    except _Enough:
+        pass
+    print(f"kept {len(kept)} ticks in {path}" if len(kept) == count else f"the run ended after {len(kept)} kept ticks")
+
+
+def _replay(path: str, repeats: int, only: str | None) -> None:
+    """Tracking, thermal sampling and mask drawing of this checkout on captured ticks."""
+    import itertools
+    import pickle
+
+    import cv2
+    import numpy as np
+
+    from labctl.mask import MaskCanvas
+    from labctl.perception.thermal import sample_temperature
+    from labctl.perception.tracking import track_with_details, track_world_mm
+
+    cv2.setNumThreads(1)  # as the loop runs it
+    with open(path, "rb") as f:
+        ticks = pickle.load(f)
+    pp = ticks[0]["pipeline"]
+    cal, geo, cfg = pp["calibration"], pp["geometry"], pp["perception"]
+    canvas = MaskCanvas(pp["shape"], pp["mask_value"])
+    for tick in ticks:
+        tick["track"] = track_with_details(tick["visible"].image, tick["prev_track"], geo, cal.visible, cfg)[0]
+
+    def run(stage: str) -> None:
+        for tick in ticks:
+            if stage == "track":
+                track_with_details(tick["visible"].image, tick["prev_track"], geo, cal.visible, cfg)
+            elif stage == "thermal":
+                sample_temperature(tick["thermal"], tick["track"], cal, geo, cfg, tick["thermal_state"])
+            else:
+                tr = tick["track"]
+                px_per_mm = float(cal.visible.px_per_mm(track_world_mm(tr, cal.visible)[tr.n // 2]))
+                canvas.draw(tick["lit"], tr.xy_px, 0.5 * tr.width_px + pp["margin_mm"] * px_per_mm,
+                            cal.visible_to_projector, pp["levels"])
+
+    print(f"{os.getcwd()}: {len(ticks)} captured ticks, load {os.getloadavg()[0]:.2f}")
+    for stage in ("track", "thermal", "mask"):
+        if only and stage != only:
+            continue
+        run(stage)  # the caches (tables, windows) filled
+        cpu = []
+        for _ in itertools.starmap(lambda: cpu.append(_timed(run, stage)), [()] * repeats):
+            pass
+        print(f"{stage}: {1e3 * float(np.median(cpu)) / len(ticks):.3f} ms CPU per call (median of {repeats})")
+
+
+def _timed(fn, *args) -> float:
+    t0 = time.process_time()
+    fn(*args)
+    return time.process_time() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0])
     ap.add_argument("protocol", nargs="?")
     ap.add_argument("--json", help="write the table (ms per tick) and the run's summary here")
+    ap.add_argument("--capture", metavar="F.pkl", help="keep pipeline inputs of some ticks here instead")
+    ap.add_argument("--every", type=int, default=10, help="--capture: keep every N-th tick")
+    ap.add_argument("--count", type=int, default=120, help="--capture: ticks to keep")
+    ap.add_argument("--replay", metavar="F.pkl", help="time the stages on captured ticks instead")
+    ap.add_argument("--repeats", type=int, default=5, help="--replay: repeats")
+    ap.add_argument("--only", choices=("track", "thermal", "mask"), help="--replay: one stage")
     args = ap.parse_args()
     sys.path.insert(0, os.getcwd())
+    if args.replay:
+        _replay(args.replay, args.repeats, args.only)
+        return
+    if args.capture:
+        import labctl.cli._experiment  # noqa: F401
+        _capture(["sim", "--quiet"] + ([args.protocol] if args.protocol else []), args.capture, args.every,
+                 args.count)
+        return
     missing = _install()
     gc_t = [0.0, 0, 0.0]  # seconds, collections, start
 
