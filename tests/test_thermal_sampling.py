@@ -19,11 +19,14 @@ from labctl.frames import FfcState, ThermalFrame
 from labctl.geometry import Homography, PlaneCamera
 from labctl.perception import ReconstructConfig, ThermalConfig, reconstruct_kbar, sample_temperature, track
 from labctl.perception.thermal import (
+    FOOTPRINT_STENCIL,
     TH_BACKGROUND,
     TH_CLAMP,
     TH_DRIFT,
     TH_STALE,
     band_radiance,
+    footprint_correction,
+    footprint_variance_px2,
     peak_coverage,
     radiance_temperature,
 )
@@ -719,3 +722,35 @@ def test_footprint_correction_reads_the_fall_into_the_clamps():
         out[on] = (ps.rms(ends), ps.rms(err))
     assert out[False][0] > 0.15  # without it the ends read low (measured 0.18 K RMS; with it 0.09 K)
     assert out[True][0] <= 0.15 and out[True][1] <= 0.05
+
+
+def test_footprint_correction_fills_from_the_nearest_full_stencil():
+    """A station without its own T'' stencil (next to a gap or an end of the measured run)
+    takes the T'' of the nearest station within the stencil that has one (right before left
+    at equal distance); stations not ok are left alone. On a cubic T(x) along a straight
+    strip, with equal spacing, the three-point second difference is exact, so the
+    reference is the analytic T'' = 18 x at that nearest station (the rule applied here by a
+    plain loop over the stations)."""
+    n, m = 31, FOOTPRINT_STENCIL
+    x = 0.1 * np.arange(n)  # mm
+    world = np.stack([x, np.zeros(n)], axis=1)
+    jac = np.broadcast_to(10.0 * np.eye(2), (n, 2, 2))  # 10 px per mm
+    temp = 20.0 + 3.0 * x ** 3
+    ok = np.ones(n, dtype=bool)
+    ok[15] = False  # a gap: stations 12 .. 18 lack a full stencil
+    ok[6] = False  # station 9 lacks one, and both 8 and 10 have one: the right one is taken
+    along, weights = np.array([-1.0, 0.0, 1.0]), np.array([0.25, 0.5, 0.25])
+    got = footprint_correction(temp, ok, world, jac, along, weights, 0.5)
+    var_mm2 = footprint_variance_px2(along, weights, 0.5) / 100.0
+    full = [m <= i < n - m and ok[i - m] and ok[i] and ok[i + m] for i in range(n)]
+    for j in range(n):
+        if not ok[j]:
+            assert got[j] == temp[j]
+            continue
+        src = next((j + d for k in range(m + 1) for d in ((k, -k) if k else (0,))
+                    if 0 <= j + d < n and full[j + d]), None)
+        if src is None:  # no T'' within the stencil: unchanged (station 0 here)
+            assert got[j] == temp[j]
+        else:
+            assert got[j] == pytest.approx(temp[j] - 0.5 * var_mm2 * 18.0 * x[src], abs=1e-9)
+    assert got[0] == temp[0] and got[9] != pytest.approx(temp[9] - 0.5 * var_mm2 * 18.0 * x[8], abs=1e-6)
