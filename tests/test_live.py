@@ -160,6 +160,12 @@ def test_the_pages_one_request_a_tick_carries_status_arrays_and_both_frames(fed_
     assert len(again) == 1 and json.loads(again[0])["history"]["rows"] == []
     assert c.get("/api/view?after=x").status_code == 400
     assert c.get("/api/view?tick=-1").status_code == 400
+    # a page that names itself is counted: viewing, and the ticks it was sent (drawn)
+    assert c.get("/api/status").json()["pages"] == {"viewing": 0, "ticks_sent": 0}
+    for after in (-1, last, -1):
+        st = json.loads(view_parts(c.get(f"/api/view?after={after}&since={last + 1}&page=p1").content)[0])
+    assert st["pages"] == {"viewing": 1, "ticks_sent": 2} == c.get("/api/status").json()["pages"]
+    assert c.get("/api/view?page=a/b").status_code == 400 and c.get("/api/view?page=" + "a" * 33).status_code == 400
 
 
 def test_bad_requests_get_a_clear_4xx(fed_buffer, client):
@@ -298,6 +304,9 @@ def test_the_page_in_a_browser_draws_pauses_and_stops_the_run(chromium, tmp_path
         # stop: the run ends aborted, the projector dark
         page.click("#stop")
         assert proc.wait(timeout=60) == 3  # aborted (docs/exit-codes.md)
+        page.wait_for_function("document.getElementById('control-reply').textContent.includes('run ended')",
+                               timeout=30_000)
+        assert "run ended: aborted" in page.inner_text("#control-reply")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -408,3 +417,41 @@ def test_the_server_process_copies_a_view_only_when_asked_and_serves_the_loops_t
     for name in names:  # the shared memory is gone with the run
         with pytest.raises(FileNotFoundError):
             shared_memory.SharedMemory(name=name)
+
+
+def test_the_page_says_how_the_run_ended_and_stops_asking(chromium, tmp_path):
+    """A run that ends while the page is open: the page draws its last tick, says it ended
+    and how (here completed), and makes no request after that (no 'Failed to fetch')."""
+    proto = tmp_path / "short.yaml"
+    proto.write_text("protocol: live-end\nprofiles: [{name: rect, width: 0.7}]\n"
+                     "program:\n  - {ramp_to: 1.0, duration: 8}\n")
+    port = free_port()
+    summary = tmp_path / "summary.json"
+    proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--realtime", "--quiet",
+                             "--live", f"127.0.0.1:{port}", "--summary-json", str(summary)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while "live view:" not in (line := proc.stdout.readline()):
+            assert line or proc.poll() is None, "labctl sim ended before the live view started"
+            assert time.monotonic() - t0 < 600
+        page = chromium.new_page()
+        requests = []
+        page.on("request", lambda r: requests.append(r.url))
+        page.goto(f"http://127.0.0.1:{port}/")
+        assert proc.wait(timeout=120) == 0
+        page.wait_for_function("document.getElementById('control-reply').textContent.includes('run ended')",
+                               timeout=30_000)
+        reply = page.inner_text("#control-reply")
+        assert "run ended: completed" in reply and "Failed" not in reply
+        assert "ended, completed" in page.inner_text("#status")
+        views = sum("/api/view" in u for u in requests)
+        time.sleep(2.5)  # the server has gone by now: a page still asking would say so
+        assert sum("/api/view" in u for u in requests) == views
+        assert page.inner_text("#control-reply") == reply
+        assert all(page.eval_on_selector(f"#{b}", "b => b.disabled") for b in ("pause", "resume", "stop"))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert json.loads(summary.read_text())["exit_status"] == "completed"

@@ -7,8 +7,9 @@
     GET  /api/tick/latest      the newest tick's per-station arrays (``/api/tick/K`` for a recorded one)
     GET  /api/history?since=K  (t_s, alpha, alpha measured, centre height) rows from tick K on
     GET  /api/frame/visible.png?tick=K, /api/frame/thermal.png?tick=K
-    GET  /api/view?after=K&since=H[&tick=T]
-                               the page's one request a tick (see :func:`view_parts`)
+    GET  /api/view?after=K&since=H[&tick=T][&page=ID]
+                               the page's one request a tick (see :func:`view_parts`); ID names
+                               the page, for the status's count of pages viewing
     POST /api/control/{pause,resume,stop}
 
 Access: on a loopback address every request is served; on any other address each request
@@ -88,9 +89,38 @@ class _PerTick:
         return value
 
 
+class _Pages:
+    """The pages viewing: for each page id (``/api/view?page=ID``), when it last asked and
+    how many new ticks it was sent (each one it draws)."""
+
+    #: a page that asked within this many s is viewing
+    RECENT_S = 3.0
+
+    def __init__(self, keep: int = 64):
+        self._seen: dict[str, list[float]] = {}  # id -> [last request (monotonic s), ticks sent]
+        self._keep = keep
+        self._gone_sent = 0
+
+    def saw(self, page: str | None, sent_tick: bool) -> None:
+        if page is None:
+            return
+        entry = self._seen.setdefault(page, [0.0, 0])
+        entry[0] = time.monotonic()
+        entry[1] += sent_tick
+        if len(self._seen) > self._keep:  # forget the longest silent
+            oldest = min(self._seen, key=lambda k: self._seen[k][0])
+            self._gone_sent += self._seen.pop(oldest)[1]
+
+    def as_json(self) -> dict:
+        now = time.monotonic()
+        return {"viewing": sum(now - last < self.RECENT_S for last, _ in self._seen.values()),
+                "ticks_sent": self._gone_sent + sum(int(n) for _, n in self._seen.values())}
+
+
 def build_app(source, token: str | None):
     """The Starlette application over a view source (LiveBuffer or SessionSource)."""
     encoded = _PerTick()
+    pages = _Pages()
     from starlette.applications import Starlette
     from starlette.middleware import Middleware
     from starlette.requests import Request
@@ -152,6 +182,7 @@ def build_app(source, token: str | None):
     async def status(request: Request):
         await source.fresh()
         body = source_status(source)
+        body["pages"] = pages.as_json()
         if "since" in request.query_params:  # the page's one request a cycle: the new history rows too
             try:
                 since = max(0, int(request.query_params["since"]))
@@ -195,6 +226,9 @@ def build_app(source, token: str | None):
             want = tick_of(request)
         except (ValueError, _BadRequest) as exc:
             return JSONResponse({"error": f"after, since and tick must be integers: {exc}"}, status_code=400)
+        page = request.query_params.get("page")
+        if page is not None and not (0 < len(page) <= 32 and page.isalnum()):
+            return JSONResponse({"error": f"page must be 1-32 letters or digits, got {page[:40]!r}"}, status_code=400)
         if want is None:  # the newest tick: wait for one newer than the page's, a few ticks at most
             t0 = time.monotonic()
             while not source.finished and time.monotonic() - t0 < VIEW_WAIT_S:
@@ -206,8 +240,11 @@ def build_app(source, token: str | None):
         view = source.tick_at(want)
         status = source_status(source)
         status["history"] = {"since": since, "rows": _rows(source.history(since))}
+        fresh = view is not None and view.tick != after
+        pages.saw(page, fresh)
+        status["pages"] = pages.as_json()
         parts = [json.dumps(status, allow_nan=False).encode()]
-        if view is not None and view.tick != after:
+        if fresh:
             parts += encoded.get(view, "view", lambda: view_parts(source, view))
         return Response(_framed(parts), media_type="application/octet-stream", headers={"Cache-Control": "no-store"})
 

@@ -10,6 +10,7 @@ let info = null;          // /api/info
 let history = [];         // rows (t_s, alpha, alpha measured, h) of every tick seen
 let follow = true;        // recorded view: follow the newest tick
 let drawn = {tick: -1, images: 0, view: null};
+const pageId = Math.random().toString(36).slice(2, 12) || "page";  // the server counts the pages viewing
 
 async function getJSON(path) {
   const r = await fetch(q(path), {cache: "no-store"});
@@ -118,9 +119,13 @@ function profilePlot(id, s, measured, valid, target, label) {
   ctx.stroke();
 }
 
-// The hysteresis plot: the history's lines are drawn once onto an offscreen canvas and only
-// the new rows are added each tick; the whole is redrawn only when the axes' ranges grow.
-const loopPlot = {base: null, drawn: 0, xr: null, yr: null, X: null, Y: null, lo: [Infinity, Infinity], hi: [-Infinity, -Infinity]};
+// The hysteresis plot: the page's canvas keeps the history's lines; each tick adds only the
+// new rows' segments to it (the canvas is never cleared or copied a tick), and the tick on
+// view is a dot element moved over it (the compositor's work, no canvas drawn). The whole is
+// drawn again only when the axes' ranges grow (then by a quarter at once, so a ramp
+// redraws rarely).
+const loopPlot = {ready: false, drawn: 0, xr: null, yr: null, X: null, Y: null,
+                  lo: [Infinity, Infinity], hi: [-Infinity, -Infinity], dot: ""};
 
 function grow(i, v) {
   if (v === null || !isFinite(v)) return;
@@ -156,35 +161,41 @@ function hysteresisPlot(t) {
   for (const v of th) { grow(0, v); grow(0, -v); }
   grow(1, 0);
   const xr = padded(loopPlot.lo[0], loopPlot.hi[0]), yr = padded(loopPlot.lo[1], loopPlot.hi[1]);
-  // a range that grew: widen it by a quarter at once, so that a ramp redraws the whole rarely
   const inside = (r, o) => o && r[0] >= o[0] && r[1] <= o[1];
-  if (!loopPlot.base || !inside(xr, loopPlot.xr) || !inside(yr, loopPlot.yr)) {
-    const widen = (r) => { const w = 0.25 * (r[1] - r[0]); return [r[0] - (loopPlot.base ? w : 0), r[1] + (loopPlot.base ? w : 0)]; };
+  if (!loopPlot.ready || !inside(xr, loopPlot.xr) || !inside(yr, loopPlot.yr)) {
+    const widen = (r) => { const w = loopPlot.ready ? 0.25 * (r[1] - r[0]) : 0; return [r[0] - w, r[1] + w]; };
     loopPlot.xr = widen(xr); loopPlot.yr = widen(yr);
-    loopPlot.base = loopPlot.base || document.createElement("canvas");
-    loopPlot.base.width = c.width; loopPlot.base.height = c.height;
-    const b = loopPlot.base.getContext("2d");
-    const {X, Y, m} = axes(b, c.width, c.height, loopPlot.xr, loopPlot.yr, "alpha (1/L)", "centre height (L)");
+    const {X, Y, m} = axes(ctx, c.width, c.height, loopPlot.xr, loopPlot.yr, "alpha (1/L)", "centre height (L)");
     loopPlot.X = X; loopPlot.Y = Y;
-    b.setLineDash([4, 4]); b.strokeStyle = "#888";
+    ctx.setLineDash([4, 4]); ctx.strokeStyle = "#888";
     for (const t of th) for (const v of [t, -t]) {
-      b.beginPath(); b.moveTo(X(v), m.t); b.lineTo(X(v), c.height - m.b); b.stroke();
+      ctx.beginPath(); ctx.moveTo(X(v), m.t); ctx.lineTo(X(v), c.height - m.b); ctx.stroke();
     }
-    b.setLineDash([]);
-    b.strokeStyle = "#bbb"; b.beginPath(); b.moveTo(m.l, Y(0)); b.lineTo(c.width - m.r, Y(0)); b.stroke();
-    b.fillStyle = "#25c"; b.fillText("programme", c.width - 130, 20);
-    b.fillStyle = "rgb(230,120,30)"; b.fillText("measured", c.width - 60, 20);
-    loopPlot.drawn = 0;
+    ctx.setLineDash([]);
+    ctx.strokeStyle = "#bbb"; ctx.beginPath(); ctx.moveTo(m.l, Y(0)); ctx.lineTo(c.width - m.r, Y(0)); ctx.stroke();
+    ctx.fillStyle = "#25c"; ctx.fillText("programme", c.width - 130, 20);
+    ctx.fillStyle = "rgb(230,120,30)"; ctx.fillText("measured", c.width - 60, 20);
+    loopPlot.drawn = 0; loopPlot.ready = true;
   }
-  const b = loopPlot.base.getContext("2d");
-  segments(b, loopPlot.drawn, 2, loopPlot.X, loopPlot.Y, "rgba(230,120,30,0.8)", 1);
-  segments(b, loopPlot.drawn, 1, loopPlot.X, loopPlot.Y, "#25c", 1.5);
-  loopPlot.drawn = history.length;
-  ctx.clearRect(0, 0, c.width, c.height);
-  ctx.drawImage(loopPlot.base, 0, 0);
-  if (t && t.alpha_per_L !== null && t.centre_height_L !== null) {   // the tick on view
-    ctx.fillStyle = "#d22"; ctx.beginPath();
-    ctx.arc(loopPlot.X(t.alpha_per_L), loopPlot.Y(t.centre_height_L), 4, 0, 2 * Math.PI); ctx.fill();
+  if (loopPlot.drawn < history.length) {
+    segments(ctx, loopPlot.drawn, 2, loopPlot.X, loopPlot.Y, "rgba(230,120,30,0.8)", 1);
+    segments(ctx, loopPlot.drawn, 1, loopPlot.X, loopPlot.Y, "#25c", 1.5);
+    loopPlot.drawn = history.length;
+  }
+  placeDot(t);
+}
+
+// the tick on view: a dot element over the canvas, moved by a transform (canvas pixels times
+// the canvas's CSS scale, which a ResizeObserver keeps)
+let loopScale = 1;
+function placeDot(t) {
+  const dot = $("loop-dot");
+  const at = t && loopPlot.ready && t.alpha_per_L !== null && t.centre_height_L !== null
+    ? `translate(${(loopScale * loopPlot.X(t.alpha_per_L)).toFixed(1)}px, ${(loopScale * loopPlot.Y(t.centre_height_L)).toFixed(1)}px)` : "";
+  if (at !== loopPlot.dot) {
+    dot.hidden = !at;
+    if (at) dot.style.transform = at;
+    loopPlot.dot = at;
   }
 }
 
@@ -238,32 +249,48 @@ function showStatus(st, t) {
       segment: t.segment, segment_kind: t.segment_kind, safety: t.safety, compute_ms: t.compute_ms,
       time_left_s: Math.max(0, info.duration_s - (t.t_s || 0))});
   }
+  const dark = st.safety && st.safety.dark;
   const rows = [
     ["run", `${st.protocol} (${st.mode})${st.finished ? ": ended, " + (st.exit_status || "") : st.paused ? ": paused" : ""}`],
     ["time", `${(st.t_s ?? 0).toFixed(1)} s, ${(st.time_left_s ?? 0).toFixed(1)} s left at most`],
     ["segment", `${st.segment} (${st.segment_kind})`],
     ["alpha", `${fmtn(st.alpha_per_L)} /L programme, ${fmtn(st.alpha_measured_per_L)} /L measured`],
     ["centre height", `${fmtn(st.centre_height_L, 4)} L (${st.state})`],
-    ["safety", st.safety.dark ? `<span class="bad">dark: ${st.safety.reasons.join(", ")}</span>` : "ok"],
+    ["safety", dark ? `dark: ${st.safety.reasons.join(", ")}` : "ok"],
     ["tick compute", `${fmtn(st.compute_ms, 2)} ms; late ticks ${st.late_ticks}` +
       (st.frames_dropped != null ? `; camera frames not used ${st.frames_dropped}` : "")],
   ];
-  // the DOM is touched only where a text changed (each change costs the browser a layout)
+  // each value is one text node, written only when its text changed (a change costs a
+  // layout, kept inside the status panel by its CSS containment)
   const body = $("status").tBodies[0];
   if (body.rows.length !== rows.length) {
-    body.innerHTML = rows.map((r) => `<tr><td>${r[0]}</td><td></td></tr>`).join("");
+    body.textContent = "";
+    for (const r of rows) {
+      const tr = body.insertRow(), value = document.createTextNode("");
+      tr.insertCell().textContent = r[0];
+      tr.insertCell().appendChild(value);
+    }
   }
-  rows.forEach((r, i) => setHTML(body.rows[i].cells[1], r[1]));
-  setHTML($("transitions"), (st.transitions || []).map(
-    (e) => `<li>${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L</li>`).join(""));
-  if ($("tick").textContent !== String(st.tick)) $("tick").textContent = st.tick;
+  rows.forEach((r, i) => setText(body.rows[i].cells[1].firstChild, r[1]));
+  const safety = body.rows[5].cells[1];
+  if (safety.classList.contains("bad") !== Boolean(dark)) safety.classList.toggle("bad", Boolean(dark));
+  const events = st.transitions || [], list = $("transitions");
+  const key = events.length + ":" + (events.length ? events[events.length - 1].t_s : "");
+  if (list.dataset.key !== key) {  // the server sends the newest 20
+    list.replaceChildren(...events.map((e) => {
+      const li = document.createElement("li");
+      li.textContent = `${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L`;
+      return li;
+    }));
+    list.dataset.key = key;
+  }
+  setText($("tick").firstChild, String(st.tick));
   for (const b of ["pause", "resume", "stop"]) {
     const off = st.mode !== "live" || st.finished;
     if ($(b).disabled !== off) $(b).disabled = off;
   }
 }
-const shown = new WeakMap();
-function setHTML(el, html) { if (shown.get(el) !== html) { el.innerHTML = html; shown.set(el, html); } }
+function setText(node, text) { if (node.data !== text) node.data = text; }
 const fmtn = (v, d) => v === null || v === undefined ? "–" : v.toFixed(d ?? 3);
 
 // -- the update cycle ---------------------------------------------------------------------
@@ -300,9 +327,9 @@ async function bitmap(bytes, type) {
 const nextFrame = () => new Promise((resolve) => requestAnimationFrame(resolve));
 const pause = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
-let shownStatus = "", runEnded = false;
+let shownStatus = "", runEnded = null;  // runEnded: the live run's exit status once it ended
 async function cycle() {
-  let path = `/api/view?after=${drawn.tick}&since=${history.length}`;
+  let path = `/api/view?after=${drawn.tick}&since=${history.length}&page=${pageId}`;
   if (info.mode === "recorded") {
     const slider = $("slider");
     path += `&tick=${slider.value}`;
@@ -311,7 +338,6 @@ async function cycle() {
   if (!r.ok) throw new Error("/api/view: " + r.status);
   const [stBytes, tickBytes, visBytes, thBytes] = parts(await r.arrayBuffer());
   const st = json(stBytes);
-  runEnded = st.finished;
   for (const row of st.history.rows) history.push(row);
   if (info.mode === "recorded") {
     const slider = $("slider");
@@ -340,11 +366,24 @@ async function cycle() {
   }
   if (fresh || st.history.rows.length) hysteresisPlot(t);
   if (fresh || key !== shownStatus) { showStatus(st, t); shownStatus = key; }
+  // a live run that ended: this answer carried its last tick (the server takes it before it
+  // says the run ended), so there is nothing more to ask for
+  if (info.mode === "live" && st.finished) runEnded = st.exit_status || "ended";
   return fresh;
 }
 
+// how a live run ended, as the header says it (completed / aborted / failed)
+const ENDED = {completed: "the programme finished", aborted: "stopped before the end",
+               failed: "the loop stopped on an error or a safety abort"};
+function showEnded(status) {
+  const reply = $("control-reply");
+  reply.textContent = `run ended: ${status}` + (ENDED[status] ? ` (${ENDED[status]})` : "") + "; the view has stopped";
+  reply.className = status === "completed" ? "ended" : "ended bad";
+}
+
 async function update() {
-  for (;;) {
+  let failures = 0;
+  while (runEnded === null) {
     if (document.hidden) {  // nothing is asked or drawn for a tab nobody sees
       await new Promise((resolve) => document.addEventListener("visibilitychange", resolve, {once: true}));
       continue;
@@ -352,19 +391,31 @@ async function update() {
     let fresh = false;
     try {
       fresh = await cycle();
+      if (failures) { $("control-reply").textContent = ""; failures = 0; }
     } catch (e) {
-      $("control-reply").textContent = "view: " + e.message;
-      await pause(1000);
+      // no answer: the server is gone (the run's process ended without telling the page) or
+      // the network failed; ask again, less and less often
+      failures += 1;
+      $("control-reply").textContent = `view: no answer from the server (${e.message}); ` +
+        (info.mode === "live" ? "the run may have ended; " : "") + "asking again";
+      await pause(Math.min(10_000, 1000 * failures));
+      continue;
     }
-    // live: the server paced the request to the loop; a recorded or ended view asks again soon
-    if (!fresh && (info.mode === "recorded" || drawn.view === null || runEnded)) await pause(100);
+    // live: the server paced the request to the loop; a recorded view (or no tick yet) asks again soon
+    if (!fresh && runEnded === null && (info.mode === "recorded" || drawn.view === null)) await pause(100);
   }
+  showEnded(runEnded);
 }
 
 async function control(name) {
-  const r = await fetch(q(`/api/control/${name}`), {method: "POST"});
-  const body = await r.json();
-  $("control-reply").textContent = r.ok ? `${name}: ${body.takes_effect}` : `${name} refused: ${body.error}`;
+  const reply = $("control-reply");
+  try {
+    const r = await fetch(q(`/api/control/${name}`), {method: "POST"});
+    const body = await r.json();
+    if (runEnded === null) reply.textContent = r.ok ? `${name}: ${body.takes_effect}` : `${name} refused: ${body.error}`;
+  } catch (e) {
+    if (runEnded === null) reply.textContent = `${name}: no answer from the server (${e.message})`;
+  }
 }
 
 async function start() {
@@ -377,6 +428,10 @@ async function start() {
     $("follow").addEventListener("click", () => { follow = true; });
   }
   for (const b of ["pause", "resume", "stop"]) $(b).addEventListener("click", () => control(b));
+  new ResizeObserver((entries) => {
+    for (const e of entries) loopScale = e.contentRect.width / e.target.width;
+    placeDot(drawn.view);
+  }).observe($("loop"));
   update();
 }
 start();
