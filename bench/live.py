@@ -1,8 +1,8 @@
 """What the live view costs the loop: tick compute, loop CPU and late ticks with 0 and 3 viewers.
 
     python bench/live.py [--seconds 40] [--repeats 2] [--modes none,live0,browsers] [--viewers 3]
-                         [--browser-cpus 1] [--browser-args "..."] [--threads]
-                         [--compare /path/to/other/python]
+                         [--browser-cpus 1] [--browser-args "..."] [--driver none|playwright]
+                         [--threads] [--compare /path/to/other/python]
 
 Runs ``labctl sim`` on a ramp-and-hold protocol paced to the wall clock (``--realtime``: the
 loop at 9 Hz, as on the rig), in each of the chosen modes, alternating, and prints per run
@@ -17,9 +17,15 @@ Modes:
 - ``http``: ``--live`` and three Python clients doing what the page does (the status every
   100 ms; a new tick's arrays and two frames), at the lowest priority: the server's and the
   loop's share of serving three viewers, with no browser drawing anything.
-- ``browsers``: ``--live`` and three headless chromium pages (Debian's chromium, driven by
-  Playwright) at the lowest priority, on the same cores as the loop unless
-  ``--browser-cpus`` pins them (``taskset``), standing in for a laptop in the lab.
+- ``browsers``: ``--live`` and three headless chromium pages (Debian's chromium) at the lowest
+  priority, each in a window of its own of one browser, on the same cores as the loop unless
+  ``--browser-cpus`` pins them (``taskset``), standing in for a laptop in the lab. With
+  ``--driver none`` (the default) the pages are opened through the browser's DevTools port
+  and left alone, as an operator's browser is: nothing is attached to them, the ticks they
+  drew are the server's count of ticks sent (``/api/status``'s ``pages``; a page draws each
+  tick it is sent). With ``--driver playwright`` Playwright drives them throughout, as the
+  tests do: its instrumentation of every request (the DevTools network events to its node
+  process) is then part of the viewers' CPU, and a page's main-thread time is read too.
 
 The default (``--modes none,browsers``) alternates no viewer and three pages and ends with
 the tick compute median of each and their ratio. For the viewing runs it prints too what
@@ -68,6 +74,7 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 VIEWERS = 3
 THREADS = False  # --threads
 BROWSER_ARGS: list[str] = []  # --browser-args
+DRIVER = "none"  # --driver
 
 
 def viewer_launcher(cpus: str | None) -> Path:
@@ -117,7 +124,10 @@ class TreeCPU:
         return self
 
     def stop(self) -> dict[str, float]:
-        """CPU s per s of the sampled period, by label; "viewers" is the sum of "viewers:*"."""
+        """CPU s per s of the sampled period, by label; "viewers" is the sum of "viewers:*".
+        The first call ends the period; later ones return the same."""
+        if self._stop.is_set():
+            return self.shares
         self._sample()
         wall_s = time.monotonic() - self.t0
         self._stop.set()
@@ -128,7 +138,8 @@ class TreeCPU:
             if label.startswith("viewers:"):
                 out["viewers"] = out.get("viewers", 0.0) + cpu - self.first.get(pid, 0.0)
         self.wall_s = wall_s
-        return {k: v / wall_s for k, v in out.items()}
+        self.shares = {k: v / wall_s for k, v in out.items()}
+        return self.shares
 
     def _run(self):
         while not self._stop.wait(1.0):
@@ -199,6 +210,60 @@ def process_kind(pid: int) -> str:
     return "browser" if "chrom" in exe else "driver"
 
 
+def status(base: str) -> dict:
+    with urllib.request.urlopen(f"{base}/api/status", timeout=10) as r:
+        return json.loads(r.read())
+
+
+def open_undriven_pages(launcher: Path, base: str, n: int):
+    """n pages of the view, each in a window of its own of one headless chromium, opened through
+    its DevTools port and then left alone (Playwright connects, opens them, disconnects).
+    Returns the server's count of ticks sent once every page has drawn, and the browser."""
+    from playwright.sync_api import sync_playwright
+
+    profile = Path(tempfile.mkdtemp(prefix="labctl-bench-profile-"))
+    browser = subprocess.Popen([str(launcher), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                                "--disable-background-networking", "--window-size=1280,720",
+                                "--remote-debugging-port=0", f"--user-data-dir={profile}", *BROWSER_ARGS,
+                                "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    port_file = profile / "DevToolsActivePort"
+    t0 = time.monotonic()
+    while not (port_file.exists() and port_file.read_text().strip()):
+        if browser.poll() is not None or time.monotonic() - t0 > 60:
+            raise RuntimeError("chromium did not open its DevTools port")
+        time.sleep(0.1)
+    with sync_playwright() as pw:
+        connected = pw.chromium.connect_over_cdp(f"http://127.0.0.1:{int(port_file.read_text().split()[0])}")
+        cdp = connected.new_browser_cdp_session()
+        for _ in range(n):  # a window each: a background tab is hidden, and a hidden page asks for nothing
+            cdp.send("Target.createTarget", {"url": base + "/", "newWindow": True})
+        connected.close()  # disconnects; the browser and its pages go on
+    t0 = time.monotonic()
+    while True:
+        st = status(base)
+        if st["pages"]["viewing"] >= n and st["pages"]["ticks_sent"] >= 2 * n:
+            return st["pages"]["ticks_sent"], browser
+        if time.monotonic() - t0 > 120:
+            raise RuntimeError(f"the pages did not all draw: {st['pages']}")
+        time.sleep(0.5)
+
+
+def watch_pages(base: str, proc, sent0: int) -> tuple[int, int]:
+    """Polls the server's page count until the run's end is near; (ticks sent since sent0,
+    fewest pages viewing seen)."""
+    drawn, viewing = 0, 10 ** 6
+    while proc.poll() is None:
+        try:
+            st = status(base)
+        except OSError:
+            break
+        if st["finished"]:
+            break
+        drawn, viewing = st["pages"]["ticks_sent"] - sent0, min(viewing, st["pages"]["viewing"])
+        time.sleep(1.0)
+    return drawn, viewing
+
+
 def main_thread(cdp) -> dict[str, float]:
     """A page's renderer main thread so far (s): all its tasks, and of them script, style,
     layout (Chromium's Performance.getMetrics)."""
@@ -239,8 +304,8 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
     # below the sim: its server process; anything else below this script: the viewers (the
     # HTTP clients, or Playwright's driver and chromium)
     cpu.roots.update({proc.pid: "server", os.getpid(): "viewers"})
-    browser = pw = None
-    pages, drawn, main = [], 0, {}
+    browser = pw = browser_proc = None
+    pages, drawn, main, viewing = [], 0, {}, None
     stop = threading.Event()
     clients = []
     try:
@@ -257,6 +322,9 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
                       % (str(Path(__file__).parent), f"http://127.0.0.1:{port}", viewers))
             viewer = subprocess.Popen(["nice", "-n", "19", sys.executable, "-c", script], stdin=subprocess.PIPE)
             clients.append(viewer)
+        elif mode == "browsers" and DRIVER == "none":
+            sent0, browser_proc = open_undriven_pages(launcher, f"http://127.0.0.1:{port}", viewers)
+            cpu.start()
         elif mode == "browsers":
             from playwright.sync_api import sync_playwright
 
@@ -277,6 +345,9 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
             if shot is not None:
                 time.sleep(float(os.environ.get("BENCH_SHOT_AFTER_S", "30")))
                 pages[0].screenshot(path=str(shot), full_page=True)
+        if browser_proc is not None:  # the server's count, just before the run ends
+            drawn, viewing = watch_pages(f"http://127.0.0.1:{port}", proc, sent0)
+            cpu.stop()  # the period of the count
         proc.wait()
         if pages:  # the frames each page drew while sampled: CPU per drawn tick does not depend on starving
             drawn = sum(int(p.evaluate("Number(document.body.dataset.images || 0)")) - d for p, d in zip(pages, drawn0))
@@ -291,11 +362,16 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
         if browser is not None:
             browser.close()
             pw.stop()
+        if browser_proc is not None:
+            browser_proc.terminate()
+            browser_proc.wait(10)
         if proc.poll() is None:
             proc.kill()
     summary = json.loads(out.read_text())
     summary["cpu_share"] = shares  # CPU s per s of the sampled period (after start-up)
     summary["thread_share"] = threads
+    if viewing is not None:
+        summary["pages_viewing"] = viewing  # the server's count of pages asking, near the end
     if drawn:
         summary["draws_per_s"] = drawn / cpu.wall_s  # all pages together
         summary["viewers_ms_per_draw"] = 1e3 * shares.get("viewers", 0.0) / summary["draws_per_s"]
@@ -372,6 +448,8 @@ def main() -> None:
     ap.add_argument("--browser-cpus", default=None, help="taskset CPU list for the browsers (default: any)")
     ap.add_argument("--viewers", type=int, default=VIEWERS, help="pages (or HTTP clients) of a viewing run")
     ap.add_argument("--browser-args", default="", help="more chromium flags for the pages (space-separated)")
+    ap.add_argument("--driver", choices=("none", "playwright"), default="none",
+                    help="pages left alone after opening (none) or driven by Playwright throughout")
     ap.add_argument("--threads", action="store_true", help="print the viewers' busiest threads too")
     ap.add_argument("--compare", default=None, help="another interpreter whose labctl runs alternately")
     ap.add_argument("--screenshot", default=None, help="save one page's screenshot here (a browsers run)")
@@ -389,8 +467,8 @@ def main() -> None:
                                          cwd=tempfile.gettempdir())
                     print(res.stdout.strip().splitlines()[-1] if res.returncode == 0 else res.stderr[-500:], flush=True)
         return
-    global THREADS, BROWSER_ARGS
-    THREADS, BROWSER_ARGS = args.threads, args.browser_args.split()
+    global THREADS, BROWSER_ARGS, DRIVER
+    THREADS, BROWSER_ARGS, DRIVER = args.threads, args.browser_args.split(), args.driver
     launcher = viewer_launcher(args.browser_cpus)
     tmp = Path(tempfile.mkdtemp(prefix="labctl-bench-live-"))
     proto = tmp / "p.yaml"
@@ -405,12 +483,18 @@ def main() -> None:
                 s = run(python, proto, mode, tmp / f"s_{label}_{mode}_{r}.json", launcher,
                         shot if (mode == "browsers" and label == "this" and r == 0) else None, args.viewers)
                 rows.setdefault((label, mode), []).append(s)
-                print(f"  {label} {mode} run {r}: median {s['tick_compute_ms']['median']:.3f} ms, "
-                      f"loop CPU/period {s['cpu_per_tick_over_period']:.4f}, {os.getloadavg()[0]:.1f} load",
-                      file=sys.stderr, flush=True)
+                extra = ""
+                if "draws_per_s" in s:
+                    extra = (f", {s['draws_per_s'] / args.viewers:.2f} ticks drawn per s per page, "
+                             f"{s['viewers_ms_per_draw']:.1f} ms viewers' CPU per drawn tick")
+                if "pages_viewing" in s:
+                    extra += f", pages viewing >= {s['pages_viewing']}"
+                print(f"  {label} {mode} run {r} ({time.strftime('%H:%M:%S')}): median {s['tick_compute_ms']['median']:.3f} ms, "
+                      f"late {s['late_ticks']}, loop CPU/period {s['cpu_per_tick_over_period']:.4f}{extra}, "
+                      f"{os.getloadavg()[0]:.1f} load", file=sys.stderr, flush=True)
     print(f"# bench/live.py: {args.seconds:g} s paced runs, {args.repeats} each, alternating; browsers on "
-          f"CPUs {args.browser_cpus or 'any'} at nice 19; {time.strftime('%Y-%m-%d %H:%M')}; "
-          f"load {os.getloadavg()[0]:.1f}")
+          f"CPUs {args.browser_cpus or 'any'} at nice 19, driver {args.driver}; {time.strftime('%Y-%m-%d %H:%M')}; "
+          f"load (1, 5, 15 min) {', '.join(f'{x:.1f}' for x in os.getloadavg())}; {os.cpu_count()} CPUs")
     print("| labctl | mode | tick compute median (ms) | p99 (ms) | loop CPU per tick / period | late ticks | "
           "server CPU share | viewers' CPU share | ticks |")
     print("|---|---|---|---|---|---|---|---|---|")
