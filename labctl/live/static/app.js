@@ -119,13 +119,9 @@ function profilePlot(id, s, measured, valid, target, label) {
   ctx.stroke();
 }
 
-// The hysteresis plot: the page's canvas keeps the history's lines; each tick adds only the
-// new rows' segments to it (the canvas is never cleared or copied a tick), and the tick on
-// view is a dot element moved over it (the compositor's work, no canvas drawn). The whole is
-// drawn again only when the axes' ranges grow (then by a quarter at once, so a ramp
-// redraws rarely).
-const loopPlot = {ready: false, drawn: 0, xr: null, yr: null, X: null, Y: null,
-                  lo: [Infinity, Infinity], hi: [-Infinity, -Infinity], dot: ""};
+// The hysteresis plot: the history's lines are drawn once onto an offscreen canvas and only
+// the new rows are added each tick; the whole is redrawn only when the axes' ranges grow.
+const loopPlot = {base: null, drawn: 0, xr: null, yr: null, X: null, Y: null, lo: [Infinity, Infinity], hi: [-Infinity, -Infinity]};
 
 function grow(i, v) {
   if (v === null || !isFinite(v)) return;
@@ -161,41 +157,35 @@ function hysteresisPlot(t) {
   for (const v of th) { grow(0, v); grow(0, -v); }
   grow(1, 0);
   const xr = padded(loopPlot.lo[0], loopPlot.hi[0]), yr = padded(loopPlot.lo[1], loopPlot.hi[1]);
+  // a range that grew: widen it by a quarter at once, so that a ramp redraws the whole rarely
   const inside = (r, o) => o && r[0] >= o[0] && r[1] <= o[1];
-  if (!loopPlot.ready || !inside(xr, loopPlot.xr) || !inside(yr, loopPlot.yr)) {
-    const widen = (r) => { const w = loopPlot.ready ? 0.25 * (r[1] - r[0]) : 0; return [r[0] - w, r[1] + w]; };
+  if (!loopPlot.base || !inside(xr, loopPlot.xr) || !inside(yr, loopPlot.yr)) {
+    const widen = (r) => { const w = 0.25 * (r[1] - r[0]); return [r[0] - (loopPlot.base ? w : 0), r[1] + (loopPlot.base ? w : 0)]; };
     loopPlot.xr = widen(xr); loopPlot.yr = widen(yr);
-    const {X, Y, m} = axes(ctx, c.width, c.height, loopPlot.xr, loopPlot.yr, "alpha (1/L)", "centre height (L)");
+    loopPlot.base = loopPlot.base || document.createElement("canvas");
+    loopPlot.base.width = c.width; loopPlot.base.height = c.height;
+    const b = loopPlot.base.getContext("2d");
+    const {X, Y, m} = axes(b, c.width, c.height, loopPlot.xr, loopPlot.yr, "alpha (1/L)", "centre height (L)");
     loopPlot.X = X; loopPlot.Y = Y;
-    ctx.setLineDash([4, 4]); ctx.strokeStyle = "#888";
+    b.setLineDash([4, 4]); b.strokeStyle = "#888";
     for (const t of th) for (const v of [t, -t]) {
-      ctx.beginPath(); ctx.moveTo(X(v), m.t); ctx.lineTo(X(v), c.height - m.b); ctx.stroke();
+      b.beginPath(); b.moveTo(X(v), m.t); b.lineTo(X(v), c.height - m.b); b.stroke();
     }
-    ctx.setLineDash([]);
-    ctx.strokeStyle = "#bbb"; ctx.beginPath(); ctx.moveTo(m.l, Y(0)); ctx.lineTo(c.width - m.r, Y(0)); ctx.stroke();
-    ctx.fillStyle = "#25c"; ctx.fillText("programme", c.width - 130, 20);
-    ctx.fillStyle = "rgb(230,120,30)"; ctx.fillText("measured", c.width - 60, 20);
-    loopPlot.drawn = 0; loopPlot.ready = true;
+    b.setLineDash([]);
+    b.strokeStyle = "#bbb"; b.beginPath(); b.moveTo(m.l, Y(0)); b.lineTo(c.width - m.r, Y(0)); b.stroke();
+    b.fillStyle = "#25c"; b.fillText("programme", c.width - 130, 20);
+    b.fillStyle = "rgb(230,120,30)"; b.fillText("measured", c.width - 60, 20);
+    loopPlot.drawn = 0;
   }
-  if (loopPlot.drawn < history.length) {
-    segments(ctx, loopPlot.drawn, 2, loopPlot.X, loopPlot.Y, "rgba(230,120,30,0.8)", 1);
-    segments(ctx, loopPlot.drawn, 1, loopPlot.X, loopPlot.Y, "#25c", 1.5);
-    loopPlot.drawn = history.length;
-  }
-  placeDot(t);
-}
-
-// the tick on view: a dot element over the canvas, moved by a transform (canvas pixels times
-// the canvas's CSS scale, which a ResizeObserver keeps)
-let loopScale = 1;
-function placeDot(t) {
-  const dot = $("loop-dot");
-  const at = t && loopPlot.ready && t.alpha_per_L !== null && t.centre_height_L !== null
-    ? `translate(${(loopScale * loopPlot.X(t.alpha_per_L)).toFixed(1)}px, ${(loopScale * loopPlot.Y(t.centre_height_L)).toFixed(1)}px)` : "";
-  if (at !== loopPlot.dot) {
-    dot.hidden = !at;
-    if (at) dot.style.transform = at;
-    loopPlot.dot = at;
+  const b = loopPlot.base.getContext("2d");
+  segments(b, loopPlot.drawn, 2, loopPlot.X, loopPlot.Y, "rgba(230,120,30,0.8)", 1);
+  segments(b, loopPlot.drawn, 1, loopPlot.X, loopPlot.Y, "#25c", 1.5);
+  loopPlot.drawn = history.length;
+  ctx.clearRect(0, 0, c.width, c.height);
+  ctx.drawImage(loopPlot.base, 0, 0);
+  if (t && t.alpha_per_L !== null && t.centre_height_L !== null) {   // the tick on view
+    ctx.fillStyle = "#d22"; ctx.beginPath();
+    ctx.arc(loopPlot.X(t.alpha_per_L), loopPlot.Y(t.centre_height_L), 4, 0, 2 * Math.PI); ctx.fill();
   }
 }
 
@@ -261,7 +251,7 @@ function showStatus(st, t) {
       (st.frames_dropped != null ? `; camera frames not used ${st.frames_dropped}` : "")],
   ];
   // each value is one text node, written only when its text changed (a change costs a
-  // layout, kept inside the status panel by its CSS containment)
+  // layout)
   const body = $("status").tBodies[0];
   if (body.rows.length !== rows.length) {
     body.textContent = "";
@@ -428,10 +418,6 @@ async function start() {
     $("follow").addEventListener("click", () => { follow = true; });
   }
   for (const b of ["pause", "resume", "stop"]) $(b).addEventListener("click", () => control(b));
-  new ResizeObserver((entries) => {
-    for (const e of entries) loopScale = e.contentRect.width / e.target.width;
-    placeDot(drawn.view);
-  }).observe($("loop"));
   update();
 }
 start();
