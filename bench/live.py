@@ -241,6 +241,9 @@ def open_undriven_pages(launcher: Path, base: str, n: int):
     t0 = time.monotonic()
     while True:
         st = status(base)
+        if "pages" not in st:  # a labctl whose server does not count the pages: CPU only, no draws
+            time.sleep(10)
+            return None, browser
         if st["pages"]["viewing"] >= n and st["pages"]["ticks_sent"] >= 2 * n:
             return st["pages"]["ticks_sent"], browser
         if time.monotonic() - t0 > 120:
@@ -345,7 +348,7 @@ def run(python: str, protocol: Path, mode: str, out: Path, launcher: Path, shot:
             if shot is not None:
                 time.sleep(float(os.environ.get("BENCH_SHOT_AFTER_S", "30")))
                 pages[0].screenshot(path=str(shot), full_page=True)
-        if browser_proc is not None:  # the server's count, just before the run ends
+        if browser_proc is not None and sent0 is not None:  # the server's count, just before the run ends
             drawn, viewing = watch_pages(f"http://127.0.0.1:{port}", proc, sent0)
             cpu.stop()  # the period of the count
         proc.wait()
