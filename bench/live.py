@@ -224,6 +224,9 @@ def open_undriven_pages(launcher: Path, base: str, n: int):
     profile = Path(tempfile.mkdtemp(prefix="labctl-bench-profile-"))
     browser = subprocess.Popen([str(launcher), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
                                 "--disable-background-networking", "--window-size=1280,720",
+                                # as Playwright launches it: a window without the focus is not throttled
+                                "--disable-background-timer-throttling", "--disable-backgrounding-occluded-windows",
+                                "--disable-renderer-backgrounding",
                                 "--remote-debugging-port=0", f"--user-data-dir={profile}", *BROWSER_ARGS,
                                 "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     port_file = profile / "DevToolsActivePort"
