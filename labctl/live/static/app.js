@@ -10,6 +10,7 @@ let info = null;          // /api/info
 let history = [];         // rows (t_s, alpha, alpha measured, h) of every tick seen
 let follow = true;        // recorded view: follow the newest tick
 let drawn = {tick: -1, images: 0, view: null};
+const pageId = Math.random().toString(36).slice(2, 12) || "page";  // the server counts the pages viewing
 
 async function getJSON(path) {
   const r = await fetch(q(path), {cache: "no-store"});
@@ -238,32 +239,48 @@ function showStatus(st, t) {
       segment: t.segment, segment_kind: t.segment_kind, safety: t.safety, compute_ms: t.compute_ms,
       time_left_s: Math.max(0, info.duration_s - (t.t_s || 0))});
   }
+  const dark = st.safety && st.safety.dark;
   const rows = [
     ["run", `${st.protocol} (${st.mode})${st.finished ? ": ended, " + (st.exit_status || "") : st.paused ? ": paused" : ""}`],
     ["time", `${(st.t_s ?? 0).toFixed(1)} s, ${(st.time_left_s ?? 0).toFixed(1)} s left at most`],
     ["segment", `${st.segment} (${st.segment_kind})`],
     ["alpha", `${fmtn(st.alpha_per_L)} /L programme, ${fmtn(st.alpha_measured_per_L)} /L measured`],
     ["centre height", `${fmtn(st.centre_height_L, 4)} L (${st.state})`],
-    ["safety", st.safety.dark ? `<span class="bad">dark: ${st.safety.reasons.join(", ")}</span>` : "ok"],
+    ["safety", dark ? `dark: ${st.safety.reasons.join(", ")}` : "ok"],
     ["tick compute", `${fmtn(st.compute_ms, 2)} ms; late ticks ${st.late_ticks}` +
       (st.frames_dropped != null ? `; camera frames not used ${st.frames_dropped}` : "")],
   ];
-  // the DOM is touched only where a text changed (each change costs the browser a layout)
+  // each value is one text node, written only when its text changed (a change costs a
+  // layout)
   const body = $("status").tBodies[0];
   if (body.rows.length !== rows.length) {
-    body.innerHTML = rows.map((r) => `<tr><td>${r[0]}</td><td></td></tr>`).join("");
+    body.textContent = "";
+    for (const r of rows) {
+      const tr = body.insertRow(), value = document.createTextNode("");
+      tr.insertCell().textContent = r[0];
+      tr.insertCell().appendChild(value);
+    }
   }
-  rows.forEach((r, i) => setHTML(body.rows[i].cells[1], r[1]));
-  setHTML($("transitions"), (st.transitions || []).map(
-    (e) => `<li>${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L</li>`).join(""));
-  if ($("tick").textContent !== String(st.tick)) $("tick").textContent = st.tick;
+  rows.forEach((r, i) => setText(body.rows[i].cells[1].firstChild, r[1]));
+  const safety = body.rows[5].cells[1];
+  if (safety.classList.contains("bad") !== Boolean(dark)) safety.classList.toggle("bad", Boolean(dark));
+  const events = st.transitions || [], list = $("transitions");
+  const key = events.length + ":" + (events.length ? events[events.length - 1].t_s : "");
+  if (list.dataset.key !== key) {  // the server sends the newest 20
+    list.replaceChildren(...events.map((e) => {
+      const li = document.createElement("li");
+      li.textContent = `${e.event} at t = ${e.t_s} s, alpha = ${e.alpha_per_L} /L`;
+      return li;
+    }));
+    list.dataset.key = key;
+  }
+  setText($("tick").firstChild, String(st.tick));
   for (const b of ["pause", "resume", "stop"]) {
     const off = st.mode !== "live" || st.finished;
     if ($(b).disabled !== off) $(b).disabled = off;
   }
 }
-const shown = new WeakMap();
-function setHTML(el, html) { if (shown.get(el) !== html) { el.innerHTML = html; shown.set(el, html); } }
+function setText(node, text) { if (node.data !== text) node.data = text; }
 const fmtn = (v, d) => v === null || v === undefined ? "–" : v.toFixed(d ?? 3);
 
 // -- the update cycle ---------------------------------------------------------------------
@@ -300,9 +317,9 @@ async function bitmap(bytes, type) {
 const nextFrame = () => new Promise((resolve) => requestAnimationFrame(resolve));
 const pause = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
-let shownStatus = "", runEnded = false;
+let shownStatus = "", runEnded = null;  // runEnded: the live run's exit status once it ended
 async function cycle() {
-  let path = `/api/view?after=${drawn.tick}&since=${history.length}`;
+  let path = `/api/view?after=${drawn.tick}&since=${history.length}&page=${pageId}`;
   if (info.mode === "recorded") {
     const slider = $("slider");
     path += `&tick=${slider.value}`;
@@ -311,7 +328,6 @@ async function cycle() {
   if (!r.ok) throw new Error("/api/view: " + r.status);
   const [stBytes, tickBytes, visBytes, thBytes] = parts(await r.arrayBuffer());
   const st = json(stBytes);
-  runEnded = st.finished;
   for (const row of st.history.rows) history.push(row);
   if (info.mode === "recorded") {
     const slider = $("slider");
@@ -340,11 +356,24 @@ async function cycle() {
   }
   if (fresh || st.history.rows.length) hysteresisPlot(t);
   if (fresh || key !== shownStatus) { showStatus(st, t); shownStatus = key; }
+  // a live run that ended: this answer carried its last tick (the server takes it before it
+  // says the run ended), so there is nothing more to ask for
+  if (info.mode === "live" && st.finished) runEnded = st.exit_status || "ended";
   return fresh;
 }
 
+// how a live run ended, as the header says it (completed / aborted / failed)
+const ENDED = {completed: "the programme finished", aborted: "stopped before the end",
+               failed: "the loop stopped on an error or a safety abort"};
+function showEnded(status) {
+  const reply = $("control-reply");
+  reply.textContent = `run ended: ${status}` + (ENDED[status] ? ` (${ENDED[status]})` : "") + "; the view has stopped";
+  reply.className = status === "completed" ? "ended" : "ended bad";
+}
+
 async function update() {
-  for (;;) {
+  let failures = 0;
+  while (runEnded === null) {
     if (document.hidden) {  // nothing is asked or drawn for a tab nobody sees
       await new Promise((resolve) => document.addEventListener("visibilitychange", resolve, {once: true}));
       continue;
@@ -352,19 +381,31 @@ async function update() {
     let fresh = false;
     try {
       fresh = await cycle();
+      if (failures) { $("control-reply").textContent = ""; failures = 0; }
     } catch (e) {
-      $("control-reply").textContent = "view: " + e.message;
-      await pause(1000);
+      // no answer: the server is gone (the run's process ended without telling the page) or
+      // the network failed; ask again, less and less often
+      failures += 1;
+      $("control-reply").textContent = `view: no answer from the server (${e.message}); ` +
+        (info.mode === "live" ? "the run may have ended; " : "") + "asking again";
+      await pause(Math.min(10_000, 1000 * failures));
+      continue;
     }
-    // live: the server paced the request to the loop; a recorded or ended view asks again soon
-    if (!fresh && (info.mode === "recorded" || drawn.view === null || runEnded)) await pause(100);
+    // live: the server paced the request to the loop; a recorded view (or no tick yet) asks again soon
+    if (!fresh && runEnded === null && (info.mode === "recorded" || drawn.view === null)) await pause(100);
   }
+  showEnded(runEnded);
 }
 
 async function control(name) {
-  const r = await fetch(q(`/api/control/${name}`), {method: "POST"});
-  const body = await r.json();
-  $("control-reply").textContent = r.ok ? `${name}: ${body.takes_effect}` : `${name} refused: ${body.error}`;
+  const reply = $("control-reply");
+  try {
+    const r = await fetch(q(`/api/control/${name}`), {method: "POST"});
+    const body = await r.json();
+    if (runEnded === null) reply.textContent = r.ok ? `${name}: ${body.takes_effect}` : `${name} refused: ${body.error}`;
+  } catch (e) {
+    if (runEnded === null) reply.textContent = `${name}: no answer from the server (${e.message})`;
+  }
 }
 
 async function start() {
