@@ -48,6 +48,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from labctl.recording import schema as S
+from labctl.recording.chunks import BloscChunkWriter
 from labctl.recording.framequeue import FrameQueue, RecorderBacklog, RecorderFailed, RecorderThread
 from labctl.errors import BadInput
 from labctl.recording.schema import FieldSpec, RecordingError, StreamFrame, StreamSpec
@@ -70,13 +71,15 @@ MALLOC_MMAP_THRESHOLD_BYTES = 256 * 1024
 def fix_malloc_mmap_threshold(threshold_bytes: int = MALLOC_MMAP_THRESHOLD_BYTES) -> bool:
     """Fix glibc's mmap threshold for this process; True if set (False: not glibc).
 
-    Each frame a recorder writes makes a few frame-sized buffers (the HDF5 filter's input
-    and output, the frame's copy) that are freed on another thread than the one that made
-    them. glibc raises its mmap threshold to the size of the first such buffer it frees, so
-    later ones come from the heap arenas, where the small blocks allocated between them keep
-    the freed space from ever being returned: a process recording a 1 MB mask per tick grew
-    by ~100 MB per experiment-hour (bench/recording_memory.py) although nothing was kept. A
-    fixed threshold gives each large buffer its own mapping, returned when freed.
+    Needed while a frame stream is written through HDF5's filter pipeline (lzf, gzip, or Blosc
+    without hdf5plugin's library to call directly): each frame then makes frame-sized
+    buffers (the filter's input and output) that glibc, once its dynamic threshold has risen
+    past them, carves from the heap, where the small blocks allocated between them keep the
+    freed space from being returned (docs/session-format.md, "Memory while recording"). A
+    fixed threshold gives each large buffer its own mapping, returned when freed; the price
+    is a page fault per page of every large buffer of the process, the simulator's and the
+    pipeline's included (docs/speed.md, "Recording"). Blosc streams written by
+    :class:`labctl.recording.chunks.BloscChunkWriter` do not need it.
     """
     import ctypes
 
@@ -304,6 +307,9 @@ class _H5Sink:
         self.n_dropped_rows = {name: 0 for name in streams}
         self.last_counter: dict[str, int | None] = {name: None for name in streams}
         self.committed_frames = {name: 0 for name in streams}
+        # Blosc frame streams: each frame compressed into a buffer of the writer's and written
+        # as its chunk (None: through HDF5's filter pipeline; see labctl.recording.chunks)
+        self.chunk_writers = {name: BloscChunkWriter.for_dataset(d[S.FRAMES]) for name, d in self.stream_ds.items()}
         self.n_ticks = 0
         sess = f[S.SESSION]
         self.ticks_complete = sess[S.TICKS_COMPLETE]
@@ -311,10 +317,25 @@ class _H5Sink:
         self.late_ds = sess[S.LATE_COMMITS]
         self.committed_late = 0
 
+    def filtered_by_hdf5(self) -> list[str]:
+        """The frame streams whose frames go through HDF5's filter pipeline (a filter other
+        than Blosc, or Blosc without its library to call: see ``fix_malloc_mmap_threshold``)."""
+        return [name for name, d in self.stream_ds.items()
+                if self.chunk_writers[name] is None and d[S.FRAMES].id.get_create_plist().get_nfilters() > 0]
+
     @staticmethod
     def _append(ds, n: int, value) -> None:
         ds.resize(n + 1, axis=0)
         ds[n] = value
+
+    def _append_image(self, stream: str, n: int, image: np.ndarray) -> None:
+        ds = self.stream_ds[stream][S.FRAMES]
+        ds.resize(n + 1, axis=0)
+        direct = self.chunk_writers[stream]
+        if direct is None:
+            ds[n] = image
+        else:
+            direct.write(n, image)
 
     def _append_frame(self, stream: str, fr: StreamFrame, tick: int) -> int:
         i = self.n_frames[stream]
@@ -325,16 +346,16 @@ class _H5Sink:
             if roi is not None and (roi.all() or self.last_keyframe[stream] < 0):
                 roi = None  # every block, or nothing yet to fill the rest from: a full frame
             if roi is None:
-                self._append(d[S.FRAMES], i, fr.image)
+                self._append_image(stream, i, fr.image)
                 self._append(d[S.ROI_BLOCKS], i, np.ones(spec.roi_grid, dtype=np.uint8))
                 self.last_keyframe[stream] = i
             else:
-                self._append(d[S.FRAMES], i, S.paste_blocks(roi, spec.roi_block_px, fr.image, 0))
+                self._append_image(stream, i, S.paste_blocks(roi, spec.roi_block_px, fr.image, 0))
                 self._append(d[S.ROI_BLOCKS], i, roi.astype(np.uint8))
             self._append(d[S.KEYFRAME], i, self.last_keyframe[stream])
             self.last_roi[stream] = roi
         else:
-            self._append(d[S.FRAMES], i, fr.image)
+            self._append_image(stream, i, fr.image)
         self._append(d[S.FRAME_T_DEVICE], i, fr.t_device_s)
         self._append(d[S.FRAME_COUNTER], i, fr.counter)
         self._append(d[S.FRAME_T_HOST], i, fr.t_host_s)
@@ -642,9 +663,9 @@ class SessionWriter:
             self._lock_fd = None
             raise
         self._file = f
-        if self._streams:
-            fix_malloc_mmap_threshold()
         self._sink = _H5Sink(f, self._fields, self._streams, self.path, self._lock_fd)
+        if self._sink.filtered_by_hdf5():
+            fix_malloc_mmap_threshold()
         self._thread = RecorderThread(
             self._sink, max_pending_ticks=self._max_pending, commit_interval_s=self._commit_interval_s
         )
