@@ -24,7 +24,8 @@ waits (normally not at all) until the previous tick is committed, so a SIGKILL a
 loses at most the tick being appended. A power cut is not covered: nothing calls fsync.
 
 Threads. One recorder thread owns the file and performs every HDF5 call (h5py releases the GIL
-while HDF5 compresses and writes). ``append_tick`` validates and copies the small per-tick
+while HDF5 writes, ctypes while c-blosc compresses a frame: see :mod:`labctl.recording.chunks`,
+whose two c-blosc threads share that work). ``append_tick`` validates and copies the small per-tick
 values, queues the tick and returns: it costs tens of microseconds on the loop's side.
 """
 
