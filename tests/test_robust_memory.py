@@ -1,8 +1,10 @@
 """A recording process does not grow: 1500 ticks with a fresh 1 MB projector mask each
 (what `labctl sim --out` writes with frames off) in a fresh process, RSS compared after the
-first 100 ticks and at the end. Before glibc's mmap threshold was fixed for a recording
-process (labctl.recording.writer.fix_malloc_mmap_threshold) it grew ~12 MB over these ticks
-(~100 MB per experiment-hour); bench/recording_memory.py measures the long run."""
+first 100 ticks and at the end. With c-blosc compressing through HDF5's filter, one thread, and
+glibc's dynamic mmap threshold it grew ~10 MB over these ticks (~100 MB per experiment-hour:
+c-blosc's per-call scratch buffers leave holes glibc's memalign never reuses); the recorder's
+own compression (labctl.recording.chunks) keeps it flat. bench/recording_memory.py measures
+the long run; docs/session-format.md, "Memory over a long recording"."""
 
 from __future__ import annotations
 
