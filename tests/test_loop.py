@@ -157,12 +157,14 @@ def test_a_slow_first_tick_does_not_trip_the_watchdog():
     def slow_first_step(*args, **kwargs):
         calls.append(1)
         if len(calls) == 1:
-            time.sleep(0.6)  # three watchdog timeouts
+            time.sleep(3.0)  # three watchdog timeouts
         return step(*args, **kwargs)
 
     pipe.step = slow_first_step
     rig = Rig("sim", sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
-    result = Loop(rig, pipe, watchdog_timeout_s=0.2).run()
+    # 1 s: every later tick must finish within it in wall time, which a 0.2 s watchdog did not
+    # give a tick on a 2-core machine at load 30 (it tripped there on a tick that was merely slow)
+    result = Loop(rig, pipe, watchdog_timeout_s=1.0).run()
     assert result.exit_status == "completed", result.message
     assert len(calls) > 40
 
