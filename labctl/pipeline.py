@@ -237,8 +237,8 @@ class Pipeline:
             t2 = clock(); ms["shape"] = 1e3 * (t2 - t1)
             st.visible_tracks = remember_track(st.visible_tracks,
                                                exposure_time_s(visible, self.settings.visible_exposure_offset_s), tr)
-            tr_thermal = track_at(st.visible_tracks, exposure_time_s(thermal, self.settings.thermal_exposure_offset_s))
-            sample, st.thermal_state = sample_temperature(thermal, tr_thermal, cal, geo, cfg, st.thermal_state)
+            sample, st.thermal_state = sample_temperature(thermal, self.thermal_track(thermal), cal, geo, cfg,
+                                                          st.thermal_state)
             t3 = clock(); ms["sample"] = 1e3 * (t3 - t2)
         self._account_heating(t_s, sample)
         if sample.fresh:
@@ -321,6 +321,15 @@ class Pipeline:
             target_temp_c=target_temp, reachable=tgt.reachable, on=on, lit=lit,
             safety_bits=verdict.bits, dark=verdict.dark, abort=verdict.abort, stage_ms=ms,
             mask=self.mask if self.draw_mask else None)
+
+    def thermal_track(self, thermal: ThermalFrame) -> Track:
+        """The visible track the thermal frame is sampled on: the kept tracks
+        (``state.visible_tracks``) at the thermal exposure's time (:func:`track_at`); the
+        last track when none is kept (perception on the world's truth)."""
+        if not self.state.visible_tracks:
+            return self.state.prev_track
+        return track_at(self.state.visible_tracks,
+                        exposure_time_s(thermal, self.settings.thermal_exposure_offset_s))
 
     def station_light(self, out: TickOutput) -> StationLight:
         """The light of a tick's lit stations (``out.lit`` at :attr:`levels`) in material

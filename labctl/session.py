@@ -214,7 +214,8 @@ class FrameRegions:
                 self.fallbacks["visible"] += 1
             th_img = np.asarray(thermal.temp_c)
             th_lines, th_half_px = [], 0.0
-            for trk in (prev, cur):
+            on_track = pl.thermal_track(thermal)  # what the pipeline sampled this frame on
+            for trk in (prev, cur, on_track):
                 world = trk.world_mm if trk.world_mm is not None else cal.visible.pixel_to_world(trk.xy_px)
                 px, jac = cal.thermal.world_to_pixel_with_jacobian(world)
                 th_lines.append(px)
@@ -228,8 +229,8 @@ class FrameRegions:
             if pl.state.last_thermal_new_t_s == t_s and pl.state.last_sample is not None:
                 got = pl.state.last_sample
             else:
-                got = sample_temperature(thermal, cur, cal, geo, cfg, prev_state)[0]
-            if not tblocks.all() and _same(sample_temperature(frame, cur, cal, geo, cfg, prev_state)[0], got):
+                got = sample_temperature(thermal, on_track, cal, geo, cfg, prev_state)[0]
+            if not tblocks.all() and _same(sample_temperature(frame, on_track, cal, geo, cfg, prev_state)[0], got):
                 th_roi = tblocks
             elif not tblocks.all():
                 self.fallbacks["thermal"] += 1
