@@ -257,23 +257,30 @@ def chromium():
             browser.close()
 
 
-def test_the_page_in_a_browser_draws_pauses_and_stops_the_run(chromium, tmp_path):
-    proto = tmp_path / "live.yaml"
-    proto.write_text("protocol: live-browser\nprofiles: [{name: rect, width: 0.7}]\n"
-                     "program:\n  - {ramp_to: 2.0, duration: 120}\n  - {hold: 120}\n")
+def _live_sim(tmp_path, name: str, program: str):
+    """A paced ``labctl sim --live`` of a top-hat protocol (``program``: its YAML programme
+    lines) on a free port, once its view is up: (process, port, summary path)."""
+    proto = tmp_path / f"{name}.yaml"
+    proto.write_text(f"protocol: {name}\nprofiles: [{{name: rect, width: 0.7}}]\nprogram:\n{program}")
     port = free_port()
     summary = tmp_path / "summary.json"
     proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--realtime", "--quiet",
                              "--live", f"127.0.0.1:{port}", "--summary-json", str(summary)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    t0 = time.monotonic()
+    while "live view:" not in (line := proc.stdout.readline()):  # the rig is built before the view starts
+        if not line and proc.poll() is not None:
+            raise AssertionError("labctl sim ended before the live view started")
+        if time.monotonic() - t0 > 600:
+            proc.kill()
+            raise AssertionError("no live view within 600 s")
+    return proc, port, summary
+
+
+def test_the_page_in_a_browser_draws_pauses_and_stops_the_run(chromium, tmp_path):
+    proc, port, summary = _live_sim(tmp_path, "live-browser", "  - {ramp_to: 2.0, duration: 120}\n  - {hold: 120}\n")
     base = f"http://127.0.0.1:{port}"
     try:
-        line = ""
-        t0 = time.monotonic()
-        while "live view:" not in line:  # the rig is built (kernels compiled) before the view starts
-            line = proc.stdout.readline()
-            assert line or proc.poll() is None, "labctl sim ended before the live view started"
-            assert time.monotonic() - t0 < 600
         page = chromium.new_page(viewport={"width": 1500, "height": 1000})
         page.goto(base + "/")
         # the frame image and the plots have drawn, and the tick counter advances
@@ -422,19 +429,8 @@ def test_the_server_process_copies_a_view_only_when_asked_and_serves_the_loops_t
 def test_the_page_says_how_the_run_ended_and_stops_asking(chromium, tmp_path):
     """A run that ends while the page is open: the page draws its last tick, says it ended
     and how (here completed), and makes no request after that (no 'Failed to fetch')."""
-    proto = tmp_path / "short.yaml"
-    proto.write_text("protocol: live-end\nprofiles: [{name: rect, width: 0.7}]\n"
-                     "program:\n  - {ramp_to: 1.0, duration: 8}\n")
-    port = free_port()
-    summary = tmp_path / "summary.json"
-    proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--realtime", "--quiet",
-                             "--live", f"127.0.0.1:{port}", "--summary-json", str(summary)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc, port, summary = _live_sim(tmp_path, "live-end", "  - {ramp_to: 1.0, duration: 8}\n")
     try:
-        t0 = time.monotonic()
-        while "live view:" not in (line := proc.stdout.readline()):
-            assert line or proc.poll() is None, "labctl sim ended before the live view started"
-            assert time.monotonic() - t0 < 600
         page = chromium.new_page()
         requests = []
         page.on("request", lambda r: requests.append(r.url))
