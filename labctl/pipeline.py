@@ -60,8 +60,8 @@ class PipelineSettings:
         the exposure minus its frames' ``t_device_s``, s (labctl.frames, "Exposure time"):
         the thermal frame is sampled, and its registration checked, on the visible track
         interpolated to the thermal exposure's time (:func:`track_at`).
-    ffc_hold_s: through a flat-field correction that the last fresh thermal frame announced
-        ("imminent"), the projector is not darkened for up to this long after the freeze
+    ffc_hold_s: (the protocol's ``limits.ffc_hold_s``) through a flat-field correction that
+        the last fresh thermal frame announced ("imminent"), the projector is not darkened for up to this long after the freeze
         begins (HARDWARE.md: a freeze lasts 1-3 s); instead the last
         :data:`FFC_HOLD_CYCLE_TICKS` ticks' light is shown again in turn, with the
         over-temperature interlock on labctl.safety.predicted_temperatures (the largest

@@ -71,11 +71,16 @@ class Limits:
     max_temp_c: over-temperature anywhere on the strip -> projector dark, C.
     max_on_time_s: longest time any station may stay illuminated without a break, s.
     max_run_s: the run is aborted after this long (None: programme duration + margin).
+    ffc_hold_s: through a flat-field correction the thermal camera announced, the decisions
+        of the last cycle are shown again for at most this long, with the over-temperature
+        interlock on a conservative prediction (labctl.pipeline.PipelineSettings.ffc_hold_s,
+        docs/loop.md "Through the flat-field correction"), s; 0: dark through every FFC.
     """
 
     max_temp_c: float = 85.0
     max_on_time_s: float = 600.0
     max_run_s: float | None = None
+    ffc_hold_s: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -191,6 +196,7 @@ def parse_protocol(sec: Section) -> Protocol:
         max_temp_c=lim.number("max_temp_c", default=Limits.max_temp_c, min=20.0, max=200.0),
         max_on_time_s=lim.number("max_on_time_s", default=Limits.max_on_time_s, min=0.0, min_inclusive=False),
         max_run_s=lim.number("max_run_s", min=0.0, min_inclusive=False) if lim.has("max_run_s") else None,
+        ffc_hold_s=lim.number("ffc_hold_s", default=Limits.ffc_hold_s, min=0.0, max=10.0),
     )
     lim.reject_unknown()
 

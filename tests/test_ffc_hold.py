@@ -14,6 +14,7 @@ import pytest
 import perception_scenes as ps
 from labctl.cli._experiment import build_pipeline
 from labctl.config import Section
+from labctl.errors import BadInput
 from labctl.frames import FfcState, VisibleFrame
 from labctl.pipeline import FFC_HEATING_MARGIN, FFC_HOLD_CYCLE_TICKS, PipelineSettings
 from labctl.protocol import parse_protocol
@@ -24,14 +25,14 @@ FRESH_TICKS = 12
 RISE_K = 0.3  # per tick
 
 
+def protocol(limits: dict):
+    return parse_protocol(Section({"protocol": "ffc", "profiles": [{"name": "rect", "width": 0.7}],
+                                   "program": [{"step_to": 2.0}, {"hold": 60.0}], "limits": limits}, "ffc.yaml"))
+
+
 def pipeline(max_temp_c: float = 85.0, ffc_hold_s: float | None = None):
-    proto = parse_protocol(Section({"protocol": "ffc", "profiles": [{"name": "rect", "width": 0.7}],
-                                    "program": [{"step_to": 2.0}, {"hold": 60.0}], "limits": {"max_temp_c": max_temp_c}},
-                                   "ffc.yaml"))
-    pipe = build_pipeline(proto, ps.calibration(), ps.geometry(), (1920, 1080), ambient_c=ps.AMBIENT_C)
-    if ffc_hold_s is not None:
-        pipe.settings = replace(pipe.settings, ffc_hold_s=ffc_hold_s)
-    return pipe
+    limits = {"max_temp_c": max_temp_c} | ({} if ffc_hold_s is None else {"ffc_hold_s": ffc_hold_s})
+    return build_pipeline(protocol(limits), ps.calibration(), ps.geometry(), (1920, 1080), ambient_c=ps.AMBIENT_C)
 
 
 @pytest.fixture(scope="module")
@@ -117,5 +118,18 @@ def test_the_prediction_ends_the_hold_before_it_could_pass_the_limit(frames):
     assert predicted[0] <= max_temp_c < predicted[1]
 
 
-def test_settings_default():
+def test_the_protocol_sets_the_hold_and_bad_values_are_refused_by_name():
     assert PipelineSettings().ffc_hold_s == 3.0  # HARDWARE.md: a freeze lasts 1-3 s
+    assert pipeline().settings.ffc_hold_s == 3.0 and pipeline(ffc_hold_s=1.5).settings.ffc_hold_s == 1.5
+    for bad in (-1.0, 11.0, "long"):
+        with pytest.raises(BadInput, match=r"ffc\.yaml.*limits\.ffc_hold_s"):
+            protocol({"ffc_hold_s": bad})
+
+
+def test_the_dry_run_says_what_happens_through_an_ffc():
+    from labctl.cli._experiment import limits_lines
+
+    held = [ln for ln in limits_lines(protocol({}), None) if "flat-field" in ln]
+    dark = [ln for ln in limits_lines(protocol({"ffc_hold_s": 0}), None) if "flat-field" in ln]
+    assert len(held) == 1 and "at most ffc_hold_s 3 s" in held[0]
+    assert dark == ["thermal camera's flat-field correction: the projector dark through it (ffc_hold_s 0)"]

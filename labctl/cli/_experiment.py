@@ -192,6 +192,10 @@ def limits_lines(protocol: Protocol, curve) -> list[str]:
     lines = [f"safety limits: max_temp_c {lim.max_temp_c:g} C (projector dark above; hottest target "
              f"{lim.max_temp_c - protocol.target.headroom_k:g} C), max_on_time_s {lim.max_on_time_s:g} s, "
              f"max_run_s {run}"]
+    lines.append(f"thermal camera's flat-field correction: " + (
+        f"the last cycle of decisions held through an announced one, at most ffc_hold_s {lim.ffc_hold_s:g} s "
+        f"(over-temperature judged on a prediction meanwhile)" if lim.ffc_hold_s > 0 else
+        "the projector dark through it (ffc_hold_s 0)"))
     if curve is not None:
         lo, hi = curve.temp_range_c
         line = (f"material: kbar(T) calibrated over {lo:g}-{hi:g} C "
@@ -452,7 +456,8 @@ def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px:
     stations = geometry.stations(cfg.n_stations)
     w, h = projector_size_px
     settings = PipelineSettings(ambient_c=ambient_c, visible_exposure_offset_s=float(exposure_offsets_s[0]),
-                                thermal_exposure_offset_s=float(exposure_offsets_s[1]))
+                                thermal_exposure_offset_s=float(exposure_offsets_s[1]),
+                                ffc_hold_s=protocol.limits.ffc_hold_s)
     return Pipeline(protocol, profiles_at(protocol, stations), calibration, geometry, cfg, (h, w),
                     settings, perceive=perceive, draw_mask=draw_mask)
 
