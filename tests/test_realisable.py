@@ -49,7 +49,7 @@ def test_the_held_pattern_has_the_full_patterns_mode0_content():
     q = cell_averages(prof, s)
     allowed = np.abs(s) <= 0.5 - KEEPOUT_L
     full = q - q.min()
-    held = X._hold_mode0(np.where(allowed, full, 0.0), full, s, allowed, "clamped")
+    held = X._hold_mode0(full, s, allowed, "clamped")
     kappa0, w = mode_table("clamped", 1).kappa(s)[0], station_widths(s)
     assert held.min() >= 0.0 and np.all(held[~allowed] == 0.0)
     assert abs(mode0_amplitude(held, kappa0, w) - mode0_amplitude(full, kappa0, w)) < 1e-10 * np.ptp(full)

@@ -38,8 +38,8 @@ def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int
     3.02/L with a 1 mm keep-out), so this, not the ideal profile, is what a run is compared
     with. ``hold_mode0`` (the protocol's control.hold_mode0, clamped ends): the controller adds
     g kappa0 to the lit part so that the pattern's mode-0 content is that of the pattern
-    without the keep-out (:func:`_hold_mode0`). Returns {"positive": {...}, "negative": {...}} with alpha_per_L
-    signed."""
+    without the keep-out (:func:`_hold_mode0`). Returns {"positive": {...}, "negative":
+    {...}} with alpha_per_L signed."""
     from sim.shallow import analyse
 
     s = np.linspace(-0.5, 0.5, n)
@@ -49,7 +49,7 @@ def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int
     for name, full, sign in (("positive", q - q.min(), 1.0), ("negative", q.max() - q, -1.0)):
         pattern = np.where(allowed, full, 0.0)
         if hold_mode0 and np.ptp(pattern) > 0.0:
-            pattern = _hold_mode0(pattern, full, s, allowed, bc)
+            pattern = _hold_mode0(full, s, allowed, bc)
         if np.ptp(pattern) == 0.0:
             out[name] = None
             continue
@@ -62,39 +62,19 @@ def realisable_thresholds(profile, bc: str, eps: float, keepout_L: float, n: int
     return out
 
 
-def _hold_mode0(pattern: np.ndarray, full: np.ndarray, s: np.ndarray, allowed: np.ndarray, bc: str) -> np.ndarray:
-    """(n,) the heating-only pattern (n,) on the grid s (n,) plus g kappa0 on the lit part
-    (``allowed``, n bool), raised to be >= 0 there and 0 elsewhere, with g such that its
-    mode-0 content (:func:`labctl.targets.mode0_amplitude`, to 1e-12 of the pattern's span) is
-    that of ``full`` (n,), the pattern lit everywhere: what ``control.hold_mode0`` asks the
-    controller to realise (:func:`labctl.targets.realise_holding_mode0`)."""
-    from scipy.optimize import brentq
-
-    from labctl.targets import mode0_amplitude, station_widths
+def _hold_mode0(full: np.ndarray, s: np.ndarray, allowed: np.ndarray, bc: str) -> np.ndarray:
+    """(n,) what ``control.hold_mode0`` realises of the heating-only pattern ``full`` (n, >= 0,
+    lit everywhere) on the grid s (n,) when only ``allowed`` (n bool) is lit: the controller's
+    own correction (:func:`labctl.targets.realise_holding_mode0`, the lit part plus g kappa0
+    with the mode-0 content of ``full``) through its model of the unlit ends
+    (:func:`labctl.targets.end_zone_model`, at ambient: 0 here). Its fixed point is iterated
+    to 1e-14 of the span (the controller's 4 iterations leave ~1e-7 there)."""
+    from labctl.targets import end_zone_model, realise_holding_mode0
     from sim.modes import mode_table
 
     kappa0 = mode_table(bc, 1).kappa(s)[0]
-    w = station_widths(s)
-
-    def held(g: float) -> np.ndarray:
-        u = pattern + g * kappa0
-        return np.where(allowed, u - u[allowed].min(), 0.0)
-
-    want = mode0_amplitude(full, kappa0, w)
-
-    def content(g: float) -> float:
-        return mode0_amplitude(held(g), kappa0, w) - want
-
-    span = float(np.ptp(pattern))
-    step = span / float(np.ptp(kappa0))
-    lo, hi = -step, step
-    for _ in range(60):
-        if content(lo) * content(hi) <= 0.0:
-            break
-        lo, hi = 2.0 * lo, 2.0 * hi
-    else:
-        raise ValueError("hold_mode0: no lit pattern has the mode-0 content asked for (the keep-out leaves too little)")
-    return held(brentq(content, lo, hi, xtol=1e-12 * step))
+    held = realise_holding_mode0(1.0, full, s, 0.0, math.inf, allowed, kappa0, iterations=30)
+    return end_zone_model(held.kbar_per_L, allowed, 0.0)
 
 
 #: PHYSICS.md: the shallow theory is good to a few percent up to eps ~ 5%; above, the nonlinear model
