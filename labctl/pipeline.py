@@ -61,8 +61,9 @@ class PipelineSettings:
         the thermal frame is sampled, and its registration checked, on the visible track
         interpolated to the thermal exposure's time (:func:`track_at`).
     ffc_hold_s: (the protocol's ``limits.ffc_hold_s``) through a flat-field correction that
-        the last fresh thermal frame announced ("imminent"), the projector is not darkened for up to this long after the freeze
-        begins (HARDWARE.md: a freeze lasts 1-3 s); instead the last
+        the last fresh thermal frame announced ("imminent"), the projector is not darkened
+        for up to this long after the freeze begins (HARDWARE.md: a freeze lasts 1-3 s);
+        instead the last
         :data:`FFC_HOLD_CYCLE_TICKS` ticks' light is shown again in turn, with the
         over-temperature interlock on labctl.safety.predicted_temperatures (the largest
         heating rate measured in the run x :data:`FFC_HEATING_MARGIN`). Longer freezes,
@@ -160,7 +161,10 @@ class Pipeline:
         self.geometry = geometry
         self.perception = perception
         self.settings = settings
+        #: (n,) the stations' material coordinates s, L; read-only (every tick's StationLight
+        #: hands this array to the projector, which may keep it)
         self.stations = geometry.stations(perception.n_stations)
+        self.stations.setflags(write=False)
         self.profiles = np.asarray(profiles_at_stations, dtype=float)
         if self.profiles.shape != (len(protocol.profiles), self.stations.size):
             raise ValueError(f"profiles_at_stations must have shape ({len(protocol.profiles)}, {self.stations.size}), "
@@ -207,7 +211,6 @@ class Pipeline:
         #: the projector image (the same array every tick, redrawn in place)
         self.mask = self._canvas.image
         self._last_target: tuple[np.ndarray, np.ndarray] | None = None  # (kbar*, T*) of the last tick
-        self._station_light_s: np.ndarray | None = None  # the stations of station_light, read-only
         n = self.stations.size
         self.state = PipelineState(controller_state=self.controller.initial_state(n),
                                    safety_state=SafetyState.initial(n))
@@ -336,12 +339,8 @@ class Pipeline:
         coordinates, over the strip's apparent width plus the mask margin on each side: what
         the mask draws along a perfect track."""
         level = np.where(out.lit, self.levels, np.uint8(0))
-        s = self._station_light_s
-        if s is None:
-            # one read-only copy of the stations for every tick's light (the projector may keep it)
-            s = self._station_light_s = self.stations.copy()
-            s.setflags(write=False)
-        return StationLight(s, level, 0.5 * self.geometry.band_width_mm + self.protocol.control.mask_margin_mm)
+        return StationLight(self.stations, level,
+                            0.5 * self.geometry.band_width_mm + self.protocol.control.mask_margin_mm)
 
     @property
     def finished(self) -> bool:

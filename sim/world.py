@@ -410,7 +410,7 @@ class World:
         self._dark = np.zeros(h.n_cells)
         self._station_light = None  # the station light shown (set_station_light), None when an image or dark
         self._light_by_stations = False  # lit by stations since the last image: the light never follows the shape
-        self._footprints: tuple | None = None  # (station s, station_footprints, the s array given)
+        self._footprints: tuple[np.ndarray, np.ndarray] | None = None  # (station s, station_footprints)
         self._dark.setflags(write=False)
         self.station_s = np.linspace(-0.5, 0.5, scene.shape.stations)
         try:
@@ -601,14 +601,13 @@ class World:
         if level.shape != s.shape:
             raise ValueError(f"station light: level {level.shape} and s {s.shape} differ in shape")
         fp = self._footprints
-        # (a read-only stations array given again is the same stations: its footprints are kept)
-        same_s = fp is not None and fp[2] is light.s and not s.flags.writeable
-        if not same_s and (fp is None or fp[0].shape != s.shape or not np.array_equal(fp[0], s)):
-            fp = (s.copy(), station_footprints(s, self.heat.n_cells), light.s)
+        same_s = fp is not None and fp[0].shape == s.shape and np.array_equal(fp[0], s)
+        if not same_s:
+            fp = (s.copy(), station_footprints(s, self.heat.n_cells))
             self._footprints = fp
         across = min(1.0, 2.0 * float(light.half_width_mm) / self.band_width_mm)
         last = self._station_light
-        if (same_s and last is not None and last.s is light.s and last.half_width_mm == light.half_width_mm
+        if (same_s and last is not None and last.half_width_mm == light.half_width_mm
                 and np.array_equal(last.level, level)):
             # the same light as the previous one: the same absorbed array (the heat model's
             # right-hand side is then kept too)
