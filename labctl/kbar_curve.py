@@ -170,11 +170,11 @@ class KbarCurve:
         object.__setattr__(self, "_coef", coef)
         object.__setattr__(self, "_knot_slopes", _readonly(knot_slopes))
         object.__setattr__(self, "_t_inner", np.ascontiguousarray(temps[1:-1]))
-        object.__setattr__(self, "_t_left", np.ascontiguousarray(temps[:-1]))
-        object.__setattr__(self, "_c0", np.ascontiguousarray(coef[:, 0]))
-        object.__setattr__(self, "_c1", np.ascontiguousarray(coef[:, 1]))
-        object.__setattr__(self, "_c2", np.ascontiguousarray(coef[:, 2]))
-        object.__setattr__(self, "_c3", np.ascontiguousarray(coef[:, 3]))
+        object.__setattr__(self, "_temp_lo", float(temps[0]))
+        object.__setattr__(self, "_temp_hi", float(temps[-1]))
+        # (5, n-1): each piece's start T_i, then c0..c3: one gather (take along axis 1) gives
+        # every sample's piece as contiguous rows
+        object.__setattr__(self, "_pieces", np.ascontiguousarray(np.vstack([temps[:-1], coef.T])))
 
         # Inverse table: sub-points of every interval (uniform, plus a geometric refinement
         # towards a knot whose slope is small, where the cubic looks locally quadratic and a
@@ -228,7 +228,7 @@ class KbarCurve:
         width = np.diff(t_tab)
         inv = (t0, width, d0, width / np.diff(y_tab), d1, d2, c3, 2.0 * d2, 3.0 * c3)
         object.__setattr__(self, "_inv_y_inner", np.ascontiguousarray(ys[1:-1]))
-        object.__setattr__(self, "_inv", tuple(np.ascontiguousarray(a) for a in inv))
+        object.__setattr__(self, "_inv", np.ascontiguousarray(np.vstack(inv)))  # (9, segments)
 
     # -- the calibrated range ------------------------------------------------------------
     @property
@@ -268,20 +268,25 @@ class KbarCurve:
 
     # -- evaluation ----------------------------------------------------------------------
     def _segments(self, temp_c: np.ndarray | float):
-        """(T float64, T clipped to the calibrated range, its cubic piece's index, T - the
-        piece's start), each of ``temp_c``'s shape."""
+        """(T float64, T clipped to the calibrated range, the rows (5, ...) of its cubic
+        piece: start T_i and c0..c3 (:attr:`_pieces`), T - T_i), each of ``temp_c``'s shape."""
         t = np.asarray(temp_c, dtype=np.float64)
-        tc = np.clip(t, self.temps_c[0], self.temps_c[-1])
-        k = np.searchsorted(self._t_inner, tc, side="right")
-        return t, tc, k, tc - self._t_left[k]
+        tc = np.minimum(np.maximum(t, self._temp_lo), self._temp_hi)  # (np.clip: NaN stays NaN)
+        rows = self._pieces.take(np.searchsorted(self._t_inner, tc, side="right"), axis=1)
+        return t, tc, rows, tc - rows[0]
 
     def kbar(self, temp_c: np.ndarray | float) -> CurveValues:
         """kbar at temperatures ``temp_c`` (any shape, C): (kbar_per_L, out_of_range).
 
         Outside the calibrated range the value is the end value and ``out_of_range`` is True.
         """
-        t, tc, k, x = self._segments(temp_c)
-        value = self._c0[k] + x * (self._c1[k] + x * (self._c2[k] + x * self._c3[k]))
+        t, tc, (_, c0, c1, c2, c3), x = self._segments(temp_c)
+        value = c3 * x
+        value += c2
+        value *= x
+        value += c1
+        value *= x
+        value += c0
         return CurveValues(value, t != tc)  # clipped, or NaN
 
     def dkbar_dtemp(self, temp_c: np.ndarray | float) -> CurveValues:
@@ -290,8 +295,8 @@ class KbarCurve:
         Outside the calibrated range the derivative of the clamped curve, 0, is returned (and
         flagged). At an interior knot the (continuous) derivative of the interpolant.
         """
-        t, tc, k, x = self._segments(temp_c)
-        value = self._c1[k] + x * (2.0 * self._c2[k] + x * (3.0 * self._c3[k]))
+        t, tc, (_, _, c1, c2, c3), x = self._segments(temp_c)
+        value = c1 + x * (2.0 * c2 + x * (3.0 * c3))
         out = t != tc  # clipped, or NaN
         value = np.where(out & (tc == tc), 0.0, value)  # flat outside the range; NaN stays NaN
         return CurveValues(value, out)
@@ -305,19 +310,29 @@ class KbarCurve:
         """
         y = np.asarray(kbar_per_L, dtype=np.float64)
         lo, hi = self._kbar_lo_hi
-        yc = np.clip(y, lo, hi)
+        yc = np.minimum(np.maximum(y, lo), hi)  # (np.clip: NaN stays NaN)
         j = np.searchsorted(self._inv_y_inner, yc if self._sign > 0 else -yc, side="right")
         # Per segment: start t0, width, d0 (the cubic at t0), secant dT/dkbar, and the cubic's
         # Taylor coefficients at t0 (with 2 d2 and 3 d3 for its slope).
-        t0, width, d0, dt_dk, d1, d2, d3, d2x2, d3x3 = (a[j] for a in self._inv)
+        t0, width, d0, dt_dk, d1, d2, d3, d2x2, d3x3 = self._inv.take(j, axis=1)  # one gather
         target = yc - d0  # the cubic's rise from t0 that we need
-        x = target * dt_dk
+        x = np.asarray(target * dt_dk)  # (an array also for one kbar: updated in place)
+        resid, slope = np.empty_like(x), np.empty_like(x)
         for _ in range(_NEWTON_STEPS):
-            resid = x * (d1 + x * (d2 + x * d3)) - target
-            slope = d1 + x * (d2x2 + x * d3x3)
+            np.multiply(x, d3, out=resid)  # x (d1 + x (d2 + x d3)) - target, in place
+            resid += d2
+            resid *= x
+            resid += d1
+            resid *= x
+            resid -= target
+            np.multiply(x, d3x3, out=slope)  # d1 + x (2 d2 + 3 d3 x)
+            slope += d2x2
+            slope *= x
+            slope += d1
             # slope is 0 only exactly on a flat knot, where the current x is already the root.
-            step = np.divide(resid, slope, out=np.zeros_like(resid), where=slope != 0.0)
-            x = np.minimum(np.maximum(x - step, 0.0), width)
+            x -= np.divide(resid, slope, out=np.zeros_like(resid), where=slope != 0.0)
+            np.maximum(x, 0.0, out=x)  # (np.clip, without its dispatch overhead)
+            np.minimum(x, width, out=x)
         t = t0 + x
         # The ends of the kbar range are the ends of the temperature range exactly (a flat end
         # of the cubic would otherwise leave any T within an ulp of kbar there).
