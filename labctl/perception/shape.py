@@ -41,7 +41,7 @@ import numpy as np
 
 from labctl.geometry import PlaneCamera
 from labctl.perception.config import PerceptionConfig, ShapeConfig, part
-from labctl.perception.tracking import _dot_rows, track_world_mm
+from labctl.perception.tracking import track_world_mm
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -176,30 +176,63 @@ def _local_poly_operators(n: int, half: int, degree: int, ds: float) -> tuple[np
     return ops[0], ops[1], ops[2]
 
 
-def _local_derivatives(pts: np.ndarray, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray]:
-    """(d pts / ds, d^2 pts / ds^2), each (n, 2) float64, of the local polynomial fits
-    (:func:`_local_poly_operators`) at the n stations of ``pts`` (n, 2), spacing ``ds``.
+@functools.lru_cache(maxsize=16)
+def _banded_operators(n: int, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The first and second derivative operators of :func:`_local_poly_operators` as bands,
+    for n >= 2 half + 3 stations: (the interior's centred rows (size,) of d1 and d2, the
+    rows (2 half, size) of d1 then d2 of the first half stations on the first size samples,
+    the same of the last half stations on the last size samples), size = 2 half + 1; the end
+    rows complex (they multiply a complex centreline). Read-only; cached."""
+    _, d1_op, d2_op = _local_poly_operators(n, half, degree, ds)
+    size = 2 * half + 1
+    out = (d1_op[half, :size].copy(), d2_op[half, :size].copy(),
+           np.vstack([d1_op[:half, :size], d2_op[:half, :size]]).astype(np.complex128),
+           np.vstack([d1_op[n - half:, n - size:], d2_op[n - half:, n - size:]]).astype(np.complex128))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _local_derivatives_complex(z: np.ndarray, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray]:
+    """(dz / ds, d^2 z / ds^2), each (n,) complex128, of the local polynomial fits
+    (:func:`_local_poly_operators`) at the n stations of the centreline z = x + i y (n,)
+    complex128, spacing ``ds``: the fits are linear and real, so both coordinates are fitted
+    at once.
 
     An interior station's window is centred on it, so there the fits are one correlation
     with the centred row of the operator; the ``half`` stations at each end, whose windows
     slide inwards, take their own rows (the operators are banded: a dense product would
     read n^2 coefficients for ~(2 half + 1) n non-zero ones).
     """
-    n = pts.shape[0]
-    _, d1_op, d2_op = _local_poly_operators(n, half, degree, ds)
+    n = z.shape[0]
     size = 2 * half + 1
     if n < size + 2:  # no interior stations: every window touches an end
-        return d1_op @ pts, d2_op @ pts
-    out = []
-    for op in (d1_op, d2_op):
-        d = np.empty((n, 2))
-        centred = op[half, :size]
-        for c in (0, 1):
-            d[half:n - half, c] = np.correlate(pts[:, c], centred, "valid")
-        d[:half] = op[:half, :size] @ pts[:size]
-        d[n - half:] = op[n - half:, n - size:] @ pts[n - size:]
-        out.append(d)
-    return out[0], out[1]
+        _, d1_op, d2_op = _local_poly_operators(n, half, degree, ds)
+        return d1_op @ z, d2_op @ z
+    c1, c2, left, right = _banded_operators(n, half, degree, ds)
+    d1 = np.empty(n, np.complex128)
+    d2 = np.empty(n, np.complex128)
+    d1[half:n - half] = np.correlate(z, c1, "valid")
+    d2[half:n - half] = np.correlate(z, c2, "valid")
+    ends = left @ z[:size]
+    d1[:half], d2[:half] = ends[:half], ends[half:]
+    ends = right @ z[n - size:]
+    d1[n - half:], d2[n - half:] = ends[:half], ends[half:]
+    return d1, d2
+
+
+def _local_derivatives(pts: np.ndarray, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray]:
+    """(d pts / ds, d^2 pts / ds^2), each (n, 2) float64, of the local polynomial fits
+    (:func:`_local_poly_operators`) at the n stations of ``pts`` (n, 2), spacing ``ds``
+    (:func:`_local_derivatives_complex` on x + i y)."""
+    z = _as_complex(pts)
+    d1, d2 = _local_derivatives_complex(z, half, degree, ds)
+    return d1.view(np.float64).reshape(-1, 2), d2.view(np.float64).reshape(-1, 2)
+
+
+def _as_complex(pts: np.ndarray) -> np.ndarray:
+    """(n,) complex128 x + i y of points (n, 2) (a view when they are contiguous float64)."""
+    return np.ascontiguousarray(pts, dtype=np.float64).view(np.complex128).reshape(-1)
 
 
 @functools.lru_cache(maxsize=16)
@@ -272,32 +305,45 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     if not track.found:
         return _unmeasured(n, m, ("no-track",))
     valid = np.asarray(track.valid, dtype=bool)
-    if n < 5 or valid.mean() < cfg.min_valid_fraction:
+    n_valid = int(np.count_nonzero(valid))
+    if n < 5 or n_valid / n < cfg.min_valid_fraction:  # (the valid fraction, as valid.mean())
         return _unmeasured(n, m, ("too-few-stations",))
+    all_valid = n_valid == n
     s = np.asarray(track.s, dtype=np.float64)
+    s_key = (float(s[0]), float(s[-1]))
+    s_uniform, window, centre_row = _centre_fit(n, s_key[0], s_key[1], 0.5 * cfg.centre_window_L)
     ds = float(s[1] - s[0])
-    if not np.all(np.abs(np.diff(s) - ds) <= 1e-12 + 1e-9 * abs(ds)):  # np.allclose, without its overhead
-        raise ValueError("measure_shape: the track's stations must be evenly spaced in s")
+    uniform = bool((s == s_uniform).all())  # (the stations labctl makes: then evenly spaced)
+    if not uniform:
+        step = s[1:] - s[:-1]
+        step -= ds
+        if np.abs(step).max() > 1e-12 + 1e-9 * abs(ds):  # np.allclose, without its overhead
+            raise ValueError("measure_shape: the track's stations must be evenly spaced in s")
     try:
-        pts = track_world_mm(track, visible) / geometry.length_mm
+        world_mm = track_world_mm(track, visible)
     except ValueError:
         return _unmeasured(n, m, ("no-track",))
-    pts = pts - geometry.left_clamp_mm / geometry.length_mm
+    pts = world_mm - geometry.left_clamp_mm
+    pts /= geometry.length_mm
     half = max(1, int(round(0.5 * cfg.curvature_window_L / ds)))
-    d1, d2 = _local_derivatives(pts, half, cfg.curvature_degree, ds)
-    theta = np.arctan2(d1[:, 1], d1[:, 0])
-    speed2 = _dot_rows(d1, d1)
-    kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(speed2, 1e-300) ** 1.5
+    d1, d2 = _local_derivatives_complex(_as_complex(pts), half, cfg.curvature_degree, ds)
+    theta = np.angle(d1)
+    speed2 = d1.real * d1.real
+    speed2 += d1.imag * d1.imag
+    np.maximum(speed2, 1e-300, out=speed2)
+    kappa = (d1.conj() * d2).imag  # x' y'' - y' x''
+    kappa /= speed2 * np.sqrt(speed2)
     # A station's theta and curvature are trusted when its window is mostly valid and its
     # immediate neighbours are.
-    frac = _window_fraction(valid, n, half, cfg.curvature_degree, ds)
-    near = valid & np.concatenate([valid[1:], [True]]) & np.concatenate([[True], valid[:-1]])
-    ok = near & (frac >= 0.8)
+    if all_valid:
+        ok = np.ones(n, dtype=bool)
+    else:
+        frac = _window_fraction(valid, n, half, cfg.curvature_degree, ds)
+        near = valid & np.concatenate([valid[1:], [True]]) & np.concatenate([[True], valid[:-1]])
+        ok = near & (frac >= 0.8)
     # Centre height: local quadratic through the stations within the centre window.
-    s_key = (float(s[0]), float(s[-1]))
     flags: list[str] = []
-    s_uniform, window, centre_row = _centre_fit(n, s_key[0], s_key[1], 0.5 * cfg.centre_window_L)
-    if window.size >= 3 and valid[window].all() and np.array_equal(s, s_uniform):
+    if window.size >= 3 and uniform and (all_valid or valid[window].all()):
         centre_h = float(centre_row @ pts[window, 1])
     else:
         sel = np.flatnonzero((np.abs(s) <= 0.5 * cfg.centre_window_L + 1e-12) & valid)
@@ -308,17 +354,18 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
             centre_h = math.nan
     # Mode amplitudes: weighted least squares on the valid stations.
     phi, quad = _basis(n, m, s_key)
-    wts = quad * valid
-    if valid.all():
+    if all_valid:
+        wts = quad
         amps = _all_valid_modes(n, m, s_key) @ theta
     else:
+        wts = quad * valid
         a_mat = (phi * wts) @ phi.T
         amps = np.linalg.solve(a_mat + 1e-12 * np.trace(a_mat) * np.eye(m), (phi * wts) @ theta)
-    recon = amps @ phi
-    resid = theta - recon
-    modal_res = float(np.sqrt(np.sum(wts * resid * resid) / max(np.sum(wts), 1e-300)))
-    total = float(np.sum(amps * amps))
-    anti = float(np.sum(amps[is_antisymmetric_mode(np.arange(m))] ** 2))
+    resid = theta - amps @ phi
+    modal_res = math.sqrt(float((wts * resid) @ resid) / max(float(wts.sum()), 1e-300))
+    total = float(amps @ amps)
+    anti_amps = amps[1::2]  # (is_antisymmetric_mode: the odd indices)
+    anti = float(anti_amps @ anti_amps)
     anti_frac = anti / total if total > 0 else math.nan
     # Flat: total amplitude below a tenth of that of the nominal arch, sqrt(eps).
     flat = total < 0.01 * max(geometry.eps, 1e-12)
