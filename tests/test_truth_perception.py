@@ -109,3 +109,41 @@ def test_the_loop_lights_the_truth_scene_station_by_station_without_a_mask():
     assert sim_rig.projector.last_image is None and sim_rig.world.energy().absorbed_j > 0.0
     light = pipe.station_light(outs[-1])
     assert np.array_equal(light.level > 0, outs[-1].lit) and np.all(light.level[outs[-1].lit] == pipe.levels[outs[-1].lit])
+
+
+def test_the_clamp_flags_and_the_apparent_width_are_the_exact_ones():
+    """The shortcuts of TruthPerception against the paths they replace: the clamp flags kept
+    from the last exact test while no station can have crossed the reach, against the exact
+    test (near_clamp) as the end stations move through the reach in small and large steps;
+    the width from central differences against the camera's Jacobian (PlaneCamera.px_per_mm)."""
+    sim_rig, pipe = _step_then_hold_on_the_truth_scene()
+    perceive, cal, geo = pipe.perceive, sim_rig.calibration, sim_rig.scene.geometry
+    base = sim_rig.world.sample().xy_mm.copy()
+    assert base.shape == (pipe.stations.size, 2)
+    toward_clamp = np.sign(pipe.stations) * np.clip(0.5 - np.abs(pipe.stations), 0.0, 0.05)[:, None].ravel()
+    counts, exact_tests = set(), 0
+    for move_mm in list(np.linspace(0.0, 2.0, 401)) + [0.0, 1.3, 0.2, 2.0, 0.0]:
+        world_mm = base.copy()
+        world_mm[:, 0] += 20.0 * move_mm * toward_clamp  # the end stations only, towards their clamp
+        world_mm[:, 1] += 0.3 * move_mm * np.abs(toward_clamp)
+        before = perceive._clamp_test
+        got = perceive._clamp_flags(world_mm)
+        exact_tests += got is not before
+        expected = perceive.near_clamp(world_mm)
+        assert np.array_equal(got.clamp, expected), move_mm
+        assert np.array_equal(got.valid, ~expected) and np.array_equal(got.flags > 0, expected)
+        counts.add(int(expected.sum()))
+    assert len(counts) >= 4  # stations did cross the reach, both ways
+    assert 5 < exact_tests < 300  # and most small moves kept the last test
+    # the apparent width: the band's width at the centre station's scale
+    rig = Rig("sim", sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
+    widths = []
+
+    class Width:
+        def tick(self, k, out, timing, visible, thermal):
+            centre = out.track.world_mm[out.track.n // 2]
+            widths.append((out.track.width_px, geo.band_width_mm * float(cal.visible.px_per_mm(centre))))
+
+    Loop(rig, pipe, sinks=(Width(),)).run()
+    got, want = np.array(widths).T
+    np.testing.assert_allclose(got, want, rtol=1e-8)
