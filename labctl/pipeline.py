@@ -430,9 +430,9 @@ class Pipeline:
         Not evaluated again while the target stays the same (holds). Returns a read-only array.
         """
         last = self._last_target
-        if last is not None and np.array_equal(last[0], kbar_per_L):
+        if last is not None and last[0].shape == kbar_per_L.shape and (last[0] == kbar_per_L).all():
             return last[1]
-        temp = np.array(self.calibration.kbar_curve.temp(kbar_per_L).value, dtype=np.float64)
+        temp = np.asarray(self.calibration.kbar_curve.temp(kbar_per_L).value, dtype=np.float64)  # (a new array)
         key = np.array(kbar_per_L, dtype=np.float64)
         temp.setflags(write=False)
         self._last_target = (key, temp)
@@ -520,11 +520,11 @@ def light_end_zones(on: np.ndarray, measured: np.ndarray, allowed: np.ndarray) -
     on, measured, allowed: (n,) bool. Returns a new (n,) bool array; unchanged when no
     station is measured.
     """
-    idx = np.flatnonzero(measured)
-    if idx.size == 0:
+    first = int(measured.argmax())
+    if not measured[first]:  # none measured
         return on
+    last = measured.size - 1 - int(measured[::-1].argmax())
     out = on.copy()
-    first, last = idx[0], idx[-1]
     out[:first] = on[first] & allowed[:first]
     out[last + 1:] = on[last] & allowed[last + 1:]
     return out
@@ -537,10 +537,10 @@ def measured_amplitude(kbar_per_L: np.ndarray, q: np.ndarray, valid: np.ndarray)
     programme's alpha it measures the thermal lag. NaN when q is flat over the valid stations.
     """
     qv, kv = q[valid], kbar_per_L[valid]
-    if qv.size < 3 or qv.max() - qv.min() == 0.0:  # np.ptp
+    if qv.size < 3 or qv.max() == qv.min():  # (np.ptp(qv) == 0)
         return float("nan")
-    qc = qv - qv.mean()
-    return float(np.dot(qc, kv - kv.mean()) / np.dot(qc, qc))
+    qc = qv - qv.sum() / qv.size
+    return float(qc @ (kv - kv.sum() / kv.size) / (qc @ qc))
 
 
 def _px_per_mm(cal: CalibrationSet, tr: Track) -> float:

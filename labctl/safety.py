@@ -42,6 +42,7 @@ REASONS = {
     "interrupted": 256,
 }
 ABORTING = ("device-error", "watchdog", "run-time", "interrupted")
+_ABORTING_BITS = sum(REASONS[r] for r in ABORTING)
 
 
 def reasons_from_bits(bits: int) -> tuple[str, ...]:
@@ -137,7 +138,7 @@ def predicted_temperatures(temp_c: np.ndarray, lit_s: np.ndarray, heating_k_per_
 def evaluate(x: SafetyInputs, state: SafetyState, limits: SafetyLimits) -> tuple[Verdict, SafetyState]:
     """The interlocks for one tick: (verdict, new state). Pure."""
     bits = x.extra_bits
-    hottest = float(np.max(x.temp_c[x.temp_valid])) if np.any(x.temp_valid) else -np.inf
+    hottest = float(np.max(x.temp_c, where=x.temp_valid, initial=-np.inf))  # -inf: nothing valid
     latched = state.overtemp_latched
     if x.ffc_hold and hottest > limits.max_temp_c:
         # a prediction, not a measurement: the hold ends (dark as for any frozen frame);
@@ -161,11 +162,11 @@ def evaluate(x: SafetyInputs, state: SafetyState, limits: SafetyLimits) -> tuple
         bits |= REASONS["run-time"]
 
     on_since = np.where(x.on, np.where(np.isnan(state.on_since_s), x.t_s, state.on_since_s), np.nan)
-    if np.any(x.t_s - on_since[x.on] > limits.max_on_time_s):
+    if (x.t_s - on_since > limits.max_on_time_s).any():  # (NaN where off: never true there)
         bits |= REASONS["on-time"]
         on_since = np.full_like(on_since, np.nan)  # going dark resets every on-time
 
-    abort = any(bits & REASONS[r] for r in ABORTING)
+    abort = bool(bits & _ABORTING_BITS)
     dark = bits != 0
     if dark:
         on_since = np.full_like(on_since, np.nan)

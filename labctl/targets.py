@@ -54,15 +54,19 @@ def realise(alpha_per_L: float, q: np.ndarray, s: np.ndarray, kbar_cold: float, 
     if base == "auto":
         if affine:
             slope_h = _best_slope(u, s)
-        lowest = float(np.min(u + slope_h * s)) if u.size else 0.0
-        heating = u + slope_h * s - lowest
+        heating = u + slope_h * s if slope_h != 0.0 else u  # (u is not needed again)
+        lowest = float(heating.min()) if u.size else 0.0
+        heating -= lowest
         c = kbar_cold - sign * lowest
     else:
         c = float(base)
         heating = sign * (c - kbar_cold) + u
     tol = 1e-12 * max(span, 1.0)
     reachable = (heating >= -tol) & (heating <= span + tol)
-    kbar = c + sign * slope_h * s + alpha_per_L * q
+    kbar = alpha_per_L * q
+    kbar += c
+    if slope_h != 0.0:
+        kbar += sign * slope_h * s
     return Target(kbar, heating, reachable, float(c), float(sign * slope_h))
 
 
