@@ -351,15 +351,10 @@ class PiecewiseLinearStatic:
         u = s - z[self.j]
         hj = self.h[self.j]
         # M0(s) = M0_j + u v_j + u^2 / (2 h_j) dv_j,  M2(s) = M2_j + u M0_j + u^2 / 2 v_j + u^3 / (6 h_j) dv_j
-        coef = np.zeros((2, 4, s.size))  # (M0, M2) x (M0_j, M2_j, v_j, dv_j)
-        coef[0, 0] = 1.0
-        coef[0, 2] = u
-        coef[0, 3] = u * u / (2.0 * hj)
-        coef[1, 0] = u
-        coef[1, 1] = 1.0
-        coef[1, 2] = 0.5 * u * u
-        coef[1, 3] = u ** 3 / (6.0 * hj)
-        self.coef = coef
+        self.u = u
+        self.u2_2h = u * u / (2.0 * hj)
+        self.u2_2 = 0.5 * u * u
+        self.u3_6h = u ** 3 / (6.0 * hj)
         # static_solution - (M0, M2) per unit of M0(1/2) and of M2(1/2), through p_perp
         zero = np.zeros(s.size)
         self.q = np.zeros((2, 2, s.size))
@@ -369,15 +364,22 @@ class PiecewiseLinearStatic:
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         v = np.asarray(v, dtype=float)
-        h = self.h.reshape(self.h.shape + (1,) * (v.ndim - 1))
+        trailing = (1,) * (v.ndim - 1)
+        h = self.h.reshape(self.h.shape + trailing)
         x = np.zeros((4,) + v.shape)  # M0, M2, v, dv at the knots
         v0, v1 = v[:-1], v[1:]
-        np.cumsum(0.5 * h * (v0 + v1), axis=0, out=x[0, 1:])
-        np.cumsum(x[0, :-1] * h + h * h * (v0 / 3.0 + v1 / 6.0), axis=0, out=x[1, 1:])
+        np.add.accumulate(0.5 * h * (v0 + v1), axis=0, out=x[0, 1:])  # (np.cumsum, less overhead)
+        np.add.accumulate(x[0, :-1] * h + self.h2.reshape(h.shape) * (v0 / 3.0 + v1 / 6.0), axis=0, out=x[1, 1:])
         x[2] = v
         np.subtract(v1, v0, out=x[3, :-1])
-        out = np.einsum("kim,im...->km...", self.coef, x[:, self.j])
-        out += np.einsum("kem,e...->km...", self.q, x[:2, -1])
+        m0_j, m2_j, v_j, dv_j = x.take(self.j, axis=1)  # at the knot before each point
+        u, u2_2h, u2_2, u3_6h = (a.reshape(a.shape + trailing) for a in (self.u, self.u2_2h, self.u2_2, self.u3_6h))
+        out = np.empty((2,) + m0_j.shape)
+        out[0] = m0_j + u * v_j + u2_2h * dv_j  # M0 at the points
+        out[1] = m2_j + u * m0_j + u2_2 * v_j + u3_6h * dv_j  # M2 at the points
+        q = self.q.reshape(self.q.shape + trailing)
+        out += q[:, 0] * x[0, -1]
+        out += q[:, 1] * x[1, -1]
         return out
 
 
