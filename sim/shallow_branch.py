@@ -234,9 +234,10 @@ class ShallowBranch:
             alpha[:, 1::2] = pw[:, :m - me]
             s0 = np.einsum("ij,ij->i", pu[:, me:], u) + np.einsum("ij,ij->i", pw[:, m - me:], w)
         tail = np.maximum(s0 - np.einsum("ij,ij->i", alpha, alpha), 0.0)
-        scale = np.maximum(np.maximum(vs.max(axis=1), -vs.min(axis=1)), 1e-300)
+        scale = np.maximum(np.abs(vs).max(axis=1), 1e-300)  # max |v| of each row
         excited = np.abs(alpha) > 1e-12 * scale[:, None]
-        tail[(tail <= 1e-24 * np.maximum(s0, 1e-300)) | (tail <= (1e-12 * scale) ** 2)] = 0.0
+        # below round-off of S0 or of the scale: (tail <= 1e-24 max(S0, 1e-300)) | (tail <= (1e-12 scale)^2)
+        tail[tail <= 1e-24 * np.maximum(np.maximum(s0, 1e-300), scale * scale)] = 0.0
         if not excited.all():
             alpha = np.where(excited, alpha, 0.0)
         return ModalRows(alpha, tail, excited)
