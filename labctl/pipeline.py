@@ -379,7 +379,7 @@ class Pipeline:
         if last is not None and dt > 0 and last.temp_c.shape == sample.temp_c.shape:
             both = st.lit_throughout & last.valid & sample.valid
             if both.any():
-                rate = float(np.max((sample.temp_c[both] - last.temp_c[both]) / dt))
+                rate = float(np.max(sample.temp_c - last.temp_c, where=both, initial=-np.inf)) / dt
                 if not math.isfinite(st.heating_bound_k_per_s) or rate > st.heating_bound_k_per_s:
                     st.heating_bound_k_per_s = rate
         # the last tick's light may postdate this frame's exposure: count it as not yet seen
