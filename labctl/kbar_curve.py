@@ -316,23 +316,13 @@ class KbarCurve:
         # Taylor coefficients at t0 (with 2 d2 and 3 d3 for its slope).
         t0, width, d0, dt_dk, d1, d2, d3, d2x2, d3x3 = self._inv.take(j, axis=1)  # one gather
         target = yc - d0  # the cubic's rise from t0 that we need
-        x = np.asarray(target * dt_dk)  # (an array also for one kbar: updated in place)
-        resid, slope = np.empty_like(x), np.empty_like(x)
+        x = target * dt_dk
         for _ in range(_NEWTON_STEPS):
-            np.multiply(x, d3, out=resid)  # x (d1 + x (d2 + x d3)) - target, in place
-            resid += d2
-            resid *= x
-            resid += d1
-            resid *= x
-            resid -= target
-            np.multiply(x, d3x3, out=slope)  # d1 + x (2 d2 + 3 d3 x)
-            slope += d2x2
-            slope *= x
-            slope += d1
+            resid = x * (d1 + x * (d2 + x * d3)) - target
+            slope = d1 + x * (d2x2 + x * d3x3)
             # slope is 0 only exactly on a flat knot, where the current x is already the root.
-            x -= np.divide(resid, slope, out=np.zeros_like(resid), where=slope != 0.0)
-            np.maximum(x, 0.0, out=x)  # (np.clip, without its dispatch overhead)
-            np.minimum(x, width, out=x)
+            step = np.divide(resid, slope, out=np.zeros_like(resid), where=slope != 0.0)
+            x = np.minimum(np.maximum(x - step, 0.0), width)  # (np.clip, without its overhead)
         t = t0 + x
         # The ends of the kbar range are the ends of the temperature range exactly (a flat end
         # of the cubic would otherwise leave any T within an ulp of kbar there).
