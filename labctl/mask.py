@@ -43,6 +43,12 @@ def band_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> tuple[np
     (boundary 0 and n lie half a station beyond the end stations), offset by +-half width
     along the normal. Station j's footprint is the quad plus[j], plus[j+1], minus[j+1], minus[j].
     """
+    edges = _band_edge_pair(xy_px, half_width_px)
+    return edges[0], edges[1]
+
+
+def _band_edge_pair(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> np.ndarray:
+    """(2, n + 1, 2) float64: :func:`band_edges`' plus and minus in one array."""
     xy = np.asarray(xy_px, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] < 2:
         raise ValueError(f"xy_px must have shape (n >= 2, 2), got {xy.shape}")
@@ -60,16 +66,19 @@ def band_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray) -> tuple[np
     else:
         hw = np.broadcast_to(np.asarray(half_width_px, dtype=float), (n,))
         hw_b = np.concatenate([hw[:1], 0.5 * (hw[1:] + hw[:-1]), hw[-1:]])
-    offset = np.empty((n + 1, 2))  # the normal (-chord_y, chord_x) times the half width
-    offset[:, 0] = hw_b * -chord[:, 1]
-    offset[:, 1] = hw_b * chord[:, 0]
-    return bounds + offset, bounds - offset
+    # the normal (-chord_y, chord_x) times the half width
+    offset = chord[:, ::-1] * np.multiply.outer(hw_b, (-1.0, 1.0))
+    edges = np.empty((2, n + 1, 2))
+    np.add(bounds, offset, out=edges[0])
+    np.subtract(bounds, offset, out=edges[1])
+    return edges
 
 
 def _row_norms(v: np.ndarray) -> np.ndarray:
     """(m,) Euclidean lengths of the rows of v (m, 2): np.linalg.norm(v, axis=1), the same
     numbers without a reduction over the short axis."""
-    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+    sq = v * v
+    return np.sqrt(sq[:, 0] + sq[:, 1])
 
 
 def lit_runs(on: np.ndarray) -> list[tuple[int, int]]:
@@ -81,6 +90,14 @@ def lit_runs(on: np.ndarray) -> list[tuple[int, int]]:
 
 def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, ends: np.ndarray,
                     by_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(plus, minus): :func:`_shrunk_edges` split into the two edges."""
+    m = plus.shape[0]
+    edges = _shrunk_edges(plus, minus, starts, ends, by_px)
+    return edges[:m], edges[m:]
+
+
+def _shrunk_edges(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                  by_px: float) -> np.ndarray:
     """Move ribbons' edges inward by ``by_px`` (across them, and at their two ends along them).
 
     cv2.fillPoly lights every pixel its outline touches as well as those inside, i.e. about
@@ -88,39 +105,50 @@ def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, end
     result the pixel-centre-inside rule to within the fixed-point rounding.
 
     Ribbon r is rows starts[r] .. ends[r] (inclusive, ends[r] > starts[r]) of the edges
-    plus, minus (m, 2); ribbons do not share rows. Returns new (plus, minus); rows outside
-    every ribbon are shrunk across only. All ribbons at once, in the order one ribbon is
+    plus, minus (m, 2); ribbons do not share rows. Rows outside
+    every ribbon are shrunk across only; returns (2m, 2) float64, the new plus rows then the
+    new minus rows. All ribbons at once, in the order one ribbon is
     shrunk: across, then its start, then its end (a one-station ribbon's end moves along
-    its already moved start).
+    its already moved start; every other end is two rows or more from any start, so it
+    moves in the same pass as the starts).
     """
-    across = minus - plus
+    m = plus.shape[0]
+    edges = np.concatenate([plus, minus])  # (2m, 2): plus rows, then minus rows
+    across = edges[m:] - edges[:m]
     width = _row_norms(across)[:, None]
-    step = np.minimum(by_px, 0.5 * width) * across / np.maximum(width, 1e-12)
-    plus, minus = plus + step, minus - step
-    if np.all(ends - starts >= 2):
-        # no ribbon end is another end's neighbour: all ends in one pass, the same numbers
-        passes = ((np.concatenate([starts, ends]), np.concatenate([starts + 1, ends - 1])),)
+    across *= np.minimum(by_px, 0.5 * width)
+    across /= np.maximum(width, 1e-12)
+    edges[:m] += across
+    edges[m:] -= across
+    single = ends - starts < 2
+    if single.any():
+        passes = ((np.concatenate([starts, ends[~single]]), np.concatenate([starts + 1, ends[~single] - 1])),
+                  (ends[single], ends[single] - 1))
     else:
-        passes = ((starts, starts + 1), (ends, ends - 1))
+        passes = ((np.concatenate([starts, ends]), np.concatenate([starts + 1, ends - 1])),)
     for end, nxt in passes:
-        along = 0.5 * ((plus[nxt] - plus[end]) + (minus[nxt] - minus[end]))
+        k = end.shape[0]
+        both = np.concatenate([end, end + m])  # the end rows of plus, then of minus
+        diff = edges[np.concatenate([nxt, nxt + m])] - edges[both]  # (2k, 2)
+        along = diff[:k] + diff[k:]
+        along *= 0.5
         length = _row_norms(along)
-        moves = length > 0
-        if moves.any():
-            e = end[moves]
-            a = along[moves]
-            ln = length[moves][:, None]
-            d = np.minimum(by_px, 0.5 * ln) * a / ln
-            plus[e] = plus[e] + d
-            minus[e] = minus[e] + d
-    return plus, minus
+        if not length.all():  # an end whose neighbour coincides with it stays
+            moves = length > 0
+            end, along, length = end[moves], along[moves], length[moves]
+            both = np.concatenate([end, end + m])
+        ln = length[:, None]
+        along *= np.minimum(by_px, 0.5 * ln)
+        along /= ln
+        edges[both] += np.concatenate([along, along])
+    return edges
 
 
 def _projected_edges(xy_px: np.ndarray, half_width_px: float | np.ndarray,
                      to_projector: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """(2, n + 1, 2) the band's two edges (:func:`band_edges`) in projector px."""
-    plus, minus = band_edges(xy_px, half_width_px)
-    return to_projector(np.concatenate([plus, minus])).reshape(2, plus.shape[0], 2)
+    edges = _band_edge_pair(xy_px, half_width_px)
+    return to_projector(edges.reshape(-1, 2)).reshape(edges.shape)
 
 
 def _polygons(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
@@ -136,17 +164,13 @@ def _polygons(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarr
         mapped = _projected_edges(xy_px, half_width_px, to_projector)
     n_b = mapped.shape[1]
     bounds = np.asarray(runs, dtype=np.intp)
-    p, m = _shrink_ribbons(mapped[0], mapped[1], bounds[:, 0], bounds[:, 1], 0.5)
-    fixed = np.round(np.stack([p, m]) * (1 << _SHIFT)).astype(np.int32)  # (2, n_b, 2)
-    p_fixed, m_fixed = fixed[0], fixed[1]
-    # boundaries a run uses: a .. b of each run (a difference array marks them)
-    cover = np.zeros(n_b + 1, dtype=np.int64)
-    cover[bounds[:, 0]] += 1  # starts are distinct, and so are ends
-    cover[bounds[:, 1] + 1] -= 1
-    used = fixed[:, np.cumsum(cover[:-1]) > 0]  # (2, k, 2)
-    u, v = used[..., 0], used[..., 1]
-    box = np.array([[u.min(), v.min()], [u.max(), v.max()]], dtype=np.int32)
-    return [np.concatenate([p_fixed[a:b + 1], m_fixed[a:b + 1][::-1]]) for a, b in runs], box
+    shrunk = _shrunk_edges(mapped[0], mapped[1], bounds[:, 0], bounds[:, 1], 0.5)
+    fixed = np.round(shrunk * (1 << _SHIFT)).astype(np.int32)  # (2 n_b, 2): plus rows, then minus rows
+    p_fixed, m_fixed = fixed[:n_b], fixed[n_b:]
+    polys = [np.concatenate([p_fixed[a:b + 1], m_fixed[a:b + 1][::-1]]) for a, b in runs]
+    vertices = np.concatenate(polys) if len(polys) > 1 else polys[0]
+    u0, v0, du, dv = cv2.boundingRect(vertices)
+    return polys, np.array([[u0, v0], [u0 + du - 1, v0 + dv - 1]], dtype=np.int32)
 
 
 def draw_mask(on: np.ndarray, xy_px: np.ndarray, half_width_px: float | np.ndarray,
@@ -197,8 +221,14 @@ class MaskCanvas:
         of each level are drawn with it.
         """
         self.clear()
-        groups = [(on, self.value)] if levels is None else \
-            [(on & (levels == v), int(v)) for v in np.unique(levels[on])]
+        if levels is None:
+            groups = [(on, self.value)]
+        else:
+            lit_levels = levels[on]
+            if lit_levels.size and (lit_levels == lit_levels[0]).all():  # one level: no need to sort them
+                groups = [(on, int(lit_levels[0]))]
+            else:
+                groups = [(on & (levels == v), int(v)) for v in np.unique(lit_levels)]
         boxes = []
         mapped = _projected_edges(xy_px, half_width_px, to_projector) if len(groups) > 1 else None
         for lit, value in groups:
@@ -208,8 +238,9 @@ class MaskCanvas:
                 boxes.append(box)
         if boxes:
             # fillPoly lights pixels its outline touches: within a pixel of the vertices' bounds
-            lo = np.min([b[0] for b in boxes], axis=0) >> _SHIFT
-            hi = np.max([b[1] for b in boxes], axis=0) >> _SHIFT
+            box = boxes[0] if len(boxes) == 1 else np.stack([np.min([b[0] for b in boxes], axis=0),
+                                                             np.max([b[1] for b in boxes], axis=0)])
+            lo, hi = box >> _SHIFT
             h, w = self.image.shape
             c0, r0 = max(int(lo[0]) - 1, 0), max(int(lo[1]) - 1, 0)
             c1, r1 = min(int(hi[0]) + 3, w), min(int(hi[1]) + 3, h)
