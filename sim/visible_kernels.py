@@ -163,21 +163,14 @@ def render_blocks_kernel(blocks, strip, canvas, strip_delta, lights, light_rects
                     var = e * gain + offset
                     if clamp_var:
                         var = max(var, offset)
-                    noise = np.sqrt(var) * normals[j]
-                    if sign < 0:
-                        noise = -noise
-                    acc[j] = np.rint(noise + e)
+                    acc[j] = np.rint(np.sqrt(var) * normals[j] * sign + e)  # sign +-1: an exact negation
             else:
                 for j in range(n):
                     acc[j] = np.rint(acc[j] + base_row[j])
+            # saturate (NaN to out_max, as OpenCV does), written as selects so the loop vectorises
             for j in range(n):
                 v = acc[j]
-                if v != v or v >= out_max:
-                    dst[j] = out_max
-                elif v > 0:
-                    dst[j] = v
-                else:
-                    dst[j] = 0
+                dst[j] = out_max if not v < out_max else (v if v > 0 else np.float32(0.0))
 
 
 @njit(cache=True, nogil=True)
