@@ -22,7 +22,8 @@ Time integration (``scheme``):
 - ``"tr-bdf2"`` (default): a trapezoidal stage over gamma dt then BDF2, gamma = 2 - sqrt 2.
   Second order and L-stable (amplification R(z) -> 0 as z = rate * dt -> inf), and with this
   gamma both stages have the same matrix M + (gamma/2) dt K: one factorisation per dt, two
-  tridiagonal solves per step. R(z) is in [0, 1] for z <= 1 + sqrt 2 = 2.414, so a step input
+  tridiagonal solves per step (the trapezoidal stage solved as t_g = 2 y - t0 with
+  (M + (gamma/2) dt K) y = M t0 + (gamma/2) dt b, the same stage without a product with K). R(z) is in [0, 1] for z <= 1 + sqrt 2 = 2.414, so a step input
   (a mask switching on) gives a temperature that is monotone in time while dt <=
   :attr:`HeatModel.ring_free_dt_s` (2.414 over the fastest rate of the grid, which grows as
   N^2: 0.15 s at N = 200 with the default material, longer than the loop's tick; 0.6 s at
@@ -39,9 +40,9 @@ Time integration (``scheme``):
 
 The SPD tridiagonal step matrix is factorised with LAPACK ``dpttrf`` once per dt (kept for
 up to 256 step lengths: the simulated world's steps take ~100; ``dpttrs`` solves in ~1.3 us
-at N = 200), with M - a dt K's diagonal beside it; a read-only absorbed-light array given
-again (the world's, one per projector image and cell set) is checked and converted to the
-right-hand side once. A step costs ~20 us.
+at N = 200); a read-only absorbed-light array given again (the world's, one per projector
+image and cell set) is checked and converted to the right-hand side once. A TR-BDF2 step
+costs ~20-25 us (bench/heat.py).
 
 Energy: stored energy E = sum_i C' dS T_i. Each step accumulates the absorbed power, the
 loss to air and the loss into each clamp with the quadrature weights of the scheme itself
@@ -311,8 +312,8 @@ class HeatModel:
         kt[:-1] -= self._couple_w_k * t[1:]
         return kt
 
-    def _factor(self, a_dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """LDL^T factors of M + a_dt K, and the diagonal of M - a_dt K (cached per a_dt)."""
+    def _factor(self, a_dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """LDL^T factors of M + a_dt K (cached per a_dt)."""
         f = self._factor_cache.get(a_dt)
         if f is None:
             d = self._capacity_j_k + a_dt * self._k_diag
@@ -322,7 +323,7 @@ class HeatModel:
                 raise np.linalg.LinAlgError(f"heat step matrix is not positive definite (dpttrf info {info})")
             if len(self._factor_cache) >= 256:  # (a world's steps take at most ~200 distinct dts)
                 self._factor_cache.clear()
-            f = (df, ef, self._capacity_j_k - a_dt * self._k_diag)
+            f = (df, ef)
             self._factor_cache[a_dt] = f
         return f
 
@@ -362,19 +363,18 @@ class HeatModel:
         s0 = self._temp_sum
         if self.scheme is Scheme.TR_BDF2:
             adt = (0.5 * _GAMMA) * dt
-            df, ef, diag = self._factor(adt)
+            df, ef = self._factor(adt)
             ab = adt * b
-            # the trapezoidal stage (M + a dt K) t_g = (M - a dt K) t0 + 2 a dt b, K t0
-            # written out (tridiagonal)
-            r = diag * t0
-            ac = adt * self._couple_w_k
-            r[1:] += ac * t0[:-1]
-            r[:-1] += ac * t0[1:]
-            r += 2.0 * ab
-            t_g, info_g = _dpttrs(df, ef, r, overwrite_b=1)  # (in place: r is the step's own)
+            # the trapezoidal stage (M + a dt K) t_g = (M - a dt K) t0 + 2 a dt b is
+            # t_g = 2 y - t0 with (M + a dt K) y = M t0 + a dt b (no product with K needed)
+            m0 = cap * t0
+            r = m0 + ab
+            y, info_g = _dpttrs(df, ef, r, overwrite_b=1)  # (in place: r is the step's own)
             # then BDF2: (M + a dt K) t1 = cap (alpha1 t_g - alpha0 t0) + a dt b
-            r = (cap * _ALPHA1) * t_g
-            r -= (cap * _ALPHA0) * t0
+            #                            = 2 cap alpha1 y - cap (alpha1 + alpha0) t0 + a dt b
+            r = (2.0 * cap * _ALPHA1) * y
+            m0 *= _ALPHA1 + _ALPHA0
+            r -= m0
             r += ab
             t1, info = _dpttrs(df, ef, r, overwrite_b=1)
             if info_g or info:
@@ -383,10 +383,10 @@ class HeatModel:
             # linear in T: weighted sums of the states' sums and end cells)
             s1 = float(t1.sum())
             w0, w1 = _TRBDF2_W
-            air = self._loss_w_k * (w0 * (s0 + float(t_g.sum())) + w1 * s1 - self.n_cells * self.ambient_c)
+            air = self._loss_w_k * (w0 * 2.0 * float(y.sum()) + w1 * s1 - self.n_cells * self.ambient_c)
             ends = self._end_w_k
-            left = ends[0] * (w0 * (float(t0[0]) + float(t_g[0])) + w1 * float(t1[0]) - self.clamp_temp_c[0])
-            right = ends[1] * (w0 * (float(t0[-1]) + float(t_g[-1])) + w1 * float(t1[-1]) - self.clamp_temp_c[1])
+            left = ends[0] * (w0 * 2.0 * float(y[0]) + w1 * float(t1[0]) - self.clamp_temp_c[0])
+            right = ends[1] * (w0 * 2.0 * float(y[-1]) + w1 * float(t1[-1]) - self.clamp_temp_c[1])
             self._close_step(dt, p_total, t1, s1, air, left, right)
             return
         elif self.scheme is Scheme.BACKWARD_EULER:
