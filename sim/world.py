@@ -554,7 +554,7 @@ class World:
         (the caller must not write to it again). ValueError for anything else.
         """
         if image is not None:
-            img = np.asarray(image)
+            img = np.asanyarray(image)  # (a LitImage keeps its lit box: the image is not scanned again)
             shape = (self.light.height_px, self.light.width_px)
             if img.shape != shape or img.dtype not in (np.bool_, np.uint8):
                 raise ValueError(f"projector image: expected {shape} bool or uint8, got {img.shape} {img.dtype}")
