@@ -154,8 +154,9 @@ def lit_box(image: np.ndarray) -> tuple[int, int, int, int]:
     elif v.dtype != np.uint8:
         v = (v != 0).view(np.uint8)
     if v.ndim == 2 and v.flags.c_contiguous and v.shape[1] % 8 == 0:
-        # a row holds a lit pixel when one of its 8-byte words is non-zero (the same test, 8 pixels a word)
-        rows = np.flatnonzero(v.view(np.uint64).max(axis=1))
+        # a row holds a lit pixel when one of its 8-byte words is non-zero (the same test, 8 pixels
+        # a word; numpy's OR-reduction along a row is vectorised, its max is not)
+        rows = np.flatnonzero(np.bitwise_or.reduce(v.view(np.uint64), axis=1))
     else:
         rows = np.flatnonzero(v.max(axis=1))  # (row maxima along the contiguous axis: faster than cv2.boundingRect)
     if rows.size == 0:
