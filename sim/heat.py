@@ -22,14 +22,14 @@ Time integration (``scheme``):
 - ``"tr-bdf2"`` (default): a trapezoidal stage over gamma dt then BDF2, gamma = 2 - sqrt 2.
   Second order and L-stable (amplification R(z) -> 0 as z = rate * dt -> inf), and with this
   gamma both stages have the same matrix M + (gamma/2) dt K: one factorisation per dt, two
-  tridiagonal solves per step (the trapezoidal stage solved as t_g = 2 y - t0 with
-  (M + (gamma/2) dt K) y = M t0 + (gamma/2) dt b, the same stage without a product with K). R(z) is in [0, 1] for z <= 1 + sqrt 2 = 2.414, so a step input
-  (a mask switching on) gives a temperature that is monotone in time while dt <=
-  :attr:`HeatModel.ring_free_dt_s` (2.414 over the fastest rate of the grid, which grows as
-  N^2: 0.15 s at N = 200 with the default material, longer than the loop's tick; 0.6 s at
-  N = 100, 0.04 s at N = 400). For longer steps the fastest modes are reflected with a
-  factor of at most 0.207 (at z = 8.2), decaying like 4.8 / z: bounded, damped ringing,
-  never growth.
+  tridiagonal solves per step (the trapezoidal stage solved as t_g = 2 y - t0 with (M +
+  (gamma/2) dt K) y = M t0 + (gamma/2) dt b: the same stage without a product with K). R(z) is
+  in [0, 1] for z <= 1 + sqrt 2 = 2.414, so a step input (a mask switching on) gives a
+  temperature that is monotone in time while dt <= :attr:`HeatModel.ring_free_dt_s` (2.414
+  over the fastest rate of the grid, which grows as N^2: 0.15 s at N = 200 with the default
+  material, longer than the loop's tick; 0.6 s at N = 100, 0.04 s at N = 400). For longer
+  steps the fastest modes are reflected with a factor of at most 0.207 (at z = 8.2), decaying
+  like 4.8 / z: bounded, damped ringing, never growth.
 - ``"backward-euler"``: first order, L-stable and monotone for every dt (R(z) = 1/(1+z) > 0;
   M + dt K is an M-matrix, so a temperature never overshoots the range of its inputs); the
   choice for very long steps, at half the order of accuracy.
@@ -380,7 +380,7 @@ class HeatModel:
             if info_g or info:
                 raise np.linalg.LinAlgError(f"heat solve failed (dpttrs info {info_g or info})")
             # the losses with the scheme's weights on the start, stage and end states (they are
-            # linear in T: weighted sums of the states' sums and end cells)
+            # linear in T: weighted sums of the states' sums and end cells; t0 + t_g = 2 y)
             s1 = float(t1.sum())
             w0, w1 = _TRBDF2_W
             air = self._loss_w_k * (w0 * 2.0 * float(y.sum()) + w1 * s1 - self.n_cells * self.ambient_c)
