@@ -533,3 +533,23 @@ def test_backdrop_shadow_is_cut_again_only_beyond_its_tolerance():
     bd.set_light(0.2, img, proj, cells + 1.5 * SHADOW_TOLERANCE_MM)
     assert bd._shadow is not first
     np.testing.assert_array_equal(bd._shadow_ref, cells + 1.5 * SHADOW_TOLERANCE_MM)
+
+
+def test_projector_image_keeps_the_lit_box_it_carries():
+    """An image from the projector's show() (sim.irradiance.read_only_copy) carries its lit box;
+    the world takes that box instead of scanning the 1080 x 1920 image again, and the light it
+    samples is the light of the box's pixels."""
+    from sim.irradiance import lit_box, read_only_copy
+
+    w = World(_scene())
+    img = np.zeros((1080, 1920), np.uint8)
+    img[500:560, 600:1400] = 200
+    shown = read_only_copy(img)
+    w.set_projector_image(shown)
+    assert w._projected.lit_box is shown.lit_box_px  # (a scan would make a new tuple)
+    assert w._projected.lit_box == lit_box(np.asarray(img)) == (500, 560, 600, 1400)
+    plain = World(_scene())
+    plain.set_projector_image(img.copy())
+    w.advance_to(0.5)
+    plain.advance_to(0.5)
+    np.testing.assert_array_equal(w.heat.temp_c, plain.heat.temp_c)
