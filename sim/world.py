@@ -20,19 +20,17 @@ on time): the heat is stepped to every event (frame times, projector flips, the 
 the shape is solved only when something needs it -- a frame that will be rendered
 (:meth:`sample` with ``exact=True``), any query of the shape or the truth, a new projector
 image when the last solve is more than ``LIGHT_MAX_AGE_S`` (50 ms) old, or at the latest
-``QS_SOLVE_INTERVAL_S`` (0.12 s, just over one 9 Hz loop tick, so that the solve of the frame
-each tick returns is what keeps to it) after the previous solve. A solve tracks every
+``QS_SOLVE_INTERVAL_S`` (0.1 s, one loop tick) after the previous solve. A solve tracks every
 heat step since the previous one in order, as a solve per step would (the same warm
 starts): the steps before the last are proven to keep the branch without solving
 (:meth:`sim.shallow_branch.ShallowBranch.keeps_branch_run`, all of them in a few array
 operations) or tracked without building their shapes, so a branch is lost on exactly the
 step it would have been lost with a solve per step, and the rod starts there. While the rod
 runs (a snap) every step is solved. The coupling is explicit: the light of a step falls on
-the shape of a solve before it (the latest one, give or take 5 um, at most 0.12 s old while
+the shape of a solve before it (the latest one, give or take 5 um, at most 0.1 s old while
 quasi-static, and at most 50 ms older than the image; the step's start during a snap,
-except the first <= 0.12 s of a snap replayed from the heat steps). Measured against a world
-solving and sampling the light at every step (bench/sim.py): 2.9 mK while quasi-static (the
-same with a solve at least every 0.1 s).
+except the first <= 0.1 s of a snap replayed from the heat steps). Measured against a world
+solving and sampling the light at every step (bench/sim.py): 1.9 mK while quasi-static.
 
 Station light (:meth:`World.set_station_light`): a scene that renders no frames can be lit
 station by station instead of by a projector image, the light given in material
@@ -85,7 +83,7 @@ __all__ = ["World", "WorldSample", "Truth", "Backdrop", "QS_SOLVE_INTERVAL_S", "
            "LIGHT_TOLERANCE_MM",
            "SHADOW_TOLERANCE_MM", "BACKDROP_TOLERANCE_NETD"]
 
-QS_SOLVE_INTERVAL_S = 0.12  # longest run of heat steps without a shape solve while quasi-static, s
+QS_SOLVE_INTERVAL_S = 0.1  # longest run of heat steps without a shape solve while quasi-static, s
 STATION_LIGHT_SOLVE_INTERVAL_S = 1.0  # the same under station light (the light does not follow the shape), s
 LIGHT_TOLERANCE_MM = 5e-3  # the light on the cells is sampled again when one moved more than this (1/4 px)
 LIGHT_MAX_AGE_S = 0.05  # a new image's light falls on the latest solve's shape when it is at most this old
