@@ -74,7 +74,7 @@ import numpy as np
 from labctl.calibration_files import CalibrationSet
 from labctl.frames import FfcState, ThermalFrame
 from labctl.perception.config import PerceptionConfig, ThermalConfig, part
-from labctl.perception.tracking import _inside_interval, _median, _sample_maps, track_world_mm, unit_tangents
+from labctl.perception.tracking import _median, track_world_mm, unit_tangents
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -376,14 +376,6 @@ def _sample_lines(lines: int, along_half_px: float) -> tuple[np.ndarray, np.ndar
     return along, wl32
 
 
-@functools.lru_cache(maxsize=16)
-def _clamp_pixels(camera, left_mm: tuple[float, float], right_mm: tuple[float, float]) -> np.ndarray:
-    """(2, 2) the clamp points in the camera's pixels. Read-only; cached (per camera object)."""
-    px = camera.world_to_pixel(np.array([left_mm, right_mm]))
-    px.setflags(write=False)
-    return px
-
-
 def _empty(n: int, frame: ThermalFrame, flags: tuple[str, ...], bits: int, fresh: bool = True,
            stale_reason: str | None = None, temp: np.ndarray | None = None) -> ThermalSample:
     nan = np.full(n, np.nan)
@@ -441,7 +433,10 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         raise ValueError(f"sample_temperature: the track has {n} station(s); at least 2 are needed for tangents")
 
     # -- where each station's band lies in the thermal image ------------------------------
-    centre, jac = cam.world_to_pixel_with_jacobian(world)  # (n, 2) px, (n, 2, 2) px per mm
+    # the stations and the two clamp points in one projection: (n + 2, 2) px, (n + 2, 2, 2) px per mm
+    px, jac = cam.world_to_pixel_with_jacobian(np.concatenate([world, geometry.left_clamp_mm[None],
+                                                               geometry.right_clamp_mm[None]]))
+    centre, clamp_px, jac = px[:n], px[n:], jac[:n]
     ut, normal, width = _band_image(world, jac, float(geometry.band_width_mm))
     along, wl32 = _sample_lines(cfg.lines, cfg.along_half_px)
     nl = along.size
@@ -459,20 +454,30 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     k_half = math.ceil(float(r_reg.max()) / step)
     t = np.arange(-k_half, k_half + 1) * step  # (K,) px
     k_len = t.size
+    r_int_all = float(half_w.max()) + cfg.integrate_margin_px
+    used = t[np.abs(t) <= r_int_all + cfg.background_px]  # the window's samples (an interval)
+    # A station's samples within |t| <= r (a parallelogram: the first and last lines, +-r
+    # along the normal) span base -+ r |normal| in x and y beyond the lines' extremes
+    lines_lo = np.minimum(base[:, 0], base[:, -1])  # (n, 2) px
+    lines_hi = np.maximum(base[:, 0], base[:, -1])
+    reach = np.abs(normal)
     h, w = cam.shape
-    t_in = _inside_interval(base[:, [0, -1], :], normal, w, h)  # (n, 2) [lo, hi] of t inside the frame
+    top = np.array([w - 1.0, h - 1.0])
+
+    def inside(r: float) -> np.ndarray:  # (n,) all samples with |t| <= r inside the frame
+        return np.minimum(lines_lo - r * reach, top - (lines_hi + r * reach)).min(axis=1) >= 0.0
 
     # -- the profiles: nl lines of K samples across the band per station, weighted -------
     radiometric = cfg.mixing == "radiance"
     band = (float(cfg.band_low_um), float(cfg.band_high_um))
-    samples = _sample_block(img, base, normal, t, radiometric, band)  # (nl * n, K), line-major
+    region = ((lines_lo - t[-1] * reach).min(axis=0), (lines_hi + t[-1] * reach).max(axis=0))  # (x, y) px
+    samples = _sample_block(img, base, normal, t, region, radiometric, band)  # (nl * n, K), line-major
     prof = (wl32 @ samples.reshape(nl, n * k_len)).reshape(n, k_len).astype(np.float64)
 
     # -- levels and temperatures (module docstring) ----------------------------------------
     # One window for all stations (their widths differ by a few percent): the widest
     # station's reach, so every band's blurred signal is inside.
     deg = 2 if cfg.background_model == "quadratic" else 1
-    r_int_all = float(half_w.max()) + cfg.integrate_margin_px
     win = _window(t, r_int_all, cfg.background_px, deg)
     alt = _window(t, r_int_all, cfg.background_px, 3 - deg)  # the other background model
     b0 = prof @ win.base
@@ -496,10 +501,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     # -- status bits -------------------------------------------------------------------------
     bits = np.zeros(n, dtype=np.uint16)
     bits[~np.asarray(track.valid, dtype=bool)] |= TH_TRACK
-    used = t[np.abs(t) <= r_int_all + cfg.background_px]  # the window's samples (an interval)
     if used.size:
-        bits[(used[0] < t_in[:, 0]) | (used[-1] > t_in[:, 1])] |= TH_OUT_OF_FRAME
-    clamp_px = _clamp_pixels(cam, tuple(geometry.left_clamp_mm.tolist()), tuple(geometry.right_clamp_mm.tolist()))
+        bits[~inside(float(used[-1]))] |= TH_OUT_OF_FRAME
     d_clamp = np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
     bits[d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px] |= TH_CLAMP
     bits[(width < cfg.min_width_px) | (coverage < cfg.min_coverage)] |= TH_NARROW
@@ -513,7 +516,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         temp = footprint_correction(temp, bits == 0, world, jac, along, wl32, float(cfg.psf_sigma_px))
 
     # -- registration check (module docstring) -----------------------------------------------
-    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & (t[0] >= t_in[:, 0]) & (t[-1] <= t_in[:, 1])
+    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside(float(t[-1]))
     cand[np.arange(n) % cfg.registration_stride != 0] = False
     drift_vec, n_reg, fitted = _registration(prof[cand], np.flatnonzero(cand), t, step, width, normal, r_int_all,
                                              deg, radiometric, band, cfg)
@@ -623,28 +626,36 @@ def _band_image(world_mm: np.ndarray, jac: np.ndarray, band_width_mm: float
     return ut, normal, width
 
 
-def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.ndarray, radiometric: bool,
-                  band_um: tuple[float, float]) -> np.ndarray:
+def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.ndarray,
+                  region: tuple[np.ndarray, np.ndarray], radiometric: bool, band_um: tuple[float, float]
+                  ) -> np.ndarray:
     """Bilinear samples of the frame at base + t normal, line-major.
 
     img: (H, W) frame, C. base: (n, nl, 2) the sample lines' centres, px; normal: (n, 2)
-    unit; t: (K,) offsets, px. The region the samples cover (the bounding box of each
-    patch's corners, plus a pixel) is converted to in-band radiance (``radiometric``) or
-    kept in C, as float32, and sampled by ``cv2.remap`` (edges replicated). Returns the
-    (nl * n, K) float32 samples, line-major (line l of station i is row l n + i).
+    unit; t: (K,) offsets, px; region: the samples' bounding box ((x, y) min, (x, y) max)
+    px. That region (plus a pixel) is converted to in-band radiance (``radiometric``) or
+    kept in C, as float32, and sampled by ``cv2.remap`` (edges replicated) at the samples' positions in the region
+    (x and y maps (nl * n, K) float32). Returns the (nl * n, K) float32 samples, line-major
+    (line l of station i is row l n + i).
     """
     h, w = img.shape
-    ends = t[[0, -1]]
-    cx = base[:, [0, -1], 0, None] + ends * normal[:, None, None, 0]
-    cy = base[:, [0, -1], 1, None] + ends * normal[:, None, None, 1]
-    c0 = min(max(math.floor(float(cx.min())) - 1, 0), w - 1)
-    c1 = min(max(math.ceil(float(cx.max())) + 2, c0 + 1), w)
-    r0 = min(max(math.floor(float(cy.min())) - 1, 0), h - 1)
-    r1 = min(max(math.ceil(float(cy.max())) + 2, r0 + 1), h)
+    n, nl = base.shape[:2]
+    lo, hi = region
+    c0 = min(max(math.floor(float(lo[0])) - 1, 0), w - 1)
+    c1 = min(max(math.ceil(float(hi[0])) + 2, c0 + 1), w)
+    r0 = min(max(math.floor(float(lo[1])) - 1, 0), h - 1)
+    r1 = min(max(math.ceil(float(hi[1])) + 2, r0 + 1), h)
     roi = img[r0:r1, c0:c1]
     src = _image_radiance(roi, band_um) if radiometric else roi.astype(np.float32)
-    mx, my = _sample_maps(base, normal, t, c0, r0)
-    return cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    # x and y maps (nl, n, K): the line's start in the region (float64, cast) plus the
+    # offset along the station's normal (float32), each an outer product on contiguous rows
+    t32 = t.astype(np.float32)
+    start = base.transpose(2, 1, 0) - np.array([c0, r0], dtype=np.float64)[:, None, None]  # (2, nl, n)
+    mx = np.multiply.outer(normal[:, 0].astype(np.float32), t32) + start[0, :, :, None].astype(np.float32)
+    my = np.multiply.outer(normal[:, 1].astype(np.float32), t32) + start[1, :, :, None].astype(np.float32)
+    k = t.size
+    return cv2.remap(src, mx.reshape(nl * n, k), my.reshape(nl * n, k), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
 
 
 @functools.lru_cache(maxsize=64)
