@@ -227,15 +227,17 @@ def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndar
     (every sample near them is then NaN and the station is flagged, never silently wrong)."""
     r32, d32 = _radiance_table32(band_um)
     x = np.asarray(temp_c, dtype=np.float32)
-    pos = (x - np.float32(_LUT_T_MIN_C)) * np.float32(1.0 / _LUT_STEP_K)
-    np.fmax(pos, np.float32(0.0), out=pos)  # NaN -> 0 (put back below)
-    np.fmin(pos, np.float32(r32.size - 1.0), out=pos)
-    i = pos.astype(np.int32)
-    pos -= i
-    out = np.take(r32, i)
-    out += pos * np.take(d32, i)
-    bad = ~np.isfinite(x)
-    if bad.any():
+    pos = (x - np.float32(_LUT_T_MIN_C)) * np.float32(1.0 / _LUT_STEP_K)  # table index, fractional
+    np.clip(pos, np.float32(0.0), np.float32(r32.size - 1.0), out=pos)
+    bad = None
+    if not math.isfinite(float(x.sum())):  # a NaN or infinite pixel (or a sum beyond float32)
+        bad = ~np.isfinite(x)
+        pos[bad] = 0.0
+    i = pos.astype(np.intp)
+    pos -= np.floor(pos)
+    out = r32[i]
+    out += pos * d32[i]
+    if bad is not None:
         out[bad] = np.nan
     return out
 
@@ -634,8 +636,9 @@ def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.n
     img: (H, W) frame, C. base: (n, nl, 2) the sample lines' centres, px; normal: (n, 2)
     unit; t: (K,) offsets, px; region: the samples' bounding box ((x, y) min, (x, y) max)
     px. That region (plus a pixel) is converted to in-band radiance (``radiometric``) or
-    kept in C, as float32, and sampled by ``cv2.remap`` (edges replicated) at the samples' positions in the region
-    (x and y maps (nl * n, K) float32). Returns the (nl * n, K) float32 samples, line-major
+    kept in C, as float32, and sampled by ``cv2.remap`` (edges replicated; positions to
+    1/32 px, OpenCV's bilinear weight table) at the samples' positions in the region (x
+    and y maps (nl * n, K) float32). Returns the (nl * n, K) float32 samples, line-major
     (line l of station i is row l n + i).
     """
     h, w = img.shape
@@ -647,15 +650,16 @@ def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.n
     r1 = min(max(math.ceil(float(hi[1])) + 2, r0 + 1), h)
     roi = img[r0:r1, c0:c1]
     src = _image_radiance(roi, band_um) if radiometric else roi.astype(np.float32)
-    # x and y maps (nl, n, K): the line's start in the region (float64, cast) plus the
-    # offset along the station's normal (float32), each an outer product on contiguous rows
-    t32 = t.astype(np.float32)
-    start = base.transpose(2, 1, 0) - np.array([c0, r0], dtype=np.float64)[:, None, None]  # (2, nl, n)
-    mx = np.multiply.outer(normal[:, 0].astype(np.float32), t32) + start[0, :, :, None].astype(np.float32)
-    my = np.multiply.outer(normal[:, 1].astype(np.float32), t32) + start[1, :, :, None].astype(np.float32)
+    # the maps as one product: row (axis, line, station) = (start, normal component) @
+    # (1, t): (2 nl n, 2) @ (2, K) -> x maps then y maps, float32
     k = t.size
-    return cv2.remap(src, mx.reshape(nl * n, k), my.reshape(nl * n, k), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
+    coef = np.empty((2, nl, n, 2), dtype=np.float32)
+    coef[..., 0] = base.transpose(2, 1, 0) - np.array([c0, r0], dtype=np.float64)[:, None, None]
+    coef[..., 1] = normal.T[:, None, :]
+    basis = np.ones((2, k), dtype=np.float32)
+    basis[1] = t
+    xy = (coef.reshape(2 * nl * n, 2) @ basis).reshape(2, nl * n, k)
+    return cv2.remap(src, xy[0], xy[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 @functools.lru_cache(maxsize=64)
