@@ -439,7 +439,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     px, jac = cam.world_to_pixel_with_jacobian(np.concatenate([world, geometry.left_clamp_mm[None],
                                                                geometry.right_clamp_mm[None]]))
     centre, clamp_px, jac = px[:n], px[n:], jac[:n]
-    ut, normal, width = _band_image(world, jac, float(geometry.band_width_mm))
+    ut, normal, width, jt_len = _band_image(world, jac, float(geometry.band_width_mm))
     along, wl32 = _sample_lines(cfg.lines, cfg.along_half_px)
     nl = along.size
     base = centre[:, None, :] + along[None, :, None] * ut[:, None, :]  # (n, nl, 2) line centres, px
@@ -515,7 +515,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     bits[~(bg_err <= cfg.max_background_error_k)] |= TH_BACKGROUND
     temp = np.where((bits & TH_OUT_OF_FRAME) == 0, temp, np.nan)
     if cfg.footprint_correction:
-        temp = footprint_correction(temp, bits == 0, world, jac, along, wl32, float(cfg.psf_sigma_px))
+        var_mm2 = _footprint_var_px2(cfg.lines, cfg.along_half_px, float(cfg.psf_sigma_px)) / (jt_len * jt_len)
+        temp = _undo_footprint(temp, bits == 0, world, var_mm2, FOOTPRINT_STENCIL)
 
     # -- registration check (module docstring) -----------------------------------------------
     cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside(float(t[-1]))
@@ -557,6 +558,13 @@ def footprint_variance_px2(along_px: np.ndarray, weights: np.ndarray, psf_sigma_
     return float(np.dot(w, np.asarray(along_px, dtype=np.float64) ** 2)) + 1.0 / 12.0 + 1.0 / 6.0 + psf_sigma_px ** 2
 
 
+@functools.lru_cache(maxsize=16)
+def _footprint_var_px2(lines: int, along_half_px: float, psf_sigma_px: float) -> float:
+    """:func:`footprint_variance_px2` of the sample lines the settings give."""
+    along, wl32 = _sample_lines(lines, along_half_px)
+    return footprint_variance_px2(along, wl32, psf_sigma_px)
+
+
 @functools.lru_cache(maxsize=8)
 def _nearest_first(m: int) -> np.ndarray:
     """(2m,) station offsets +1, -1, +2, -2, ..., +m, -m (nearest first). Read-only; cached."""
@@ -581,51 +589,58 @@ def footprint_correction(temp_c: np.ndarray, ok: np.ndarray, world_mm: np.ndarra
     temp_c: (n,) C; ok: (n,) bool; world_mm: (n, 2); jac: (n, 2, 2) thermal px per mm.
     Returns (n,) float64 (unchanged where ok is False or no T'' is available).
     """
-    temp = np.asarray(temp_c, dtype=np.float64)
+    tw = unit_tangents(world_mm)
+    jt = np.einsum("nij,nj->ni", jac, tw)  # J t, px per mm of arc
+    var_mm2 = footprint_variance_px2(along_px, weights, psf_sigma_px) / np.einsum("ni,ni->n", jt, jt)
+    return _undo_footprint(np.asarray(temp_c, dtype=np.float64), ok, world_mm, var_mm2, int(stencil))
+
+
+def _undo_footprint(temp: np.ndarray, ok: np.ndarray, world_mm: np.ndarray, var_mm2: np.ndarray,
+                    m: int) -> np.ndarray:
+    """:func:`footprint_correction` given each station's footprint variance var_mm2 (n,)
+    mm^2 and the stencil m."""
     n = temp.size
-    m = int(stencil)
     if n < 2 * m + 1:
         return temp.copy()
-    tw = unit_tangents(world_mm)
-    jt0 = jac[:, 0, 0] * tw[:, 0] + jac[:, 0, 1] * tw[:, 1]  # J t, px per mm of arc
-    jt1 = jac[:, 1, 0] * tw[:, 0] + jac[:, 1, 1] * tw[:, 1]
-    var_mm2 = footprint_variance_px2(along_px, weights, psf_sigma_px) / (jt0 * jt0 + jt1 * jt1)
     d = np.diff(world_mm, axis=0)
     arc = np.zeros(n)
-    np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), out=arc[1:])
-    i = np.arange(m, n - m)
-    h0, h1 = arc[i] - arc[i - m], arc[i + m] - arc[i]
-    good = ok[i - m] & ok[i] & ok[i + m]
-    d2 = np.full(n + 2 * m, np.nan)  # padded by m NaNs at each end
-    d2[m + i[good]] = (2.0 * (temp[i - m] * h1 - temp[i] * (h0 + h1) + temp[i + m] * h0) / (h0 * h1 * (h0 + h1)))[good]
-    # stations without their own T'': the nearest station's within the stencil (inner
-    # first, the right neighbour before the left), one gather of the 2m candidates (2m, n)
-    cand = d2[_nearest_first(m)[:, None] + np.arange(m, n + m)]
-    first = np.argmax(np.isfinite(cand), axis=0)
-    own = d2[m:n + m]
-    d2 = np.where(np.isnan(own), cand[first, np.arange(n)], own)
-    return np.where(ok & np.isfinite(d2), temp - 0.5 * var_mm2 * np.nan_to_num(d2), temp)
+    np.cumsum(np.hypot(d[:, 0], d[:, 1]), out=arc[1:])
+    # T'' at the inner stations i = m .. n - m - 1 from i - m, i, i + m (slices)
+    h0, h1 = arc[m:-m] - arc[:-2 * m], arc[2 * m:] - arc[m:-m]
+    good = ok[:-2 * m] & ok[m:-m] & ok[2 * m:]
+    d2_pad = np.full(n + 2 * m, np.nan)  # station i at i + m: padded by m NaNs at each end
+    d2_pad[2 * m:n] = np.where(good, 2.0 * (temp[:-2 * m] * h1 - temp[m:-m] * (h0 + h1) + temp[2 * m:] * h0)
+                               / (h0 * h1 * (h0 + h1)), np.nan)
+    d2 = d2_pad[m:n + m]
+    # measured stations without their own T'': the nearest station's within the stencil
+    # (inner first, the right neighbour before the left), one gather of the 2m candidates
+    fill = np.flatnonzero(ok & np.isnan(d2))
+    if fill.size:
+        cand = d2_pad[_nearest_first(m)[:, None] + (fill + m)]  # (2m, k)
+        d2[fill] = cand[np.argmax(np.isfinite(cand), axis=0), np.arange(fill.size)]
+    return np.where(ok & np.isfinite(d2), temp - 0.5 * var_mm2 * d2, temp)
 
 
 def _band_image(world_mm: np.ndarray, jac: np.ndarray, band_width_mm: float
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The band's image at each station: (unit image tangent (n, 2), unit image normal
-    (n, 2), apparent width across the image of the centreline (n,) px).
+    (n, 2), apparent width across the image of the centreline (n,) px, |J t| (n,) px per
+    mm of arc).
 
     world_mm: (n, 2) ordered station positions, mm; jac: (n, 2, 2) the camera's px per mm
-    there. The world tangent t and normal (-t_y, t_x) map to J t and J n; the band's width
-    is band_width_mm |J t x J n| / |J t| (as tracking.apparent_half_width_px, doubled).
+    there. The world tangent t and normal n = (-t_y, t_x) map to J t and J n; the band's
+    width is band_width_mm |J t x J n| / |J t| (as tracking.apparent_half_width_px,
+    doubled), where |J t x J n| = |det J| for the orthonormal pair (t, n).
     """
     tw = unit_tangents(world_mm)
-    tx, ty = tw[:, 0], tw[:, 1]
-    j00, j01, j10, j11 = jac[:, 0, 0], jac[:, 0, 1], jac[:, 1, 0], jac[:, 1, 1]
-    jt0, jt1 = j00 * tx + j01 * ty, j10 * tx + j11 * ty
-    jn0, jn1 = j01 * tx - j00 * ty, j11 * tx - j10 * ty
-    inv_len = 1.0 / np.maximum(np.sqrt(jt0 * jt0 + jt1 * jt1), 1e-300)
-    ut = np.stack([jt0, jt1], axis=1) * inv_len[:, None]
-    normal = np.stack([-ut[:, 1], ut[:, 0]], axis=1)
-    width = band_width_mm * np.abs(jt0 * jn1 - jt1 * jn0) * inv_len
-    return ut, normal, width
+    jt = np.einsum("nij,nj->ni", jac, tw)
+    jt_len = np.maximum(np.sqrt(np.einsum("ni,ni->n", jt, jt)), 1e-300)
+    ut = jt / jt_len[:, None]
+    normal = np.empty_like(ut)
+    normal[:, 0] = -ut[:, 1]
+    normal[:, 1] = ut[:, 0]
+    width = band_width_mm * np.abs(jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]) / jt_len
+    return ut, normal, width, jt_len
 
 
 def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.ndarray,
