@@ -74,7 +74,7 @@ import numpy as np
 from labctl.calibration_files import CalibrationSet
 from labctl.frames import FfcState, ThermalFrame
 from labctl.perception.config import PerceptionConfig, ThermalConfig, part
-from labctl.perception.tracking import _inside_interval, _median, _sample_maps, track_world_mm, unit_tangents
+from labctl.perception.tracking import _median, track_world_mm, unit_tangents
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -227,15 +227,17 @@ def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndar
     (every sample near them is then NaN and the station is flagged, never silently wrong)."""
     r32, d32 = _radiance_table32(band_um)
     x = np.asarray(temp_c, dtype=np.float32)
-    pos = (x - np.float32(_LUT_T_MIN_C)) * np.float32(1.0 / _LUT_STEP_K)
-    np.fmax(pos, np.float32(0.0), out=pos)  # NaN -> 0 (put back below)
-    np.fmin(pos, np.float32(r32.size - 1.0), out=pos)
-    i = pos.astype(np.int32)
-    pos -= i
-    out = np.take(r32, i)
-    out += pos * np.take(d32, i)
-    bad = ~np.isfinite(x)
-    if bad.any():
+    pos = (x - np.float32(_LUT_T_MIN_C)) * np.float32(1.0 / _LUT_STEP_K)  # table index, fractional
+    np.clip(pos, np.float32(0.0), np.float32(r32.size - 1.0), out=pos)
+    bad = None
+    if not math.isfinite(float(x.sum())):  # a NaN or infinite pixel (or a sum beyond float32)
+        bad = ~np.isfinite(x)
+        pos[bad] = 0.0
+    i = pos.astype(np.intp)
+    pos -= np.floor(pos)
+    out = r32[i]
+    out += pos * d32[i]
+    if bad is not None:
         out[bad] = np.nan
     return out
 
@@ -376,14 +378,6 @@ def _sample_lines(lines: int, along_half_px: float) -> tuple[np.ndarray, np.ndar
     return along, wl32
 
 
-@functools.lru_cache(maxsize=16)
-def _clamp_pixels(camera, left_mm: tuple[float, float], right_mm: tuple[float, float]) -> np.ndarray:
-    """(2, 2) the clamp points in the camera's pixels. Read-only; cached (per camera object)."""
-    px = camera.world_to_pixel(np.array([left_mm, right_mm]))
-    px.setflags(write=False)
-    return px
-
-
 def _empty(n: int, frame: ThermalFrame, flags: tuple[str, ...], bits: int, fresh: bool = True,
            stale_reason: str | None = None, temp: np.ndarray | None = None) -> ThermalSample:
     nan = np.full(n, np.nan)
@@ -441,8 +435,11 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         raise ValueError(f"sample_temperature: the track has {n} station(s); at least 2 are needed for tangents")
 
     # -- where each station's band lies in the thermal image ------------------------------
-    centre, jac = cam.world_to_pixel_with_jacobian(world)  # (n, 2) px, (n, 2, 2) px per mm
-    ut, normal, width = _band_image(world, jac, float(geometry.band_width_mm))
+    # the stations and the two clamp points in one projection: (n + 2, 2) px, (n + 2, 2, 2) px per mm
+    px, jac = cam.world_to_pixel_with_jacobian(np.concatenate([world, geometry.left_clamp_mm[None],
+                                                               geometry.right_clamp_mm[None]]))
+    centre, clamp_px, jac = px[:n], px[n:], jac[:n]
+    ut, normal, width, jt_len = _band_image(world, jac, float(geometry.band_width_mm))
     along, wl32 = _sample_lines(cfg.lines, cfg.along_half_px)
     nl = along.size
     base = centre[:, None, :] + along[None, :, None] * ut[:, None, :]  # (n, nl, 2) line centres, px
@@ -459,20 +456,30 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     k_half = math.ceil(float(r_reg.max()) / step)
     t = np.arange(-k_half, k_half + 1) * step  # (K,) px
     k_len = t.size
+    r_int_all = float(half_w.max()) + cfg.integrate_margin_px
+    used = t[np.abs(t) <= r_int_all + cfg.background_px]  # the window's samples (an interval)
+    # A station's samples within |t| <= r (a parallelogram: the first and last lines, +-r
+    # along the normal) span base -+ r |normal| in x and y beyond the lines' extremes
+    lines_lo = np.minimum(base[:, 0], base[:, -1])  # (n, 2) px
+    lines_hi = np.maximum(base[:, 0], base[:, -1])
+    reach = np.abs(normal)
     h, w = cam.shape
-    t_in = _inside_interval(base[:, [0, -1], :], normal, w, h)  # (n, 2) [lo, hi] of t inside the frame
+    top = np.array([w - 1.0, h - 1.0])
+
+    def inside(r: float) -> np.ndarray:  # (n,) all samples with |t| <= r inside the frame
+        return np.minimum(lines_lo - r * reach, top - (lines_hi + r * reach)).min(axis=1) >= 0.0
 
     # -- the profiles: nl lines of K samples across the band per station, weighted -------
     radiometric = cfg.mixing == "radiance"
     band = (float(cfg.band_low_um), float(cfg.band_high_um))
-    samples = _sample_block(img, base, normal, t, radiometric, band)  # (nl * n, K), line-major
+    region = ((lines_lo - t[-1] * reach).min(axis=0), (lines_hi + t[-1] * reach).max(axis=0))  # (x, y) px
+    samples = _sample_block(img, base, normal, t, region, radiometric, band)  # (nl * n, K), line-major
     prof = (wl32 @ samples.reshape(nl, n * k_len)).reshape(n, k_len).astype(np.float64)
 
     # -- levels and temperatures (module docstring) ----------------------------------------
     # One window for all stations (their widths differ by a few percent): the widest
     # station's reach, so every band's blurred signal is inside.
     deg = 2 if cfg.background_model == "quadratic" else 1
-    r_int_all = float(half_w.max()) + cfg.integrate_margin_px
     win = _window(t, r_int_all, cfg.background_px, deg)
     alt = _window(t, r_int_all, cfg.background_px, 3 - deg)  # the other background model
     b0 = prof @ win.base
@@ -496,10 +503,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     # -- status bits -------------------------------------------------------------------------
     bits = np.zeros(n, dtype=np.uint16)
     bits[~np.asarray(track.valid, dtype=bool)] |= TH_TRACK
-    used = t[np.abs(t) <= r_int_all + cfg.background_px]  # the window's samples (an interval)
     if used.size:
-        bits[(used[0] < t_in[:, 0]) | (used[-1] > t_in[:, 1])] |= TH_OUT_OF_FRAME
-    clamp_px = _clamp_pixels(cam, tuple(geometry.left_clamp_mm.tolist()), tuple(geometry.right_clamp_mm.tolist()))
+        bits[~inside(float(used[-1]))] |= TH_OUT_OF_FRAME
     d_clamp = np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
     bits[d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px] |= TH_CLAMP
     bits[(width < cfg.min_width_px) | (coverage < cfg.min_coverage)] |= TH_NARROW
@@ -510,10 +515,11 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     bits[~(bg_err <= cfg.max_background_error_k)] |= TH_BACKGROUND
     temp = np.where((bits & TH_OUT_OF_FRAME) == 0, temp, np.nan)
     if cfg.footprint_correction:
-        temp = footprint_correction(temp, bits == 0, world, jac, along, wl32, float(cfg.psf_sigma_px))
+        var_mm2 = _footprint_var_px2(cfg.lines, cfg.along_half_px, float(cfg.psf_sigma_px)) / (jt_len * jt_len)
+        temp = _undo_footprint(temp, bits == 0, world, var_mm2, FOOTPRINT_STENCIL)
 
     # -- registration check (module docstring) -----------------------------------------------
-    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & (t[0] >= t_in[:, 0]) & (t[-1] <= t_in[:, 1])
+    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside(float(t[-1]))
     cand[np.arange(n) % cfg.registration_stride != 0] = False
     drift_vec, n_reg, fitted = _registration(prof[cand], np.flatnonzero(cand), t, step, width, normal, r_int_all,
                                              deg, radiometric, band, cfg)
@@ -552,6 +558,13 @@ def footprint_variance_px2(along_px: np.ndarray, weights: np.ndarray, psf_sigma_
     return float(np.dot(w, np.asarray(along_px, dtype=np.float64) ** 2)) + 1.0 / 12.0 + 1.0 / 6.0 + psf_sigma_px ** 2
 
 
+@functools.lru_cache(maxsize=16)
+def _footprint_var_px2(lines: int, along_half_px: float, psf_sigma_px: float) -> float:
+    """:func:`footprint_variance_px2` of the sample lines the settings give."""
+    along, wl32 = _sample_lines(lines, along_half_px)
+    return footprint_variance_px2(along, wl32, psf_sigma_px)
+
+
 @functools.lru_cache(maxsize=8)
 def _nearest_first(m: int) -> np.ndarray:
     """(2m,) station offsets +1, -1, +2, -2, ..., +m, -m (nearest first). Read-only; cached."""
@@ -576,75 +589,92 @@ def footprint_correction(temp_c: np.ndarray, ok: np.ndarray, world_mm: np.ndarra
     temp_c: (n,) C; ok: (n,) bool; world_mm: (n, 2); jac: (n, 2, 2) thermal px per mm.
     Returns (n,) float64 (unchanged where ok is False or no T'' is available).
     """
-    temp = np.asarray(temp_c, dtype=np.float64)
+    tw = unit_tangents(world_mm)
+    jt = np.einsum("nij,nj->ni", jac, tw)  # J t, px per mm of arc
+    var_mm2 = footprint_variance_px2(along_px, weights, psf_sigma_px) / np.einsum("ni,ni->n", jt, jt)
+    return _undo_footprint(np.asarray(temp_c, dtype=np.float64), ok, world_mm, var_mm2, int(stencil))
+
+
+def _undo_footprint(temp: np.ndarray, ok: np.ndarray, world_mm: np.ndarray, var_mm2: np.ndarray,
+                    m: int) -> np.ndarray:
+    """:func:`footprint_correction` given each station's footprint variance var_mm2 (n,)
+    mm^2 and the stencil m."""
     n = temp.size
-    m = int(stencil)
     if n < 2 * m + 1:
         return temp.copy()
-    tw = unit_tangents(world_mm)
-    jt0 = jac[:, 0, 0] * tw[:, 0] + jac[:, 0, 1] * tw[:, 1]  # J t, px per mm of arc
-    jt1 = jac[:, 1, 0] * tw[:, 0] + jac[:, 1, 1] * tw[:, 1]
-    var_mm2 = footprint_variance_px2(along_px, weights, psf_sigma_px) / (jt0 * jt0 + jt1 * jt1)
     d = np.diff(world_mm, axis=0)
     arc = np.zeros(n)
-    np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), out=arc[1:])
-    i = np.arange(m, n - m)
-    h0, h1 = arc[i] - arc[i - m], arc[i + m] - arc[i]
-    good = ok[i - m] & ok[i] & ok[i + m]
-    d2 = np.full(n + 2 * m, np.nan)  # padded by m NaNs at each end
-    d2[m + i[good]] = (2.0 * (temp[i - m] * h1 - temp[i] * (h0 + h1) + temp[i + m] * h0) / (h0 * h1 * (h0 + h1)))[good]
-    # stations without their own T'': the nearest station's within the stencil (inner
-    # first, the right neighbour before the left), one gather of the 2m candidates (2m, n)
-    cand = d2[_nearest_first(m)[:, None] + np.arange(m, n + m)]
-    first = np.argmax(np.isfinite(cand), axis=0)
-    own = d2[m:n + m]
-    d2 = np.where(np.isnan(own), cand[first, np.arange(n)], own)
-    return np.where(ok & np.isfinite(d2), temp - 0.5 * var_mm2 * np.nan_to_num(d2), temp)
+    np.cumsum(np.hypot(d[:, 0], d[:, 1]), out=arc[1:])
+    # T'' at the inner stations i = m .. n - m - 1 from i - m, i, i + m (slices)
+    h0, h1 = arc[m:-m] - arc[:-2 * m], arc[2 * m:] - arc[m:-m]
+    good = ok[:-2 * m] & ok[m:-m] & ok[2 * m:]
+    d2_pad = np.full(n + 2 * m, np.nan)  # station i at i + m: padded by m NaNs at each end
+    d2_pad[2 * m:n] = np.where(good, 2.0 * (temp[:-2 * m] * h1 - temp[m:-m] * (h0 + h1) + temp[2 * m:] * h0)
+                               / (h0 * h1 * (h0 + h1)), np.nan)
+    d2 = d2_pad[m:n + m]
+    # measured stations without their own T'': the nearest station's within the stencil
+    # (inner first, the right neighbour before the left), one gather of the 2m candidates
+    fill = np.flatnonzero(ok & np.isnan(d2))
+    if fill.size:
+        cand = d2_pad[_nearest_first(m)[:, None] + (fill + m)]  # (2m, k)
+        d2[fill] = cand[np.argmax(np.isfinite(cand), axis=0), np.arange(fill.size)]
+    return np.where(ok & np.isfinite(d2), temp - 0.5 * var_mm2 * d2, temp)
 
 
 def _band_image(world_mm: np.ndarray, jac: np.ndarray, band_width_mm: float
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The band's image at each station: (unit image tangent (n, 2), unit image normal
-    (n, 2), apparent width across the image of the centreline (n,) px).
+    (n, 2), apparent width across the image of the centreline (n,) px, |J t| (n,) px per
+    mm of arc).
 
     world_mm: (n, 2) ordered station positions, mm; jac: (n, 2, 2) the camera's px per mm
-    there. The world tangent t and normal (-t_y, t_x) map to J t and J n; the band's width
-    is band_width_mm |J t x J n| / |J t| (as tracking.apparent_half_width_px, doubled).
+    there. The world tangent t and normal n = (-t_y, t_x) map to J t and J n; the band's
+    width is band_width_mm |J t x J n| / |J t| (as tracking.apparent_half_width_px,
+    doubled), where |J t x J n| = |det J| for the orthonormal pair (t, n).
     """
     tw = unit_tangents(world_mm)
-    tx, ty = tw[:, 0], tw[:, 1]
-    j00, j01, j10, j11 = jac[:, 0, 0], jac[:, 0, 1], jac[:, 1, 0], jac[:, 1, 1]
-    jt0, jt1 = j00 * tx + j01 * ty, j10 * tx + j11 * ty
-    jn0, jn1 = j01 * tx - j00 * ty, j11 * tx - j10 * ty
-    inv_len = 1.0 / np.maximum(np.sqrt(jt0 * jt0 + jt1 * jt1), 1e-300)
-    ut = np.stack([jt0, jt1], axis=1) * inv_len[:, None]
-    normal = np.stack([-ut[:, 1], ut[:, 0]], axis=1)
-    width = band_width_mm * np.abs(jt0 * jn1 - jt1 * jn0) * inv_len
-    return ut, normal, width
+    jt = np.einsum("nij,nj->ni", jac, tw)
+    jt_len = np.maximum(np.sqrt(np.einsum("ni,ni->n", jt, jt)), 1e-300)
+    ut = jt / jt_len[:, None]
+    normal = np.empty_like(ut)
+    normal[:, 0] = -ut[:, 1]
+    normal[:, 1] = ut[:, 0]
+    width = band_width_mm * np.abs(jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]) / jt_len
+    return ut, normal, width, jt_len
 
 
-def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.ndarray, radiometric: bool,
-                  band_um: tuple[float, float]) -> np.ndarray:
+def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.ndarray,
+                  region: tuple[np.ndarray, np.ndarray], radiometric: bool, band_um: tuple[float, float]
+                  ) -> np.ndarray:
     """Bilinear samples of the frame at base + t normal, line-major.
 
     img: (H, W) frame, C. base: (n, nl, 2) the sample lines' centres, px; normal: (n, 2)
-    unit; t: (K,) offsets, px. The region the samples cover (the bounding box of each
-    patch's corners, plus a pixel) is converted to in-band radiance (``radiometric``) or
-    kept in C, as float32, and sampled by ``cv2.remap`` (edges replicated). Returns the
-    (nl * n, K) float32 samples, line-major (line l of station i is row l n + i).
+    unit; t: (K,) offsets, px; region: the samples' bounding box ((x, y) min, (x, y) max)
+    px. That region (plus a pixel) is converted to in-band radiance (``radiometric``) or
+    kept in C, as float32, and sampled by ``cv2.remap`` (edges replicated; positions to
+    1/32 px, OpenCV's bilinear weight table) at the samples' positions in the region (x
+    and y maps (nl * n, K) float32). Returns the (nl * n, K) float32 samples, line-major
+    (line l of station i is row l n + i).
     """
     h, w = img.shape
-    ends = t[[0, -1]]
-    cx = base[:, [0, -1], 0, None] + ends * normal[:, None, None, 0]
-    cy = base[:, [0, -1], 1, None] + ends * normal[:, None, None, 1]
-    c0 = min(max(math.floor(float(cx.min())) - 1, 0), w - 1)
-    c1 = min(max(math.ceil(float(cx.max())) + 2, c0 + 1), w)
-    r0 = min(max(math.floor(float(cy.min())) - 1, 0), h - 1)
-    r1 = min(max(math.ceil(float(cy.max())) + 2, r0 + 1), h)
+    n, nl = base.shape[:2]
+    lo, hi = region
+    c0 = min(max(math.floor(float(lo[0])) - 1, 0), w - 1)
+    c1 = min(max(math.ceil(float(hi[0])) + 2, c0 + 1), w)
+    r0 = min(max(math.floor(float(lo[1])) - 1, 0), h - 1)
+    r1 = min(max(math.ceil(float(hi[1])) + 2, r0 + 1), h)
     roi = img[r0:r1, c0:c1]
     src = _image_radiance(roi, band_um) if radiometric else roi.astype(np.float32)
-    mx, my = _sample_maps(base, normal, t, c0, r0)
-    return cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    # the maps as one product: row (axis, line, station) = (start, normal component) @
+    # (1, t): (2 nl n, 2) @ (2, K) -> x maps then y maps, float32
+    k = t.size
+    coef = np.empty((2, nl, n, 2), dtype=np.float32)
+    coef[..., 0] = base.transpose(2, 1, 0) - np.array([c0, r0], dtype=np.float64)[:, None, None]
+    coef[..., 1] = normal.T[:, None, :]
+    basis = np.ones((2, k), dtype=np.float32)
+    basis[1] = t
+    xy = (coef.reshape(2 * nl * n, 2) @ basis).reshape(2, nl * n, k)
+    return cv2.remap(src, xy[0], xy[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 @functools.lru_cache(maxsize=64)
