@@ -135,6 +135,7 @@ class _Snapshot:
     sample: object
     previous: object | None
     projector_image: np.ndarray | None = None
+    projector_image_serial: int | None = None  # the world's number for projector_image
     background_c: np.ndarray | float | None = None
     clamp_temp_c: tuple[float, float] | None = None
     ffc_state: FfcState = FfcState.COMPLETE
@@ -321,7 +322,8 @@ class SimVisibleCamera(_SimCamera):
         if self.rig.faults.active("stale", self.name, t_avail):
             return None
         return _Snapshot(k, k, t_dev, t_shape, t_avail, sample, self._previous,
-                         projector_image=self.rig.world.projector_image)
+                         projector_image=self.rig.world.projector_image,
+                         projector_image_serial=self.rig.world.projector_image_serial)
 
     def _render(self, snap: _Snapshot) -> VisibleFrame:
         if snap.frame is None:
@@ -329,7 +331,8 @@ class SimVisibleCamera(_SimCamera):
                 image = np.empty((0, 0), dtype=self.dtype)
             else:
                 rng = np.random.default_rng([self._seed, _DEVICE_IDS[self.name], snap.counter])
-                image = self.renderer.render(snap.sample.xy_mm, rng, snap.previous_mm, snap.projector_image)
+                image = self.renderer.render(snap.sample.xy_mm, rng, snap.previous_mm, snap.projector_image,
+                                             projector_key=snap.projector_image_serial)
                 image = self._apply_faults(image, snap.t_shape_s)
             image.setflags(write=False)
             snap.frame = VisibleFrame(image, snap.t_device_s, snap.counter, snap.t_avail_s)

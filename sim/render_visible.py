@@ -338,7 +338,8 @@ class VisibleRenderer:
         h, w = self.camera.shape
         self._stray_cache: tuple | None = None
         self._proj_canvas: np.ndarray | None = None  # the stray light's lit box as float32 (_load_stray)
-        self._proj_owner = None
+        self._stray_serial = 0  # stray lights computed so far; each result carries its number
+        self._proj_serial = 0  # the number of the stray light held in the projector canvas
         self._proj_box = (slice(0, 0), slice(0, 0))
         self._canvas = np.zeros((h, w), dtype=np.float32)  # the strip's coverage (see _fill_canvas)
         self._canvas_rows = (np.zeros(w, np.int64), np.zeros(w, np.int64), ())  # + the end columns' values
@@ -498,6 +499,7 @@ class VisibleRenderer:
         previous_mm: np.ndarray | None = None,
         projector_image: np.ndarray | None = None,
         exposure_fraction: float | None = None,
+        projector_key: int | None = None,
     ) -> np.ndarray:
         """One frame, (H, W) uint8 or uint16.
 
@@ -508,6 +510,9 @@ class VisibleRenderer:
         projector_image: (1080, 1920) uint8 / bool projector frame shown during the
             exposure, for stray light (needs a projector at construction), or None.
         exposure_fraction: overrides settings.exposure_fraction for this frame.
+        projector_key: a number naming projector_image (the world's serial number of the
+            image shown): frames given the key of the last frame share its stray light,
+            computed once; None computes it for this frame.
 
         With noise, the frame outside the region the strip and the stray light change is
         copied band by band from noisy frames of the empty scene made in the constructor
@@ -521,7 +526,8 @@ class VisibleRenderer:
         st = self._static
         if s.noise and rng is None:
             raise ValueError("render: a numpy Generator is required when settings.noise is on")
-        blocks, strip, stray = self._changed_blocks(stations_mm, previous_mm, projector_image, exposure_fraction)
+        blocks, strip, stray = self._changed_blocks(stations_mm, previous_mm, projector_image, exposure_fraction,
+                                                    projector_key)
         taps = self._kernel_taps(blocks)
         parts = None
         if taps is None:  # through OpenCV, block by block
@@ -625,7 +631,7 @@ class VisibleRenderer:
             out[br0:br1, bc0:bc1] = self._block(br0, br1, ic0, ic1, bc0, bc1, strip, stray)
         return out
 
-    def _changed_blocks(self, stations_mm, previous_mm, projector_image, exposure_fraction):
+    def _changed_blocks(self, stations_mm, previous_mm, projector_image, exposure_fraction, projector_key=None):
         """(blocks, strip, stray): the blocks (br0, br1, ic0, ic1, bc0, bc1) of the region
         where the strip and the stray light make the frame differ from the static scene
         (rows, input columns, own columns), whether the strip is drawn (its coverage is then
@@ -645,7 +651,7 @@ class VisibleRenderer:
             band = self._band(stations_mm, previous_mm, exposure_fraction, windows=True)
         stray = None
         if projector_image is not None:
-            stray = self._stray_light(projector_image)
+            stray = self._stray_light(projector_image, projector_key)
         if band is None and stray is None:
             return [], False, None
         pad = int(math.ceil(4.0 * s.psf_sigma_px)) + 1 if s.psf_sigma_px > 0 else 0
@@ -841,18 +847,21 @@ class VisibleRenderer:
         return cv2.remap(self._load_stray(stray), mx[a0:a1, b0:b1], my[a0:a1, b0:b1], cv2.INTER_LINEAR, dst=dst,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
 
-    def _stray_light(self, projector_image: np.ndarray):
+    def _stray_light(self, projector_image: np.ndarray, key: int | None = None):
         """The stray light of a projector image, or None if it is all dark: (camera box
         (r0, r1, c0, c1) holding all of it, the camera rectangles as an (k, 4) int64 array,
         the rectangles [(r0, r1, c0, c1)] outside which it is zero, (the image's lit box one
         pixel beyond as uint8 / bool codes, the scale to levels 0..1), the box's first row
-        and column). The last read-only image's result is kept (frames that share an image)."""
+        and column, this renderer's serial number for the result). The result for the last
+        ``key`` given is kept (the frames of one image); None: computed afresh."""
         cached = self._stray_cache
-        if cached is not None and cached[0] is projector_image:
+        if key is not None and cached is not None and cached[0] == key:
             return cached[1]
         out = self._stray_region(projector_image)
-        if isinstance(projector_image, np.ndarray) and not projector_image.flags.writeable:
-            self._stray_cache = (projector_image, out)
+        if out is not None:
+            self._stray_serial += 1
+            out = (*out, self._stray_serial)
+        self._stray_cache = None if key is None else (key, out)
         return out
 
     STRAY_STRIP_PX = 96  # projector columns per piece of the stray light's outline
@@ -915,12 +924,12 @@ class VisibleRenderer:
         reach) as float32 levels 0..1, zero elsewhere: only the previous image's box is
         cleared and the new one converted."""
         canvas = self._proj_canvas
-        if self._proj_owner is not stray:
+        if self._proj_serial != stray[5]:
             if canvas is None:
                 canvas = self._proj_canvas = np.zeros(self.projector.shape, dtype=np.float32)
             canvas[self._proj_box] = 0.0
             (lit_u8, scale), (ya, xa) = stray[3], stray[4]
             box = (slice(ya, ya + lit_u8.shape[0]), slice(xa, xa + lit_u8.shape[1]))
             np.multiply(lit_u8, scale, out=canvas[box], dtype=np.float32)
-            self._proj_owner, self._proj_box = stray, box
+            self._proj_serial, self._proj_box = stray[5], box
         return canvas

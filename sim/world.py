@@ -405,6 +405,7 @@ class World:
         self.steps = 0  # heat steps
         self.solves = 0  # shape solves (quasi-static or rod steps)
         self._image: np.ndarray | None = None
+        self.projector_image_serial = 0  # images set_projector_image has taken (names the one shown)
         self._projected: ProjectedImage | None = None
         self._absorbed: np.ndarray | None = None  # light absorbed per cell for the image and cells now, W/m^2
         self._dark = np.zeros(h.n_cells)
@@ -577,6 +578,7 @@ class World:
         else:
             self._image = image
             self._projected = projected
+            self.projector_image_serial += 1
         if self.backdrop is not None:
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._light_cells_mm)
 

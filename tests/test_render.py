@@ -663,6 +663,27 @@ def test_stray_light_follows_the_image_shown(visible_flat):
     assert not np.array_equal(frames[0], frames[1])
 
 
+def test_frames_of_one_projector_image_share_its_stray_light_by_key(visible_flat):
+    """A key names the projector image (the world's serial number of the image shown): the
+    frames given the last frame's key share its stray light, computed once; a new key (or
+    none) computes it afresh; every frame equals a fresh renderer's."""
+    st = arch(201)
+    a = _lit_mask(st)
+    b = np.array(a)
+    b[:, :900] = 0
+    settings = VisibleSettings(noise=False, **FLAT_LIGHT)
+    r = VisibleRenderer(RIG.visible, RIG.clamps, settings, projector=RIG.projector)
+    shown = [(a, 1), (a, 1), (a, 1), (b, 2), (b, 2), (a, 3), (b, None)]
+    computed = []
+    for img, key in shown:
+        before = r._stray_serial
+        got = r.render(st, None, None, img, projector_key=key)
+        computed.append(r._stray_serial - before)
+        fresh = VisibleRenderer(RIG.visible, RIG.clamps, settings, projector=RIG.projector)
+        assert np.array_equal(got, fresh.render(st, None, None, img))
+    assert computed == [1, 0, 0, 1, 0, 1, 1]
+
+
 def test_thermal_rows_of_a_partly_heated_background_match_the_full_frame():
     """A background map that differs from uniform in some rows only (the backdrop heated
     behind the strip) is composed and converted on those rows: the frame equals the
