@@ -446,6 +446,49 @@ def _median(x: np.ndarray) -> float:
     return float(0.5 * (part[k - 1] + part[k]))
 
 
+@dataclass(frozen=True)
+class _ProfileLayout:
+    """Index arrays of the profile samples that depend only on the sizes (made once per set
+    of sizes, read-only). Samples are stored (K, n): sample k of station i at flat index
+    k n + i.
+
+    t: (K,) float64 offsets along the normal, px; t32: the same, float32; along: (nl,) the
+    lines' offsets along the tangent, px; centre_at: (n, C) flat index of the candidate
+    centres of each station (k = reach - search .. reach + search); window: (W,) the edge
+    window's sample offsets; station2: (2n,) the station of each edge row (falling edges,
+    then rising edges); neighbours: (3, 1) flat offsets of the samples before, at and after
+    an extremum.
+    """
+
+    t: np.ndarray
+    t32: np.ndarray
+    along: np.ndarray
+    centre_at: np.ndarray
+    window: np.ndarray
+    station2: np.ndarray
+    edge_rows: np.ndarray
+    neighbours: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: int,
+                    line_spacing_px: float) -> _ProfileLayout:
+    t = np.arange(-reach, reach + 1, dtype=np.float64)
+    stations = np.arange(n)
+    centre_k = reach + np.arange(-search, search + 1)
+    layout = _ProfileLayout(
+        t=t, t32=t.astype(np.float32),
+        along=(np.arange(lines) - 0.5 * (lines - 1)) * line_spacing_px,
+        centre_at=centre_k[None, :] * n + stations[:, None],
+        window=np.arange(-edge_window, edge_window + 1),
+        station2=np.concatenate([stations, stations]),
+        edge_rows=np.arange(2 * n),
+        neighbours=np.array([[-n], [0], [n]]))
+    for a in vars(layout).values():
+        a.setflags(write=False)
+    return layout
+
+
 def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
                       search_px: float, cfg: TrackingConfig, polarity_hint: int,
                       noise: float | None = None) -> _Profiles:
@@ -458,90 +501,97 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     h_int = np.maximum(1, np.rint(half_w).astype(np.int64))
     search = max(1, int(math.ceil(search_px)))
     reach = search + int(h_int.max()) + ew + 6
-    t = np.arange(-reach, reach + 1, dtype=np.float64)
-    k_len = t.size
     nl = cfg.lines_per_profile
-    along = (np.arange(nl) - 0.5 * (nl - 1)) * cfg.line_spacing_px
-    tang = np.stack([normals_px[:, 1], -normals_px[:, 0]], axis=1)
+    lay = _profile_layout(n, reach, search, ew, nl, float(cfg.line_spacing_px))
+    t = lay.t
+    k_len = t.size
     status = np.zeros(n, dtype=np.uint16)
     nan = np.full(n, np.nan)
     if not np.isfinite(centres_px).all() or not np.isfinite(normals_px).all():
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    # Start of each sample line (n, nl, 2); sample k of a line is start + t[k] * normal.
-    base = centres_px[:, None, :] + along[None, :, None] * tang[:, None, :]
-    # Inside the image: the frame is convex, so the outer two lines decide for all lines;
-    # along each line the inside part is the interval of t where both coordinates are in.
-    t_in = _inside_interval(base[:, [0, -1], :], normals_px, width, height)  # (n, 2): lo, hi
-    # Remap from a float32 copy of the region the samples cover only (the bounding box of
-    # the corner samples of every station's patch: one conversion of the box costs less
-    # than converting only the parts of it near the strip, block by block).
-    ends = t[[0, -1]][None, None, :]
-    corners_x = base[:, [0, -1], 0, None] + ends * normals_px[:, None, None, 0]
-    corners_y = base[:, [0, -1], 1, None] + ends * normals_px[:, None, None, 1]
-    c0 = max(0, int(math.floor(corners_x.min())) - 1)
-    c1 = min(width, int(math.ceil(corners_x.max())) + 2)
-    r0 = max(0, int(math.floor(corners_y.min())) - 1)
-    r1 = min(height, int(math.ceil(corners_y.max())) + 2)
+    tang = np.stack([normals_px[:, 1], -normals_px[:, 0]], axis=1)
+    # Centre of each sample line (nl, n, 2); sample k of a line is base + t[k] * normal.
+    base = centres_px[None] + lay.along[:, None, None] * tang[None]
+    # The corners of every station's patch (the outer lines' end samples) (2, 2, n, 2): the
+    # patch is convex, so they decide whether it lies in the image, and their bounding box
+    # is the region the samples cover.
+    corners = base[[0, -1], None] + t[[0, -1], None, None] * normals_px
+    # (a whole-array reduction of each coordinate: one along the short last axis costs more)
+    lo_xy = (corners[..., 0].min(), corners[..., 1].min())
+    hi_xy = (corners[..., 0].max(), corners[..., 1].max())
+    # Inside the image along each line: the interval of t where both coordinates are in; the
+    # outer two lines decide for all lines. When every corner is in the image every sample is.
+    all_inside = bool(lo_xy[0] >= 0.0 and lo_xy[1] >= 0.0 and hi_xy[0] <= width - 1.0 and hi_xy[1] <= height - 1.0)
+    t_in = None if all_inside else _inside_interval(base[[0, -1]].transpose(1, 0, 2), normals_px, width, height)
+    # Remap from a float32 copy of that box only (one conversion of the box costs less than
+    # converting only the parts of it near the strip, block by block).
+    c0 = max(0, int(math.floor(lo_xy[0])) - 1)
+    c1 = min(width, int(math.ceil(hi_xy[0])) + 2)
+    r0 = max(0, int(math.floor(lo_xy[1])) - 1)
+    r1 = min(height, int(math.ceil(hi_xy[1])) + 2)
     if c1 <= c0 or r1 <= r0:
         status[:] = ST_OUT_OF_FRAME
         return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
     roi = img[r0:r1, c0:c1].astype(np.float32)
-    mx, my = _sample_maps(base, normals_px, t, c0, r0)
-    samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(nl, n, k_len)
+    # The remap's (x, y) map (nl, K, n, 2), float32: each line's start (float64, relative to
+    # the box, cast) plus the offsets t[k] * normal (float32).
+    start = (base - np.array([c0, r0], dtype=np.float64)).astype(np.float32)
+    steps = np.multiply.outer(lay.t32, normals_px.astype(np.float32))  # (K, n, 2)
+    xy = np.add(start[:, None], steps[None])
+    samples = cv2.remap(roi, xy.reshape(nl * k_len, n, 2), None, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE).reshape(nl, k_len, n)
     # float32 is exact enough for image levels (24-bit mantissa) and halves the traffic;
-    # the lines summed in order (as a sum over the lines' axis adds them)
-    prof = samples[0].copy()
-    for line in samples[1:]:
-        prof += line
+    # the lines summed in order (a sum over a leading axis adds them one by one)
+    prof = samples.sum(axis=0)
     prof *= np.float32(1.0 / nl)
     # Noise of one averaged profile sample, from the spread between the outer lines (they
     # see the same band; every 4th station is enough) or, with one line, from second
     # differences.
     sub = slice(None, None, 4)
     if noise is None:
-        inside = (t[None, :] >= t_in[sub, 0:1]) & (t[None, :] <= t_in[sub, 1:2])  # (n / 4, K)
+        # (K, n / 4): the samples inside the image
+        inside = None if t_in is None else (t[:, None] >= t_in[sub, 0]) & (t[:, None] <= t_in[sub, 1])
         if nl >= 2:
             # The outer lines see the same band: their difference is noise, except at the few
             # samples on edges (robust: the 68th percentile of |difference| is sqrt(2) sigma).
-            diff = np.abs(samples[0, sub, :] - samples[-1, sub, :])[inside]
+            diff = np.abs(samples[0, :, sub] - samples[-1, :, sub])
+            diff = diff.ravel() if inside is None else diff[inside]
             if diff.size:
                 k = int(0.6827 * (diff.size - 1))
                 noise = float(np.partition(diff, k)[k]) / math.sqrt(2.0) / math.sqrt(nl)
             else:
                 noise = math.nan
         else:
-            d2 = prof[sub, 2:] - 2.0 * prof[sub, 1:-1] + prof[sub, :-2]
-            noise = _robust_sigma(d2[inside[:, 1:-1]]) / math.sqrt(6.0)
+            d2 = prof[2:, sub] - 2.0 * prof[1:-1, sub] + prof[:-2, sub]
+            noise = _robust_sigma(d2.ravel() if inside is None else d2[inside[1:-1]]) / math.sqrt(6.0)
     noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
     deriv = np.empty_like(prof)
-    deriv[:, :3] = deriv[:, -3:] = 0.0  # beyond the filter's reach (never read by the searches)
+    deriv[:3] = deriv[-3:] = 0.0  # beyond the filter's reach (never read by the searches)
     if cfg.smooth_profiles:
         # A smoothing derivative: the antisymmetric 6-tap filter
         # D[k] = ((p[k+3] - p[k-3]) + 3 (p[k+2] - p[k-2]) + 2 (p[k+1] - p[k-1])) / 32
         # (~1 px of smoothing; on a linear ramp it gives 22/32 of the slope, and the edge
         # SNR threshold is set with that gain). A near-matched filter for a ~1 px blurred
         # edge: it halves the noise of D and keeps the edge's derivative near-Gaussian for
-        # the three-point fit. Computed in place:
-        core = deriv[:, 3:-3]
+        # the three-point fit. Computed in place, on whole rows of samples:
+        core = deriv[3:-3]
         tmp = np.empty_like(core)
-        np.subtract(prof[:, 6:], prof[:, :-6], out=core)
-        np.subtract(prof[:, 5:-1], prof[:, 1:-5], out=tmp)
+        np.subtract(prof[6:], prof[:-6], out=core)
+        np.subtract(prof[5:-1], prof[1:-5], out=tmp)
         tmp *= np.float32(3.0)
         core += tmp
-        np.subtract(prof[:, 4:-2], prof[:, 2:-4], out=tmp)
+        np.subtract(prof[4:-2], prof[2:-4], out=tmp)
         tmp *= np.float32(2.0)
         core += tmp
         core *= np.float32(1.0 / 32.0)
     else:
-        deriv[:, 1:-1] = np.float32(0.5) * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
-    flat = deriv.ravel()  # gathers below index it at row * k_len + column
-    row0 = (np.arange(n) * k_len)[:, None]
+        deriv[1:-1] = np.float32(0.5) * (prof[2:] - prof[:-2])  # D at t[k]
+    flat = deriv.ravel()  # gathers below index it at k n + station
     # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
-    centre_k = reach + np.arange(-search, search + 1)
-    at_centre = row0 + centre_k[None, :]
-    score = flat[at_centre + h_int[:, None]] - flat[at_centre - h_int[:, None]]
-    stations = np.arange(n)
+    h_flat = (h_int * n)[:, None]
+    score = flat[lay.centre_at + h_flat] - flat[lay.centre_at - h_flat]  # (n, C)
+    stations = lay.station2[:n]
     # each station's best centre for either polarity (argmax / argmin point at the first
     # NaN of a row that holds one, and at an infinity: the value there tells a row with
     # non-finite samples, NaN / inf pixels of a float frame)
@@ -562,26 +612,22 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         pol = 1 if best_dark >= best_bright else -1
         if polarity_hint and best_dark == best_bright:
             pol = polarity_hint
-    if pol < 0:
-        score = -score
     best = best_dark_k if pol > 0 else best_bright_k  # the first maximum of -score is the first minimum
     at_limit = (best == 0) | (best == score.shape[1] - 1)
-    c_k = centre_k[best]
+    c_k = reach - search + best
     # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
     # edges at once: rows 0 .. n-1 the falling (-pol) edge at c - h, n .. 2n-1 the other.
-    win = np.arange(-ew, ew + 1)
     centre = np.concatenate([c_k - h_int, c_k + h_int])
     sign = np.empty(2 * n, dtype=np.float32)
     sign[:n] = -pol
     sign[n:] = pol
-    rows2 = np.concatenate([row0[:, 0], row0[:, 0]])
-    idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
-    vals = flat[rows2[:, None] + idx]
+    idx = np.minimum(np.maximum(centre[:, None] + lay.window, 3), k_len - 4)  # (2n, W) sample index
+    vals = flat[idx * n + lay.station2[:, None]]
     vals *= sign[:, None]
-    m = idx[np.arange(2 * n), vals.argmax(axis=1)]
-    at = rows2 + m
+    m = idx[lay.edge_rows, vals.argmax(axis=1)]
+    at = m * n + lay.station2
     # the signed derivative at the extremum and its two neighbours (3, 2n), float64
-    g = (flat[at[None, :] + np.array([[-1], [0], [1]])] * sign).astype(np.float64)
+    g = (flat[at + lay.neighbours] * sign).astype(np.float64)
     delta, sigma, peak = _gauss_peak(g)
     pos = t[m] + delta
     step = peak * math.sqrt(2.0 * math.pi) * sigma
@@ -594,22 +640,23 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     spread = np.maximum(spread2[:n], spread2[n:])
     # 3. Tests. Out of frame: a sample the edges used (from 3 before the first edge's peak to
     # 3 after the second's) or the centre lies outside the image's interval of t.
-    t_lo = t[ma - 3]
-    t_hi = t[mb + 3]
-    used_out = (ma - 3 <= mb + 3) & ((t_lo < t_in[:, 0]) | (t_hi > t_in[:, 1]))
-    out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
+    if t_in is None:
+        out = np.zeros(n, dtype=bool)
+    else:
+        used_out = (ma - 3 <= mb + 3) & ((t[ma - 3] < t_in[:, 0]) | (t[mb + 3] > t_in[:, 1]))
+        out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
     with np.errstate(invalid="ignore", divide="ignore"):
         snr = np.minimum(ha, hb) / noise
         asym = np.maximum(ha, hb) / np.minimum(ha, hb)
-    status[out] |= ST_OUT_OF_FRAME
     no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
-    status[no_edges & ~out] |= ST_NO_EDGES
     ok = ~out & ~no_edges
     exp_w = 2.0 * half_w
-    status[ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)] |= ST_WIDTH
-    status[ok & ~(asym <= cfg.max_edge_asymmetry)] |= ST_ASYMMETRIC
-    status[ok & ~(spread <= cfg.max_edge_spread_px)] |= ST_BLURRED
-    status[ok & at_limit] |= ST_SEARCH_LIMIT
+    for bit, failed in ((ST_OUT_OF_FRAME, out), (ST_NO_EDGES, no_edges & ~out),
+                        (ST_WIDTH, ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)),
+                        (ST_ASYMMETRIC, ok & ~(asym <= cfg.max_edge_asymmetry)),
+                        (ST_BLURRED, ok & ~(spread <= cfg.max_edge_spread_px)),
+                        (ST_SEARCH_LIMIT, ok & at_limit)):
+        np.bitwise_or(status, bit, out=status, where=failed)
     return _Profiles(offset, width_m, status, snr, spread, noise, pol)
 
 
