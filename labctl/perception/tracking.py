@@ -210,11 +210,12 @@ class HermiteCurve:
     def _segments(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(segment index (j,) int, parameter t in [0, 1] (j,)) of arc lengths (j,) from
         the first knot (clipped to [0, length])."""
-        lengths = np.clip(np.asarray(lengths, dtype=np.float64), 0.0, self.length)
-        k = np.clip(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0, self.h.size - 1)
+        # (np.minimum / np.maximum: np.clip's Python wrapper costs more than the clipping)
+        lengths = np.minimum(np.maximum(lengths, 0.0), self.length)
+        k = np.minimum(np.maximum(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0), self.h.size - 1)
         # Arc length is linear in the segment's parameter to O(h^2 kappa^2) (chord-length
         # parameter, Bessel tangents): 1e-6 of a segment for the arch.
-        tau = np.clip((lengths - self.cum_len[k]) / np.maximum(self.seg_len[k], 1e-300), 0.0, 1.0)
+        tau = np.minimum(np.maximum((lengths - self.cum_len[k]) / np.maximum(self.seg_len[k], 1e-300), 0.0), 1.0)
         return k, tau
 
     def points_at(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -246,9 +247,9 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
     p = np.asarray(knots, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
         raise ValueError(f"hermite_curve: knots must be (m >= 2, 2), got {p.shape}")
-    chord = np.diff(p, axis=0)
+    chord = p[1:] - p[:-1]
     h = np.sqrt(_dot_rows(chord, chord))
-    if not np.all(h > 0):
+    if not (h > 0).all():
         raise ValueError("hermite_curve: consecutive knots coincide")
     delta = chord / h[:, None]
     m = p.shape[0]
@@ -275,7 +276,10 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
     # [0, 1]; (2 (m-1), 4) @ (4, 3) -> dp/dt at the nodes (m-1, 2, 3).
     d = (coef.transpose(0, 2, 1).reshape(-1, 4) @ _GL_DBASIS).reshape(m - 1, 2, _GL_X.size)
     seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) @ _GL_W
-    return HermiteCurve(p, h, tan, seg, np.concatenate([[0.0], np.cumsum(seg)]), coef)
+    cum = np.empty(m)
+    cum[0] = 0.0
+    np.cumsum(seg, out=cum[1:])
+    return HermiteCurve(p, h, tan, seg, cum, coef)
 
 
 # --------------------------------------------------------------------------------------
@@ -369,17 +373,18 @@ def _gauss_peak(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     -1, 0, +1 (each (m,), in sample units and the samples' units).
 
     Three-point Gaussian fit (exact for a sampled Gaussian): the logarithms lie on a
-    parabola. NaN offset, sigma and peak where the samples are not a positive peak.
+    parabola. NaN offset, sigma and peak where the samples are not a positive peak. Where
+    they are not, the logarithms and the exponent may be infinite or NaN: call it under
+    ``np.errstate(divide="ignore", invalid="ignore", over="ignore")``.
     """
-    # where the samples are not a positive peak the logarithms and the exponent may be
-    # infinite or NaN: those entries are set to NaN below
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        lm, l0, lp = np.log(g)
-        denom = lm - 2.0 * l0 + lp
-        delta = 0.5 * (lm - lp) / denom
-        sigma2 = -1.0 / denom
-        peak = g[1] * np.exp(0.5 * delta * delta / sigma2)
-        bad = ~((g.min(axis=0) > 0) & (denom < 0) & (np.abs(delta) <= 0.5))
+    lm, l0, lp = np.log(g)
+    denom = lm - 2.0 * l0 + lp
+    delta = 0.5 * (lm - lp) / denom
+    sigma2 = -1.0 / denom
+    peak = g[1] * np.exp(0.5 * delta * delta / sigma2)
+    # A sample <= 0 (or NaN) makes its logarithm -inf (or NaN): then denom is NaN or +inf
+    # (not < 0), or denom is -inf and delta NaN; so these two tests also require g > 0.
+    bad = ~((denom < 0) & (np.abs(delta) <= 0.5))
     delta[bad] = np.nan
     sigma2[bad] = np.nan
     peak[bad] = np.nan
@@ -452,8 +457,8 @@ class _ProfileLayout:
     of sizes, read-only). Samples are stored (K, n): sample k of station i at flat index
     k n + i.
 
-    t: (K,) float64 offsets along the normal, px; t32: the same, float32; along: (nl,) the
-    lines' offsets along the tangent, px; centre_at: (n, C) flat index of the candidate
+    t: (K,) float64 offsets along the normal, px; t32: the same, float32; t_ends: (2, 1, 1)
+    the first and last offsets; along: (nl,) the lines' offsets along the tangent, px; centre_at: (n, C) flat index of the candidate
     centres of each station (k = reach - search .. reach + search); window: (W,) the edge
     window's sample offsets; station2: (2n,) the station of each edge row (falling edges,
     then rising edges); neighbours: (3, 1) flat offsets of the samples before, at and after
@@ -462,6 +467,7 @@ class _ProfileLayout:
 
     t: np.ndarray
     t32: np.ndarray
+    t_ends: np.ndarray
     along: np.ndarray
     centre_at: np.ndarray
     window: np.ndarray
@@ -477,7 +483,7 @@ def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: in
     stations = np.arange(n)
     centre_k = reach + np.arange(-search, search + 1)
     layout = _ProfileLayout(
-        t=t, t32=t.astype(np.float32),
+        t=t, t32=t.astype(np.float32), t_ends=t[[0, -1], None, None],
         along=(np.arange(lines) - 0.5 * (lines - 1)) * line_spacing_px,
         centre_at=centre_k[None, :] * n + stations[:, None],
         window=np.arange(-edge_window, edge_window + 1),
@@ -487,6 +493,18 @@ def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: in
     for a in vars(layout).values():
         a.setflags(write=False)
     return layout
+
+
+def _set_bit(flags: np.ndarray, bit: int, where: np.ndarray) -> None:
+    """flags (uint16) |= bit where ``where`` (bool), in place."""
+    flags |= where * np.uint16(bit)
+
+
+def _out_of_frame(n: int) -> _Profiles:
+    """The profiles of n stations none of which is in the frame."""
+    nan = np.full(n, np.nan)
+    return _Profiles(nan, nan.copy(), np.full(n, ST_OUT_OF_FRAME, dtype=np.uint16), nan.copy(), nan.copy(),
+                     math.nan, 0)
 
 
 def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
@@ -505,18 +523,15 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     lay = _profile_layout(n, reach, search, ew, nl, float(cfg.line_spacing_px))
     t = lay.t
     k_len = t.size
-    status = np.zeros(n, dtype=np.uint16)
-    nan = np.full(n, np.nan)
-    if not np.isfinite(centres_px).all() or not np.isfinite(normals_px).all():
-        status[:] = ST_OUT_OF_FRAME
-        return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
+    if not (np.isfinite(centres_px).all() and np.isfinite(normals_px).all()):
+        return _out_of_frame(n)
     tang = np.stack([normals_px[:, 1], -normals_px[:, 0]], axis=1)
     # Centre of each sample line (nl, n, 2); sample k of a line is base + t[k] * normal.
     base = centres_px[None] + lay.along[:, None, None] * tang[None]
     # The corners of every station's patch (the outer lines' end samples) (2, 2, n, 2): the
     # patch is convex, so they decide whether it lies in the image, and their bounding box
     # is the region the samples cover.
-    corners = base[[0, -1], None] + t[[0, -1], None, None] * normals_px
+    corners = base[::max(1, nl - 1), None] + lay.t_ends * normals_px
     # (a whole-array reduction of each coordinate: one along the short last axis costs more)
     lo_xy = (corners[..., 0].min(), corners[..., 1].min())
     hi_xy = (corners[..., 0].max(), corners[..., 1].max())
@@ -531,9 +546,9 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     r0 = max(0, int(math.floor(lo_xy[1])) - 1)
     r1 = min(height, int(math.ceil(hi_xy[1])) + 2)
     if c1 <= c0 or r1 <= r0:
-        status[:] = ST_OUT_OF_FRAME
-        return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    roi = img[r0:r1, c0:c1].astype(np.float32)
+        return _out_of_frame(n)
+    # (OpenCV's conversion: vectorised, where numpy's cast from uint8 is not)
+    roi = cv2.add(img[r0:r1, c0:c1], 0.0, dtype=cv2.CV_32F)
     # The remap's (x, y) map (nl, K, n, 2), float32: each line's start (float64, relative to
     # the box, cast) plus the offsets t[k] * normal (float32).
     start = (base - np.array([c0, r0], dtype=np.float64)).astype(np.float32)
@@ -628,12 +643,16 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     at = m * n + lay.station2
     # the signed derivative at the extremum and its two neighbours (3, 2n), float64
     g = (flat[at + lay.neighbours] * sign).astype(np.float64)
-    delta, sigma, peak = _gauss_peak(g)
+    # (non-finite or non-positive samples give NaN or infinite intermediates: set to NaN or
+    # failing the tests below)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        delta, sigma, peak = _gauss_peak(g)
+        ha, hb = (peak * math.sqrt(2.0 * math.pi) * sigma).reshape(2, n)  # each edge's step height
+        snr = np.minimum(ha, hb) / noise
+        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
     pos = t[m] + delta
-    step = peak * math.sqrt(2.0 * math.pi) * sigma
     spread2 = sigma * math.sqrt(2.0 * math.pi)
     pa, pb = pos[:n], pos[n:]
-    ha, hb = step[:n], step[n:]
     ma, mb = m[:n], m[n:]
     offset = 0.5 * (pa + pb)
     width_m = pb - pa
@@ -645,18 +664,16 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     else:
         used_out = (ma - 3 <= mb + 3) & ((t[ma - 3] < t_in[:, 0]) | (t[mb + 3] > t_in[:, 1]))
         out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        snr = np.minimum(ha, hb) / noise
-        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
     no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
     ok = ~out & ~no_edges
     exp_w = 2.0 * half_w
+    status = np.zeros(n, dtype=np.uint16)
     for bit, failed in ((ST_OUT_OF_FRAME, out), (ST_NO_EDGES, no_edges & ~out),
                         (ST_WIDTH, ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)),
                         (ST_ASYMMETRIC, ok & ~(asym <= cfg.max_edge_asymmetry)),
                         (ST_BLURRED, ok & ~(spread <= cfg.max_edge_spread_px)),
                         (ST_SEARCH_LIMIT, ok & at_limit)):
-        np.bitwise_or(status, bit, out=status, where=failed)
+        _set_bit(status, bit, failed)
     return _Profiles(offset, width_m, status, snr, spread, noise, pol)
 
 
@@ -679,13 +696,14 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     a, b, c, e = pad[0:-4], pad[1:-3], pad[3:-1], pad[4:]
     low = np.maximum(np.minimum(a, b), np.minimum(c, e))  # the larger of the two minima
     high = np.minimum(np.maximum(a, b), np.maximum(c, e))  # the smaller of the two maxima
-    resid = d - 0.5 * (np.minimum(low, high) + np.maximum(low, high))
+    resid = d - 0.5 * (low + high)
     sig = _robust_sigma(resid)
-    bad = (np.abs(resid) > cfg.outlier_px) & (np.abs(resid) > cfg.outlier_mad * max(sig, 1e-9))
+    dev = np.abs(resid)
+    bad = (dev > cfg.outlier_px) & (dev > cfg.outlier_mad * max(sig, 1e-9))
     status = status.copy()
     status[good[bad]] |= ST_OUTLIER
     kept = resid[~bad]
-    rms = math.sqrt(float((kept * kept).mean())) if kept.size else math.nan
+    rms = math.sqrt(float((kept * kept).sum() / kept.size)) if kept.size else math.nan
     return status, rms
 
 
@@ -726,7 +744,7 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     for _ in range(4):
         kk = np.flatnonzero(keep)
         kn = knots[kk]
-        chord = np.diff(kn, axis=0)
+        chord = kn[1:] - kn[:-1]
         length = np.sqrt(_dot_rows(chord, chord))
         ref = unit_tangents(kn)
         progress = _dot_rows(chord, 0.5 * (ref[:-1] + ref[1:]))
@@ -756,15 +774,15 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     # clamp straight); any other is unseen, and arc length cannot be counted across it.
     gap_len = cfg.max_gap_L * L + 2.0 * cfg.clamp_margin_mm
     long_seg = curve.seg_len > gap_len
-    bridged = np.zeros_like(long_seg)
+    unseen = long_seg.copy()
     if cfg.clamp_tangent:
         for e in (0, -1):
-            bridged[e] = long_seg[e] and curve.seg_len[e] <= cfg.clamp_bridge_L * L
-    unseen = long_seg & ~bridged
+            if long_seg[e] and curve.seg_len[e] <= cfg.clamp_bridge_L * L:
+                unseen[e] = False  # bridged
+    from_side = None  # every station counted from the clamps' ends of the curve
     if not unseen.any():
         labelling = "normalised"
         target = (s + 0.5) * total
-        from_side = np.ones(n, dtype=bool)
     else:
         # Count arc length from each clamp up to the first unseen part: nominal length.
         first = int(np.flatnonzero(unseen)[0])
@@ -792,18 +810,18 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     is_measured[idx] = True
     # single unmeasured station between two measured ones
     lone = ~is_measured & np.concatenate([[False], is_measured[:-2] & is_measured[2:], [False]])
-    flags[lone] |= ST_INTERPOLATED
+    _set_bit(flags, ST_INTERPOLATED, lone)
     valid |= lone
     near_clamp = (s - s[0] <= cfg.clamp_margin_mm / L + 1e-12) | (s[-1] - s <= cfg.clamp_margin_mm / L + 1e-12)
-    flags[near_clamp] |= ST_CLAMP
+    _set_bit(flags, ST_CLAMP, near_clamp)
     valid |= near_clamp
-    in_gap = (long_seg[seg] & ~near_clamp) | ~from_side
-    flags[in_gap] |= ST_GAP
-    valid &= ~in_gap
+    in_gap = long_seg[seg] & ~near_clamp
+    if from_side is not None:
+        in_gap |= ~from_side
     # stations beyond the measured curve's end (clipped targets) are extrapolated
-    beyond = (target < 0.0) | (target > total)
-    flags[beyond] |= ST_GAP
-    valid &= ~beyond
+    in_gap |= (target < 0.0) | (target > total)
+    _set_bit(flags, ST_GAP, in_gap)
+    valid &= ~in_gap
     return _Stations(world, valid, flags, total, labelling)
 
 
@@ -992,9 +1010,10 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         measured = (status & _FAILED) == 0
         if np.count_nonzero(measured) / measured.size < cfg.min_valid_fraction:  # the mean of the bools
             return None, prof, half_w, passes, None, None
+        # (unmeasured stations keep their centres: offset 0)
         points_px = centres + np.where(measured, prof.offset, 0.0)[:, None] * normals
         try:
-            points_mm = visible.pixel_to_world(np.where(measured[:, None], points_px, centres))
+            points_mm = visible.pixel_to_world(points_px)
         except ValueError:
             return None, prof, half_w, passes, None, None
         stations = _place_stations(points_mm, measured, status, geometry, s, cfg)
@@ -1099,7 +1118,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
         flags.append("reacquired")
     if (flags_st & ST_OUT_OF_FRAME).any():
         flags.append("partly-out")
-    other_bad = ((flags_st & _FAILED) != 0) & ((flags_st & ST_OUT_OF_FRAME) == 0) & ((flags_st & ST_CLAMP) == 0)
+    other_bad = ~measured & ((flags_st & (ST_OUT_OF_FRAME | ST_CLAMP)) == 0)
     flags.extend(_run_flags(other_bad, s))
     n_blur = int(np.count_nonzero(flags_st & ST_BLURRED))
     if n_blur >= max(2, int(0.05 * n)):
