@@ -269,9 +269,10 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
         tan[-1] = end_tangent
     coef = np.empty((m - 1, 4, 2))
     coef[:, 0] = p[:-1]
-    coef[:, 1] = tan[:-1] * h[:, None]
+    hc = h[:, None]
+    np.multiply(tan[:-1], hc, out=coef[:, 1])
     coef[:, 2] = p[1:]
-    coef[:, 3] = tan[1:] * h[:, None]
+    np.multiply(tan[1:], hc, out=coef[:, 3])
     # Arc length of each segment: 3-point Gauss-Legendre quadrature of |dp/dt| over t in
     # [0, 1]; (2 (m-1), 4) @ (4, 3) -> dp/dt at the nodes (m-1, 2, 3).
     d = (coef.transpose(0, 2, 1).reshape(-1, 4) @ _GL_DBASIS).reshape(m - 1, 2, _GL_X.size)
@@ -458,10 +459,12 @@ class _ProfileLayout:
     k n + i.
 
     t: (K,) float64 offsets along the normal, px; t32: the same, float32; t_ends: (2, 1, 1)
-    the first and last offsets; along: (nl,) the lines' offsets along the tangent, px; centre_at: (n, C) flat index of the candidate
-    centres of each station (k = reach - search .. reach + search); window: (W,) the edge
-    window's sample offsets; station2: (2n,) the station of each edge row (falling edges,
-    then rising edges); neighbours: (3, 1) flat offsets of the samples before, at and after
+    the first and last offsets; along: (nl,) the lines' offsets along the tangent, px;
+    centre_at: (C, n) flat index of the candidate centres of each station (k = reach -
+    search .. reach + search); score_rows: (n,) the flat index of each station's first
+    candidate in an (n, C) array; window: (W, 1) the edge window's sample offsets;
+    station2: (2n,) the station of each edge (falling edges, then rising edges); edge_rows:
+    (2n,) 0 .. 2n - 1; neighbours: (3, 1) flat offsets of the samples before, at and after
     an extremum.
     """
 
@@ -470,6 +473,7 @@ class _ProfileLayout:
     t_ends: np.ndarray
     along: np.ndarray
     centre_at: np.ndarray
+    score_rows: np.ndarray
     window: np.ndarray
     station2: np.ndarray
     edge_rows: np.ndarray
@@ -485,8 +489,9 @@ def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: in
     layout = _ProfileLayout(
         t=t, t32=t.astype(np.float32), t_ends=t[[0, -1], None, None],
         along=(np.arange(lines) - 0.5 * (lines - 1)) * line_spacing_px,
-        centre_at=centre_k[None, :] * n + stations[:, None],
-        window=np.arange(-edge_window, edge_window + 1),
+        centre_at=centre_k[:, None] * n + stations,
+        score_rows=stations * centre_k.size,
+        window=np.arange(-edge_window, edge_window + 1)[:, None],
         station2=np.concatenate([stations, stations]),
         edge_rows=np.arange(2 * n),
         neighbours=np.array([[-n], [0], [n]]))
@@ -525,7 +530,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     k_len = t.size
     if not (np.isfinite(centres_px).all() and np.isfinite(normals_px).all()):
         return _out_of_frame(n)
-    tang = np.stack([normals_px[:, 1], -normals_px[:, 0]], axis=1)
+    tang = normals_px[:, ::-1] * np.array([1.0, -1.0])  # (n_y, -n_x)
     # Centre of each sample line (nl, n, 2); sample k of a line is base + t[k] * normal.
     base = centres_px[None] + lay.along[:, None, None] * tang[None]
     # The corners of every station's patch (the outer lines' end samples) (2, 2, n, 2): the
@@ -604,9 +609,9 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         deriv[1:-1] = np.float32(0.5) * (prof[2:] - prof[:-2])  # D at t[k]
     flat = deriv.ravel()  # gathers below index it at k n + station
     # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
-    h_flat = (h_int * n)[:, None]
-    score = flat[lay.centre_at + h_flat] - flat[lay.centre_at - h_flat]  # (n, C)
-    stations = lay.station2[:n]
+    # (index arithmetic on (C, n), whole rows; the gathers into (n, C) for the searches)
+    h_flat = h_int * n
+    score = flat[(lay.centre_at + h_flat).T] - flat[(lay.centre_at - h_flat).T]  # (n, C)
     # each station's best centre for either polarity (argmax / argmin point at the first
     # NaN of a row that holds one, and at an infinity: the value there tells a row with
     # non-finite samples, NaN / inf pixels of a float frame)
@@ -619,8 +624,8 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     else:
         # each station's best score of either sign, summed; a station whose profile holds
         # non-finite samples does not vote
-        top = score[stations, best_dark_k]
-        bottom = score[stations, best_bright_k]
+        top = score.ravel()[lay.score_rows + best_dark_k]
+        bottom = score.ravel()[lay.score_rows + best_bright_k]
         finite = np.isfinite(top) & np.isfinite(bottom)
         best_dark = np.maximum(np.where(finite, top, 0.0), 0.0).sum()
         best_bright = np.maximum(np.where(finite, -bottom, 0.0), 0.0).sum()
@@ -636,10 +641,16 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     sign = np.empty(2 * n, dtype=np.float32)
     sign[:n] = -pol
     sign[n:] = pol
-    idx = np.minimum(np.maximum(centre[:, None] + lay.window, 3), k_len - 4)  # (2n, W) sample index
-    vals = flat[idx * n + lay.station2[:, None]]
-    vals *= sign[:, None]
-    m = idx[lay.edge_rows, vals.argmax(axis=1)]
+    # (W, 2n) sample index, with the filter's reach inside the profile: c_k is within
+    # reach -+ search and h <= max(h), so 6 <= idx <= K - 7 (reach's margin of 6)
+    idx = lay.window + centre
+    vals = flat[(idx * n + lay.station2).T]  # (2n, W)
+    # the first extremum of the signed derivative: D's first minimum where the sign is -1
+    if pol > 0:
+        best_w = np.concatenate([vals[:n].argmin(axis=1), vals[n:].argmax(axis=1)])
+    else:
+        best_w = np.concatenate([vals[:n].argmax(axis=1), vals[n:].argmin(axis=1)])
+    m = idx.ravel()[best_w * (2 * n) + lay.edge_rows]
     at = m * n + lay.station2
     # the signed derivative at the extremum and its two neighbours (3, 2n), float64
     g = (flat[at + lay.neighbours] * sign).astype(np.float64)
@@ -741,9 +752,9 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     # sharply bent, a stray match): the curve must progress from clamp to clamp.
     knots = np.concatenate([left[None], pts, right[None]])
     keep = np.ones(knots.shape[0], dtype=bool)
+    kk = np.arange(knots.shape[0])  # the kept knots kn = knots[kk]
+    kn = knots
     for _ in range(4):
-        kk = np.flatnonzero(keep)
-        kn = knots[kk]
         chord = kn[1:] - kn[:-1]
         length = np.sqrt(_dot_rows(chord, chord))
         ref = unit_tangents(kn)
@@ -755,10 +766,12 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
         drop = np.where(drop == knots.shape[0] - 1, kk[:-1][bad], drop)
         keep[drop] = False
         keep[0] = keep[-1] = True
-    dropped = idx[~keep[1:-1]]
-    flags[dropped] |= ST_OUTLIER
-    knots = knots[keep]
-    idx = idx[keep[1:-1]]
+        kk = np.flatnonzero(keep)
+        kn = knots[kk]
+    if not keep.all():
+        flags[idx[~keep[1:-1]]] |= ST_OUTLIER
+        idx = idx[keep[1:-1]]
+    knots = kn
     if idx.size < 2:
         return None
     tangent = np.array([1.0, 0.0]) if cfg.clamp_tangent else None
