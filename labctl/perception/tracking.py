@@ -210,11 +210,12 @@ class HermiteCurve:
     def _segments(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(segment index (j,) int, parameter t in [0, 1] (j,)) of arc lengths (j,) from
         the first knot (clipped to [0, length])."""
-        lengths = np.clip(np.asarray(lengths, dtype=np.float64), 0.0, self.length)
-        k = np.clip(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0, self.h.size - 1)
+        # (np.minimum / np.maximum: np.clip's Python wrapper costs more than the clipping)
+        lengths = np.minimum(np.maximum(lengths, 0.0), self.length)
+        k = np.minimum(np.maximum(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0), self.h.size - 1)
         # Arc length is linear in the segment's parameter to O(h^2 kappa^2) (chord-length
         # parameter, Bessel tangents): 1e-6 of a segment for the arch.
-        tau = np.clip((lengths - self.cum_len[k]) / np.maximum(self.seg_len[k], 1e-300), 0.0, 1.0)
+        tau = np.minimum(np.maximum((lengths - self.cum_len[k]) / np.maximum(self.seg_len[k], 1e-300), 0.0), 1.0)
         return k, tau
 
     def points_at(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -246,9 +247,9 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
     p = np.asarray(knots, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
         raise ValueError(f"hermite_curve: knots must be (m >= 2, 2), got {p.shape}")
-    chord = np.diff(p, axis=0)
+    chord = p[1:] - p[:-1]
     h = np.sqrt(_dot_rows(chord, chord))
-    if not np.all(h > 0):
+    if not (h > 0).all():
         raise ValueError("hermite_curve: consecutive knots coincide")
     delta = chord / h[:, None]
     m = p.shape[0]
@@ -268,14 +269,18 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
         tan[-1] = end_tangent
     coef = np.empty((m - 1, 4, 2))
     coef[:, 0] = p[:-1]
-    coef[:, 1] = tan[:-1] * h[:, None]
+    hc = h[:, None]
+    np.multiply(tan[:-1], hc, out=coef[:, 1])
     coef[:, 2] = p[1:]
-    coef[:, 3] = tan[1:] * h[:, None]
+    np.multiply(tan[1:], hc, out=coef[:, 3])
     # Arc length of each segment: 3-point Gauss-Legendre quadrature of |dp/dt| over t in
     # [0, 1]; (2 (m-1), 4) @ (4, 3) -> dp/dt at the nodes (m-1, 2, 3).
     d = (coef.transpose(0, 2, 1).reshape(-1, 4) @ _GL_DBASIS).reshape(m - 1, 2, _GL_X.size)
     seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) @ _GL_W
-    return HermiteCurve(p, h, tan, seg, np.concatenate([[0.0], np.cumsum(seg)]), coef)
+    cum = np.empty(m)
+    cum[0] = 0.0
+    np.cumsum(seg, out=cum[1:])
+    return HermiteCurve(p, h, tan, seg, cum, coef)
 
 
 # --------------------------------------------------------------------------------------
@@ -369,17 +374,18 @@ def _gauss_peak(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     -1, 0, +1 (each (m,), in sample units and the samples' units).
 
     Three-point Gaussian fit (exact for a sampled Gaussian): the logarithms lie on a
-    parabola. NaN offset, sigma and peak where the samples are not a positive peak.
+    parabola. NaN offset, sigma and peak where the samples are not a positive peak. Where
+    they are not, the logarithms and the exponent may be infinite or NaN: call it under
+    ``np.errstate(divide="ignore", invalid="ignore", over="ignore")``.
     """
-    # where the samples are not a positive peak the logarithms and the exponent may be
-    # infinite or NaN: those entries are set to NaN below
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        lm, l0, lp = np.log(g)
-        denom = lm - 2.0 * l0 + lp
-        delta = 0.5 * (lm - lp) / denom
-        sigma2 = -1.0 / denom
-        peak = g[1] * np.exp(0.5 * delta * delta / sigma2)
-        bad = ~((g.min(axis=0) > 0) & (denom < 0) & (np.abs(delta) <= 0.5))
+    lm, l0, lp = np.log(g)
+    denom = lm - 2.0 * l0 + lp
+    delta = 0.5 * (lm - lp) / denom
+    sigma2 = -1.0 / denom
+    peak = g[1] * np.exp(0.5 * delta * delta / sigma2)
+    # A sample <= 0 (or NaN) makes its logarithm -inf (or NaN): then denom is NaN or +inf
+    # (not < 0), or denom is -inf and delta NaN; so these two tests also require g > 0.
+    bad = ~((denom < 0) & (np.abs(delta) <= 0.5))
     delta[bad] = np.nan
     sigma2[bad] = np.nan
     peak[bad] = np.nan
@@ -446,6 +452,66 @@ def _median(x: np.ndarray) -> float:
     return float(0.5 * (part[k - 1] + part[k]))
 
 
+@dataclass(frozen=True)
+class _ProfileLayout:
+    """Index arrays of the profile samples that depend only on the sizes (made once per set
+    of sizes, read-only). Samples are stored (K, n): sample k of station i at flat index
+    k n + i.
+
+    t: (K,) float64 offsets along the normal, px; t32: the same, float32; t_ends: (2, 1, 1)
+    the first and last offsets; along: (nl,) the lines' offsets along the tangent, px;
+    centre_at: (C, n) flat index of the candidate centres of each station (k = reach -
+    search .. reach + search); score_rows: (n,) the flat index of each station's first
+    candidate in an (n, C) array; window: (W, 1) the edge window's sample offsets;
+    station2: (2n,) the station of each edge (falling edges, then rising edges); edge_rows:
+    (2n,) 0 .. 2n - 1; neighbours: (3, 1) flat offsets of the samples before, at and after
+    an extremum.
+    """
+
+    t: np.ndarray
+    t32: np.ndarray
+    t_ends: np.ndarray
+    along: np.ndarray
+    centre_at: np.ndarray
+    score_rows: np.ndarray
+    window: np.ndarray
+    station2: np.ndarray
+    edge_rows: np.ndarray
+    neighbours: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: int,
+                    line_spacing_px: float) -> _ProfileLayout:
+    t = np.arange(-reach, reach + 1, dtype=np.float64)
+    stations = np.arange(n)
+    centre_k = reach + np.arange(-search, search + 1)
+    layout = _ProfileLayout(
+        t=t, t32=t.astype(np.float32), t_ends=t[[0, -1], None, None],
+        along=(np.arange(lines) - 0.5 * (lines - 1)) * line_spacing_px,
+        centre_at=centre_k[:, None] * n + stations,
+        score_rows=stations * centre_k.size,
+        window=np.arange(-edge_window, edge_window + 1)[:, None],
+        station2=np.concatenate([stations, stations]),
+        edge_rows=np.arange(2 * n),
+        neighbours=np.array([[-n], [0], [n]]))
+    for a in vars(layout).values():
+        a.setflags(write=False)
+    return layout
+
+
+def _set_bit(flags: np.ndarray, bit: int, where: np.ndarray) -> None:
+    """flags (uint16) |= bit where ``where`` (bool), in place."""
+    flags |= where * np.uint16(bit)
+
+
+def _out_of_frame(n: int) -> _Profiles:
+    """The profiles of n stations none of which is in the frame."""
+    nan = np.full(n, np.nan)
+    return _Profiles(nan, nan.copy(), np.full(n, ST_OUT_OF_FRAME, dtype=np.uint16), nan.copy(), nan.copy(),
+                     math.nan, 0)
+
+
 def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.ndarray, half_w: np.ndarray,
                       search_px: float, cfg: TrackingConfig, polarity_hint: int,
                       noise: float | None = None) -> _Profiles:
@@ -458,90 +524,94 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     h_int = np.maximum(1, np.rint(half_w).astype(np.int64))
     search = max(1, int(math.ceil(search_px)))
     reach = search + int(h_int.max()) + ew + 6
-    t = np.arange(-reach, reach + 1, dtype=np.float64)
-    k_len = t.size
     nl = cfg.lines_per_profile
-    along = (np.arange(nl) - 0.5 * (nl - 1)) * cfg.line_spacing_px
-    tang = np.stack([normals_px[:, 1], -normals_px[:, 0]], axis=1)
-    status = np.zeros(n, dtype=np.uint16)
-    nan = np.full(n, np.nan)
-    if not np.isfinite(centres_px).all() or not np.isfinite(normals_px).all():
-        status[:] = ST_OUT_OF_FRAME
-        return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    # Start of each sample line (n, nl, 2); sample k of a line is start + t[k] * normal.
-    base = centres_px[:, None, :] + along[None, :, None] * tang[:, None, :]
-    # Inside the image: the frame is convex, so the outer two lines decide for all lines;
-    # along each line the inside part is the interval of t where both coordinates are in.
-    t_in = _inside_interval(base[:, [0, -1], :], normals_px, width, height)  # (n, 2): lo, hi
-    # Remap from a float32 copy of the region the samples cover only (the bounding box of
-    # the corner samples of every station's patch: one conversion of the box costs less
-    # than converting only the parts of it near the strip, block by block).
-    ends = t[[0, -1]][None, None, :]
-    corners_x = base[:, [0, -1], 0, None] + ends * normals_px[:, None, None, 0]
-    corners_y = base[:, [0, -1], 1, None] + ends * normals_px[:, None, None, 1]
-    c0 = max(0, int(math.floor(corners_x.min())) - 1)
-    c1 = min(width, int(math.ceil(corners_x.max())) + 2)
-    r0 = max(0, int(math.floor(corners_y.min())) - 1)
-    r1 = min(height, int(math.ceil(corners_y.max())) + 2)
+    lay = _profile_layout(n, reach, search, ew, nl, float(cfg.line_spacing_px))
+    t = lay.t
+    k_len = t.size
+    if not (np.isfinite(centres_px).all() and np.isfinite(normals_px).all()):
+        return _out_of_frame(n)
+    tang = normals_px[:, ::-1] * np.array([1.0, -1.0])  # (n_y, -n_x)
+    # Centre of each sample line (nl, n, 2); sample k of a line is base + t[k] * normal.
+    base = centres_px[None] + lay.along[:, None, None] * tang[None]
+    # The corners of every station's patch (the outer lines' end samples) (2, 2, n, 2): the
+    # patch is convex, so they decide whether it lies in the image, and their bounding box
+    # is the region the samples cover.
+    corners = base[::max(1, nl - 1), None] + lay.t_ends * normals_px
+    # (a whole-array reduction of each coordinate: one along the short last axis costs more)
+    lo_xy = (corners[..., 0].min(), corners[..., 1].min())
+    hi_xy = (corners[..., 0].max(), corners[..., 1].max())
+    # Inside the image along each line: the interval of t where both coordinates are in; the
+    # outer two lines decide for all lines. When every corner is in the image every sample is.
+    all_inside = bool(lo_xy[0] >= 0.0 and lo_xy[1] >= 0.0 and hi_xy[0] <= width - 1.0 and hi_xy[1] <= height - 1.0)
+    t_in = None if all_inside else _inside_interval(base[[0, -1]].transpose(1, 0, 2), normals_px, width, height)
+    # Remap from a float32 copy of that box only (one conversion of the box costs less than
+    # converting only the parts of it near the strip, block by block).
+    c0 = max(0, int(math.floor(lo_xy[0])) - 1)
+    c1 = min(width, int(math.ceil(hi_xy[0])) + 2)
+    r0 = max(0, int(math.floor(lo_xy[1])) - 1)
+    r1 = min(height, int(math.ceil(hi_xy[1])) + 2)
     if c1 <= c0 or r1 <= r0:
-        status[:] = ST_OUT_OF_FRAME
-        return _Profiles(nan, nan.copy(), status, nan.copy(), nan.copy(), math.nan, 0)
-    roi = img[r0:r1, c0:c1].astype(np.float32)
-    mx, my = _sample_maps(base, normals_px, t, c0, r0)
-    samples = cv2.remap(roi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(nl, n, k_len)
+        return _out_of_frame(n)
+    # (OpenCV's conversion: vectorised, where numpy's cast from uint8 is not)
+    roi = cv2.add(img[r0:r1, c0:c1], 0.0, dtype=cv2.CV_32F)
+    # The remap's (x, y) map (nl, K, n, 2), float32: each line's start (float64, relative to
+    # the box, cast) plus the offsets t[k] * normal (float32).
+    start = (base - np.array([c0, r0], dtype=np.float64)).astype(np.float32)
+    steps = np.multiply.outer(lay.t32, normals_px.astype(np.float32))  # (K, n, 2)
+    xy = np.add(start[:, None], steps[None])
+    samples = cv2.remap(roi, xy.reshape(nl * k_len, n, 2), None, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE).reshape(nl, k_len, n)
     # float32 is exact enough for image levels (24-bit mantissa) and halves the traffic;
-    # the lines summed in order (as a sum over the lines' axis adds them)
-    prof = samples[0].copy()
-    for line in samples[1:]:
-        prof += line
+    # the lines summed in order (a sum over a leading axis adds them one by one)
+    prof = samples.sum(axis=0)
     prof *= np.float32(1.0 / nl)
     # Noise of one averaged profile sample, from the spread between the outer lines (they
     # see the same band; every 4th station is enough) or, with one line, from second
     # differences.
     sub = slice(None, None, 4)
     if noise is None:
-        inside = (t[None, :] >= t_in[sub, 0:1]) & (t[None, :] <= t_in[sub, 1:2])  # (n / 4, K)
+        # (K, n / 4): the samples inside the image
+        inside = None if t_in is None else (t[:, None] >= t_in[sub, 0]) & (t[:, None] <= t_in[sub, 1])
         if nl >= 2:
             # The outer lines see the same band: their difference is noise, except at the few
             # samples on edges (robust: the 68th percentile of |difference| is sqrt(2) sigma).
-            diff = np.abs(samples[0, sub, :] - samples[-1, sub, :])[inside]
+            diff = np.abs(samples[0, :, sub] - samples[-1, :, sub])
+            diff = diff.ravel() if inside is None else diff[inside]
             if diff.size:
                 k = int(0.6827 * (diff.size - 1))
                 noise = float(np.partition(diff, k)[k]) / math.sqrt(2.0) / math.sqrt(nl)
             else:
                 noise = math.nan
         else:
-            d2 = prof[sub, 2:] - 2.0 * prof[sub, 1:-1] + prof[sub, :-2]
-            noise = _robust_sigma(d2[inside[:, 1:-1]]) / math.sqrt(6.0)
+            d2 = prof[2:, sub] - 2.0 * prof[1:-1, sub] + prof[:-2, sub]
+            noise = _robust_sigma(d2.ravel() if inside is None else d2[inside[1:-1]]) / math.sqrt(6.0)
     noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
     deriv = np.empty_like(prof)
-    deriv[:, :3] = deriv[:, -3:] = 0.0  # beyond the filter's reach (never read by the searches)
+    deriv[:3] = deriv[-3:] = 0.0  # beyond the filter's reach (never read by the searches)
     if cfg.smooth_profiles:
         # A smoothing derivative: the antisymmetric 6-tap filter
         # D[k] = ((p[k+3] - p[k-3]) + 3 (p[k+2] - p[k-2]) + 2 (p[k+1] - p[k-1])) / 32
         # (~1 px of smoothing; on a linear ramp it gives 22/32 of the slope, and the edge
         # SNR threshold is set with that gain). A near-matched filter for a ~1 px blurred
         # edge: it halves the noise of D and keeps the edge's derivative near-Gaussian for
-        # the three-point fit. Computed in place:
-        core = deriv[:, 3:-3]
+        # the three-point fit. Computed in place, on whole rows of samples:
+        core = deriv[3:-3]
         tmp = np.empty_like(core)
-        np.subtract(prof[:, 6:], prof[:, :-6], out=core)
-        np.subtract(prof[:, 5:-1], prof[:, 1:-5], out=tmp)
+        np.subtract(prof[6:], prof[:-6], out=core)
+        np.subtract(prof[5:-1], prof[1:-5], out=tmp)
         tmp *= np.float32(3.0)
         core += tmp
-        np.subtract(prof[:, 4:-2], prof[:, 2:-4], out=tmp)
+        np.subtract(prof[4:-2], prof[2:-4], out=tmp)
         tmp *= np.float32(2.0)
         core += tmp
         core *= np.float32(1.0 / 32.0)
     else:
-        deriv[:, 1:-1] = np.float32(0.5) * (prof[:, 2:] - prof[:, :-2])  # D at t[k]
-    flat = deriv.ravel()  # gathers below index it at row * k_len + column
-    row0 = (np.arange(n) * k_len)[:, None]
+        deriv[1:-1] = np.float32(0.5) * (prof[2:] - prof[:-2])  # D at t[k]
+    flat = deriv.ravel()  # gathers below index it at k n + station
     # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
-    centre_k = reach + np.arange(-search, search + 1)
-    at_centre = row0 + centre_k[None, :]
-    score = flat[at_centre + h_int[:, None]] - flat[at_centre - h_int[:, None]]
-    stations = np.arange(n)
+    # (index arithmetic on (C, n), whole rows; the gathers into (n, C) for the searches)
+    h_flat = h_int * n
+    score = flat[(lay.centre_at + h_flat).T] - flat[(lay.centre_at - h_flat).T]  # (n, C)
     # each station's best centre for either polarity (argmax / argmin point at the first
     # NaN of a row that holds one, and at an infinity: the value there tells a row with
     # non-finite samples, NaN / inf pixels of a float frame)
@@ -554,62 +624,67 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     else:
         # each station's best score of either sign, summed; a station whose profile holds
         # non-finite samples does not vote
-        top = score[stations, best_dark_k]
-        bottom = score[stations, best_bright_k]
+        top = score.ravel()[lay.score_rows + best_dark_k]
+        bottom = score.ravel()[lay.score_rows + best_bright_k]
         finite = np.isfinite(top) & np.isfinite(bottom)
         best_dark = np.maximum(np.where(finite, top, 0.0), 0.0).sum()
         best_bright = np.maximum(np.where(finite, -bottom, 0.0), 0.0).sum()
         pol = 1 if best_dark >= best_bright else -1
         if polarity_hint and best_dark == best_bright:
             pol = polarity_hint
-    if pol < 0:
-        score = -score
     best = best_dark_k if pol > 0 else best_bright_k  # the first maximum of -score is the first minimum
     at_limit = (best == 0) | (best == score.shape[1] - 1)
-    c_k = centre_k[best]
+    c_k = reach - search + best
     # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
     # edges at once: rows 0 .. n-1 the falling (-pol) edge at c - h, n .. 2n-1 the other.
-    win = np.arange(-ew, ew + 1)
     centre = np.concatenate([c_k - h_int, c_k + h_int])
     sign = np.empty(2 * n, dtype=np.float32)
     sign[:n] = -pol
     sign[n:] = pol
-    rows2 = np.concatenate([row0[:, 0], row0[:, 0]])
-    idx = np.minimum(np.maximum(centre[:, None] + win[None, :], 3), k_len - 4)
-    vals = flat[rows2[:, None] + idx]
-    vals *= sign[:, None]
-    m = idx[np.arange(2 * n), vals.argmax(axis=1)]
-    at = rows2 + m
+    # (W, 2n) sample index, with the filter's reach inside the profile: c_k is within
+    # reach -+ search and h <= max(h), so 6 <= idx <= K - 7 (reach's margin of 6)
+    idx = lay.window + centre
+    vals = flat[(idx * n + lay.station2).T]  # (2n, W)
+    # the first extremum of the signed derivative: D's first minimum where the sign is -1
+    if pol > 0:
+        best_w = np.concatenate([vals[:n].argmin(axis=1), vals[n:].argmax(axis=1)])
+    else:
+        best_w = np.concatenate([vals[:n].argmax(axis=1), vals[n:].argmin(axis=1)])
+    m = idx.ravel()[best_w * (2 * n) + lay.edge_rows]
+    at = m * n + lay.station2
     # the signed derivative at the extremum and its two neighbours (3, 2n), float64
-    g = (flat[at[None, :] + np.array([[-1], [0], [1]])] * sign).astype(np.float64)
-    delta, sigma, peak = _gauss_peak(g)
+    g = (flat[at + lay.neighbours] * sign).astype(np.float64)
+    # (non-finite or non-positive samples give NaN or infinite intermediates: set to NaN or
+    # failing the tests below)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        delta, sigma, peak = _gauss_peak(g)
+        ha, hb = (peak * math.sqrt(2.0 * math.pi) * sigma).reshape(2, n)  # each edge's step height
+        snr = np.minimum(ha, hb) / noise
+        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
     pos = t[m] + delta
-    step = peak * math.sqrt(2.0 * math.pi) * sigma
     spread2 = sigma * math.sqrt(2.0 * math.pi)
     pa, pb = pos[:n], pos[n:]
-    ha, hb = step[:n], step[n:]
     ma, mb = m[:n], m[n:]
     offset = 0.5 * (pa + pb)
     width_m = pb - pa
     spread = np.maximum(spread2[:n], spread2[n:])
     # 3. Tests. Out of frame: a sample the edges used (from 3 before the first edge's peak to
     # 3 after the second's) or the centre lies outside the image's interval of t.
-    t_lo = t[ma - 3]
-    t_hi = t[mb + 3]
-    used_out = (ma - 3 <= mb + 3) & ((t_lo < t_in[:, 0]) | (t_hi > t_in[:, 1]))
-    out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        snr = np.minimum(ha, hb) / noise
-        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
-    status[out] |= ST_OUT_OF_FRAME
+    if t_in is None:
+        out = np.zeros(n, dtype=bool)
+    else:
+        used_out = (ma - 3 <= mb + 3) & ((t[ma - 3] < t_in[:, 0]) | (t[mb + 3] > t_in[:, 1]))
+        out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
     no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
-    status[no_edges & ~out] |= ST_NO_EDGES
     ok = ~out & ~no_edges
     exp_w = 2.0 * half_w
-    status[ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)] |= ST_WIDTH
-    status[ok & ~(asym <= cfg.max_edge_asymmetry)] |= ST_ASYMMETRIC
-    status[ok & ~(spread <= cfg.max_edge_spread_px)] |= ST_BLURRED
-    status[ok & at_limit] |= ST_SEARCH_LIMIT
+    status = np.zeros(n, dtype=np.uint16)
+    for bit, failed in ((ST_OUT_OF_FRAME, out), (ST_NO_EDGES, no_edges & ~out),
+                        (ST_WIDTH, ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)),
+                        (ST_ASYMMETRIC, ok & ~(asym <= cfg.max_edge_asymmetry)),
+                        (ST_BLURRED, ok & ~(spread <= cfg.max_edge_spread_px)),
+                        (ST_SEARCH_LIMIT, ok & at_limit)):
+        _set_bit(status, bit, failed)
     return _Profiles(offset, width_m, status, snr, spread, noise, pol)
 
 
@@ -632,13 +707,14 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     a, b, c, e = pad[0:-4], pad[1:-3], pad[3:-1], pad[4:]
     low = np.maximum(np.minimum(a, b), np.minimum(c, e))  # the larger of the two minima
     high = np.minimum(np.maximum(a, b), np.maximum(c, e))  # the smaller of the two maxima
-    resid = d - 0.5 * (np.minimum(low, high) + np.maximum(low, high))
+    resid = d - 0.5 * (low + high)
     sig = _robust_sigma(resid)
-    bad = (np.abs(resid) > cfg.outlier_px) & (np.abs(resid) > cfg.outlier_mad * max(sig, 1e-9))
+    dev = np.abs(resid)
+    bad = (dev > cfg.outlier_px) & (dev > cfg.outlier_mad * max(sig, 1e-9))
     status = status.copy()
     status[good[bad]] |= ST_OUTLIER
     kept = resid[~bad]
-    rms = math.sqrt(float((kept * kept).mean())) if kept.size else math.nan
+    rms = math.sqrt(float((kept * kept).sum() / kept.size)) if kept.size else math.nan
     return status, rms
 
 
@@ -676,10 +752,10 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     # sharply bent, a stray match): the curve must progress from clamp to clamp.
     knots = np.concatenate([left[None], pts, right[None]])
     keep = np.ones(knots.shape[0], dtype=bool)
+    kk = np.arange(knots.shape[0])  # the kept knots kn = knots[kk]
+    kn = knots
     for _ in range(4):
-        kk = np.flatnonzero(keep)
-        kn = knots[kk]
-        chord = np.diff(kn, axis=0)
+        chord = kn[1:] - kn[:-1]
         length = np.sqrt(_dot_rows(chord, chord))
         ref = unit_tangents(kn)
         progress = _dot_rows(chord, 0.5 * (ref[:-1] + ref[1:]))
@@ -690,10 +766,12 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
         drop = np.where(drop == knots.shape[0] - 1, kk[:-1][bad], drop)
         keep[drop] = False
         keep[0] = keep[-1] = True
-    dropped = idx[~keep[1:-1]]
-    flags[dropped] |= ST_OUTLIER
-    knots = knots[keep]
-    idx = idx[keep[1:-1]]
+        kk = np.flatnonzero(keep)
+        kn = knots[kk]
+    if not keep.all():
+        flags[idx[~keep[1:-1]]] |= ST_OUTLIER
+        idx = idx[keep[1:-1]]
+    knots = kn
     if idx.size < 2:
         return None
     tangent = np.array([1.0, 0.0]) if cfg.clamp_tangent else None
@@ -709,15 +787,15 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     # clamp straight); any other is unseen, and arc length cannot be counted across it.
     gap_len = cfg.max_gap_L * L + 2.0 * cfg.clamp_margin_mm
     long_seg = curve.seg_len > gap_len
-    bridged = np.zeros_like(long_seg)
+    unseen = long_seg.copy()
     if cfg.clamp_tangent:
         for e in (0, -1):
-            bridged[e] = long_seg[e] and curve.seg_len[e] <= cfg.clamp_bridge_L * L
-    unseen = long_seg & ~bridged
+            if long_seg[e] and curve.seg_len[e] <= cfg.clamp_bridge_L * L:
+                unseen[e] = False  # bridged
+    from_side = None  # every station counted from the clamps' ends of the curve
     if not unseen.any():
         labelling = "normalised"
         target = (s + 0.5) * total
-        from_side = np.ones(n, dtype=bool)
     else:
         # Count arc length from each clamp up to the first unseen part: nominal length.
         first = int(np.flatnonzero(unseen)[0])
@@ -745,18 +823,18 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     is_measured[idx] = True
     # single unmeasured station between two measured ones
     lone = ~is_measured & np.concatenate([[False], is_measured[:-2] & is_measured[2:], [False]])
-    flags[lone] |= ST_INTERPOLATED
+    _set_bit(flags, ST_INTERPOLATED, lone)
     valid |= lone
     near_clamp = (s - s[0] <= cfg.clamp_margin_mm / L + 1e-12) | (s[-1] - s <= cfg.clamp_margin_mm / L + 1e-12)
-    flags[near_clamp] |= ST_CLAMP
+    _set_bit(flags, ST_CLAMP, near_clamp)
     valid |= near_clamp
-    in_gap = (long_seg[seg] & ~near_clamp) | ~from_side
-    flags[in_gap] |= ST_GAP
-    valid &= ~in_gap
+    in_gap = long_seg[seg] & ~near_clamp
+    if from_side is not None:
+        in_gap |= ~from_side
     # stations beyond the measured curve's end (clipped targets) are extrapolated
-    beyond = (target < 0.0) | (target > total)
-    flags[beyond] |= ST_GAP
-    valid &= ~beyond
+    in_gap |= (target < 0.0) | (target > total)
+    _set_bit(flags, ST_GAP, in_gap)
+    valid &= ~in_gap
     return _Stations(world, valid, flags, total, labelling)
 
 
@@ -945,9 +1023,10 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         measured = (status & _FAILED) == 0
         if np.count_nonzero(measured) / measured.size < cfg.min_valid_fraction:  # the mean of the bools
             return None, prof, half_w, passes, None, None
+        # (unmeasured stations keep their centres: offset 0)
         points_px = centres + np.where(measured, prof.offset, 0.0)[:, None] * normals
         try:
-            points_mm = visible.pixel_to_world(np.where(measured[:, None], points_px, centres))
+            points_mm = visible.pixel_to_world(points_px)
         except ValueError:
             return None, prof, half_w, passes, None, None
         stations = _place_stations(points_mm, measured, status, geometry, s, cfg)
@@ -1052,7 +1131,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
         flags.append("reacquired")
     if (flags_st & ST_OUT_OF_FRAME).any():
         flags.append("partly-out")
-    other_bad = ((flags_st & _FAILED) != 0) & ((flags_st & ST_OUT_OF_FRAME) == 0) & ((flags_st & ST_CLAMP) == 0)
+    other_bad = ~measured & ((flags_st & (ST_OUT_OF_FRAME | ST_CLAMP)) == 0)
     flags.extend(_run_flags(other_bad, s))
     n_blur = int(np.count_nonzero(flags_st & ST_BLURRED))
     if n_blur >= max(2, int(0.05 * n)):
