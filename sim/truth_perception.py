@@ -36,7 +36,7 @@ import numpy as np
 
 from labctl.perception import PerceptionConfig, measure_shape
 from labctl.perception.config import ThermalConfig, part
-from labctl.perception.thermal import TH_CLAMP, ThermalSample, ThermalState, _clamp_pixels
+from labctl.perception.thermal import TH_CLAMP, ThermalSample, ThermalState
 from labctl.track import Track
 
 
@@ -76,8 +76,9 @@ class TruthPerception:
         th = part(perception, "thermal", ThermalConfig)
         self._clamp_reach_px = float(th.clamp_exclusion_px + th.along_half_px)
         g = geometry
-        self._clamp_px = _clamp_pixels(calibration.thermal, tuple(g.left_clamp_mm.tolist()),
-                                       tuple(g.right_clamp_mm.tolist()))
+        # the two clamp points in the thermal camera, px (2, 2), as sample_temperature projects them
+        self._clamp_px = calibration.thermal.world_to_pixel(
+            np.array([g.left_clamp_mm, g.right_clamp_mm], dtype=np.float64))
         n = self.stations.size
         scene_s = sim_rig.world.station_s
         #: the pipeline's stations are the scene's (the default): the world's values are taken as they are
