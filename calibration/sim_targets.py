@@ -183,8 +183,10 @@ class CardVisibleRenderer:
         return out
 
     def render(self, stations_mm=None, rng: np.random.Generator | None = None, previous_mm=None,
-               projector_image: np.ndarray | None = None, exposure_fraction: float | None = None) -> np.ndarray:
-        """One frame (H, W) uint8/uint16: the expected image plus shot and read noise."""
+               projector_image: np.ndarray | None = None, exposure_fraction: float | None = None,
+               projector_key: int | None = None) -> np.ndarray:
+        """One frame (H, W) uint8/uint16: the expected image plus shot and read noise
+        (projector_key, the world's number for the image, is not needed: nothing is kept)."""
         s = self.settings
         expected = self.render_expected(projector_image)
         depth = cv2.CV_8U if s.dtype == "uint8" else cv2.CV_16U
@@ -224,6 +226,7 @@ class CardWorld:
         self.heat = _Temps(tuple(scene.heat.clamp_temp_c), np.array([amb]))
         self._t = 0.0
         self._image: np.ndarray | None = None
+        self.projector_image_serial = 0  # images set_projector_image has taken (names the one shown)
         self._level = 0.0
         self._mapper = ThermalRenderer(optics.thermal, (), ThermalSettings(), optics.projector)
         cam = optics.thermal
@@ -267,6 +270,7 @@ class CardWorld:
         if image is None:
             self._target = np.zeros_like(self._target)
             return
+        self.projector_image_serial += 1
         if self.light.full_power_w_m2 > 0:
             self._level = ProjectedImage(image, self.light).mean_irradiance_w_m2 / self.light.full_power_w_m2
         img = np.asarray(image)
@@ -323,6 +327,7 @@ class CantileverWorld:
         self._tick = 0
         self._requested = 0
         self._image: np.ndarray | None = None
+        self.projector_image_serial = 0  # images set_projector_image has taken (names the one shown)
         self._projected: ProjectedImage | None = None
         self.station_s = np.linspace(-0.5, 0.5, int(stations))
         self._truth: Truth | None = None
@@ -407,6 +412,7 @@ class CantileverWorld:
             image = None
         self._image = image
         self._projected = None if image is None else ProjectedImage(image, self.light)
+        self.projector_image_serial += int(image is not None)
         if self.backdrop is not None:
             self.backdrop.set_light(self.t_s, self._projected, self.optics.projector, self._cells_mm)
             self._shadow_t = self.t_s
