@@ -177,7 +177,12 @@ def _dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 #: nodes (4, 3)
 _GL_X = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
 _GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
-_GL_DBASIS = hermite.basis_derivative(_GL_X)
+_GL_DBASIS_T = np.ascontiguousarray(hermite.basis_derivative(_GL_X).T)  # (3, 4)
+#: the Hermite basis (h00, h10, h01, h11) in powers of t: row i holds the t^i coefficients
+_HERMITE_TO_POWER = np.array([[1.0, 0.0, 0.0, 0.0],
+                              [0.0, 1.0, 0.0, 0.0],
+                              [-3.0, -2.0, 3.0, -1.0],
+                              [2.0, 1.0, -2.0, 1.0]])
 
 
 @dataclass(frozen=True)
@@ -189,10 +194,12 @@ class HermiteCurve:
     (Bessel: the derivative of the parabola through each knot and its neighbours;
     prescribed at the ends when given); seg_len: (m-1,) arc length of each segment
     (3-point Gauss-Legendre); cum_len: (m,) arc length from the first knot; coef:
-    (m-1, 4, 2) each segment's Hermite data (p_k, h_k m_k, p_k+1, h_k m_k+1) for the basis
-    of :func:`labctl.hermite.basis` in the segment's own parameter t in [0, 1]. Exact for
-    straight lines; for smooth curves sampled every h the position error is
-    O(h^3 |kappa'|), ~1e-4 px for the arch at 8 px spacing.
+    (4, m-1, 2) each segment's cubic in its own parameter t in [0, 1], in powers of t:
+    p(t) = coef[0] + coef[1] t + coef[2] t^2 + coef[3] t^3, the Hermite cubic of
+    :mod:`labctl.hermite` on (p_k, h_k m_k, p_k+1, h_k m_k+1) (the same curve; evaluated
+    by Horner's rule, to ~1e-16 of the knots' magnitude). Exact for straight lines; for
+    smooth curves sampled every h the position error is O(h^3 |kappa'|), ~1e-4 px for the
+    arch at 8 px spacing.
     """
 
     knots: np.ndarray
@@ -212,7 +219,9 @@ class HermiteCurve:
         the first knot (clipped to [0, length])."""
         # (np.minimum / np.maximum: np.clip's Python wrapper costs more than the clipping)
         lengths = np.minimum(np.maximum(lengths, 0.0), self.length)
-        k = np.minimum(np.maximum(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0), self.h.size - 1)
+        # the inner knots' lengths at or below each: the segment (a length equal to the whole
+        # length, or NaN, falls in the last)
+        k = np.searchsorted(self.cum_len[1:-1], lengths, side="right")
         # Arc length is linear in the segment's parameter to O(h^2 kappa^2) (chord-length
         # parameter, Bessel tangents): 1e-6 of a segment for the arch.
         tau = np.minimum(np.maximum((lengths - self.cum_len[k]) / np.maximum(self.seg_len[k], 1e-300), 0.0), 1.0)
@@ -222,16 +231,27 @@ class HermiteCurve:
         """(points (j, 2), segment index (j,) int) at arc lengths (j,) from the first knot
         (clipped to [0, length])."""
         k, tau = self._segments(lengths)
-        # each point's four basis weights (4, j) on its segment's data (j, 4, 2)
-        return np.einsum("ij,jik->jk", hermite.basis(tau), self.coef[k]), k
+        return self._horner(self.coef[:, k], tau[:, None]), k
+
+    @staticmethod
+    def _horner(c: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """c[0] + c[1] t + c[2] t^2 + c[3] t^3 for coefficients c (4, j, 2), t (j, 1)."""
+        out = c[3] * t
+        out += c[2]
+        out *= t
+        out += c[1]
+        out *= t
+        out += c[0]
+        return out
 
     def at_lengths(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (j, 2), unit tangents (j, 2), segment index (j,) int) at arc lengths (j,)
         from the first knot (clipped to [0, length])."""
         k, tau = self._segments(lengths)
-        coef = self.coef[k]
-        pts = np.einsum("ij,jik->jk", hermite.basis(tau), coef)
-        d = np.einsum("ij,jik->jk", hermite.basis_derivative(tau), coef)
+        c = self.coef[:, k]
+        t = tau[:, None]
+        pts = self._horner(c, t)
+        d = self._horner(np.stack([c[1], 2.0 * c[2], 3.0 * c[3], np.zeros_like(c[3])]), t)  # dp/dt
         tan = d / np.maximum(np.sqrt(_dot_rows(d, d)), 1e-300)[:, None]
         return pts, tan, k
 
@@ -267,16 +287,19 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
         tan[0] = start_tangent
     if end_tangent is not None:
         tan[-1] = end_tangent
-    coef = np.empty((m - 1, 4, 2))
-    coef[:, 0] = p[:-1]
+    # Hermite data (p_k, h_k m_k, p_k+1, h_k m_k+1) (4, m-1, 2) -> powers of t
+    hermite_data = np.empty((4, m - 1, 2))
+    hermite_data[0] = p[:-1]
     hc = h[:, None]
-    np.multiply(tan[:-1], hc, out=coef[:, 1])
-    coef[:, 2] = p[1:]
-    np.multiply(tan[1:], hc, out=coef[:, 3])
+    np.multiply(tan[:-1], hc, out=hermite_data[1])
+    hermite_data[2] = p[1:]
+    np.multiply(tan[1:], hc, out=hermite_data[3])
+    flat = hermite_data.reshape(4, -1)
+    coef = (_HERMITE_TO_POWER @ flat).reshape(4, m - 1, 2)
     # Arc length of each segment: 3-point Gauss-Legendre quadrature of |dp/dt| over t in
-    # [0, 1]; (2 (m-1), 4) @ (4, 3) -> dp/dt at the nodes (m-1, 2, 3).
-    d = (coef.transpose(0, 2, 1).reshape(-1, 4) @ _GL_DBASIS).reshape(m - 1, 2, _GL_X.size)
-    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) @ _GL_W
+    # [0, 1]; (3, 4) @ (4, 2 (m-1)) -> dp/dt at the nodes (3, m-1, 2).
+    d = (_GL_DBASIS_T @ flat).reshape(_GL_X.size, m - 1, 2)
+    seg = _GL_W @ np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
     cum = np.empty(m)
     cum[0] = 0.0
     np.cumsum(seg, out=cum[1:])
