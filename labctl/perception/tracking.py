@@ -409,9 +409,9 @@ def _gauss_peak(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # A sample <= 0 (or NaN) makes its logarithm -inf (or NaN): then denom is NaN or +inf
     # (not < 0), or denom is -inf and delta NaN; so these two tests also require g > 0.
     bad = ~((denom < 0) & (np.abs(delta) <= 0.5))
-    delta[bad] = np.nan
-    sigma2[bad] = np.nan
-    peak[bad] = np.nan
+    if bad.any():
+        for a in (delta, sigma2, peak):
+            np.copyto(a, np.nan, where=bad)
     return delta, np.sqrt(sigma2), peak
 
 
@@ -488,7 +488,8 @@ class _ProfileLayout:
     candidate in an (n, C) array; window: (W, 1) the edge window's sample offsets;
     station2: (2n,) the station of each edge (falling edges, then rising edges); edge_rows:
     (2n,) 0 .. 2n - 1; neighbours: (3, 1) flat offsets of the samples before, at and after
-    an extremum.
+    an extremum; edge_sign: (2, 2n) float32 the sign of each edge's derivative, -1 for the
+    first n and +1 for the others (row 1), or the opposite (row 0): row (polarity > 0).
     """
 
     t: np.ndarray
@@ -501,6 +502,7 @@ class _ProfileLayout:
     station2: np.ndarray
     edge_rows: np.ndarray
     neighbours: np.ndarray
+    edge_sign: np.ndarray
 
 
 @functools.lru_cache(maxsize=16)
@@ -517,7 +519,8 @@ def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: in
         window=np.arange(-edge_window, edge_window + 1)[:, None],
         station2=np.concatenate([stations, stations]),
         edge_rows=np.arange(2 * n),
-        neighbours=np.array([[-n], [0], [n]]))
+        neighbours=np.array([[-n], [0], [n]]),
+        edge_sign=np.repeat(np.array([[1.0, -1.0], [-1.0, 1.0]], dtype=np.float32), n, axis=1))
     for a in vars(layout).values():
         a.setflags(write=False)
     return layout
@@ -649,21 +652,21 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         # non-finite samples does not vote
         top = score.ravel()[lay.score_rows + best_dark_k]
         bottom = score.ravel()[lay.score_rows + best_bright_k]
-        finite = np.isfinite(top) & np.isfinite(bottom)
-        best_dark = np.maximum(np.where(finite, top, 0.0), 0.0).sum()
-        best_bright = np.maximum(np.where(finite, -bottom, 0.0), 0.0).sum()
+        best_dark = float(np.maximum(top, 0.0).sum())
+        best_bright = -float(np.minimum(bottom, 0.0).sum())
+        if not (math.isfinite(best_dark) and math.isfinite(best_bright)):
+            finite = np.isfinite(top) & np.isfinite(bottom)
+            best_dark = np.maximum(np.where(finite, top, 0.0), 0.0).sum()
+            best_bright = np.maximum(np.where(finite, -bottom, 0.0), 0.0).sum()
         pol = 1 if best_dark >= best_bright else -1
         if polarity_hint and best_dark == best_bright:
             pol = polarity_hint
     best = best_dark_k if pol > 0 else best_bright_k  # the first maximum of -score is the first minimum
-    at_limit = (best == 0) | (best == score.shape[1] - 1)
+    at_limit = best % (score.shape[1] - 1) == 0  # the first or the last candidate
     c_k = reach - search + best
     # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
     # edges at once: rows 0 .. n-1 the falling (-pol) edge at c - h, n .. 2n-1 the other.
     centre = np.concatenate([c_k - h_int, c_k + h_int])
-    sign = np.empty(2 * n, dtype=np.float32)
-    sign[:n] = -pol
-    sign[n:] = pol
     # (W, 2n) sample index, with the filter's reach inside the profile: c_k is within
     # reach -+ search and h <= max(h), so 6 <= idx <= K - 7 (reach's margin of 6)
     idx = lay.window + centre
@@ -673,17 +676,18 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         best_w = np.concatenate([vals[:n].argmin(axis=1), vals[n:].argmax(axis=1)])
     else:
         best_w = np.concatenate([vals[:n].argmax(axis=1), vals[n:].argmin(axis=1)])
-    m = idx.ravel()[best_w * (2 * n) + lay.edge_rows]
+    m = best_w + (centre - ew)  # idx at the extremum
     at = m * n + lay.station2
     # the signed derivative at the extremum and its two neighbours (3, 2n), float64
-    g = (flat[at + lay.neighbours] * sign).astype(np.float64)
+    g = np.multiply(flat[at + lay.neighbours], lay.edge_sign[int(pol > 0)], dtype=np.float64)
     # (non-finite or non-positive samples give NaN or infinite intermediates: set to NaN or
     # failing the tests below)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         delta, sigma, peak = _gauss_peak(g)
         ha, hb = (peak * math.sqrt(2.0 * math.pi) * sigma).reshape(2, n)  # each edge's step height
-        snr = np.minimum(ha, hb) / noise
-        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
+        smaller = np.minimum(ha, hb)
+        snr = smaller / noise
+        asym = np.maximum(ha, hb) / smaller
     pos = t[m] + delta
     spread2 = sigma * math.sqrt(2.0 * math.pi)
     pa, pb = pos[:n], pos[n:]
@@ -693,21 +697,23 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     spread = np.maximum(spread2[:n], spread2[n:])
     # 3. Tests. Out of frame: a sample the edges used (from 3 before the first edge's peak to
     # 3 after the second's) or the centre lies outside the image's interval of t.
+    found = np.isfinite(offset) & (snr >= cfg.min_edge_snr)  # not ST_NO_EDGES
+    # The tests of stations with both edges found (where the edges' figures are finite),
+    # then cleared elsewhere.
+    exp_w = 2.0 * half_w
+    status = ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w) * np.uint16(ST_WIDTH)
+    _set_bit(status, ST_ASYMMETRIC, asym > cfg.max_edge_asymmetry)
+    _set_bit(status, ST_BLURRED, spread > cfg.max_edge_spread_px)
+    _set_bit(status, ST_SEARCH_LIMIT, at_limit)
     if t_in is None:
-        out = np.zeros(n, dtype=bool)
+        status *= found
+        _set_bit(status, ST_NO_EDGES, ~found)
     else:
         used_out = (ma - 3 <= mb + 3) & ((t[ma - 3] < t_in[:, 0]) | (t[mb + 3] > t_in[:, 1]))
         out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
-    no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
-    ok = ~out & ~no_edges
-    exp_w = 2.0 * half_w
-    status = np.zeros(n, dtype=np.uint16)
-    for bit, failed in ((ST_OUT_OF_FRAME, out), (ST_NO_EDGES, no_edges & ~out),
-                        (ST_WIDTH, ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)),
-                        (ST_ASYMMETRIC, ok & ~(asym <= cfg.max_edge_asymmetry)),
-                        (ST_BLURRED, ok & ~(spread <= cfg.max_edge_spread_px)),
-                        (ST_SEARCH_LIMIT, ok & at_limit)):
-        _set_bit(status, bit, failed)
+        status *= found & ~out
+        _set_bit(status, ST_NO_EDGES, ~found & ~out)
+        _set_bit(status, ST_OUT_OF_FRAME, out)
     return _Profiles(offset, width_m, status, snr, spread, noise, pol)
 
 
