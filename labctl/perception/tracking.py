@@ -173,6 +173,12 @@ def _dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
+_X_AXIS = np.array([1.0, 0.0])
+_X_AXIS.setflags(write=False)
+#: the normal (-t_y, t_x) of a tangent t is t[::-1] * _NORMAL_SIGNS
+_NORMAL_SIGNS = np.array([-1.0, 1.0])
+_NORMAL_SIGNS.setflags(write=False)
+
 #: 3-point Gauss-Legendre nodes and weights on [0, 1], and d/dt of the Hermite basis at the
 #: nodes (4, 3)
 _GL_X = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
@@ -271,6 +277,13 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
     h = np.sqrt(_dot_rows(chord, chord))
     if not (h > 0).all():
         raise ValueError("hermite_curve: consecutive knots coincide")
+    return _hermite_curve(p, chord, h, start_tangent, end_tangent)
+
+
+def _hermite_curve(p: np.ndarray, chord: np.ndarray, h: np.ndarray, start_tangent: np.ndarray | None,
+                   end_tangent: np.ndarray | None) -> HermiteCurve:
+    """:func:`hermite_curve` of float64 knots p (m >= 2, 2) with their chords
+    ``p[1:] - p[:-1]`` (m-1, 2) and chord lengths h (m-1,), all > 0."""
     delta = chord / h[:, None]
     m = p.shape[0]
     tan = np.empty_like(p)
@@ -556,7 +569,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     k_len = t.size
     if not (np.isfinite(centres_px).all() and np.isfinite(normals_px).all()):
         return _out_of_frame(n)
-    tang = normals_px[:, ::-1] * np.array([1.0, -1.0])  # (n_y, -n_x)
+    tang = normals_px[:, ::-1] * -_NORMAL_SIGNS  # (n_y, -n_x)
     # Centre of each sample line (nl, n, 2); sample k of a line is base + t[k] * normal.
     base = centres_px[None] + lay.along[:, None, None] * tang[None]
     # The corners of every station's patch (the outer lines' end samples) (2, 2, n, 2): the
@@ -720,7 +733,8 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
 def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfig) -> tuple[np.ndarray, float]:
     """Flag measured stations far from the median of their four nearest measured neighbours.
 
-    Returns (status, RMS residual of the kept stations about that local median, px).
+    Returns (status (the same array when no station is flagged), RMS residual of the kept
+    stations about that local median, px).
     """
     good = np.flatnonzero(status & _FAILED == 0)
     if good.size < 5:
@@ -737,9 +751,12 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     low = np.maximum(np.minimum(a, b), np.minimum(c, e))  # the larger of the two minima
     high = np.minimum(np.maximum(a, b), np.maximum(c, e))  # the smaller of the two maxima
     resid = d - 0.5 * (low + high)
-    sig = _robust_sigma(resid)
+    # (the measured offsets are finite: the robust sigma of all of them)
+    sig = 1.4826 * _median(np.abs(resid - _median(resid)))
     dev = np.abs(resid)
     bad = (dev > cfg.outlier_px) & (dev > cfg.outlier_mad * max(sig, 1e-9))
+    if not bad.any():
+        return status, math.sqrt(float((resid * resid).sum() / resid.size))
     status = status.copy()
     status[good[bad]] |= ST_OUTLIER
     kept = resid[~bad]
@@ -783,13 +800,17 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     keep = np.ones(knots.shape[0], dtype=bool)
     kk = np.arange(knots.shape[0])  # the kept knots kn = knots[kk]
     kn = knots
+    checked = None  # (chords, their lengths) of kn when every step of kn progresses
     for _ in range(4):
         chord = kn[1:] - kn[:-1]
         length = np.sqrt(_dot_rows(chord, chord))
         ref = unit_tangents(kn)
-        progress = _dot_rows(chord, 0.5 * (ref[:-1] + ref[1:]))
-        bad = ~(progress > 0.25 * length) | (length <= 1e-9)
+        # progress along the mean of the two knots' tangents > a quarter of the step (both
+        # sides doubled)
+        progress2 = _dot_rows(chord, ref[:-1] + ref[1:])
+        bad = ~(progress2 > 0.5 * length) | (length <= 1e-9)
         if not bad.any():
+            checked = chord, length
             break
         drop = kk[1:][bad]
         drop = np.where(drop == knots.shape[0] - 1, kk[:-1][bad], drop)
@@ -803,11 +824,14 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     knots = kn
     if idx.size < 2:
         return None
-    tangent = np.array([1.0, 0.0]) if cfg.clamp_tangent else None
-    try:
-        curve = hermite_curve(knots, tangent, tangent)
-    except ValueError:
-        return None
+    tangent = _X_AXIS if cfg.clamp_tangent else None
+    if checked is not None:
+        curve = _hermite_curve(knots, checked[0], checked[1], tangent, tangent)
+    else:
+        try:
+            curve = hermite_curve(knots, tangent, tangent)
+        except ValueError:
+            return None
     total = curve.length
     if not (0.5 * span < total < 3.0 * L):
         return None
@@ -1042,7 +1066,7 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
             centres = visible.world_to_pixel(world_mm)
         if tang is None:
             tang = unit_tangents(centres)
-        normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
+        normals = tang[:, ::-1] * _NORMAL_SIGNS
         if half_w is None:
             half_w = apparent_half_width_px(visible, world_mm, geometry.band_width_mm)
         prof = _measure_profiles(img, centres, normals, half_w, search, cfg, polarity_hint, noise)
