@@ -497,10 +497,9 @@ class _ProfileLayout:
     t: (K,) float64 offsets along the normal, px; t32: the same, float32; t_ends: (2, 1, 1)
     the first and last offsets; along: (nl,) the lines' offsets along the tangent, px;
     centre_at: (C, n) flat index of the candidate centres of each station (k = reach -
-    search .. reach + search); score_rows: (n,) the flat index of each station's first
-    candidate in an (n, C) array; window: (W, 1) the edge window's sample offsets;
-    station2: (2n,) the station of each edge (falling edges, then rising edges); edge_rows:
-    (2n,) 0 .. 2n - 1; neighbours: (3, 1) flat offsets of the samples before, at and after
+    search .. reach + search); window: (W, 1) the edge window's sample offsets;
+    station2: (2n,) the station of each edge (falling edges, then rising edges), its first
+    n the stations 0 .. n - 1; neighbours: (3, 1) flat offsets of the samples before, at and after
     an extremum; edge_sign: (2, 2n) float32 the sign of each edge's derivative, -1 for the
     first n and +1 for the others (row 1), or the opposite (row 0): row (polarity > 0).
     """
@@ -510,10 +509,8 @@ class _ProfileLayout:
     t_ends: np.ndarray
     along: np.ndarray
     centre_at: np.ndarray
-    score_rows: np.ndarray
     window: np.ndarray
     station2: np.ndarray
-    edge_rows: np.ndarray
     neighbours: np.ndarray
     edge_sign: np.ndarray
 
@@ -528,10 +525,8 @@ def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: in
         t=t, t32=t.astype(np.float32), t_ends=t[[0, -1], None, None],
         along=(np.arange(lines) - 0.5 * (lines - 1)) * line_spacing_px,
         centre_at=centre_k[:, None] * n + stations,
-        score_rows=stations * centre_k.size,
         window=np.arange(-edge_window, edge_window + 1)[:, None],
         station2=np.concatenate([stations, stations]),
-        edge_rows=np.arange(2 * n),
         neighbours=np.array([[-n], [0], [n]]),
         edge_sign=np.repeat(np.array([[1.0, -1.0], [-1.0, 1.0]], dtype=np.float32), n, axis=1))
     for a in vars(layout).values():
@@ -562,7 +557,8 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     ew = max(1, int(math.ceil(cfg.edge_window_px)))
     h_int = np.maximum(1, np.rint(half_w).astype(np.int64))
     search = max(1, int(math.ceil(search_px)))
-    reach = search + int(h_int.max()) + ew + 6
+    h_max = int(h_int.max())
+    reach = search + h_max + ew + 6
     nl = cfg.lines_per_profile
     lay = _profile_layout(n, reach, search, ew, nl, float(cfg.line_spacing_px))
     t = lay.t
@@ -647,10 +643,19 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     else:
         deriv[1:-1] = np.float32(0.5) * (prof[2:] - prof[:-2])  # D at t[k]
     flat = deriv.ravel()  # gathers below index it at k n + station
-    # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
-    # (index arithmetic on (C, n), whole rows; the gathers into (n, C) for the searches)
-    h_flat = h_int * n
-    score = flat[(lay.centre_at + h_flat).T] - flat[(lay.centre_at - h_flat).T]  # (n, C)
+    # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising),
+    # stored (C, n); the searches run along C on its transpose.
+    h0 = int(h_int[0])
+    if int(h_int.min()) == h_max == h0:
+        # one half width for every station (a band of uniform apparent width): two blocks
+        # of whole rows
+        c_lo = reach - search
+        c_hi = c_lo + lay.centre_at.shape[0]
+        score_cn = deriv[c_lo + h0:c_hi + h0] - deriv[c_lo - h0:c_hi - h0]
+    else:
+        h_flat = h_int * n
+        score_cn = flat[lay.centre_at + h_flat] - flat[lay.centre_at - h_flat]
+    score = score_cn.T  # (n, C)
     # each station's best centre for either polarity (argmax / argmin point at the first
     # NaN of a row that holds one, and at an infinity: the value there tells a row with
     # non-finite samples, NaN / inf pixels of a float frame)
@@ -663,8 +668,9 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     else:
         # each station's best score of either sign, summed; a station whose profile holds
         # non-finite samples does not vote
-        top = score.ravel()[lay.score_rows + best_dark_k]
-        bottom = score.ravel()[lay.score_rows + best_bright_k]
+        stations = lay.station2[:n]
+        top = score_cn.ravel()[best_dark_k * n + stations]
+        bottom = score_cn.ravel()[best_bright_k * n + stations]
         best_dark = float(np.maximum(top, 0.0).sum())
         best_bright = -float(np.minimum(bottom, 0.0).sum())
         if not (math.isfinite(best_dark) and math.isfinite(best_bright)):
