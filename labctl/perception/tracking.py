@@ -621,8 +621,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
             d2 = prof[2:, sub] - 2.0 * prof[1:-1, sub] + prof[:-2, sub]
             noise = _robust_sigma(d2.ravel() if inside is None else d2[inside[1:-1]]) / math.sqrt(6.0)
     noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
-    deriv = np.empty_like(prof)
-    deriv[:3] = deriv[-3:] = 0.0  # beyond the filter's reach (never read by the searches)
+    deriv = np.zeros(prof.shape, dtype=np.float32)  # 0 beyond the filter's reach (never read by the searches)
     if cfg.smooth_profiles:
         # A smoothing derivative: the antisymmetric 6-tap filter
         # D[k] = ((p[k+3] - p[k-3]) + 3 (p[k+2] - p[k-2]) + 2 (p[k+1] - p[k-1])) / 32
@@ -881,19 +880,23 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     is_measured = np.zeros(n, dtype=bool)
     is_measured[idx] = True
     # single unmeasured station between two measured ones
-    lone = ~is_measured & np.concatenate([[False], is_measured[:-2] & is_measured[2:], [False]])
+    lone = np.zeros(n, dtype=bool)
+    np.logical_and(is_measured[:-2], is_measured[2:], out=lone[1:-1])
+    lone &= ~is_measured
     _set_bit(flags, ST_INTERPOLATED, lone)
     valid |= lone
     near_clamp = (s - s[0] <= cfg.clamp_margin_mm / L + 1e-12) | (s[-1] - s <= cfg.clamp_margin_mm / L + 1e-12)
     _set_bit(flags, ST_CLAMP, near_clamp)
     valid |= near_clamp
-    in_gap = long_seg[seg] & ~near_clamp
+    # stations beyond the measured curve's end (clipped targets) are extrapolated
+    in_gap = (target < 0.0) | (target > total)
+    if long_seg.any():
+        in_gap |= long_seg[seg] & ~near_clamp
     if from_side is not None:
         in_gap |= ~from_side
-    # stations beyond the measured curve's end (clipped targets) are extrapolated
-    in_gap |= (target < 0.0) | (target > total)
-    _set_bit(flags, ST_GAP, in_gap)
-    valid &= ~in_gap
+    if in_gap.any():
+        _set_bit(flags, ST_GAP, in_gap)
+        valid &= ~in_gap
     return _Stations(world, valid, flags, total, labelling)
 
 
@@ -1188,21 +1191,24 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     flags: list[str] = []
     if mode == "reacquire":
         flags.append("reacquired")
-    if (flags_st & ST_OUT_OF_FRAME).any():
+    seen_bits = int(np.bitwise_or.reduce(flags_st))  # every bit some station has
+    if seen_bits & ST_OUT_OF_FRAME:
         flags.append("partly-out")
-    other_bad = ~measured & ((flags_st & (ST_OUT_OF_FRAME | ST_CLAMP)) == 0)
-    flags.extend(_run_flags(other_bad, s))
-    n_blur = int(np.count_nonzero(flags_st & ST_BLURRED))
+    if seen_bits & _FAILED:
+        other_bad = ~measured & ((flags_st & (ST_OUT_OF_FRAME | ST_CLAMP)) == 0)
+        flags.extend(_run_flags(other_bad, s))
+    n_blur = int(np.count_nonzero(flags_st & ST_BLURRED)) if seen_bits & ST_BLURRED else 0
     if n_blur >= max(2, int(0.05 * n)):
         flags.append("motion-blur")
-    n_out = int(np.count_nonzero(flags_st & ST_OUTLIER))
+    n_out = int(np.count_nonzero(flags_st & ST_OUTLIER)) if seen_bits & ST_OUTLIER else 0
     resid = prof.residual
     if n_out >= max(2, int(0.05 * n)) or (math.isfinite(resid) and resid > 0.5 * cfg.outlier_px):
         flags.append("poor-fit")
     if stations.labelling != "normalised":
         flags.append("nominal-length")
     fit_factor = 1.0 if not math.isfinite(resid) else min(1.0, 0.25 * cfg.outlier_px / max(resid, 1e-12))
-    quality = np.count_nonzero(measured | ((flags_st & ST_CLAMP) != 0)) / n * fit_factor  # the mean of the bools
+    n_good = np.count_nonzero(measured | ((flags_st & ST_CLAMP) != 0)) if seen_bits & _FAILED else n
+    quality = n_good / n * fit_factor  # the mean of the bools
     trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=valid,
                 width_px=_median(prof.width[measured]) if measured.any() else math.nan,
                 quality=quality, found=True, flags=tuple(flags), world_mm=_read_only(stations.world_mm),
