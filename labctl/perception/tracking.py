@@ -1083,10 +1083,12 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         prof.status = status
         prof.residual = resid
         measured = (status & _FAILED) == 0
-        if np.count_nonzero(measured) / measured.size < cfg.min_valid_fraction:  # the mean of the bools
+        n_measured = np.count_nonzero(measured)
+        if n_measured / measured.size < cfg.min_valid_fraction:  # the mean of the bools
             return None, prof, half_w, passes, None, None
+        every = n_measured == measured.size
         # (unmeasured stations keep their centres: offset 0)
-        points_px = centres + np.where(measured, prof.offset, 0.0)[:, None] * normals
+        points_px = centres + (prof.offset if every else np.where(measured, prof.offset, 0.0))[:, None] * normals
         try:
             points_mm = visible.pixel_to_world(points_px)
         except ValueError:
@@ -1103,8 +1105,11 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         world_mm = stations.world_mm
         polarity_hint = prof.polarity
         noise = prof.noise
-        if (passes >= min_passes and float(np.abs(prof.offset[measured]).max()) <= cfg.converge_px
-                and float(turn[measured].max()) <= math.sin(cfg.converge_rad)):
+        if every:
+            offset_max, turn_max = float(np.abs(prof.offset).max()), float(turn.max())
+        else:
+            offset_max, turn_max = float(np.abs(prof.offset[measured]).max()), float(turn[measured].max())
+        if passes >= min_passes and offset_max <= cfg.converge_px and turn_max <= math.sin(cfg.converge_rad):
             break
         search = min(search, cfg.edge_window_px + cfg.converge_px)
         centres, tang = new_px, new_tang  # what the next pass would compute from world_mm
