@@ -291,7 +291,10 @@ def _hermite_curve(p: np.ndarray, chord: np.ndarray, h: np.ndarray, start_tangen
         tan[:] = delta[0]
     else:
         h0, h1 = h[:-1, None], h[1:, None]
-        tan[1:-1] = (h1 * delta[:-1] + h0 * delta[1:]) / (h0 + h1)
+        inner = tan[1:-1]  # (h1 delta_k-1 + h0 delta_k) / (h0 + h1), in place
+        np.multiply(h1, delta[:-1], out=inner)
+        inner += h0 * delta[1:]
+        inner /= h0 + h1
         if start_tangent is None:
             tan[0] = ((2 * h[0] + h[1]) * delta[0] - h[0] * delta[1]) / (h[0] + h[1])
         if end_tangent is None:
