@@ -173,11 +173,22 @@ def _dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
+_X_AXIS = np.array([1.0, 0.0])
+_X_AXIS.setflags(write=False)
+#: the normal (-t_y, t_x) of a tangent t is t[::-1] * _NORMAL_SIGNS
+_NORMAL_SIGNS = np.array([-1.0, 1.0])
+_NORMAL_SIGNS.setflags(write=False)
+
 #: 3-point Gauss-Legendre nodes and weights on [0, 1], and d/dt of the Hermite basis at the
 #: nodes (4, 3)
 _GL_X = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
 _GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
-_GL_DBASIS = hermite.basis_derivative(_GL_X)
+_GL_DBASIS_T = np.ascontiguousarray(hermite.basis_derivative(_GL_X).T)  # (3, 4)
+#: the Hermite basis (h00, h10, h01, h11) in powers of t: row i holds the t^i coefficients
+_HERMITE_TO_POWER = np.array([[1.0, 0.0, 0.0, 0.0],
+                              [0.0, 1.0, 0.0, 0.0],
+                              [-3.0, -2.0, 3.0, -1.0],
+                              [2.0, 1.0, -2.0, 1.0]])
 
 
 @dataclass(frozen=True)
@@ -189,10 +200,12 @@ class HermiteCurve:
     (Bessel: the derivative of the parabola through each knot and its neighbours;
     prescribed at the ends when given); seg_len: (m-1,) arc length of each segment
     (3-point Gauss-Legendre); cum_len: (m,) arc length from the first knot; coef:
-    (m-1, 4, 2) each segment's Hermite data (p_k, h_k m_k, p_k+1, h_k m_k+1) for the basis
-    of :func:`labctl.hermite.basis` in the segment's own parameter t in [0, 1]. Exact for
-    straight lines; for smooth curves sampled every h the position error is
-    O(h^3 |kappa'|), ~1e-4 px for the arch at 8 px spacing.
+    (4, m-1, 2) each segment's cubic in its own parameter t in [0, 1], in powers of t:
+    p(t) = coef[0] + coef[1] t + coef[2] t^2 + coef[3] t^3, the Hermite cubic of
+    :mod:`labctl.hermite` on (p_k, h_k m_k, p_k+1, h_k m_k+1) (the same curve; evaluated
+    by Horner's rule, to ~1e-16 of the knots' magnitude). Exact for straight lines; for
+    smooth curves sampled every h the position error is O(h^3 |kappa'|), ~1e-4 px for the
+    arch at 8 px spacing.
     """
 
     knots: np.ndarray
@@ -212,7 +225,9 @@ class HermiteCurve:
         the first knot (clipped to [0, length])."""
         # (np.minimum / np.maximum: np.clip's Python wrapper costs more than the clipping)
         lengths = np.minimum(np.maximum(lengths, 0.0), self.length)
-        k = np.minimum(np.maximum(np.searchsorted(self.cum_len, lengths, side="right") - 1, 0), self.h.size - 1)
+        # the inner knots' lengths at or below each: the segment (a length equal to the whole
+        # length, or NaN, falls in the last)
+        k = np.searchsorted(self.cum_len[1:-1], lengths, side="right")
         # Arc length is linear in the segment's parameter to O(h^2 kappa^2) (chord-length
         # parameter, Bessel tangents): 1e-6 of a segment for the arch.
         tau = np.minimum(np.maximum((lengths - self.cum_len[k]) / np.maximum(self.seg_len[k], 1e-300), 0.0), 1.0)
@@ -222,16 +237,27 @@ class HermiteCurve:
         """(points (j, 2), segment index (j,) int) at arc lengths (j,) from the first knot
         (clipped to [0, length])."""
         k, tau = self._segments(lengths)
-        # each point's four basis weights (4, j) on its segment's data (j, 4, 2)
-        return np.einsum("ij,jik->jk", hermite.basis(tau), self.coef[k]), k
+        return self._horner(self.coef[:, k], tau[:, None]), k
+
+    @staticmethod
+    def _horner(c: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """c[0] + c[1] t + c[2] t^2 + c[3] t^3 for coefficients c (4, j, 2), t (j, 1)."""
+        out = c[3] * t
+        out += c[2]
+        out *= t
+        out += c[1]
+        out *= t
+        out += c[0]
+        return out
 
     def at_lengths(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (j, 2), unit tangents (j, 2), segment index (j,) int) at arc lengths (j,)
         from the first knot (clipped to [0, length])."""
         k, tau = self._segments(lengths)
-        coef = self.coef[k]
-        pts = np.einsum("ij,jik->jk", hermite.basis(tau), coef)
-        d = np.einsum("ij,jik->jk", hermite.basis_derivative(tau), coef)
+        c = self.coef[:, k]
+        t = tau[:, None]
+        pts = self._horner(c, t)
+        d = self._horner(np.stack([c[1], 2.0 * c[2], 3.0 * c[3], np.zeros_like(c[3])]), t)  # dp/dt
         tan = d / np.maximum(np.sqrt(_dot_rows(d, d)), 1e-300)[:, None]
         return pts, tan, k
 
@@ -251,6 +277,13 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
     h = np.sqrt(_dot_rows(chord, chord))
     if not (h > 0).all():
         raise ValueError("hermite_curve: consecutive knots coincide")
+    return _hermite_curve(p, chord, h, start_tangent, end_tangent)
+
+
+def _hermite_curve(p: np.ndarray, chord: np.ndarray, h: np.ndarray, start_tangent: np.ndarray | None,
+                   end_tangent: np.ndarray | None) -> HermiteCurve:
+    """:func:`hermite_curve` of float64 knots p (m >= 2, 2) with their chords
+    ``p[1:] - p[:-1]`` (m-1, 2) and chord lengths h (m-1,), all > 0."""
     delta = chord / h[:, None]
     m = p.shape[0]
     tan = np.empty_like(p)
@@ -258,7 +291,10 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
         tan[:] = delta[0]
     else:
         h0, h1 = h[:-1, None], h[1:, None]
-        tan[1:-1] = (h1 * delta[:-1] + h0 * delta[1:]) / (h0 + h1)
+        inner = tan[1:-1]  # (h1 delta_k-1 + h0 delta_k) / (h0 + h1), in place
+        np.multiply(h1, delta[:-1], out=inner)
+        inner += h0 * delta[1:]
+        inner /= h0 + h1
         if start_tangent is None:
             tan[0] = ((2 * h[0] + h[1]) * delta[0] - h[0] * delta[1]) / (h[0] + h[1])
         if end_tangent is None:
@@ -267,16 +303,19 @@ def hermite_curve(knots: np.ndarray, start_tangent: np.ndarray | None = None,
         tan[0] = start_tangent
     if end_tangent is not None:
         tan[-1] = end_tangent
-    coef = np.empty((m - 1, 4, 2))
-    coef[:, 0] = p[:-1]
+    # Hermite data (p_k, h_k m_k, p_k+1, h_k m_k+1) (4, m-1, 2) -> powers of t
+    hermite_data = np.empty((4, m - 1, 2))
+    hermite_data[0] = p[:-1]
     hc = h[:, None]
-    np.multiply(tan[:-1], hc, out=coef[:, 1])
-    coef[:, 2] = p[1:]
-    np.multiply(tan[1:], hc, out=coef[:, 3])
+    np.multiply(tan[:-1], hc, out=hermite_data[1])
+    hermite_data[2] = p[1:]
+    np.multiply(tan[1:], hc, out=hermite_data[3])
+    flat = hermite_data.reshape(4, -1)
+    coef = (_HERMITE_TO_POWER @ flat).reshape(4, m - 1, 2)
     # Arc length of each segment: 3-point Gauss-Legendre quadrature of |dp/dt| over t in
-    # [0, 1]; (2 (m-1), 4) @ (4, 3) -> dp/dt at the nodes (m-1, 2, 3).
-    d = (coef.transpose(0, 2, 1).reshape(-1, 4) @ _GL_DBASIS).reshape(m - 1, 2, _GL_X.size)
-    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) @ _GL_W
+    # [0, 1]; (3, 4) @ (4, 2 (m-1)) -> dp/dt at the nodes (3, m-1, 2).
+    d = (_GL_DBASIS_T @ flat).reshape(_GL_X.size, m - 1, 2)
+    seg = _GL_W @ np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
     cum = np.empty(m)
     cum[0] = 0.0
     np.cumsum(seg, out=cum[1:])
@@ -386,9 +425,9 @@ def _gauss_peak(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # A sample <= 0 (or NaN) makes its logarithm -inf (or NaN): then denom is NaN or +inf
     # (not < 0), or denom is -inf and delta NaN; so these two tests also require g > 0.
     bad = ~((denom < 0) & (np.abs(delta) <= 0.5))
-    delta[bad] = np.nan
-    sigma2[bad] = np.nan
-    peak[bad] = np.nan
+    if bad.any():
+        for a in (delta, sigma2, peak):
+            np.copyto(a, np.nan, where=bad)
     return delta, np.sqrt(sigma2), peak
 
 
@@ -461,11 +500,11 @@ class _ProfileLayout:
     t: (K,) float64 offsets along the normal, px; t32: the same, float32; t_ends: (2, 1, 1)
     the first and last offsets; along: (nl,) the lines' offsets along the tangent, px;
     centre_at: (C, n) flat index of the candidate centres of each station (k = reach -
-    search .. reach + search); score_rows: (n,) the flat index of each station's first
-    candidate in an (n, C) array; window: (W, 1) the edge window's sample offsets;
-    station2: (2n,) the station of each edge (falling edges, then rising edges); edge_rows:
-    (2n,) 0 .. 2n - 1; neighbours: (3, 1) flat offsets of the samples before, at and after
-    an extremum.
+    search .. reach + search); window: (W, 1) the edge window's sample offsets;
+    station2: (2n,) the station of each edge (falling edges, then rising edges), its first
+    n the stations 0 .. n - 1; neighbours: (3, 1) flat offsets of the samples before, at and after
+    an extremum; edge_sign: (2, 2n) float32 the sign of each edge's derivative, -1 for the
+    first n and +1 for the others (row 1), or the opposite (row 0): row (polarity > 0).
     """
 
     t: np.ndarray
@@ -473,11 +512,10 @@ class _ProfileLayout:
     t_ends: np.ndarray
     along: np.ndarray
     centre_at: np.ndarray
-    score_rows: np.ndarray
     window: np.ndarray
     station2: np.ndarray
-    edge_rows: np.ndarray
     neighbours: np.ndarray
+    edge_sign: np.ndarray
 
 
 @functools.lru_cache(maxsize=16)
@@ -490,11 +528,10 @@ def _profile_layout(n: int, reach: int, search: int, edge_window: int, lines: in
         t=t, t32=t.astype(np.float32), t_ends=t[[0, -1], None, None],
         along=(np.arange(lines) - 0.5 * (lines - 1)) * line_spacing_px,
         centre_at=centre_k[:, None] * n + stations,
-        score_rows=stations * centre_k.size,
         window=np.arange(-edge_window, edge_window + 1)[:, None],
         station2=np.concatenate([stations, stations]),
-        edge_rows=np.arange(2 * n),
-        neighbours=np.array([[-n], [0], [n]]))
+        neighbours=np.array([[-n], [0], [n]]),
+        edge_sign=np.repeat(np.array([[1.0, -1.0], [-1.0, 1.0]], dtype=np.float32), n, axis=1))
     for a in vars(layout).values():
         a.setflags(write=False)
     return layout
@@ -523,14 +560,15 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     ew = max(1, int(math.ceil(cfg.edge_window_px)))
     h_int = np.maximum(1, np.rint(half_w).astype(np.int64))
     search = max(1, int(math.ceil(search_px)))
-    reach = search + int(h_int.max()) + ew + 6
+    h_max = int(h_int.max())
+    reach = search + h_max + ew + 6
     nl = cfg.lines_per_profile
     lay = _profile_layout(n, reach, search, ew, nl, float(cfg.line_spacing_px))
     t = lay.t
     k_len = t.size
     if not (np.isfinite(centres_px).all() and np.isfinite(normals_px).all()):
         return _out_of_frame(n)
-    tang = normals_px[:, ::-1] * np.array([1.0, -1.0])  # (n_y, -n_x)
+    tang = normals_px[:, ::-1] * -_NORMAL_SIGNS  # (n_y, -n_x)
     # Centre of each sample line (nl, n, 2); sample k of a line is base + t[k] * normal.
     base = centres_px[None] + lay.along[:, None, None] * tang[None]
     # The corners of every station's patch (the outer lines' end samples) (2, 2, n, 2): the
@@ -586,8 +624,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
             d2 = prof[2:, sub] - 2.0 * prof[1:-1, sub] + prof[:-2, sub]
             noise = _robust_sigma(d2.ravel() if inside is None else d2[inside[1:-1]]) / math.sqrt(6.0)
     noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
-    deriv = np.empty_like(prof)
-    deriv[:3] = deriv[-3:] = 0.0  # beyond the filter's reach (never read by the searches)
+    deriv = np.zeros(prof.shape, dtype=np.float32)  # 0 beyond the filter's reach (never read by the searches)
     if cfg.smooth_profiles:
         # A smoothing derivative: the antisymmetric 6-tap filter
         # D[k] = ((p[k+3] - p[k-3]) + 3 (p[k+2] - p[k-2]) + 2 (p[k+1] - p[k-1])) / 32
@@ -608,10 +645,19 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     else:
         deriv[1:-1] = np.float32(0.5) * (prof[2:] - prof[:-2])  # D at t[k]
     flat = deriv.ravel()  # gathers below index it at k n + station
-    # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising).
-    # (index arithmetic on (C, n), whole rows; the gathers into (n, C) for the searches)
-    h_flat = h_int * n
-    score = flat[(lay.centre_at + h_flat).T] - flat[(lay.centre_at - h_flat).T]  # (n, C)
+    # 1. Matched edge pair: score(c) = D(c + h) - D(c - h) (dark strip: falling then rising),
+    # stored (C, n); the searches run along C on its transpose.
+    h0 = int(h_int[0])
+    if int(h_int.min()) == h_max == h0:
+        # one half width for every station (a band of uniform apparent width): two blocks
+        # of whole rows
+        c_lo = reach - search
+        c_hi = c_lo + lay.centre_at.shape[0]
+        score_cn = deriv[c_lo + h0:c_hi + h0] - deriv[c_lo - h0:c_hi - h0]
+    else:
+        h_flat = h_int * n
+        score_cn = flat[lay.centre_at + h_flat] - flat[lay.centre_at - h_flat]
+    score = score_cn.T  # (n, C)
     # each station's best centre for either polarity (argmax / argmin point at the first
     # NaN of a row that holds one, and at an infinity: the value there tells a row with
     # non-finite samples, NaN / inf pixels of a float frame)
@@ -624,23 +670,24 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     else:
         # each station's best score of either sign, summed; a station whose profile holds
         # non-finite samples does not vote
-        top = score.ravel()[lay.score_rows + best_dark_k]
-        bottom = score.ravel()[lay.score_rows + best_bright_k]
-        finite = np.isfinite(top) & np.isfinite(bottom)
-        best_dark = np.maximum(np.where(finite, top, 0.0), 0.0).sum()
-        best_bright = np.maximum(np.where(finite, -bottom, 0.0), 0.0).sum()
+        stations = lay.station2[:n]
+        top = score_cn.ravel()[best_dark_k * n + stations]
+        bottom = score_cn.ravel()[best_bright_k * n + stations]
+        best_dark = float(np.maximum(top, 0.0).sum())
+        best_bright = -float(np.minimum(bottom, 0.0).sum())
+        if not (math.isfinite(best_dark) and math.isfinite(best_bright)):
+            finite = np.isfinite(top) & np.isfinite(bottom)
+            best_dark = np.maximum(np.where(finite, top, 0.0), 0.0).sum()
+            best_bright = np.maximum(np.where(finite, -bottom, 0.0), 0.0).sum()
         pol = 1 if best_dark >= best_bright else -1
         if polarity_hint and best_dark == best_bright:
             pol = polarity_hint
     best = best_dark_k if pol > 0 else best_bright_k  # the first maximum of -score is the first minimum
-    at_limit = (best == 0) | (best == score.shape[1] - 1)
+    at_limit = best % (score.shape[1] - 1) == 0  # the first or the last candidate
     c_k = reach - search + best
     # 2. Each edge: extremum of the (signed) derivative near its predicted place. Both
     # edges at once: rows 0 .. n-1 the falling (-pol) edge at c - h, n .. 2n-1 the other.
     centre = np.concatenate([c_k - h_int, c_k + h_int])
-    sign = np.empty(2 * n, dtype=np.float32)
-    sign[:n] = -pol
-    sign[n:] = pol
     # (W, 2n) sample index, with the filter's reach inside the profile: c_k is within
     # reach -+ search and h <= max(h), so 6 <= idx <= K - 7 (reach's margin of 6)
     idx = lay.window + centre
@@ -650,17 +697,18 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
         best_w = np.concatenate([vals[:n].argmin(axis=1), vals[n:].argmax(axis=1)])
     else:
         best_w = np.concatenate([vals[:n].argmax(axis=1), vals[n:].argmin(axis=1)])
-    m = idx.ravel()[best_w * (2 * n) + lay.edge_rows]
+    m = best_w + (centre - ew)  # idx at the extremum
     at = m * n + lay.station2
     # the signed derivative at the extremum and its two neighbours (3, 2n), float64
-    g = (flat[at + lay.neighbours] * sign).astype(np.float64)
+    g = np.multiply(flat[at + lay.neighbours], lay.edge_sign[int(pol > 0)], dtype=np.float64)
     # (non-finite or non-positive samples give NaN or infinite intermediates: set to NaN or
     # failing the tests below)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         delta, sigma, peak = _gauss_peak(g)
         ha, hb = (peak * math.sqrt(2.0 * math.pi) * sigma).reshape(2, n)  # each edge's step height
-        snr = np.minimum(ha, hb) / noise
-        asym = np.maximum(ha, hb) / np.minimum(ha, hb)
+        smaller = np.minimum(ha, hb)
+        snr = smaller / noise
+        asym = np.maximum(ha, hb) / smaller
     pos = t[m] + delta
     spread2 = sigma * math.sqrt(2.0 * math.pi)
     pa, pb = pos[:n], pos[n:]
@@ -670,28 +718,31 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
     spread = np.maximum(spread2[:n], spread2[n:])
     # 3. Tests. Out of frame: a sample the edges used (from 3 before the first edge's peak to
     # 3 after the second's) or the centre lies outside the image's interval of t.
+    found = np.isfinite(offset) & (snr >= cfg.min_edge_snr)  # not ST_NO_EDGES
+    # The tests of stations with both edges found (where the edges' figures are finite),
+    # then cleared elsewhere.
+    exp_w = 2.0 * half_w
+    status = ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w) * np.uint16(ST_WIDTH)
+    _set_bit(status, ST_ASYMMETRIC, asym > cfg.max_edge_asymmetry)
+    _set_bit(status, ST_BLURRED, spread > cfg.max_edge_spread_px)
+    _set_bit(status, ST_SEARCH_LIMIT, at_limit)
     if t_in is None:
-        out = np.zeros(n, dtype=bool)
+        status *= found
+        _set_bit(status, ST_NO_EDGES, ~found)
     else:
         used_out = (ma - 3 <= mb + 3) & ((t[ma - 3] < t_in[:, 0]) | (t[mb + 3] > t_in[:, 1]))
         out = used_out | ~((t_in[:, 0] <= 0.0) & (0.0 <= t_in[:, 1]))
-    no_edges = ~np.isfinite(offset) | ~(snr >= cfg.min_edge_snr)
-    ok = ~out & ~no_edges
-    exp_w = 2.0 * half_w
-    status = np.zeros(n, dtype=np.uint16)
-    for bit, failed in ((ST_OUT_OF_FRAME, out), (ST_NO_EDGES, no_edges & ~out),
-                        (ST_WIDTH, ok & ~(np.abs(width_m - exp_w) <= cfg.width_tolerance * exp_w)),
-                        (ST_ASYMMETRIC, ok & ~(asym <= cfg.max_edge_asymmetry)),
-                        (ST_BLURRED, ok & ~(spread <= cfg.max_edge_spread_px)),
-                        (ST_SEARCH_LIMIT, ok & at_limit)):
-        _set_bit(status, bit, failed)
+        status *= found & ~out
+        _set_bit(status, ST_NO_EDGES, ~found & ~out)
+        _set_bit(status, ST_OUT_OF_FRAME, out)
     return _Profiles(offset, width_m, status, snr, spread, noise, pol)
 
 
 def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfig) -> tuple[np.ndarray, float]:
     """Flag measured stations far from the median of their four nearest measured neighbours.
 
-    Returns (status, RMS residual of the kept stations about that local median, px).
+    Returns (status (the same array when no station is flagged), RMS residual of the kept
+    stations about that local median, px).
     """
     good = np.flatnonzero(status & _FAILED == 0)
     if good.size < 5:
@@ -708,9 +759,12 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     low = np.maximum(np.minimum(a, b), np.minimum(c, e))  # the larger of the two minima
     high = np.minimum(np.maximum(a, b), np.maximum(c, e))  # the smaller of the two maxima
     resid = d - 0.5 * (low + high)
-    sig = _robust_sigma(resid)
+    # (the measured offsets are finite: the robust sigma of all of them)
+    sig = 1.4826 * _median(np.abs(resid - _median(resid)))
     dev = np.abs(resid)
     bad = (dev > cfg.outlier_px) & (dev > cfg.outlier_mad * max(sig, 1e-9))
+    if not bad.any():
+        return status, math.sqrt(float((resid * resid).sum() / resid.size))
     status = status.copy()
     status[good[bad]] |= ST_OUTLIER
     kept = resid[~bad]
@@ -754,13 +808,17 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     keep = np.ones(knots.shape[0], dtype=bool)
     kk = np.arange(knots.shape[0])  # the kept knots kn = knots[kk]
     kn = knots
+    checked = None  # (chords, their lengths) of kn when every step of kn progresses
     for _ in range(4):
         chord = kn[1:] - kn[:-1]
         length = np.sqrt(_dot_rows(chord, chord))
         ref = unit_tangents(kn)
-        progress = _dot_rows(chord, 0.5 * (ref[:-1] + ref[1:]))
-        bad = ~(progress > 0.25 * length) | (length <= 1e-9)
+        # progress along the mean of the two knots' tangents > a quarter of the step (both
+        # sides doubled)
+        progress2 = _dot_rows(chord, ref[:-1] + ref[1:])
+        bad = ~(progress2 > 0.5 * length) | (length <= 1e-9)
         if not bad.any():
+            checked = chord, length
             break
         drop = kk[1:][bad]
         drop = np.where(drop == knots.shape[0] - 1, kk[:-1][bad], drop)
@@ -774,11 +832,14 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     knots = kn
     if idx.size < 2:
         return None
-    tangent = np.array([1.0, 0.0]) if cfg.clamp_tangent else None
-    try:
-        curve = hermite_curve(knots, tangent, tangent)
-    except ValueError:
-        return None
+    tangent = _X_AXIS if cfg.clamp_tangent else None
+    if checked is not None:
+        curve = _hermite_curve(knots, checked[0], checked[1], tangent, tangent)
+    else:
+        try:
+            curve = hermite_curve(knots, tangent, tangent)
+        except ValueError:
+            return None
     total = curve.length
     if not (0.5 * span < total < 3.0 * L):
         return None
@@ -822,19 +883,23 @@ def _place_stations(points_mm: np.ndarray, measured: np.ndarray, station_flags: 
     is_measured = np.zeros(n, dtype=bool)
     is_measured[idx] = True
     # single unmeasured station between two measured ones
-    lone = ~is_measured & np.concatenate([[False], is_measured[:-2] & is_measured[2:], [False]])
+    lone = np.zeros(n, dtype=bool)
+    np.logical_and(is_measured[:-2], is_measured[2:], out=lone[1:-1])
+    lone &= ~is_measured
     _set_bit(flags, ST_INTERPOLATED, lone)
     valid |= lone
     near_clamp = (s - s[0] <= cfg.clamp_margin_mm / L + 1e-12) | (s[-1] - s <= cfg.clamp_margin_mm / L + 1e-12)
     _set_bit(flags, ST_CLAMP, near_clamp)
     valid |= near_clamp
-    in_gap = long_seg[seg] & ~near_clamp
+    # stations beyond the measured curve's end (clipped targets) are extrapolated
+    in_gap = (target < 0.0) | (target > total)
+    if long_seg.any():
+        in_gap |= long_seg[seg] & ~near_clamp
     if from_side is not None:
         in_gap |= ~from_side
-    # stations beyond the measured curve's end (clipped targets) are extrapolated
-    in_gap |= (target < 0.0) | (target > total)
-    _set_bit(flags, ST_GAP, in_gap)
-    valid &= ~in_gap
+    if in_gap.any():
+        _set_bit(flags, ST_GAP, in_gap)
+        valid &= ~in_gap
     return _Stations(world, valid, flags, total, labelling)
 
 
@@ -1013,7 +1078,7 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
             centres = visible.world_to_pixel(world_mm)
         if tang is None:
             tang = unit_tangents(centres)
-        normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
+        normals = tang[:, ::-1] * _NORMAL_SIGNS
         if half_w is None:
             half_w = apparent_half_width_px(visible, world_mm, geometry.band_width_mm)
         prof = _measure_profiles(img, centres, normals, half_w, search, cfg, polarity_hint, noise)
@@ -1021,10 +1086,12 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         prof.status = status
         prof.residual = resid
         measured = (status & _FAILED) == 0
-        if np.count_nonzero(measured) / measured.size < cfg.min_valid_fraction:  # the mean of the bools
+        n_measured = np.count_nonzero(measured)
+        if n_measured / measured.size < cfg.min_valid_fraction:  # the mean of the bools
             return None, prof, half_w, passes, None, None
+        every = n_measured == measured.size
         # (unmeasured stations keep their centres: offset 0)
-        points_px = centres + np.where(measured, prof.offset, 0.0)[:, None] * normals
+        points_px = centres + (prof.offset if every else np.where(measured, prof.offset, 0.0))[:, None] * normals
         try:
             points_mm = visible.pixel_to_world(points_px)
         except ValueError:
@@ -1041,8 +1108,11 @@ def _refine(img: np.ndarray, world_mm: np.ndarray, geometry: StripGeometry, visi
         world_mm = stations.world_mm
         polarity_hint = prof.polarity
         noise = prof.noise
-        if (passes >= min_passes and float(np.abs(prof.offset[measured]).max()) <= cfg.converge_px
-                and float(turn[measured].max()) <= math.sin(cfg.converge_rad)):
+        if every:
+            offset_max, turn_max = float(np.abs(prof.offset).max()), float(turn.max())
+        else:
+            offset_max, turn_max = float(np.abs(prof.offset[measured]).max()), float(turn[measured].max())
+        if passes >= min_passes and offset_max <= cfg.converge_px and turn_max <= math.sin(cfg.converge_rad):
             break
         search = min(search, cfg.edge_window_px + cfg.converge_px)
         centres, tang = new_px, new_tang  # what the next pass would compute from world_mm
@@ -1129,21 +1199,24 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     flags: list[str] = []
     if mode == "reacquire":
         flags.append("reacquired")
-    if (flags_st & ST_OUT_OF_FRAME).any():
+    seen_bits = int(np.bitwise_or.reduce(flags_st))  # every bit some station has
+    if seen_bits & ST_OUT_OF_FRAME:
         flags.append("partly-out")
-    other_bad = ~measured & ((flags_st & (ST_OUT_OF_FRAME | ST_CLAMP)) == 0)
-    flags.extend(_run_flags(other_bad, s))
-    n_blur = int(np.count_nonzero(flags_st & ST_BLURRED))
+    if seen_bits & _FAILED:
+        other_bad = ~measured & ((flags_st & (ST_OUT_OF_FRAME | ST_CLAMP)) == 0)
+        flags.extend(_run_flags(other_bad, s))
+    n_blur = int(np.count_nonzero(flags_st & ST_BLURRED)) if seen_bits & ST_BLURRED else 0
     if n_blur >= max(2, int(0.05 * n)):
         flags.append("motion-blur")
-    n_out = int(np.count_nonzero(flags_st & ST_OUTLIER))
+    n_out = int(np.count_nonzero(flags_st & ST_OUTLIER)) if seen_bits & ST_OUTLIER else 0
     resid = prof.residual
     if n_out >= max(2, int(0.05 * n)) or (math.isfinite(resid) and resid > 0.5 * cfg.outlier_px):
         flags.append("poor-fit")
     if stations.labelling != "normalised":
         flags.append("nominal-length")
     fit_factor = 1.0 if not math.isfinite(resid) else min(1.0, 0.25 * cfg.outlier_px / max(resid, 1e-12))
-    quality = np.count_nonzero(measured | ((flags_st & ST_CLAMP) != 0)) / n * fit_factor  # the mean of the bools
+    n_good = np.count_nonzero(measured | ((flags_st & ST_CLAMP) != 0)) if seen_bits & _FAILED else n
+    quality = n_good / n * fit_factor  # the mean of the bools
     trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=valid,
                 width_px=_median(prof.width[measured]) if measured.any() else math.nan,
                 quality=quality, found=True, flags=tuple(flags), world_mm=_read_only(stations.world_mm),
