@@ -325,13 +325,13 @@ class _Window:
     t_inner: np.ndarray
 
 
-def _window(t: np.ndarray, r_int: float, background_px: float, degree: int) -> _Window:
-    """The :class:`_Window` for samples t (K,) = (k - K // 2) * step (symmetric, uniform)."""
-    step = float(t[1] - t[0])
+def _window(k_len: int, step: float, r_int: float, background_px: float, degree: int) -> _Window:
+    """The :class:`_Window` for k_len samples at t = (k - k_len // 2) * step, k = 0 .. k_len - 1
+    (symmetric, uniform)."""
     # the functionals depend only on which samples fall in each part
     n_in = math.floor(r_int / step + 1e-9)
     n_out = math.floor((r_int + background_px) / step + 1e-9)
-    return _window_cached(t.size, step, n_in, n_out, degree)
+    return _window_cached(k_len, step, n_in, n_out, degree)
 
 
 @functools.lru_cache(maxsize=64)
@@ -458,6 +458,9 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     k_len = t.size
     r_int_all = float(half_w.max()) + cfg.integrate_margin_px
     used = t[np.abs(t) <= r_int_all + cfg.background_px]  # the window's samples (an interval)
+    # the same samples as _window counts them: offsets k_lo .. k_hi - 1 of t
+    k_reach = min(math.floor((r_int_all + cfg.background_px) / step + 1e-9), k_half)
+    k_lo, k_hi = k_half - k_reach, k_half + k_reach + 1
     # A station's samples within |t| <= r (a parallelogram: the first and last lines, +-r
     # along the normal) span base -+ r |normal| in x and y beyond the lines' extremes
     lines_lo = np.minimum(base[:, 0], base[:, -1])  # (n, 2) px
@@ -473,15 +476,28 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     radiometric = cfg.mixing == "radiance"
     band = (float(cfg.band_low_um), float(cfg.band_high_um))
     region = ((lines_lo - t[-1] * reach).min(axis=0), (lines_hi + t[-1] * reach).max(axis=0))  # (x, y) px
-    samples = _sample_block(img, base, normal, t, region, radiometric, band)  # (nl * n, K), line-major
-    prof = (wl32 @ samples.reshape(nl, n * k_len)).reshape(n, k_len).astype(np.float64)
+    # Every station is sampled within the window (prof: (n, K_win)); only the registration's
+    # stations (every registration_stride-th) beyond it too, to the band-pass's reach
+    # (prof_reg: (m, K) their whole lines)
+    reg = slice(0, None, cfg.registration_stride)
+    t_win = t[k_lo:k_hi]
+    s_win, s_out = _sample_block(img, base, normal, ((slice(None), t_win), (reg, np.concatenate([t[:k_lo], t[k_hi:]]))),
+                                 region, radiometric, band)  # (nl * n, K_win), (nl * m, K - K_win), line-major
+    k_win = t_win.size
+    prof = (wl32 @ s_win.reshape(nl, n * k_win)).reshape(n, k_win).astype(np.float64)
+    m_reg = s_out.shape[0] // nl
+    outer = (wl32 @ s_out.reshape(nl, s_out.size // nl)).reshape(m_reg, k_len - k_win)
+    prof_reg = np.empty((m_reg, k_len))
+    prof_reg[:, :k_lo] = outer[:, :k_lo]
+    prof_reg[:, k_lo:k_hi] = prof[reg]
+    prof_reg[:, k_hi:] = outer[:, k_lo:]
 
     # -- levels and temperatures (module docstring) ----------------------------------------
     # One window for all stations (their widths differ by a few percent): the widest
     # station's reach, so every band's blurred signal is inside.
     deg = 2 if cfg.background_model == "quadratic" else 1
-    win = _window(t, r_int_all, cfg.background_px, deg)
-    alt = _window(t, r_int_all, cfg.background_px, 3 - deg)  # the other background model
+    win = _window(t_win.size, step, r_int_all, cfg.background_px, deg)
+    alt = _window(t_win.size, step, r_int_all, cfg.background_px, 3 - deg)  # the other background model
     b0 = prof @ win.base
     level = b0 + (prof @ win.excess) * (step / width)
     flank_res = prof @ win.resid
@@ -519,9 +535,8 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         temp = _undo_footprint(temp, bits == 0, world, var_mm2, FOOTPRINT_STENCIL)
 
     # -- registration check (module docstring) -----------------------------------------------
-    cand = ((bits & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside(float(t[-1]))
-    cand[np.arange(n) % cfg.registration_stride != 0] = False
-    drift_vec, n_reg, fitted = _registration(prof[cand], np.flatnonzero(cand), t, step, width, normal, r_int_all,
+    cand = ((bits[reg] & (TH_TRACK | TH_CLAMP | TH_NARROW)) == 0) & inside(float(t[-1]))[reg]
+    drift_vec, n_reg, fitted = _registration(prof_reg[cand], np.arange(n)[reg][cand], t, step, width, normal, r_int_all,
                                              deg, radiometric, band, cfg)
     valid = bits == 0
     drift = math.nan
@@ -643,18 +658,20 @@ def _band_image(world_mm: np.ndarray, jac: np.ndarray, band_width_mm: float
     return ut, normal, width, jt_len
 
 
-def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.ndarray,
-                  region: tuple[np.ndarray, np.ndarray], radiometric: bool, band_um: tuple[float, float]
-                  ) -> np.ndarray:
-    """Bilinear samples of the frame at base + t normal, line-major.
+def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray,
+                  groups: tuple[tuple[slice, np.ndarray], ...], region: tuple[np.ndarray, np.ndarray],
+                  radiometric: bool, band_um: tuple[float, float]) -> list[np.ndarray]:
+    """Bilinear samples of the frame at base + t normal, line-major, for groups of stations
+    each with its own offsets.
 
     img: (H, W) frame, C. base: (n, nl, 2) the sample lines' centres, px; normal: (n, 2)
-    unit; t: (K,) offsets, px; region: the samples' bounding box ((x, y) min, (x, y) max)
-    px. That region (plus a pixel) is converted to in-band radiance (``radiometric``) or
-    kept in C, as float32, and sampled by ``cv2.remap`` (edges replicated; positions to
-    1/32 px, OpenCV's bilinear weight table) at the samples' positions in the region (x
-    and y maps (nl * n, K) float32). Returns the (nl * n, K) float32 samples, line-major
-    (line l of station i is row l n + i).
+    unit; groups: (stations: a slice of the n, offsets t (K,) px) pairs; region: every sample's
+    bounding box ((x, y) min, (x, y) max) px. That region (plus a pixel) is converted to
+    in-band radiance (``radiometric``) or kept in C, as float32, once, and sampled by
+    ``cv2.remap`` (edges replicated; positions to 1/32 px, OpenCV's bilinear weight table)
+    at each group's positions in the region (x and y maps (nl * m, K) float32). Returns one
+    (nl * m, K) float32 array of samples per group, line-major (line l of the group's
+    station i is row l m + i).
     """
     h, w = img.shape
     n, nl = base.shape[:2]
@@ -666,15 +683,22 @@ def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, t: np.n
     roi = img[r0:r1, c0:c1]
     src = _image_radiance(roi, band_um) if radiometric else roi.astype(np.float32)
     # the maps as one product: row (axis, line, station) = (start, normal component) @
-    # (1, t): (2 nl n, 2) @ (2, K) -> x maps then y maps, float32
-    k = t.size
+    # (1, t): (2 nl m, 2) @ (2, K) -> x maps then y maps, float32
     coef = np.empty((2, nl, n, 2), dtype=np.float32)
     coef[..., 0] = base.transpose(2, 1, 0) - np.array([c0, r0], dtype=np.float64)[:, None, None]
     coef[..., 1] = normal.T[:, None, :]
-    basis = np.ones((2, k), dtype=np.float32)
-    basis[1] = t
-    xy = (coef.reshape(2 * nl * n, 2) @ basis).reshape(2, nl * n, k)
-    return cv2.remap(src, xy[0], xy[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = []
+    for stations, t in groups:
+        cs = coef[:, :, stations]
+        m, k = cs.shape[2], t.size
+        if m == 0 or k == 0:
+            out.append(np.empty((nl * m, k), dtype=np.float32))
+            continue
+        basis = np.ones((2, k), dtype=np.float32)
+        basis[1] = t
+        xy = (cs.reshape(2 * nl * m, 2) @ basis).reshape(2, nl * m, k)
+        out.append(cv2.remap(src, xy[0], xy[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+    return out
 
 
 @functools.lru_cache(maxsize=64)
@@ -731,7 +755,7 @@ def _registration(p: np.ndarray, idx: np.ndarray, t: np.ndarray, step: float, wi
     offs_k = np.arange(-reach, reach + 1)
     gather = np.minimum(np.maximum(kp[:, None] + offs_k, 0), k_len - 1) + (np.arange(m) * k_len)[:, None]
     pw = p.ravel()[gather]  # (m, 2 reach + 1)
-    wreg = _window(offs_k * step, r_int_all, cfg.background_px, deg)
+    wreg = _window(offs_k.size, step, r_int_all, cfg.background_px, deg)
     bg_at = pw @ wreg.base
     level_excess = (pw @ wreg.excess) * step / width[idx]
     if radiometric:
