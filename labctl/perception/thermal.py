@@ -470,12 +470,14 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     top = np.array([w - 1.0, h - 1.0])
 
     def inside(r: float) -> np.ndarray:  # (n,) all samples with |t| <= r inside the frame
-        return np.minimum(lines_lo - r * reach, top - (lines_hi + r * reach)).min(axis=1) >= 0.0
+        c = np.minimum(lines_lo - r * reach, top - (lines_hi + r * reach))  # (n, 2): columns, not axis=1
+        return np.minimum(c[:, 0], c[:, 1]) >= 0.0
 
     # -- the profiles: nl lines of K samples across the band per station, weighted -------
     radiometric = cfg.mixing == "radiance"
     band = (float(cfg.band_low_um), float(cfg.band_high_um))
-    region = ((lines_lo - t[-1] * reach).min(axis=0), (lines_hi + t[-1] * reach).max(axis=0))  # (x, y) px
+    lo_all, hi_all = lines_lo - t[-1] * reach, lines_hi + t[-1] * reach
+    region = ((lo_all[:, 0].min(), lo_all[:, 1].min()), (hi_all[:, 0].max(), hi_all[:, 1].max()))  # (x, y) px
     # Every station is sampled within the window (prof: (n, K_win)); only the registration's
     # stations (every registration_stride-th) beyond it too, to the band-pass's reach
     # (prof_reg: (m, K) their whole lines)
