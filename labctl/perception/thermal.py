@@ -483,13 +483,10 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     # (prof_reg: (m, K) their whole lines)
     reg = slice(0, None, cfg.registration_stride)
     t_win = t[k_lo:k_hi]
-    s_win, s_out = _sample_block(img, base, normal, ((slice(None), t_win), (reg, np.concatenate([t[:k_lo], t[k_hi:]]))),
-                                 region, radiometric, band)  # (nl * n, K_win), (nl * m, K - K_win), line-major
-    k_win = t_win.size
-    prof = (wl32 @ s_win.reshape(nl, n * k_win)).reshape(n, k_win).astype(np.float64)
-    m_reg = s_out.shape[0] // nl
-    outer = (wl32 @ s_out.reshape(nl, s_out.size // nl)).reshape(m_reg, k_len - k_win)
-    prof_reg = np.empty((m_reg, k_len))
+    prof, outer = _sample_block(img, base, normal, wl32, ((slice(None), t_win),
+                                                         (reg, np.concatenate([t[:k_lo], t[k_hi:]]))),
+                                region, radiometric, band)  # (n, K_win), (m, K - K_win)
+    prof_reg = np.empty((outer.shape[0], k_len))
     prof_reg[:, :k_lo] = outer[:, :k_lo]
     prof_reg[:, k_lo:k_hi] = prof[reg]
     prof_reg[:, k_hi:] = outer[:, k_lo:]
@@ -660,20 +657,22 @@ def _band_image(world_mm: np.ndarray, jac: np.ndarray, band_width_mm: float
     return ut, normal, width, jt_len
 
 
-def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray,
+def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray, weights: np.ndarray,
                   groups: tuple[tuple[slice, np.ndarray], ...], region: tuple[np.ndarray, np.ndarray],
                   radiometric: bool, band_um: tuple[float, float]) -> list[np.ndarray]:
-    """Bilinear samples of the frame at base + t normal, line-major, for groups of stations
-    each with its own offsets.
+    """Profiles across the band: bilinear samples of the frame at base + t normal on each
+    station's sample lines, weighted over the lines, for groups of stations each with its
+    own offsets.
 
     img: (H, W) frame, C. base: (n, nl, 2) the sample lines' centres, px; normal: (n, 2)
-    unit; groups: (stations: a slice of the n, offsets t (K,) px) pairs; region: every sample's
-    bounding box ((x, y) min, (x, y) max) px. That region (plus a pixel) is converted to
-    in-band radiance (``radiometric``) or kept in C, as float32, once, and sampled by
-    ``cv2.remap`` (edges replicated; positions to 1/32 px, OpenCV's bilinear weight table)
-    at each group's positions in the region (x and y maps (nl * m, K) float32). Returns one
-    (nl * m, K) float32 array of samples per group, line-major (line l of the group's
-    station i is row l m + i).
+    unit; weights: (nl,) float32 the lines' weights; groups: (stations: a slice of the n,
+    offsets t (K,) px) pairs; region: every sample's bounding box ((x, y) min, (x, y) max)
+    px. That region (plus a pixel) is converted to in-band radiance (``radiometric``) or
+    kept in C, as float32, once, and sampled by ``cv2.remap`` (edges replicated; positions
+    to 1/32 px, OpenCV's bilinear weight table) at each group's positions in the region:
+    x and y maps (K, m nl) float32, offset-major, so that both the maps' broadcast and the
+    sum over the lines run along the long axis. Returns one (m, K) float64 profile array
+    per group (a transposed view).
     """
     h, w = img.shape
     n, nl = base.shape[:2]
@@ -684,22 +683,20 @@ def _sample_block(img: np.ndarray, base: np.ndarray, normal: np.ndarray,
     r1 = min(max(math.ceil(float(hi[1])) + 2, r0 + 1), h)
     roi = img[r0:r1, c0:c1]
     src = _image_radiance(roi, band_um) if radiometric else roi.astype(np.float32)
-    # the maps as one product: row (axis, line, station) = (start, normal component) @
-    # (1, t): (2 nl m, 2) @ (2, K) -> x maps then y maps, float32
-    coef = np.empty((2, nl, n, 2), dtype=np.float32)
-    coef[..., 0] = base.transpose(2, 1, 0) - np.array([c0, r0], dtype=np.float64)[:, None, None]
-    coef[..., 1] = normal.T[:, None, :]
+    # (axis, station, line): the lines' starts in the region and the normal's components
+    start = (base.transpose(2, 0, 1) - np.array([c0, r0], dtype=np.float64)[:, None, None]).astype(np.float32)
+    comp = np.repeat(normal.T.astype(np.float32)[:, :, None], nl, axis=2)
     out = []
     for stations, t in groups:
-        cs = coef[:, :, stations]
-        m, k = cs.shape[2], t.size
+        st, cp = start[:, stations], comp[:, stations]
+        m, k = st.shape[1], t.size
         if m == 0 or k == 0:
-            out.append(np.empty((nl * m, k), dtype=np.float32))
+            out.append(np.empty((m, k)))
             continue
-        basis = np.ones((2, k), dtype=np.float32)
-        basis[1] = t
-        xy = (cs.reshape(2 * nl * m, 2) @ basis).reshape(2, nl * m, k)
-        out.append(cv2.remap(src, xy[0], xy[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        xy = cp.reshape(2, 1, m * nl) * t.astype(np.float32)[None, :, None]  # (2, K, m nl)
+        xy += st.reshape(2, 1, m * nl)
+        samples = cv2.remap(src, xy[0], xy[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # (K, m nl)
+        out.append((samples.reshape(k * m, nl) @ weights).reshape(k, m).astype(np.float64).T)
     return out
 
 
