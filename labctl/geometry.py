@@ -322,10 +322,10 @@ class BrownConrady:
         p = as_points(points_px, "points_px")
         if self.is_identity:
             return p.copy()
-        xd, yd = self._normalise(p)
         tol = tol_px / max(self.fx_px, self.fy_px)
         if self.is_radial:
-            return self._to_pixels(p, *self._undistort_radial(p, xd, yd, tol, max_iter))
+            return self._to_pixels(p, *self._undistort_radial(p, tol, max_iter))
+        xd, yd = self._normalise(p)
         _, g = self._radial_gain(xd, yd)
         x = xd / g
         y = yd / g
@@ -362,15 +362,17 @@ class BrownConrady:
             )
         return self._to_pixels(p, x, y)
 
-    def _undistort_radial(self, p: np.ndarray, xd: np.ndarray, yd: np.ndarray, tol: float,
-                          max_iter: int) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`undistort` of a radial model in normalised coordinates.
+    def _undistort_radial(self, p: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`undistort` of a radial model: pixels ``p`` (..., 2) -> normalised ideal (x, y).
 
         The ideal point is c (xd, yd) on the same ray, with c g(c^2 R) = 1 (R = xd^2 + yd^2):
         Newton's method on that one equation per point reaches the root of the 2 x 2 system
         (the same test: the residual of distort(x, y) against (xd, yd) in each coordinate is
         (xd, yd) (c g - 1)) at a fraction of the operations.
         """
+        xd, yd = self._normalise(p)
+        if xd.size == 0:
+            return xd, yd
         big_r = xd * xd + yd * yd
         reach = np.maximum(np.abs(xd), np.abs(yd))
         # start from the root's series in a1 = k1 R, a2 = k2 R^2: c = 1 - a1 + 3 a1^2 - a2 + ...
@@ -379,25 +381,27 @@ class BrownConrady:
         c = 1.0 - a1 + 3.0 * a1 * a1
         if self.k2:
             c -= self.k2 * big_r * big_r
-        for _ in range(max_iter):
-            u = c * c * big_r
-            g = self._gain(u)
-            f = c * g - 1.0
-            if np.all(reach * np.abs(f) <= tol):
-                break
-            # d (c g(c^2 R)) / dc = g + 2 u g'(u)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                c = c - f / (g + 2.0 * u * self._gain_slope(u))
-        else:
-            bad = ~(reach * np.abs(f) <= tol)
-            worst = p[bad][0] if np.any(bad) else p.reshape(-1, 2)[0]
-            raise ValueError(
-                f"BrownConrady.undistort: no convergence for {int(np.sum(bad))} point(s), e.g. "
-                f"({worst[0]:.3f}, {worst[1]:.3f}) px: outside the invertible region of the model"
-            )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for _ in range(max_iter):
+                u = c * c * big_r
+                g = self._gain(u)
+                f = c * g - 1.0
+                # d (c g(c^2 R)) / dc = g + 2 u g'(u); also the branch test below
+                slope = g + 2.0 * u * self._gain_slope(u)
+                # the max is NaN (and the test fails) if any residual is NaN
+                if np.maximum.reduce(np.abs(reach * f), axis=None) <= tol:
+                    break
+                c = c - f / slope
+            else:
+                bad = ~(reach * np.abs(f) <= tol)
+                worst = p[bad][0] if np.any(bad) else p.reshape(-1, 2)[0]
+                raise ValueError(
+                    f"BrownConrady.undistort: no convergence for {int(np.sum(bad))} point(s), e.g. "
+                    f"({worst[0]:.3f}, {worst[1]:.3f}) px: outside the invertible region of the model"
+                )
         # The branch test of the general case: g > 0 and det J = g (g + 2 u g') > 0.
-        bad = ~((g > 0.0) & (g + 2.0 * u * self._gain_slope(u) > 0.0))
-        if np.any(bad):
+        if not (np.minimum.reduce(g, axis=None) > 0.0 and np.minimum.reduce(slope, axis=None) > 0.0):
+            bad = ~((g > 0.0) & (slope > 0.0))
             worst = p[bad][0]
             raise ValueError(
                 f"BrownConrady.undistort: {int(np.sum(bad))} point(s), e.g. ({worst[0]:.3f}, {worst[1]:.3f}) px, "
