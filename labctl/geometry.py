@@ -164,12 +164,18 @@ class Homography:
         With (u, v) = (X / w, Y / w): d u / d x = (m00 - u m20) / w, and so on.
         """
         p = as_points(points)
-        m = self.matrix
         out = self.apply(p)
+        planes = self._jacobian_planes(p.reshape(-1, 2), out.reshape(-1, 2))
+        return out, np.ascontiguousarray(planes.transpose(2, 0, 1)).reshape(p.shape[:-1] + (2, 2))
+
+    def _jacobian_planes(self, p: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The Jacobian at points ``p`` (n, 2) mapped to ``out`` (n, 2), as (2, 2, n) planes
+        J[i, j, k] (entry-major: every elementwise operation runs over n contiguous values;
+        the (n, 2) layout would make numpy loop over rows of two)."""
+        m = self.matrix
         w = p @ m[2, :2] + m[2, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            jac = (m[:2, :2] - out[..., :, None] * m[2, :2]) / w[..., None, None]
-        return out, jac
+            return (m[:2, :2, None] - np.ascontiguousarray(out.T)[:, None, :] * m[2, :2, None]) / w
 
     def __repr__(self) -> str:
         rows = "; ".join(" ".join(f"{v:.6g}" for v in row) for row in self.matrix)
@@ -307,6 +313,34 @@ class BrownConrady:
         r2, g = self._radial_gain(x, y)
         out = self._to_pixels(p, *self._distort_from_gain(x, y, r2, g))
         return out, self._pixel_jacobian(p, *self._jacobian_from_gain(x, y, r2, g))
+
+    def _distort_with_jacobian_planes(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`distort`, :meth:`jacobian`) at ideal pixels ``p`` (n, 2): distorted pixels
+        (n, 2) and the Jacobian as (2, 2, n) planes J[i, j, k]; the same numbers as
+        :meth:`distort_with_jacobian`."""
+        focal = np.array([[self.fx_px], [self.fy_px]])
+        centre = np.array([[self.cx_px], [self.cy_px]])
+        q = (np.ascontiguousarray(p.T) - centre) / focal  # (2, n) normalised (x, y), rows contiguous
+        x, y = q
+        r2, g = self._radial_gain(x, y)
+        out = np.empty(p.shape)
+        if self.is_radial:
+            # J = g I + 2 g' q q^T (normalised): the outer product of (2 g' q) and q
+            np.add(q * g * focal, centre, out=out.T)
+            jac = (q * (2.0 * self._gain_slope(r2)))[:, None, :] * q[None, :, :]
+            jac[0, 0] += g
+            jac[1, 1] += g
+        else:
+            xd, yd = self._distort_from_gain(x, y, r2, g)
+            out[:, 0] = xd * self.fx_px + self.cx_px
+            out[:, 1] = yd * self.fy_px + self.cy_px
+            jac = np.array(self._jacobian_from_gain(x, y, r2, g)).reshape(2, 2, x.size)
+        # to pixels: d(xd fx) / d(y fy) = (d xd / d y) fx / fy, and so on
+        jac[0, 1] *= self.fx_px
+        jac[0, 1] /= self.fy_px
+        jac[1, 0] *= self.fy_px
+        jac[1, 0] /= self.fx_px
+        return out, jac
 
     def undistort(self, points_px: np.ndarray, tol_px: float = _UNDISTORT_TOL_PX,
                   max_iter: int = _UNDISTORT_MAX_ITER) -> np.ndarray:
@@ -472,12 +506,16 @@ class PlaneCamera:
         (..., 2) and px per mm (..., 2, 2), the chain rule through the homography and the
         distortion (the same pixels as :meth:`world_to_pixel`)."""
         p = as_points(points_mm, "points_mm")
-        ideal, h_jac = self.homography.apply_with_jacobian(p)
         if self.distortion is None:
-            return ideal, h_jac
-        pixel, d_jac = self.distortion.distort_with_jacobian(ideal)
-        # the batched 2 x 2 product d_jac @ h_jac as two broadcast products (faster than matmul)
-        return pixel, d_jac[..., :, 0, None] * h_jac[..., None, 0, :] + d_jac[..., :, 1, None] * h_jac[..., None, 1, :]
+            return self.homography.apply_with_jacobian(p)
+        flat = p.reshape(-1, 2)
+        ideal = self.homography.apply(flat)
+        h_jac = self.homography._jacobian_planes(flat, ideal)
+        pixel, d_jac = self.distortion._distort_with_jacobian_planes(ideal)
+        # the chain rule d_jac @ h_jac on (2, 2, n) planes: sum over k of d[i, k] h[k, j]
+        jac = np.empty((flat.shape[0], 2, 2))
+        np.add.reduce(d_jac[:, :, None, :] * h_jac[None, :, :, :], axis=1, out=jac.transpose(1, 2, 0))
+        return pixel.reshape(p.shape), jac.reshape(p.shape[:-1] + (2, 2))
 
     def px_per_mm(self, points_mm: np.ndarray) -> np.ndarray:
         """Local linear scale sqrt(|det J|) at ``points_mm`` (..., 2): (...,) px per mm."""
