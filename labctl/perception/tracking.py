@@ -461,27 +461,6 @@ def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, heig
     return out
 
 
-def _sample_maps(base: np.ndarray, normals: np.ndarray, t: np.ndarray, x0: float, y0: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """``cv2.remap`` maps (x, y) of samples along lines, line-major: (nl * n, K) float32 each.
-
-    base: (n, nl, 2) the lines' centres, px; normals: (n, 2) each station's direction; t: (K,)
-    offsets along it, px; (x0, y0): the origin of the region sampled (subtracted). Row
-    l n + i holds line l of station i: sample k is base[i, l] - (x0, y0) + t[k] normals[i]
-    (the start in float64, cast; the offsets in float32). Built as outer products of
-    contiguous vectors (a broadcast over a length-1 axis costs several times more).
-    """
-    n, nl = base.shape[0], base.shape[1]
-    start = (base.transpose(1, 0, 2) - np.array([x0, y0], dtype=np.float64)).astype(np.float32).reshape(nl * n, 2)
-    direction = np.tile(normals.astype(np.float32), (nl, 1))  # (nl * n, 2)
-    t32 = t.astype(np.float32)
-    mx = np.multiply.outer(direction[:, 0], t32)
-    mx += start[:, 0, None]
-    my = np.multiply.outer(direction[:, 1], t32)
-    my += start[:, 1, None]
-    return mx, my
-
-
 def _median(x: np.ndarray) -> float:
     """``np.median`` of a 1-D array without NaNs (the same number, by one partition)."""
     k = x.size // 2
