@@ -16,9 +16,7 @@ for each frame it takes the world's state at that frame's exposure (the camera's
   along_half_px`` of a clamp point, perception's own clamp rule
   (:func:`labctl.perception.sample_temperature`, flag "clamp"; ~1.0-1.2 mm at each clamp on
   the default rig). The controller then lights those end stations open-loop as it does on
-  the rendered rig (:func:`labctl.pipeline.light_end_zones`). The test is made again only
-  when a station may have crossed the reach since the last one (it moved, in the world,
-  more than its distance from the reach over a bound on the thermal camera's scale).
+  the rendered rig (:func:`labctl.pipeline.light_end_zones`).
 
 What is left out is exactly perception's error (noise, blur, partial views, registration),
 which the rendered scenes are for. Control and safety are unchanged; the loop lights the
@@ -29,34 +27,12 @@ not its shape.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 
 from labctl.perception import PerceptionConfig, measure_shape
 from labctl.perception.config import ThermalConfig, part
 from labctl.perception.thermal import TH_CLAMP, ThermalSample, ThermalState
 from labctl.track import Track
-
-
-#: the step of the central differences that give the visible camera's px per mm at the centre
-#: station, mm: their truncation error (~(step / the map's length scale)^2) and their
-#: round-off (~1e-16 x the pixel coordinates / (step x the scale)) both stay below 1e-9
-PROBE_MM = 1e-3
-
-
-@dataclass(frozen=True, eq=False)
-class _ClampTest:
-    """An exact clamp test (:meth:`TruthPerception._clamp_flags`): the stations' world
-    positions (n, 2) mm, how far each may move before its flag can change (n,) mm, the flag
-    (n,) bool, and the thermal sample's valid (n,) bool and station flags (n,) uint16."""
-
-    world_mm: np.ndarray
-    margin_mm: np.ndarray
-    clamp: np.ndarray
-    valid: np.ndarray
-    flags: np.ndarray
 
 
 class TruthPerception:
@@ -89,49 +65,14 @@ class TruthPerception:
         self._nan.setflags(write=False)
         self._ones = np.ones(n)
         self._ones.setflags(write=False)
-        #: (4, 2) offsets of the central differences that give the visible camera's scale, mm
-        self._probe_mm = PROBE_MM * np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-        #: the last exact clamp test (:meth:`_clamp_flags`), None before the first
-        self._clamp_test: _ClampTest | None = None
-        #: an upper bound on the thermal camera's px per mm along any direction near the strip (set
-        #: at the first clamp test: twice the largest singular value of its Jacobian at the stations)
-        self._thermal_px_per_mm_bound = math.nan
 
     def near_clamp(self, world_mm: np.ndarray) -> np.ndarray:
         """(n,) bool: the stations at world_mm (n, 2) that thermal sampling flags "clamp" (their
         centre in the calibration's thermal camera within the clamp reach of a clamp point)."""
-        return self._clamp_distance_px(world_mm) < self._clamp_reach_px
-
-    def _clamp_distance_px(self, world_mm: np.ndarray) -> np.ndarray:
-        """(n,) distance in the thermal camera from each station at world_mm (n, 2) to the nearer
-        clamp point, px."""
         clamp_px = self._clamp_px
         centre = self.calibration.thermal.world_to_pixel(world_mm)
-        return np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
-
-    def _clamp_flags(self, world_mm: np.ndarray) -> _ClampTest:
-        """:meth:`near_clamp` at world_mm (n, 2), with the thermal sample's valid and flags
-        arrays, taken from the last exact test when no station can have crossed the clamp
-        reach since: each station's thermal pixel moves at most the camera's px-per-mm bound
-        times its world move, so a station that moved less than its distance from the reach
-        (in px) over the bound keeps its flag."""
-        last = self._clamp_test
-        if last is not None:
-            moved = world_mm - last.world_mm
-            if (np.hypot(moved[:, 0], moved[:, 1]) < last.margin_mm).all():
-                return last
-        if not math.isfinite(self._thermal_px_per_mm_bound):
-            jac = self.calibration.thermal.jacobian(world_mm)
-            self._thermal_px_per_mm_bound = 2.0 * float(np.linalg.svd(jac, compute_uv=False).max())
-        d_px = self._clamp_distance_px(world_mm)
-        clamp = d_px < self._clamp_reach_px
-        flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)
-        test = _ClampTest(world_mm.copy(), np.abs(d_px - self._clamp_reach_px) / self._thermal_px_per_mm_bound,
-                          clamp, ~clamp, flags)
-        for a in (test.clamp, test.valid, test.flags):
-            a.setflags(write=False)
-        self._clamp_test = test
-        return test
+        d_clamp = np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
+        return d_clamp < self._clamp_reach_px
 
     def __call__(self, visible, thermal, prev_track: Track | None, thermal_state: ThermalState | None):
         """(track, shape measures, thermal sample, thermal state) of this tick's frames."""
@@ -146,17 +87,12 @@ class TruthPerception:
             world_mm = np.stack([np.interp(s, scene_s, xy[:, 0]), np.interp(s, scene_s, xy[:, 1])], 1)
         cam = self.calibration.visible
         n = s.size
-        # the stations' pixels, and the camera's scale at the centre station by central
-        # differences of four more points in the same projection
-        px = cam.world_to_pixel(np.concatenate([world_mm, world_mm[n // 2] + self._probe_mm]))
-        xy_px = px[:n]
-        jx, jy = (px[n] - px[n + 1]) / (2.0 * PROBE_MM), (px[n + 2] - px[n + 3]) / (2.0 * PROBE_MM)
-        px_per_mm = math.sqrt(abs(jx[0] * jy[1] - jx[1] * jy[0]))
+        xy_px = cam.world_to_pixel(world_mm)
         d = np.empty_like(xy_px)  # np.gradient along the stations: central differences, one-sided at the ends
         d[1:-1] = xy_px[2:] - xy_px[:-2]
         d[0] = xy_px[1] - xy_px[0]
         d[-1] = xy_px[-1] - xy_px[-2]
-        width_px = self.geometry.band_width_mm * px_per_mm
+        width_px = self.geometry.band_width_mm * float(cam.px_per_mm(world_mm[n // 2]))
         track = Track(s=s, xy_px=xy_px, tangent_rad=np.arctan2(d[:, 1], d[:, 0]), valid=self._valid,
                       width_px=width_px, quality=1.0, found=True, world_mm=world_mm,
                       half_width_px=np.full(n, 0.5 * width_px))
@@ -164,11 +100,12 @@ class TruthPerception:
         fresh = thermal_state is None or thermal.counter != thermal_state.last_counter
         th = self.rig.thermal.sample_for(thermal)
         temp = th.station_temp_c if self._same_stations else np.interp(s, scene_s, th.station_temp_c)
-        clamp = self._clamp_flags(world_mm)  # (where the track puts the stations, as perception)
-        sample = ThermalSample(temp_c=temp, valid=clamp.valid, fresh=fresh,
+        clamp = self.near_clamp(world_mm)  # (where the track puts the stations, as perception)
+        flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)
+        sample = ThermalSample(temp_c=temp, valid=~clamp, fresh=fresh,
                                stale_reason=None if fresh else "repeated-counter", registration_drift_px=0.0,
                                drift_exceeded=False, coverage=self._ones, width_px=self._nan,
-                               background_c=self._nan, station_flags=clamp.flags,
+                               background_c=self._nan, station_flags=flags,
                                drift_vector_px=np.zeros(2), registration_stations=n, counter=int(thermal.counter),
                                t_device_s=float(thermal.t_device_s))
         last = sample if fresh else (thermal_state.last_fresh if thermal_state is not None else None)
