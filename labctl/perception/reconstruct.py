@@ -49,14 +49,10 @@ def reconstruct_kbar(sample: ThermalSample, curve: KbarCurve,
     cfg = part(cfg, "reconstruct", ReconstructConfig)
     temp = np.asarray(sample.temp_c, dtype=np.float64)
     known = np.isfinite(temp)
-    if known.all():
-        kbar, out_of_range = curve.kbar(temp)
-        valid = np.asarray(sample.valid, dtype=bool) & bool(sample.fresh)
-    else:
-        values, out = curve.kbar(np.where(known, temp, curve.temp_min_c))
-        kbar = np.where(known, values, np.nan)
-        out_of_range = out & known
-        valid = np.asarray(sample.valid, dtype=bool) & known & bool(sample.fresh)
+    values, out = curve.kbar(np.where(known, temp, curve.temp_min_c))
+    kbar = np.where(known, values, np.nan)
+    out_of_range = out & known
+    valid = np.asarray(sample.valid, dtype=bool) & known & bool(sample.fresh)
     if cfg.out_of_range == "invalid":
         valid &= ~out_of_range
     return Reconstruction(kbar_per_L=kbar, valid=valid, out_of_range=out_of_range, temp_c=temp.copy(),
