@@ -364,7 +364,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     resid = theta - amps @ phi
     modal_res = math.sqrt(float((wts * resid) @ resid) / max(float(wts.sum()), 1e-300))
     total = float(amps @ amps)
-    anti_amps = amps[1::2]  # (is_antisymmetric_mode: the odd indices)
+    anti_amps = amps[is_antisymmetric_mode(np.arange(m))]
     anti = float(anti_amps @ anti_amps)
     anti_frac = anti / total if total > 0 else math.nan
     # Flat: total amplitude below a tenth of that of the nominal arch, sqrt(eps).
