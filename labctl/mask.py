@@ -88,14 +88,6 @@ def lit_runs(on: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
 
 
-def _shrink_ribbons(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, ends: np.ndarray,
-                    by_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """(plus, minus): :func:`_shrunk_edges` split into the two edges."""
-    m = plus.shape[0]
-    edges = _shrunk_edges(plus, minus, starts, ends, by_px)
-    return edges[:m], edges[m:]
-
-
 def _shrunk_edges(plus: np.ndarray, minus: np.ndarray, starts: np.ndarray, ends: np.ndarray,
                   by_px: float) -> np.ndarray:
     """Move ribbons' edges inward by ``by_px`` (across them, and at their two ends along them).

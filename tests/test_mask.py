@@ -94,7 +94,7 @@ def _shrink_one_ribbon(plus, minus, by_px):
 
 
 def test_shrinking_all_ribbons_at_once_matches_one_at_a_time():
-    from labctl.mask import _shrink_ribbons
+    from labctl.mask import _shrunk_edges
 
     rng = np.random.default_rng(11)
     xy = np.cumsum(rng.normal([8.0, 0.0], 2.0, (40, 2)), axis=0)
@@ -104,7 +104,7 @@ def test_shrinking_all_ribbons_at_once_matches_one_at_a_time():
     for runs in (with_single, longer):
         starts = np.array([a for a, _ in runs])
         ends = np.array([b for _, b in runs])
-        p_all, m_all = _shrink_ribbons(plus, minus, starts, ends, 0.5)
+        p_all, m_all = np.split(_shrunk_edges(plus, minus, starts, ends, 0.5), 2)  # plus rows, then minus rows
         for a, b in runs:
             p_ref, m_ref = _shrink_one_ribbon(plus[a:b + 1].copy(), minus[a:b + 1].copy(), 0.5)
             np.testing.assert_allclose(p_all[a:b + 1], p_ref, rtol=0, atol=1e-12)
