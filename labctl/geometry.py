@@ -305,19 +305,10 @@ class BrownConrady:
         p = as_points(points_px, "points_px")
         return self._pixel_jacobian(p, *self._jacobian_normalised(*self._normalise(p)))
 
-    def distort_with_jacobian(self, points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(:meth:`distort`, :meth:`jacobian`) at ideal pixels (..., 2), normalising and
-        evaluating r2 and g once: the same numbers as the two calls."""
-        p = as_points(points_px, "points_px")
-        x, y = self._normalise(p)
-        r2, g = self._radial_gain(x, y)
-        out = self._to_pixels(p, *self._distort_from_gain(x, y, r2, g))
-        return out, self._pixel_jacobian(p, *self._jacobian_from_gain(x, y, r2, g))
-
     def _distort_with_jacobian_planes(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(:meth:`distort`, :meth:`jacobian`) at ideal pixels ``p`` (n, 2): distorted pixels
-        (n, 2) and the Jacobian as (2, 2, n) planes J[i, j, k]; the same numbers as
-        :meth:`distort_with_jacobian`."""
+        (n, 2) and the Jacobian as (2, 2, n) planes J[i, j, k], normalising and evaluating r2
+        and g once."""
         focal = np.array([[self.fx_px], [self.fy_px]])
         centre = np.array([[self.cx_px], [self.cy_px]])
         q = (np.ascontiguousarray(p.T) - centre) / focal  # (2, n) normalised (x, y), rows contiguous
