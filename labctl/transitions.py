@@ -16,8 +16,14 @@ zero). Each transition is reported once, on the tick that decides it:
 
 A shape state counts as definite only with a centre height of its sign beyond
 ``clear_fraction`` of the nominal height: an undecided shape near zero height flickers across
-the shape measure's dead band, and that is neither an arrival nor a return (after a
-continuous departure, a return needs ``min_jump_fraction`` of the nominal height).
+the shape measure's dead band, and that is neither an arrival nor a return.
+
+After a continuous departure the arch is back in a definite state, of either sign, only once
+its centre height has stayed beyond ``min_jump_fraction`` of the nominal height on that side
+for ``settle_s``. Near a critical point the arch's mode-0 stiffness vanishes, and the
+controller's on/off ripple swings a weakly curved arch between small heights of either sign
+within a second or two (docs/loop.md, "Chatter at a critical point"). Those swings are not
+transitions. A state that the arch keeps is one.
 
 Pure: :func:`detect` maps (state, this tick's shape) to (new state, event names).
 """
@@ -25,7 +31,7 @@ Pure: :func:`detect` maps (state, this tick's shape) to (new state, event names)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 __all__ = ["TransitionConfig", "TransitionState", "detect", "nominal_height_L"]
 
@@ -34,13 +40,17 @@ __all__ = ["TransitionConfig", "TransitionState", "detect", "nominal_height_L"]
 class TransitionConfig:
     """snap_max_s: longest passage between the two definite states that is a snap, s.
     min_jump_fraction: a snap changes the centre height by at least this fraction of the
-    nominal arch height. clear_fraction: a definite shape state counts only with a centre
+    nominal arch height, and after a continuous departure a definite state needs a centre
+    height this far out. clear_fraction: a definite shape state counts only with a centre
     height of at least this fraction of the nominal height, of its sign (an undecided shape
-    near zero height flickers across the shape's dead band)."""
+    near zero height flickers across the shape's dead band). settle_s: after a continuous
+    departure, how long the centre height must stay beyond min_jump_fraction on one side
+    before the arch counts as in that state, s."""
 
     snap_max_s: float = 1.0
     min_jump_fraction: float = 0.5
     clear_fraction: float = 0.25
+    settle_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -48,12 +58,17 @@ class TransitionState:
     """definite: the last definite state, +1 up / -1 down (0 before the first).
     t_definite_s, h_definite_L: loop time (s) and centre height (L) of the last tick in it.
     departed: the arch has left it and that departure was reported as a continuous
-    transition."""
+    transition.
+    settling, t_settling_s: after a departure, the side (+1 / -1, 0 for none) the centre
+    height has stayed beyond min_jump_fraction on, and the loop time (s) of the first tick of
+    that spell."""
 
     definite: int = 0
     t_definite_s: float = math.nan
     h_definite_L: float = math.nan
     departed: bool = False
+    settling: int = 0
+    t_settling_s: float = math.nan
 
 
 def nominal_height_L(eps: float) -> float:
@@ -79,21 +94,34 @@ def detect(state: TransitionState, t_s: float, shape_state: int, centre_height_L
         return TransitionState(shape_state, t_s, centre_height_L), ()
     if state.definite == 0:
         return state, ()
+    if state.departed:
+        return _settle(state, t_s, shape_state, centre_height_L, height_scale_L, cfg), ()
     direction = "down" if state.definite > 0 else "up"
     if shape_state == state.definite:  # still (or back) in the old state
-        if state.departed and abs(centre_height_L) < cfg.min_jump_fraction * height_scale_L:
-            return state, ()  # not clearly back: a return needs the height a snap would need
         return TransitionState(shape_state, t_s, centre_height_L), ()
     if shape_state == -state.definite:  # arrived in the opposite state
         arrived = TransitionState(shape_state, t_s, centre_height_L)
-        if state.departed:
-            return arrived, ()
         fast = t_s - state.t_definite_s <= cfg.snap_max_s
         jump = abs(centre_height_L - state.h_definite_L)
         big = math.isfinite(jump) and jump >= cfg.min_jump_fraction * height_scale_L
         return arrived, ((f"snap-{direction}",) if fast and big else (f"continuous-{direction}",))
     # undecided: a snap passes through here in a few ticks; a continuous transition stays
-    if not state.departed and t_s - state.t_definite_s > cfg.snap_max_s:
+    if t_s - state.t_definite_s > cfg.snap_max_s:
         return TransitionState(state.definite, state.t_definite_s, state.h_definite_L, True), \
             (f"continuous-{direction}",)
     return state, ()
+
+
+def _settle(state: TransitionState, t_s: float, shape_state: int, centre_height_L: float,
+            height_scale_L: float, cfg: TransitionConfig) -> TransitionState:
+    """A tick after a continuous departure: the arch is in a definite state again once its
+    centre height has stayed beyond min_jump_fraction of the nominal height, on one side, for
+    settle_s (module docstring). Reports nothing: the departure was the transition."""
+    side = shape_state if abs(centre_height_L) >= cfg.min_jump_fraction * height_scale_L else 0
+    if side == 0:
+        return replace(state, settling=0, t_settling_s=math.nan)
+    if side != state.settling:
+        return replace(state, settling=side, t_settling_s=t_s)
+    if t_s - state.t_settling_s >= cfg.settle_s:
+        return TransitionState(side, t_s, centre_height_L)
+    return state

@@ -1,9 +1,8 @@
 """The qualitative outcomes of the continuous-switching experiments (PHYSICS.md section 7) in the
 simulated rig, on fast versions of examples/protocols/continuous_switching*.yaml (default scene,
 the controller holding the mode-0 content, control.hold_mode0): the route around the critical
-point goes from up to down without a snap; the route inside the bistable region snaps (what
-follows its snap, a morph to binary mode 1 beyond the critical point and a ramp down through
-it, is a pitchfork whose side theory does not fix: not tested)."""
+point goes from up to down without a snap; the route inside the bistable region snaps down and
+stays down."""
 
 import json
 from pathlib import Path
@@ -28,9 +27,9 @@ def test_the_route_around_the_critical_point_ends_down_without_a_snap(tmp_path):
     assert s["final_state"] == "down"
 
 
-def test_the_route_inside_the_bistable_region_snaps_down(tmp_path):
+def test_the_route_inside_the_bistable_region_snaps_down_once_and_stays_down(tmp_path):
     s = _summary(tmp_path, "continuous_switching_inside_fast.yaml")
-    first = s["transitions"][0]
-    assert (first["direction"], first["kind"]) == ("down", "snap") and s["snaps"]
+    assert [(t["direction"], t["kind"]) for t in s["transitions"]] == [("down", "snap")]
+    assert s["final_state"] == "down"
     # shallow theory of binary mode 0 from the up state: 2.233/L; a fast ramp (0.1/L per s) lags
     assert 2.233 * 0.85 < s["snaps"][0]["alpha"] < 2.233 * 1.25

@@ -87,3 +87,42 @@ def test_ticks_without_a_track_change_nothing():
     st, ev = run([H0] * 5 + [math.nan] * 3 + [-H0] * 5, states=[1] * 5 + [0] * 3 + [-1] * 5,
                  found=[True] * 5 + [False] * 3 + [True] * 5)
     assert [e for _, e in fired(ev)] == ["snap-down"]
+
+
+def _pitchfork_chatter(rng):
+    """Mode 1 at a critical point (the ramp back down through it, docs/loop.md "Chatter at a
+    critical point"): a continuous departure from down, then the bang-bang ripple swinging a
+    weakly curved arch between +-0.35..0.55 H0 every 0.4-0.9 s for 10 s, then a slow rise to
+    the up state."""
+    h = list(np.linspace(-H0, -0.1 * H0, 60)) + [0.0] * 30
+    sign = 1
+    while len(h) < 90 + 90:
+        sign = -sign
+        h += [sign * rng.uniform(0.35, 0.55) * H0] * int(rng.integers(4, 9))
+    return h + list(np.linspace(0.3 * H0, H0, 90)) + [H0] * 20
+
+
+def test_ripple_between_small_heights_after_a_departure_is_no_transition():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        h = _pitchfork_chatter(rng)
+        st, ev = run(h)
+        assert [e for _, e in fired(ev)] == ["continuous-up"]  # the departure from down, only
+        assert st.definite == 1 and not st.departed  # then settled up
+
+
+def test_after_a_departure_a_state_counts_once_kept_for_settle_s():
+    settle_ticks = math.ceil(TransitionConfig().settle_s / PERIOD)  # 10
+    # departed from up; then the height beyond 0.5 H0 on the down side for one tick too few
+    h = [H0] * 10 + [0.0] * 20 + [-0.6 * H0] * settle_ticks + [0.0]
+    st, ev = run(h)
+    assert [e for _, e in fired(ev)] == ["continuous-down"] and st.departed
+    # kept one tick longer: down, with nothing more reported; a snap up from there is a snap
+    h = [H0] * 10 + [0.0] * 20 + [-0.6 * H0] * (settle_ticks + 1) + [-H0] * 5 + [H0] * 5
+    st, ev = run(h)
+    assert [e for _, e in fired(ev)] == ["continuous-down", "snap-up"]
+    assert st.definite == 1
+    # a dip below 0.5 H0 starts the spell again
+    h = [H0] * 10 + [0.0] * 20 + ([-0.6 * H0] * (settle_ticks - 2) + [-0.4 * H0]) * 3
+    st, _ = run(h)
+    assert st.departed

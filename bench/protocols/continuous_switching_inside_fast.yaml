@@ -1,17 +1,14 @@
 # examples/protocols/continuous_switching_inside.yaml with ramps at 0.1/L per s and shorter
-# holds and morph (~85 s of experiment), for the tests of its outcome (snaps down).
+# holds (~67 s of experiment), for the tests of its outcome (snaps down, stays down).
 protocol: continuous-switching-inside-fast
-description: "Binary mode-0 ramp first, inside the bistable region, fast ramps (tests): snaps down"
+description: "Binary mode-0 ramp inside the bistable region, fast ramps (tests): snaps down, stays down"
 bc: clamped
 eps: 0.012
 profiles:
   - {name: binary-mode0}
-  - {name: binary-mode1}
 program:
   - {hold: 2}
   - {ramp_to: 3.0, rate: 0.1}
-  - {hold: 3}
-  - {morph_to: 1, duration: 20}
   - {hold: 3}
   - {ramp_to: 0.0, rate: 0.1}
   - {hold: 2}
