@@ -556,6 +556,23 @@ def main() -> None:
             c = statistics.median(s["cpu_per_tick_over_period"] for s in runs)
             print(f"{label}: {mode} against {modes[0]}: tick compute {m0:.3f} -> {m:.3f} ms ({100 * (m / m0 - 1):+.1f} %), "
                   f"loop CPU per tick / period {c0:.4f} -> {c:.4f} ({100 * (c / c0 - 1):+.1f} %)")
+            changes = paired_changes([s["tick_compute_ms"]["median"] for s in base],
+                                     [s["tick_compute_ms"]["median"] for s in runs])
+            print(f"{label}: {mode}, each run against the {modes[0]} runs either side of it: tick compute "
+                  + ", ".join(f"{100 * x:+.1f} %" for x in changes)
+                  + f" (median {100 * statistics.median(changes):+.1f} %)")
+
+
+def paired_changes(base: list[float], other: list[float]) -> list[float]:
+    """Relative change of each run of ``other`` against the mean of the ``base`` runs either
+    side of it in the alternation (base run r before it, base run r + 1 after it when there
+    is one): the machine's drift over minutes cancels to first order, as it does not in a
+    ratio of medians over the whole series."""
+    out = []
+    for r, x in enumerate(other):
+        around = base[r:r + 2]
+        out.append(x / (sum(around) / len(around)) - 1.0)
+    return out
 
 
 if __name__ == "__main__":
