@@ -134,8 +134,9 @@ def main(argv=None) -> int:
     sim_rig = SimRig(scene)
     rig = Rig(scene.name, sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close,
               info={"backend": "sim", "scene": scene.name})
+    # as labctl sim builds it (run_experiment): the cameras' stated exposure offsets included
     pipeline = X.build_pipeline(protocol, sim_rig.calibration, scene.geometry, rig.projector.size_px,
-                                ambient_c=scene.heat.ambient_c)
+                                ambient_c=scene.heat.ambient_c, exposure_offsets_s=X.exposure_offsets(rig))
     s = np.asarray(pipeline.stations, dtype=float)
     profiles = X.profiles_at(protocol, s)  # (n_profiles, n)
     sink = TruthSink(sim_rig, s)
