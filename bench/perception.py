@@ -362,8 +362,11 @@ def bench_session(path: str, n_ticks: int, repeats: int) -> str:
         for (owner, attr, fn), (_, _, name) in zip(originals, wrapped):
             setattr(owner, attr, timed_stage(name, fn))
         for r in range(repeats):
+            settings = pipe_cfg["settings"]  # the recorded settings, as labctl replay takes them
             pipe = X.build_pipeline(protocol, calibration, geometry, rig.projector.size_px,
-                                    ambient_c=float(pipe_cfg["settings"]["ambient_c"]), perception=perception)
+                                    ambient_c=float(settings["ambient_c"]), perception=perception,
+                                    exposure_offsets_s=(float(settings.get("visible_exposure_offset_s", 0.0)),
+                                                        float(settings.get("thermal_exposure_offset_s", 0.0))))
             for k in range(n):
                 acc.clear()
                 c0 = time.thread_time()
