@@ -126,3 +126,17 @@ def test_after_a_departure_a_state_counts_once_kept_for_settle_s():
     h = [H0] * 10 + [0.0] * 20 + ([-0.6 * H0] * (settle_ticks - 2) + [-0.4 * H0]) * 3
     st, _ = run(h)
     assert st.departed
+
+
+def test_ripple_before_a_departure_is_no_snap():
+    # mode 1 on the truth path (examples/scenes/theory_only.yaml, 2026-12-25): the up arch at
+    # 0.3 H0 near the critical point, swung to -0.35 H0 and back within 0.3 s by the ripple,
+    # then undecided: one continuous transition, no snap pair
+    h = [0.9 * H0] * 10 + [0.30 * H0] * 5 + [0.04 * H0, -0.35 * H0, -0.18 * H0, -0.06 * H0, 0.37 * H0]
+    h += [0.2 * H0, -0.3 * H0, 0.1 * H0, -0.2 * H0, 0.22 * H0, 0.0] * 4
+    _, ev = run(h, states=[1 if x > 0.25 * H0 else -1 if x < -0.25 * H0 else 0 for x in h])
+    assert [e for _, e in fired(ev)] == ["continuous-down"]
+    # the same swing landing on the far branch (0.96 H0 as a snap at a fold does) is a snap
+    h = [0.9 * H0] * 10 + [0.30 * H0] * 5 + [0.04 * H0, -0.96 * H0] + [-H0] * 10
+    _, ev = run(h)
+    assert fired(ev) == [(16, "snap-down")]
