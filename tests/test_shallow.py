@@ -366,8 +366,9 @@ def test_large_alpha_keeps_the_tension_branch(bc):
             assert direct(model.projection.profile, bc, eqs[0].f, alpha)[0] == pytest.approx(0.012, rel=1e-6)
 
 
-@pytest.mark.parametrize("profile", [get_profile("mode1"), P.from_heavisides([(0.0, 1.0)]), P.top_hat(0.3, 0.25),
-                                     P.top_hat(0.5, 0.25)], ids=["mode1", "step", "rect0.3@0.25", "rect0.5@0.25"])
+@pytest.mark.parametrize("profile", [get_profile("mode1"), get_profile("binary-mode1", bc="clamped"),
+                                     P.from_heavisides([(0.0, 1.0)]), P.top_hat(0.3, 0.25), P.top_hat(0.5, 0.25)],
+                         ids=["mode1", "binary-mode1", "step", "rect0.3@0.25", "rect0.5@0.25"])
 def test_no_mode0_part_is_continuous(profile):
     model = ShallowModel(profile, "clamped", n_modes=128)
     th = model.threshold()
@@ -384,6 +385,16 @@ def test_no_mode0_part_is_continuous(profile):
     assert len(below) == 2 and all(e.kind == "spike" and e.f == f0 for e in below)
     above = [e for e in model.equilibria(0.012, 1.1 * a) if e.stable]
     assert len(above) == 1 and above[0].f < f0
+
+
+def test_binarised_modes_critical_point():
+    # PHYSICS.md section 7: with binarised modes the critical point is at 14.46 sqrt(eps); the
+    # converged value (the same at 512 and 4096 modes, against the direct BVP in
+    # test_no_mode0_part_is_continuous) is 14.4512, 0.06 % below that rounded figure
+    th = analyse(get_profile("binary-mode1", bc="clamped"), "clamped", 0.012, n_modes=512).threshold
+    assert th.transition is Transition.CONTINUOUS
+    assert th.alpha_per_sqrt_eps == pytest.approx(14.46, rel=1e-3)
+    assert th.alpha_per_sqrt_eps == pytest.approx(14.451226, abs=1e-6)
 
 
 def test_top_hat_offset_towards_quarter_tends_to_continuous():
