@@ -10,8 +10,12 @@ for each frame it takes the world's state at that frame's exposure (the camera's
   camera (every station valid, quality 1, the true apparent width: the strip's
   ``band_width_mm`` at the centre station's scale);
 - the shape: :func:`labctl.perception.measure_shape` of that track (exact points);
-- the temperature: the true strip temperature at the stations, fresh when the thermal frame
-  is new, and valid where thermal sampling can measure it: not at the stations whose centre
+- the frame's state as thermal sampling reads it from the frame's header
+  (:func:`labctl.perception.thermal.frame_condition`): stale when frozen, during a flat-field
+  correction or on a repeated counter (then :func:`~labctl.perception.thermal.stale_sample`:
+  every station invalid, the last fresh temperatures), and a fresh frame's flags
+  ("ffc-imminent", "counter-reset"), which the pipeline's FFC hold needs;
+- the temperature of a fresh frame: the true strip temperature at the stations, valid where thermal sampling can measure it: not at the stations whose centre
   in the thermal camera (the calibration's) lies within ``clamp_exclusion_px +
   along_half_px`` of a clamp point, perception's own clamp rule
   (:func:`labctl.perception.sample_temperature`, flag "clamp"; ~1.0-1.2 mm at each clamp on
@@ -31,7 +35,7 @@ import numpy as np
 
 from labctl.perception import PerceptionConfig, measure_shape
 from labctl.perception.config import ThermalConfig, part
-from labctl.perception.thermal import TH_CLAMP, ThermalSample, ThermalState
+from labctl.perception.thermal import TH_CLAMP, ThermalSample, ThermalState, frame_condition, stale_sample
 from labctl.track import Track
 
 
@@ -97,18 +101,19 @@ class TruthPerception:
                       width_px=width_px, quality=1.0, found=True, world_mm=world_mm,
                       half_width_px=np.full(n, 0.5 * width_px))
         shape = measure_shape(track, self.geometry, cam, self.perception)
-        fresh = thermal_state is None or thermal.counter != thermal_state.last_counter
+        # the frame's freshness and header flags as thermal sampling reads them (frozen, FFC
+        # in progress or announced, repeated counter): the pipeline's FFC hold needs them
+        reason, header_flags = frame_condition(thermal, thermal_state)
+        if reason is not None:
+            sample, state = stale_sample(thermal, n, reason, thermal_state)
+            return track, shape, sample, state
         th = self.rig.thermal.sample_for(thermal)
         temp = th.station_temp_c if self._same_stations else np.interp(s, scene_s, th.station_temp_c)
         clamp = self.near_clamp(world_mm)  # (where the track puts the stations, as perception)
         flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)
-        sample = ThermalSample(temp_c=temp, valid=~clamp, fresh=fresh,
-                               stale_reason=None if fresh else "repeated-counter", registration_drift_px=0.0,
+        sample = ThermalSample(temp_c=temp, valid=~clamp, fresh=True, stale_reason=None, registration_drift_px=0.0,
                                drift_exceeded=False, coverage=self._ones, width_px=self._nan,
                                background_c=self._nan, station_flags=flags,
                                drift_vector_px=np.zeros(2), registration_stations=n, counter=int(thermal.counter),
-                               t_device_s=float(thermal.t_device_s))
-        last = sample if fresh else (thermal_state.last_fresh if thermal_state is not None else None)
-        state = ThermalState(int(thermal.counter), float(thermal.t_device_s), last,
-                             0 if fresh else (thermal_state.stale_frames + 1 if thermal_state else 1))
-        return track, shape, sample, state
+                               t_device_s=float(thermal.t_device_s), flags=header_flags)
+        return track, shape, sample, ThermalState(int(thermal.counter), float(thermal.t_device_s), sample, 0)

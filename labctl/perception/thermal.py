@@ -82,6 +82,8 @@ __all__ = [
     "ThermalSample",
     "ThermalState",
     "sample_temperature",
+    "frame_condition",
+    "stale_sample",
     "footprint_correction",
     "peak_coverage",
     "band_radiance",
@@ -295,14 +297,41 @@ def peak_coverage(width_px: np.ndarray, psf_sigma_px: float) -> np.ndarray:
                        - big_f((0.5 - half) / sc) + big_f((-0.5 - half) / sc))
 
 
-def _stale_reason(frame: ThermalFrame, prev: ThermalState | None) -> str | None:
+def frame_condition(frame: ThermalFrame, prev: ThermalState | None) -> tuple[str | None, tuple[str, ...]]:
+    """What a thermal frame's header says about it, before its image is read.
+
+    frame: the thermal frame. prev: the sampling state after the previous frame (None at the
+    start). Returns (stale reason, flags): the stale reason is "frozen" (the device's freeze
+    flag), "ffc-in-progress" (flat-field correction: shutter closed, video frozen),
+    "repeated-counter" (the previous frame's counter again) or None for a fresh frame; the
+    flags of a fresh frame are "ffc-imminent" (the device announces a flat-field correction)
+    and "counter-reset" (the counter went back), in that order, () for a stale one.
+    """
     if frame.frozen:
-        return "frozen"
+        return "frozen", ()
     if frame.ffc_state == FfcState.IN_PROGRESS:
-        return "ffc-in-progress"
+        return "ffc-in-progress", ()
     if prev is not None and prev.last_counter is not None and frame.counter == prev.last_counter:
-        return "repeated-counter"
-    return None
+        return "repeated-counter", ()
+    flags: list[str] = []
+    if frame.ffc_state == FfcState.IMMINENT:
+        flags.append("ffc-imminent")
+    if prev is not None and prev.last_counter is not None and frame.counter < prev.last_counter:
+        flags.append("counter-reset")
+    return None, tuple(flags)
+
+
+def stale_sample(frame: ThermalFrame, n: int, reason: str,
+                 prev: ThermalState | None) -> tuple[ThermalSample, ThermalState]:
+    """(sample, new state) of a stale frame at n stations: every station invalid (TH_STALE),
+    the last fresh temperatures (NaN before the first or if their station count differs),
+    flag "stale", and one more consecutive stale frame in the state. reason: the frame's stale
+    reason (:func:`frame_condition`)."""
+    last = prev.last_fresh if prev is not None else None
+    temp = last.temp_c if last is not None and last.temp_c.shape == (n,) else None
+    sample = _empty(n, frame, ("stale",), TH_STALE, fresh=False, stale_reason=reason, temp=temp)
+    state = ThermalState(frame.counter, frame.t_device_s, last, (prev.stale_frames if prev else 0) + 1)
+    return sample, state
 
 
 @dataclass(frozen=True)
@@ -409,18 +438,10 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
         raise ValueError(f"sample_temperature: thermal frame shape {img.shape} differs from the thermal camera's "
                          f"{cam.shape}")
     n = track.n
-    reason = _stale_reason(frame, prev)
+    reason, header_flags = frame_condition(frame, prev)
     if reason is not None:
-        last = prev.last_fresh if prev is not None else None
-        temp = last.temp_c if last is not None and last.temp_c.shape == (n,) else None
-        sample = _empty(n, frame, ("stale",), TH_STALE, fresh=False, stale_reason=reason, temp=temp)
-        state = ThermalState(frame.counter, frame.t_device_s, last, (prev.stale_frames if prev else 0) + 1)
-        return sample, state
-    extra: list[str] = []
-    if frame.ffc_state == FfcState.IMMINENT:
-        extra.append("ffc-imminent")
-    if prev is not None and prev.last_counter is not None and frame.counter < prev.last_counter:
-        extra.append("counter-reset")
+        return stale_sample(frame, n, reason, prev)
+    extra = list(header_flags)
 
     def done(sample: ThermalSample) -> tuple[ThermalSample, ThermalState]:
         return sample, ThermalState(frame.counter, frame.t_device_s, sample, 0)
