@@ -402,6 +402,37 @@ MAX_MODE_INDEX = 999
 _MODE = re.compile(r"^(binary-)?mode(\d+)$")
 
 
+class ProfileParameterError(ValueError):
+    """A named profile's parameter out of range. key: the parameter ("width", "offset");
+    value: what was given. The message names both."""
+
+    def __init__(self, key: str, value: Any, message: str):
+        super().__init__(message)
+        self.key = key
+        self.value = value
+
+
+#: slack on |offset| + width/2 <= 1/2 for decimal inputs (0.15 + 0.7/2 is 0.5 + 1 ulp)
+_STRIP_END_TOL = 1e-12
+
+
+def _check_rect_within_strip(width: float, offset: float) -> None:
+    """ProfileParameterError (on ``offset``) unless the top hat of ``width`` centred at
+    ``offset`` lies within the strip, s in [-1/2, 1/2]: |offset| + width/2 <= 1/2. (The part
+    past the end would be cut off silently: rect(width=0.7, offset=0.5) is the top hat on
+    [0.15, 0.5], the same profile as rect(width=0.35, offset=0.325).)"""
+    reach = abs(offset) + 0.5 * width
+    if reach > S_MAX + _STRIP_END_TOL:
+        a, b = offset - 0.5 * width, offset + 0.5 * width
+        side = "+1/2" if offset > 0 else "-1/2"
+        room = max(S_MAX - 0.5 * width, 0.0)
+        raise ProfileParameterError(
+            "offset", offset,
+            f"rect offset {offset:g} with width {width:g} puts the top hat on s in [{a:g}, {b:g}], past the "
+            f"strip's end at s = {side}: the profile must lie within s in [-1/2, 1/2] "
+            f"(|offset| + width/2 <= 1/2; at width {width:g}, |offset| <= {room:g})")
+
+
 def get_profile(name: str, *, bc: str = "clamped", width: float | None = None, offset: float | None = None,
                 path: str | Path | None = None) -> Profile:
     """The profile called ``name``, normalised to peak-to-peak 1:
@@ -412,13 +443,15 @@ def get_profile(name: str, *, bc: str = "clamped", width: float | None = None, o
       p = cos(2 pi s)/2 as in PHYSICS.md; in :mod:`sim.modes` terms -kappa_i / ptp(kappa_i));
     - ``binary-mode<i>``: 1 where ``mode<i>`` > 0, else 0, with the exact zero crossings (on
       clamped ends ``binary-mode0`` is the centred top-hat of width 1/2);
-    - ``rect``: top-hat of ``width`` in (0, 1] centred at ``offset`` in [-1/2, 1/2];
+    - ``rect``: top-hat of ``width`` in (0, 1] centred at ``offset`` in [-1/2, 1/2], lying
+      within the strip (|offset| + width/2 <= 1/2);
     - ``max-energy``, ``min-threshold``, ``symmetric``: the patterns of PHYSICS.md section 5;
     - ``file``: samples of p(s) from a YAML or CSV file (:func:`from_file`).
 
     bc: "clamped", "pinned" or "mixed", for the mode profiles only. width/offset: ``rect``
     only (offset defaults to 0). path: ``file`` only. Profile files raise ConfigError (file, field, value); everything else
-    ValueError naming the parameter.
+    ValueError naming the parameter (:class:`ProfileParameterError`, with ``key``, for width
+    and offset).
     """
     key = str(name).strip().lower()
     if key != "rect" and (width is not None or offset is not None):
@@ -431,9 +464,10 @@ def get_profile(name: str, *, bc: str = "clamped", width: float | None = None, o
         w = float(width)
         l = 0.0 if offset is None else float(offset)
         if not (math.isfinite(w) and 0.0 < w <= 1.0):
-            raise ValueError(f"width must be in (0, 1], got {width!r}")
+            raise ProfileParameterError("width", width, f"width must be in (0, 1], got {width!r}")
         if not (math.isfinite(l) and -0.5 <= l <= 0.5):
-            raise ValueError(f"offset must be in [-0.5, 0.5], got {offset!r}")
+            raise ProfileParameterError("offset", offset, f"offset must be in [-0.5, 0.5], got {offset!r}")
+        _check_rect_within_strip(w, l)
         return top_hat(w, l)
     if key in FIXED:
         return FIXED[key]()
@@ -486,6 +520,8 @@ def profile_from_spec(spec: Any, *, bc: str = "clamped", file: str | None = None
             numbers[key] = float(value)
     try:
         return get_profile(str(name), bc=bc, path=path, **numbers)
+    except ProfileParameterError as exc:
+        raise ConfigError(file, f"{field}.{exc.key}", exc.value, str(exc)) from None
     except ValueError as exc:
         msg = str(exc)
         sub = "width" if "width" in msg else "offset" if "offset" in msg else "name"
@@ -518,6 +554,8 @@ def resolve(spec, bc: str, source: str | None = None) -> Profile:
         prof = get_profile(spec.name, bc=bc, width=spec.params.get("width"),
                            offset=spec.params.get("offset") if spec.name == "rect" else None,
                            path=spec.file)
+    except ProfileParameterError as exc:
+        raise ConfigError(source, f"{spec.field or 'profiles'}.{exc.key}", exc.value, str(exc)) from None
     except ValueError as exc:
         raise ConfigError(source, spec.field or "profiles", spec.name, str(exc)) from None
     if spec.mirrored:

@@ -477,7 +477,23 @@ def parse_theory_query(query: dict):
     T.register(parser.add_subparsers(dest="command", parser_class=_Parser))
     args: argparse.Namespace = parser.parse_args(["theory", *theory_argv(query)])
     T._check_args(args)
+    _check_theory_profile(args)
     return args
+
+
+def _check_theory_profile(args) -> None:
+    """The profile a theory query names, built as ``labctl theory`` builds it (so a top hat
+    reaching past the strip's end is refused before anything runs); UsageError naming the
+    argument (``--offset 0.5: ...``)."""
+    from labctl.errors import UsageError
+    from labctl.profiles import ProfileParameterError, get_profile
+
+    try:
+        get_profile(args.profile, bc=args.bc, width=args.width, offset=args.offset)
+    except ProfileParameterError as exc:
+        raise UsageError(f"--{exc.key}: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def validate_points(sweep: Sweep) -> None:
@@ -554,6 +570,10 @@ def check_point_data(model: str, data: dict, protocol_name: str = "protocol", sc
         raise ConfigError(scene_name, "material.kbar_curve", curve,
                           "a curve file cannot travel with a sweep's points (embed the curve in the scene)")
     protocol = parse_protocol(Section(proto_data, protocol_name, ""))
+    from labctl.profiles import resolve
+
+    for spec in protocol.profiles:  # each profile built as the run builds it (e.g. a top hat within the strip)
+        resolve(spec, protocol.bc, protocol_name)
     scene = scene_from_mapping(scene_data, scene_name)
     if model == "sim-perception":
         for cam in ("visible", "thermal"):
