@@ -484,7 +484,7 @@ def parse_theory_query(query: dict):
 def _check_theory_profile(args) -> None:
     """The profile a theory query names, built as ``labctl theory`` builds it (so a top hat
     reaching past the strip's end is refused before anything runs); UsageError naming the
-    argument (``--offset 0.5: ...``)."""
+    argument (``--offset: ...``)."""
     from labctl.errors import UsageError
     from labctl.profiles import ProfileParameterError, get_profile
 
@@ -494,6 +494,16 @@ def _check_theory_profile(args) -> None:
         raise UsageError(f"--{exc.key}: {exc}") from None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+
+
+def _theory_key(query: dict, text: str) -> str | None:
+    """The query's key whose ``--flag`` a theory error names first (``argument --profile:``,
+    ``--width must be ...``, ``unrecognized arguments: --bogus 1``), else None."""
+    flags = {"--" + str(k).replace("_", "-"): str(k) for k in query}
+    for m in re.finditer(r"--[A-Za-z0-9][A-Za-z0-9-]*", text):
+        if m.group(0) in flags:
+            return flags[m.group(0)]
+    return None
 
 
 def validate_points(sweep: Sweep) -> None:
@@ -527,11 +537,17 @@ def _validate(sweep: Sweep, data: dict, index: int | None) -> None:
         raise ConfigError(sweep.file, _point_field(sweep, index, path), sweep.points[index].get(path, exc.value),
                           f"the {root} refuses it ({exc.field}: {exc.problem})") from None
     except LabctlError as exc:  # theory's own argument checks (UsageError) and travel problems
-        if index is None:
-            raise ConfigError(sweep.file, "base", sweep.theory or sweep.protocol_name, str(exc)) from None
-        point = sweep.points[index]
         text = str(exc)
-        path = next((p for p in point if "--" + p.split(".", 1)[1].replace("_", "-") in text), next(iter(point)))
+        if index is None:
+            if sweep.model != "theory":
+                raise ConfigError(sweep.file, "base", sweep.protocol_name, text) from None
+            query = data["theory"]
+            key = _theory_key(query, text) or next((k for k in query if text.startswith(f"{k}:")), None)
+            raise ConfigError(sweep.file, "base.theory" + (f".{key}" if key else ""),
+                              query[key] if key else query, text) from None
+        point = sweep.points[index]
+        key = _theory_key(data.get("theory") or {}, text)
+        path = f"theory.{key}" if key is not None and f"theory.{key}" in point else next(iter(point))
         raise ConfigError(sweep.file, _point_field(sweep, index, path), point[path],
                           f"theory refuses it ({text})") from None
 
