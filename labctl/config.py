@@ -14,6 +14,7 @@ typo or a wrong unit is caught before anything moves:
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 from pathlib import Path
@@ -316,8 +317,10 @@ class Section:
         unknown = [k for k in self.data if k not in self._used]
         if unknown:
             k = unknown[0]
-            known = ", ".join(sorted(self._used)) or "none"
-            raise self.error(str(k), self.data[k], f"unknown field (known fields here: {known})")
+            known = sorted(self._used)
+            close = difflib.get_close_matches(str(k), known, n=1)
+            hint = f"did you mean {close[0]}? " if close else ""
+            raise self.error(str(k), self.data[k], f"unknown field ({hint}known fields here: {', '.join(known) or 'none'})")
 
     # -- scalars ----------------------------------------------------------------------
     def number(self, key: str, default: Any = _MISSING, *, min: float | None = None, max: float | None = None,
