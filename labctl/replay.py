@@ -309,20 +309,16 @@ class DecisionComparer:
             self.stop.set("the recorded run was stopped here")
         self.ticks = k + 1
         lit_rec = rec["lit"][k]
-        if self.stations_replayed.size == self.stations_recorded.size:
-            lit_new = out.lit
-            both_t = rec["temp_valid"][k] & out.temp_valid
-            if both_t.any():
-                self.max_temp_diff_c = max(self.max_temp_diff_c, float(np.max(np.abs(
-                    rec["temp_c"][k][both_t] - out.temp_c[both_t]))))
-            both_k = rec["kbar_valid"][k] & out.kbar_valid
-            if both_k.any():
-                self.max_kbar_diff_per_L = max(self.max_kbar_diff_per_L, float(np.max(np.abs(
-                    rec["kbar_per_L"][k][both_k] - out.kbar_per_L[both_k]))))
-        else:  # another station count: compare on the recorded stations (nearest replayed one)
-            idx = np.clip(np.searchsorted(self.stations_replayed, self.stations_recorded), 0,
-                          self.stations_replayed.size - 1)
-            lit_new = out.lit[idx]
+        idx = self._nearest_replayed()
+        lit_new = out.lit[idx]
+        both_t = rec["temp_valid"][k] & out.temp_valid[idx]
+        if both_t.any():
+            self.max_temp_diff_c = max(self.max_temp_diff_c, float(np.max(np.abs(
+                rec["temp_c"][k][both_t] - out.temp_c[idx][both_t]))))
+        both_k = rec["kbar_valid"][k] & out.kbar_valid[idx]
+        if both_k.any():
+            self.max_kbar_diff_per_L = max(self.max_kbar_diff_per_L, float(np.max(np.abs(
+                rec["kbar_per_L"][k][both_k] - out.kbar_per_L[idx][both_k]))))
         self.replayed_lit_fraction.append(float(np.mean(out.lit)))
         diff = lit_rec != lit_new
         rec_mask = self.masks(k)
@@ -331,6 +327,19 @@ class DecisionComparer:
             s = self.stations_recorded[diff] if diff.any() else np.array([np.nan])
             self.differences.append(Difference(k, float(out.t_s), int(diff.sum()), mask_diff,
                                                (float(np.min(s)), float(np.max(s)))))
+
+    def _nearest_replayed(self) -> np.ndarray:
+        """(n_recorded,) index of the replayed station nearest each recorded one: the
+        identity for the same stations; with another station count (--set
+        tracking.stations=N) decisions, T and kbar are compared there."""
+        if self.stations_replayed.size == self.stations_recorded.size:
+            return np.arange(self.stations_recorded.size)
+        hi = np.clip(np.searchsorted(self.stations_replayed, self.stations_recorded), 1,
+                     self.stations_replayed.size - 1)
+        lo = hi - 1
+        nearer_lo = (self.stations_recorded - self.stations_replayed[lo]
+                     <= self.stations_replayed[hi] - self.stations_recorded)
+        return np.where(nearer_lo, lo, hi)
 
     def report(self) -> dict:
         n = self.ticks

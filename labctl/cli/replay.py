@@ -11,6 +11,7 @@ session replays what is intact, and says so.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import logging
@@ -82,7 +83,11 @@ def _replay(args, path, reader) -> int:
     proto_raw = _snapshot_yaml(reader, "protocol", proto_where)
     pipe_cfg = _snapshot_yaml(reader, "pipeline", f"{path}:/config/pipeline")
     pipe_sec = Section(pipe_cfg, f"{path}:/config/pipeline")
-    perception_raw = pipe_sec.section("perception").data
+    geometry = _geometry(StripGeometry, pipe_sec.section("geometry"))
+    # the recorded run's stations, read before --set changes the perception settings (a
+    # --set tracking.stations=N replays on N stations, compared on the recorded ones)
+    recorded_stations = replay_stations(pipe_cfg, geometry, f"{path}:/config/pipeline")
+    perception_raw = copy.deepcopy(pipe_sec.section("perception").data)
     control_over = {}
     for item in args.set:
         key, sep, value = item.partition("=")
@@ -110,7 +115,6 @@ def _replay(args, path, reader) -> int:
         proto_raw = {**proto_raw, "control": {**control, **control_over}}
         proto_where = f"--set over {proto_where}"
     protocol = parse_protocol(Section(proto_raw, proto_where))
-    geometry = _geometry(StripGeometry, pipe_sec.section("geometry"))
     calibration = _calibration(reader, args.calibration, load_calibration_set)
     settings_sec = pipe_sec.section("settings")
     ambient = settings_sec.number("ambient_c", min=-50.0, max=200.0)
@@ -133,7 +137,6 @@ def _replay(args, path, reader) -> int:
     pipeline = X.build_pipeline(protocol, calibration, geometry, replay.projector.size_px, ambient_c=ambient,
                                 perception=perception, exposure_offsets_s=offsets)
     stop = StopRequest()
-    recorded_stations = replay_stations(pipe_cfg, geometry, f"{path}:/config/pipeline")
     masks = (lambda k: reader.frame_at_tick("mask", k).image) if "mask" in reader.streams else (lambda k: None)
     if "mask" not in reader.streams:
         notes.append("the session has no mask stream: the projector images are not compared")

@@ -1,0 +1,82 @@
+"""The session commands a new user meets (replay, info, view, design, calibrate, sim --live):
+each either does what it says or ends with one line naming the option, the file and the
+value, exit 2 (docs/exit-codes.md), never a traceback. Sessions are made here with
+`labctl sim --out` on short protocols."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from labctl.cli import main
+from labctl.recording import SessionReader
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = """
+protocol: short
+profiles: [{name: rect, width: 0.7}]
+program:
+  - {hold: 0.5}
+  - {ramp_to: 2.0, rate: 1.0}
+  - {hold: 0.5}
+recording: {frames: true}
+"""
+
+
+@pytest.fixture(scope="module")
+def protocol_file(tmp_path_factory) -> Path:
+    proto = tmp_path_factory.mktemp("proto") / "short.yaml"
+    proto.write_text(SHORT)
+    return proto
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory, protocol_file) -> Path:
+    out = tmp_path_factory.mktemp("session") / "run.h5"
+    assert main(["sim", str(protocol_file), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+# -- replay --set tracking.stations=N ---------------------------------------------------------
+
+def test_replay_on_another_station_count_compares_on_the_recorded_stations(session, capsys):
+    with SessionReader(session) as r:
+        n_recorded = int(r.metadata["n_stations"])
+        n_ticks = r.n_ticks
+    assert n_recorded != 301
+    code = main(["replay", str(session), "--json", "--quiet", "--set", "tracking.stations=301"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    report = json.loads(cap.out)
+    assert report["ticks"] == n_ticks and report["overrides"] == ["tracking.stations=301"]
+    # T and kbar are compared at the nearest replayed station, not skipped
+    assert report["max_temp_difference_c"] > 0.0 and report["max_kbar_difference_per_L"] > 0.0
+    if not report["decisions_match"]:
+        lo, hi = report["where_s"]
+        assert -0.5 <= lo <= hi <= 0.5
+
+
+def test_replay_on_the_recorded_station_count_matches_every_decision(session, capsys):
+    with SessionReader(session) as r:
+        n_recorded = int(r.metadata["n_stations"])
+    assert main(["replay", str(session), "--json", "--quiet", "--set", f"tracking.stations={n_recorded}"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    # T is stored as float32: equal to its rounding (about 1e-5 C at 100 C)
+    assert report["decisions_match"] and report["max_temp_difference_c"] < 1e-4
+
+
+@pytest.mark.parametrize("n_rec, n_new", [(201, 301), (301, 201), (201, 64), (5, 7)])
+def test_comparer_pairs_each_recorded_station_with_the_nearest_replayed_one(n_rec, n_new):
+    from labctl.replay import DecisionComparer
+    from labctl.strip import StripGeometry
+
+    geometry = StripGeometry()
+    rec, new = geometry.stations(n_rec), geometry.stations(n_new)
+    comparer = DecisionComparer({}, rec, new, lambda k: None, None)
+    idx = comparer._nearest_replayed()
+    distance = np.abs(rec - new[idx])
+    brute = np.min(np.abs(rec[:, None] - new[None, :]), axis=1)
+    assert np.allclose(distance, brute, rtol=0.0, atol=1e-15)
