@@ -80,3 +80,23 @@ def test_comparer_pairs_each_recorded_station_with_the_nearest_replayed_one(n_re
     distance = np.abs(rec - new[idx])
     brute = np.min(np.abs(rec[:, None] - new[None, :]), axis=1)
     assert np.allclose(distance, brute, rtol=0.0, atol=1e-15)
+
+
+# -- replay of a session without frames: the message says why --------------------------------
+
+@pytest.mark.parametrize("scene, frames, why", [
+    ("examples/scenes/theory_only.yaml", "true", "scene 'theory-only' renders none (render: false"),
+    (None, "false", "the protocol's recording.frames was off"),
+])
+def test_replay_without_frames_says_why(tmp_path, scene, frames, why, capsys):
+    proto = tmp_path / "p.yaml"
+    proto.write_text(SHORT.replace("frames: true", f"frames: {frames}"))
+    out = tmp_path / "s.h5"
+    assert main(["sim", str(proto), "--out", str(out), "--quiet",
+                 *(["--scene", str(ROOT / scene)] if scene else [])]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and why in err and str(out) in err, err
+    if frames == "true":
+        assert "recording.frames was off" not in err
