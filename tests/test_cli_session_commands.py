@@ -100,3 +100,23 @@ def test_replay_without_frames_says_why(tmp_path, scene, frames, why, capsys):
     assert err.count("\n") == 1 and why in err and str(out) in err, err
     if frames == "true":
         assert "recording.frames was off" not in err
+
+
+# -- calibrate --rig: the rig file is read as labctl run reads it ----------------------------
+
+def _rig_with(tmp_path: Path, extra: str) -> Path:
+    rig = tmp_path / "badrig.yaml"
+    rig.write_text(f"rig: sim-default\nbackend: sim\nscene: {ROOT / 'examples/scenes/default.yaml'}\n{extra}")
+    return rig
+
+
+def test_calibrate_refuses_an_unknown_rig_field_as_run_does(tmp_path, protocol_file, capsys):
+    rig = _rig_with(tmp_path, "foo: 1\n")
+    assert main(["run", str(protocol_file), "--rig", str(rig), "--dry-run"]) == 2
+    run_err = capsys.readouterr().err
+    out = tmp_path / "cal1"
+    assert main(["calibrate", "projector", "--rig", str(rig), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "foo: unknown field" in err and str(rig) in err, err
+    assert err == run_err
+    assert not out.exists()  # refused before anything is written

@@ -71,30 +71,29 @@ def _rig_calibration_dir(path: str) -> Path:
 
 
 def _load_rig(path: str):
-    """(rig name, backend "sim" or "hardware", the scene (sim) or None, the file's Section)."""
-    from labctl.config import load_yaml
+    """(the validated RigFile, the scene (sim backend) or None): the rig file read by the
+    loader ``labctl run`` uses (labctl.rig_file), every field checked, unknown ones refused."""
     from labctl.errors import UsageError
+    from labctl.rig_file import load_rig_file
 
     if not Path(path).exists():
         raise UsageError(f"labctl calibrate: --rig {path!r}: no such file")
-    sec = load_yaml(path, what="rig")
-    name = sec.string("rig")
-    backend = sec.choice("backend", ("sim", "hardware"))
-    if backend == "sim":
-        from sim.scene import load_scene
+    rig = load_rig_file(path)
+    if rig.backend == "sim":
+        from sim.scene import default_scene, load_scene
 
-        return name, backend, load_scene(sec.path_value("scene")), sec
-    return name, backend, None, sec
+        return rig, load_scene(rig.scene) if rig.scene else default_scene()
+    return rig, None
 
 
-def _targets(args, progress):
-    """The Targets for the rig file, the card layout and the cantilever fixture."""
+def _targets(args, progress, rig, scene):
+    """The Targets for the rig file (:func:`_load_rig`), the card layout and the cantilever fixture."""
     from calibration.kbar_curve import Cantilever
     from calibration.patterns import card_layout_from_section
     from labctl.config import load_yaml
     from labctl.errors import UsageError
 
-    name, backend, scene, sec = _load_rig(args.rig)
+    name, backend = rig.name, rig.backend
     card = card_layout_from_section(load_yaml(args.card, what="card")) if args.card else None
     fixture_kw = {}
     if args.free_length_mm is not None:
@@ -118,7 +117,7 @@ def _targets(args, progress):
 
     if card is None and args.step in ("projector", "thermal", "all"):
         raise UsageError("labctl calibrate: a hardware rig needs --card CARD.yaml (the dot card's layout)")
-    visible, thermal, projector = open_devices(sec.section("devices"))
+    visible, thermal, projector = open_devices(rig.devices)
     fixture = Cantilever(**fixture_kw)
     progress(f"rig {name}: hardware")
     return OperatorTargets(Bench(visible, thermal, projector, WallClock(), name)), card, fixture
@@ -156,10 +155,11 @@ def run(args: argparse.Namespace) -> int:
     if args.out is None:
         args.out = str(_rig_calibration_dir(args.rig))
         progress(f"--out: the rig file's calibration.dir, {args.out}")
+    rig, scene = _load_rig(args.rig)  # a bad rig file is refused before --out is created
     out = check_output_folder(args.out, "labctl calibrate: --out")
     if args.flashes is not None and args.flashes < 1:
         raise UsageError(f"labctl calibrate: --flashes must be >= 1, got {args.flashes}")
-    targets, card, fixture = _targets(args, progress)
+    targets, card, fixture = _targets(args, progress, rig, scene)
     step = args.step
     rows: list[str] = []
     try:
