@@ -120,3 +120,29 @@ def test_calibrate_refuses_an_unknown_rig_field_as_run_does(tmp_path, protocol_f
     assert err.count("\n") == 1 and "foo: unknown field" in err and str(rig) in err, err
     assert err == run_err
     assert not out.exists()  # refused before anything is written
+
+
+# -- design: output paths are checked before the search -------------------------------------
+
+@pytest.mark.parametrize("argv, option", [
+    (["--objective", "min-threshold", "--protocol", "{missing}/p.yaml"], "--protocol"),
+    (["--objective", "min-threshold", "--out", "{missing}/p.yaml"], "--out"),
+    (["--objective", "min-threshold", "--out", "{tmp}/ok.yaml", "--protocol", "{missing}/p.yaml"], "--protocol"),
+    (["--objective", "min-threshold", "--protocol", "{tmp}/folder/p.yaml"], "--protocol (its profile file)"),
+    (["map", "--family", "offset-rect", "--out", "{tmp}/file.txt"], "--out"),
+])
+def test_design_refuses_an_unwritable_output_before_the_search(tmp_path, monkeypatch, capsys, argv, option):
+    import sim.design
+
+    def no_search(*a, **k):
+        raise AssertionError("the search ran before the output paths were checked")
+
+    monkeypatch.setattr(sim.design, "design", no_search)
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "folder" / "p_profile.yaml").mkdir()  # where --protocol's profile file would go
+    (tmp_path / "file.txt").write_text("")
+    argv = [a.format(missing=tmp_path / "no" / "dir", tmp=tmp_path) for a in argv]
+    assert main(["design", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"labctl: error: {option} ") and "Traceback" not in err, err
+    assert not (tmp_path / "ok.yaml").exists()

@@ -94,8 +94,30 @@ def _check(args: argparse.Namespace) -> None:
             raise UsageError("--protocol goes with a designed optimum, not with map")
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """UsageError naming the option and the path when a file or folder the command will write
+    cannot be: checked before the search runs. The map's --out folder is created here."""
+    from labctl.config import check_output_file, check_output_folder
+
+    if args.what == "map":
+        check_output_folder(args.out, "--out")
+        return
+    if args.out:
+        check_output_file(args.out, "--out")
+    if args.protocol:
+        check_output_file(args.protocol, "--protocol")
+        if not args.out:
+            check_output_file(_protocol_profile_path(args.protocol), "--protocol (its profile file)")
+
+
+def _protocol_profile_path(protocol: str) -> Path:
+    """Where the designed profile goes when --protocol is given without --out: beside it."""
+    return Path(protocol).with_name(Path(protocol).stem + "_profile.yaml")
+
+
 def run(args: argparse.Namespace) -> int:
     _check(args)
+    _check_outputs(args)
     if args.what == "map":
         return _run_map(args)
     from sim.design import Constraints, design
@@ -112,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         write_profile_file(Path(args.out), d)
         data["design"]["profile_file"] = str(args.out)
     if args.protocol:
-        profile_path = Path(args.out) if args.out else Path(args.protocol).with_name(Path(args.protocol).stem + "_profile.yaml")
+        profile_path = Path(args.out) if args.out else _protocol_profile_path(args.protocol)
         if not args.out:
             write_profile_file(profile_path, d)
         Path(args.protocol).write_text(protocol_text(d, data, profile_path, Path(args.protocol)))
@@ -215,8 +237,7 @@ def _f(x, spec: str) -> str:
 def _run_map(args: argparse.Namespace) -> int:
     from sim.design.plots import write_maps
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out)  # created by _check_outputs
     written = write_maps(out, args.bc, args.eps, resolution=args.resolution, seed=args.seed)
     if args.json:
         print(json.dumps(written))
