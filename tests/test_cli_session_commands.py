@@ -146,3 +146,53 @@ def test_design_refuses_an_unwritable_output_before_the_search(tmp_path, monkeyp
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"labctl: error: {option} ") and "Traceback" not in err, err
     assert not (tmp_path / "ok.yaml").exists()
+
+
+# -- info on a damaged session: what it can, and what is damaged -----------------------------
+
+def _truncated_at_t_loop(session: Path, tmp_path: Path) -> Path:
+    """A copy of the session cut where /ticks/t_loop_s is stored: no tick time reads back."""
+    import h5py
+
+    with h5py.File(session, "r") as f:
+        offset = f["ticks"]["t_loop_s"].id.get_chunk_info(0).byte_offset
+    bad = tmp_path / "truncated.h5"
+    bad.write_bytes(session.read_bytes()[:offset + 1])
+    return bad
+
+
+def test_info_on_a_truncated_session_says_what_it_can_and_what_is_damaged(session, tmp_path, capsys):
+    bad = _truncated_at_t_loop(session, tmp_path)
+    with SessionReader(session) as r:
+        n_committed = r.n_ticks
+    assert main(["info", str(bad), "--json"]) == 0
+    cap = capsys.readouterr()
+    info = json.loads(cap.out)
+    assert "Traceback" not in cap.err
+    assert info["protocol"] == "short" and info["exit_status"] == "completed"
+    assert info["ticks_committed"] == n_committed and info["ticks"] < n_committed
+    assert any("file is truncated" in line for line in info["damage"]), info["damage"]
+    assert any("t_loop_s" in line for line in info["damage"]) or info["ticks"] == 0
+    assert main(["info", str(bad)]) == 0
+    text = capsys.readouterr().out
+    assert f"of {n_committed} committed ticks intact" in text and "  damaged: file is truncated" in text
+
+
+def test_info_counts_only_the_intact_part_of_a_file_cut_at_60_percent(session, tmp_path, capsys):
+    bad = tmp_path / "cut.h5"
+    raw = session.read_bytes()
+    bad.write_bytes(raw[:len(raw) * 6 // 10])
+    assert main(["info", str(bad), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["damage"] and info["ticks"] <= info["ticks_committed"]
+    for name, st in info["streams"].items():
+        assert st["frames"] <= st.get("frames_committed", st["frames"])
+    assert any(st.get("frames_committed") for st in info["streams"].values()), info["streams"]
+
+
+def test_info_on_a_file_that_is_no_session_is_one_line_exit_2(session, tmp_path, capsys):
+    bad = tmp_path / "stub.h5"
+    bad.write_bytes(session.read_bytes()[:512])
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(bad) in err, err
