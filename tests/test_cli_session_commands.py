@@ -196,3 +196,95 @@ def test_info_on_a_file_that_is_no_session_is_one_line_exit_2(session, tmp_path,
     assert main(["info", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(bad) in err, err
+
+
+# -- view --port / sim --live: a bad or busy port is one line naming the option --------------
+
+@pytest.fixture()
+def busy_port():
+    import socket
+
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    sock.listen()
+    yield sock.getsockname()[1]
+    sock.close()
+
+
+def _no_thread_started(monkeypatch):
+    import threading
+
+    started = []
+    real_start = threading.Thread.start
+
+    def start(self):
+        started.append(self.name)
+        return real_start(self)
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    return started
+
+
+@pytest.mark.parametrize("port", ["99999", "-1"])
+def test_view_with_a_port_out_of_range_is_one_line_naming_port(session, port, monkeypatch, capsys):
+    started = _no_thread_started(monkeypatch)
+    assert main(["view", str(session), "--port", port]) == 2
+    err = capsys.readouterr().err
+    assert err == f"labctl: error: --port {port}: must be 0-65535\n"
+    assert "labctl-live" not in started
+
+
+def test_view_on_a_busy_port_is_one_line_naming_port(session, busy_port, monkeypatch, capfd):
+    started = _no_thread_started(monkeypatch)
+    assert main(["view", str(session), "--port", str(busy_port)]) == 2
+    cap = capfd.readouterr()  # also what uvicorn would log on the file descriptors
+    assert cap.err == f"labctl: error: --port {busy_port}: address already in use\n", cap.err
+    assert "labctl-live" not in started and "viewing" not in cap.out
+
+
+def test_sim_live_on_a_busy_port_is_one_line_naming_live(protocol_file, busy_port, capfd):
+    assert main(["sim", str(protocol_file), "--live", str(busy_port), "--quiet"]) == 2
+    cap = capfd.readouterr()
+    assert cap.err == f"labctl: error: --live 127.0.0.1:{busy_port}: address already in use\n", cap.err
+
+
+def test_sim_live_with_a_port_out_of_range_is_one_line_naming_live(protocol_file, capfd):
+    assert main(["sim", str(protocol_file), "--live", "99999", "--quiet"]) == 2
+    err = capfd.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("labctl: error: --live 99999:"), err
+
+
+def test_live_server_in_a_process_that_cannot_bind_names_live(busy_port):
+    """The server's process finding the port taken (between the check and its bind): the
+    message is its own, naming --live, not wrapped twice."""
+    from labctl.errors import UsageError
+    from labctl.live.buffer import RunInfo
+    from labctl.live.process import LiveProcess
+    from labctl.loop import OperatorCommands
+
+    stations = np.linspace(-0.5, 0.5, 11)
+    live = LiveProcess(RunInfo("p", 1.0, stations, np.ones(11, bool)), OperatorCommands(), None,
+                       "127.0.0.1", busy_port)
+    live._port = 0  # skip the parent's check: the child meets the busy port itself
+    with pytest.raises(UsageError) as err:
+        live.start()
+    assert str(err.value) == f"--live 127.0.0.1:{busy_port}: address already in use"
+
+
+def test_view_serves_the_session_on_a_free_port(session):
+    import subprocess
+    import sys
+    import urllib.request
+
+    labctl = Path(sys.executable).with_name("labctl")
+    proc = subprocess.Popen([str(labctl), "view", str(session), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith(f"viewing {session}"), (line, proc.stderr.read() if proc.poll() else "")
+        url = line.rsplit(" at ", 1)[1].strip()
+        info = json.loads(urllib.request.urlopen(url + "api/info", timeout=30).read())
+        assert info["protocol"] == "short"
+    finally:
+        proc.terminate()
+        proc.wait(30)

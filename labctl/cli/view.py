@@ -26,12 +26,18 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from labctl.cli._experiment import live_thresholds
-    from labctl.live.server import LiveServer
+    from labctl.live.server import LiveServer, check_port
     from labctl.live.session_source import SessionSource
 
+    where = f"--port {args.port}"
+    check_port(args.port, where)  # before the session is opened or any thread started
     source = SessionSource(args.session)
-    source.info.thresholds = live_thresholds(source.protocol)
-    server = LiveServer(source, args.host, args.port).start()
+    try:
+        source.info.thresholds = live_thresholds(source.protocol)
+        server = LiveServer(source, args.host, args.port, where=where).start()
+    except BaseException:
+        source.close()
+        raise
     print(f"viewing {args.session} ({source.reader.state}, {source.n_ticks()} ticks) at {server.url}", flush=True)
     print("Ctrl-C to stop", flush=True)
     try:

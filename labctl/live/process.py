@@ -126,6 +126,7 @@ class LiveProcess:
         self._proc = ctx.Process(target=_serve, name="labctl-live", daemon=True,
                                  args=(info, calibration, host, port, token, self._shared.name,
                                        self._events, self._controls, self._ready))
+        self._host, self._port, self._where = host, port, f"--live {host}:{port}"
         self.late_ticks = 0
         self._last = None
         self.url = self.token = None
@@ -133,6 +134,14 @@ class LiveProcess:
         self._closed = threading.Event()
 
     def start(self) -> "LiveProcess":
+        from labctl.live.server import listen_socket
+
+        if self._port:  # a busy or unusable address is said before the server's process starts
+            try:
+                listen_socket(self._host, self._port, self._where).close()
+            except UsageError:
+                self._release()
+                raise
         self._proc.start()
         try:
             kind, *rest = self._ready.get(timeout=_START_TIMEOUT_S)
@@ -143,7 +152,8 @@ class LiveProcess:
         if kind != "ok":
             self._proc.join(5)
             self._release()
-            raise UsageError(f"--live: {rest[0]}")
+            # the server's own UsageError names --live and the address; anything else is wrapped
+            raise UsageError(rest[0] if kind == "usage" else f"{self._where}: the live view could not start ({rest[0]})")
         self.url, self.token = rest
         self._drain.start()
         return self
@@ -376,6 +386,9 @@ def _serve(info, calibration, host, port, token, shared_name, events, controls, 
     source = SharedViewSource(info, calibration, controls.put_nowait, shared)
     try:
         server = LiveServer(source, host, port, token=token).start()
+    except UsageError as exc:  # names --live and the address: reported as it is, exit 2
+        ready.put(("usage", str(exc)))
+        return
     except Exception as exc:  # noqa: BLE001 - reported to the loop's process, which exits 2
         ready.put(("error", str(exc)))
         return

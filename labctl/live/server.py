@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import hmac
 import json
 import ipaddress
 import secrets
+import socket
 import struct
 import threading
 import time
@@ -56,6 +58,38 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]
     if not 0 <= port_n <= 65535:
         raise UsageError(f"--live {text}: expected [HOST:]PORT with PORT in 0..65535")
     return host, port_n
+
+
+def check_port(port: int, where: str) -> int:
+    """``port`` if it is a TCP port (0..65535; 0: any free one); UsageError ``WHERE: must be
+    0-65535`` otherwise (``where``: the option as the user gave it, e.g. ``--port 99999``)."""
+    if not 0 <= int(port) <= 65535:
+        raise UsageError(f"{where}: must be 0-65535")
+    return int(port)
+
+
+def listen_socket(host: str, port: int, where: str) -> socket.socket:
+    """A TCP socket bound to host:port and listening (non-blocking, for the server's event
+    loop). UsageError naming ``where`` (the option as given) when it cannot be: ``address
+    already in use``, or the host cannot be listened on and why."""
+    check_port(port, where)
+    try:
+        family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                          flags=socket.AI_PASSIVE)[0]
+    except socket.gaierror as exc:
+        raise UsageError(f"{where}: cannot listen on {host} ({exc.strerror})") from None
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds
+        sock.bind(addr)
+        sock.listen(2048)
+        sock.setblocking(False)
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise UsageError(f"{where}: address already in use") from None
+        raise UsageError(f"{where}: cannot listen on {host} ({exc.strerror or exc})") from None
+    return sock
 
 
 def is_loopback(host: str) -> bool:
@@ -362,33 +396,55 @@ class LiveServer:
     (that rule), or a given one (None only on loopback).
     """
 
-    def __init__(self, source, host: str = "127.0.0.1", port: int = 8765, token: str | None = "auto"):
+    def __init__(self, source, host: str = "127.0.0.1", port: int = 8765, token: str | None = "auto",
+                 where: str | None = None):
         try:
             import uvicorn
         except ImportError as exc:  # pragma: no cover - the extra is part of the main install
             raise UsageError("--live needs the live extra: pip install '.[live]'") from exc
         self.source = source
         self.host = host
+        #: the option as the user gave it, for messages ("--port 8123"; default "--live HOST:PORT")
+        self.where = where or f"--live {host}:{port}"
+        check_port(port, self.where)
         if token == "auto":
             token = None if is_loopback(host) else secrets.token_urlsafe(16)
         elif token is None and not is_loopback(host):
-            raise UsageError(f"--live {host}:{port}: an address other than loopback needs a token")
+            raise UsageError(f"{self.where}: an address other than loopback needs a token")
         self.token = token
         config = uvicorn.Config(build_app(source, self.token), host=host, port=port, log_level="warning",
                                 access_log=False, lifespan="off")
         self._server = _ThreadServer(config)
-        self._thread = threading.Thread(target=self._server.run, name="labctl-live", daemon=True)
+        self._socket: socket.socket | None = None
+        self._failure: BaseException | None = None
+        self._thread = threading.Thread(target=self._serve, name="labctl-live", daemon=True)
+
+    def _serve(self) -> None:
+        try:
+            self._server.run(sockets=[self._socket])
+        except BaseException as exc:  # noqa: BLE001 - said by start(), not as a thread's traceback
+            self._failure = exc
 
     def start(self, timeout_s: float = 10.0) -> "LiveServer":
+        """Listen (UsageError naming the option when the address cannot be had: checked
+        before the server's thread starts), then serve from the thread."""
+        self._socket = listen_socket(self.host, self._server.config.port, self.where)
         self._thread.start()
         t0 = time.monotonic()
         while not self._server.started:
             if not self._thread.is_alive():
-                raise UsageError(f"--live {self.host}:{self.port}: the live view could not listen there")
+                why = f" ({' '.join(str(self._failure).split())})" if self._failure is not None else ""
+                self._close_socket()
+                raise UsageError(f"{self.where}: the live view could not start{why}")
             if time.monotonic() - t0 > timeout_s:
-                raise UsageError(f"--live {self.host}:{self.port}: the live view did not start in {timeout_s:g} s")
+                raise UsageError(f"{self.where}: the live view did not start in {timeout_s:g} s")
             time.sleep(0.01)
         return self
+
+    def _close_socket(self) -> None:
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
 
     @property
     def port(self) -> int:
@@ -405,7 +461,9 @@ class LiveServer:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         self._server.should_exit = True
-        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        self._close_socket()
 
 
 class _ThreadServer:
