@@ -288,3 +288,10 @@ def test_view_serves_the_session_on_a_free_port(session):
     finally:
         proc.terminate()
         proc.wait(30)
+
+
+def test_view_on_a_host_it_cannot_listen_on_names_host_and_port(session, capsys):
+    assert main(["view", str(session), "--host", "no.such.host.invalid", "--port", "8124"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(
+        "labctl: error: --host no.such.host.invalid --port 8124: cannot listen on no.such.host.invalid"), err

@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from labctl.live.server import LiveServer, check_port
     from labctl.live.session_source import SessionSource
 
-    where = f"--port {args.port}"
+    where = f"--port {args.port}" if args.host == "127.0.0.1" else f"--host {args.host} --port {args.port}"
     check_port(args.port, where)  # before the session is opened or any thread started
     source = SessionSource(args.session)
     try:
