@@ -179,6 +179,14 @@ def test_map_writes_data(tmp_path, capsys):
     assert np.nanmin(rows[:, 2]) >= out["optima"]["min-threshold"]["value"] * (1 - 1e-9)
 
 
+def test_map_defaults_to_its_one_family_and_prints_a_readable_summary(tmp_path, capsys):
+    assert main(["design", "map", "--resolution", "6", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "offset-rect map (6 x 6" in out and "min-threshold: width" in out and "{" not in out
+    assert main(["design", "map", "--family", "binary", "--out", str(tmp_path / "b")]) == 2
+    assert "offset-rect family only (got --family binary)" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["--objective", "lowest"], "invalid choice"),
     (["--objective", "min-threshold", "--segments", "0"], "--segments"),

@@ -47,7 +47,8 @@ def register(subparsers) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, help="what to optimise (required for an optimum)")
     p.add_argument("--bc", choices=BC_CHOICES, default="clamped", help="boundary conditions (default clamped)")
     p.add_argument("--eps", type=float, default=DEFAULT_EPS, help=f"end-shortening / L in (0, 1) (default {DEFAULT_EPS})")
-    p.add_argument("--family", choices=FAMILIES, default="binary", help="design space (default binary)")
+    p.add_argument("--family", choices=FAMILIES, default=None,
+                   help="design space (default binary; map: offset-rect, the only family it maps)")
     p.add_argument("--segments", type=int, default=None, metavar="N",
                    help="binary: at most N lit segments (default 2); modes: the first N mode curvatures (default 4)")
     p.add_argument("--min-width", type=float, metavar="W", help="shortest lit segment or dark gap, in L, in (0, 1)")
@@ -79,6 +80,8 @@ def _check(args: argparse.Namespace) -> None:
     if 1.0 - 2.0 * args.keepout <= width:
         raise UsageError(f"--keepout {args.keepout:g} leaves {max(1 - 2 * args.keepout, 0):g} of the strip, "
                          f"nothing to light with --min-width {width:g}")
+    if args.family is None:
+        args.family = "offset-rect" if args.what == "map" else "binary"
     if args.family == "modes" and args.min_width is not None:
         raise UsageError("--min-width applies to the binary and offset-rect families")
     if args.what == "optimum" and args.objective is None:
@@ -87,7 +90,7 @@ def _check(args: argparse.Namespace) -> None:
         if args.out is None:
             raise UsageError("labctl design map needs --out DIR")
         if args.family != "offset-rect":
-            raise UsageError("labctl design map supports --family offset-rect")
+            raise UsageError(f"labctl design map maps the offset-rect family only (got --family {args.family})")
         if not (4 <= args.resolution <= 1000):
             raise UsageError(f"--resolution must be between 4 and 1000, got {args.resolution}")
         if args.protocol:
@@ -242,6 +245,14 @@ def _run_map(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(written))
     else:
-        for k, v in written.items():
-            print(f"{k}: {v}")
+        print(f"offset-rect map ({args.resolution} x {args.resolution}, {written['map_seconds']:g} s): "
+              f"{written['offset_rect_csv']}")
+        for obj, o in written["optima"].items():
+            unit = "alpha_c/sqrt(eps)" if obj == "min-threshold" else "dE/alpha^2"
+            print(f"  {obj}: width {o['gamma']:.4f}, centre {o['l']:+.4f}, {unit} {o['value']:.4f}")
+        crit = ", ".join(f"{a1:+.4f}" for _, a1 in written["critical_points"])
+        print(f"two-mode phase diagram: {written['phase_csv']} (critical points at alpha_1/sqrt(eps) = {crit})")
+        figures = written.get("figures", [])
+        for path in [figures] if isinstance(figures, str) else figures:  # a str says why there are none
+            print(f"figure: {path}")
     return 0
