@@ -165,18 +165,7 @@ class Pipeline:
         #: hands this array to the projector, which may keep it)
         self.stations = geometry.stations(perception.n_stations)
         self.stations.setflags(write=False)
-        self.profiles = np.asarray(profiles_at_stations, dtype=float)
-        if self.profiles.shape != (len(protocol.profiles), self.stations.size):
-            raise ValueError(f"profiles_at_stations must have shape ({len(protocol.profiles)}, {self.stations.size}), "
-                             f"got {self.profiles.shape}")
-        if protocol.control.mirror:
-            asym = float(np.max(np.abs(self.profiles - self.profiles[:, ::-1]))) if self.profiles.size else 0.0
-            if asym > 1e-9 or not np.allclose(self.stations, -self.stations[::-1]):
-                from labctl.errors import ConfigError
-
-                raise ConfigError(protocol.source, "control.mirror", True,
-                                  f"the profiles are not mirror-symmetric (|p(s) - p(-s)| up to {asym:.3g}); "
-                                  "mirrored decisions would change the stimulus")
+        self.profiles = check_profiles(protocol, profiles_at_stations, self.stations)
         self.controller = controller or make_controller(protocol.control.controller, protocol.control.hysteresis_k,
                                                         protocol.control.mirror, protocol.control.switch_spread_k)
         self.runner = ProgramRunner(protocol.program)
@@ -459,6 +448,27 @@ TRACK_HISTORY = 6
 #: the longest a thermal exposure may lie outside the kept tracks' span before the stamps are
 #: taken as not on one clock (then the newest track is used), s
 TRACK_TIME_TOLERANCE_S = 0.5
+
+
+def check_profiles(protocol: Protocol, profiles_at_stations: np.ndarray, stations: np.ndarray) -> np.ndarray:
+    """The protocol's profiles at the stations, (k, n) float, checked for a pipeline on these
+    stations (n,): one row per protocol profile, and, with ``control.mirror``, mirror-symmetric
+    profiles on mirror-symmetric stations (ConfigError naming control.mirror otherwise:
+    mirror-paired decisions would change the stimulus). A dry run calls this to refuse what
+    the run would refuse."""
+    profiles = np.asarray(profiles_at_stations, dtype=float)
+    if profiles.shape != (len(protocol.profiles), stations.size):
+        raise ValueError(f"profiles_at_stations must have shape ({len(protocol.profiles)}, {stations.size}), "
+                         f"got {profiles.shape}")
+    if protocol.control.mirror:
+        asym = float(np.max(np.abs(profiles - profiles[:, ::-1]))) if profiles.size else 0.0
+        if asym > 1e-9 or not np.allclose(stations, -stations[::-1]):
+            from labctl.errors import ConfigError
+
+            raise ConfigError(protocol.source, "control.mirror", True,
+                              f"the profiles are not mirror-symmetric (|p(s) - p(-s)| up to {asym:.3g}); "
+                              "mirrored decisions would change the stimulus")
+    return profiles
 
 
 def remember_track(history: tuple[tuple[float, Track], ...], t_exposure_s: float,

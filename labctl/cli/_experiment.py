@@ -442,6 +442,31 @@ def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px:
                     settings, perceive=perceive, draw_mask=draw_mask)
 
 
+def check_run(protocol: Protocol, geometry, *, perception=None, live: str | None = None, out=None,
+              truth_perception: bool = False) -> None:
+    """Refuse what a run of ``protocol`` on the strip ``geometry`` would refuse of its settings,
+    before any device opens; a dry run makes the same checks by calling this. The profiles at
+    the stations of ``perception`` (None: the defaults) as the pipeline takes them
+    (:func:`labctl.pipeline.check_profiles`: control.mirror); the live view's address ``live``
+    (:func:`labctl.live.server.parse_address`); with a session (``out``) on a scene that
+    renders no frames (``truth_perception``), no recording.high_rate_visible_fps. Raises
+    ConfigError or UsageError."""
+    from labctl.errors import ConfigError
+    from labctl.perception import PerceptionConfig
+    from labctl.pipeline import check_profiles
+
+    stations = geometry.stations((perception or PerceptionConfig()).n_stations)
+    check_profiles(protocol, profiles_at(protocol, stations), stations)
+    if live is not None:
+        from labctl.live.server import parse_address
+
+        parse_address(live)
+    if truth_perception and out is not None and protocol.recording.high_rate_visible_fps is not None:
+        raise ConfigError(protocol.source, "recording.high_rate_visible_fps", protocol.recording.high_rate_visible_fps,
+                          "the scene renders no frames (render: false): there is no visible stream to record; "
+                          "remove the field or use a scene that renders")
+
+
 def exposure_offsets(rig) -> tuple[float, float]:
     """(visible, thermal) ``exposure_offset_s`` the rig's cameras state (labctl.frames,
     "Exposure time"); 0 for a camera that states none (its stamps taken as the exposure's
@@ -450,17 +475,25 @@ def exposure_offsets(rig) -> tuple[float, float]:
             float(getattr(rig.thermal, "exposure_offset_s", 0.0)))
 
 
+def renders_no_frames(scene) -> bool:
+    """True when the simulated scene renders neither camera's frames (the loop then perceives
+    the world's truth), False when it renders both; UsageError when it renders one only."""
+    from labctl.errors import UsageError
+
+    if scene.visible.render and scene.thermal.render:
+        return False
+    if scene.visible.render or scene.thermal.render:
+        raise UsageError(f"scene {scene.name}: render is false for one camera only; the loop perceives either "
+                         "both cameras' frames or the world's truth (set render the same for both)")
+    return True
+
+
 def truth_perception_for(scene, sim_rig):
     """For a scene that renders no frames: the loop's perception from the simulated world's
     truth (a factory ``(calibration, geometry, config) -> perceive``); None when it renders
     both cameras. UsageError when it renders one only."""
-    from labctl.errors import UsageError
-
-    if scene.visible.render and scene.thermal.render:
+    if not renders_no_frames(scene):
         return None
-    if scene.visible.render or scene.thermal.render:
-        raise UsageError(f"scene {scene.name}: render is false for one camera only; the loop perceives either "
-                         "both cameras' frames or the world's truth (set render the same for both)")
     from sim.truth_perception import TruthPerception
 
     log.info("scene %s renders no frames: the loop perceives the world's truth and lights the strip "
@@ -616,17 +649,21 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
     # The loop's OpenCV calls are small (thin remaps, polygon fills): thread hand-offs cost more
     # than they save (measured: median tick compute 5.1-5.6 ms -> 4.8-5.0 ms, sim 5.3-5.6x -> 5.8-6.0x).
     cv2.setNumThreads(1)
+    try:
+        check_run(protocol, geometry, perception=perception, live=live, out=out,
+                  truth_perception=truth_perception is not None)
+    except BaseException:
+        try:
+            rig.projector.dark()
+        finally:
+            rig.close()
+        raise
     for w in limit_warnings(protocol, getattr(calibration, "kbar_curve", None)):
         log.warning("%s", w)
     perceive = None
     if truth_perception is not None:  # a scene that renders no frames: perception from its truth
-        from labctl.errors import ConfigError
         from labctl.perception import PerceptionConfig
 
-        if out is not None and protocol.recording.high_rate_visible_fps is not None:
-            raise ConfigError(protocol.source, "recording.high_rate_visible_fps", protocol.recording.high_rate_visible_fps,
-                              "the scene renders no frames (render: false): there is no visible stream to record; "
-                              "remove the field or use a scene that renders")
         if out is not None and protocol.recording.frames:
             log.info("recording.frames: the scene renders no frames; the session records every tick "
                      "(the world's truth as perceived, decisions, masks) without frames")

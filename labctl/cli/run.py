@@ -47,15 +47,16 @@ def run(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).exists() and not args.overwrite:
         raise UsageError(f"--out {args.out}: the file exists (use --overwrite to replace it)")
     if args.dry_run:
-        return _dry_run(protocol, rig_file, args.out, args.full_frames)
+        return _dry_run(protocol, rig_file, args.out, args.full_frames, args.live, args.no_record)
     if args.no_record and rig_file.backend == "hardware":
         raise UsageError("--no-record: a run on the real rig is always recorded")
     if args.out is None and not args.no_record:
-        import time
-
-        args.out = str(Path("sessions") / f"{protocol.name}-{time.strftime('%Y%m%d-%H%M%S')}.h5")
+        args.out = default_session_path(protocol)
         Path("sessions").mkdir(exist_ok=True)
-    rig, calibration, geometry, ambient, info = open_rig(rig_file)
+    scene = load_rig_scene(rig_file)
+    X.check_run(protocol, rig_file.strip if scene is None else scene.geometry, live=args.live, out=args.out,
+                truth_perception=scene is not None and X.renders_no_frames(scene))
+    rig, calibration, geometry, ambient, info = open_rig(rig_file, scene)
     if calibration.folder is not None and not args.skip_drift_check:
         try:
             print(X.drift_check(rig, calibration, rig_file.name))
@@ -86,10 +87,28 @@ def run(args: argparse.Namespace) -> int:
     return exit_code(result.exit_status)  # docs/exit-codes.md
 
 
-def open_rig(rig_file):
+def default_session_path(protocol) -> str:
+    """Where a run records without --out: sessions/PROTOCOL-YYYYmmdd-HHMMSS.h5."""
+    import time
+
+    return str(Path("sessions") / f"{protocol.name}-{time.strftime('%Y%m%d-%H%M%S')}.h5")
+
+
+def load_rig_scene(rig_file):
+    """The simulated world of a ``backend: sim`` rig file (its scene file, or the built-in
+    default), None for a real rig."""
+    if rig_file.backend != "sim":
+        return None
+    from sim.scene import default_scene, load_scene
+
+    return load_scene(rig_file.scene) if rig_file.scene else default_scene()
+
+
+def open_rig(rig_file, scene=None):
     """(Rig, CalibrationSet, StripGeometry, ambient_c, info) for a rig file; devices open,
     projector dark. info: backend, scene, the arch that runs ({"eps", "bc"}) and, for a
-    simulated scene that renders no frames, its truth perception."""
+    simulated scene that renders no frames, its truth perception. ``scene``: the simulated
+    rig's scene, already loaded (None: :func:`load_rig_scene`)."""
     from labctl.cli import _experiment as X
     from labctl.calibration_files import load_calibration_set
     from labctl.clock import WallClock
@@ -98,9 +117,8 @@ def open_rig(rig_file):
 
     if rig_file.backend == "sim":
         from sim.devices import SimRig
-        from sim.scene import default_scene, load_scene
 
-        scene = load_scene(rig_file.scene) if rig_file.scene else default_scene()
+        scene = scene or load_rig_scene(rig_file)
         sim_rig = SimRig(scene)
         cal = load_calibration_set(rig_file.calibration_dir) if rig_file.calibration_dir else sim_rig.calibration
         rig = Rig(rig_file.name, sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
@@ -128,10 +146,11 @@ def open_rig(rig_file):
                                                "arch": {"eps": float(rig_file.strip.eps), "bc": None}}
 
 
-def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = False) -> int:
+def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = False, live: str | None = None,
+             no_record: bool = False) -> int:
     from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
-    from labctl.errors import ConfigError
+    from labctl.errors import ConfigError, UsageError
     from labctl.perception import PerceptionConfig
 
     print(f"rig {rig_file.name} ({rig_file.backend})")
@@ -146,12 +165,16 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
         geometry = rig_file.strip
         arch = {"eps": float(geometry.eps), "bc": None}
     else:
-        from sim.scene import default_scene, load_scene
-
-        scene = load_scene(rig_file.scene) if rig_file.scene else default_scene()
+        scene = load_rig_scene(rig_file)
         print(f"simulated rig: scene {scene.name} (eps {scene.eps:g})")
         geometry, curve = scene.geometry, scene.kbar_curve
         arch = {"eps": float(scene.eps), "bc": scene.bc.value}
+    try:  # what the run refuses of the protocol and the options before it opens a device
+        X.check_run(protocol, geometry, live=live, out=None if no_record else out or default_session_path(protocol),
+                    truth_perception=rig_file.backend == "sim" and X.renders_no_frames(scene))
+    except (ConfigError, UsageError) as exc:
+        print(f"the run would be refused: {exc}")
+        ok = False
     if rig_file.calibration_dir is not None:
         try:
             cal = load_calibration_set(rig_file.calibration_dir)

@@ -53,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     protocol = load_protocol(proto_path)
     scene = load_scene(args.scene) if args.scene else default_scene()
     check_output_paths(args)
+    X.check_run(protocol, scene.geometry, live=args.live, out=args.out, truth_perception=X.renders_no_frames(scene))
     if args.dry_run:
         return _dry_run(protocol, scene, args)
     unreachable = _unreachable(protocol, scene)
