@@ -67,3 +67,68 @@ def test_a_dry_run_refuses_the_live_address_the_run_refuses(capsys):
     assert "the run would be refused: --live abc: expected [HOST:]PORT with PORT in 0..65535" in out
     assert main(["run", proto, "--rig", SIM_RIG, "--live", "127.0.0.1:0", "--dry-run"]) == 0
     assert capsys.readouterr().out.splitlines()[-1] == "dry run: every check passed"
+
+
+def _calibration_set(folder: Path, temps_c, kbars_per_L) -> Path:
+    """A calibration set as `labctl calibrate all` writes it: the default scene's true
+    mappings, and the kbar(T) curve through (temps_c, kbars_per_L) with its fit report."""
+    import numpy as np
+    import yaml
+
+    from labctl.calibration_files import Header, now_iso, save_plane_camera
+    from labctl.kbar_curve import KbarCurve
+    from sim.devices import ideal_calibration
+    from sim.scene import default_scene
+
+    folder.mkdir()
+    cal = ideal_calibration(default_scene())
+    for name in ("visible", "thermal", "projector"):
+        save_plane_camera(folder / f"{name}.yaml", getattr(cal, name), cal.headers[name])
+    KbarCurve(np.asarray(temps_c, float), np.asarray(kbars_per_L, float), strip_id="test",
+              date=now_iso()[:10]).save(folder / "kbar_T.yaml")
+    report = Header("kbar-calibration", "kbar_T", now_iso(), "test", {"rms_per_L": 0.001}, {"rms_per_L": 0.05})
+    (folder / "kbar_T.report.yaml").write_text(yaml.safe_dump(report.to_dict(), sort_keys=False))
+    return folder
+
+
+def test_the_sim_dry_run_judges_the_limits_on_the_calibration_the_run_uses(tmp_path, capsys):
+    import numpy as np
+
+    from sim.scene import default_scene
+
+    temps = np.linspace(22.0, 75.0, 12)  # the range `labctl calibrate all` measures on the simulated rig
+    cal = _calibration_set(tmp_path / "cal", temps, default_scene().kbar_curve.kbar(temps).value)
+    proto = str(ROOT / "examples/protocols/mode1_continuous.yaml")
+    assert main(["sim", proto, "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("material: kbar(T) calibrated over 10-100 C") for line in out)
+    assert not any(line.startswith("WARNING") for line in out)
+    assert main(["sim", proto, "--calibration", str(cal), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    material = [line for line in out if line.startswith("material: kbar(T) calibrated over")]
+    assert len(material) == 1 and "over 22-75 C" in material[0], out
+    warn = [line for line in out if line.startswith("WARNING: limits.max_temp_c 85 C is above the kbar(T) curve's "
+                                                    "calibrated range (22-75 C)")]
+    assert len(warn) == 1, out
+
+
+def test_the_sim_run_refuses_what_its_calibration_cannot_reach_and_the_dry_run_says_so(tmp_path, capsys):
+    # a strip that only reaches from -5.2/L to -4.7/L: the central-70% loop's +-3.5/L is out of reach
+    cal = _calibration_set(tmp_path / "cal", [20.0, 50.0, 100.0], [-5.2, -5.0, -4.7])
+    assert main(["sim", "--dry-run"]) == 0
+    assert "every target of the programme is reachable" in capsys.readouterr().out.splitlines()
+    assert main(["sim", "--calibration", str(cal), "--dry-run"]) == 2
+    out = capsys.readouterr().out.splitlines()
+    assert "UNREACHABLE targets:" in out and any(line.startswith("the run would refuse to start") for line in out)
+    assert main(["sim", "--calibration", str(cal), "--quiet"]) == 2
+    assert "the programme asks for targets the material cannot reach" in capsys.readouterr().err
+
+
+def test_the_run_dry_run_on_a_simulated_rig_takes_the_ambient_the_run_takes(tmp_path, capsys):
+    (tmp_path / "warm.yaml").write_text("version: 1\nkind: scene\nname: warm\nheat: {ambient_c: 30}\n")
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("rig: warm-rig\nbackend: sim\nscene: warm.yaml\n")  # no ambient_c: the scene's (run.open_rig)
+    proto = str(ROOT / "examples/protocols/central70_hysteresis.yaml")
+    assert main(["run", proto, "--rig", str(rig), "--dry-run"]) == 0
+    reach = [line for line in capsys.readouterr().out.splitlines() if line.startswith("reachable:")]
+    assert len(reach) == 1 and "(ambient 30.0 C)" in reach[0], reach

@@ -189,7 +189,8 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
     reach = None
     if curve is not None:
         stations = geometry.stations(PerceptionConfig().n_stations)
-        ambient = rig_file.ambient_c if rig_file.ambient_c is not None else 22.0
+        ambient = rig_file.ambient_c if rig_file.ambient_c is not None else (
+            22.0 if rig_file.backend == "hardware" else scene.heat.ambient_c)  # as open_rig
         reach = X.reachability(protocol, curve, ambient, stations, X.profiles_at(protocol, stations))
     print("\n".join(X.dry_run_lines(protocol, X.predictions(protocol, **arch), reach, curve)))
     if cal is None and rig_file.backend == "sim":

@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from labctl.errors import UsageError, exit_code
     from labctl.loop import Rig
     from labctl.protocol import load_protocol
-    from sim.devices import SimRig
+    from sim.devices import SimRig, ideal_calibration
     from sim.scene import default_scene, load_scene
 
     proto_path = Path(args.protocol) if args.protocol else X.default_protocol_path()
@@ -54,9 +54,11 @@ def run(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene) if args.scene else default_scene()
     check_output_paths(args)
     X.check_run(protocol, scene.geometry, live=args.live, out=args.out, truth_perception=X.renders_no_frames(scene))
+    # the calibration the run uses: its kbar(T) curve is the one reachability is judged on
+    calibration = load_calibration_set(args.calibration) if args.calibration else ideal_calibration(scene)
     if args.dry_run:
-        return _dry_run(protocol, scene, args)
-    unreachable = _unreachable(protocol, scene)
+        return _dry_run(protocol, scene, calibration, args)
+    unreachable = _unreachable(protocol, scene, calibration.kbar_curve)
     if unreachable and not args.allow_unreachable:
         raise UsageError(f"{proto_path}: the programme asks for targets the material cannot reach "
                          f"({unreachable[0]}{'; ...' if len(unreachable) > 1 else ''}); see --dry-run, or run it "
@@ -66,7 +68,6 @@ def run(args: argparse.Namespace) -> int:
     if sim_rig.kernel_warm_up_s > 1.0:
         log.info("compiled the simulator's kernels in %.1f s (once per installation: numba caches them)",
                  sim_rig.kernel_warm_up_s)
-    calibration = load_calibration_set(args.calibration) if args.calibration else sim_rig.calibration
     ambient = scene.heat.ambient_c
     rig = Rig(scene.name, sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close,
               info={"backend": "sim", "scene": scene.name})
@@ -120,21 +121,24 @@ def _world_report(sim_rig) -> dict:
             "dynamic_s": st["dynamic_s"], "projector_dark_at_end": bool(sim_rig.projector.is_dark)}
 
 
-def _dry_run(protocol, scene, args) -> int:
+def _dry_run(protocol, scene, calibration, args) -> int:
+    """Print what a run of ``protocol`` on ``scene`` with ``calibration`` (the set the run
+    uses: --calibration or the scene's truth) would do; the run's exit code for it (0, or
+    EXIT_BAD_INPUT when the run would refuse an unreachable programme)."""
     from labctl.cli import _experiment as X
     from labctl.errors import EXIT_BAD_INPUT
     from labctl.perception import PerceptionConfig
 
     stations = scene.geometry.stations(PerceptionConfig().n_stations)
     preds = X.predictions(protocol, **_arch(scene))
-    reach = X.reachability(protocol, scene.kbar_curve, scene.heat.ambient_c, stations,
-                           X.profiles_at(protocol, stations))
+    curve = calibration.kbar_curve
+    reach = X.reachability(protocol, curve, scene.heat.ambient_c, stations, X.profiles_at(protocol, stations))
     print(f"scene {scene.name}: eps {scene.eps:g}, strip {scene.geometry.length_mm:g} mm, bc {scene.bc.value}")
     if scene.bc.value != protocol.bc or abs(scene.eps - protocol.eps) > 1e-12:
         log.warning("the protocol says bc %s, eps %g; the scene's arch (bc %s, eps %g) is what runs and what "
                     "the theory below is for", protocol.bc, protocol.eps, scene.bc.value, scene.eps)
-    print("\n".join(X.dry_run_lines(protocol, preds, reach, scene.kbar_curve)))
-    print("\n".join(_session_lines(protocol, scene, args)))
+    print("\n".join(X.dry_run_lines(protocol, preds, reach, curve)))
+    print("\n".join(_session_lines(protocol, scene, calibration, args)))
     if reach["unreachable"] and not args.allow_unreachable:
         print("the run would refuse to start: the programme leaves the material's range "
               "(--allow-unreachable runs it anyway)")
@@ -142,15 +146,12 @@ def _dry_run(protocol, scene, args) -> int:
     return 0
 
 
-def _session_lines(protocol, scene, args) -> list[str]:
+def _session_lines(protocol, scene, calibration, args) -> list[str]:
     """The dry run's lines on the session file --out would write (the expected size and the
     space where it goes; see labctl.cli._experiment.session_size_lines)."""
-    from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
     from labctl.perception import PerceptionConfig
-    from sim.devices import ideal_calibration
 
-    calibration = load_calibration_set(args.calibration) if args.calibration else ideal_calibration(scene)
     cfg = PerceptionConfig()
     frames = protocol.recording.frames and scene.visible.render and scene.thermal.render
 
@@ -162,11 +163,12 @@ def _session_lines(protocol, scene, args) -> list[str]:
     return lines if args.out else [lines[0].replace("session:", "session (with --out):", 1), *lines[1:]]
 
 
-def _unreachable(protocol, scene) -> list[str]:
-    """The programme's unreachable targets on this scene's material (empty: all reachable)."""
+def _unreachable(protocol, scene, curve) -> list[str]:
+    """The programme's unreachable targets on this scene's strip at its ambient, judged on the
+    kbar(T) ``curve`` the run uses (its calibration's; empty: all reachable)."""
     from labctl.cli import _experiment as X
     from labctl.perception import PerceptionConfig
 
     stations = scene.geometry.stations(PerceptionConfig().n_stations)
-    return X.reachability(protocol, scene.kbar_curve, scene.heat.ambient_c, stations,
+    return X.reachability(protocol, curve, scene.heat.ambient_c, stations,
                           X.profiles_at(protocol, stations))["unreachable"]
