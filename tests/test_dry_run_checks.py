@@ -132,3 +132,28 @@ def test_the_run_dry_run_on_a_simulated_rig_takes_the_ambient_the_run_takes(tmp_
     assert main(["run", proto, "--rig", str(rig), "--dry-run"]) == 0
     reach = [line for line in capsys.readouterr().out.splitlines() if line.startswith("reachable:")]
     assert len(reach) == 1 and "(ambient 30.0 C)" in reach[0], reach
+
+
+def test_the_calibrated_range_is_printed_to_a_tenth_of_a_degree(tmp_path, capsys):
+    import numpy as np
+
+    from labctl.cli import _experiment as X
+    from labctl.kbar_curve import KbarCurve
+    from labctl.protocol import load_protocol
+    from sim.scene import default_scene
+
+    temps = np.linspace(22.0072, 75.0087, 12)  # the range `labctl calibrate all` measured on the simulated rig
+    kbars = default_scene().kbar_curve.kbar(temps).value
+    cal = _calibration_set(tmp_path / "cal", temps, kbars)
+    assert main(["sim", "--calibration", str(cal), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    material = [line for line in out if line.startswith("material:")]
+    warn = [line for line in out if line.startswith("WARNING:")]
+    assert len(material) == 1 and material[0].startswith("material: kbar(T) calibrated over 22-75 C (kbar"), out
+    assert "65-75 C adds" in material[0]
+    assert len(warn) == 1 and "calibrated range (22-75 C): the loop knows no kbar(T) above 75 C;" in warn[0], out
+    # the run's warning is the same text
+    protocol = load_protocol(X.default_protocol_path())
+    assert X.limit_warnings(protocol, KbarCurve(temps, kbars)) == [warn[0].removeprefix("WARNING: ")]
+    curve = KbarCurve(np.array([21.96, 50.0, 74.94]), np.array([-5.2, -3.0, -0.1]))
+    assert "calibrated range (22-74.9 C)" in X.limit_warnings(protocol, curve)[0]

@@ -148,6 +148,17 @@ def reachability(protocol: Protocol, curve, ambient_c: float, stations: np.ndarr
 LCE_TRANSITION_C = 65.0
 
 
+def _temp_c(temp_c: float) -> str:
+    """A temperature as text, to 0.1 C (the thermal camera's accuracy is ~0.5 K): 75.0087 ->
+    ``75``, 22.06 -> ``22.1``."""
+    return f"{round(float(temp_c), 1):g}"
+
+
+def _range_c(lo_c: float, hi_c: float) -> str:
+    """A temperature range as text, ``lo-hi`` each to 0.1 C: 22.0072, 75.0087 -> ``22-75``."""
+    return f"{_temp_c(lo_c)}-{_temp_c(hi_c)}"
+
+
 def limit_warnings(protocol: Protocol, curve) -> list[str]:
     """What the material says against the protocol's max_temp_c, as warnings (empty: nothing).
     ``curve``: the strip's kbar(T) curve (None: unknown, one warning saying so). A limit above
@@ -158,8 +169,8 @@ def limit_warnings(protocol: Protocol, curve) -> list[str]:
     lo, hi = curve.temp_range_c
     if t_max <= hi:
         return []
-    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range ({lo:g}-{hi:g} C): "
-            f"the loop knows no kbar(T) above {hi:g} C; calibrate up to the cut-off (labctl calibrate kbar "
+    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range ({_range_c(lo, hi)} C): "
+            f"the loop knows no kbar(T) above {_temp_c(hi)} C; calibrate up to the cut-off (labctl calibrate kbar "
             f"--kbar-t-max) or lower max_temp_c (the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C: "
             f"kbar is ~0 above it)"]
 
@@ -178,13 +189,13 @@ def limits_lines(protocol: Protocol, curve) -> list[str]:
         "the projector dark through it (ffc_hold_s 0)"))
     if curve is not None:
         lo, hi = curve.temp_range_c
-        line = (f"material: kbar(T) calibrated over {lo:g}-{hi:g} C "
+        line = (f"material: kbar(T) calibrated over {_range_c(lo, hi)} C "
                 f"(kbar {float(curve.kbar(lo).value):+.3f} -> {float(curve.kbar(hi).value):+.3f}/L); "
                 f"the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C")
         t_top = min(lim.max_temp_c - protocol.target.headroom_k, hi)
         if t_top > LCE_TRANSITION_C:
             k_tr, k_top = float(curve.kbar(LCE_TRANSITION_C).value), float(curve.kbar(t_top).value)
-            line += f"; {LCE_TRANSITION_C:g}-{t_top:g} C adds {abs(k_top - k_tr):.3f}/L of kbar"
+            line += f"; {LCE_TRANSITION_C:g}-{_temp_c(t_top)} C adds {abs(k_top - k_tr):.3f}/L of kbar"
         lines.append(line)
     lines += [f"WARNING: {w}" for w in limit_warnings(protocol, curve)]
     return lines
