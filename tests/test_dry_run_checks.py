@@ -157,3 +157,28 @@ def test_the_calibrated_range_is_printed_to_a_tenth_of_a_degree(tmp_path, capsys
     assert X.limit_warnings(protocol, KbarCurve(temps, kbars)) == [warn[0].removeprefix("WARNING: ")]
     curve = KbarCurve(np.array([21.96, 50.0, 74.94]), np.array([-5.2, -3.0, -0.1]))
     assert "calibrated range (22-74.9 C)" in X.limit_warnings(protocol, curve)[0]
+
+
+SHORT = """
+protocol: short
+profiles: [{name: rect, width: 0.7}]
+program: [{hold: 0.5}, {ramp_to: 1.5, rate: 1.0}, {hold: 1.0}]
+"""
+
+
+def test_the_end_of_a_recorded_run_says_its_frames_in_words(tmp_path, capsys):
+    from types import SimpleNamespace
+
+    from labctl.cli._experiment import session_frames_line
+
+    proto = tmp_path / "short.yaml"
+    proto.write_text(SHORT)
+    assert main(["sim", str(proto), "--out", str(tmp_path / "s.h5")]) == 0
+    cap = capsys.readouterr()
+    frames = [line for line in cap.err.splitlines() if line.startswith("session frames:")]
+    assert frames == ["session frames: whole keyframes 1 visible, 1 thermal; every region-of-interest frame passed "
+                      "its check"], cap.err
+    assert "{" not in cap.err and "{" not in cap.out
+    regions = SimpleNamespace(keyframes={"visible": 45, "thermal": 44}, fallbacks={"visible": 0, "thermal": 3})
+    assert session_frames_line(regions) == ("session frames: whole keyframes 45 visible, 44 thermal; stored whole "
+                                            "where the region-of-interest check failed: 0 visible, 3 thermal")

@@ -750,8 +750,7 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
             if recorder is not None:
                 res = locals().get("result")
                 if recorder.regions is not None:
-                    log.info("session frames: %s keyframes, %s region-of-interest checks that fell back to a full "
-                             "frame", recorder.regions.keyframes, recorder.regions.fallbacks)
+                    log.info("%s", session_frames_line(recorder.regions))
                 if res is None:
                     recorder.close("failed", "the run stopped before its first tick completed")
                 else:
@@ -760,6 +759,19 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
             restore()
         if stop.hard:  # a second SIGINT while the run was ending: the command ends "interrupted"
             raise KeyboardInterrupt
+
+
+def session_frames_line(regions) -> str:
+    """The end-of-run line on a session's region-of-interest frames (a
+    :class:`labctl.session.FrameRegions`' counts, per camera): how many whole keyframes were
+    stored, and how many ticks' region failed its check and was stored whole instead."""
+    def per_camera(counts: dict[str, int]) -> str:
+        return ", ".join(f"{counts.get(cam, 0)} {cam}" for cam in ("visible", "thermal"))
+
+    fallbacks = regions.fallbacks
+    fell_back = ("every region-of-interest frame passed its check" if not any(fallbacks.values()) else
+                 f"stored whole where the region-of-interest check failed: {per_camera(fallbacks)}")
+    return f"session frames: whole keyframes {per_camera(regions.keyframes)}; {fell_back}"
 
 
 def drift_check(rig, calibration, rig_name: str, limit_px: float = 1.0) -> str:
