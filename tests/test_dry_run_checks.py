@@ -182,3 +182,31 @@ def test_the_end_of_a_recorded_run_says_its_frames_in_words(tmp_path, capsys):
     regions = SimpleNamespace(keyframes={"visible": 45, "thermal": 44}, fallbacks={"visible": 0, "thermal": 3})
     assert session_frames_line(regions) == ("session frames: whole keyframes 45 visible, 44 thermal; stored whole "
                                             "where the region-of-interest check failed: 0 visible, 3 thermal")
+
+
+def test_a_dry_run_without_a_calibration_says_so_once_and_names_the_folder_once(tmp_path, capsys):
+    lab = (ROOT / "examples/rigs/lab.yaml").read_text()
+    assert "calibration: {dir: calibration/}" in lab
+    proto = str(ROOT / "examples/protocols/central70_hysteresis.yaml")
+    for name, make in (("missing", lambda d: None), ("no-visible", lambda d: _calibration_set(d, [20.0, 100.0],
+                                                                                              [-5.2, -0.1]))):
+        folder = tmp_path / name
+        make(folder)
+        if folder.exists():
+            (folder / "visible.yaml").unlink()
+        rig = tmp_path / f"{name}.yaml"
+        rig.write_text(lab.replace("calibration: {dir: calibration/}", f"calibration: {{dir: {folder}}}"))
+        assert main(["run", proto, "--rig", str(rig), "--dry-run"]) == 1
+        out = capsys.readouterr().out.splitlines()
+        cal = [line for line in out if line.startswith("calibration")]
+        assert len(cal) == 1 and cal[0].count(str(folder)) == 1, cal
+        assert cal[0] == {"missing": f"calibration {folder}: REFUSED: no such calibration folder",
+                          "no-visible": f"calibration {folder}: REFUSED: visible.yaml: the calibration set has "
+                                        "no visible calibration"}[name]
+        text = "\n".join(out)
+        assert "hottest target" not in text  # the targets' temperatures come from the kbar(T) curve it lacks
+        assert "safety limits: max_temp_c 85 C (projector dark above), max_on_time_s 900 s" in text
+        assert [line for line in out if "kbar(T) curve" in line or "reachab" in line] == [
+            "material: no kbar(T) curve (no calibration set accepted): the targets' temperatures, max_temp_c "
+            "against the material and the programme's reachability cannot be checked"], out
+        assert out[-1] == "dry run: PROBLEMS found (see above)"

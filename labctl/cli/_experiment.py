@@ -175,28 +175,36 @@ def limit_warnings(protocol: Protocol, curve) -> list[str]:
             f"kbar is ~0 above it)"]
 
 
+#: the dry run's one line when it has no kbar(T) curve (no calibration set)
+NO_CURVE_LINE = ("material: no kbar(T) curve (no calibration set accepted): the targets' temperatures, max_temp_c against "
+                 "the material and the programme's reachability cannot be checked")
+
+
 def limits_lines(protocol: Protocol, curve) -> list[str]:
     """The safety limits and what the material allows (the kbar(T) curve's range, the LCE's
-    transition, :func:`limit_warnings`), as lines."""
+    transition, :func:`limit_warnings`), as lines. With no curve (None) one line says what
+    cannot be checked: the targets' temperatures come from the curve, so none is stated."""
     lim = protocol.limits
     run = f"{lim.max_run_s:g} s" if lim.max_run_s is not None else "none (the programme's end stops the run)"
-    lines = [f"safety limits: max_temp_c {lim.max_temp_c:g} C (projector dark above; hottest target "
-             f"{lim.max_temp_c - protocol.target.headroom_k:g} C), max_on_time_s {lim.max_on_time_s:g} s, "
-             f"max_run_s {run}"]
+    hottest = "" if curve is None else f"; hottest target {lim.max_temp_c - protocol.target.headroom_k:g} C"
+    lines = [f"safety limits: max_temp_c {lim.max_temp_c:g} C (projector dark above{hottest}), "
+             f"max_on_time_s {lim.max_on_time_s:g} s, max_run_s {run}"]
     lines.append(f"thermal camera's flat-field correction: " + (
         f"the last cycle of decisions held through an announced one, at most ffc_hold_s {lim.ffc_hold_s:g} s "
         f"(over-temperature judged on a prediction meanwhile)" if lim.ffc_hold_s > 0 else
         "the projector dark through it (ffc_hold_s 0)"))
-    if curve is not None:
-        lo, hi = curve.temp_range_c
-        line = (f"material: kbar(T) calibrated over {_range_c(lo, hi)} C "
-                f"(kbar {float(curve.kbar(lo).value):+.3f} -> {float(curve.kbar(hi).value):+.3f}/L); "
-                f"the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C")
-        t_top = min(lim.max_temp_c - protocol.target.headroom_k, hi)
-        if t_top > LCE_TRANSITION_C:
-            k_tr, k_top = float(curve.kbar(LCE_TRANSITION_C).value), float(curve.kbar(t_top).value)
-            line += f"; {LCE_TRANSITION_C:g}-{_temp_c(t_top)} C adds {abs(k_top - k_tr):.3f}/L of kbar"
-        lines.append(line)
+    if curve is None:
+        lines.append(NO_CURVE_LINE)
+        return lines
+    lo, hi = curve.temp_range_c
+    line = (f"material: kbar(T) calibrated over {_range_c(lo, hi)} C "
+            f"(kbar {float(curve.kbar(lo).value):+.3f} -> {float(curve.kbar(hi).value):+.3f}/L); "
+            f"the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C")
+    t_top = min(lim.max_temp_c - protocol.target.headroom_k, hi)
+    if t_top > LCE_TRANSITION_C:
+        k_tr, k_top = float(curve.kbar(LCE_TRANSITION_C).value), float(curve.kbar(t_top).value)
+        line += f"; {LCE_TRANSITION_C:g}-{_temp_c(t_top)} C adds {abs(k_top - k_tr):.3f}/L of kbar"
+    lines.append(line)
     lines += [f"WARNING: {w}" for w in limit_warnings(protocol, curve)]
     return lines
 
@@ -205,12 +213,11 @@ def dry_run_lines(protocol: Protocol, preds: list[dict[str, Any]], reach: dict[s
                   curve=None) -> list[str]:
     """The programme, its safety limits against the material (:func:`limits_lines`; ``curve``
     the kbar(T) curve or None), what the material can reach of it (:func:`reachability`; None:
-    no kbar(T) calibration to tell) and the theory's thresholds (:func:`predictions`), as lines."""
+    no kbar(T) curve to tell, which the limits' lines say) and the theory's thresholds
+    (:func:`predictions`), as lines."""
     lines = describe(protocol)
     lines += limits_lines(protocol, curve)
-    if reach is None:
-        lines.append("reachability: unknown without a kbar(T) calibration")
-    else:
+    if reach is not None:
         lines += _reach_lines(reach)
     lines += _theory_lines(protocol, preds)
     return lines

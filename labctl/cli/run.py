@@ -146,6 +146,20 @@ def open_rig(rig_file, scene=None):
                                                "arch": {"eps": float(rig_file.strip.eps), "bc": None}}
 
 
+def _refusal(exc, folder) -> str:
+    """A calibration set's ConfigError for a line that already names the set's ``folder``: the
+    file within it (none for the folder itself), the field (none for a missing file or folder),
+    the problem, and the offending value unless it is that path again."""
+    from labctl.errors import short_repr
+
+    folder = Path(folder)
+    file = Path(exc.file) if exc.file else folder
+    where = "" if file == folder else f"{file.relative_to(folder) if file.is_relative_to(folder) else file}: "
+    field = "" if exc.field in ("calibration", "file") else f"{exc.field}: "
+    got = "" if str(exc.value) in (str(folder), str(file), file.name) else f" (got {short_repr(exc.value)})"
+    return f"{where}{field}{exc.problem}{got}"
+
+
 def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = False, live: str | None = None,
              no_record: bool = False) -> int:
     from labctl.calibration_files import load_calibration_set
@@ -181,7 +195,7 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
             curve = cal.kbar_curve
             print(f"calibration {rig_file.calibration_dir}: accepted")
         except ConfigError as exc:
-            print(f"calibration: REFUSED: {exc}")
+            print(f"calibration {rig_file.calibration_dir}: REFUSED: {_refusal(exc, rig_file.calibration_dir)}")
             ok = False
     elif rig_file.backend == "hardware":
         print("calibration: none configured (calibration.dir): the run would be refused")
