@@ -210,3 +210,38 @@ def test_a_dry_run_without_a_calibration_says_so_once_and_names_the_folder_once(
             "material: no kbar(T) curve (no calibration set accepted): the targets' temperatures, max_temp_c "
             "against the material and the programme's reachability cannot be checked"], out
         assert out[-1] == "dry run: PROBLEMS found (see above)"
+
+
+def test_the_dry_run_notes_a_programme_that_never_reaches_the_predicted_threshold(tmp_path, capsys):
+    # eps 0.15: the nonlinear threshold of the central 70% is 8.26/L; the default protocol ramps to +-3.5/L
+    assert main(["sim", "--scene", str(ROOT / "examples/scenes/large_eps.yaml"), "--dry-run"]) == 0  # a note only
+    out = capsys.readouterr().out.splitlines()
+    notes = [line for line in out if line.startswith("NOTE:")]
+    assert notes == ["NOTE: rect(width=0.7,offset=0): the programme's amplitude stays within [-3.500, +3.500]/L, "
+                     "short of the predicted threshold(s) for leaving the up state +8.261/L (nonlinear), "
+                     "+8.332/L (as the rig applies it, shallow): the theory predicts the arch stays up (fine for a "
+                     "sub-threshold protocol; otherwise ramp further)"], out
+    assert out.index(notes[0]) > max(i for i, line in enumerate(out) if line.startswith("theory"))
+    # on the arch it was written for every example protocol reaches its thresholds, each way it goes
+    for proto in sorted((ROOT / "examples/protocols").glob("*.yaml")):
+        assert main(["sim", str(proto), "--dry-run"]) == 0
+        assert not [line for line in capsys.readouterr().out.splitlines() if line.startswith("NOTE")], proto
+    # coming back only to -2.5/L: past the ideal -2.357/L, short of the realisable -3.015/L (clamp keep-out)
+    short_back = tmp_path / "short_back.yaml"
+    short_back.write_text(_default_protocol_text().replace("ramp_to: -3.5", "ramp_to: -2.5"))
+    assert main(["run", str(short_back), "--rig", SIM_RIG, "--dry-run"]) == 0
+    notes = [line for line in capsys.readouterr().out.splitlines() if line.startswith("NOTE")]
+    assert notes == ["NOTE: rect(width=0.7,offset=0): the programme's amplitude stays within [-2.500, +3.500]/L, "
+                     "short of the predicted threshold(s) for leaving the down state -3.015/L (as the rig applies "
+                     "it, shallow): the theory predicts the arch stays down once it has left the up state"]
+
+
+def test_the_threshold_note_is_only_for_one_profile_at_fixed_weight():
+    from labctl.cli import _experiment as X
+    from labctl.protocol import load_protocol
+
+    mixed = load_protocol(ROOT / "examples/protocols/continuous_switching.yaml")  # morphs binary modes 1 and 0
+    assert X.single_profile_amplitude(mixed) is None
+    assert X.unreached_threshold_notes(mixed, X.predictions(mixed)) == []
+    one = load_protocol(ROOT / "examples/protocols/mode1_continuous.yaml")
+    assert X.single_profile_amplitude(one) == (0, 0.0, 3.0)

@@ -235,6 +235,76 @@ def _reach_lines(reach: dict[str, Any]) -> list[str]:
     return lines
 
 
+def single_profile_amplitude(protocol: Protocol) -> tuple[int, float, float] | None:
+    """(k, lo, hi): the programme stimulates profile k alone, its amplitude alpha w_k (1/L)
+    within [lo, hi]; None when the weights change or mix profiles (the theory's per-profile
+    thresholds do not describe such a programme)."""
+    prog = protocol.program
+    states = [prog.initial] + [row[3] for row in prog.timeline()]
+    weights = {tuple(st.weights) for st in states}
+    if len(weights) != 1:
+        return None
+    (w,) = weights
+    active = [k for k, wk in enumerate(w) if wk != 0.0]
+    if len(active) != 1:
+        return None
+    k = active[0]
+    lo, hi = prog.alpha_range()
+    return k, min(lo * w[k], hi * w[k]), max(lo * w[k], hi * w[k])
+
+
+def unreached_threshold_notes(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
+    """Notes on the predicted thresholds (:func:`predictions`) the programme's amplitude never
+    reaches: the ideal profile's in the model that applies and the realisable ones, as the rig
+    applies it. The arch starts up: a note when the programme stops short of a threshold for
+    leaving the up state (the theory then predicts no transition at all), and, when the
+    programme then turns to the other sign to come back, when it stops short of one for
+    leaving the down state. Notes, not errors (a protocol may mean it: a hold below threshold,
+    a one-way programme). Only for a programme on one profile at fixed weight
+    (:func:`single_profile_amplitude`)."""
+    single = single_profile_amplitude(protocol)
+    if single is None:
+        return []
+    k, lo, hi = single
+    row = preds[k]
+    model = row.get("model", "shallow")
+    th = row.get(model)
+    # state -> what predicts it -> the signed thresholds (1/L) any one of which leaves it
+    leaves: dict[str, dict[str, list[float]]] = {"up": {}, "down": {}}
+    if th is not None:
+        first = row.get("opposes") or "up"
+        leaves[first].setdefault(model, []).append(th["alpha_per_L"])
+        if row.get("bc") == "clamped":  # the mirror image
+            leaves["down" if first == "up" else "up"].setdefault(model, []).append(-th["alpha_per_L"])
+    for v in (row.get("realisable") or {}).values():
+        if v:
+            for state in ((v["opposes"],) if v["opposes"] else ("up", "down")):
+                leaves[state].setdefault("as the rig applies it, shallow", []).append(v["alpha_per_L"])
+
+    def reached(a: float) -> bool:
+        return (a > 0 and a <= hi) or (a < 0 and a >= lo)
+
+    def short(state: str) -> list[str]:
+        """Each prediction none of whose thresholds for leaving ``state`` the programme reaches."""
+        return [" or ".join(f"{a:+.3f}/L" for a in alphas) + f" ({how})"
+                for how, alphas in leaves[state].items() if not any(reached(a) for a in alphas)]
+
+    notes = []
+    where = f"NOTE: {row['profile']}: the programme's amplitude stays within [{lo:+.3f}, {hi:+.3f}]/L"
+    up = short("up")
+    if up:
+        notes.append(f"{where}, short of the predicted threshold(s) for leaving the up state {', '.join(up)}: "
+                     "the theory predicts the arch stays up (fine for a sub-threshold protocol; otherwise ramp "
+                     "further)")
+    away = [a for alphas in leaves["up"].values() for a in alphas if reached(a)]
+    returns = any((a > 0 and lo < 0) or (a < 0 and hi > 0) for a in away)  # it turns to the other sign
+    down = short("down")
+    if returns and down:
+        notes.append(f"{where}, short of the predicted threshold(s) for leaving the down state {', '.join(down)}: "
+                     "the theory predicts the arch stays down once it has left the up state")
+    return notes
+
+
 def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
     lines = []
     if preds:
@@ -262,6 +332,7 @@ def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
                  + (f"the {v['opposes']} state)" if v["opposes"] else "either state)") for v in real.values() if v]
         if parts:
             lines.append("  as the rig can apply it (heating only, clamp keep-out; shallow): " + ", ".join(parts))
+    lines += unreached_threshold_notes(protocol, preds)
     return lines
 
 
