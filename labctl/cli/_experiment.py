@@ -148,6 +148,17 @@ def reachability(protocol: Protocol, curve, ambient_c: float, stations: np.ndarr
 LCE_TRANSITION_C = 65.0
 
 
+def _temp_c(temp_c: float) -> str:
+    """A temperature as text, to 0.1 C (the thermal camera's accuracy is ~0.5 K): 75.0087 ->
+    ``75``, 22.06 -> ``22.1``."""
+    return f"{round(float(temp_c), 1):g}"
+
+
+def _range_c(lo_c: float, hi_c: float) -> str:
+    """A temperature range as text, ``lo-hi`` each to 0.1 C: 22.0072, 75.0087 -> ``22-75``."""
+    return f"{_temp_c(lo_c)}-{_temp_c(hi_c)}"
+
+
 def limit_warnings(protocol: Protocol, curve) -> list[str]:
     """What the material says against the protocol's max_temp_c, as warnings (empty: nothing).
     ``curve``: the strip's kbar(T) curve (None: unknown, one warning saying so). A limit above
@@ -158,34 +169,42 @@ def limit_warnings(protocol: Protocol, curve) -> list[str]:
     lo, hi = curve.temp_range_c
     if t_max <= hi:
         return []
-    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range ({lo:g}-{hi:g} C): "
-            f"the loop knows no kbar(T) above {hi:g} C; calibrate up to the cut-off (labctl calibrate kbar "
+    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range ({_range_c(lo, hi)} C): "
+            f"the loop knows no kbar(T) above {_temp_c(hi)} C; calibrate up to the cut-off (labctl calibrate kbar "
             f"--kbar-t-max) or lower max_temp_c (the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C: "
             f"kbar is ~0 above it)"]
 
 
+#: the dry run's one line when it has no kbar(T) curve (no calibration set)
+NO_CURVE_LINE = ("material: no kbar(T) curve (no calibration set accepted): the targets' temperatures, max_temp_c against "
+                 "the material and the programme's reachability cannot be checked")
+
+
 def limits_lines(protocol: Protocol, curve) -> list[str]:
     """The safety limits and what the material allows (the kbar(T) curve's range, the LCE's
-    transition, :func:`limit_warnings`), as lines."""
+    transition, :func:`limit_warnings`), as lines. With no curve (None) one line says what
+    cannot be checked: the targets' temperatures come from the curve, so none is stated."""
     lim = protocol.limits
     run = f"{lim.max_run_s:g} s" if lim.max_run_s is not None else "none (the programme's end stops the run)"
-    lines = [f"safety limits: max_temp_c {lim.max_temp_c:g} C (projector dark above; hottest target "
-             f"{lim.max_temp_c - protocol.target.headroom_k:g} C), max_on_time_s {lim.max_on_time_s:g} s, "
-             f"max_run_s {run}"]
+    hottest = "" if curve is None else f"; hottest target {lim.max_temp_c - protocol.target.headroom_k:g} C"
+    lines = [f"safety limits: max_temp_c {lim.max_temp_c:g} C (projector dark above{hottest}), "
+             f"max_on_time_s {lim.max_on_time_s:g} s, max_run_s {run}"]
     lines.append(f"thermal camera's flat-field correction: " + (
         f"the last cycle of decisions held through an announced one, at most ffc_hold_s {lim.ffc_hold_s:g} s "
         f"(over-temperature judged on a prediction meanwhile)" if lim.ffc_hold_s > 0 else
         "the projector dark through it (ffc_hold_s 0)"))
-    if curve is not None:
-        lo, hi = curve.temp_range_c
-        line = (f"material: kbar(T) calibrated over {lo:g}-{hi:g} C "
-                f"(kbar {float(curve.kbar(lo).value):+.3f} -> {float(curve.kbar(hi).value):+.3f}/L); "
-                f"the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C")
-        t_top = min(lim.max_temp_c - protocol.target.headroom_k, hi)
-        if t_top > LCE_TRANSITION_C:
-            k_tr, k_top = float(curve.kbar(LCE_TRANSITION_C).value), float(curve.kbar(t_top).value)
-            line += f"; {LCE_TRANSITION_C:g}-{t_top:g} C adds {abs(k_top - k_tr):.3f}/L of kbar"
-        lines.append(line)
+    if curve is None:
+        lines.append(NO_CURVE_LINE)
+        return lines
+    lo, hi = curve.temp_range_c
+    line = (f"material: kbar(T) calibrated over {_range_c(lo, hi)} C "
+            f"(kbar {float(curve.kbar(lo).value):+.3f} -> {float(curve.kbar(hi).value):+.3f}/L); "
+            f"the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C")
+    t_top = min(lim.max_temp_c - protocol.target.headroom_k, hi)
+    if t_top > LCE_TRANSITION_C:
+        k_tr, k_top = float(curve.kbar(LCE_TRANSITION_C).value), float(curve.kbar(t_top).value)
+        line += f"; {LCE_TRANSITION_C:g}-{_temp_c(t_top)} C adds {abs(k_top - k_tr):.3f}/L of kbar"
+    lines.append(line)
     lines += [f"WARNING: {w}" for w in limit_warnings(protocol, curve)]
     return lines
 
@@ -194,12 +213,11 @@ def dry_run_lines(protocol: Protocol, preds: list[dict[str, Any]], reach: dict[s
                   curve=None) -> list[str]:
     """The programme, its safety limits against the material (:func:`limits_lines`; ``curve``
     the kbar(T) curve or None), what the material can reach of it (:func:`reachability`; None:
-    no kbar(T) calibration to tell) and the theory's thresholds (:func:`predictions`), as lines."""
+    no kbar(T) curve to tell, which the limits' lines say) and the theory's thresholds
+    (:func:`predictions`), as lines."""
     lines = describe(protocol)
     lines += limits_lines(protocol, curve)
-    if reach is None:
-        lines.append("reachability: unknown without a kbar(T) calibration")
-    else:
+    if reach is not None:
         lines += _reach_lines(reach)
     lines += _theory_lines(protocol, preds)
     return lines
@@ -215,6 +233,76 @@ def _reach_lines(reach: dict[str, Any]) -> list[str]:
     else:
         lines.append("every target of the programme is reachable")
     return lines
+
+
+def single_profile_amplitude(protocol: Protocol) -> tuple[int, float, float] | None:
+    """(k, lo, hi): the programme stimulates profile k alone, its amplitude alpha w_k (1/L)
+    within [lo, hi]; None when the weights change or mix profiles (the theory's per-profile
+    thresholds do not describe such a programme)."""
+    prog = protocol.program
+    states = [prog.initial] + [row[3] for row in prog.timeline()]
+    weights = {tuple(st.weights) for st in states}
+    if len(weights) != 1:
+        return None
+    (w,) = weights
+    active = [k for k, wk in enumerate(w) if wk != 0.0]
+    if len(active) != 1:
+        return None
+    k = active[0]
+    lo, hi = prog.alpha_range()
+    return k, min(lo * w[k], hi * w[k]), max(lo * w[k], hi * w[k])
+
+
+def unreached_threshold_notes(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
+    """Notes on the predicted thresholds (:func:`predictions`) the programme's amplitude never
+    reaches: the ideal profile's in the model that applies and the realisable ones, as the rig
+    applies it. The arch starts up: a note when the programme stops short of a threshold for
+    leaving the up state (the theory then predicts no transition at all), and, when the
+    programme then turns to the other sign to come back, when it stops short of one for
+    leaving the down state. Notes, not errors (a protocol may mean it: a hold below threshold,
+    a one-way programme). Only for a programme on one profile at fixed weight
+    (:func:`single_profile_amplitude`)."""
+    single = single_profile_amplitude(protocol)
+    if single is None:
+        return []
+    k, lo, hi = single
+    row = preds[k]
+    model = row.get("model", "shallow")
+    th = row.get(model)
+    # state -> what predicts it -> the signed thresholds (1/L) any one of which leaves it
+    leaves: dict[str, dict[str, list[float]]] = {"up": {}, "down": {}}
+    if th is not None:
+        first = row.get("opposes") or "up"
+        leaves[first].setdefault(model, []).append(th["alpha_per_L"])
+        if row.get("bc") == "clamped":  # the mirror image
+            leaves["down" if first == "up" else "up"].setdefault(model, []).append(-th["alpha_per_L"])
+    for v in (row.get("realisable") or {}).values():
+        if v:
+            for state in ((v["opposes"],) if v["opposes"] else ("up", "down")):
+                leaves[state].setdefault("as the rig applies it, shallow", []).append(v["alpha_per_L"])
+
+    def reached(a: float) -> bool:
+        return (a > 0 and a <= hi) or (a < 0 and a >= lo)
+
+    def short(state: str) -> list[str]:
+        """Each prediction none of whose thresholds for leaving ``state`` the programme reaches."""
+        return [" or ".join(f"{a:+.3f}/L" for a in alphas) + f" ({how})"
+                for how, alphas in leaves[state].items() if not any(reached(a) for a in alphas)]
+
+    notes = []
+    where = f"NOTE: {row['profile']}: the programme's amplitude stays within [{lo:+.3f}, {hi:+.3f}]/L"
+    up = short("up")
+    if up:
+        notes.append(f"{where}, short of the predicted threshold(s) for leaving the up state {', '.join(up)}: "
+                     "the theory predicts the arch stays up (fine for a sub-threshold protocol; otherwise ramp "
+                     "further)")
+    away = [a for alphas in leaves["up"].values() for a in alphas if reached(a)]
+    returns = any((a > 0 and lo < 0) or (a < 0 and hi > 0) for a in away)  # it turns to the other sign
+    down = short("down")
+    if returns and down:
+        notes.append(f"{where}, short of the predicted threshold(s) for leaving the down state {', '.join(down)}: "
+                     "the theory predicts the arch stays down once it has left the up state")
+    return notes
 
 
 def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
@@ -244,6 +332,7 @@ def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
                  + (f"the {v['opposes']} state)" if v["opposes"] else "either state)") for v in real.values() if v]
         if parts:
             lines.append("  as the rig can apply it (heating only, clamp keep-out; shallow): " + ", ".join(parts))
+    lines += unreached_threshold_notes(protocol, preds)
     return lines
 
 
@@ -442,6 +531,31 @@ def build_pipeline(protocol: Protocol, calibration, geometry, projector_size_px:
                     settings, perceive=perceive, draw_mask=draw_mask)
 
 
+def check_run(protocol: Protocol, geometry, *, perception=None, live: str | None = None, out=None,
+              truth_perception: bool = False) -> None:
+    """Refuse what a run of ``protocol`` on the strip ``geometry`` would refuse of its settings,
+    before any device opens; a dry run makes the same checks by calling this. The profiles at
+    the stations of ``perception`` (None: the defaults) as the pipeline takes them
+    (:func:`labctl.pipeline.check_profiles`: control.mirror); the live view's address ``live``
+    (:func:`labctl.live.server.parse_address`); with a session (``out``) on a scene that
+    renders no frames (``truth_perception``), no recording.high_rate_visible_fps. Raises
+    ConfigError or UsageError."""
+    from labctl.errors import ConfigError
+    from labctl.perception import PerceptionConfig
+    from labctl.pipeline import check_profiles
+
+    stations = geometry.stations((perception or PerceptionConfig()).n_stations)
+    check_profiles(protocol, profiles_at(protocol, stations), stations)
+    if live is not None:
+        from labctl.live.server import parse_address
+
+        parse_address(live)
+    if truth_perception and out is not None and protocol.recording.high_rate_visible_fps is not None:
+        raise ConfigError(protocol.source, "recording.high_rate_visible_fps", protocol.recording.high_rate_visible_fps,
+                          "the scene renders no frames (render: false): there is no visible stream to record; "
+                          "remove the field or use a scene that renders")
+
+
 def exposure_offsets(rig) -> tuple[float, float]:
     """(visible, thermal) ``exposure_offset_s`` the rig's cameras state (labctl.frames,
     "Exposure time"); 0 for a camera that states none (its stamps taken as the exposure's
@@ -450,17 +564,25 @@ def exposure_offsets(rig) -> tuple[float, float]:
             float(getattr(rig.thermal, "exposure_offset_s", 0.0)))
 
 
+def renders_no_frames(scene) -> bool:
+    """True when the simulated scene renders neither camera's frames (the loop then perceives
+    the world's truth), False when it renders both; UsageError when it renders one only."""
+    from labctl.errors import UsageError
+
+    if scene.visible.render and scene.thermal.render:
+        return False
+    if scene.visible.render or scene.thermal.render:
+        raise UsageError(f"scene {scene.name}: render is false for one camera only; the loop perceives either "
+                         "both cameras' frames or the world's truth (set render the same for both)")
+    return True
+
+
 def truth_perception_for(scene, sim_rig):
     """For a scene that renders no frames: the loop's perception from the simulated world's
     truth (a factory ``(calibration, geometry, config) -> perceive``); None when it renders
     both cameras. UsageError when it renders one only."""
-    from labctl.errors import UsageError
-
-    if scene.visible.render and scene.thermal.render:
+    if not renders_no_frames(scene):
         return None
-    if scene.visible.render or scene.thermal.render:
-        raise UsageError(f"scene {scene.name}: render is false for one camera only; the loop perceives either "
-                         "both cameras' frames or the world's truth (set render the same for both)")
     from sim.truth_perception import TruthPerception
 
     log.info("scene %s renders no frames: the loop perceives the world's truth and lights the strip "
@@ -616,17 +738,21 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
     # The loop's OpenCV calls are small (thin remaps, polygon fills): thread hand-offs cost more
     # than they save (measured: median tick compute 5.1-5.6 ms -> 4.8-5.0 ms, sim 5.3-5.6x -> 5.8-6.0x).
     cv2.setNumThreads(1)
+    try:
+        check_run(protocol, geometry, perception=perception, live=live, out=out,
+                  truth_perception=truth_perception is not None)
+    except BaseException:
+        try:
+            rig.projector.dark()
+        finally:
+            rig.close()
+        raise
     for w in limit_warnings(protocol, getattr(calibration, "kbar_curve", None)):
         log.warning("%s", w)
     perceive = None
     if truth_perception is not None:  # a scene that renders no frames: perception from its truth
-        from labctl.errors import ConfigError
         from labctl.perception import PerceptionConfig
 
-        if out is not None and protocol.recording.high_rate_visible_fps is not None:
-            raise ConfigError(protocol.source, "recording.high_rate_visible_fps", protocol.recording.high_rate_visible_fps,
-                              "the scene renders no frames (render: false): there is no visible stream to record; "
-                              "remove the field or use a scene that renders")
         if out is not None and protocol.recording.frames:
             log.info("recording.frames: the scene renders no frames; the session records every tick "
                      "(the world's truth as perceived, decisions, masks) without frames")
@@ -702,8 +828,7 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
             if recorder is not None:
                 res = locals().get("result")
                 if recorder.regions is not None:
-                    log.info("session frames: %s keyframes, %s region-of-interest checks that fell back to a full "
-                             "frame", recorder.regions.keyframes, recorder.regions.fallbacks)
+                    log.info("%s", session_frames_line(recorder.regions))
                 if res is None:
                     recorder.close("failed", "the run stopped before its first tick completed")
                 else:
@@ -712,6 +837,19 @@ def run_experiment(protocol: Protocol, rig, calibration, geometry, *, ambient_c:
             restore()
         if stop.hard:  # a second SIGINT while the run was ending: the command ends "interrupted"
             raise KeyboardInterrupt
+
+
+def session_frames_line(regions) -> str:
+    """The end-of-run line on a session's region-of-interest frames (a
+    :class:`labctl.session.FrameRegions`' counts, per camera): how many whole keyframes were
+    stored, and how many ticks' region failed its check and was stored whole instead."""
+    def per_camera(counts: dict[str, int]) -> str:
+        return ", ".join(f"{counts.get(cam, 0)} {cam}" for cam in ("visible", "thermal"))
+
+    fallbacks = regions.fallbacks
+    fell_back = ("every region-of-interest frame passed its check" if not any(fallbacks.values()) else
+                 f"stored whole where the region-of-interest check failed: {per_camera(fallbacks)}")
+    return f"session frames: whole keyframes {per_camera(regions.keyframes)}; {fell_back}"
 
 
 def drift_check(rig, calibration, rig_name: str, limit_px: float = 1.0) -> str:
