@@ -245,3 +245,16 @@ def test_the_threshold_note_is_only_for_one_profile_at_fixed_weight():
     assert X.unreached_threshold_notes(mixed, X.predictions(mixed)) == []
     one = load_protocol(ROOT / "examples/protocols/mode1_continuous.yaml")
     assert X.single_profile_amplitude(one) == (0, 0.0, 3.0)
+
+
+def test_the_calibrated_range_reads_below_a_max_temp_just_above_it():
+    from types import SimpleNamespace
+
+    from labctl.cli._experiment import limit_warnings
+
+    protocol = SimpleNamespace(limits=SimpleNamespace(max_temp_c=85.0))
+    (warning,) = limit_warnings(protocol, SimpleNamespace(temp_range_c=(22.0072, 84.96)))
+    assert "calibrated range (22-84.96 C)" in warning and "no kbar(T) above 84.96 C" in warning
+    (warning,) = limit_warnings(protocol, SimpleNamespace(temp_range_c=(22.0072, 75.0087)))
+    assert "calibrated range (22-75 C)" in warning
+    assert limit_warnings(protocol, SimpleNamespace(temp_range_c=(22.0, 85.0))) == []

@@ -148,15 +148,21 @@ def reachability(protocol: Protocol, curve, ambient_c: float, stations: np.ndarr
 LCE_TRANSITION_C = 65.0
 
 
-def _temp_c(temp_c: float) -> str:
+def _temp_c(temp_c: float, below_c: float | None = None) -> str:
     """A temperature as text, to 0.1 C (the thermal camera's accuracy is ~0.5 K): 75.0087 ->
-    ``75``, 22.06 -> ``22.1``."""
-    return f"{round(float(temp_c), 1):g}"
+    ``75``, 22.06 -> ``22.1``. below_c: a temperature above temp_c that the text must still
+    read as above it (more decimals where 0.1 C would round up to it: 84.96 below 85 -> 84.96)."""
+    for digits in (1, 2, 3, 4):
+        text = f"{round(float(temp_c), digits):g}"
+        if below_c is None or float(text) < below_c:
+            return text
+    return f"{float(temp_c):g}"
 
 
-def _range_c(lo_c: float, hi_c: float) -> str:
-    """A temperature range as text, ``lo-hi`` each to 0.1 C: 22.0072, 75.0087 -> ``22-75``."""
-    return f"{_temp_c(lo_c)}-{_temp_c(hi_c)}"
+def _range_c(lo_c: float, hi_c: float, below_c: float | None = None) -> str:
+    """A temperature range as text, ``lo-hi`` each to 0.1 C: 22.0072, 75.0087 -> ``22-75``
+    (below_c: as in :func:`_temp_c`, for hi)."""
+    return f"{_temp_c(lo_c)}-{_temp_c(hi_c, below_c)}"
 
 
 def limit_warnings(protocol: Protocol, curve) -> list[str]:
@@ -169,8 +175,8 @@ def limit_warnings(protocol: Protocol, curve) -> list[str]:
     lo, hi = curve.temp_range_c
     if t_max <= hi:
         return []
-    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range ({_range_c(lo, hi)} C): "
-            f"the loop knows no kbar(T) above {_temp_c(hi)} C; calibrate up to the cut-off (labctl calibrate kbar "
+    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range ({_range_c(lo, hi, t_max)} C): "
+            f"the loop knows no kbar(T) above {_temp_c(hi, t_max)} C; calibrate up to the cut-off (labctl calibrate kbar "
             f"--kbar-t-max) or lower max_temp_c (the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C: "
             f"kbar is ~0 above it)"]
 
