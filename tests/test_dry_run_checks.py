@@ -258,3 +258,17 @@ def test_the_calibrated_range_reads_below_a_max_temp_just_above_it():
     (warning,) = limit_warnings(protocol, SimpleNamespace(temp_range_c=(22.0072, 75.0087)))
     assert "calibrated range (22-75 C)" in warning
     assert limit_warnings(protocol, SimpleNamespace(temp_range_c=(22.0, 85.0))) == []
+
+
+def test_run_refuses_an_unreachable_programme_as_sim_does(tmp_path, capsys):
+    # a contrast of 8/L against the 5.2/L the default strip can reach (ambient to 80 C)
+    proto = tmp_path / "far.yaml"
+    proto.write_text("protocol: far\nprofiles: [{name: rect, width: 0.7}]\nprogram: [{ramp_to: 8.0, duration: 2}]\n")
+    rig = str(ROOT / "examples/rigs/sim.yaml")
+    assert main(["run", str(proto), "--rig", rig, "--no-record", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "far.yaml: the programme asks for targets the material cannot reach" in err and "--allow-unreachable" in err
+    assert main(["run", str(proto), "--rig", rig, "--dry-run"]) == 1
+    assert "the run would be refused: the material cannot reach" in capsys.readouterr().out
+    assert main(["sim", str(proto), "--quiet"]) == 2
+    assert "far.yaml: the programme asks for targets the material cannot reach" in capsys.readouterr().err

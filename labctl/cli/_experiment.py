@@ -148,6 +148,18 @@ def reachability(protocol: Protocol, curve, ambient_c: float, stations: np.ndarr
 LCE_TRANSITION_C = 65.0
 
 
+def unreachable_targets(protocol: Protocol, curve, ambient_c: float, geometry) -> list[str]:
+    """The programme's unreachable targets (:func:`reachability`, described) at ``ambient_c`` on
+    the kbar(T) ``curve`` the run uses, at the pipeline's stations of ``geometry`` (empty: all
+    reachable, or no curve to judge by)."""
+    from labctl.perception import PerceptionConfig
+
+    if curve is None:
+        return []
+    stations = geometry.stations(PerceptionConfig().n_stations)
+    return reachability(protocol, curve, ambient_c, stations, profiles_at(protocol, stations))["unreachable"]
+
+
 def _temp_c(temp_c: float, below_c: float | None = None) -> str:
     """A temperature as text, to 0.1 C (the thermal camera's accuracy is ~0.5 K): 75.0087 ->
     ``75``, 22.06 -> ``22.1``. below_c: a temperature above temp_c that the text must still

@@ -32,6 +32,8 @@ def register(subparsers) -> None:
                                                           "light nothing")
     p.add_argument("--skip-drift-check", action="store_true",
                    help="do not check the projector<->camera mapping against the calibration before the run")
+    p.add_argument("--allow-unreachable", action="store_true",
+                   help="run a programme whose targets the material cannot reach (refused otherwise)")
     add_run_options(p)
     p.set_defaults(handler=run)
 
@@ -47,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).exists() and not args.overwrite:
         raise UsageError(f"--out {args.out}: the file exists (use --overwrite to replace it)")
     if args.dry_run:
-        return _dry_run(protocol, rig_file, args.out, args.full_frames, args.live, args.no_record)
+        return _dry_run(protocol, rig_file, args.out, args.full_frames, args.live, args.no_record,
+                        args.allow_unreachable)
     if args.no_record and rig_file.backend == "hardware":
         raise UsageError("--no-record: a run on the real rig is always recorded")
     if args.out is None and not args.no_record:
@@ -57,6 +60,13 @@ def run(args: argparse.Namespace) -> int:
     X.check_run(protocol, rig_file.strip if scene is None else scene.geometry, live=args.live, out=args.out,
                 truth_perception=scene is not None and X.renders_no_frames(scene))
     rig, calibration, geometry, ambient, info = open_rig(rig_file, scene)
+    unreachable = X.unreachable_targets(protocol, calibration.kbar_curve, ambient, geometry)
+    if unreachable and not args.allow_unreachable:
+        rig.projector.dark()
+        rig.close()
+        raise UsageError(f"{args.protocol}: the programme asks for targets the material cannot reach "
+                         f"({unreachable[0]}{'; ...' if len(unreachable) > 1 else ''}); see --dry-run, or run it "
+                         "anyway with --allow-unreachable")
     if calibration.folder is not None and not args.skip_drift_check:
         try:
             print(X.drift_check(rig, calibration, rig_file.name))
@@ -161,7 +171,7 @@ def _refusal(exc, folder) -> str:
 
 
 def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = False, live: str | None = None,
-             no_record: bool = False) -> int:
+             no_record: bool = False, allow_unreachable: bool = False) -> int:
     from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
     from labctl.errors import ConfigError, UsageError
@@ -207,6 +217,10 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
             22.0 if rig_file.backend == "hardware" else scene.heat.ambient_c)  # as open_rig
         reach = X.reachability(protocol, curve, ambient, stations, X.profiles_at(protocol, stations))
     print("\n".join(X.dry_run_lines(protocol, X.predictions(protocol, **arch), reach, curve)))
+    if reach is not None and reach["unreachable"] and not allow_unreachable:
+        print("the run would be refused: the material cannot reach the programme's targets "
+              "(--allow-unreachable runs it anyway)")
+        ok = False
     if cal is None and rig_file.backend == "sim":
         from sim.devices import ideal_calibration
 

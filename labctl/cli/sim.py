@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     calibration = load_calibration_set(args.calibration) if args.calibration else ideal_calibration(scene)
     if args.dry_run:
         return _dry_run(protocol, scene, calibration, args)
-    unreachable = _unreachable(protocol, scene, calibration.kbar_curve)
+    unreachable = X.unreachable_targets(protocol, calibration.kbar_curve, scene.heat.ambient_c, scene.geometry)
     if unreachable and not args.allow_unreachable:
         raise UsageError(f"{proto_path}: the programme asks for targets the material cannot reach "
                          f"({unreachable[0]}{'; ...' if len(unreachable) > 1 else ''}); see --dry-run, or run it "
@@ -163,12 +163,4 @@ def _session_lines(protocol, scene, calibration, args) -> list[str]:
     return lines if args.out else [lines[0].replace("session:", "session (with --out):", 1), *lines[1:]]
 
 
-def _unreachable(protocol, scene, curve) -> list[str]:
-    """The programme's unreachable targets on this scene's strip at its ambient, judged on the
-    kbar(T) ``curve`` the run uses (its calibration's; empty: all reachable)."""
-    from labctl.cli import _experiment as X
-    from labctl.perception import PerceptionConfig
 
-    stations = scene.geometry.stations(PerceptionConfig().n_stations)
-    return X.reachability(protocol, curve, scene.heat.ambient_c, stations,
-                          X.profiles_at(protocol, stations))["unreachable"]
