@@ -15,9 +15,10 @@ for each frame it takes the world's state at that frame's exposure (the camera's
   correction or on a repeated counter (then :func:`~labctl.perception.thermal.stale_sample`:
   every station invalid, the last fresh temperatures), and a fresh frame's flags
   ("ffc-imminent", "counter-reset"), which the pipeline's FFC hold needs;
-- the temperature of a fresh frame: the true strip temperature at the stations, valid where thermal sampling can measure it: not at the stations whose centre
-  in the thermal camera (the calibration's) lies within ``clamp_exclusion_px +
-  along_half_px`` of a clamp point, perception's own clamp rule
+- the temperature of a fresh frame: the true strip temperature at the stations, valid where
+  thermal sampling can measure it: not at the stations whose centre in the thermal camera
+  (the calibration's) lies within ``clamp_exclusion_px + along_half_px`` of a clamp point,
+  perception's own clamp rule
   (:func:`labctl.perception.sample_temperature`, flag "clamp"; ~1.0-1.2 mm at each clamp on
   the default rig). The controller then lights those end stations open-loop as it does on
   the rendered rig (:func:`labctl.pipeline.light_end_zones`).
