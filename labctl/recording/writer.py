@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
+from h5py import h5s
 
 from labctl.recording import schema as S
 from labctl.recording.chunks import BloscChunkWriter
@@ -61,6 +62,11 @@ MIN_FREE_TO_START_BYTES = 8 * 1024 * 1024
 #: HDF5's closing metadata
 MIN_RESERVE_BYTES = 2 * 1024 * 1024
 
+
+#: rows a tick field or a frame-metadata dataset is extended by when it is full (cut to the
+#: rows written when the file is closed; a crashed file keeps the unwritten rows past its
+#: markers, which readers never take)
+GROW_ROWS = 256
 
 #: each dataset's chunk cache in the writer: two of the largest tick-field chunks
 CHUNK_CACHE_BYTES = 2 * S.TICK_CHUNK_TARGET_BYTES
@@ -326,8 +332,29 @@ class _H5Sink:
 
     @staticmethod
     def _append(ds, n: int, value) -> None:
-        ds.resize(n + 1, axis=0)
-        ds[n] = value
+        """Write row n of a growing dataset (a tick field, a frame's metadata). The dataset is
+        extended GROW_ROWS rows at a time and trimmed to the rows written when the file is
+        closed (:meth:`_trim`): a resize and a high-level write per row cost ~90 us of the
+        writer's CPU each, ~5 ms a tick for the ~50 tick fields. Readers take only the rows
+        below the markers (ticks_complete, frames_complete)."""
+        file_space = ds.id.get_space()
+        if file_space.shape[0] <= n:
+            ds.resize(n + GROW_ROWS, axis=0)
+            file_space = ds.id.get_space()
+        row = np.ascontiguousarray(value, dtype=ds.id.dtype).reshape((1, *file_space.shape[1:]))
+        file_space.select_hyperslab((n,) + (0,) * (row.ndim - 1), row.shape)
+        ds.id.write(h5s.create_simple(row.shape), file_space, row)
+
+    def _trim(self) -> None:
+        """Cut every dataset :meth:`_append` grows to the rows written (before the file's exit
+        status: a closed file's datasets hold exactly its ticks and frames)."""
+        for ds in (*self.tick_ds.values(), *(g[S.FRAME_OF_TICK] for g in self.sg.values() if S.FRAME_OF_TICK in g)):
+            if ds.shape[0] != self.n_ticks:
+                ds.resize(self.n_ticks, axis=0)
+        for name, d in self.stream_ds.items():
+            for key, ds in d.items():
+                if key != S.FRAMES and ds.shape[0] != self.n_frames[name]:
+                    ds.resize(self.n_frames[name], axis=0)
 
     def _append_image(self, stream: str, n: int, image: np.ndarray) -> None:
         ds = self.stream_ds[stream][S.FRAMES]
@@ -457,6 +484,7 @@ class _H5Sink:
         self.f.flush()
 
     def finalize(self, status: str, message: str) -> None:
+        self._trim()
         sess = self.f[S.SESSION]
         now = time.time()
         sess[S.EXIT_MESSAGE][()] = _fit_utf8(message, S.EXIT_MESSAGE_BYTES)
