@@ -160,6 +160,18 @@ def unreachable_targets(protocol: Protocol, curve, ambient_c: float, geometry) -
     return reachability(protocol, curve, ambient_c, stations, profiles_at(protocol, stations))["unreachable"]
 
 
+def refuse_unreachable(source, unreachable: list[str]) -> None:
+    """Refuse a run whose programme asks for targets the material cannot reach
+    (:func:`unreachable_targets`; nothing when the list is empty): UsageError naming the
+    protocol file ``source``, the first such target and ``--allow-unreachable``."""
+    from labctl.errors import UsageError
+
+    if unreachable:
+        raise UsageError(f"{source}: the programme asks for targets the material cannot reach "
+                         f"({unreachable[0]}{'; ...' if len(unreachable) > 1 else ''}); see --dry-run, or run it "
+                         "anyway with --allow-unreachable")
+
+
 def _temp_c(temp_c: float, below_c: float | None = None) -> str:
     """A temperature as text, to 0.1 C (the thermal camera's accuracy is ~0.5 K): 75.0087 ->
     ``75``, 22.06 -> ``22.1``. below_c: a temperature above temp_c that the text must still

@@ -60,13 +60,13 @@ def run(args: argparse.Namespace) -> int:
     X.check_run(protocol, rig_file.strip if scene is None else scene.geometry, live=args.live, out=args.out,
                 truth_perception=scene is not None and X.renders_no_frames(scene))
     rig, calibration, geometry, ambient, info = open_rig(rig_file, scene)
-    unreachable = X.unreachable_targets(protocol, calibration.kbar_curve, ambient, geometry)
-    if unreachable and not args.allow_unreachable:
-        rig.projector.dark()
-        rig.close()
-        raise UsageError(f"{args.protocol}: the programme asks for targets the material cannot reach "
-                         f"({unreachable[0]}{'; ...' if len(unreachable) > 1 else ''}); see --dry-run, or run it "
-                         "anyway with --allow-unreachable")
+    if not args.allow_unreachable:
+        try:
+            X.refuse_unreachable(args.protocol, X.unreachable_targets(protocol, calibration.kbar_curve, ambient, geometry))
+        except UsageError:
+            rig.projector.dark()
+            rig.close()
+            raise
     if calibration.folder is not None and not args.skip_drift_check:
         try:
             print(X.drift_check(rig, calibration, rig_file.name))

@@ -43,7 +43,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
-    from labctl.errors import UsageError, exit_code
+    from labctl.errors import exit_code
     from labctl.loop import Rig
     from labctl.protocol import load_protocol
     from sim.devices import SimRig, ideal_calibration
@@ -58,11 +58,9 @@ def run(args: argparse.Namespace) -> int:
     calibration = load_calibration_set(args.calibration) if args.calibration else ideal_calibration(scene)
     if args.dry_run:
         return _dry_run(protocol, scene, calibration, args)
-    unreachable = X.unreachable_targets(protocol, calibration.kbar_curve, scene.heat.ambient_c, scene.geometry)
-    if unreachable and not args.allow_unreachable:
-        raise UsageError(f"{proto_path}: the programme asks for targets the material cannot reach "
-                         f"({unreachable[0]}{'; ...' if len(unreachable) > 1 else ''}); see --dry-run, or run it "
-                         "anyway with --allow-unreachable")
+    if not args.allow_unreachable:
+        X.refuse_unreachable(proto_path, X.unreachable_targets(protocol, calibration.kbar_curve, scene.heat.ambient_c,
+                                                               scene.geometry))
 
     sim_rig = SimRig(scene, paced=args.realtime)
     if sim_rig.kernel_warm_up_s > 1.0:
@@ -161,6 +159,3 @@ def _session_lines(protocol, scene, calibration, args) -> list[str]:
 
     lines = X.session_size_lines(args.out, estimate(args.full_frames), estimate(True))
     return lines if args.out else [lines[0].replace("session:", "session (with --out):", 1), *lines[1:]]
-
-
-
