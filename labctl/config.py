@@ -312,6 +312,12 @@ class Section:
             raise ConfigError(self.file, self.field(key), None, "required field is missing")
         return default
 
+    def accept(self, *keys: str) -> None:
+        """Count ``keys`` among this section's fields whether or not the file sets them (a
+        reader that skips an absent field still names it in :meth:`reject_unknown`'s list of
+        known fields)."""
+        self._used.update(keys)
+
     def reject_unknown(self) -> None:
         """Error on the first key that no accessor asked for (catches misspelt fields)."""
         unknown = [k for k in self.data if k not in self._used]

@@ -341,13 +341,6 @@ def _dataclass_error(sec: Section, cls: type, exc: ValueError, value: Any) -> Co
     return ConfigError(sec.file, sec.field(""), value, msg)
 
 
-def _known(sec: Section, *names: str) -> None:
-    """Count ``names`` among the fields ``sec`` accepts, whether or not the file sets them, so
-    that :meth:`Section.reject_unknown` lists every one of them for a misspelt field."""
-    for name in names:
-        sec.raw(name, None)
-
-
 def _read_fields(sec: Section, cls: type, skip: tuple[str, ...] = (), **fixed: Any):
     """Build dataclass ``cls`` from the keys of ``sec`` whose names are its fields.
 
@@ -367,7 +360,7 @@ def _read_fields(sec: Section, cls: type, skip: tuple[str, ...] = (), **fixed: A
         if sec.has(f.name):
             kwargs[f.name] = sec.like(f.name, default)
         else:
-            _known(sec, f.name)
+            sec.accept(f.name)
     for name in fixed:
         if sec.has(name):
             raise sec.error(name, sec.data[name], "set by the scene elsewhere; remove it here")
@@ -479,7 +472,7 @@ def _read_pose(sec: Section, default: CameraPose, sized: Any | None) -> CameraPo
         w = sec.integer("width_px", default.width_px, min=8, max=20000)
         h = sec.integer("height_px", default.height_px, min=8, max=20000)
         default = sized(w, h)
-    _known(sec, *(n for n in _POSE_FIELDS if sized is not None or n not in ("width_px", "height_px")), "target_mm")
+    sec.accept(*(n for n in _POSE_FIELDS if sized is not None or n not in ("width_px", "height_px")), "target_mm")
     changes: dict[str, Any] = {}
     for name in _POSE_FIELDS:
         if not sec.has(name):
@@ -540,7 +533,7 @@ def _read_visible(sec: Section, seed: int, width_mm: float) -> VisibleSpec:
 
 
 def _read_ffc(sec: Section) -> FfcSchedule:
-    _known(sec, "times_s")
+    sec.accept("times_s")
     times = tuple(float(t) for t in sec.array("times_s", [])) if sec.has("times_s") else ()
     for i, t in enumerate(times):
         if t < 0:
@@ -561,7 +554,7 @@ def _read_thermal(sec: Section, seed: int, width_mm: float) -> ThermalSpec:
     timing = _read_timing(sec, 8.7, 0.03, 8)
     rsec = sec.section("rendering")
     settings = _read_fields(rsec, ThermalSettings, skip=("band_um",), seed=seed + 1, apparent_width_mm=width_mm)
-    _known(rsec, "band_um")
+    rsec.accept("band_um")
     if rsec.has("band_um"):
         band = rsec.array("band_um", length=2)
         try:
