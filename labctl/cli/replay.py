@@ -191,7 +191,6 @@ def _snapshot_yaml(reader, name: str, where: str) -> dict:
 
 def _geometry(cls, sec):
     """The strip geometry of the pipeline snapshot, every field checked like a config file."""
-    import dataclasses
 
     values = {}
     for f in dataclasses.fields(cls):

@@ -462,7 +462,6 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     centre, clamp_px, jac = px[:n], px[n:], jac[:n]
     ut, normal, width, jt_len = _band_image(world, jac, float(geometry.band_width_mm))
     along, wl32 = _sample_lines(cfg.lines, cfg.along_half_px)
-    nl = along.size
     base = centre[:, None, :] + along[None, :, None] * ut[:, None, :]  # (n, nl, 2) line centres, px
     if not (np.isfinite(width).all() and np.isfinite(base).all()):  # (base is NaN where the normal is)
         return done(_empty(n, frame, tuple(["no-track"] + extra), TH_TRACK))
