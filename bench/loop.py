@@ -62,10 +62,11 @@ DESCRIPTIONS = {
 def _theory(protocol: Path | None) -> tuple[float, float]:
     """The realisable shallow thresholds (down, up) in 1/L for the protocol's first profile."""
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.protocol import load_protocol
 
     proto = load_protocol(protocol or X.default_protocol_path())
-    pred = X.predictions(proto)[0]["realisable"]
+    pred = _predictions.predictions(proto)[0]["realisable"]
     return pred["positive"]["alpha_per_L"], pred["negative"]["alpha_per_L"]
 
 

@@ -122,6 +122,7 @@ def main(argv=None) -> int:
     import cv2
 
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.loop import Loop, Rig
     from labctl.protocol import load_protocol
     from sim.devices import SimRig
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
     pipeline = X.build_pipeline(protocol, sim_rig.calibration, scene.geometry, rig.projector.size_px,
                                 ambient_c=scene.heat.ambient_c, exposure_offsets_s=X.exposure_offsets(rig))
     s = np.asarray(pipeline.stations, dtype=float)
-    profiles = X.profiles_at(protocol, s)  # (n_profiles, n)
+    profiles = _predictions.profiles_at(protocol, s)  # (n_profiles, n)
     sink = TruthSink(sim_rig, s)
     result = Loop(rig, pipeline, sinks=(sink,)).run()
     rows = sink.rows

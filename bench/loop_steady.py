@@ -135,7 +135,7 @@ def main(argv=None) -> int:
                          "(K per 1/L; 0: pointwise temperatures only)")
     args = ap.parse_args(argv)
 
-    from labctl.cli._experiment import cell_averages
+    from labctl.profiles import cell_averages
     from sim.bc import BC
     from sim.heat import HeatModel
     from sim.modes import curvature_profile

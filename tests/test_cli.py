@@ -119,6 +119,7 @@ def test_sim_dry_run_on_a_large_eps_scene_gives_the_nonlinear_theory_for_the_sce
 
 def test_summary_printer_names_the_model_and_arch_and_the_session(capsys):
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.protocol import load_protocol
 
     protocol = load_protocol(X.default_protocol_path())
@@ -135,9 +136,9 @@ def test_summary_printer_names_the_model_and_arch_and_the_session(capsys):
     assert "theory (nonlinear, eps 0.15, clamped) rect(width=0.7,offset=0): asymmetric-snap at +-8.261/L " \
            "(ideal profile)" in out
     assert out[-1] == "session: s.h5" and "in 0.5 s of wall time" in out[0]
-    rows = X.predictions(protocol, eps=0.15, bc="clamped", nonlinear=False)
+    rows = _predictions.predictions(protocol, eps=0.15, bc="clamped", nonlinear=False)
     assert rows[0]["eps"] == 0.15 and rows[0]["model"] == "shallow" and "nonlinear" not in rows[0]
-    assert X.predictions(protocol)[0]["eps"] == protocol.eps
+    assert _predictions.predictions(protocol)[0]["eps"] == protocol.eps
 
 
 SHORT = """

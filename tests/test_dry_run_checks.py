@@ -40,6 +40,7 @@ def test_the_pipeline_and_the_dry_run_share_one_mirror_check():
     import numpy as np
 
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.errors import ConfigError
     from labctl.pipeline import check_profiles
     from labctl.protocol import load_protocol
@@ -47,7 +48,7 @@ def test_the_pipeline_and_the_dry_run_share_one_mirror_check():
 
     protocol = load_protocol(X.default_protocol_path())
     stations = StripGeometry().stations(41)
-    q = X.profiles_at(protocol, stations)
+    q = _predictions.profiles_at(protocol, stations)
     assert np.array_equal(check_profiles(protocol, q, stations), q)
     with pytest.raises(ConfigError, match="control.mirror"):
         check_profiles(protocol, q + 0.01 * stations, stations)
@@ -138,6 +139,7 @@ def test_the_calibrated_range_is_printed_to_a_tenth_of_a_degree(tmp_path, capsys
     import numpy as np
 
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.kbar_curve import KbarCurve
     from labctl.protocol import load_protocol
     from sim.scene import default_scene
@@ -154,9 +156,9 @@ def test_the_calibrated_range_is_printed_to_a_tenth_of_a_degree(tmp_path, capsys
     assert len(warn) == 1 and "calibrated range (22-75 C): the loop knows no kbar(T) above 75 C;" in warn[0], out
     # the run's warning is the same text
     protocol = load_protocol(X.default_protocol_path())
-    assert X.limit_warnings(protocol, KbarCurve(temps, kbars)) == [warn[0].removeprefix("WARNING: ")]
+    assert _predictions.limit_warnings(protocol, KbarCurve(temps, kbars)) == [warn[0].removeprefix("WARNING: ")]
     curve = KbarCurve(np.array([21.96, 50.0, 74.94]), np.array([-5.2, -3.0, -0.1]))
-    assert "calibrated range (22-74.9 C)" in X.limit_warnings(protocol, curve)[0]
+    assert "calibrated range (22-74.9 C)" in _predictions.limit_warnings(protocol, curve)[0]
 
 
 SHORT = """
@@ -237,20 +239,20 @@ def test_the_dry_run_notes_a_programme_that_never_reaches_the_predicted_threshol
 
 
 def test_the_threshold_note_is_only_for_one_profile_at_fixed_weight():
-    from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.protocol import load_protocol
 
     mixed = load_protocol(ROOT / "examples/protocols/continuous_switching.yaml")  # morphs binary modes 1 and 0
-    assert X.single_profile_amplitude(mixed) is None
-    assert X.unreached_threshold_notes(mixed, X.predictions(mixed)) == []
+    assert _predictions.single_profile_amplitude(mixed) is None
+    assert _predictions.unreached_threshold_notes(mixed, _predictions.predictions(mixed)) == []
     one = load_protocol(ROOT / "examples/protocols/mode1_continuous.yaml")
-    assert X.single_profile_amplitude(one) == (0, 0.0, 3.0)
+    assert _predictions.single_profile_amplitude(one) == (0, 0.0, 3.0)
 
 
 def test_the_calibrated_range_reads_below_a_max_temp_just_above_it():
     from types import SimpleNamespace
 
-    from labctl.cli._experiment import limit_warnings
+    from labctl.cli._predictions import limit_warnings
 
     protocol = SimpleNamespace(limits=SimpleNamespace(max_temp_c=85.0))
     (warning,) = limit_warnings(protocol, SimpleNamespace(temp_range_c=(22.0072, 84.96)))

@@ -127,7 +127,7 @@ def test_the_protocol_sets_the_hold_and_bad_values_are_refused_by_name():
 
 
 def test_the_dry_run_says_what_happens_through_an_ffc():
-    from labctl.cli._experiment import limits_lines
+    from labctl.cli._predictions import limits_lines
 
     held = [ln for ln in limits_lines(protocol({}), None) if "flat-field" in ln]
     dark = [ln for ln in limits_lines(protocol({"ffc_hold_s": 0}), None) if "flat-field" in ln]

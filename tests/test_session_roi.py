@@ -100,7 +100,7 @@ def test_full_frames_on_request(tmp_path, capsys):
 
 
 def test_the_expected_size_is_close_to_what_a_run_writes(tmp_path):
-    from labctl.cli import _experiment as X
+    from labctl.cli import _session_space
     from labctl.perception import PerceptionConfig
     from labctl.protocol import load_protocol
     from sim.devices import ideal_calibration
@@ -112,7 +112,7 @@ def test_the_expected_size_is_close_to_what_a_run_writes(tmp_path):
     assert main(["sim", str(proto), "--out", str(out), "--quiet"]) == 0
     scene = default_scene()
     cfg = PerceptionConfig()
-    est = X.expected_session_bytes(load_protocol(proto), ideal_calibration(scene), scene.geometry,
+    est = _session_space.expected_session_bytes(load_protocol(proto), ideal_calibration(scene), scene.geometry,
                                    n_stations=cfg.n_stations, n_modes=cfg.shape.basis_size)
     # the estimate plans disk space: within 25 % of the file (the reserve a run keeps is 25 %)
     assert est["total"] == pytest.approx(out.stat().st_size, rel=0.25)

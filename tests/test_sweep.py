@@ -346,7 +346,7 @@ figures:
     assert rows[0]["up_alpha"] is None  # no snap: a null figure, not a failure
     # the protocol's hold, as set by the sweep: 1 s longer (to a tick, 0.111 s)
     assert rows[1]["duration_s"] - rows[0]["duration_s"] == pytest.approx(1.0, abs=0.12)
-    # _experiment.realisable_thresholds: the way back of the top-hat 0.7 at 1.2% with a 1 mm
+    # _predictions.realisable_thresholds: the way back of the top-hat 0.7 at 1.2% with a 1 mm
     # keep-out is at -3.02/L (1%)
     assert rows[0]["up_alpha.theory"] == pytest.approx(-3.02, rel=0.01)
 

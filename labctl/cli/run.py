@@ -40,6 +40,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.errors import UsageError, exit_code
     from labctl.protocol import load_protocol
     from labctl.rig_file import load_rig_file
@@ -62,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     rig, calibration, geometry, ambient, info = open_rig(rig_file, scene)
     if not args.allow_unreachable:
         try:
-            X.refuse_unreachable(args.protocol, X.unreachable_targets(protocol, calibration.kbar_curve, ambient, geometry))
+            unreachable = _predictions.unreachable_targets(protocol, calibration.kbar_curve, ambient, geometry)
+            _predictions.refuse_unreachable(args.protocol, unreachable)
         except UsageError:
             rig.projector.dark()
             rig.close()
@@ -90,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
                               status=not args.quiet, live=args.live, full_frames=args.full_frames, arch=info["arch"],
                               truth_perception=info.get("truth_perception"))
     summary = result.summary()
-    summary["theory"] = X.predictions(protocol, **info["arch"])
+    summary["theory"] = _predictions.predictions(protocol, **info["arch"])
     X.print_summary(summary, args.out, simulated=rig_file.backend == "sim")
     if args.summary_json:
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
@@ -120,6 +122,7 @@ def open_rig(rig_file, scene=None):
     simulated scene that renders no frames, its truth perception. ``scene``: the simulated
     rig's scene, already loaded (None: :func:`load_rig_scene`)."""
     from labctl.cli import _experiment as X
+    from labctl.cli import _snapshots
     from labctl.calibration_files import load_calibration_set
     from labctl.clock import WallClock
     from labctl.errors import ConfigError
@@ -136,7 +139,8 @@ def open_rig(rig_file, scene=None):
         truth = X.truth_perception_for(scene, sim_rig)
         return rig, cal, scene.geometry, ambient, {"backend": "sim", "scene": scene.name,
                                                    "arch": {"eps": float(scene.eps), "bc": scene.bc.value},
-                                                   "truth_perception": truth, "scene_used": X.scene_snapshot(scene)}
+                                                   "truth_perception": truth,
+                                                   "scene_used": _snapshots.scene_snapshot(scene)}
     if rig_file.calibration_dir is None or not rig_file.calibration_dir.is_dir():
         raise ConfigError(rig_file.source, "calibration.dir", str(rig_file.calibration_dir),
                           "a real rig needs a calibration set: run `labctl calibrate all --rig ...` first")
@@ -174,6 +178,8 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
              no_record: bool = False, allow_unreachable: bool = False) -> int:
     from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
+    from labctl.cli import _session_space
     from labctl.errors import ConfigError, UsageError
     from labctl.perception import PerceptionConfig
 
@@ -215,8 +221,9 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
         stations = geometry.stations(PerceptionConfig().n_stations)
         ambient = rig_file.ambient_c if rig_file.ambient_c is not None else (
             22.0 if rig_file.backend == "hardware" else scene.heat.ambient_c)  # as open_rig
-        reach = X.reachability(protocol, curve, ambient, stations, X.profiles_at(protocol, stations))
-    print("\n".join(X.dry_run_lines(protocol, X.predictions(protocol, **arch), reach, curve)))
+        profiles = _predictions.profiles_at(protocol, stations)
+        reach = _predictions.reachability(protocol, curve, ambient, stations, profiles)
+    print("\n".join(_predictions.dry_run_lines(protocol, _predictions.predictions(protocol, **arch), reach, curve)))
     if reach is not None and reach["unreachable"] and not allow_unreachable:
         print("the run would be refused: the material cannot reach the programme's targets "
               "(--allow-unreachable runs it anyway)")
@@ -231,10 +238,10 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
         cfg = PerceptionConfig()
 
         def estimate(full: bool):
-            return X.expected_session_bytes(protocol, cal, geometry, n_stations=cfg.n_stations,
-                                            n_modes=cfg.shape.basis_size, full_frames=full)
+            return _session_space.expected_session_bytes(protocol, cal, geometry, n_stations=cfg.n_stations,
+                                                         n_modes=cfg.shape.basis_size, full_frames=full)
 
         out = out or str(Path("sessions") / f"{protocol.name}.h5")
-        print("\n".join(X.session_size_lines(out, estimate(full_frames), estimate(True))))
+        print("\n".join(_session_space.session_size_lines(out, estimate(full_frames), estimate(True))))
     print("dry run: " + ("every check passed" if ok else "PROBLEMS found (see above)"))
     return 0 if ok else 1

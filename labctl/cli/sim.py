@@ -43,6 +43,8 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from labctl.calibration_files import load_calibration_set
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
+    from labctl.cli import _snapshots
     from labctl.errors import exit_code
     from labctl.loop import Rig
     from labctl.protocol import load_protocol
@@ -59,8 +61,9 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         return _dry_run(protocol, scene, calibration, args)
     if not args.allow_unreachable:
-        X.refuse_unreachable(proto_path, X.unreachable_targets(protocol, calibration.kbar_curve, scene.heat.ambient_c,
-                                                               scene.geometry))
+        unreachable = _predictions.unreachable_targets(protocol, calibration.kbar_curve, scene.heat.ambient_c,
+                                                       scene.geometry)
+        _predictions.refuse_unreachable(proto_path, unreachable)
 
     sim_rig = SimRig(scene, paced=args.realtime)
     if sim_rig.kernel_warm_up_s > 1.0:
@@ -74,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     snapshots = {"protocol": proto_path}  # the writer records the resolved path with the bytes
     if args.scene:
         snapshots["scene"] = Path(args.scene)
-    snapshots["scene_used"] = X.scene_snapshot(scene)  # every value, also of the built-in default
+    snapshots["scene_used"] = _snapshots.scene_snapshot(scene)  # every value, also of the built-in default
     if args.calibration:
         for f in sorted(Path(args.calibration).glob("*.yaml")):
             snapshots[f"calibration_{f.stem}"] = f
@@ -88,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
                               status=not args.quiet, live=args.live, full_frames=args.full_frames, truth_perception=truth,
                               arch=_arch(scene))
     summary = result.summary()
-    summary["theory"] = X.predictions(protocol, **_arch(scene))
+    summary["theory"] = _predictions.predictions(protocol, **_arch(scene))
     summary["world"] = _world_report(sim_rig)
     X.print_summary(summary, args.out)
     if args.summary_json:
@@ -123,19 +126,20 @@ def _dry_run(protocol, scene, calibration, args) -> int:
     """Print what a run of ``protocol`` on ``scene`` with ``calibration`` (the set the run
     uses: --calibration or the scene's truth) would do; the run's exit code for it (0, or
     EXIT_BAD_INPUT when the run would refuse an unreachable programme)."""
-    from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.errors import EXIT_BAD_INPUT
     from labctl.perception import PerceptionConfig
 
     stations = scene.geometry.stations(PerceptionConfig().n_stations)
-    preds = X.predictions(protocol, **_arch(scene))
+    preds = _predictions.predictions(protocol, **_arch(scene))
     curve = calibration.kbar_curve
-    reach = X.reachability(protocol, curve, scene.heat.ambient_c, stations, X.profiles_at(protocol, stations))
+    profiles = _predictions.profiles_at(protocol, stations)
+    reach = _predictions.reachability(protocol, curve, scene.heat.ambient_c, stations, profiles)
     print(f"scene {scene.name}: eps {scene.eps:g}, strip {scene.geometry.length_mm:g} mm, bc {scene.bc.value}")
     if scene.bc.value != protocol.bc or abs(scene.eps - protocol.eps) > 1e-12:
         log.warning("the protocol says bc %s, eps %g; the scene's arch (bc %s, eps %g) is what runs and what "
                     "the theory below is for", protocol.bc, protocol.eps, scene.bc.value, scene.eps)
-    print("\n".join(X.dry_run_lines(protocol, preds, reach, curve)))
+    print("\n".join(_predictions.dry_run_lines(protocol, preds, reach, curve)))
     print("\n".join(_session_lines(protocol, scene, calibration, args)))
     if reach["unreachable"] and not args.allow_unreachable:
         print("the run would refuse to start: the programme leaves the material's range "
@@ -146,16 +150,16 @@ def _dry_run(protocol, scene, calibration, args) -> int:
 
 def _session_lines(protocol, scene, calibration, args) -> list[str]:
     """The dry run's lines on the session file --out would write (the expected size and the
-    space where it goes; see labctl.cli._experiment.session_size_lines)."""
-    from labctl.cli import _experiment as X
+    space where it goes; see labctl.cli._session_space.session_size_lines)."""
+    from labctl.cli import _session_space
     from labctl.perception import PerceptionConfig
 
     cfg = PerceptionConfig()
     frames = protocol.recording.frames and scene.visible.render and scene.thermal.render
 
     def estimate(full: bool):
-        return X.expected_session_bytes(protocol, calibration, scene.geometry, n_stations=cfg.n_stations,
-                                        n_modes=cfg.shape.basis_size, full_frames=full, frames=frames)
+        return _session_space.expected_session_bytes(protocol, calibration, scene.geometry, n_stations=cfg.n_stations,
+                                                     n_modes=cfg.shape.basis_size, full_frames=full, frames=frames)
 
-    lines = X.session_size_lines(args.out, estimate(args.full_frames), estimate(True))
+    lines = _session_space.session_size_lines(args.out, estimate(args.full_frames), estimate(True))
     return lines if args.out else [lines[0].replace("session:", "session (with --out):", 1), *lines[1:]]

@@ -274,7 +274,7 @@ class Threshold:
 
 
 def theory(data: SessionData) -> tuple[list[Threshold], str]:
-    """The theory's thresholds for the arch that ran (:func:`labctl.cli._experiment.predictions`
+    """The theory's thresholds for the arch that ran (:func:`labctl.cli._predictions.predictions`
     with :attr:`SessionData.arch`), and a one-line note of what they are for ("" if none).
 
     Ideal: +-alpha_c of each profile (clamped ends: the way back is the mirror image) with the
@@ -286,7 +286,7 @@ def theory(data: SessionData) -> tuple[list[Threshold], str]:
     out: list[Threshold] = []
     note = ""
     if data.protocol is not None and data.arch is not None:
-        from labctl.cli._experiment import predictions
+        from labctl.cli._predictions import predictions
 
         arch = data.arch
         keepout_L = None

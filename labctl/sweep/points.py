@@ -52,6 +52,7 @@ def _run_sim(inputs, truth: bool) -> tuple[dict, str, int]:
     """A simulated run of a protocol on a scene, perceiving the rendered frames or (truth) the
     world's ground truth: the summary ``labctl sim --summary-json`` writes."""
     from labctl.cli import _experiment as X
+    from labctl.cli import _predictions
     from labctl.cli.sim import _world_report
     from labctl.loop import Rig
     from sim.devices import SimRig
@@ -65,7 +66,7 @@ def _run_sim(inputs, truth: bool) -> tuple[dict, str, int]:
     result = X.run_experiment(protocol, rig, sim_rig.calibration, scene.geometry, ambient_c=scene.heat.ambient_c,
                               status=False, truth_perception=perceive)
     summary = result.summary()
-    summary["theory"] = X.predictions(protocol)
+    summary["theory"] = _predictions.predictions(protocol)
     summary["world"] = _world_report(sim_rig)
     return summary, f"{'sim-truth' if truth else 'sim-perception'}/{summary['world']['model']}", scene.seed
 
