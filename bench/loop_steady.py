@@ -136,9 +136,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from labctl.profiles import cell_averages
-    from sim.bc import BC
+    from labctl.bc import BC
     from sim.heat import HeatModel
-    from sim.modes import curvature_profile
+    from labctl.modes import curvature_profile
     from labctl.profiles import top_hat
     from sim.scene import default_scene, load_scene
 

@@ -37,7 +37,7 @@ if __package__ in (None, ""):
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 from labctl.profiles import top_hat
 from sim.rod import Rod
 from sim.rod_grid import RodGrid
@@ -154,7 +154,7 @@ def demo_rows(eps: float = 0.012, n: int = 100) -> list[dict]:
     1.01 times the continuation solver's threshold (sim.continuation.analyse); the symmetric
     profile is applied as -p (the continuation solver quotes +p against the down state)."""
     from sim.continuation import analyse
-    from sim.modes import curvature_profile
+    from labctl.modes import curvature_profile
     from labctl.profiles import symmetric_snap
 
     cases = (("top-hat 0.7", top_hat(PROFILE_WIDTH), 1.0), ("symmetric", symmetric_snap(), -1.0),

@@ -192,7 +192,7 @@ class Pipeline:
         #: (n,) the clamped arch's mode-0 curvature at the stations (control.hold_mode0), else None
         self.kappa0 = None
         if ctl.hold_mode0:
-            from sim.modes import mode_table
+            from labctl.modes import mode_table
 
             self.kappa0 = mode_table(protocol.bc, 1).kappa(self.stations)[0]
         self._widths = station_widths(self.stations)

@@ -19,9 +19,9 @@ of the same shape.
 Profiles are the protocols' language: the named ones (PHYSICS.md section 5, :data:`NAMES`,
 :func:`get_profile`), the one a protocol entry names (:func:`resolve`), their names as every
 command prints them (:func:`profile_label`), and their means over the stations' cells
-(:func:`cell_averages`). The arch theory (``sim``) takes them from here; only the ``mode<i>``
-profiles need it back, as the buckling modes' curvatures (:mod:`sim.modes`, imported when
-such a profile is asked for).
+(:func:`cell_averages`). The arch theory (``sim``) takes them from here. The ``mode<i>``
+profiles are the buckling modes' curvatures (:mod:`labctl.modes`, imported when such a profile
+is asked for: that module builds its profiles with this one's types).
 """
 
 from __future__ import annotations
@@ -440,7 +440,7 @@ def get_profile(name: str, *, bc: str = "clamped", width: float | None = None, o
     - ``mode<i>`` (``mode0``, ``mode1``, ...): the curvature pattern of buckling mode i of the
       boundary condition, with the sign that opposes the +theta_i state (for mode 0 the
       pattern that pushes the up arch down; on clamped ends ``mode0`` is exactly
-      p = cos(2 pi s)/2 as in PHYSICS.md; in :mod:`sim.modes` terms -kappa_i / ptp(kappa_i));
+      p = cos(2 pi s)/2 as in PHYSICS.md; in :mod:`labctl.modes` terms -kappa_i / ptp(kappa_i));
     - ``binary-mode<i>``: 1 where ``mode<i>`` > 0, else 0, with the exact zero crossings (on
       clamped ends ``binary-mode0`` is the centred top-hat of width 1/2);
     - ``rect``: top-hat of ``width`` in (0, 1] centred at ``offset`` in [-1/2, 1/2], lying
@@ -480,7 +480,7 @@ def get_profile(name: str, *, bc: str = "clamped", width: float | None = None, o
         i = int(match.group(2))
         if i > MAX_MODE_INDEX:
             raise ValueError(f"mode index must be <= {MAX_MODE_INDEX}, got {i}")
-        from sim.modes import binary_curvature_profile, curvature_profile
+        from labctl.modes import binary_curvature_profile, curvature_profile
 
         if match.group(1):
             return binary_curvature_profile(bc, i, sign=-1, name=f"binary-mode{i}")

@@ -219,7 +219,7 @@ def station_widths(s: np.ndarray) -> np.ndarray:
 def mode0_amplitude(kbar_per_L: np.ndarray, kappa0: np.ndarray, w: np.ndarray) -> float:
     """The mode-0 amplitude of a pattern kbar (n,), 1/L: its projection on the clamped arch's
     mode-0 curvature kappa0 (n,), sum_j w_j kbar_j kappa0_j / sum_j w_j kappa0_j^2, w (n,) the
-    stations' cell widths (:func:`station_widths`). For kappa0 normalised as sim.modes does
+    stations' cell widths (:func:`station_widths`). For kappa0 normalised as labctl.modes does
     (<kappa0^2> = 2 f_0) this is PHYSICS.md section 3's alpha_0."""
     return float(np.dot(w, np.asarray(kbar_per_L, dtype=float) * kappa0) / np.dot(w, kappa0 * kappa0))
 

@@ -42,7 +42,7 @@ from typing import Literal
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 from sim.elastica import (
     Equilibrium,
     EquilibriumSystem,

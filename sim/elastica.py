@@ -62,7 +62,7 @@ from typing import NamedTuple
 import numpy as np
 
 from labctl.errors import LabctlError
-from sim.bc import BC
+from labctl.bc import BC
 from labctl.profiles import S_MAX, S_MIN, PiecewiseLinearProfile, Profile
 
 __all__ = [

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from scipy.linalg import eigh
 
-from sim.bc import BC
+from labctl.bc import BC
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.elastica import Equilibrium, Mesh

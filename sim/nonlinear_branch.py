@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from labctl.profiles import PiecewiseLinearProfile
-from sim.bc import BC
+from labctl.bc import BC
 from sim.shape_state import ShapeState
 
 __all__ = ["NonlinearBranch"]

@@ -65,7 +65,7 @@ from typing import Callable
 import numpy as np
 from scipy.linalg import lapack, solve_banded
 
-from sim.bc import BC
+from labctl.bc import BC
 from sim.rod_grid import RodGrid, antisymmetric_imperfection
 from sim.rod_statics import StaticConvergenceError, buckled, solve_static
 from sim.rod_units import Damping

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from labctl.profiles import PiecewiseLinearProfile
-from sim.bc import BC
+from labctl.bc import BC
 from sim.shape_state import ShapeState, hermite
 
 __all__ = ["RodDynamics"]

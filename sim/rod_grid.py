@@ -40,7 +40,7 @@ from typing import Callable
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(5)
 

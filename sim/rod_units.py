@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sim.bc import BC
+from labctl.bc import BC
 
 # First natural frequency of the straight, unloaded strip, in 1/T_b: (beta_1 L)^2 with
 # cos(bL) cosh(bL) = 1 (clamped-clamped), bL = pi (pinned-pinned), tan(bL) = tanh(bL)

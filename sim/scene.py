@@ -100,7 +100,7 @@ from labctl.errors import ConfigError
 from labctl.frames import FfcState
 from labctl.kbar_curve import KbarCurve, load_kbar_curve
 from labctl.strip import StripGeometry
-from sim.bc import BC
+from labctl.bc import BC
 from sim.faults import parse_faults
 from sim.heat import Scheme
 from sim.irradiance import ProjectorLight

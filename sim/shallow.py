@@ -4,7 +4,7 @@ PHYSICS.md section 3. The public entry point is :func:`analyse`; :class:`Shallow
 the projection and spectrum of one (profile, bc, n_modes) for repeated queries (the simulator
 and protocol dry-runs ask many (eps, alpha)).
 
-Pieces: :mod:`sim.modes` (buckling modes), :mod:`sim.shallow_projection` (a_i, the
+Pieces: :mod:`labctl.modes` (buckling modes), :mod:`sim.shallow_projection` (a_i, the
 non-deforming part, the static solution), :mod:`sim.shallow_spectrum` (g(f), threshold),
 :mod:`sim.shallow_equilibria` (branches, stability, shapes).
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from sim.bc import BC
+from labctl.bc import BC
 from sim.shallow_equilibria import DEFAULT_MAX_MODE, Equilibrium, equilibria, equilibrium_at
 from sim.shallow_projection import Projection, project
 from sim.shallow_spectrum import (BRANCH_POINT, EXCITATION_RTOL, FLATTENING, FOLD, Spectrum, ThresholdPoint,

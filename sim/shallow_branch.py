@@ -40,8 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.bc import BC
-from sim.modes import mode_table
+from labctl.bc import BC
+from labctl.modes import mode_table
 from sim.shallow_projection import PiecewiseLinearStatic, _gauss, interpolant_inner
 from sim.shallow_spectrum import left_root
 from sim.shape_state import ShapeState

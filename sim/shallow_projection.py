@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from sim.bc import BC
-from sim.modes import ModeTable, mode_table
+from labctl.bc import BC
+from labctl.modes import ModeTable, mode_table
 from labctl.profiles import S_MAX, S_MIN, FunctionProfile, PiecewiseLinearProfile, Profile, from_samples
 
 #: Gauss-Legendre points per panel for smooth profiles, and the largest phase k * length of the

@@ -25,7 +25,7 @@ Models (``ShapeSpec.model``), each a :class:`QuasiStaticBranch` but the rod:
 - ``auto``: shallow while eps / 3 <= ``auto_tolerance``, else nonlinear.
 
 Sign conventions: mode 0 is the up arch (y > 0 at the centre, theta rises from the left
-end, :mod:`sim.modes`); positions are in units of L with x from the left clamp (0) to the
+end, :mod:`labctl.modes`); positions are in units of L with x from the left clamp (0) to the
 right clamp (1 - eps).
 """
 
@@ -37,7 +37,7 @@ from typing import Protocol
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 from sim.nonlinear_branch import NonlinearBranch
 from sim.rod_branch import RodDynamics
 from sim.shallow_branch import ShallowBranch

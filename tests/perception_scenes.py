@@ -27,7 +27,7 @@ from labctl.geometry import PlaneCamera
 from labctl.strip import StripGeometry
 from sim.elastica import Equilibrium, Kbar, equilibrium_basic, flipped, solve
 from sim.material import default_kbar_curve
-from sim.modes import curvature_profile, mode_table
+from labctl.modes import curvature_profile, mode_table
 from sim.centreline import project_stations
 from sim.optics import ClampBlock, RigOptics, camera_from_pose, default_rig_optics, default_visible_pose
 from sim.render_thermal import ThermalRenderer, ThermalSettings, ThermalSpot
@@ -114,7 +114,7 @@ def truth_visible(camera: PlaneCamera, eq: Equilibrium, s: np.ndarray, clamps=()
 
 def truth_mode_amplitudes(eq: Equilibrium, n_modes: int, n_quad: int = 4001) -> np.ndarray:
     """Projections a_i = <theta theta_i> / 2 of the true tangent angle on the clamped modes
-    (sim.modes, <theta_i theta_j> = 2 delta_ij), Simpson's rule on n_quad points."""
+    (labctl.modes, <theta_i theta_j> = 2 delta_ij), Simpson's rule on n_quad points."""
     s = np.linspace(-0.5, 0.5, n_quad)
     theta = eq.sample(s).theta
     w = np.ones(n_quad)

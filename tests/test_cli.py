@@ -40,7 +40,7 @@ def test_console_entry_point_runs_as_module():
 
 
 #: the arch theory's modules: what ``labctl run --dry-run`` may load from sim to print predictions
-THEORY_MODULES = {"sim", "sim.bc", "sim.modes", "sim.theory_result", "sim.shallow", "sim.shallow_projection",
+THEORY_MODULES = {"sim", "sim.theory_result", "sim.shallow", "sim.shallow_projection",
                   "sim.shallow_spectrum", "sim.shallow_equilibria", "sim.continuation", "sim.elastica",
                   "sim.elastica_stability"}
 #: the simulated rig and the profiles' former home, which a dry run on a real rig must not load

@@ -13,10 +13,10 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 from sim import elastica as el
-from sim import modes
+from labctl import modes
 from labctl import profiles as P
 from sim import shallow
-from sim.bc import BC
+from labctl.bc import BC
 from sim.continuation import Continuation, analyse, find_critical_point, follow, nonlinear_threshold
 from sim.elastica_stability import stability
 from labctl.profiles import get_profile

@@ -16,7 +16,7 @@ from sim.design import Constraints, design
 from sim.design.batch import BRANCH_POINT, FOLD, NO_SNAP, binary_batch, evaluate, sampled_batch
 from sim.design.families import make_family
 from sim.design.maps import offset_rect_map, phase_diagram
-from sim.modes import mode_table
+from labctl.modes import mode_table
 from labctl.profiles import get_profile
 from sim.shallow import analyse
 

@@ -1,7 +1,7 @@
 """Nonlinear elastica equilibria and their stability (sim.elastica, sim.elastica_stability).
 
 References: the exact Euler elastica (elliptic integrals, PHYSICS.md section 4), Euler's
-linear buckling loads (sim.modes), and an independent shooting solution (adaptive DOP853
+linear buckling loads (labctl.modes), and an independent shooting solution (adaptive DOP853
 integrated piece by piece between the jumps of kbar, Newton/hybrid root finding on the end
 conditions) that shares no code with the spectral solver.
 """
@@ -15,9 +15,9 @@ from scipy.optimize import brentq, root
 from scipy.special import ellipe, ellipk
 
 from sim import elastica as el
-from sim import modes
+from labctl import modes
 from labctl import profiles as P
-from sim.bc import BC
+from labctl.bc import BC
 from sim.elastica_stability import stability
 
 

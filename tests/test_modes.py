@@ -7,8 +7,8 @@ from decimal import Decimal
 import numpy as np
 import pytest
 
-from sim.bc import BC
-from sim.modes import (ANTISYMMETRIC, NO_SYMMETRY, SYMMETRIC, binary_curvature_profile, curvature_profile,
+from labctl.bc import BC
+from labctl.modes import (ANTISYMMETRIC, NO_SYMMETRY, SYMMETRIC, binary_curvature_profile, curvature_profile,
                        curvature_zeros, mode_table, tan_roots)
 
 ALL_BC = [BC.CLAMPED, BC.PINNED, BC.MIXED]

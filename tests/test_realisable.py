@@ -9,7 +9,7 @@ from labctl.cli import _predictions
 from labctl.profiles import cell_averages, resolve
 from labctl.protocol import load_protocol
 from labctl.targets import mode0_amplitude, station_widths
-from sim.modes import mode_table
+from labctl.modes import mode_table
 
 ROOT = Path(__file__).resolve().parents[1]
 KEEPOUT_L = 1.0 / 40.0  # the protocols' 1 mm keep-out on the 40 mm strip

@@ -458,3 +458,29 @@ def test_report_of_a_simulated_session_agrees_with_the_loop(sim_session, tmp_pat
     assert size == lay.size_wh and size[0] <= 1280
     assert lay.visible_wh[1] == lay.thermal_wh[1] == size[1]
     assert M.count_video_frames(out / "movie.mp4") == len(range(0, s["ticks"], math.ceil(s["ticks"] / 20)))
+
+
+def test_the_arch_is_the_recorded_scenes_else_the_protocols():
+    """The theory lines are for the arch that ran: a simulated session's scene_used record
+    (every value of its scene), else the protocol's eps and bc; read without the simulator."""
+    import json
+    from types import SimpleNamespace
+
+    class Reader:
+        def __init__(self, text):
+            self.snapshot_names = [] if text is None else ["scene_used"]
+            self.text = text
+
+        def snapshot(self, name):
+            assert name == "scene_used"
+            return SimpleNamespace(text=self.text)
+
+    protocol = SimpleNamespace(eps=0.012, bc="clamped")
+    recorded = json.dumps({"version": 1, "kind": "scene", "scene": {"geometry": {"eps": 0.02}, "bc": "pinned"}})
+    assert D._arch_from_snapshots(Reader(recorded), protocol) == {"eps": 0.02, "bc": "pinned",
+                                                                  "from": "the session's scene"}
+    for damaged in ("{not json", json.dumps({"scene": {"geometry": {"eps": "x"}, "bc": "pinned"}}),
+                    json.dumps({"scene": {"geometry": {"eps": 0.02}, "bc": "hinged"}})):
+        assert D._arch_from_snapshots(Reader(damaged), protocol) == {"eps": 0.012, "bc": "clamped",
+                                                                     "from": "the protocol"}
+    assert D._arch_from_snapshots(Reader(None), None) is None

@@ -15,8 +15,8 @@ import pytest
 from scipy.optimize import brentq
 from scipy.special import ellipe, ellipk
 
-from sim.bc import BC
-from sim.modes import curvature_profile
+from labctl.bc import BC
+from labctl.modes import curvature_profile
 from labctl.profiles import symmetric_snap, top_hat
 from sim.rod import DT_MAX, Rod
 from sim.rod_grid import RodGrid, antisymmetric_imperfection

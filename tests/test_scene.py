@@ -10,7 +10,7 @@ import pytest
 
 from labctl.errors import ConfigError
 from labctl.frames import FfcState
-from sim.bc import BC
+from labctl.bc import BC
 from sim.faults import Fault
 from sim.material import default_kbar_formula
 from sim.optics import default_rig_optics

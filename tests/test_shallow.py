@@ -15,8 +15,8 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize_scalar
 
 from labctl import profiles as P
-from sim.bc import BC
-from sim.modes import curvature_profile, mode_table
+from labctl.bc import BC
+from labctl.modes import curvature_profile, mode_table
 from labctl.profiles import get_profile
 from sim.shallow import DEFAULT_N_MODES, ShallowModel, analyse
 from sim.shallow_projection import project

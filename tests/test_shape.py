@@ -1,4 +1,4 @@
-"""Shape measures (labctl.perception.shape): the closed-form clamped modes against sim.modes,
+"""Shape measures (labctl.perception.shape): the closed-form clamped modes against labctl.modes,
 the local fits on exact polynomials, and centre height / curvature / mode amplitudes /
 state measured from tracked simulator frames against the elastica's own values.
 
@@ -22,7 +22,7 @@ from labctl.perception.shape import (
     is_antisymmetric_mode,
 )
 from labctl.track import Track
-from sim.modes import mode_table
+from labctl.modes import mode_table
 
 CFG = ShapeConfig()
 PX_PER_MM = 40.0  # the visible camera's scale at the strip

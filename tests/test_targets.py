@@ -77,7 +77,7 @@ def test_find_unreachable_reports_when_and_where():
 
 def _mode1_and_kappa0(n=201):
     from labctl.profiles import cell_averages, get_profile
-    from sim.modes import mode_table
+    from labctl.modes import mode_table
 
     s = np.linspace(-0.5, 0.5, n)
     return s, cell_averages(get_profile("mode1"), s), mode_table("clamped", 1).kappa(s)[0]

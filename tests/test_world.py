@@ -16,7 +16,7 @@ from labctl.mask import draw_mask
 from sim.continuation import nonlinear_threshold
 from sim.devices import SimRig
 from sim.irradiance import sample_strip
-from sim.modes import curvature_profile
+from labctl.modes import curvature_profile
 from labctl.profiles import PiecewiseLinearProfile, symmetric_snap, top_hat
 from sim.scene import ShapeSpec, scene_from_mapping
 from sim.shallow import ShallowModel

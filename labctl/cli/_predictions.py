@@ -2,8 +2,8 @@
 protocol's profiles at the stations, the thresholds as the rig can apply them, reachability
 and the dry-run report's lines (``labctl sim``, ``labctl run``, ``labctl replay``).
 
-The predictions import only the arch theory (:mod:`sim.shallow`, :mod:`sim.modes`), never the
-simulated rig, and only when called: ``labctl run`` on hardware loads no simulator.
+The predictions import only the arch theory (:mod:`sim.shallow`, :mod:`sim.continuation`),
+never the simulated rig, and only when called: ``labctl run`` on hardware loads no simulator.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def _hold_mode0(full: np.ndarray, s: np.ndarray, allowed: np.ndarray, bc: str) -
     (:func:`labctl.targets.end_zone_model`, at ambient: 0 here). Its fixed point is iterated
     to 1e-14 of the span (the controller's 4 iterations leave ~1e-7 there)."""
     from labctl.targets import end_zone_model, realise_holding_mode0
-    from sim.modes import mode_table
+    from labctl.modes import mode_table
 
     kappa0 = mode_table(bc, 1).kappa(s)[0]
     held = realise_holding_mode0(1.0, full, s, 0.0, math.inf, allowed, kappa0, iterations=30)

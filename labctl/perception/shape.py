@@ -28,7 +28,7 @@ track's stations):
 The clamped modes are written here in closed form (labctl never imports the simulator):
 symmetric k = 2 pi m, theta = 2 (-1)^m sin(k s); antisymmetric k = 2 x_m with x_m the m-th
 positive root of tan x = x, theta = 2 (cos(k s) - cos(k/2)) / sin(k/2); ordered by k (they
-alternate, mode 0 symmetric). tests/test_shape.py checks them against sim.modes.
+alternate, mode 0 symmetric). tests/test_shape.py checks them against labctl.modes.
 """
 
 from __future__ import annotations

@@ -243,16 +243,20 @@ def _protocol_from_snapshots(r: SessionReader):
 
 
 def _arch_from_snapshots(r: SessionReader, protocol) -> dict[str, Any] | None:
-    """{"eps", "bc", "from"} of the arch that ran: the session's scene snapshot (a simulated
-    run's scene) when it has one that parses, else the protocol's eps and bc."""
-    if "scene" in r.snapshot_names:
+    """{"eps", "bc", "from"} of the arch that ran: the session's record of the scene used
+    (``scene_used``: every value of a simulated run's scene, JSON) when it has one whose eps
+    and bc read, else the protocol's eps and bc."""
+    if "scene_used" in r.snapshot_names:
         try:
-            from labctl.config import parse_yaml_text
-            from sim.scene import scene_from_mapping
+            import json
 
-            scene = scene_from_mapping(parse_yaml_text(r.snapshot("scene").text) or {}, f"{r.path}:/config/scene")
-            return {"eps": float(scene.eps), "bc": scene.bc.value, "from": "the session's scene"}
-        except Exception:  # noqa: BLE001 - a damaged scene snapshot: fall back to the protocol
+            from labctl.bc import BC
+
+            scene = json.loads(r.snapshot("scene_used").text)["scene"]
+            eps, bc = scene["geometry"]["eps"], BC.parse(scene["bc"])
+            if isinstance(eps, (int, float)) and not isinstance(eps, bool) and 0.0 < eps < 0.5:
+                return {"eps": float(eps), "bc": bc.value, "from": "the session's scene"}
+        except Exception:  # noqa: BLE001 - a damaged scene record: fall back to the protocol
             pass
     if protocol is None:
         return None

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 from sim.design.families import FAMILIES, Constraints, make_family
 from sim.design.search import OBJECTIVES, SearchResult, search
 from sim.shallow import DEFAULT_N_MODES

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.bc import BC
-from sim.modes import ANTISYMMETRIC, ModeTable, mode_table
+from labctl.bc import BC
+from labctl.modes import ANTISYMMETRIC, ModeTable, mode_table
 from sim.shallow import DEFAULT_N_MODES
 from sim.shallow_spectrum import EXCITATION_RTOL
 

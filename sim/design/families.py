@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from labctl import profiles as P
-from sim.bc import BC
+from labctl.bc import BC
 from sim.design.batch import ModalBatch, binary_batch, sampled_batch
-from sim.modes import curvature_profile
+from labctl.modes import curvature_profile
 
 #: shifts scored for robustness: d = D * linspace(-1, 1, ROBUST_SHIFTS)
 ROBUST_SHIFTS = 5

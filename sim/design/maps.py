@@ -4,7 +4,7 @@
   top-hat of width gamma centred at l, over a (gamma, l) grid: one vectorised batch.
 - :func:`phase_diagram`: the number of stable states of kbar = alpha_0 kappa_0 + alpha_1 kappa_1
   over (x_0, x_1) = (alpha_0, alpha_1) / sqrt(eps) (kappa_i the mode curvatures of
-  :mod:`sim.modes`, <kappa_i^2> = 2 f_i). With only two modes excited,
+  :mod:`labctl.modes`, <kappa_i^2> = 2 f_i). With only two modes excited,
   eps = sum c_i^2, c_i = alpha_i f_i / (f_i - f), so a second stable state (on the
   opposed branch between f_0 and its fold) exists iff min over (f_0, f_1) of
   G(f) = sum x_i^2 f_i^2 / (f - f_i)^2 is below 1, i.e. iff the batch threshold of the
@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 from sim.design.batch import MECHANISM_NAMES, BatchResult, ModalBatch, binary_batch, evaluate
-from sim.modes import mode_table
+from labctl.modes import mode_table
 from sim.shallow import DEFAULT_N_MODES
 
 

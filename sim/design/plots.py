@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 from sim.design.families import Constraints, make_family
 from sim.design.maps import offset_rect_map, phase_diagram
 from sim.design.search import search

@@ -1,7 +1,7 @@
 """Euler buckling modes of the shallow arch (PHYSICS.md section 3).
 
 With kbar' = 0 the shallow equation ``theta'' + f theta + v = 0`` with ``<theta> = 0`` and the
-boundary conditions of :class:`sim.bc.BC` has non-trivial solutions theta_i only at the forces
+boundary conditions of :class:`labctl.bc.BC` has non-trivial solutions theta_i only at the forces
 f_i = k_i^2. This module finds the wavenumbers k_i (any number of them, by bracketed root
 finding of their transcendental equations), orders the modes by force, normalises them to
 ``<theta_i^2 / 2> = 1`` and evaluates theta_i, kappa_i = theta_i' and y_i = integral of theta_i
@@ -23,6 +23,10 @@ Every mode is stored in one form: with phi = k (s - sigma) (sigma = 0, or -1/2 f
 (phi_L = phi at s = -1/2), so that projections (:mod:`sim.shallow_projection`) can integrate
 against any mode in closed form.
 
+The protocols' ``mode<i>`` profiles (:mod:`labctl.profiles`) and the controller's mode-0 hold
+(``control.hold_mode0``) are made of these modes, so they live in the core; the arch theory
+(``sim``) takes them from here.
+
 Sign convention: each mode rises from the left end. The first of theta_i(-1/2),
 theta_i'(-1/2) that does not vanish is positive, so y_i > 0 just right of s = -1/2. Mode 0 is
 then the *up* arch for every boundary condition (y_0 >= 0, e.g. clamped
@@ -39,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.bc import BC
+from labctl.bc import BC
 from labctl.profiles import S_MAX, S_MIN, FunctionProfile, PiecewiseLinearProfile, from_steps
 
 SYMMETRIC = "symmetric"  # arch shape y_i even in s (theta_i odd)
