@@ -110,7 +110,7 @@ def analyse_realised(s: np.ndarray, kbar: np.ndarray, q: np.ndarray, bc: str, ep
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("protocol", nargs="?", help="protocol file (default: the built-in central-70% loop)")
+    ap.add_argument("protocol", nargs="?", help="protocol file (default: the built-in central-70%% loop)")
     ap.add_argument("--scene", help="scene file (default: examples/scenes/default.yaml)")
     ap.add_argument("--json", help="write the events as JSON here")
     ap.add_argument("--rows-out", help="write every tick's programme alpha, true kbar, measured-station mask, "

@@ -33,8 +33,14 @@ def rss_mb() -> float:
 
 
 def main() -> None:
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 16000
-    repo = sys.argv[2] if len(sys.argv) > 2 else str(Path(__file__).resolve().parents[1])
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("n_ticks", nargs="?", type=int, default=16000, help="ticks to record (default 16000)")
+    ap.add_argument("repo", nargs="?", default=str(Path(__file__).resolve().parents[1]),
+                    help="checkout whose recorder is measured (default this one)")
+    args = ap.parse_args()
+    n, repo = args.n_ticks, args.repo
     sys.path.insert(0, repo)
     from labctl.recording import SessionWriter, StreamFrame
     from labctl.session import tick_fields

@@ -210,7 +210,11 @@ def _fmt(v) -> str:
 
 
 if __name__ == "__main__":
-    eps_values = [float(a) for a in sys.argv[1:]] or [0.012, 0.15]
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Speed against error of the discrete rod (module docstring).")
+    ap.add_argument("eps", nargs="*", type=float, default=[0.012, 0.15], help="compressions (default 0.012 0.15)")
+    eps_values = ap.parse_args().eps
     for eps in eps_values:
         print(f"\nrod, clamped, top-hat {PROFILE_WIDTH}, eps = {eps}")
         _print_table(rows(eps))

@@ -32,7 +32,10 @@ _SHORT.maxstring, _SHORT.maxother, _SHORT.maxlong = 60, 60, 40
 
 def short_repr(value: Any, limit: int = 80) -> str:
     """repr of ``value`` cut to ``limit`` characters, built without walking all of a huge or
-    deeply nested value (a 10^9-element alias expansion, 50,000 levels of lists)."""
+    deeply nested value (a 10^9-element alias expansion, 50,000 levels of lists). A numpy
+    scalar shows as the Python number it holds (-0.35, not np.float64(-0.35))."""
+    if type(value).__module__ == "numpy" and hasattr(value, "item") and getattr(value, "ndim", None) == 0:
+        value = value.item()
     try:
         shown = _SHORT.repr(value)
     except Exception:  # noqa: BLE001 - a value whose repr fails still gets an error message

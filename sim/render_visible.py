@@ -292,8 +292,8 @@ class VisibleRenderer:
     ends. settings: :class:`VisibleSettings`. projector: the projector's mapping, needed
     only for stray light.
     The constructor precomputes the static layers (0.2-0.3 s at 1080p). A frame leaves
-    state for the next (the coverage canvas, the stray light's projector canvas, the pool
-    of output frames): one thread at a time per renderer (the simulated camera's calls all
+    state for the next (the coverage canvas, the stray light's projector canvas and its
+    light buffer): one thread at a time per renderer (the simulated camera's calls all
     come from the loop's thread); copy.copy gives a renderer sharing the static layers with
     state of its own.
     """
@@ -333,8 +333,8 @@ class VisibleRenderer:
 
     def _reset_frame_state(self) -> None:
         """(Re)create what one frame leaves for the next: the coverage canvas and its
-        bookkeeping, the stray light's projector canvas and cache, the pool of output
-        frames. A renderer's state belongs to it alone: copy.copy makes a fresh one."""
+        bookkeeping, the stray light's projector canvas and cache, the lit blocks' light
+        buffer. A renderer's state belongs to it alone: copy.copy makes a fresh one."""
         h, w = self.camera.shape
         self._stray_cache: tuple | None = None
         self._proj_canvas: np.ndarray | None = None  # the stray light's lit box as float32 (_load_stray)

@@ -110,3 +110,15 @@ def test_error_message_of_a_huge_value_is_short_and_cheap():
         err = ConfigError("f.yaml", "k", value, "bad")
         assert len(str(err)) < 140
     assert short_repr("abc") == "'abc'"
+
+
+def test_numpy_values_are_shown_as_the_numbers_they_hold():
+    import numpy as np
+
+    from labctl.profiles import from_samples
+
+    assert short_repr(np.float64(-0.35)) == "-0.35" and short_repr(np.int64(3)) == "3"
+    assert short_repr(np.bool_(True)) == "True"
+    with pytest.raises(ConfigError) as err:
+        from_samples([-0.5, 0.1, -0.35, 0.5], [0.0, 1.0, 1.0, 0.0], source="p.csv")
+    assert str(err.value) == "p.csv: s[2]: arc lengths must be strictly increasing (got -0.35)"

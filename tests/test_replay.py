@@ -76,7 +76,11 @@ def test_replay_with_an_override_reports_where_and_how(session, capsys):
 def test_replay_bad_override_is_one_line_exit_2(session, capsys):
     out, _ = session
     assert main(["replay", str(out), "--set", "tracking.no_such=1"]) == 2
-    assert capsys.readouterr().err.count("\n") == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    # the known settings include the README's alias tracking.stations (for n_stations)
+    known = err.split("(known: ", 1)[1].rstrip(")\n").split(", ")
+    assert "stations" in known and "n_stations" in known
 
 
 def test_replay_of_a_truncated_file_replays_what_is_intact(session, tmp_path, capsys):

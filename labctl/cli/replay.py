@@ -103,8 +103,9 @@ def _replay(args, path, reader) -> int:
             control_over[fld] = parsed
         elif section in perception_raw:
             if fld not in perception_raw[section]:
+                aliases = [a.split(".", 1)[1] for a in ALIASES if a.startswith(f"{section}.")]
                 raise UsageError(f"--set {item}: {section} has no setting {fld!r} "
-                                 f"(known: {', '.join(sorted(perception_raw[section]))})")
+                                 f"(known: {', '.join(sorted([*perception_raw[section], *aliases]))})")
             perception_raw[section][fld] = parsed
         else:
             raise UsageError(f"--set {item}: unknown section {section!r} "
