@@ -634,9 +634,9 @@ def ideal_calibration(scene: Scene) -> CalibrationSet:
     """The scene's TRUE mappings and material curve as a calibration set.
 
     This is ground truth, not a measurement: the three PlaneCameras are exactly the
-    simulator's (sim.scene.build_optics), the curve is the one the world uses. It stands in
-    for the calibration procedures (issue 9) in ``labctl sim`` until those exist; results
-    obtained with it carry no calibration error. latency_s is the mean loop-back latency of
+    simulator's (sim.scene.build_optics), the curve is the one the world uses. ``labctl
+    sim`` uses it unless ``--calibration`` names a set that ``labctl calibrate`` measured on
+    the simulated rig; results obtained with it carry no calibration error. latency_s is the mean loop-back latency of
     the simulated devices: half an exposure plus the visible camera's latency, plus the
     projector's latency and half a refresh period.
     """
