@@ -1,6 +1,7 @@
-"""Shape measures (labctl.perception.shape): the closed-form clamped modes against labctl.modes,
-the local fits on exact polynomials, and centre height / curvature / mode amplitudes /
-state measured from tracked simulator frames against the elastica's own values.
+"""Shape measures (labctl.perception.shape): the mode basis against the clamped modes'
+closed forms and tan x = x's published root, the local fits on exact polynomials, and
+centre height / curvature / mode amplitudes / state measured from tracked simulator frames
+against the elastica's own values.
 
 Targets (issue 5, default scene): centre height <= 0.05 px, curvature <= 0.05/L RMS.
 """
@@ -14,15 +15,8 @@ import pytest
 
 import perception_scenes as ps
 from labctl.perception import ShapeConfig, measure_shape, track
-from labctl.perception.shape import (
-    _local_derivatives,
-    _local_poly_operators,
-    clamped_mode_theta,
-    clamped_mode_wavenumbers,
-    is_antisymmetric_mode,
-)
+from labctl.perception.shape import _basis, _local_derivatives, _local_poly_operators
 from labctl.track import Track
-from labctl.modes import mode_table
 
 CFG = ShapeConfig()
 PX_PER_MM = 40.0  # the visible camera's scale at the strip
@@ -44,22 +38,23 @@ def measure(kind: str, eps: float = ps.EPS, cfg: ShapeConfig = CFG):
 # -- the mode basis and the local fits --------------------------------------------------------
 
 
-def test_clamped_modes_match_sim_modes():
-    n = 12
-    table = mode_table("clamped", n)
-    np.testing.assert_allclose(clamped_mode_wavenumbers(n), table.k, rtol=1e-14)
-    s = np.linspace(-0.5, 0.5, 2001)
-    np.testing.assert_allclose(clamped_mode_theta(s, n), table.theta(s), atol=1e-12)
-    assert [f == "antisymmetric" for f in table.family] == list(is_antisymmetric_mode(np.arange(n)))
-    # orthonormal: <theta_i theta_j> = 2 delta_ij (Simpson on 2001 points)
-    w = np.ones(s.size)
-    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
-    w *= (s[1] - s[0]) / 3.0
-    phi = clamped_mode_theta(s, n)
+def test_the_mode_basis_is_the_clamped_modes_orthonormal_on_the_stations():
+    n, n_st = 12, 2001
+    phi, w, anti = _basis(n_st, n, (-0.5, 0.5))
+    s = np.linspace(-0.5, 0.5, n_st)
+    # closed forms (PHYSICS.md section 3): mode 0 = -2 sin(2 pi s), the up arch; mode 1 =
+    # 2 (cos(k s) - cos(k/2)) / sin(k/2) with k = 2 x_1, x_1 = 4.493409457909064 the first
+    # positive root of tan x = x (Abramowitz & Stegun, table 4.19)
+    np.testing.assert_allclose(phi[0], -2.0 * np.sin(2.0 * np.pi * s), atol=1e-12)
+    k1 = 2.0 * 4.493409457909064
+    np.testing.assert_allclose(phi[1], 2.0 * (np.cos(k1 * s) - np.cos(0.5 * k1)) / np.sin(0.5 * k1), atol=1e-12)
+    # symmetric and antisymmetric alternate, mode 0 symmetric
+    assert list(anti) == [i % 2 == 1 for i in range(n)]
+    # orthonormal under the basis's own quadrature: <theta_i theta_j> = 2 delta_ij
     np.testing.assert_allclose((phi * w) @ phi.T, 2.0 * np.eye(n), atol=1e-9)
-    # flat clamps, and mode 0 is the up arch rising from the left
+    # flat clamps, and every mode rises from the left clamp
     np.testing.assert_allclose(phi[:, [0, -1]], 0.0, atol=1e-12)
-    assert phi[0, 1] > 0
+    assert (phi[:, 1] > 0).all()
 
 
 def test_local_polynomial_operators_are_exact_on_polynomials():

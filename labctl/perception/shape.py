@@ -25,10 +25,8 @@ track's stations):
 - **mid-snap**: the antisymmetric modes carry more than ``mid_snap_fraction`` of
   sum a_i^2 (a snap through the antisymmetric mode passes through such shapes).
 
-The clamped modes are written here in closed form (labctl never imports the simulator):
-symmetric k = 2 pi m, theta = 2 (-1)^m sin(k s); antisymmetric k = 2 x_m with x_m the m-th
-positive root of tan x = x, theta = 2 (cos(k s) - cos(k/2)) / sin(k/2); ordered by k (they
-alternate, mode 0 symmetric). tests/test_shape.py checks them against labctl.modes.
+The flat-clamped modes are :mod:`labctl.modes`' (``mode_table("clamped", m)``): ordered by
+force, alternating symmetric and antisymmetric, mode 0 the up arch.
 """
 
 from __future__ import annotations
@@ -40,67 +38,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from labctl.geometry import PlaneCamera
+from labctl.modes import ANTISYMMETRIC, mode_table
 from labctl.perception.config import PerceptionConfig, ShapeConfig, part
 from labctl.perception.tracking import track_world_mm
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
-__all__ = [
-    "ShapeMeasures",
-    "measure_shape",
-    "clamped_mode_wavenumbers",
-    "clamped_mode_theta",
-    "is_antisymmetric_mode",
-]
-
-
-def _tan_root(m: int) -> float:
-    """The root of tan x = x in (m pi, m pi + pi/2), m >= 1: x = m pi + t, t = arctan(x)
-    (a contraction: the derivative 1 / (1 + x^2) < 0.1)."""
-    t = 0.5 * math.pi
-    for _ in range(200):
-        t_new = math.atan(m * math.pi + t)
-        if t_new == t:
-            break
-        t = t_new
-    return m * math.pi + t
-
-
-@functools.lru_cache(maxsize=16)
-def clamped_mode_wavenumbers(n_modes: int) -> np.ndarray:
-    """(n_modes,) wavenumbers k_i of the flat-clamped modes ordered by force f_i = k_i^2:
-    2 pi, 2 x_1, 4 pi, 2 x_2, ... (x_m: tan x = x). Read-only."""
-    if n_modes < 1:
-        raise ValueError(f"n_modes must be >= 1, got {n_modes}")
-    k = np.empty(n_modes)
-    for i in range(n_modes):
-        m = i // 2 + 1
-        k[i] = 2.0 * math.pi * m if i % 2 == 0 else 2.0 * _tan_root(m)
-    k.setflags(write=False)
-    return k
-
-
-def is_antisymmetric_mode(i: np.ndarray | int) -> np.ndarray:
-    """True for the antisymmetric modes (odd index: the arch shape y_i is odd in s)."""
-    return np.asarray(i) % 2 == 1
-
-
-def clamped_mode_theta(s: np.ndarray, n_modes: int) -> np.ndarray:
-    """theta_i(s) of the first n_modes flat-clamped modes, shape (n_modes,) + s.shape.
-
-    Normalised <theta_i^2 / 2> = 1 over s in [-1/2, 1/2]; each rises from the left clamp
-    (theta_i'(-1/2) > 0), so mode 0 = -2 sin(2 pi s) is the up arch.
-    """
-    s = np.asarray(s, dtype=np.float64)
-    k = clamped_mode_wavenumbers(int(n_modes))
-    out = np.empty((k.size,) + s.shape)
-    for i, ki in enumerate(k):
-        if i % 2 == 0:
-            m = i // 2 + 1
-            out[i] = 2.0 * (-1.0) ** m * np.sin(ki * s)
-        else:
-            out[i] = 2.0 * (np.cos(ki * s) - math.cos(0.5 * ki)) / math.sin(0.5 * ki)
-    return out
+__all__ = ["ShapeMeasures", "measure_shape"]
 
 
 @functools.lru_cache(maxsize=16)
@@ -149,7 +93,7 @@ def _centre_fit(n: int, s_first: float, s_last: float, half_window_L: float) -> 
 def _all_valid_modes(n: int, n_modes: int, s_key: tuple[float, float]) -> np.ndarray:
     """(m, n) theta -> mode amplitudes when every station is valid: the weighted least
     squares of :func:`measure_shape` as one operator. Read-only; cached."""
-    phi, quad = _basis(n, n_modes, s_key)
+    phi, quad, _ = _basis(n, n_modes, s_key)
     a_mat = (phi * quad) @ phi.T
     op = np.linalg.solve(a_mat + 1e-12 * np.trace(a_mat) * np.eye(n_modes), phi * quad)
     op.setflags(write=False)
@@ -236,10 +180,14 @@ def _as_complex(pts: np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
-def _basis(n: int, n_modes: int, s_key: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """(theta_i at n uniform stations (m, n), Simpson / trapezoid quadrature weights (n,))."""
+def _basis(n: int, n_modes: int, s_key: tuple[float, float]
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(theta_i of the flat-clamped modes at n uniform stations (m, n), Simpson / trapezoid
+    quadrature weights (n,), which modes are antisymmetric (m,) bool). Read-only; cached."""
     s = np.linspace(s_key[0], s_key[1], n)
-    phi = clamped_mode_theta(s, n_modes)
+    table = mode_table("clamped", n_modes)
+    phi = table.theta(s)
+    anti = np.array([family == ANTISYMMETRIC for family in table.family])
     w = np.ones(n)
     if n % 2 == 1 and n >= 3:
         w[1:-1:2] = 4.0
@@ -248,9 +196,9 @@ def _basis(n: int, n_modes: int, s_key: tuple[float, float]) -> tuple[np.ndarray
     else:
         w[[0, -1]] = 0.5
         w *= s[1] - s[0]
-    phi.setflags(write=False)
-    w.setflags(write=False)
-    return phi, w
+    for a in (phi, w, anti):
+        a.setflags(write=False)
+    return phi, w, anti
 
 
 @dataclass(frozen=True)
@@ -353,7 +301,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
         else:
             centre_h = math.nan
     # Mode amplitudes: weighted least squares on the valid stations.
-    phi, quad = _basis(n, m, s_key)
+    phi, quad, anti_mode = _basis(n, m, s_key)
     if all_valid:
         wts = quad
         amps = _all_valid_modes(n, m, s_key) @ theta
@@ -364,7 +312,7 @@ def measure_shape(track: Track, geometry: StripGeometry, visible: PlaneCamera,
     resid = theta - amps @ phi
     modal_res = math.sqrt(float((wts * resid) @ resid) / max(float(wts.sum()), 1e-300))
     total = float(amps @ amps)
-    anti_amps = amps[is_antisymmetric_mode(np.arange(m))]
+    anti_amps = amps[anti_mode]
     anti = float(anti_amps @ anti_amps)
     anti_frac = anti / total if total > 0 else math.nan
     # Flat: total amplitude below a tenth of that of the nominal arch, sqrt(eps).
