@@ -458,29 +458,47 @@ def test_report_of_a_simulated_session_agrees_with_the_loop(sim_session, tmp_pat
     assert size == lay.size_wh and size[0] <= 1280
     assert lay.visible_wh[1] == lay.thermal_wh[1] == size[1]
     assert M.count_video_frames(out / "movie.mp4") == len(range(0, s["ticks"], math.ceil(s["ticks"] / 20)))
+    # the theory lines are for the scene that ran, read from the session's scene_used record
+    assert load_session(path).arch["from"] == "the session's scene"
 
 
-def test_the_arch_is_the_recorded_scenes_else_the_protocols():
+def test_the_arch_is_the_recorded_scenes_else_the_strips_else_the_protocols():
     """The theory lines are for the arch that ran: a simulated session's scene_used record
-    (every value of its scene), else the protocol's eps and bc; read without the simulator."""
+    (every value of its scene, as labctl sim writes it), else the pipeline record's strip
+    eps with the scene file's bc, else the protocol's eps and bc; damaged records are passed
+    over."""
+    import dataclasses
     import json
     from types import SimpleNamespace
 
+    from labctl.cli._snapshots import scene_snapshot
+    from sim.scene import default_scene
+
     class Reader:
-        def __init__(self, text):
-            self.snapshot_names = [] if text is None else ["scene_used"]
-            self.text = text
+        def __init__(self, **records):
+            self.records = records
+            self.snapshot_names = list(records)
 
         def snapshot(self, name):
-            assert name == "scene_used"
-            return SimpleNamespace(text=self.text)
+            return SimpleNamespace(text=self.records[name])
 
     protocol = SimpleNamespace(eps=0.012, bc="clamped")
-    recorded = json.dumps({"version": 1, "kind": "scene", "scene": {"geometry": {"eps": 0.02}, "bc": "pinned"}})
-    assert D._arch_from_snapshots(Reader(recorded), protocol) == {"eps": 0.02, "bc": "pinned",
-                                                                  "from": "the session's scene"}
+    base = default_scene()
+    pinned = dataclasses.replace(base, geometry=dataclasses.replace(base.geometry, eps=0.02),
+                                 bc=type(base.bc)("pinned"))
+    used = scene_snapshot(pinned).decode()
+    assert D._arch_from_snapshots(Reader(scene_used=used), protocol) == {"eps": 0.02, "bc": "pinned",
+                                                                         "from": "the session's scene"}
+    # sessions without scene_used: the strip the pipeline ran on, bc from the scene file
+    pipeline = json.dumps({"geometry": {"eps": 0.03, "length_mm": 40.0}})
+    assert D._arch_from_snapshots(Reader(pipeline=pipeline, scene="strip: {bc: mixed}\n"), protocol) == {
+        "eps": 0.03, "bc": "mixed", "from": "the session's strip and scene file"}
+    assert D._arch_from_snapshots(Reader(pipeline=pipeline, scene="strip: {eps: 0.03}\n"), protocol) == {
+        "eps": 0.03, "bc": "clamped", "from": "the session's strip, the protocol's bc"}
+    # damaged records are passed over
+    from_protocol = {"eps": 0.012, "bc": "clamped", "from": "the protocol"}
     for damaged in ("{not json", json.dumps({"scene": {"geometry": {"eps": "x"}, "bc": "pinned"}}),
                     json.dumps({"scene": {"geometry": {"eps": 0.02}, "bc": "hinged"}})):
-        assert D._arch_from_snapshots(Reader(damaged), protocol) == {"eps": 0.012, "bc": "clamped",
-                                                                     "from": "the protocol"}
-    assert D._arch_from_snapshots(Reader(None), None) is None
+        assert D._arch_from_snapshots(Reader(scene_used=damaged), protocol) == from_protocol
+    assert D._arch_from_snapshots(Reader(pipeline=json.dumps({"geometry": {"eps": 0.7}})), protocol) == from_protocol
+    assert D._arch_from_snapshots(Reader(), None) is None

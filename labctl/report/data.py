@@ -85,7 +85,8 @@ class SessionData:
     leading frames}. protocol: the parsed protocol snapshot, or None (protocol_note says why);
     protocol_file_profiles: indices of its profiles read from files (stood in for, see
     :func:`_protocol_from_snapshots`). arch: {"eps", "bc", "from"} of the arch that ran (the
-    scene snapshot's, else the protocol's), None without either.
+    session's scene_used record, else its strip geometry, else the protocol's:
+    :func:`_arch_from_snapshots`), None without any.
     """
 
     path: Path
@@ -243,21 +244,56 @@ def _protocol_from_snapshots(r: SessionReader):
 
 
 def _arch_from_snapshots(r: SessionReader, protocol) -> dict[str, Any] | None:
-    """{"eps", "bc", "from"} of the arch that ran: the session's record of the scene used
-    (``scene_used``: every value of a simulated run's scene, JSON) when it has one whose eps
-    and bc read, else the protocol's eps and bc."""
-    if "scene_used" in r.snapshot_names:
+    """{"eps", "bc", "from"} of the arch that ran, from the first record that has it:
+
+    - ``scene_used``: every value of a simulated run's scene (JSON);
+    - else eps from the ``pipeline`` record's strip geometry (what the loop ran on, in every
+      session), with bc from the ``scene`` record (the scene file a simulated run named, if
+      it sets ``strip.bc``) or else the protocol's;
+    - else the protocol's eps and bc.
+
+    A record that does not read (damaged, or values out of range) is passed over."""
+    import json
+
+    from labctl.bc import BC
+    from labctl.config import parse_yaml_text
+
+    def record(name: str, parse):
+        if name not in r.snapshot_names:
+            return None
         try:
-            import json
+            value = parse(r.snapshot(name).text)
+        except Exception:  # noqa: BLE001 - a damaged record says nothing
+            return None
+        return value if isinstance(value, dict) else None
 
-            from labctl.bc import BC
+    def eps_of(value) -> float | None:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0.0 < value < 0.5
+        return float(value) if ok else None
 
-            scene = json.loads(r.snapshot("scene_used").text)["scene"]
-            eps, bc = scene["geometry"]["eps"], BC.parse(scene["bc"])
-            if isinstance(eps, (int, float)) and not isinstance(eps, bool) and 0.0 < eps < 0.5:
-                return {"eps": float(eps), "bc": bc.value, "from": "the session's scene"}
-        except Exception:  # noqa: BLE001 - a damaged scene record: fall back to the protocol
-            pass
+    def bc_of(value) -> str | None:
+        try:
+            return BC.parse(value).value
+        except (TypeError, ValueError):
+            return None
+
+    used = record("scene_used", json.loads)
+    scene = used.get("scene") if used is not None else None
+    if isinstance(scene, dict) and isinstance(scene.get("geometry"), dict):
+        eps, bc = eps_of(scene["geometry"].get("eps")), bc_of(scene.get("bc"))
+        if eps is not None and bc is not None:
+            return {"eps": eps, "bc": bc, "from": "the session's scene"}
+    pipeline = record("pipeline", parse_yaml_text)
+    geometry = pipeline.get("geometry") if pipeline is not None else None
+    eps = eps_of(geometry.get("eps")) if isinstance(geometry, dict) else None
+    if eps is not None:
+        scene_file = record("scene", parse_yaml_text)
+        strip = scene_file.get("strip") if scene_file is not None else None
+        bc = bc_of(strip.get("bc")) if isinstance(strip, dict) and "bc" in strip else None
+        if bc is not None:
+            return {"eps": eps, "bc": bc, "from": "the session's strip and scene file"}
+        if protocol is not None:
+            return {"eps": eps, "bc": protocol.bc, "from": "the session's strip, the protocol's bc"}
     if protocol is None:
         return None
     return {"eps": float(protocol.eps), "bc": protocol.bc, "from": "the protocol"}
