@@ -2,7 +2,9 @@
 
 The core package: data types, device protocols, perception, control, the loop, recording
 and the CLI. It depends on numpy/scipy/cv2/h5py/yaml only; the ``sim``, ``hardware`` and
-``calibration`` packages are imported lazily, from the CLI and the rig loader alone.
+``calibration`` packages are imported lazily, and only by the composition root: the CLI
+(``labctl.cli``, with the rig loader), the sweep runner (``labctl.sweep``) and the report
+(``labctl.report``, which draws the arch theory over a recorded session).
 """
 
 from labctl._version import __version__

@@ -5,8 +5,9 @@ dry-run report are :mod:`labctl.cli._predictions`; the session file's size estim
 :mod:`labctl.cli._session_space`; the configuration a session keeps
 :mod:`labctl.cli._snapshots`.
 
-This is the composition root's side of the dependency rule: only the CLI may import ``sim``,
-and the simulated rig only for ``labctl sim`` (:func:`truth_perception_for`).
+This is the composition root's side of the dependency rule (``labctl/__init__.py``): the
+simulated rig is imported here only for a simulated run, ``labctl sim`` or ``labctl run`` on
+a ``backend: sim`` rig (:func:`truth_perception_for`).
 """
 
 from __future__ import annotations
