@@ -634,11 +634,12 @@ def ideal_calibration(scene: Scene) -> CalibrationSet:
     """The scene's TRUE mappings and material curve as a calibration set.
 
     This is ground truth, not a measurement: the three PlaneCameras are exactly the
-    simulator's (sim.scene.build_optics), the curve is the one the world uses. ``labctl
-    sim`` uses it unless ``--calibration`` names a set that ``labctl calibrate`` measured on
-    the simulated rig; results obtained with it carry no calibration error. latency_s is the mean loop-back latency of
-    the simulated devices: half an exposure plus the visible camera's latency, plus the
-    projector's latency and half a refresh period.
+    simulator's (sim.scene.build_optics), the curve is the one the world uses. A simulated
+    run uses it when it is given no measured set: ``labctl sim`` without ``--calibration``,
+    ``labctl run`` on a ``backend: sim`` rig without ``calibration.dir``, and ``labctl
+    replay`` of such a session. Results obtained with it carry no calibration error.
+    latency_s is the mean loop-back latency of the simulated devices: half an exposure plus
+    the visible camera's latency, plus the projector's latency and half a refresh period.
     """
     optics = build_optics(scene)
     date = now_iso()
