@@ -57,9 +57,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from _common import machine  # noqa: E402
+from labctl.bc import BC  # noqa: E402
 from sim import elastica as el  # noqa: E402
 from sim import shallow  # noqa: E402
-from labctl.bc import BC  # noqa: E402
 from sim.continuation import follow, nonlinear_threshold  # noqa: E402
 from labctl.profiles import top_hat  # noqa: E402
 

@@ -30,12 +30,13 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from labctl.bc import BC
 from labctl.config import Section, load_yaml
 from labctl.profiles import NAMES, profile_label
 from labctl.program import Program, State, parse_program
 from labctl.recording.schema import COMPRESSIONS, DEFAULT_FRAME_COMPRESSION
 
-BC_NAMES = ("clamped", "pinned", "mixed")
+BC_NAMES = tuple(b.value for b in BC)
 CONTROLLERS = ("bang-bang",)
 
 

@@ -30,8 +30,8 @@ import numpy as np
 from scipy.optimize import brentq
 
 from labctl.modes import mode_table
-from sim.shallow_projection import Projection
 from labctl.modes import ANTISYMMETRIC
+from sim.shallow_projection import Projection
 from sim.theory_result import Transition, snap_transition
 
 #: a mode counts as not excited when sqrt(2 f_i) |a_i| <= EXCITATION_RTOL * sqrt(<p^2>), i.e.

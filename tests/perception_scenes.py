@@ -25,9 +25,9 @@ from labctl.calibration_files import CalibrationSet
 from labctl.frames import FfcState, ThermalFrame
 from labctl.geometry import PlaneCamera
 from labctl.strip import StripGeometry
+from labctl.modes import curvature_profile, mode_table
 from sim.elastica import Equilibrium, Kbar, equilibrium_basic, flipped, solve
 from sim.material import default_kbar_curve
-from labctl.modes import curvature_profile, mode_table
 from sim.centreline import project_stations
 from sim.optics import ClampBlock, RigOptics, camera_from_pose, default_rig_optics, default_visible_pose
 from sim.render_thermal import ThermalRenderer, ThermalSettings, ThermalSpot

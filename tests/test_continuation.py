@@ -16,7 +16,6 @@ from sim import elastica as el
 from labctl import modes
 from labctl import profiles as P
 from sim import shallow
-from labctl.bc import BC
 from sim.continuation import Continuation, analyse, find_critical_point, follow, nonlinear_threshold
 from sim.elastica_stability import stability
 from labctl.profiles import get_profile

@@ -5,18 +5,17 @@ only: no simulated run here)."""
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
 
 from labctl.cli import main
 from labctl import profiles as P
+from labctl.modes import mode_table
 from sim.design import Constraints, design
 from sim.design.batch import BRANCH_POINT, FOLD, NO_SNAP, binary_batch, evaluate, sampled_batch
 from sim.design.families import make_family
 from sim.design.maps import offset_rect_map, phase_diagram
-from labctl.modes import mode_table
 from labctl.profiles import get_profile
 from sim.shallow import analyse
 

@@ -14,10 +14,10 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, root
 from scipy.special import ellipe, ellipk
 
+from labctl.bc import BC
 from sim import elastica as el
 from labctl import modes
 from labctl import profiles as P
-from labctl.bc import BC
 from sim.elastica_stability import stability
 
 

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from labctl.mask import draw_mask
+from labctl.modes import curvature_profile
 from sim.continuation import nonlinear_threshold
 from sim.devices import SimRig
 from sim.irradiance import sample_strip
-from labctl.modes import curvature_profile
 from labctl.profiles import PiecewiseLinearProfile, symmetric_snap, top_hat
 from sim.scene import ShapeSpec, scene_from_mapping
 from sim.shallow import ShallowModel

@@ -19,12 +19,13 @@ import math
 import os
 from pathlib import Path
 
+from labctl.bc import BC
 from labctl.errors import UsageError
 
 ORDER = 11
 OBJECTIVES = ("min-threshold", "max-energy")
 FAMILIES = ("binary", "offset-rect", "modes")
-BC_CHOICES = ("clamped", "pinned", "mixed")
+BC_CHOICES = tuple(b.value for b in BC)
 DEFAULT_EPS = 0.012
 MAX_SEGMENTS = 12
 #: the strip length the protocol's clamp keep-out is written for, mm (PHYSICS.md section 1)

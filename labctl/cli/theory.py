@@ -15,11 +15,12 @@ import json
 import math
 from typing import Any, Callable
 
+from labctl.bc import BC
 from labctl.errors import ConfigError, UsageError
 
 ORDER = 10
 PROFILE_CHOICES = ("mode0", "mode1", "binary-mode0", "binary-mode1", "rect", "max-energy", "min-threshold", "symmetric")
-BC_CHOICES = ("clamped", "pinned", "mixed")
+BC_CHOICES = tuple(b.value for b in BC)
 DEFAULT_EPS = 0.012  # the main experiment (PHYSICS.md section 1)
 MAX_MODES = 4096
 #: PHYSICS.md: shallow theory is good to a few percent up to eps ~ 5%

@@ -22,8 +22,8 @@ import numpy as np
 
 from labctl import profiles as P
 from labctl.bc import BC
-from sim.design.batch import ModalBatch, binary_batch, sampled_batch
 from labctl.modes import curvature_profile
+from sim.design.batch import ModalBatch, binary_batch, sampled_batch
 
 #: shifts scored for robustness: d = D * linspace(-1, 1, ROBUST_SHIFTS)
 ROBUST_SHIFTS = 5

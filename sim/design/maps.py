@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from labctl.bc import BC
-from sim.design.batch import MECHANISM_NAMES, BatchResult, ModalBatch, binary_batch, evaluate
 from labctl.modes import mode_table
+from sim.design.batch import MECHANISM_NAMES, BatchResult, ModalBatch, binary_batch, evaluate
 from sim.shallow import DEFAULT_N_MODES
 
 
