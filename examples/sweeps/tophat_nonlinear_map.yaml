@@ -1,7 +1,7 @@
 # The top-hat's threshold map with the nonlinear (elastica) theory: alpha_c over the end
 # shortening eps and the lit width, for a centred top-hat on clamped ends. The shallow theory
 # scales as sqrt(eps) (alpha_per_sqrt_eps constant in eps); this map shows where the nonlinear
-# arch departs from that. 8 x 9 = 72 theory points, a few seconds each.
+# arch departs from that. 8 x 9 = 72 theory points (about 4 s in all on two cores).
 #   labctl sweep examples/sweeps/tophat_nonlinear_map.yaml --out tophat-map/
 #   labctl sweep report tophat-map/
 version: 1
