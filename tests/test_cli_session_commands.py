@@ -1,6 +1,6 @@
 """The session commands a new user meets (replay, info, view, design, calibrate, sim --live):
 each either does what it says or ends with one line naming the option, the file and the
-value, exit 2 (docs/exit-codes.md), never a traceback. Sessions are made here with
+value, exit 2 (docs/exit-codes.md), never a traceback. Sessions: conftest's short_session, or
 `labctl sim --out` on short protocols."""
 
 from __future__ import annotations
@@ -15,39 +15,16 @@ from labctl.cli import main
 from labctl.recording import SessionReader
 
 ROOT = Path(__file__).resolve().parents[1]
-SHORT = """
-protocol: short
-profiles: [{name: rect, width: 0.7}]
-program:
-  - {hold: 0.5}
-  - {ramp_to: 2.0, rate: 1.0}
-  - {hold: 0.5}
-recording: {frames: true}
-"""
-
-
-@pytest.fixture(scope="module")
-def protocol_file(tmp_path_factory) -> Path:
-    proto = tmp_path_factory.mktemp("proto") / "short.yaml"
-    proto.write_text(SHORT)
-    return proto
-
-
-@pytest.fixture(scope="module")
-def session(tmp_path_factory, protocol_file) -> Path:
-    out = tmp_path_factory.mktemp("session") / "run.h5"
-    assert main(["sim", str(protocol_file), "--out", str(out), "--quiet"]) == 0
-    return out
 
 
 # -- replay --set tracking.stations=N ---------------------------------------------------------
 
-def test_replay_on_another_station_count_compares_on_the_recorded_stations(session, capsys):
-    with SessionReader(session) as r:
+def test_replay_on_another_station_count_compares_on_the_recorded_stations(short_session, capsys):
+    with SessionReader(short_session) as r:
         n_recorded = int(r.metadata["n_stations"])
         n_ticks = r.n_ticks
     assert n_recorded != 301
-    code = main(["replay", str(session), "--json", "--quiet", "--set", "tracking.stations=301"])
+    code = main(["replay", str(short_session), "--json", "--quiet", "--set", "tracking.stations=301"])
     cap = capsys.readouterr()
     assert code == 0, cap.err
     report = json.loads(cap.out)
@@ -59,10 +36,10 @@ def test_replay_on_another_station_count_compares_on_the_recorded_stations(sessi
         assert -0.5 <= lo <= hi <= 0.5
 
 
-def test_replay_on_the_recorded_station_count_matches_every_decision(session, capsys):
-    with SessionReader(session) as r:
+def test_replay_on_the_recorded_station_count_matches_every_decision(short_session, capsys):
+    with SessionReader(short_session) as r:
         n_recorded = int(r.metadata["n_stations"])
-    assert main(["replay", str(session), "--json", "--quiet", "--set", f"tracking.stations={n_recorded}"]) == 0
+    assert main(["replay", str(short_session), "--json", "--quiet", "--set", f"tracking.stations={n_recorded}"]) == 0
     report = json.loads(capsys.readouterr().out)
     # T is stored as float32: equal to its rounding (about 1e-5 C at 100 C)
     assert report["decisions_match"] and report["max_temp_difference_c"] < 1e-4
@@ -88,9 +65,9 @@ def test_comparer_pairs_each_recorded_station_with_the_nearest_replayed_one(n_re
     ("examples/scenes/theory_only.yaml", "true", "scene 'theory-only' renders none (render: false"),
     (None, "false", "the protocol's recording.frames was off"),
 ])
-def test_replay_without_frames_says_why(tmp_path, scene, frames, why, capsys):
+def test_replay_without_frames_says_why(tmp_path, short_protocol_file, scene, frames, why, capsys):
     proto = tmp_path / "p.yaml"
-    proto.write_text(SHORT.replace("frames: true", f"frames: {frames}"))
+    proto.write_text(short_protocol_file.read_text().replace("frames: true", f"frames: {frames}"))
     out = tmp_path / "s.h5"
     assert main(["sim", str(proto), "--out", str(out), "--quiet",
                  *(["--scene", str(ROOT / scene)] if scene else [])]) == 0
@@ -110,9 +87,9 @@ def _rig_with(tmp_path: Path, extra: str) -> Path:
     return rig
 
 
-def test_calibrate_refuses_an_unknown_rig_field_as_run_does(tmp_path, protocol_file, capsys):
+def test_calibrate_refuses_an_unknown_rig_field_as_run_does(tmp_path, short_protocol_file, capsys):
     rig = _rig_with(tmp_path, "foo: 1\n")
-    assert main(["run", str(protocol_file), "--rig", str(rig), "--dry-run"]) == 2
+    assert main(["run", str(short_protocol_file), "--rig", str(rig), "--dry-run"]) == 2
     run_err = capsys.readouterr().err
     out = tmp_path / "cal1"
     assert main(["calibrate", "projector", "--rig", str(rig), "--out", str(out), "--quiet"]) == 2
@@ -150,20 +127,20 @@ def test_design_refuses_an_unwritable_output_before_the_search(tmp_path, monkeyp
 
 # -- info on a damaged session: what it can, and what is damaged -----------------------------
 
-def _truncated_at_t_loop(session: Path, tmp_path: Path) -> Path:
+def _truncated_at_t_loop(short_session: Path, tmp_path: Path) -> Path:
     """A copy of the session cut where /ticks/t_loop_s is stored: no tick time reads back."""
     import h5py
 
-    with h5py.File(session, "r") as f:
+    with h5py.File(short_session, "r") as f:
         offset = f["ticks"]["t_loop_s"].id.get_chunk_info(0).byte_offset
     bad = tmp_path / "truncated.h5"
-    bad.write_bytes(session.read_bytes()[:offset + 1])
+    bad.write_bytes(short_session.read_bytes()[:offset + 1])
     return bad
 
 
-def test_info_on_a_truncated_session_says_what_it_can_and_what_is_damaged(session, tmp_path, capsys):
-    bad = _truncated_at_t_loop(session, tmp_path)
-    with SessionReader(session) as r:
+def test_info_on_a_truncated_session_says_what_it_can_and_what_is_damaged(short_session, tmp_path, capsys):
+    bad = _truncated_at_t_loop(short_session, tmp_path)
+    with SessionReader(short_session) as r:
         n_committed = r.n_ticks
     assert main(["info", str(bad), "--json"]) == 0
     cap = capsys.readouterr()
@@ -178,9 +155,9 @@ def test_info_on_a_truncated_session_says_what_it_can_and_what_is_damaged(sessio
     assert f"of {n_committed} committed ticks intact" in text and "  damaged: file is truncated" in text
 
 
-def test_info_counts_only_the_intact_part_of_a_file_cut_at_60_percent(session, tmp_path, capsys):
+def test_info_counts_only_the_intact_part_of_a_file_cut_at_60_percent(short_session, tmp_path, capsys):
     bad = tmp_path / "cut.h5"
-    raw = session.read_bytes()
+    raw = short_session.read_bytes()
     bad.write_bytes(raw[:len(raw) * 6 // 10])
     assert main(["info", str(bad), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
@@ -190,9 +167,9 @@ def test_info_counts_only_the_intact_part_of_a_file_cut_at_60_percent(session, t
     assert any(st.get("frames_committed") for st in info["streams"].values()), info["streams"]
 
 
-def test_info_on_a_file_that_is_no_session_is_one_line_exit_2(session, tmp_path, capsys):
+def test_info_on_a_file_that_is_no_session_is_one_line_exit_2(short_session, tmp_path, capsys):
     bad = tmp_path / "stub.h5"
-    bad.write_bytes(session.read_bytes()[:512])
+    bad.write_bytes(short_session.read_bytes()[:512])
     assert main(["info", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(bad) in err, err
@@ -226,30 +203,30 @@ def _no_thread_started(monkeypatch):
 
 
 @pytest.mark.parametrize("port", ["99999", "-1"])
-def test_view_with_a_port_out_of_range_is_one_line_naming_port(session, port, monkeypatch, capsys):
+def test_view_with_a_port_out_of_range_is_one_line_naming_port(short_session, port, monkeypatch, capsys):
     started = _no_thread_started(monkeypatch)
-    assert main(["view", str(session), "--port", port]) == 2
+    assert main(["view", str(short_session), "--port", port]) == 2
     err = capsys.readouterr().err
     assert err == f"labctl: error: --port {port}: must be 0-65535\n"
     assert "labctl-live" not in started
 
 
-def test_view_on_a_busy_port_is_one_line_naming_port(session, busy_port, monkeypatch, capfd):
+def test_view_on_a_busy_port_is_one_line_naming_port(short_session, busy_port, monkeypatch, capfd):
     started = _no_thread_started(monkeypatch)
-    assert main(["view", str(session), "--port", str(busy_port)]) == 2
+    assert main(["view", str(short_session), "--port", str(busy_port)]) == 2
     cap = capfd.readouterr()  # also what uvicorn would log on the file descriptors
     assert cap.err == f"labctl: error: --port {busy_port}: address already in use\n", cap.err
     assert "labctl-live" not in started and "viewing" not in cap.out
 
 
-def test_sim_live_on_a_busy_port_is_one_line_naming_live(protocol_file, busy_port, capfd):
-    assert main(["sim", str(protocol_file), "--live", str(busy_port), "--quiet"]) == 2
+def test_sim_live_on_a_busy_port_is_one_line_naming_live(short_protocol_file, busy_port, capfd):
+    assert main(["sim", str(short_protocol_file), "--live", str(busy_port), "--quiet"]) == 2
     cap = capfd.readouterr()
     assert cap.err == f"labctl: error: --live 127.0.0.1:{busy_port}: address already in use\n", cap.err
 
 
-def test_sim_live_with_a_port_out_of_range_is_one_line_naming_live(protocol_file, capfd):
-    assert main(["sim", str(protocol_file), "--live", "99999", "--quiet"]) == 2
+def test_sim_live_with_a_port_out_of_range_is_one_line_naming_live(short_protocol_file, capfd):
+    assert main(["sim", str(short_protocol_file), "--live", "99999", "--quiet"]) == 2
     err = capfd.readouterr().err
     assert err.count("\n") == 1 and err.startswith("labctl: error: --live 99999:"), err
 
@@ -271,17 +248,17 @@ def test_live_server_in_a_process_that_cannot_bind_names_live(busy_port):
     assert str(err.value) == f"--live 127.0.0.1:{busy_port}: address already in use"
 
 
-def test_view_serves_the_session_on_a_free_port(session):
+def test_view_serves_the_session_on_a_free_port(short_session):
     import subprocess
     import sys
     import urllib.request
 
     labctl = Path(sys.executable).with_name("labctl")
-    proc = subprocess.Popen([str(labctl), "view", str(session), "--port", "0"],
+    proc = subprocess.Popen([str(labctl), "view", str(short_session), "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
-        assert line.startswith(f"viewing {session}"), (line, proc.stderr.read() if proc.poll() else "")
+        assert line.startswith(f"viewing {short_session}"), (line, proc.stderr.read() if proc.poll() else "")
         url = line.rsplit(" at ", 1)[1].strip()
         info = json.loads(urllib.request.urlopen(url + "api/info", timeout=30).read())
         assert info["protocol"] == "short"
@@ -290,8 +267,8 @@ def test_view_serves_the_session_on_a_free_port(session):
         proc.wait(30)
 
 
-def test_view_on_a_host_it_cannot_listen_on_names_host_and_port(session, capsys):
-    assert main(["view", str(session), "--host", "no.such.host.invalid", "--port", "8124"]) == 2
+def test_view_on_a_host_it_cannot_listen_on_names_host_and_port(short_session, capsys):
+    assert main(["view", str(short_session), "--host", "no.such.host.invalid", "--port", "8124"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(
         "labctl: error: --host no.such.host.invalid --port 8124: cannot listen on no.such.host.invalid"), err

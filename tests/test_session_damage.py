@@ -1,6 +1,7 @@
 """Damaged session files: `labctl replay --json` and `labctl report` give one line naming the
 file (and the dataset) and exit 2, or use the intact part and say what is wrong; never a
-traceback. Every damaged file is made here from a real `labctl sim --out` session."""
+traceback. Every damaged file is a copy of a real `labctl sim --out` session (conftest's
+short_session) damaged here."""
 
 from __future__ import annotations
 
@@ -15,26 +16,6 @@ import pytest
 
 from labctl.cli import main
 from labctl.recording import schema as S
-
-SHORT = """
-protocol: short
-profiles: [{name: rect, width: 0.7}]
-program:
-  - {hold: 0.5}
-  - {ramp_to: 2.0, rate: 1.0}
-  - {hold: 0.5}
-"""
-
-
-@pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    d = tmp_path_factory.mktemp("damage")
-    proto = d / "short.yaml"
-    proto.write_text(SHORT)
-    out = d / "run.h5"
-    code = main(["sim", str(proto), "--out", str(out), "--quiet"])
-    assert code == 0
-    return out
 
 
 def _set_snapshot(f, name: str, data: bytes, fix_checksum: bool = True) -> None:
@@ -101,12 +82,12 @@ H5_KINDS = ["no_ticks_complete", "ticks_complete_negative", "ticks_complete_huge
             "pipeline_extra_key", "pipeline_not_mapping"]
 
 
-def _make(session: Path, tmp_path: Path, kind: str) -> Path:
+def _make(short_session: Path, tmp_path: Path, kind: str) -> Path:
     bad = tmp_path / f"{kind}.h5"
     if kind.startswith("truncated_"):
-        bad.write_bytes(session.read_bytes()[:int(kind.split("_")[1])])
+        bad.write_bytes(short_session.read_bytes()[:int(kind.split("_")[1])])
     else:
-        shutil.copy(session, bad)
+        shutil.copy(short_session, bad)
         with h5py.File(bad, "r+") as f:
             _damage(kind, f)
     return bad
@@ -121,8 +102,8 @@ def _check(code: int, err: str, bad: Path, ok_codes=(0, 2)) -> None:
 
 
 @pytest.mark.parametrize("kind", ["truncated_512", "truncated_4096", *H5_KINDS])
-def test_replay_of_a_damaged_session_is_one_line_or_replays_the_intact_part(session, tmp_path, kind, capsys):
-    bad = _make(session, tmp_path, kind)
+def test_replay_of_a_damaged_session_is_one_line_or_replays_the_intact_part(short_session, tmp_path, kind, capsys):
+    bad = _make(short_session, tmp_path, kind)
     code = main(["replay", str(bad), "--json", "--quiet"])
     cap = capsys.readouterr()
     readable = {"ticks_complete_huge": "ticks_complete is 1000000000", "no_mask_stream": "no mask stream"}
@@ -133,8 +114,8 @@ def test_replay_of_a_damaged_session_is_one_line_or_replays_the_intact_part(sess
 
 
 @pytest.mark.parametrize("kind", ["truncated_512", "truncated_4096", *H5_KINDS])
-def test_report_of_a_damaged_session_is_one_line_or_reports_the_intact_part(session, tmp_path, kind, capsys):
-    bad = _make(session, tmp_path, kind)
+def test_report_of_a_damaged_session_is_one_line_or_reports_the_intact_part(short_session, tmp_path, kind, capsys):
+    bad = _make(short_session, tmp_path, kind)
     code = main(["report", str(bad), "--out", str(tmp_path / "rep"), "--no-movie", "--json"])
     cap = capsys.readouterr()
     _check(code, cap.err, bad)
@@ -142,9 +123,9 @@ def test_report_of_a_damaged_session_is_one_line_or_reports_the_intact_part(sess
         assert "ticks_complete is 1000000000" in cap.err
 
 
-def test_report_without_the_movie_still_finds_a_zeroed_frame(session, tmp_path, capsys):
+def test_report_without_the_movie_still_finds_a_zeroed_frame(short_session, tmp_path, capsys):
     bad = tmp_path / "zeroed.h5"
-    shutil.copy(session, bad)
+    shutil.copy(short_session, bad)
     with h5py.File(bad, "r") as f:
         info = f[S.STREAMS]["visible"][S.FRAMES].id.get_chunk_info(0)
     with open(bad, "r+b") as fh:
@@ -158,8 +139,8 @@ def test_report_without_the_movie_still_finds_a_zeroed_frame(session, tmp_path, 
 @pytest.mark.parametrize("item, code", [("control.hysteresis_k=1e-1", 0), ("control.hysteresis_k=abc", 2),
                                         ("control.hysteresis_k=-5", 2), ("control.power=-1", 2),
                                         ("control.mirror=maybe", 2), ("tracking.stations=abc", 2)])
-def test_replay_overrides_get_the_limits_of_the_file(session, item, code, capsys):
-    got = main(["replay", str(session), "--json", "--quiet", "--set", item])
+def test_replay_overrides_get_the_limits_of_the_file(short_session, item, code, capsys):
+    got = main(["replay", str(short_session), "--json", "--quiet", "--set", item])
     cap = capsys.readouterr()
     assert got == code and "Traceback" not in cap.err, cap.err
     if code == 2:
