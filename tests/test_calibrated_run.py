@@ -62,3 +62,20 @@ def test_kbar_fit_over_its_limit_is_refused(calibrated, tmp_path):
     report.write_text(yaml.safe_dump(data, sort_keys=False))
     with pytest.raises(CalibrationRejected, match="rms_per_L"):
         load_calibration_set(cal)
+
+
+def test_a_real_rigs_dry_run_with_an_accepted_set_checks_reach_from_the_rooms_ambient(calibrated, tmp_path,
+                                                                                      capsys):
+    # the lab rig's file with its calibration.dir pointed at a measured set: no devices here,
+    # but the set is accepted and the programme's reach is judged from 22 C (a real rig's
+    # file that gives no ambient_c; run.rig_ambient_c)
+    text = (ROOT / "examples/rigs/lab.yaml").read_text()
+    assert "calibration: {dir: calibration/}" in text
+    rig = tmp_path / "lab.yaml"
+    rig.write_text(text.replace("calibration: {dir: calibration/}", f"calibration: {{dir: {calibrated}}}"))
+    proto = ROOT / "examples/protocols/central70_hysteresis.yaml"
+    assert main(["run", str(proto), "--rig", str(rig), "--dry-run"]) == 1  # the devices are missing
+    out = capsys.readouterr().out
+    assert f"calibration {calibrated}: accepted" in out
+    assert "reachable: kbar from" in out and "(ambient 22.0 C)" in out
+    assert "every target of the programme is reachable" in out

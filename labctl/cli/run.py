@@ -116,6 +116,19 @@ def load_rig_scene(rig_file):
     return load_scene(rig_file.scene) if rig_file.scene else default_scene()
 
 
+#: the room temperature a real rig's file may leave out (``ambient_c``), C
+HARDWARE_AMBIENT_C = 22.0
+
+
+def rig_ambient_c(rig_file, scene) -> float:
+    """The ambient temperature a run on the rig assumes, C: the rig file's ``ambient_c``, else
+    the simulated scene's (``scene``: :func:`load_rig_scene`'s, None for a real rig), else
+    :data:`HARDWARE_AMBIENT_C`."""
+    if rig_file.ambient_c is not None:
+        return rig_file.ambient_c
+    return scene.heat.ambient_c if scene is not None else HARDWARE_AMBIENT_C
+
+
 def open_rig(rig_file, scene=None):
     """(Rig, CalibrationSet, StripGeometry, ambient_c, info) for a rig file; devices open,
     projector dark. info: backend, scene, the arch that runs ({"eps", "bc"}) and, for a
@@ -135,7 +148,7 @@ def open_rig(rig_file, scene=None):
         sim_rig = SimRig(scene)
         cal = load_calibration_set(rig_file.calibration_dir) if rig_file.calibration_dir else sim_rig.calibration
         rig = Rig(rig_file.name, sim_rig.visible, sim_rig.thermal, sim_rig.projector, sim_rig.clock, sim_rig.close)
-        ambient = rig_file.ambient_c if rig_file.ambient_c is not None else scene.heat.ambient_c
+        ambient = rig_ambient_c(rig_file, scene)
         truth = X.truth_perception_for(scene, sim_rig)
         return rig, cal, scene.geometry, ambient, {"backend": "sim", "scene": scene.name,
                                                    "arch": {"eps": float(scene.eps), "bc": scene.bc.value},
@@ -155,7 +168,7 @@ def open_rig(rig_file, scene=None):
                 dev.close()
 
     rig = Rig(rig_file.name, visible, thermal, projector, WallClock(), close)
-    ambient = rig_file.ambient_c if rig_file.ambient_c is not None else 22.0
+    ambient = rig_ambient_c(rig_file, None)
     return rig, cal, rig_file.strip, ambient, {"backend": "hardware",
                                                "arch": {"eps": float(rig_file.strip.eps), "bc": None}}
 
@@ -185,7 +198,7 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
 
     print(f"rig {rig_file.name} ({rig_file.backend})")
     ok = True
-    curve = cal = None
+    curve = cal = scene = None
     if rig_file.backend == "hardware":
         from hardware.rig import probe
 
@@ -201,7 +214,7 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
         arch = {"eps": float(scene.eps), "bc": scene.bc.value}
     try:  # what the run refuses of the protocol and the options before it opens a device
         X.check_run(protocol, geometry, live=live, out=None if no_record else out or default_session_path(protocol),
-                    truth_perception=rig_file.backend == "sim" and X.renders_no_frames(scene))
+                    truth_perception=scene is not None and X.renders_no_frames(scene))
     except (ConfigError, UsageError) as exc:
         print(f"the run would be refused: {exc}")
         ok = False
@@ -219,8 +232,7 @@ def _dry_run(protocol, rig_file, out: str | None = None, full_frames: bool = Fal
     reach = None
     if curve is not None:
         stations = geometry.stations(PerceptionConfig().n_stations)
-        ambient = rig_file.ambient_c if rig_file.ambient_c is not None else (
-            22.0 if rig_file.backend == "hardware" else scene.heat.ambient_c)  # as open_rig
+        ambient = rig_ambient_c(rig_file, scene)
         profiles = _predictions.profiles_at(protocol, stations)
         reach = _predictions.reachability(protocol, curve, ambient, stations, profiles)
     print("\n".join(_predictions.dry_run_lines(protocol, _predictions.predictions(protocol, **arch), reach, curve)))
