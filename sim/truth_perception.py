@@ -36,7 +36,8 @@ import numpy as np
 
 from labctl.perception import PerceptionConfig, measure_shape
 from labctl.perception.config import ThermalConfig, part
-from labctl.perception.thermal import TH_CLAMP, ThermalSample, ThermalState, frame_condition, stale_sample
+from labctl.perception.thermal import (TH_CLAMP, ThermalSample, ThermalState, frame_condition, near_clamp,
+                                       stale_sample)
 from labctl.track import Track
 
 
@@ -54,8 +55,7 @@ class TruthPerception:
         self.geometry = geometry
         self.perception = perception
         self.stations = geometry.stations(perception.n_stations)
-        th = part(perception, "thermal", ThermalConfig)
-        self._clamp_reach_px = float(th.clamp_exclusion_px + th.along_half_px)
+        self._thermal_cfg = part(perception, "thermal", ThermalConfig)
         g = geometry
         # the two clamp points in the thermal camera, px (2, 2), as sample_temperature projects them
         self._clamp_px = calibration.thermal.world_to_pixel(
@@ -73,11 +73,9 @@ class TruthPerception:
 
     def near_clamp(self, world_mm: np.ndarray) -> np.ndarray:
         """(n,) bool: the stations at world_mm (n, 2) that thermal sampling flags "clamp" (their
-        centre in the calibration's thermal camera within the clamp reach of a clamp point)."""
-        clamp_px = self._clamp_px
-        centre = self.calibration.thermal.world_to_pixel(world_mm)
-        d_clamp = np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
-        return d_clamp < self._clamp_reach_px
+        centre in the calibration's thermal camera within the clamp reach of a clamp point:
+        :func:`labctl.perception.thermal.near_clamp`)."""
+        return near_clamp(self.calibration.thermal.world_to_pixel(world_mm), self._clamp_px, self._thermal_cfg)
 
     def __call__(self, visible, thermal, prev_track: Track | None, thermal_state: ThermalState | None):
         """(track, shape measures, thermal sample, thermal state) of this tick's frames."""
@@ -111,7 +109,7 @@ class TruthPerception:
         th = self.rig.thermal.sample_for(thermal)
         temp = th.station_temp_c if self._same_stations else np.interp(s, scene_s, th.station_temp_c)
         clamp = self.near_clamp(world_mm)  # (where the track puts the stations, as perception)
-        flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0)).astype(np.uint16)
+        flags = np.where(clamp, np.uint16(TH_CLAMP), np.uint16(0))
         sample = ThermalSample(temp_c=temp, valid=~clamp, fresh=True, stale_reason=None, registration_drift_px=0.0,
                                drift_exceeded=False, coverage=self._ones, width_px=self._nan,
                                background_c=self._nan, station_flags=flags,

@@ -83,6 +83,7 @@ __all__ = [
     "ThermalState",
     "sample_temperature",
     "frame_condition",
+    "near_clamp",
     "stale_sample",
     "footprint_correction",
     "peak_coverage",
@@ -321,6 +322,14 @@ def frame_condition(frame: ThermalFrame, prev: ThermalState | None) -> tuple[str
     return None, tuple(flags)
 
 
+def near_clamp(centre_px: np.ndarray, clamp_px: np.ndarray, cfg: ThermalConfig) -> np.ndarray:
+    """(n,) bool: the stations flagged "clamp": their centres centre_px (n, 2) thermal px lie
+    within clamp_exclusion_px + along_half_px of either clamp point clamp_px (2, 2) px (the
+    sample lines reach along_half_px along the strip, and the clamp's edge blurs into them)."""
+    d_clamp = np.minimum(np.hypot(*(centre_px - clamp_px[0]).T), np.hypot(*(centre_px - clamp_px[1]).T))
+    return d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px
+
+
 def stale_sample(frame: ThermalFrame, n: int, reason: str,
                  prev: ThermalState | None) -> tuple[ThermalSample, ThermalState]:
     """(sample, new state) of a stale frame at n stations: every station invalid (TH_STALE),
@@ -540,8 +549,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     bits[~np.asarray(track.valid, dtype=bool)] |= TH_TRACK
     if used.size:
         bits[~inside(float(used[-1]))] |= TH_OUT_OF_FRAME
-    d_clamp = np.minimum(np.hypot(*(centre - clamp_px[0]).T), np.hypot(*(centre - clamp_px[1]).T))
-    bits[d_clamp < cfg.clamp_exclusion_px + cfg.along_half_px] |= TH_CLAMP
+    bits[near_clamp(centre, clamp_px, cfg)] |= TH_CLAMP
     bits[(width < cfg.min_width_px) | (coverage < cfg.min_coverage)] |= TH_NARROW
     # The flanks' deviation from the background model, carried into T through the integral
     # over 2 r_int (divided by w); a model that misses the background's shape under the
