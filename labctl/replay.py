@@ -259,28 +259,13 @@ def why_no_frames(reader: SessionReader, stream: str) -> str:
     """Why a session holds no ``stream`` frames, from its snapshots: the scene the run used
     renders none (``render: false``: the loop perceived the simulated world's truth), or the
     protocol's ``recording.frames`` was off; else that the session does not say."""
-    import json
-
-    import yaml
-
-    from labctl.config import parse_yaml_text
-
-    def snapshot(name):
-        if name not in reader.snapshot_names:
-            return None
-        try:
-            snap = reader.snapshot(name)
-            return json.loads(snap.text) if name == "scene_used" else parse_yaml_text(snap.text)
-        except (BadInput, ValueError, yaml.YAMLError):  # a damaged snapshot says nothing
-            return None
-
-    scene = snapshot("scene_used")
+    scene = reader.snapshot_mapping("scene_used")
     scene = scene.get("scene") if isinstance(scene, dict) else None
     camera = scene.get(stream) if isinstance(scene, dict) else None
     if isinstance(camera, dict) and camera.get("render") is False:
         return (f"the run's scene {scene.get('name')!r} renders none (render: false; the loop perceived "
                 "the simulated world's truth)")
-    protocol = snapshot("protocol")
+    protocol = reader.snapshot_mapping("protocol")
     recording = protocol.get("recording") if isinstance(protocol, dict) else None
     if isinstance(recording, dict) and recording.get("frames") is False:
         return "the protocol's recording.frames was off"

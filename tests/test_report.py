@@ -472,6 +472,7 @@ def test_the_arch_is_the_recorded_scenes_else_the_strips_else_the_protocols():
     from types import SimpleNamespace
 
     from labctl.cli._snapshots import scene_snapshot
+    from labctl.recording import SessionReader
     from sim.scene import default_scene
 
     class Reader:
@@ -481,6 +482,8 @@ def test_the_arch_is_the_recorded_scenes_else_the_strips_else_the_protocols():
 
         def snapshot(self, name):
             return SimpleNamespace(text=self.records[name])
+
+        snapshot_mapping = SessionReader.snapshot_mapping  # the real reading of a record
 
     protocol = SimpleNamespace(eps=0.012, bc="clamped")
     base = default_scene()

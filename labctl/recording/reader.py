@@ -531,6 +531,24 @@ class SessionReader:
         return Snapshot(name, data, _as_str(ds.attrs.get("source_path", "")), sha,
                         hashlib.sha256(data).hexdigest() == sha)
 
+    def snapshot_mapping(self, name: str) -> dict | None:
+        """The stored configuration ``name`` read as a mapping (its text is YAML or JSON), or
+        None: the session has no such snapshot, or it does not read (damaged bytes, not valid
+        YAML/JSON, not a mapping). For readers that fall back to another source when a record
+        says nothing."""
+        import yaml
+
+        from labctl.config import parse_yaml_text
+        from labctl.errors import BadInput
+
+        if name not in self.snapshot_names:
+            return None
+        try:
+            value = parse_yaml_text(self.snapshot(name).text)
+        except (BadInput, ValueError, yaml.YAMLError):
+            return None
+        return value if isinstance(value, dict) else None
+
     def snapshots(self) -> dict[str, Snapshot]:
         return {name: self.snapshot(name) for name in self.snapshot_names}
 

@@ -253,19 +253,7 @@ def _arch_from_snapshots(r: SessionReader, protocol) -> dict[str, Any] | None:
     - else the protocol's eps and bc.
 
     A record that does not read (damaged, or values out of range) is passed over."""
-    import json
-
     from labctl.bc import BC
-    from labctl.config import parse_yaml_text
-
-    def record(name: str, parse):
-        if name not in r.snapshot_names:
-            return None
-        try:
-            value = parse(r.snapshot(name).text)
-        except Exception:  # noqa: BLE001 - a damaged record says nothing
-            return None
-        return value if isinstance(value, dict) else None
 
     def eps_of(value) -> float | None:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0.0 < value < 0.5
@@ -277,17 +265,17 @@ def _arch_from_snapshots(r: SessionReader, protocol) -> dict[str, Any] | None:
         except (TypeError, ValueError):
             return None
 
-    used = record("scene_used", json.loads)
+    used = r.snapshot_mapping("scene_used")
     scene = used.get("scene") if used is not None else None
     if isinstance(scene, dict) and isinstance(scene.get("geometry"), dict):
         eps, bc = eps_of(scene["geometry"].get("eps")), bc_of(scene.get("bc"))
         if eps is not None and bc is not None:
             return {"eps": eps, "bc": bc, "from": "the session's scene"}
-    pipeline = record("pipeline", parse_yaml_text)
+    pipeline = r.snapshot_mapping("pipeline")
     geometry = pipeline.get("geometry") if pipeline is not None else None
     eps = eps_of(geometry.get("eps")) if isinstance(geometry, dict) else None
     if eps is not None:
-        scene_file = record("scene", parse_yaml_text)
+        scene_file = r.snapshot_mapping("scene")
         strip = scene_file.get("strip") if scene_file is not None else None
         bc = bc_of(strip.get("bc")) if isinstance(strip, dict) and "bc" in strip else None
         if bc is not None:
