@@ -322,7 +322,7 @@ def bench_session(path: str, n_ticks: int, repeats: int) -> str:
     geometry = StripGeometry(**pipe_cfg["geometry"])
     calibration = _calibration(reader, None, load_calibration_set)
     n = min(n_ticks, reader.n_ticks)
-    rig = ReplayRig.open(reader, 0.111, tuple(pipe_cfg["projector_shape"]), n)
+    rig = ReplayRig.open(reader, tuple(pipe_cfg["projector_shape"]), n)
     t_loop = np.asarray(rig.ticks["t_loop_s"], dtype=float)
     frames = []
     for k in range(n):

@@ -186,7 +186,6 @@ class UvcStream:
         self.name = name
         self._process = process
         self._factory = capture_factory
-        self._open_timeout_s = open_timeout_s
         self._first_frame_timeout_s = first_frame_timeout_s
         self.reconnect_timeout_s = reconnect_timeout_s
         self._read_timeout_s = read_timeout_s
@@ -203,8 +202,6 @@ class UvcStream:
         self._latest: Any = None
         self._latest_t_age_ref = -math.inf
         self._latest_returned = True
-        self._seq = 0
-        self._returned_seq = 0
         self._error: DeviceError | None = None
         self._ready = threading.Event()
         self._reconnecting_since: float | None = None
@@ -292,7 +289,6 @@ class UvcStream:
             self._latest = frame_obj
             self._latest_t_age_ref = t_age_ref
             self._latest_returned = False
-            self._seq += 1
             self.frames_received += 1
             self._reconnecting_since = None
             self._cond.notify_all()
@@ -421,7 +417,3 @@ class UvcStream:
     def close(self, timeout_s: float | None = None) -> None:
         self._stop.set()
         self._thread.join(self._read_timeout_s + 1.0 if timeout_s is None else timeout_s)
-
-    @property
-    def running(self) -> bool:
-        return self._thread.is_alive()

@@ -469,10 +469,6 @@ class PlaneCamera:
         """(height, width) like a numpy image."""
         return (self.height_px, self.width_px)
 
-    def world_to_ideal(self, points_mm: np.ndarray) -> np.ndarray:
-        """World mm (..., 2) -> ideal (undistorted) pixels (..., 2)."""
-        return self.homography.apply(as_points(points_mm, "points_mm"))
-
     def world_to_pixel(self, points_mm: np.ndarray) -> np.ndarray:
         """World mm (..., 2) -> image pixels (..., 2), distortion included."""
         ideal = self.homography.apply(as_points(points_mm, "points_mm"))

@@ -130,9 +130,8 @@ class ReplayClock:
     tick at or after loop time t (the loop asks for t_start + k * period), ``now_s`` is that
     tick's recorded time, so the pipeline sees exactly the recorded t_loop_s."""
 
-    def __init__(self, cursor: _Cursor, period_s: float):
+    def __init__(self, cursor: _Cursor):
         self._c = cursor
-        self._period = period_s
         self._asked = 0
 
     def now_s(self) -> float:
@@ -239,7 +238,7 @@ class ReplayRig:
     clock: ReplayClock
 
     @classmethod
-    def open(cls, reader: SessionReader, period_s: float, projector_shape: tuple[int, int],
+    def open(cls, reader: SessionReader, projector_shape: tuple[int, int],
              n_ticks: int | None = None) -> "ReplayRig":
         n = reader.n_ticks if n_ticks is None else n_ticks
         if n == 0:
@@ -252,7 +251,7 @@ class ReplayRig:
         cursor = _Cursor(np.asarray(ticks["t_loop_s"], dtype=float))
         return cls(reader, n, ticks, ReplayVisibleCamera(reader, "visible", cursor, n),
                    ReplayThermalCamera(reader, cursor, n, ticks), ReplayProjector(projector_shape),
-                   ReplayClock(cursor, period_s))
+                   ReplayClock(cursor))
 
 
 def why_no_frames(reader: SessionReader, stream: str) -> str:

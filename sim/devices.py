@@ -264,13 +264,6 @@ class _SimCamera(abc.ABC):
         pending = sum(1 for s in self._history if s.t_avail_s > now)
         return max(0, self._appended - pending - self._returned)
 
-    @property
-    def frames_delivered(self) -> int:
-        """Frames the device delivered by the clock's time (repeated frozen frames included)."""
-        self.rig.sync()
-        now = self.rig.clock.now_s()
-        return self._appended - sum(1 for s in self._history if s.t_avail_s > now)
-
     def sample_for(self, frame):
         """The world's state at the end of ``frame``'s exposure, as the device keeps it
         (:class:`sim.world.WorldSample`: ``xy_mm`` and ``station_temp_c`` at the scene's stations,

@@ -24,7 +24,6 @@ Newton matrix of :mod:`sim.elastica` is singular at the same points.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
@@ -112,8 +111,3 @@ def stability(eq: "Equilibrium", count: int = 2) -> Stability:
     vals, modes = constrained_eigenpairs(eq.system.mesh, eq.bc, q, [np.cos(theta), np.sin(theta)], count)
     return Stability(vals, modes)
 
-
-def lambda_min_of(eq: "Equilibrium") -> float:
-    """Shortcut: the smallest constrained eigenvalue at ``eq`` (1/L^2)."""
-    val = stability(eq, 1).lambda_min
-    return val if math.isfinite(val) else math.nan

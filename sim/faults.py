@@ -125,11 +125,6 @@ class FaultPlan:
         """Faults of ``kind`` on ``device`` active at t_s, in the order they were added."""
         return [f for f in self._faults if f.kind == kind and f.device == device and f.active(t_s)]
 
-    def first_start(self, kind: str, device: str, t_s: float) -> float | None:
-        """The earliest at_s among the active faults of ``kind`` on ``device`` (None if none)."""
-        hits = self.active(kind, device, t_s)
-        return min(f.at_s for f in hits) if hits else None
-
     def raise_if_failing(self, device: str, t_s: float) -> None:
         """Raise the exception of the first active ``error`` fault on ``device``."""
         hits = self.active("error", device, t_s)

@@ -258,15 +258,6 @@ class ProjectedImage:
         """Mean irradiance over the whole image, W/m^2."""
         return self.total * self.w_m2_per_unit / (self.width_px * self.height_px)
 
-    def box_integral(self, u0: np.ndarray, v0: np.ndarray, u1: np.ndarray, v1: np.ndarray) -> np.ndarray:
-        """Exact integral of the image over axis-aligned boxes [u0, u1] x [v0, v1] (pixel coords).
-
-        All arguments (m,) float64 with u0 <= u1, v0 <= v1. Returns (m,) in units of
-        ``values`` x px^2 (multiply by ``w_m2_per_unit`` for W/m^2 x px^2). Parts outside the
-        image count as dark.
-        """
-        return self._box_integral(np.stack([u0, u1, v0, v1]))
-
     def _window_for(self, edges: np.ndarray) -> tuple:
         """A window (SAT coordinates a0, a1, b0, b1) holding every box of ``edges`` (4, m),
         already in clipped SAT coordinates, with its table: the cached one if they fit."""
@@ -305,7 +296,10 @@ class ProjectedImage:
         return None
 
     def _box_integral(self, edges: np.ndarray, windowed: bool = False) -> np.ndarray:
-        """:meth:`box_integral` of edges (4, m) = (u0, u1, v0, v1); ``edges`` is overwritten.
+        """Exact integrals of the image over axis-aligned boxes [u0, u1] x [v0, v1] (pixel
+        coordinates), edges (4, m) float64 = (u0, u1, v0, v1) with u0 <= u1, v0 <= v1; ``edges``
+        is overwritten. Returns (m,) in units of ``values`` x px^2 (times ``w_m2_per_unit`` for
+        W/m^2 x px^2); parts outside the image count as dark.
 
         windowed: integrate on the table of a window around the boxes (exactly the same
         integrals; the window is kept for the next call while the boxes stay inside it)."""

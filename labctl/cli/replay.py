@@ -133,7 +133,7 @@ def _replay(args, path, reader) -> int:
     if "mask" in reader.streams and tuple(reader.streams["mask"].shape) != shape:
         raise ReplayError(f"{path}: dataset /streams/mask/frames has shape {reader.streams['mask'].shape}, "
                           f"the pipeline snapshot's projector_shape {list(shape)}")
-    replay = ReplayRig.open(reader, 0.111, shape, n_ticks)
+    replay = ReplayRig.open(reader, shape, n_ticks)
     rig = Rig("replay", replay.visible, replay.thermal, replay.projector, replay.clock)
     pipeline = X.build_pipeline(protocol, calibration, geometry, replay.projector.size_px, ambient_c=ambient,
                                 perception=perception, exposure_offsets_s=offsets)

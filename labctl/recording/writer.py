@@ -905,10 +905,6 @@ class SessionWriter:
             out["streams"][name] = s
         return out
 
-    @property
-    def ticks_appended(self) -> int:
-        return self._n_appended
-
     # -- close -------------------------------------------------------------------------
     def close(self, status: str = "completed", message: str = "", timeout_s: float = 60.0) -> None:
         """Write everything queued, the exit status and message, and close the file.
