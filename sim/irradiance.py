@@ -197,8 +197,6 @@ class ProjectedImage:
     the cost of the full table.
     """
 
-    _WINDOW_PAD_PX = 16
-
     def __init__(self, image: np.ndarray, light: ProjectorLight | None = None):
         self.light = light if light is not None else ProjectorLight()
         img = np.asarray(image)
@@ -219,9 +217,7 @@ class ProjectedImage:
         else:
             raise ValueError(f"projector image: dtype must be bool or uint8, got {img.dtype}")
         self.height_px, self.width_px = shape
-        self._hi = np.array([[shape[1]], [shape[1]], [shape[0]], [shape[0]]], dtype=np.float64)
         self._sat: np.ndarray | None = None
-        self._window: tuple | None = None  # (a0, a1, b0, b1, sat window flattened)
         self._windows: dict[tuple[int, int, int, int], np.ndarray] = {}  # (a0, a1, b0, b1) -> flattened SAT
         self._lit_box = lit_box(image)
         r0, r1, c0, c1 = self._lit_box
@@ -258,23 +254,6 @@ class ProjectedImage:
         """Mean irradiance over the whole image, W/m^2."""
         return self.total * self.w_m2_per_unit / (self.width_px * self.height_px)
 
-    def _window_for(self, edges: np.ndarray) -> tuple:
-        """A window (SAT coordinates a0, a1, b0, b1) holding every box of ``edges`` (4, m),
-        already in clipped SAT coordinates, with its table: the cached one if they fit."""
-        lo_a, hi_a = float(edges[0].min()), float(edges[1].max())
-        lo_b, hi_b = float(edges[2].min()), float(edges[3].max())
-        win = self._window
-        if win is not None and win[0] <= lo_a and hi_a <= win[1] and win[2] <= lo_b and hi_b <= win[3]:
-            return win
-        pad = self._WINDOW_PAD_PX
-        a0 = max(0, int(math.floor(lo_a)) - pad)
-        a1 = min(self.width_px, int(math.ceil(hi_a)) + pad)
-        b0 = max(0, int(math.floor(lo_b)) - pad)
-        b1 = min(self.height_px, int(math.ceil(hi_b)) + pad)
-        sat = self._integral(self.values[b0:b1, a0:a1])
-        self._window = (a0, a1, b0, b1, sat.ravel())
-        return self._window
-
     def sat_window(self, a0: int, a1: int, b0: int, b1: int) -> np.ndarray:
         """The flattened ((b1 - b0 + 1) * (a1 - a0 + 1),) summed-area table of the pixel rows
         [b0, b1) and columns [a0, a1) (kept for the image: samplers of several cell sets share it)."""
@@ -294,46 +273,6 @@ class ProjectedImage:
             if key[0] <= a0 and a1 <= key[1] and key[2] <= b0 and b1 <= key[3]:
                 return key, flat
         return None
-
-    def _box_integral(self, edges: np.ndarray, windowed: bool = False) -> np.ndarray:
-        """Exact integrals of the image over axis-aligned boxes [u0, u1] x [v0, v1] (pixel
-        coordinates), edges (4, m) float64 = (u0, u1, v0, v1) with u0 <= u1, v0 <= v1; ``edges``
-        is overwritten. Returns (m,) in units of ``values`` x px^2 (times ``w_m2_per_unit`` for
-        W/m^2 x px^2); parts outside the image count as dark.
-
-        windowed: integrate on the table of a window around the boxes (exactly the same
-        integrals; the window is kept for the next call while the boxes stay inside it)."""
-        # SAT coordinates a = u + 1/2, b = v + 1/2, clipped to the image.
-        edges += 0.5
-        np.clip(edges, 0.0, self._hi, out=edges)
-        if windowed:
-            a0, a1, b0, b1, flat = self._window_for(edges)
-            edges[:2] -= a0
-            edges[2:] -= b0
-            w = a1 - a0
-            hi_idx = np.array([[a1 - a0 - 1], [a1 - a0 - 1], [b1 - b0 - 1], [b1 - b0 - 1]], dtype=np.intp)
-            np.maximum(hi_idx, 0, out=hi_idx)
-        else:
-            w = self.width_px
-            flat = self._flat
-            hi_idx = (self._hi - 1).astype(np.intp)
-        idx = edges.astype(np.intp)  # edges >= 0, so truncation is floor
-        np.minimum(idx, hi_idx, out=idx)
-        frac = edges - idx
-        idx[2:] *= w + 1
-        # The four corners (a0, b0), (a1, b0), (a0, b1), (a1, b1) of every box, (4, m).
-        base = idx[_CORNER_B] + idx[_CORNER_A]
-        fa = frac[_CORNER_A]
-        fb = frac[_CORNER_B]
-        s00 = flat[base]
-        s01 = flat[base + 1]
-        base += w + 1
-        s10 = flat[base]
-        s11 = flat[base + 1]
-        # The integral image is bilinear inside a pixel: interpolate it.
-        top = s00 + fa * (s01 - s00)
-        corner = top + fb * (s10 + fa * (s11 - s10) - top)
-        return corner[3] - corner[2] - corner[1] + corner[0]
 
 
 _CORNER_A = np.array([0, 1, 0, 1])  # rows of (u0, u1, v0, v1) giving each corner's a ...

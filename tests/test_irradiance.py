@@ -341,34 +341,32 @@ def test_bad_inputs_are_rejected():
 # -- the fast paths give the straightforward results -------------------------------------------------
 
 
-def test_windowed_box_integrals_equal_the_whole_images():
-    """Box integrals on the summed-area table of a window around the boxes (what sample_strip
-    uses) equal those on the whole image's table, for boxes inside and outside the image."""
-    rng = np.random.default_rng(3)
-    img = (rng.random((1080, 1920)) * 255).astype(np.uint8)
-    proj = ProjectedImage(img)
-    for centre_u, centre_v in ((960.0, 540.0), (5.0, 3.0), (1915.0, 1077.0)):
-        u0 = centre_u + rng.uniform(-300, 300, 500)
-        v0 = centre_v + rng.uniform(-60, 60, 500)
-        edges = np.stack([u0, u0 + rng.uniform(0, 20, 500), v0, v0 + rng.uniform(0, 20, 500)])
-        whole = proj._box_integral(edges.copy())
-        windowed = proj._box_integral(edges.copy(), windowed=True)
-        np.testing.assert_allclose(windowed, whole, rtol=1e-12, atol=1e-6)
-    # the window is kept for boxes inside it, and replaced for boxes outside
-    proj._box_integral(np.array([[900.0], [1000.0], [500.0], [580.0]]), windowed=True)
-    win = proj._window
-    proj._box_integral(np.array([[958.0], [962.0], [538.0], [542.0]]), windowed=True)
-    assert proj._window is win
-    proj._box_integral(np.array([[100.0], [110.0], [538.0], [542.0]]), windowed=True)
-    assert proj._window is not win
+def _box_integrals_by_overlap(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(m,) integrals of a pixel-constant image values (H, W) over the boxes edges (4, m) =
+    (u0, u1, v0, v1) in pixel coordinates (pixel (i, j) covers [j - 1/2, j + 1/2] x
+    [i - 1/2, i + 1/2], dark outside the image): each pixel a box touches, times the area of
+    their overlap. Independent of the summed-area tables the package integrates on."""
+    h, w = values.shape
+    out = np.zeros(edges.shape[1])
+    for k, (u0, u1, v0, v1) in enumerate(edges.T):
+        j0, j1 = max(0, int(np.floor(u0 + 0.5))), min(w, int(np.ceil(u1 + 0.5)))
+        i0, i1 = max(0, int(np.floor(v0 + 0.5))), min(h, int(np.ceil(v1 + 0.5)))
+        if j1 <= j0 or i1 <= i0:
+            continue
+        cols, rows = np.arange(j0, j1), np.arange(i0, i1)
+        across_u = np.clip(np.minimum(u1, cols + 0.5) - np.maximum(u0, cols - 0.5), 0.0, None)
+        across_v = np.clip(np.minimum(v1, rows + 0.5) - np.maximum(v0, rows - 0.5), 0.0, None)
+        out[k] = across_v @ values[i0:i1, j0:j1].astype(np.float64) @ across_u
+    return out
 
 
-def test_strip_sampler_on_the_lit_window_equals_the_whole_images_boxes():
+def test_strip_sampler_on_the_lit_window_gives_the_exact_box_integrals():
     """The sampler integrates its boxes on the table of just the window where they meet the
-    image's lit pixels (kept across images while it holds what they need): the same integrals
-    as every box on the whole image's table, whatever the lit part -- all of it, rectangles
-    cutting through the footprint, a corner of it, pixels outside it, a strip partly off the
-    image -- and the same again after the window was made for other images."""
+    image's lit pixels (kept across images while it holds what they need): the exact
+    integrals of the image over its boxes (pixel by pixel overlap), whatever the lit part --
+    all of it, rectangles cutting through the footprint, a corner of it, pixels outside it, a
+    strip partly off the image -- and the same again after the window was made for other
+    images. Tolerance: rtol 1e-11 (float64 table differences of up to ~4e8 units)."""
     rng = np.random.default_rng(11)
     centres, _ = _placed("steep")
     rig = _tilted_rig()
@@ -381,15 +379,18 @@ def test_strip_sampler_on_the_lit_window_equals_the_whole_images_boxes():
         img[r0:r1, c0:c1] = rng.integers(1, 256, (r1 - r0, c1 - c0))
         images.append(img)
     gamma = ProjectorLight(gamma=2.2)
+    refs = {}
     for pass_ in range(2):
-        for img in images[::1 if pass_ == 0 else -1]:
+        for i, img in list(enumerate(images))[::1 if pass_ == 0 else -1]:
             for light in (ProjectorLight(), gamma):
                 proj = ProjectedImage(img, light)
                 for smp in (sampler, off):
                     got = smp(proj).irradiance_w_m2
-                    ref = smp._cell_sums(proj._box_integral(smp._sat_edges - 0.5)) * proj.w_m2_per_unit
-                    ref /= smp._area_px
-                    np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-9 * FULL)
+                    key = (i, light.gamma, id(smp))
+                    if key not in refs:
+                        boxes = _box_integrals_by_overlap(proj.values, smp._sat_edges - 0.5)
+                        refs[key] = smp._cell_sums(boxes) * proj.w_m2_per_unit / smp._area_px
+                    np.testing.assert_allclose(got, refs[key], rtol=1e-11, atol=1e-9 * FULL)
     # a dark image, and light only where no box is
     assert not sampler(ProjectedImage(np.zeros((1080, 1920), np.uint8))).irradiance_w_m2.any()
     img = np.zeros((1080, 1920), np.uint8)
