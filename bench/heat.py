@@ -27,9 +27,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _common import machine, median_time  # noqa: E402
 from labctl.geometry import Homography  # noqa: E402
 from labctl.mask import draw_mask  # noqa: E402
+from sim.background_light import background_irradiance  # noqa: E402
 from sim.heat import HeatModel, Scheme  # noqa: E402
-from sim.irradiance import ProjectedImage, ProjectorLight, background_irradiance, sample_strip  # noqa: E402
+from sim.irradiance import sample_strip  # noqa: E402
 from sim.material import FULL_POWER_W_M2, StripThermal, default_kbar_curve  # noqa: E402
+from sim.projected_image import ProjectedImage, ProjectorLight  # noqa: E402
 
 STRIP = StripThermal()
 ABSORBED = STRIP.absorptance * FULL_POWER_W_M2
@@ -190,7 +192,8 @@ def bench_irradiance(repeats: int) -> None:
 
     proj, centres, _ = kept[("arch", "a")]
     t = median_time(lambda: background_irradiance(proj, h, centres, band), repeats, 5)
-    from sim.irradiance import StripSampler, StripShadow
+    from sim.background_light import StripShadow
+    from sim.irradiance import StripSampler
     shadow = StripShadow(h, centres, band, 1920, 1080)
     t_shadow = median_time(lambda: StripShadow(h, centres, band, 1920, 1080), repeats, 5)
     t_kept = median_time(lambda: background_irradiance(proj, h, centres, band, shadow=shadow), repeats, 5)

@@ -48,7 +48,8 @@ from calibration.patterns import CardLayout, default_card_layout
 from labctl.clock import VirtualClock
 from labctl.geometry import Homography, PlaneCamera
 from sim.heat import HeatModel
-from sim.irradiance import ProjectedImage, sample_strip
+from sim.irradiance import sample_strip
+from sim.projected_image import ProjectedImage
 from sim.centreline import Centreline, max_px_per_mm, refine_centreline, refinement_factor
 from sim.coverage import rect_coverage
 from sim.optics import PlaneRemap, RigOptics

@@ -64,8 +64,8 @@ from labctl.frames import FfcState, ShownImage, ThermalFrame, VisibleFrame
 from sim.faults import FaultPlan
 from sim import coverage_kernels, visible_kernels
 from sim.coverage import rect_coverage
-from sim.irradiance import read_only_copy
 from sim.optics import ClampBlock
+from sim.projected_image import read_only_copy
 from sim.render_thermal import ThermalRenderer
 from sim.render_visible import VisibleRenderer
 from sim.scene import Scene, build_optics, load_scene

@@ -52,8 +52,8 @@ from sim.centreline import (  # the underscored ones: the public functions witho
     max_px_per_mm,
 )
 from sim.coverage import ColumnWindows, Coverage, band_coverage, column_windows, rect_coverage
-from sim.irradiance import lit_box
 from sim.optics import ClampBlock, PlaneRemap
+from sim.projected_image import lit_box
 from sim.visible_kernels import MODE_EXPECTED, MODE_NOISY, MODE_QUANTISE, fill_canvas_kernel, gaussian_taps, \
     render_blocks_kernel
 

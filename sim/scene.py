@@ -103,10 +103,10 @@ from labctl.strip import StripGeometry
 from labctl.bc import BC
 from sim.faults import parse_faults
 from sim.heat import Scheme
-from sim.irradiance import ProjectorLight
 from sim.material import ROOM_TEMP_C, StripThermal, default_kbar_curve
 from sim.optics import (CameraPose, RigOptics, camera_from_pose, default_clamps, default_projector_pose,
                         default_thermal_pose, default_visible_pose)
+from sim.projected_image import ProjectorLight
 from sim.render_thermal import ThermalSettings, ThermalSpot
 from sim.render_visible import VisibleSettings
 from sim.rod import DT_MAX

@@ -48,7 +48,7 @@ come from a finite set and two runs of a scene take bit-identical steps.
 Backdrop (:class:`Backdrop`): when the thermal camera renders and
 ``thermal.background_heating.gain_k_per_w_m2`` is non-zero, the world also keeps the
 backdrop's temperature rise: the projector light that misses the strip
-(:func:`sim.irradiance.background_irradiance`, the strip's shadow cut out, on 0.5 mm
+(:func:`sim.background_light.background_irradiance`, the strip's shadow cut out, on 0.5 mm
 projector blocks), approached with time constant ``time_constant_s`` (exact exponential
 between image changes) block by block, and mapped to the thermal camera's pixels, blurred by
 ``spread_mm`` and times ``gain`` when a thermal frame asks for it (the same rise as mapping
@@ -72,9 +72,11 @@ import cv2
 import numpy as np
 
 from labctl.errors import ConfigError
+from sim.background_light import StripShadow, background_irradiance
 from sim.heat import EnergyLedger, HeatModel
-from sim.irradiance import ProjectedImage, StripSampler, StripShadow, background_irradiance, station_footprints
+from sim.irradiance import StripSampler, station_footprints
 from sim.optics import ProjectedStations, RigOptics
+from sim.projected_image import ProjectedImage
 from sim.scene import Scene, build_optics
 from sim.shape_model import ModelReport, ShapeModel
 from sim.shape_state import HermiteBasis, ShapeState
@@ -127,7 +129,7 @@ class Backdrop:
     handed out again while no pixel of it can be off by more than this (0: made at every
     call; :func:`thermal_backdrop` uses ``BACKDROP_TOLERANCE_NETD`` x the camera's NETD).
 
-    The state is kept on the projector's blocks (:func:`sim.irradiance.background_irradiance`'s
+    The state is kept on the projector's blocks (:func:`sim.background_light.background_irradiance`'s
     0.5 mm blocks): the light's block map is the target, the rise per block approaches it with
     the first-order lag, exactly between image changes. The thermal pixels' rise is that block
     rise interpolated at the pixels, blurred and times the gain, made only when asked for
@@ -587,7 +589,7 @@ class World:
 
         light: ``s`` (n,) increasing stations, units of L; ``level`` (n,) uint8 projector code
         of each station (0: off), mapped to irradiance as the projector maps an image's codes
-        (:class:`sim.irradiance.ProjectorLight`); ``half_width_mm``: half the lit width across
+        (:class:`sim.projected_image.ProjectorLight`); ``half_width_mm``: half the lit width across
         the centreline (the band is covered by min(1, 2 half_width / band width)). None or
         all levels 0: dark. Not with a modelled backdrop (it needs the image's light that
         misses the strip): ValueError.

@@ -45,7 +45,8 @@ THEORY_MODULES = {"sim", "sim.theory_result", "sim.shallow", "sim.shallow_projec
                   "sim.elastica_stability"}
 #: the simulated rig and the profiles' former home, which a dry run on a real rig must not load
 RIG_MODULES = {"sim.world", "sim.devices", "sim.render_visible", "sim.render_thermal", "sim.heat",
-               "sim.optics", "sim.scene", "sim.irradiance", "sim.shape_model", "sim.profiles", "sim.profile_library"}
+               "sim.optics", "sim.scene", "sim.irradiance", "sim.projected_image", "sim.background_light",
+               "sim.shape_model", "sim.profiles", "sim.profile_library"}
 
 DRY_RUN = """
 import json, sys

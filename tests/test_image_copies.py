@@ -1,11 +1,11 @@
-"""sim.irradiance.read_only_copy: the simulated projector's read-only copies of its images."""
+"""sim.projected_image.read_only_copy: the simulated projector's read-only copies of its images."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sim.irradiance import lit_box, read_only_copy
+from sim.projected_image import lit_box, read_only_copy
 
 
 def _random_image(rng: np.random.Generator, dtype) -> np.ndarray:

@@ -10,15 +10,9 @@ import pytest
 
 from labctl.geometry import Homography, PlaneCamera
 from labctl.mask import band_edges, draw_mask
-from sim.irradiance import (
-    ProjectedImage,
-    ProjectorLight,
-    StripSampler,
-    StripShadow,
-    background_irradiance,
-    lit_box,
-    sample_strip,
-)
+from sim.background_light import StripShadow, background_irradiance
+from sim.irradiance import StripSampler, sample_strip
+from sim.projected_image import ProjectedImage, ProjectorLight, lit_box
 
 FULL = 7500.0
 PX_PER_MM = 47.0  # the rig's 48 px/mm, a little smaller so that a straight 40 mm strip fits
@@ -549,7 +543,7 @@ def test_block_sampler_rectangles_are_the_whole_grids_values():
     image too) gives the whole grid's interpolation there, for random maps with zeros and
     signed values, rectangles at the grid's edges and single points (the bilinear values
     themselves: test_block_sampler_is_bilinear_between_block_centres)."""
-    from sim.irradiance import BackgroundIrradiance, BlockSampler
+    from sim.background_light import BackgroundIrradiance, BlockSampler
 
     rng = np.random.default_rng(21)
     hh, ww = 120, 160

@@ -447,7 +447,8 @@ def test_backdrop_on_blocks_equals_the_thermal_map_relaxed_per_image():
     shadow is cut again whenever the cells move, as the direct construction does."""
     import cv2
 
-    from sim.irradiance import ProjectedImage, background_irradiance
+    from sim.background_light import background_irradiance
+    from sim.projected_image import ProjectedImage
     from sim.world import Backdrop, thermal_backdrop
 
     sc = scene_from_mapping({}, "test.yaml")
@@ -515,7 +516,7 @@ def test_backdrop_on_blocks_equals_the_thermal_map_relaxed_per_image():
 
 
 def test_backdrop_shadow_is_cut_again_only_beyond_its_tolerance():
-    from sim.irradiance import ProjectedImage
+    from sim.projected_image import ProjectedImage
     from sim.world import SHADOW_TOLERANCE_MM, Backdrop
 
     sc = scene_from_mapping({}, "test.yaml")
@@ -536,10 +537,10 @@ def test_backdrop_shadow_is_cut_again_only_beyond_its_tolerance():
 
 
 def test_projector_image_keeps_the_lit_box_it_carries():
-    """An image from the projector's show() (sim.irradiance.read_only_copy) carries its lit box;
+    """An image from the projector's show() (sim.projected_image.read_only_copy) carries its lit box;
     the world takes that box instead of scanning the 1080 x 1920 image again, and the light it
     samples is the light of the box's pixels."""
-    from sim.irradiance import lit_box, read_only_copy
+    from sim.projected_image import lit_box, read_only_copy
 
     w = World(_scene())
     img = np.zeros((1080, 1920), np.uint8)
