@@ -22,8 +22,13 @@ import numpy as np
 FFC_NEVER, FFC_IMMINENT, FFC_IN_PROGRESS, FFC_COMPLETE = 0, 1, 2, 3
 
 
-def celsius_to_centikelvin(t_c: np.ndarray) -> np.ndarray:
-    return np.round((np.asarray(t_c, np.float64) + 273.15) * 100.0).astype(np.uint16)
+#: TLinear counts per kelvin by resolution code (row C word 49: 0 = 0.1 K, 1 = 0.01 K)
+COUNTS_PER_K = {0: 10.0, 1: 100.0}
+
+
+def celsius_to_counts(t_c: np.ndarray, resolution_code: int) -> np.ndarray:
+    """Y16 TLinear counts of temperatures t_c at the resolution a code gives."""
+    return np.round((np.asarray(t_c, np.float64) + 273.15) * COUNTS_PER_K[resolution_code]).astype(np.uint16)
 
 
 class FakeLepton:
@@ -91,16 +96,16 @@ class FakeLepton:
         if state == FFC_IN_PROGRESS:
             if self._frozen_image is None:
                 self._frozen_image = self._last[:120].copy() if self._last is not None else \
-                    celsius_to_centikelvin(self.scene_c())
+                    celsius_to_counts(self.scene_c(), self.resolution_code)
             image = self._frozen_image
         else:
             self._frozen_image = None
-            image = celsius_to_centikelvin(self.scene_c())
+            image = celsius_to_counts(self.scene_c(), self.resolution_code)
         out = np.empty((rows, 160), np.uint16)
         out[:120] = image
         if self.telemetry:
             on = self.tlinear and k not in self.tlinear_off
             out[120:] = self.telemetry_rows(self._counter, state, 1_000_000 + k * 115, on, self.resolution_code)
-        self.truth[k] = dict(counter=self._counter, state=state, image_ck=image.copy(), duplicate=False)
+        self.truth[k] = dict(counter=self._counter, state=state, image_counts=image.copy(), duplicate=False)
         self._last = out
         return out.copy()

@@ -48,7 +48,7 @@ def test_purethermal_frames_in_degrees_with_telemetry(layout):
         f = step(dev, cam, 2)
         truth = lep.truth[2]
         assert f.temp_c.shape == (120, 160) and f.temp_c.dtype == np.float32
-        np.testing.assert_allclose(f.temp_c, (truth["image_ck"].astype(np.float64) - 27315) / 100, atol=1e-4)
+        np.testing.assert_allclose(f.temp_c, (truth["image_counts"].astype(np.float64) - 27315) / 100, atol=1e-4)
         assert f.counter == truth["counter"] and f.ffc_state is FfcState.COMPLETE and not f.frozen
         assert cam.last_telemetry.fpa_temp_c == pytest.approx(30.0)
     finally:
@@ -212,11 +212,21 @@ def test_tlinear_switching_off_in_the_stream_makes_frames_not_temperatures():
         cam.close()
 
 
-def test_a_resolution_0_1_camera_configured_for_0_1_is_accepted():
+def test_a_resolution_0_1_camera_configured_for_0_1_reads_decikelvin():
+    """A Lepton set to TLinear 0.1 K (row C word 49 = 0) streams decikelvin; configured for
+    0.1 K, the driver opens it and converts each count as 0.1 K (to float32 rounding)."""
     lep = FakeLepton(seed=9)
     lep.resolution_code = 0
     dev, cam = purethermal(lep, resolution_k=0.1)
-    cam.close()
+    try:
+        f = step(dev, cam, 2)
+        counts = lep.truth[2]["image_counts"].astype(np.float64)
+        assert counts.max() < 4000  # decikelvin (~300 K), not centikelvin
+        np.testing.assert_allclose(f.temp_c, counts / 10.0 - 273.15, atol=1e-4)
+        assert not f.frozen and cam.describe()["tlinear_resolution_k"] == 0.1
+        assert "radiometry_problem" not in cam.describe()
+    finally:
+        cam.close()
 
 
 def test_a_lepton_2_board_is_refused_with_the_reason():

@@ -212,7 +212,7 @@ def test_y16_thermal_stream_through_mmap():
     try:
         f = cam.latest(1.0)
         truth = lep.truth[0]
-        np.testing.assert_allclose(f.temp_c, (truth["image_ck"].astype(np.float64) - 27315) / 100, atol=1e-4)
+        np.testing.assert_allclose(f.temp_c, (truth["image_counts"].astype(np.float64) - 27315) / 100, atol=1e-4)
         fake.lose(2)
         fake.emit(1)
         fake.wait_dequeued()
