@@ -342,7 +342,8 @@ def track_cantilever(image: np.ndarray, fixture: Cantilever, visible: PlaneCamer
     ``free_length - tip_margin_mm`` (the free end's rounded tip is not a band).
     ValueError if the strip is not found from the clamp on.
     """
-    from labctl.perception.tracking import apparent_half_width_px, hermite_curve
+    from labctl.perception.curve import hermite_curve
+    from labctl.perception.tracking import apparent_half_width_px
 
     img = np.asarray(image, dtype=np.float32)
     length = fixture.free_length_mm - tip_margin_mm

@@ -7,7 +7,7 @@ segment's own parameter t in [0, 1]):
     h00 = 2t^3 - 3t^2 + 1,  h10 = t^3 - 2t^2 + t,  h01 = -2t^3 + 3t^2,  h11 = t^3 - t^2.
 
 What differs between the curves that use it is only how the knot derivatives are chosen:
-the tracker's chord-length curve takes Bessel tangents (:mod:`labctl.perception.tracking`),
+the tracker's chord-length curve takes Bessel tangents (:mod:`labctl.perception.curve`),
 the simulator's centreline a not-a-knot spline's (:mod:`sim.centreline`), the world's shape
 the model's own derivative on a uniform grid (:mod:`sim.shape_state`).
 

@@ -20,7 +20,8 @@ from labctl.config import Section
 from labctl.errors import ConfigError
 from labctl.mask import draw_mask
 from labctl.perception import TrackingConfig, perception_config_from_section, track, track_with_details
-from labctl.perception.tracking import ST_CLAMP, ST_GAP, ST_NO_EDGES, ST_OUT_OF_FRAME, hermite_curve, station_reasons
+from labctl.perception.curve import hermite_curve
+from labctl.perception.tracking import ST_CLAMP, ST_GAP, ST_NO_EDGES, ST_OUT_OF_FRAME, station_reasons
 from labctl.track import Track
 from sim.render_visible import VisibleSettings
 
