@@ -488,46 +488,6 @@ def get_profile(name: str, *, bc: str = "clamped", width: float | None = None, o
     raise ValueError(f"unknown profile {name!r}; expected one of {', '.join(NAMES)} (or mode<i>, binary-mode<i>)")
 
 
-def profile_from_spec(spec: Any, *, bc: str = "clamped", file: str | None = None,
-                      field: str = "profile") -> Profile:
-    """A profile from a configuration value: a name (``"mode0"``) or a mapping
-    ``{name: rect, width: 0.7, offset: 0.1}`` / ``{file: path}``.
-
-    A relative ``file`` path is taken relative to the directory of ``file`` (the config file).
-    Errors are ConfigError naming ``file`` and the field (``profile.width`` etc.).
-    """
-    if isinstance(spec, str):
-        spec = {"name": spec}
-    if not isinstance(spec, Mapping):
-        raise ConfigError(file, field, spec, "expected a profile name or a mapping with 'name' (or 'file')")
-    unknown = sorted(set(spec) - {"name", "width", "offset", "file"})
-    if unknown:
-        raise ConfigError(file, f"{field}.{unknown[0]}", spec[unknown[0]], "unknown key (expected name, width, offset, file)")
-    path = spec.get("file")
-    name = spec.get("name", "file" if path is not None else None)
-    if name is None:
-        raise ConfigError(file, f"{field}.name", None, "missing profile name")
-    if path is not None:
-        path = Path(str(path))
-        if file is not None and not path.is_absolute():
-            path = Path(file).parent / path
-    numbers = {}
-    for key in ("width", "offset"):
-        if key in spec:
-            value = spec[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(file, f"{field}.{key}", value, "must be a number")
-            numbers[key] = float(value)
-    try:
-        return get_profile(str(name), bc=bc, path=path, **numbers)
-    except ProfileParameterError as exc:
-        raise ConfigError(file, f"{field}.{exc.key}", exc.value, str(exc)) from None
-    except ValueError as exc:
-        msg = str(exc)
-        sub = "width" if "width" in msg else "offset" if "offset" in msg else "name"
-        raise ConfigError(file, f"{field}.{sub}", spec.get(sub, name), msg) from None
-
-
 # -- a protocol's profiles -----------------------------------------------------------------
 
 

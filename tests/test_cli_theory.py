@@ -8,9 +8,8 @@ import pytest
 from labctl.cli import main
 from labctl.cli import theory as theory_cli
 from labctl import profiles as P
-from labctl.profiles import NAMES, get_profile, profile_from_spec
+from labctl.profiles import NAMES, get_profile
 from sim.shallow import analyse
-from labctl.errors import ConfigError
 
 
 def run(capsys, *argv):
@@ -191,25 +190,6 @@ def test_library_names_and_errors(tmp_path):
         get_profile("hat")
     with pytest.raises(ValueError, match="mode index"):
         get_profile("mode100000")
-
-
-def test_profile_from_spec_names_file_and_field(tmp_path):
-    assert profile_from_spec("max-energy").name == "max-energy"
-    hat = profile_from_spec({"name": "rect", "width": 0.7, "offset": 0.1})
-    assert np.allclose(hat.knots, [-0.5, -0.25, 0.45, 0.5])
-    (tmp_path / "p.csv").write_text("-0.5,0\n0.5,1\n")
-    proto = str(tmp_path / "protocol.yaml")
-    assert profile_from_spec({"file": "p.csv"}, file=proto).name == "p"
-    for spec, field in (({"name": "rect", "width": 2.0}, "profile.width"),
-                        ({"name": "rect"}, "profile.width"),
-                        ({"name": "rect", "width": "wide"}, "profile.width"),
-                        ({"name": "rect", "width": 0.5, "offset": 0.9}, "profile.offset"),
-                        ({"name": "blob"}, "profile.name"),
-                        ({"name": "rect", "widht": 0.5}, "profile.widht"),
-                        (3, "profile")):
-        with pytest.raises(ConfigError) as info:
-            profile_from_spec(spec, file=proto)
-        assert proto in str(info.value) and field in str(info.value)
 
 
 def test_nonlinear_method_has_the_same_json_shape_and_agrees_in_the_shallow_limit(capsys):

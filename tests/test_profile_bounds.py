@@ -9,7 +9,7 @@ import pytest
 
 from labctl.cli import main
 from labctl.errors import ConfigError
-from labctl.profiles import ProfileParameterError, get_profile, profile_from_spec, top_hat
+from labctl.profiles import ProfileParameterError, get_profile, top_hat
 
 PROTOCOL = """\
 protocol: past-the-end
@@ -48,12 +48,6 @@ def test_the_constructor_still_clips_for_internal_grids():
     """top_hat (the constructor the benches and the design families call) clips as documented;
     only parsing refuses."""
     assert np.allclose(top_hat(0.7, 0.5).knots, [-0.5, 0.15, 0.5])
-
-
-def test_profile_from_spec_names_the_field_and_value():
-    with pytest.raises(ConfigError) as info:
-        profile_from_spec({"name": "rect", "width": 0.7, "offset": 0.5}, file="x.yaml", field="base.profile")
-    assert info.value.field == "base.profile.offset" and info.value.value == 0.5 and "x.yaml" in str(info.value)
 
 
 def test_labctl_theory_refuses_it(capsys):
