@@ -337,10 +337,12 @@ def test_missing_matplotlib_is_one_line_naming_the_extra(session, tmp_path, monk
     assert err.count("\n") == 1 and "labctl[report]" in err and "matplotlib" in err
 
 
-def test_movie_size_scales_down_and_pads_to_even():
-    assert M.movie_size((1080, 1920), 1280) == (2 / 3, (1280, 720))
-    assert M.movie_size((121, 161), 1280) == (1.0, (162, 122))
-    assert M.movie_size((120, 160), 0) == (1.0, (160, 120))
+def test_movie_layout_scales_down_and_pads_to_even():
+    for visible_hw, max_w, scale, size_wh in (((1080, 1920), 1280, 2 / 3, (1280, 720)),
+                                             ((121, 161), 1280, 1.0, (162, 122)),
+                                             ((120, 160), 0, 1.0, (160, 120))):
+        lay = M.movie_layout(visible_hw, max_w)
+        assert (lay.scale, lay.size_wh) == (scale, size_wh)
     # with a 640 x 480 thermal frame beside a 1080p one: 1920 + 1440 px scaled to 1280 wide
     lay = M.movie_layout((1080, 1920), 1280, (480, 640))
     assert lay.size_wh == (1280, 412) and lay.visible_wh == (731, 411) and lay.thermal_wh == (549, 411)

@@ -119,12 +119,6 @@ def movie_layout(visible_hw: tuple[int, int], max_width_px: int,
     return Layout(scale, (sw, sh), (tw, sh) if tw else (0, 0), (width + width % 2, height + height % 2))
 
 
-def movie_size(frame_hw: tuple[int, int], max_width_px: int) -> tuple[float, tuple[int, int]]:
-    """(scale, (width, height)) of a movie of visible frames of (height, width) alone."""
-    lay = movie_layout(frame_hw, max_width_px)
-    return lay.scale, lay.size_wh
-
-
 def _to_bgr(image: np.ndarray) -> np.ndarray:
     img = image
     if img.dtype != np.uint8:
