@@ -219,40 +219,14 @@ class ProjectorMapping:
     """
 
     def __init__(self, projector: Homography | PlaneCamera | np.ndarray):
-        self.camera = projector if isinstance(projector, PlaneCamera) else None
-        if self.camera is not None and self.camera.distortion is None:
-            projector = self.camera.homography  # an ideal lens: the fast homography path
-            self.camera = None
-        if self.camera is not None:
-            self.homography = None
-            self.to_px = projector.world_to_pixel
+        if isinstance(projector, PlaneCamera):
+            # (an ideal lens: the homography alone)
+            self.to_px = projector.world_to_pixel if projector.distortion is not None else projector.homography.apply
         else:
             if not isinstance(projector, Homography):
                 projector = Homography(np.asarray(projector, dtype=np.float64))
-            self.homography = projector
-            self.to_px = self._apply_homography
+            self.to_px = projector.apply
 
     def to_px_rows(self, rows: np.ndarray) -> np.ndarray:
         """:meth:`to_px` of points given as rows (2, m) (x, y), returned as rows (2, m) (u, v)."""
-        if self.homography is None:
-            return np.ascontiguousarray(self.to_px(rows.T).T)
-        m = self.homography.matrix
-        x, y = rows[0], rows[1]
-        with np.errstate(divide="ignore"):
-            rw = 1.0 / (m[2, 0] * x + m[2, 1] * y + m[2, 2])
-        out = np.empty_like(rows)
-        np.multiply(m[0, 0] * x + m[0, 1] * y + m[0, 2], rw, out=out[0])
-        np.multiply(m[1, 0] * x + m[1, 1] * y + m[1, 2], rw, out=out[1])
-        return out
-
-    def _apply_homography(self, points: np.ndarray) -> np.ndarray:
-        """``Homography.apply`` for an (m, 2) float64 array, in fewer array operations."""
-        m = self.homography.matrix
-        x = points[:, 0]
-        y = points[:, 1]
-        with np.errstate(divide="ignore"):
-            rw = 1.0 / (m[2, 0] * x + m[2, 1] * y + m[2, 2])
-        out = np.empty_like(points)
-        out[:, 0] = (m[0, 0] * x + m[0, 1] * y + m[0, 2]) * rw
-        out[:, 1] = (m[1, 0] * x + m[1, 1] * y + m[1, 2]) * rw
-        return out
+        return np.ascontiguousarray(self.to_px(rows.T).T)
