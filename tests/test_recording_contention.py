@@ -9,52 +9,24 @@ import resource
 import signal
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import pytest
 
 from labctl.recording import SessionReader
 from labctl.recording.writer import SessionInUse, SessionWriter, lock_session_file
-
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
-LONG = """
-protocol: long
-profiles: [{name: rect, width: 0.7}]
-program:
-  - {hold: 0.5}
-  - {ramp_to: 2.0, rate: 1.0}
-  - {hold: %s}
-recording: {frames: %s}
-"""
-
+from tests.live_runs import ENV, ROOT, long_protocol, wait_for_ticks
 
 def _sim(*args, **kw):
     return subprocess.Popen([sys.executable, "-m", "labctl", "sim", *map(str, args), "--quiet"], cwd=ROOT, env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def _wait_for_ticks(path: Path, n: int, proc, timeout_s: float = 180.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            with SessionReader(path) as r:
-                if r.n_ticks >= n:
-                    return
-        except Exception:  # noqa: BLE001 - not yet in SWMR mode
-            pass
-        time.sleep(0.3)
-    raise AssertionError(f"the first run never recorded {n} ticks: {proc.poll()} {proc.stderr.read() if proc.poll() is not None else ''}")
-
-
 def test_second_writer_with_overwrite_is_refused_naming_the_live_pid(tmp_path):
-    proto = tmp_path / "p.yaml"
-    proto.write_text(LONG % (3600, "false"))  # outlives the second process, however slow its start
+    proto = long_protocol(tmp_path / "p.yaml")  # outlives the second process, however slow its start
     out = tmp_path / "b.h5"
     first = _sim(proto, "--out", out)
     try:
-        _wait_for_ticks(out, 5, first)
+        wait_for_ticks(out, 5, first)
         second = _sim(proto, "--out", out, "--overwrite")
         _, err2 = second.communicate(timeout=300)
         assert first.poll() is None, "the first run ended before the second tried"
@@ -109,14 +81,13 @@ def _limited(limit_bytes: int):
 
 
 def test_full_disk_ends_failed_with_the_reason_and_a_readable_file(tmp_path):
-    proto = tmp_path / "p.yaml"
-    proto.write_text(LONG % (600, "true"))
+    proto = long_protocol(tmp_path / "p.yaml", hold_s=600, frames=True)
     out = tmp_path / "df.h5"
     # the disk fills while the run goes on (a run the disk cannot hold from the start is refused
     # before it starts, below): once the session is written, its writer's file-size limit is
     # lowered to 20 MB beyond what it holds
     proc = _sim(proto, "--out", out)
-    _wait_for_ticks(out, 3, proc)
+    wait_for_ticks(out, 3, proc)
     limit = out.stat().st_size + (20 << 20)
     resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
     _, err = proc.communicate(timeout=600)

@@ -5,53 +5,23 @@ not the warnings; results go to stdout, diagnostics to stderr."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import pytest
 
 from labctl.cli import main
-from labctl.recording import SessionReader
+from tests.live_runs import ENV, ROOT, long_protocol, wait_for_ticks
 from tests.report_sessions import make_hysteresis_session
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
-LONG = """
-protocol: long
-profiles: [{name: rect, width: 0.7}]
-program:
-  - {hold: 0.5}
-  - {ramp_to: 2.0, rate: 1.0}
-  - {hold: 3600}
-recording: {frames: false}
-"""
-
-
-def _wait_for_ticks(path: Path, n: int, proc, timeout_s: float = 240.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            with SessionReader(path) as r:
-                if r.n_ticks >= n:
-                    return
-        except Exception:  # noqa: BLE001 - the file is not yet in SWMR mode
-            pass
-        time.sleep(0.3)
-    raise AssertionError(f"the run never recorded {n} ticks (exit {proc.poll()})")
-
-
 def test_a_session_with_a_live_writer_is_reported_as_running_not_crashed(tmp_path, capsys):
-    proto = tmp_path / "p.yaml"
-    proto.write_text(LONG)
+    proto = long_protocol(tmp_path / "p.yaml")
     session = tmp_path / "live.h5"
     writer = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--out", str(session), "--quiet"],
                               cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_ticks(session, 10, writer)
+        wait_for_ticks(session, 10, writer)
         out = tmp_path / "out"
         assert main(["report", str(session), "--out", str(out), "--no-movie", "--quiet"]) == 0
         assert writer.poll() is None, "the writer ended before the report was made"

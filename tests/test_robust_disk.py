@@ -10,19 +10,16 @@ above it the run ends ``failed`` and the ticks before the failure are readable.
 
 from __future__ import annotations
 
-import os
 import resource
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from labctl.recording import SessionReader
+from tests.live_runs import ENV, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 PROTOCOL = """
 protocol: short
 profiles: [{name: rect, width: 0.7}]

@@ -14,18 +14,7 @@ from pathlib import Path
 import pytest
 
 from labctl.recording import SessionReader
-
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
-PROTOCOL = """
-protocol: long
-profiles: [{name: rect, width: 0.7}]
-program:
-  - {hold: 0.5}
-  - {ramp_to: 2.0, rate: 1.0}
-  - {hold: 3600}
-recording: {frames: %s}
-"""
+from tests.live_runs import ENV, ROOT, long_protocol
 
 
 def _ticks(path: Path) -> int:
@@ -45,8 +34,7 @@ def _maps(pid: int, name: str) -> bool:
 
 
 def _double_sigint(tmp_path, frames: bool, after_ticks: int | None, gap_s: float, startup_s: float = 0.0):
-    proto = tmp_path / "p.yaml"
-    proto.write_text(PROTOCOL % ("true" if frames else "false"))
+    proto = long_protocol(tmp_path / "p.yaml", frames=frames)
     out = tmp_path / "s.h5"
     proc = subprocess.Popen([sys.executable, "-m", "labctl", "sim", str(proto), "--out", str(out), "--quiet"],
                             cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
