@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from labctl.arrays import frozen_float64
+
 __all__ = [
     "as_points",
     "Homography",
@@ -53,12 +55,6 @@ def as_points(points: np.ndarray, name: str = "points") -> np.ndarray:
     if arr.ndim == 0 or arr.shape[-1] != 2:
         raise ValueError(f"{name}: expected an array of shape (..., 2), got shape {arr.shape}")
     return arr
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,7 +78,7 @@ class Homography:
             raise ValueError("Homography.matrix: the matrix is singular")
         if m[2, 2] != 0.0:
             m = m / m[2, 2]
-        object.__setattr__(self, "matrix", _frozen(m))
+        object.__setattr__(self, "matrix", frozen_float64(m))
 
     # -- construction --------------------------------------------------------------------
     @classmethod

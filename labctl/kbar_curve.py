@@ -55,6 +55,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from labctl.arrays import frozen_float64
 from labctl.config import Section, load_yaml
 from labctl.errors import ConfigError
 
@@ -86,12 +87,6 @@ class CurveValues(NamedTuple):
 
     value: np.ndarray
     out_of_range: np.ndarray
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,11 +139,11 @@ class KbarCurve:
             if resid.size != temps.size:
                 raise ConfigError(self.source, "residuals_kbar_per_L", int(resid.size),
                                   f"must have one value per point ({temps.size})")
-            resid = _readonly(resid)
+            resid = frozen_float64(resid)
         if not isinstance(self.strip_id, str) or not self.strip_id:
             raise ConfigError(self.source, "strip_id", self.strip_id, "must be a non-empty string")
-        object.__setattr__(self, "temps_c", _readonly(temps))
-        object.__setattr__(self, "kbars_per_L", _readonly(kbars))
+        object.__setattr__(self, "temps_c", frozen_float64(temps))
+        object.__setattr__(self, "kbars_per_L", frozen_float64(kbars))
         object.__setattr__(self, "residuals_kbar_per_L", resid)
         object.__setattr__(self, "date", _check_date(self.date, self.source))
         object.__setattr__(self, "_sign", sign)
@@ -168,7 +163,7 @@ class KbarCurve:
         end_slope = float(pchip.derivative()(temps[-1]))
         knot_slopes = np.append(slopes, end_slope)  # (n,) derivative at every knot
         object.__setattr__(self, "_coef", coef)
-        object.__setattr__(self, "_knot_slopes", _readonly(knot_slopes))
+        object.__setattr__(self, "_knot_slopes", frozen_float64(knot_slopes))
         object.__setattr__(self, "_t_inner", np.ascontiguousarray(temps[1:-1]))
         object.__setattr__(self, "_temp_lo", float(temps[0]))
         object.__setattr__(self, "_temp_hi", float(temps[-1]))

@@ -67,6 +67,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from labctl.arrays import frozen_float64
 from labctl.geometry import PlaneCamera
 from labctl.perception.config import PerceptionConfig, TrackingConfig, part
 from labctl.perception.curve import dot_rows, hermite_curve, hermite_curve_from_chords
@@ -178,13 +179,6 @@ def _stations(geometry: StripGeometry, n: int) -> np.ndarray:
     s = np.array(geometry.stations(n), dtype=np.float64)
     s.setflags(write=False)
     return s
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    """A read-only float64 copy of ``a`` (what a :class:`Track` carries)."""
-    out = np.array(a, dtype=np.float64)
-    out.setflags(write=False)
-    return out
 
 
 def track_world_mm(trk: Track, camera: PlaneCamera) -> np.ndarray:
@@ -1043,8 +1037,8 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     quality = n_good / n * fit_factor  # the mean of the bools
     trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=valid,
                 width_px=_median(prof.width[measured]) if measured.any() else math.nan,
-                quality=quality, found=True, flags=tuple(flags), world_mm=_read_only(stations.world_mm),
-                half_width_px=_read_only(half_w))
+                quality=quality, found=True, flags=tuple(flags), world_mm=frozen_float64(stations.world_mm),
+                half_width_px=frozen_float64(half_w))
     det = TrackDetails(mode=mode, station_flags=flags_st, world_mm=stations.world_mm, length_mm=stations.length_mm,
                        labelling=stations.labelling, polarity=prof.polarity, width_px=width_meas,
                        expected_width_px=2.0 * half_w, edge_snr=prof.snr, edge_spread_px=prof.spread,
