@@ -46,9 +46,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hardware.linux_io import Syscalls, errno_name, ior, iow, iowr
+from hardware.linux_io import Syscalls, errno_name, iow, iowr
 from hardware.v4l2_query import V4L2_BUF_TYPE_VIDEO_CAPTURE, V4L2_CAP_DEVICE_CAPS, V4L2_CAP_VIDEO_CAPTURE, \
-    V4l2Capability, V4l2Fract
+    VIDIOC_QUERYCAP, V4l2Capability, V4l2Fract
 
 u8 = ctypes.c_uint8
 u32 = ctypes.c_uint32
@@ -113,7 +113,6 @@ class V4l2Buffer(ctypes.Structure):
                 ("m", _BufferM), ("length", u32), ("reserved2", u32), ("tail", _BufferTail)]
 
 
-VIDIOC_QUERYCAP = ior("V", 0, ctypes.sizeof(V4l2Capability))
 VIDIOC_G_FMT = iowr("V", 4, ctypes.sizeof(V4l2Format))
 VIDIOC_S_FMT = iowr("V", 5, ctypes.sizeof(V4l2Format))
 VIDIOC_REQBUFS = iowr("V", 8, ctypes.sizeof(V4l2Requestbuffers))
