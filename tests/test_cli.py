@@ -231,3 +231,15 @@ def test_output_into_a_closed_pipe_ends_quietly_with_success():
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=600) == 0, err
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
+def test_the_clis_own_lists_of_choices_are_the_modules():
+    """The CLI keeps the choices of some options itself, so that ``labctl --help`` imports
+    neither numpy nor sim: they are the lists of the modules that take them."""
+    from labctl.cli import design, theory
+    from labctl.profiles import NAMES
+    from sim.design.families import FAMILIES
+    from sim.design.search import OBJECTIVES
+
+    assert theory.PROFILE_CHOICES == tuple(n for n in NAMES if n != "file")
+    assert design.FAMILIES == FAMILIES and design.OBJECTIVES == OBJECTIVES

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from labctl.cli.theory import SHALLOW_EPS_LIMIT
 from labctl.profiles import cell_averages, from_samples, resolve
 from labctl.protocol import Protocol, describe
 from labctl.targets import find_unreachable
@@ -73,9 +74,6 @@ def _hold_mode0(full: np.ndarray, s: np.ndarray, allowed: np.ndarray, bc: str) -
     held = realise_holding_mode0(1.0, full, s, 0.0, math.inf, allowed, kappa0, iterations=30)
     return end_zone_model(held.kbar_per_L, allowed, 0.0)
 
-
-#: PHYSICS.md: the shallow theory is good to a few percent up to eps ~ 5%; above, the nonlinear model
-SHALLOW_EPS_LIMIT = 0.05
 
 
 def predictions(protocol: Protocol, *, eps: float | None = None, bc: str | None = None,

@@ -19,14 +19,13 @@ import math
 import os
 from pathlib import Path
 
-from labctl.bc import BC
+from labctl.cli.theory import BC_CHOICES, DEFAULT_EPS
 from labctl.errors import UsageError
 
 ORDER = 11
+#: sim.design's objectives and families, for --help without importing sim (tests/test_cli checks)
 OBJECTIVES = ("min-threshold", "max-energy")
 FAMILIES = ("binary", "offset-rect", "modes")
-BC_CHOICES = tuple(b.value for b in BC)
-DEFAULT_EPS = 0.012
 MAX_SEGMENTS = 12
 #: the strip length the protocol's clamp keep-out is written for, mm (PHYSICS.md section 1)
 STRIP_LENGTH_MM = 40.0

@@ -19,11 +19,12 @@ from labctl.bc import BC
 from labctl.errors import ConfigError, UsageError
 
 ORDER = 10
+#: labctl.profiles.NAMES but "file" (--profile-file), for --help without importing numpy (tests/test_cli checks)
 PROFILE_CHOICES = ("mode0", "mode1", "binary-mode0", "binary-mode1", "rect", "max-energy", "min-threshold", "symmetric")
 BC_CHOICES = tuple(b.value for b in BC)
 DEFAULT_EPS = 0.012  # the main experiment (PHYSICS.md section 1)
 MAX_MODES = 4096
-#: PHYSICS.md: shallow theory is good to a few percent up to eps ~ 5%
+#: PHYSICS.md: shallow theory is good to a few percent up to eps ~ 5%; above, the nonlinear model
 SHALLOW_EPS_LIMIT = 0.05
 #: sim.shallow.DEFAULT_N_MODES, for --help without importing sim (tests/test_cli checks they agree)
 HELP_N_MODES = 48
