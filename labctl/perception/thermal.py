@@ -71,10 +71,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from labctl.arrays import median
 from labctl.calibration_files import CalibrationSet
 from labctl.frames import FfcState, ThermalFrame
 from labctl.perception.config import PerceptionConfig, ThermalConfig, part
-from labctl.perception.tracking import _median, track_world_mm, unit_tangents
+from labctl.perception.tracking import track_world_mm, unit_tangents
 from labctl.strip import StripGeometry
 from labctl.track import Track
 
@@ -477,7 +478,7 @@ def sample_temperature(frame: ThermalFrame, track: Track, calib: CalibrationSet,
     half_w = 0.5 * width
     # sample spacing across the band: the setting, or a quarter of the band (0.25 .. 1 px)
     # in multiples of 1/8 px, so that the cached window functionals are reused
-    step = cfg.step_px if cfg.step_px > 0 else min(max(round(2.0 * _median(width)) / 8.0, 0.25), 1.0)
+    step = cfg.step_px if cfg.step_px > 0 else min(max(round(2.0 * median(width)) / 8.0, 0.25), 1.0)
     # offsets across the band, reaching the registration's band-pass (the band, a gap and a
     # band-wide box beside it on either side of any peak within the search range)
     r_bg = half_w + cfg.integrate_margin_px + cfg.background_px
@@ -770,7 +771,7 @@ def _registration(p: np.ndarray, idx: np.ndarray, t: np.ndarray, step: float, wi
     m, k_len = p.shape
     # 1: the band-pass response at the offsets within the search range: one linear map of
     # the profiles (boxes at k, k - gap and k + gap, each clipped to the profile)
-    box = max(1, round(_median(width[idx]) / step))
+    box = max(1, round(median(width[idx]) / step))
     gap = box + max(1, round((2.0 * cfg.psf_sigma_px + 1.0) / step))
     ks = np.flatnonzero(np.abs(t) <= cfg.registration_search_px)
     resp = p @ _band_pass(k_len, int(ks[0]), int(ks[-1]), box, gap)  # (m, S)
@@ -811,7 +812,7 @@ def _registration(p: np.ndarray, idx: np.ndarray, t: np.ndarray, step: float, wi
         det = a00 * a11 - a01 * a10  # the 2 x 2 solve by Cramer's rule
         drift_vec = np.array([(a11 * r0 - a01 * r1) / det, (a00 * r1 - a10 * r0) / det])
         res = np.abs(offs - nrm @ drift_vec)
-        new_use = res <= max(0.3, 4.0 * 1.4826 * _median(res[use]))
+        new_use = res <= max(0.3, 4.0 * 1.4826 * median(res[use]))
         if np.array_equal(new_use, use) or np.count_nonzero(new_use) < cfg.registration_min_stations:
             break
         use = new_use

@@ -67,7 +67,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from labctl.arrays import frozen_float64
+from labctl.arrays import frozen_float64, median, robust_sigma
 from labctl.geometry import PlaneCamera
 from labctl.perception.config import PerceptionConfig, TrackingConfig, part
 from labctl.perception.curve import dot_rows, hermite_curve, hermite_curve_from_chords
@@ -212,13 +212,6 @@ def apparent_half_width_px(camera: PlaneCamera, world_mm: np.ndarray, band_width
     return 0.5 * band_width_mm * np.abs(jt[:, 0] * jn[:, 1] - jt[:, 1] * jn[:, 0]) / jt_len
 
 
-def _robust_sigma(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return math.nan
-    return 1.4826 * _median(np.abs(x - _median(x)))
-
-
 def _as_mono(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim != 2:
@@ -298,15 +291,6 @@ def _inside_interval(starts: np.ndarray, direction: np.ndarray, width: int, heig
         np.maximum(out[:, 0], lo[:, j], out=out[:, 0])
         np.minimum(out[:, 1], hi[:, j], out=out[:, 1])
     return out
-
-
-def _median(x: np.ndarray) -> float:
-    """``np.median`` of a 1-D array without NaNs (the same number, by one partition)."""
-    k = x.size // 2
-    if x.size % 2:
-        return float(np.partition(x, k)[k])
-    part = np.partition(x, (k - 1, k))
-    return float(0.5 * (part[k - 1] + part[k]))
 
 
 @dataclass(frozen=True)
@@ -440,7 +424,7 @@ def _measure_profiles(img: np.ndarray, centres_px: np.ndarray, normals_px: np.nd
                 noise = math.nan
         else:
             d2 = prof[2:, sub] - 2.0 * prof[1:-1, sub] + prof[:-2, sub]
-            noise = _robust_sigma(d2.ravel() if inside is None else d2[inside[1:-1]]) / math.sqrt(6.0)
+            noise = robust_sigma(d2.ravel() if inside is None else d2[inside[1:-1]]) / math.sqrt(6.0)
     noise = max(noise, 1e-6) if math.isfinite(noise) else 1e-6
     deriv = np.zeros(prof.shape, dtype=np.float32)  # 0 beyond the filter's reach (never read by the searches)
     if cfg.smooth_profiles:
@@ -577,8 +561,7 @@ def _mark_outliers(offset_px: np.ndarray, status: np.ndarray, cfg: TrackingConfi
     low = np.maximum(np.minimum(a, b), np.minimum(c, e))  # the larger of the two minima
     high = np.minimum(np.maximum(a, b), np.maximum(c, e))  # the smaller of the two maxima
     resid = d - 0.5 * (low + high)
-    # (the measured offsets are finite: the robust sigma of all of them)
-    sig = 1.4826 * _median(np.abs(resid - _median(resid)))
+    sig = robust_sigma(resid)
     dev = np.abs(resid)
     bad = (dev > cfg.outlier_px) & (dev > cfg.outlier_mad * max(sig, 1e-9))
     if not bad.any():
@@ -812,7 +795,7 @@ def _acquire_seed(img: np.ndarray, geometry: StripGeometry, visible: PlaneCamera
     full = (cum_in[hi_o] - cum_in[lo_o]) == (hi_o - lo_o)[:, None]
     usable = full & valid_rows[:, None]
     resp = np.where(usable, flank - band, 0.0)
-    sig = _robust_sigma(resp[usable])
+    sig = robust_sigma(resp[usable])
     if not (math.isfinite(sig) and sig > 0):
         return None, 0
     resp /= sig
@@ -1036,7 +1019,7 @@ def track_with_details(image: np.ndarray, prev: Track | None, geometry: StripGeo
     n_good = np.count_nonzero(measured | ((flags_st & ST_CLAMP) != 0)) if seen_bits & _FAILED else n
     quality = n_good / n * fit_factor  # the mean of the bools
     trk = Track(s=s, xy_px=xy, tangent_rad=np.arctan2(tang[:, 1], tang[:, 0]), valid=valid,
-                width_px=_median(prof.width[measured]) if measured.any() else math.nan,
+                width_px=median(prof.width[measured]) if measured.any() else math.nan,
                 quality=quality, found=True, flags=tuple(flags), world_mm=frozen_float64(stations.world_mm),
                 half_width_px=frozen_float64(half_w))
     det = TrackDetails(mode=mode, station_flags=flags_st, world_mm=stations.world_mm, length_mm=stations.length_mm,
