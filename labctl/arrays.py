@@ -1,4 +1,5 @@
-"""Small helpers for the arrays the core's data types hold."""
+"""Small array helpers of the core: the read-only copies its frozen data types hold, and the
+median and robust noise estimate that perception takes on short arrays every tick."""
 
 from __future__ import annotations
 

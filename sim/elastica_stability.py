@@ -110,4 +110,3 @@ def stability(eq: "Equilibrium", count: int = 2) -> Stability:
     q = eq.f * np.cos(theta) - eq.v * np.sin(theta)
     vals, modes = constrained_eigenpairs(eq.system.mesh, eq.bc, q, [np.cos(theta), np.sin(theta)], count)
     return Stability(vals, modes)
-

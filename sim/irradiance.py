@@ -315,7 +315,7 @@ def _segment_integrals(image: ProjectedImage, a0: np.ndarray, b0: np.ndarray, a1
     j = np.minimum(am.astype(np.intp), w - 1)
     fa = am - j
     base = row.astype(np.intp) * (w + 1) + j
-    flat = image._flat
+    flat = image.sat.ravel()
     s00 = flat[base]
     s01 = flat[base + 1]
     base += w + 1

@@ -125,11 +125,12 @@ class ProjectedImage:
     Attributes: ``values`` ((H, W) uint8 codes or 0/1, or float64 gamma-mapped fractions),
     ``total`` (the exact sum of ``values``), ``dark`` (nothing lit), ``w_m2_per_unit``
     (irradiance of one unit of ``values``), ``sat`` ((H + 1, W + 1) int32 or float64,
-    ``sat[i, j]`` = sum of ``values`` over rows < i and columns < j; built on first use).
-    The cells of :func:`sample_strip` are integrated on a summed-area table of just the
-    window of the image they cover (the strip's footprint and 16 px around it, kept while
-    the cells stay inside it), not the whole image: the same exact integrals for a tenth of
-    the cost of the full table.
+    ``sat[i, j]`` = sum of ``values`` over rows < i and columns < j; built on first use:
+    the exact method of :func:`sim.irradiance.sample_strip` integrates on it).
+    :meth:`sat_window` gives the table of a window of the image instead (up to four are
+    kept per image, shared by the strip's samplers and the backdrop): the boxes of
+    :class:`sim.irradiance.StripSampler` are integrated on the window where they meet the
+    lit pixels, the same exact integrals for a tenth of the cost of the whole table.
     """
 
     def __init__(self, image: np.ndarray, light: ProjectorLight | None = None):
@@ -170,10 +171,6 @@ class ProjectedImage:
         if self._sat is None:
             self._sat = self._integral(self.values)
         return self._sat
-
-    @property
-    def _flat(self) -> np.ndarray:
-        return self.sat.ravel()
 
     def _integral(self, values: np.ndarray) -> np.ndarray:
         return cv2.integral(values) if values.dtype == np.uint8 else cv2.integral(values, sdepth=cv2.CV_64F)

@@ -16,6 +16,7 @@ from labctl.recording import SessionReader
 from labctl.recording.writer import SessionInUse, SessionWriter, lock_session_file
 from tests.live_runs import ENV, ROOT, long_protocol, wait_for_ticks
 
+
 def _sim(*args, **kw):
     return subprocess.Popen([sys.executable, "-m", "labctl", "sim", *map(str, args), "--quiet"], cwd=ROOT, env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)

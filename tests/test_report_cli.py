@@ -15,6 +15,7 @@ from labctl.cli import main
 from tests.live_runs import ENV, ROOT, long_protocol, wait_for_ticks
 from tests.report_sessions import make_hysteresis_session
 
+
 def test_a_session_with_a_live_writer_is_reported_as_running_not_crashed(tmp_path, capsys):
     proto = long_protocol(tmp_path / "p.yaml")
     session = tmp_path / "live.h5"

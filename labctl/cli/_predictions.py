@@ -75,7 +75,6 @@ def _hold_mode0(full: np.ndarray, s: np.ndarray, allowed: np.ndarray, bc: str) -
     return end_zone_model(held.kbar_per_L, allowed, 0.0)
 
 
-
 def predictions(protocol: Protocol, *, eps: float | None = None, bc: str | None = None,
                 nonlinear: bool | None = None, keepout_L: float | None = None) -> list[dict[str, Any]]:
     """The theory's thresholds for each protocol profile on the arch that runs: ``eps`` and
