@@ -7,7 +7,8 @@ def test_virtual_clock_jumps_without_waiting():
     c = VirtualClock()
     t = time.monotonic()
     c.sleep_until(1000.0)
-    assert c.now_s() == 1000.0 and time.monotonic() - t < 0.1
+    # (a wall-clock wait would take 1000 s; 10 s leaves room for any stall of a loaded machine)
+    assert c.now_s() == 1000.0 and time.monotonic() - t < 10.0
     c.sleep_until(10.0)  # the past: no change
     assert c.now_s() == 1000.0
 

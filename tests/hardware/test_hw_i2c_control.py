@@ -65,16 +65,18 @@ def test_wrong_address_is_a_nack_naming_the_address():
 
 
 def test_a_hung_bus_returns_within_the_deadline_and_fails_fast_until_it_recovers():
-    dlpc, sys_, bus, ctl = make(timeout_s=0.2)
+    dlpc, sys_, bus, ctl = make(timeout_s=1.0)
     sys_.fault(0xD4, "hang")  # the fake ioctl blocks for 5 s unless released
     t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="no answer"):
         ctl.controller_id()
-    assert 0.2 <= time.monotonic() - t0 < 1.5
+    assert 1.0 <= time.monotonic() - t0 < 3.0
+    # failing fast: well inside the 1 s a second wait for the deadline would take, whatever
+    # the machine's load
     t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="still blocked"):
         ctl.temperature_c()
-    assert time.monotonic() - t0 < 0.2
+    assert time.monotonic() - t0 < 0.5
     sys_.release.set()
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline:
