@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import enum
+from labctl.choice import NamedChoice
 
 
-class BC(str, enum.Enum):
+class BC(NamedChoice):
     """How the strip is held at its two ends, s = -1/2 (left) and s = +1/2 (right).
 
     CLAMPED: flat clamps at both ends, theta = 0.
@@ -13,20 +13,11 @@ class BC(str, enum.Enum):
     MIXED: flat clamp on the left (s = -1/2), pin on the right (s = +1/2).
     """
 
+    __noun__ = "boundary condition"
+
     CLAMPED = "clamped"
     PINNED = "pinned"
     MIXED = "mixed"
-
-    @classmethod
-    def parse(cls, value: "str | BC") -> "BC":
-        """BC from its name (case-insensitive); ValueError naming the choices otherwise."""
-        if isinstance(value, BC):
-            return value
-        try:
-            return cls(str(value).strip().lower())
-        except ValueError:
-            choices = ", ".join(b.value for b in cls)
-            raise ValueError(f"unknown boundary condition {value!r}; expected one of {choices}") from None
 
     @property
     def left_clamped(self) -> bool:

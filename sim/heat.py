@@ -53,13 +53,13 @@ E_end - E_start = absorbed - lost_to_air - lost_to_clamps holds to round-off ove
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import lapack
 
+from labctl.choice import NamedChoice
 from sim.material import ROOM_TEMP_C, StripThermal
 
 __all__ = ["Scheme", "EnergyLedger", "HeatModel"]
@@ -73,22 +73,14 @@ _ALPHA0 = (1.0 - _GAMMA) ** 2 / (_GAMMA * (2.0 - _GAMMA))
 _TRBDF2_W = (1.0 / (2.0 * (2.0 - _GAMMA)), (1.0 - _GAMMA) / (2.0 - _GAMMA))
 
 
-class Scheme(str, enum.Enum):
+class Scheme(NamedChoice):
     """Time integration scheme of :class:`HeatModel` (see the module docstring)."""
+
+    __noun__ = "heat scheme"
 
     TR_BDF2 = "tr-bdf2"
     BACKWARD_EULER = "backward-euler"
     CRANK_NICOLSON = "crank-nicolson"
-
-    @classmethod
-    def parse(cls, value: "str | Scheme") -> "Scheme":
-        if isinstance(value, Scheme):
-            return value
-        try:
-            return cls(str(value).strip().lower())
-        except ValueError:
-            choices = ", ".join(s.value for s in cls)
-            raise ValueError(f"unknown heat scheme {value!r}; expected one of {choices}") from None
 
 
 @dataclass(frozen=True)
