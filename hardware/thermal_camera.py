@@ -181,12 +181,9 @@ class Y16ThermalCamera:
 
     @property
     def stats(self) -> dict:
-        s = self._stream
-        return {"frames_received": s.frames_received, "superseded_frames": s.superseded_frames,
-                "queue_skipped_frames": s.queue_skipped_frames, "dropped_frames": self.dropped_frames,
+        return {**self._stream.counters(), "dropped_frames": self.dropped_frames,
                 "duplicate_frames": self.duplicate_frames, "frozen_frames": self.frozen_frames,
-                "not_temperature_frames": self.not_temperature_frames,
-                "bad_frames": s.bad_frames, "reconnects": s.reconnects}
+                "not_temperature_frames": self.not_temperature_frames}
 
     def describe(self) -> dict:
         out = {"driver": self.driver, "device": self._stream.device, "requested": str(self.mode),

@@ -388,6 +388,13 @@ class UvcStream:
                 cap.release()
 
     # -- caller side -------------------------------------------------------------------
+    def counters(self) -> dict[str, int]:
+        """The stream's frame counters: received, superseded (replaced before a ``latest``
+        took them, queue skips included), skipped in the driver's queue, bad, reconnects."""
+        return {"frames_received": self.frames_received, "superseded_frames": self.superseded_frames,
+                "queue_skipped_frames": self.queue_skipped_frames, "bad_frames": self.bad_frames,
+                "reconnects": self.reconnects}
+
     def latest(self, timeout_s: float) -> Any:
         """The newest frame. Returns at once if it is younger than ``stale_after_s`` (age from
         the buffer timestamp when the driver gives one on CLOCK_MONOTONIC, else from arrival); else

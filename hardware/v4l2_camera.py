@@ -98,10 +98,7 @@ class V4l2Camera:
 
     @property
     def stats(self) -> dict:
-        s = self._stream
-        return {"frames_received": s.frames_received, "superseded_frames": s.superseded_frames,
-                "queue_skipped_frames": s.queue_skipped_frames, "dropped_frames": self.dropped_frames,
-                "bad_frames": s.bad_frames, "reconnects": s.reconnects,
+        return {**self._stream.counters(), "dropped_frames": self.dropped_frames,
                 "host_timestamped_frames": self.host_timestamped_frames}
 
     def describe(self) -> dict:

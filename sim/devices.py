@@ -162,11 +162,18 @@ class _SimCamera(abc.ABC):
     #: solve the shape at the frames ``latest`` may return (else interpolate between solves)
     exact_shape = True
 
-    def __init__(self, rig: "SimRig", spec, exposure_fraction: float):
+    def __init__(self, rig: "SimRig", renderer_class):
+        """The camera the scene names ``self.name`` (its spec, its optics, and a
+        ``renderer_class`` renderer when the scene renders its frames)."""
         self.rig = rig
+        spec = getattr(rig.scene, self.name)
         self.spec = spec
+        optics = rig.optics
+        self.camera = getattr(optics, self.name)
+        self.renderer = (renderer_class(self.camera, optics.clamps, spec.settings, optics.projector)
+                         if spec.render else None)
         self.period_s = 1.0 / spec.fps
-        self.exposure_s = exposure_fraction * self.period_s
+        self.exposure_s = spec.settings.exposure_fraction * self.period_s
         self._k = 0
         extra = int(math.ceil(spec.latency_s / self.period_s)) + 2
         self._history: collections.deque[_Snapshot] = collections.deque(maxlen=spec.history_frames + extra)
@@ -176,6 +183,10 @@ class _SimCamera(abc.ABC):
         self._closed = False
         self._previous = None
         self._seed = rig.scene.seed
+
+    @property
+    def size_px(self) -> tuple[int, int]:
+        return (self.camera.width_px, self.camera.height_px)
 
     # -- timing ----------------------------------------------------------------------------
     def t_start(self, k: int) -> float:
@@ -299,17 +310,9 @@ class SimVisibleCamera(_SimCamera):
     name = "visible"
 
     def __init__(self, rig: "SimRig"):
-        spec = rig.scene.visible
-        super().__init__(rig, spec, spec.settings.exposure_fraction)
-        o = rig.optics
-        self.camera = o.visible
-        self.renderer = VisibleRenderer(o.visible, o.clamps, spec.settings, o.projector) if spec.render else None
+        super().__init__(rig, VisibleRenderer)
         self._occluders: dict[tuple, np.ndarray] = {}
-        self.dtype = np.dtype(spec.settings.dtype)
-
-    @property
-    def size_px(self) -> tuple[int, int]:
-        return (self.camera.width_px, self.camera.height_px)
+        self.dtype = np.dtype(self.spec.settings.dtype)
 
     def _snapshot(self, k, t_dev, t_shape, t_avail, sample):
         if self.rig.faults.active("stale", self.name, t_avail):
@@ -369,20 +372,12 @@ class SimThermalCamera(_SimCamera):
     exact_shape = False
 
     def __init__(self, rig: "SimRig"):
-        spec = rig.scene.thermal
-        super().__init__(rig, spec, spec.settings.exposure_fraction)
-        o = rig.optics
-        self.camera = o.thermal
-        self.renderer = ThermalRenderer(o.thermal, o.clamps, spec.settings, o.projector) if spec.render else None
+        super().__init__(rig, ThermalRenderer)
         self._static_bg = None
         if self.renderer is not None:
-            self._static_bg = self.renderer.background(rig.scene.heat.ambient_c, spec.spots)
+            self._static_bg = self.renderer.background(rig.scene.heat.ambient_c, self.spec.spots)
         self._live_counter = -1
         self._last_live: _Snapshot | None = None
-
-    @property
-    def size_px(self) -> tuple[int, int]:
-        return (self.camera.width_px, self.camera.height_px)
 
     def _snapshot(self, k, t_dev, t_shape, t_avail, sample):
         faults = self.rig.faults

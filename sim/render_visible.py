@@ -316,7 +316,6 @@ class VisibleRenderer:
         self._band_edges = np.linspace(0, h, self.BACKDROP_BANDS + 1).astype(int)
         self._reset_frame_state()
         self._px_per_mm = max_px_per_mm(camera)
-        # Length of the strip's straight continuation hidden inside each clamp.
         # Length of the strip's straight continuation drawn inside each clamp: the clamp hides
         # all of it, so only the part next to the face matters (the first HIDDEN_EXTENSION_MM;
         # drawing the clamp's whole length changes no pixel by more than 1e-5 DN).

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 
 def add_run_options(p) -> None:
-    """Add to the argparse parser ``p``: --overwrite, --full-frames, --summary-json, --quiet,
-    --operator, --sample, --note and --live."""
+    """Add to the argparse parser ``p``: --allow-unreachable, --overwrite, --full-frames,
+    --summary-json, --quiet, --operator, --sample, --note and --live."""
+    p.add_argument("--allow-unreachable", action="store_true",
+                   help="run a programme whose targets the material cannot reach (refused otherwise)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
     p.add_argument("--full-frames", action="store_true",
                    help="record every visible and thermal frame whole (default: the strip's region of interest, "

@@ -32,8 +32,6 @@ def register(subparsers) -> None:
                                                           "light nothing")
     p.add_argument("--skip-drift-check", action="store_true",
                    help="do not check the projector<->camera mapping against the calibration before the run")
-    p.add_argument("--allow-unreachable", action="store_true",
-                   help="run a programme whose targets the material cannot reach (refused otherwise)")
     add_run_options(p)
     p.set_defaults(handler=run)
 

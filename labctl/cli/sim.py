@@ -32,8 +32,6 @@ def register(subparsers) -> None:
     p.add_argument("--realtime", action="store_true", help="pace the virtual clock to the wall clock")
     p.add_argument("--dry-run", action="store_true", help="validate and print the programme, reachability and "
                                                           "the theory's thresholds; run nothing")
-    p.add_argument("--allow-unreachable", action="store_true",
-                   help="run a programme whose targets the material cannot reach (refused otherwise)")
     p.add_argument("--skip-drift-check", action="store_true",
                    help="with --calibration: do not check the projector<->camera mapping before the run")
     add_run_options(p)
