@@ -1,5 +1,6 @@
-"""Small array helpers of the core: the read-only copies its frozen data types hold, and the
-median and robust noise estimate that perception takes on short arrays every tick."""
+"""Small array helpers of the core: the read-only copies its frozen data types hold, the
+median and robust noise estimate that perception takes on short arrays every tick, and
+linear interpolation in a uniformly sampled table (the in-band radiance and its inverse)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import math
 
 import numpy as np
 
-__all__ = ["frozen_float64", "median", "robust_sigma"]
+__all__ = ["frozen_float64", "median", "robust_sigma", "interp_uniform"]
 
 
 def frozen_float64(a: np.ndarray) -> np.ndarray:
@@ -49,3 +50,35 @@ def robust_sigma(x: np.ndarray) -> float:
     if x.size == 0:
         return math.nan
     return 1.4826 * median(np.abs(x - median(x)))
+
+
+def interp_uniform(x, x0: float, inv_dx: float, table: np.ndarray, steps: np.ndarray, dtype=None) -> np.ndarray:
+    """Linear interpolation in a table sampled at x0 + k / inv_dx (k = 0 .. m - 1), clamped
+    to its ends: table[k] + f steps[k] at the fractional index k + f, where steps[k] =
+    table[k + 1] - table[k] (0 at the end). x: any shape; computed in the table's dtype and
+    returned as ``dtype`` (default: the table's), x's shape. A non-finite x gives NaN.
+
+    >>> tab = np.array([0.0, 10.0, 30.0])
+    >>> interp_uniform(np.array([-1.0, 0.5, 1.5, 9.0, np.nan]), 0.0, 1.0, tab, np.append(np.diff(tab), 0.0))
+    array([ 0.,  5., 20., 30., nan])
+    """
+    x = np.asarray(x)
+    shape = x.shape
+    scalar = table.dtype.type
+    pos = np.subtract(np.atleast_1d(x), scalar(x0), dtype=table.dtype)
+    pos *= scalar(inv_dx)
+    bad = None
+    if not math.isfinite(float(pos.sum())):  # a NaN or infinite x (or a sum beyond the dtype's range)
+        bad = ~np.isfinite(pos)
+        pos[bad] = 0.0
+    np.clip(pos, 0.0, table.size - 1.0, out=pos)
+    k = pos.astype(np.intp)
+    pos -= k
+    # np.take for the two gathers: half the cost of fancy indexing
+    frac = np.take(steps, k)
+    frac *= pos
+    out = np.empty(pos.shape, dtype=table.dtype if dtype is None else dtype)
+    np.add(np.take(table, k), frac, out=out)
+    if bad is not None:
+        out[bad] = np.nan
+    return out.reshape(shape)

@@ -35,6 +35,8 @@ import cv2
 import numpy as np
 
 from labctl.geometry import PlaneCamera
+from labctl.arrays import interp_uniform
+from labctl.perception.thermal import band_radiance as perceived_band_radiance
 from labctl.perception.thermal import radiance_table
 from sim.centreline import (
     DEFAULT_APPARENT_WIDTH_MM,
@@ -50,46 +52,22 @@ from sim.render_visible import sub_exposure_fractions
 
 __all__ = ["ThermalSettings", "ThermalSpot", "ThermalRenderer", "band_radiance", "temperature_from_radiance"]
 
-_T_MIN_C, _T_MAX_C, _T_STEP_K = -60.0, 600.0, 0.05
+_T_MIN_C, _T_MAX_C = -60.0, 600.0  # the range of the camera model (radiance_table)
 
 
 @functools.lru_cache(maxsize=4)
-def _radiance_tables(band_um: tuple[float, float]):
-    """Uniform lookup tables for the in-band black-body radiance (relative to 0 C).
-
-    Forward: radiance on a 0.05 K grid of T from -60 to 600 C, the table of
-    :func:`labctl.perception.thermal.radiance_table` (Planck's law integrated over the band,
-    ~1e-10 relative). Inverse: T on a grid uniform in radiance, 2^17 entries. Linear interpolation in either is good to ~1e-5 K
-    (3e-4 K near -60 C, where T(L) bends most).
-    Returns (t0, inv_dt, l_tab, dl_tab, l0, inv_dl, t_tab, dt_tab).
-    """
-    temp_c, band = radiance_table(tuple(float(b) for b in band_um))  # the camera model perception inverts
+def _inverse_table(band_um: tuple[float, float]) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """The inverse of :func:`labctl.perception.thermal.band_radiance` on a grid uniform in
+    radiance, 2^17 entries (linear interpolation in it is good to ~1e-5 K; 3e-4 K near
+    -60 C, where T(L) bends most), for :func:`labctl.arrays.interp_uniform`:
+    (first radiance, entries per unit radiance, temperatures C, their steps)."""
+    temp_c, band = radiance_table(band_um)  # the camera model perception inverts
     grid = np.linspace(band[0], band[-1], 1 << 17)
     t_of_l = np.interp(grid, band, temp_c)
-    tables = (band, np.append(np.diff(band), 0.0), t_of_l, np.append(np.diff(t_of_l), 0.0))
-    for tab in tables:  # shared by every caller of the cache
-        tab.setflags(write=False)
-    l_tab, dl_tab, t_tab, dt_tab = tables
-    return (_T_MIN_C, 1.0 / _T_STEP_K, l_tab, dl_tab, grid[0], 1.0 / (grid[1] - grid[0]), t_tab, dt_tab)
-
-
-def _lut(x: np.ndarray, x0: float, inv_dx: float, tab: np.ndarray, dtab: np.ndarray, dtype=np.float64) -> np.ndarray:
-    """Linear interpolation in a table sampled at x0 + k / inv_dx (clamped at its ends),
-    tab[i] + frac * dtab[i] evaluated in float64 and stored as ``dtype`` (same shape as x).
-    In place where it can be, with np.take for the two gathers (half the cost of fancy
-    indexing)."""
-    x = np.asarray(x)
-    shape = x.shape
-    pos = np.subtract(np.atleast_1d(x), x0, dtype=np.float64)
-    pos *= inv_dx
-    np.clip(pos, 0.0, tab.size - 1.0, out=pos)
-    i = pos.astype(np.intp)
-    pos -= i
-    frac = np.take(dtab, i)
-    frac *= pos
-    out = np.empty(pos.shape, dtype=dtype)
-    np.add(np.take(tab, i), frac, out=out)
-    return out.reshape(shape)
+    steps = np.append(np.diff(t_of_l), 0.0)
+    for a in (t_of_l, steps):  # shared by every caller of the cache
+        a.setflags(write=False)
+    return float(grid[0]), 1.0 / (grid[1] - grid[0]), t_of_l, steps
 
 
 def _check_temperature(t: np.ndarray) -> None:
@@ -99,20 +77,20 @@ def _check_temperature(t: np.ndarray) -> None:
 
 def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.0, 14.0), dtype=np.float64) -> np.ndarray:
     """In-band black-body radiance at ``temp_c`` (C), relative to 0 C (same shape, float64
-    or ``dtype``); ValueError outside -60 .. 600 C."""
+    or ``dtype``): :func:`labctl.perception.thermal.band_radiance`, with a ValueError
+    outside -60 .. 600 C (a scene hotter or colder than the camera model is an error here)."""
     t = np.asarray(temp_c)
     if t.dtype.kind not in "fiu":
         t = t.astype(np.float64)
     _check_temperature(t)
-    t0, inv_dt, l_tab, dl_tab = _radiance_tables(tuple(band_um))[:4]
-    return _lut(t, t0, inv_dt, l_tab, dl_tab, dtype)
+    return perceived_band_radiance(t, tuple(band_um), dtype)
 
 
 def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0), dtype=np.float64) -> np.ndarray:
     """Inverse of :func:`band_radiance`: the temperature (C) of a black body with that in-band
     radiance (clamped to -60 .. 600 C; float64 or ``dtype``)."""
-    l0, inv_dl, t_tab, dt_tab = _radiance_tables(tuple(band_um))[4:]
-    return _lut(radiance, l0, inv_dl, t_tab, dt_tab, dtype)
+    l0, per_radiance, temps, steps = _inverse_table(tuple(float(b) for b in band_um))
+    return interp_uniform(radiance, l0, per_radiance, temps, steps, dtype)
 
 
 @dataclass(frozen=True)

@@ -307,11 +307,12 @@ def test_band_edges_lie_half_a_width_along_the_world_normal():
 def test_radiance_lookups_are_linear_interpolation_in_the_tables(in_dtype, out_dtype):
     """band_radiance and temperature_from_radiance against np.interp on the same tables
     (clamped at their ends), to float64 round-off (float32 output: its rounding)."""
-    from sim.render_thermal import _radiance_tables, band_radiance, temperature_from_radiance
+    from labctl.perception.thermal import radiance_table
+    from sim.render_thermal import _inverse_table, band_radiance, temperature_from_radiance
 
     rng = np.random.default_rng(11)
-    t0, inv_dt, l_tab, _, l0, inv_dl, t_tab, _ = _radiance_tables((8.0, 14.0))
-    t_grid = t0 + np.arange(l_tab.size) / inv_dt
+    t_grid, l_tab = radiance_table((8.0, 14.0))
+    l0, inv_dl, t_tab, _ = _inverse_table((8.0, 14.0))
     l_grid = l0 + np.arange(t_tab.size) / inv_dl
     for shape in ((), (1,), (37,), (120, 160)):
         t = np.asarray(rng.uniform(-60.0, 600.0, shape)).astype(in_dtype)

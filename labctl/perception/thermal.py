@@ -71,7 +71,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from labctl.arrays import median
+from labctl.arrays import interp_uniform, median
 from labctl.calibration_files import CalibrationSet
 from labctl.frames import FfcState, ThermalFrame
 from labctl.perception.config import PerceptionConfig, ThermalConfig, part
@@ -201,49 +201,32 @@ def radiance_table(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarray
     return temp_c, rad
 
 
-def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0)) -> np.ndarray:
-    """In-band black-body radiance at ``temp_c`` (any shape, C), relative to 0 C; float64.
-    Temperatures outside -60 .. 600 C take the end values; NaN gives NaN."""
-    temps, rad = radiance_table(tuple(float(b) for b in band_um))
-    x = np.asarray(temp_c, dtype=np.float64)
-    finite = np.isfinite(x)
-    pos = np.minimum(np.maximum((np.where(finite, x, 0.0) - _LUT_T_MIN_C) * (1.0 / _LUT_STEP_K), 0.0), rad.size - 1.0)
-    i = np.minimum(pos.astype(np.intp), rad.size - 2)
-    f = pos - i
-    out = rad[i] + f * (rad[i + 1] - rad[i])
-    return out if finite.all() else np.where(finite, out, np.nan)
+def band_radiance(temp_c: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0), dtype=np.float64) -> np.ndarray:
+    """In-band black-body radiance at ``temp_c`` (any shape, C), relative to 0 C, computed
+    in float64 and returned as ``dtype``. Temperatures outside -60 .. 600 C take the end
+    values; NaN and infinite ones give NaN."""
+    tab, steps = _radiance_steps(tuple(float(b) for b in band_um), np.float64)
+    return interp_uniform(temp_c, _LUT_T_MIN_C, 1.0 / _LUT_STEP_K, tab, steps, dtype)
 
 
-@functools.lru_cache(maxsize=4)
-def _radiance_table32(band_um: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """(radiance, difference to the next entry) of the table as float32, for images."""
+@functools.lru_cache(maxsize=8)
+def _radiance_steps(band_um: tuple[float, float], dtype) -> tuple[np.ndarray, np.ndarray]:
+    """(radiance, difference to the next entry) of the table as ``dtype``, for
+    :func:`labctl.arrays.interp_uniform`."""
     _, rad = radiance_table(band_um)
-    r32 = rad.astype(np.float32)
-    d32 = np.append(np.diff(rad), 0.0).astype(np.float32)
-    r32.setflags(write=False)
-    d32.setflags(write=False)
-    return r32, d32
+    tab = rad.astype(dtype)
+    steps = np.append(np.diff(rad), 0.0).astype(dtype)
+    for a in (tab, steps):
+        a.setflags(write=False)
+    return tab, steps
 
 
 def _image_radiance(temp_c: np.ndarray, band_um: tuple[float, float]) -> np.ndarray:
-    """:func:`band_radiance` of an image region (h, w) in float32 (relative error ~1e-7).
-    Temperatures beyond -60 .. 600 C take the end values; NaN and infinite pixels give NaN
-    (every sample near them is then NaN and the station is flagged, never silently wrong)."""
-    r32, d32 = _radiance_table32(band_um)
-    x = np.asarray(temp_c, dtype=np.float32)
-    pos = (x - np.float32(_LUT_T_MIN_C)) * np.float32(1.0 / _LUT_STEP_K)  # table index, fractional
-    np.clip(pos, np.float32(0.0), np.float32(r32.size - 1.0), out=pos)
-    bad = None
-    if not math.isfinite(float(x.sum())):  # a NaN or infinite pixel (or a sum beyond float32)
-        bad = ~np.isfinite(x)
-        pos[bad] = 0.0
-    i = pos.astype(np.intp)
-    pos -= np.floor(pos)
-    out = r32[i]
-    out += pos * d32[i]
-    if bad is not None:
-        out[bad] = np.nan
-    return out
+    """:func:`band_radiance` of an image region (h, w), computed in float32 (relative error
+    ~1e-7). NaN and infinite pixels give NaN (every sample near them is then NaN and the
+    station is flagged, never silently wrong)."""
+    tab, steps = _radiance_steps(band_um, np.float32)
+    return interp_uniform(np.asarray(temp_c, dtype=np.float32), _LUT_T_MIN_C, 1.0 / _LUT_STEP_K, tab, steps)
 
 
 @dataclass(frozen=True)
