@@ -45,7 +45,8 @@ __all__ = [
     "FitError",
 ]
 
-DISTORTION_MODELS = {"none": (), "radial1": ("k1",), "radial2": ("k1", "k2"), "radial2-tangential": ("k1", "k2", "p1", "p2")}
+DISTORTION_MODELS = {"none": (), "radial1": ("k1",), "radial2": ("k1", "k2"),
+                     "radial2-tangential": ("k1", "k2", "p1", "p2")}
 _RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))  # median of |r| / sigma for a 2-D isotropic Gaussian
 
 

@@ -116,8 +116,9 @@ class LatencyResult:
 def _stats(x: np.ndarray) -> dict[str, float]:
     if x.size == 0:
         return {k: math.nan for k in ("median_s", "p05_s", "p95_s", "mean_s", "std_s", "min_s", "max_s")}
-    return {"median_s": float(np.median(x)), "p05_s": float(np.percentile(x, 5)), "p95_s": float(np.percentile(x, 95)),
-            "mean_s": float(np.mean(x)), "std_s": float(np.std(x)), "min_s": float(np.min(x)), "max_s": float(np.max(x))}
+    return {"median_s": float(np.median(x)), "p05_s": float(np.percentile(x, 5)),
+            "p95_s": float(np.percentile(x, 95)), "mean_s": float(np.mean(x)), "std_s": float(np.std(x)),
+            "min_s": float(np.min(x)), "max_s": float(np.max(x))}
 
 
 def _mean_after(bench: Bench, n: int, t_on_s: float) -> np.ndarray:

@@ -168,7 +168,8 @@ class CardVisibleRenderer:
         if bw == 0 or bh == 0:
             return out
         corners = np.array([[x - 1, y - 1], [x + bw, y - 1], [x - 1, y + bh], [x + bw, y + bh],
-                            [x + 0.5 * bw, y - 1], [x + 0.5 * bw, y + bh], [x - 1, y + 0.5 * bh], [x + bw, y + 0.5 * bh]],
+                            [x + 0.5 * bw, y - 1], [x + 0.5 * bw, y + bh],
+                            [x - 1, y + 0.5 * bh], [x + bw, y + 0.5 * bh]],
                            dtype=np.float64)
         cam = self.camera.world_to_pixel(self.projector.pixel_to_world(corners))
         h, w = self.camera.shape
@@ -313,7 +314,8 @@ class CantileverWorld:
         self.fixture = fixture
         g = scene.geometry
         props = scene.thermal_props
-        strip = dataclasses.replace(props, geometry=dataclasses.replace(props.geometry, length_mm=fixture.free_length_mm))
+        strip = dataclasses.replace(props,
+                                    geometry=dataclasses.replace(props.geometry, length_mm=fixture.free_length_mm))
         h = scene.heat
         self.heat = HeatModel(strip, n_cells, ambient_c=h.ambient_c, clamp_temp_c=h.clamp_temp_c,
                               clamp_conductance_w_k=(props.clamp_conductance_w_k, 0.0), scheme=h.scheme,
@@ -370,7 +372,8 @@ class CantileverWorld:
         """Advance by whole steps of max_dt_s up to t_s (class docstring)."""
         target = int(round(float(t_s) / self.quantum_s))
         if target < self._requested:
-            raise ValueError(f"advance_to: t = {t_s!r} s is before the world's time {self._requested * self.quantum_s!r} s")
+            raise ValueError(f"advance_to: t = {t_s!r} s is before the world's time "
+                             f"{self._requested * self.quantum_s!r} s")
         self._requested = target
         while self._tick + self.max_steps <= target:
             n = self.max_steps
@@ -423,7 +426,8 @@ class CantileverWorld:
 
     def temp_at_mm(self, s_mm: np.ndarray) -> np.ndarray:
         nodes = self._nodes_temp_c()
-        return np.interp(np.asarray(s_mm, dtype=float), np.linspace(0.0, self.fixture.free_length_mm, nodes.size), nodes)
+        return np.interp(np.asarray(s_mm, dtype=float), np.linspace(0.0, self.fixture.free_length_mm, nodes.size),
+                         nodes)
 
     def truth(self, s: np.ndarray | None = None, *, pixels: bool = True) -> Truth:
         """Ground truth at stations s in [-1/2, 1/2] of the free length (default: the drawn

@@ -159,7 +159,8 @@ def parse_tlinear(words: np.ndarray) -> TLinearState:
     words = np.asarray(words)
     need = TELEMETRY_ROW_C_START + ROW_C_TLINEAR_RESOLUTION + 1
     if words.ndim != 1 or words.size < need:
-        raise ValueError(f"TLinear state is in telemetry row C words 48-49: needs {need} words (got shape {words.shape})")
+        raise ValueError(f"TLinear state is in telemetry row C words 48-49: needs {need} words "
+                         f"(got shape {words.shape})")
     enable = int(words[TELEMETRY_ROW_C_START + ROW_C_TLINEAR_ENABLE])
     code = int(words[TELEMETRY_ROW_C_START + ROW_C_TLINEAR_RESOLUTION])
     return TLinearState(enable == 1, code, TLINEAR_RESOLUTION_K.get(code))

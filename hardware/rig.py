@@ -221,9 +221,11 @@ def parse_projector(sec: Section) -> ProjectorSpec:
     if sec.has("control") and sec.raw("control") is not None:
         c = sec.section("control")
         expected = c.raw("expected_controllers", list(SUPPORTED_CONTROLLERS))
-        if not isinstance(expected, list) or not expected or any(e not in cmd.CONTROLLER_IDS.values() for e in expected):
+        if (not isinstance(expected, list) or not expected
+                or any(e not in cmd.CONTROLLER_IDS.values() for e in expected)):
             raise c.error("expected_controllers", expected,
-                          f"must be a list of controller names from {', '.join(sorted(set(cmd.CONTROLLER_IDS.values())))}")
+                          f"must be a list of controller names from "
+                          f"{', '.join(sorted(set(cmd.CONTROLLER_IDS.values())))}")
         control = ControlSpec(c.string("bus"), c.integer("address", 0x1B, min=0x03, max=0x77),
                               c.number("timeout_s", 0.1, min=0.001), c.boolean("repeated_start", False),
                               tuple(expected),

@@ -29,8 +29,8 @@ class V4l2Camera:
     device: ``/dev/videoN``; fourcc: GREY (8-bit), Y16 (16-bit), YUYV (luma kept) or MJPG
     (decoded to grey); width, height, fps: the mode, read back and checked at open.
     exposure_offset_s: the middle of a frame's exposure minus its ``t_device_s``, s, as the rig
-    file states it (labctl.frames, "Exposure time"). Other keyword arguments go to :class:`hardware.uvc_capture.UvcStream` (timeouts,
-    ``capture_factory`` for tests).
+    file states it (labctl.frames, "Exposure time"). Other keyword arguments go to
+    :class:`hardware.uvc_capture.UvcStream` (timeouts, ``capture_factory`` for tests).
     """
 
     def __init__(self, device: str, fourcc: str, width: int, height: int, fps: float, *, name: str = "visible",

@@ -326,7 +326,8 @@ class Section:
             known = sorted(self._used)
             close = difflib.get_close_matches(str(k), known, n=1)
             hint = f"did you mean {close[0]}? " if close else ""
-            raise self.error(str(k), self.data[k], f"unknown field ({hint}known fields here: {', '.join(known) or 'none'})")
+            raise self.error(str(k), self.data[k],
+                             f"unknown field ({hint}known fields here: {', '.join(known) or 'none'})")
 
     # -- scalars ----------------------------------------------------------------------
     def number(self, key: str, default: Any = _MISSING, *, min: float | None = None, max: float | None = None,

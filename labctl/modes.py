@@ -239,7 +239,8 @@ def _cos_extremes(k: float, sigma: float, P: float, Q: float) -> tuple[float, fl
     lo, hi = k * (S_MIN - sigma), k * (S_MAX - sigma)
     ends = [R * math.cos(lo - phi0), R * math.cos(hi - phi0)]
     vmax = R if math.floor((hi - phi0) / (2 * math.pi)) >= math.ceil((lo - phi0) / (2 * math.pi)) else max(ends)
-    vmin = -R if math.floor((hi - phi0 - math.pi) / (2 * math.pi)) >= math.ceil((lo - phi0 - math.pi) / (2 * math.pi)) else min(ends)
+    vmin = (-R if math.floor((hi - phi0 - math.pi) / (2 * math.pi)) >= math.ceil((lo - phi0 - math.pi) / (2 * math.pi))
+            else min(ends))
     return vmin, vmax
 
 
@@ -267,7 +268,8 @@ def curvature_zeros(bc: BC | str, i: int) -> np.ndarray:
     phi0 = math.atan2(Q, P)
     lo, hi = k * (S_MIN - sigma), k * (S_MAX - sigma)
     # zeros of cos(phi - phi0): phi = phi0 + pi/2 + m pi
-    m = np.arange(math.floor((lo - phi0 - 0.5 * math.pi) / math.pi), math.ceil((hi - phi0 - 0.5 * math.pi) / math.pi) + 1)
+    m = np.arange(math.floor((lo - phi0 - 0.5 * math.pi) / math.pi),
+                  math.ceil((hi - phi0 - 0.5 * math.pi) / math.pi) + 1)
     s = sigma + (phi0 + 0.5 * math.pi + m * math.pi) / k
     return np.sort(s[(s > S_MIN + 1e-12) & (s < S_MAX - 1e-12)])
 

@@ -187,7 +187,8 @@ class Pipeline:
         #: within clamp_zone_mm of a clamp (their heat sink), power elsewhere
         clamp_zone_L = ctl.clamp_zone_mm / geometry.length_mm
         clamp_value = max(self.mask_value, round(255 * ctl.clamp_power))
-        self.levels = np.where(np.abs(self.stations) > 0.5 - clamp_zone_L, clamp_value, self.mask_value).astype(np.uint8)
+        self.levels = np.where(np.abs(self.stations) > 0.5 - clamp_zone_L, clamp_value,
+                               self.mask_value).astype(np.uint8)
         self.open_loop_ends = ctl.end_zones == "open-loop"
         #: (n,) the clamped arch's mode-0 curvature at the stations (control.hold_mode0), else None
         self.kappa0 = None
@@ -304,7 +305,8 @@ class Pipeline:
 
         seg_kind = self.protocol.program.segments[min(seg_index, len(self.protocol.program.segments) - 1)].kind
         return TickOutput(
-            t_s=t_s, alpha_per_L=prog.alpha_per_L, alpha_measured_per_L=alpha_measured, weights=weights, segment=seg_index, segment_kind=seg_kind,
+            t_s=t_s, alpha_per_L=prog.alpha_per_L, alpha_measured_per_L=alpha_measured, weights=weights,
+            segment=seg_index, segment_kind=seg_kind,
             events=event_bits(events), track=tr, centre_height_L=shape.centre_height_L, shape_state=shape.state,
             mode_amplitudes=shape.mode_amplitudes, curvature_per_L=shape.curvature_per_L,
             temp_c=use.temp_c, temp_valid=use.valid, thermal_fresh=sample.fresh,
@@ -391,7 +393,8 @@ class Pipeline:
         if st.ffc_hold_since_t_s is None:
             st.ffc_hold_since_t_s = t_s
         announced = st.last_sample is not None and "ffc-imminent" in st.last_sample.flags
-        return bool(announced and self.settings.ffc_hold_s > 0 and t_s - st.ffc_hold_since_t_s <= self.settings.ffc_hold_s
+        return bool(announced and self.settings.ffc_hold_s > 0
+                    and t_s - st.ffc_hold_since_t_s <= self.settings.ffc_hold_s
                     and math.isfinite(st.heating_bound_k_per_s) and st.heating_bound_k_per_s > 0 and st.recent_lit
                     and st.prev_t_s is not None)
 

@@ -449,9 +449,9 @@ def get_profile(name: str, *, bc: str = "clamped", width: float | None = None, o
     - ``file``: samples of p(s) from a YAML or CSV file (:func:`from_file`).
 
     bc: "clamped", "pinned" or "mixed", for the mode profiles only. width/offset: ``rect``
-    only (offset defaults to 0). path: ``file`` only. Profile files raise ConfigError (file, field, value); everything else
-    ValueError naming the parameter (:class:`ProfileParameterError`, with ``key``, for width
-    and offset).
+    only (offset defaults to 0). path: ``file`` only. Profile files raise ConfigError (file,
+    field, value); everything else ValueError naming the parameter
+    (:class:`ProfileParameterError`, with ``key``, for width and offset).
     """
     key = str(name).strip().lower()
     if key != "rect" and (width is not None or offset is not None):

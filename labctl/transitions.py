@@ -79,7 +79,8 @@ def nominal_height_L(eps: float) -> float:
 
 
 def detect(state: TransitionState, t_s: float, shape_state: int, centre_height_L: float, found: bool,
-           height_scale_L: float, cfg: TransitionConfig = TransitionConfig()) -> tuple[TransitionState, tuple[str, ...]]:
+           height_scale_L: float,
+           cfg: TransitionConfig = TransitionConfig()) -> tuple[TransitionState, tuple[str, ...]]:
     """One tick of the detector.
 
     state: from the previous tick. t_s: loop time, s. shape_state: +1 up, -1 down, 0

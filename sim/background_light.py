@@ -43,8 +43,8 @@ class BackgroundIrradiance:
 
     __slots__ = ("irradiance_w_m2", "block_px", "width_px", "height_px", "_mapping", "_fraction")
 
-    def __init__(self, irradiance_w_m2: np.ndarray, block_px: int, width_px: int, height_px: int, mapping: "ProjectorMapping",
-                 fraction):
+    def __init__(self, irradiance_w_m2: np.ndarray, block_px: int, width_px: int, height_px: int,
+                 mapping: "ProjectorMapping", fraction):
         self.irradiance_w_m2 = irradiance_w_m2
         self.block_px = block_px
         self.width_px = width_px

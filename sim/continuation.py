@@ -213,7 +213,8 @@ class Continuation:
         p_scale = max(abs(alpha), math.sqrt(eps)) if self.param == "alpha" else eps
         return np.concatenate([sc, [p_scale]])
 
-    def _correct(self, X_guess: np.ndarray, normal: np.ndarray, offset: float, max_iter: int = 10) -> tuple[np.ndarray, int]:
+    def _correct(self, X_guess: np.ndarray, normal: np.ndarray, offset: float,
+                 max_iter: int = 10) -> tuple[np.ndarray, int]:
         """Newton on F(X) = 0, normal . X = offset. Raises NoEquilibrium on failure."""
         X = X_guess.copy()
         for it in range(1, max_iter + 1):

@@ -110,7 +110,8 @@ def _column_windows_numpy(
     k = int((np.floor(c_max + 0.5) - lo).max()) + 1
     separate = bool(np.all(lo[1] >= lo[0] + k))
     if int(lo.max()) + k - int(lo[0].min()) >= 32767:
-        raise ValueError(f"band_coverage: the band spans {int(lo.max()) + k - int(lo[0].min())} rows; at most 32766 are supported")
+        raise ValueError(f"band_coverage: the band spans {int(lo.max()) + k - int(lo[0].min())} rows; "
+                         "at most 32766 are supported")
     with_values = values is not None
     # The k + 1 row lines of each edge's window, (edge, 1, column, line), against the
     # sub-columns' chords, (edge, sub-column, column, 1).
@@ -190,8 +191,9 @@ def _column_windows(
     ea: np.ndarray, eb: np.ndarray, width: int, height: int, n_sub: int,
     centre: np.ndarray | None, values: np.ndarray | None, iso: np.ndarray | None = None,
 ) -> "ColumnWindows | None":
-    """The edge windows (:class:`ColumnWindows`) of the region between edge curves ``ea`` and ``eb`` ((m, 2), u increasing),
-    each a function v(u), over pixel columns; the band is cut square (in u) where the
+    """The edge windows (:class:`ColumnWindows`) of the region between edge curves ``ea`` and
+    ``eb`` ((m, 2), u increasing), each a function v(u), over pixel columns; the band is cut
+    square (in u) where the
     shorter edge ends. With ``values`` (m,) given at the ``centre`` points (m, 2), u
     increasing, also the integral of the value carried along the band; iso (m,) is the
     slope du/dv of the value's isolines at the centre points (the chord from ``eb`` to
@@ -438,7 +440,8 @@ def band_coverage(
         centre = np.asarray(centre_px, dtype=np.float64)
         vals = np.asarray(values, dtype=np.float64)
         if centre.shape != a.shape or vals.shape != (a.shape[0],):
-            raise ValueError(f"band_coverage: centre_px {centre.shape} and values {vals.shape} must match the edges {a.shape}")
+            raise ValueError(f"band_coverage: centre_px {centre.shape} and values {vals.shape} "
+                             f"must match the edges {a.shape}")
         curves.append(centre)
     stacked = np.stack(curves)  # (curve, point, coordinate)
     # Prefer the axis along which the band runs.

@@ -829,7 +829,8 @@ def equilibrium_basic(bc: BC | str, eps: float, up: bool = True, *, mesh: MeshSp
     msh = system.mesh
     f0, mode = _buckling_mode(msh, bc)
     sign = 1.0 if (msh.Q @ mode)[msh.centre] > 0 else -1.0
-    ladder = [eps] if eps <= 0.05 else list(np.geomspace(0.02, eps, int(math.ceil(math.log(eps / 0.02) / math.log(1.6))) + 1))
+    ladder = ([eps] if eps <= 0.05
+              else list(np.geomspace(0.02, eps, int(math.ceil(math.log(eps / 0.02) / math.log(1.6))) + 1)))
     e0 = ladder[0]
     theta = sign * math.sqrt(2.0 * e0) * mode
     x = np.zeros(system.n)

@@ -289,7 +289,8 @@ class HeatModel:
         stored = self.stored_energy_j - self._start_energy_j
         out = self._air_j + self._clamp_j[0] + self._clamp_j[1]
         return EnergyLedger(float(stored), float(self._absorbed_j), float(self._air_j),
-                            (float(self._clamp_j[0]), float(self._clamp_j[1])), float(stored - (self._absorbed_j - out)))
+                            (float(self._clamp_j[0]), float(self._clamp_j[1])),
+                            float(stored - (self._absorbed_j - out)))
 
     # -- linear algebra --------------------------------------------------------------------
     def _rhs_b(self, p_cell_w: np.ndarray) -> np.ndarray:

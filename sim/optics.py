@@ -154,7 +154,8 @@ def default_clamps(span_mm: float, length_mm: float = 5.0, height_mm: float = 4.
     centred on the clamp line.
     """
     if not (span_mm > 0 and length_mm > 0 and height_mm > 0):
-        raise ValueError(f"default_clamps: span, length and height must be > 0, got {span_mm}, {length_mm}, {height_mm}")
+        raise ValueError("default_clamps: span, length and height must be > 0, "
+                         f"got {span_mm}, {length_mm}, {height_mm}")
     h = 0.5 * height_mm
     return (ClampBlock(-length_mm, 0.0, -h, h), ClampBlock(span_mm, span_mm + length_mm, -h, h))
 

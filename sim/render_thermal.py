@@ -75,7 +75,8 @@ def _check_temperature(t: np.ndarray) -> None:
         raise ValueError(f"temperature outside {_T_MIN_C:.0f} .. {_T_MAX_C:.0f} C: {np.min(t):.2f} .. {np.max(t):.2f}")
 
 
-def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.0, 14.0), dtype=np.float64) -> np.ndarray:
+def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.0, 14.0),
+                  dtype=np.float64) -> np.ndarray:
     """In-band black-body radiance at ``temp_c`` (C), relative to 0 C (same shape, float64
     or ``dtype``): :func:`labctl.perception.thermal.band_radiance`, with a ValueError
     outside -60 .. 600 C (a scene hotter or colder than the camera model is an error here)."""
@@ -86,7 +87,8 @@ def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.
     return perceived_band_radiance(t, tuple(band_um), dtype)
 
 
-def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0), dtype=np.float64) -> np.ndarray:
+def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0),
+                              dtype=np.float64) -> np.ndarray:
     """Inverse of :func:`band_radiance`: the temperature (C) of a black body with that in-band
     radiance (clamped to -60 .. 600 C; float64 or ``dtype``)."""
     l0, per_radiance, temps, steps = _inverse_table(tuple(float(b) for b in band_um))
@@ -259,7 +261,8 @@ class ThermalRenderer:
         cur = np.asarray(stations_mm, dtype=np.float64)
         temp = np.asarray(temp_c, dtype=np.float64)
         if temp.shape != (cur.shape[0],):
-            raise ValueError(f"temp_c: expected shape ({cur.shape[0]},) to match stations_mm {cur.shape}, got {temp.shape}")
+            raise ValueError(f"temp_c: expected shape ({cur.shape[0]},) to match stations_mm {cur.shape}, "
+                             f"got {temp.shape}")
         if not np.all(np.isfinite(temp)):
             raise ValueError("temp_c: temperatures must be finite")
         hw = 0.5 * s.apparent_width_mm

@@ -20,8 +20,9 @@ dynamics can be checked against them and the rod's discretisation error read off
   the branch and the crossing located between the two converged points that straddle it, by
   false position (Illinois) on the determinant relative to the bracket start, interpolating
   between the bracket's ends rather than correcting at the critical point (at a branch point
-  the corrector's own system is singular there: see :func:`_locate`). A fold (alpha stationary along the branch there) is a
-  symmetric snap, a branch point (alpha moving) an asymmetric one; a branch whose base-state
+  the corrector's own system is singular there: see :func:`_locate`). A fold (alpha
+  stationary along the branch there) is a symmetric snap, a branch point (alpha moving) an
+  asymmetric one; a branch whose base-state
   amplitude q = <theta, theta_start> / <theta_start, theta_start> falls to 0 without any
   crossing has gone over continuously. Dense (N+3)-square solves: O(N^3), about 50 ms at
   N = 100, 0.2 s at N = 200 (bench/rod_rows.py). This is the rod's threshold at its N, to

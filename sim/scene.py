@@ -585,7 +585,8 @@ def scene_from_mapping(data: dict, file: str | None = None) -> Scene:
     sec = Section(data, file, "")
     version = sec.integer("version", SCENE_VERSION, min=1)
     if version > SCENE_VERSION:
-        raise sec.error("version", version, f"written for a newer labctl (this one reads scene version {SCENE_VERSION})")
+        raise sec.error("version", version,
+                        f"written for a newer labctl (this one reads scene version {SCENE_VERSION})")
     sec.choice("kind", (SCENE_KIND,), default=SCENE_KIND)
     name = sec.string("name", Path(file).stem if file else "lab-default")
     seed = sec.integer("seed", 0, min=0, max=2**63 - 1)

@@ -133,8 +133,8 @@ class ShallowModel:
         }
         threshold = None
         if th is not None:
-            threshold = Threshold(alpha=th.alpha_per_sqrt_eps * math.sqrt(eps), alpha_per_sqrt_eps=th.alpha_per_sqrt_eps,
-                                  f=th.f, transition=th.transition)
+            threshold = Threshold(alpha=th.alpha_per_sqrt_eps * math.sqrt(eps),
+                                  alpha_per_sqrt_eps=th.alpha_per_sqrt_eps, f=th.f, transition=th.transition)
         return TheoryResult(bc=self.bc.value, eps=eps, method=METHOD, profile=profile_name or proj.name,
                             threshold=threshold, energy_release_per_alpha2=float(energy.per_alpha2),
                             energy_release_per_eps=float(energy.per_eps), passive_ratio=self.passive_ratio(),

@@ -298,7 +298,8 @@ class Projection:
         return -float(0.5 * m0[0] - m1[0])
 
 
-def static_solution(bc: BC, s: np.ndarray, m0: np.ndarray, m2: np.ndarray, perp: tuple[float, ...] | tuple[np.ndarray, ...],
+def static_solution(bc: BC, s: np.ndarray, m0: np.ndarray, m2: np.ndarray,
+                    perp: tuple[float, ...] | tuple[np.ndarray, ...],
                     pinned_offset: float | np.ndarray = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(theta0, y0) at arc lengths s: the shallow equilibrium at f = 0 of kbar p and its height
     y0 = int theta0, from p's cumulative integrals at s, m0 = M0(s) = int_{-1/2}^s p and

@@ -4,7 +4,8 @@ A theory-level scene (``render: false`` for both cameras, examples/scenes/theory
 models heat and shape only: its cameras deliver frames with empty images, so the pipeline
 cannot track or sample them. :class:`TruthPerception` stands in for stages 2-3 of the tick:
 for each frame it takes the world's state at that frame's exposure (the camera's
-``sample_for``: positions and temperatures at the scene's stations), and hands the pipeline what perfect tracking and thermal sampling would:
+``sample_for``: positions and temperatures at the scene's stations), and hands the
+pipeline what perfect tracking and thermal sampling would:
 
 - the track: the true centreline at the pipeline's stations, projected into the visible
   camera (every station valid, quality 1, the true apparent width: the strip's

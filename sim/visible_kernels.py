@@ -30,7 +30,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["render_blocks_kernel", "fill_canvas_kernel", "gaussian_taps", "MODE_EXPECTED", "MODE_QUANTISE", "MODE_NOISY", "warm_up"]
+__all__ = ["render_blocks_kernel", "fill_canvas_kernel", "gaussian_taps", "MODE_EXPECTED", "MODE_QUANTISE",
+           "MODE_NOISY", "warm_up"]
 
 #: render_blocks_kernel's modes: the expected DN (float32), quantised without noise, noisy and quantised
 MODE_EXPECTED = 0
@@ -116,7 +117,8 @@ def render_blocks_kernel(blocks, strip, canvas, strip_delta, lights, light_rects
     The arithmetic is VisibleRenderer._block's and render's OpenCV calls' (module
     docstring)."""
     for b in range(blocks.shape[0]):
-        br0, br1, ic0, ic1, bc0, bc1 = blocks[b, 0], blocks[b, 1], blocks[b, 2], blocks[b, 3], blocks[b, 4], blocks[b, 5]
+        br0, br1, ic0, ic1, bc0, bc1 = (blocks[b, 0], blocks[b, 1], blocks[b, 2], blocks[b, 3], blocks[b, 4],
+                                        blocks[b, 5])
         nr = br1 - br0
         width = ic1 - ic0
         dyn = np.zeros((nr, width), np.float32)
@@ -127,7 +129,8 @@ def render_blocks_kernel(blocks, strip, canvas, strip_delta, lights, light_rects
                 cov = canvas[br0 + i, ic0:ic1]
                 for j in range(width):
                     d[j] = delta[j] * cov[j]
-        a0, a1, c0, c1, off = light_rects[b, 0], light_rects[b, 1], light_rects[b, 2], light_rects[b, 3], light_rects[b, 4]
+        a0, a1, c0, c1, off = (light_rects[b, 0], light_rects[b, 1], light_rects[b, 2], light_rects[b, 3],
+                               light_rects[b, 4])
         if a1 > a0 and c1 > c0:
             lw = c1 - c0
             for y in range(a0, a1):

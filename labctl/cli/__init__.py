@@ -2,9 +2,10 @@
 
 Each subcommand lives in its own module under ``labctl.cli`` (found automatically) and
 exposes ``ORDER`` (an int: its place in ``labctl --help``) and ``register(subparsers)``, which
-adds its parser and sets ``handler`` to a function ``handler(args) -> int``. Subcommand modules must stay cheap to import: they import the
-``sim``/``hardware``/``calibration`` packages inside their handler, so ``labctl --help`` is
-instant and the core never depends on them at import time.
+adds its parser and sets ``handler`` to a function ``handler(args) -> int``. Subcommand
+modules must stay cheap to import: they import the ``sim``/``hardware``/``calibration``
+packages inside their handler, so ``labctl --help`` is instant and the core never depends
+on them at import time.
 
 Diagnostics (notes, warnings, progress steps) go through :mod:`logging`, one logger per
 module (``logging.getLogger(__name__)``), configured here once: plain lines on stderr, INFO

@@ -26,7 +26,8 @@ log = logging.getLogger(__name__)
 def print_summary(summary: dict[str, Any], out=None, *, simulated: bool = True) -> None:
     """The end-of-run summary of ``labctl sim`` and ``labctl run`` (a RunResult's summary with
     ``theory`` from :func:`predictions`) on stdout; ``out``: the session file, if recorded."""
-    snaps = ", ".join(f"{s['direction']} at t = {s['t_s']:.1f} s, alpha = {s['alpha']:+.3f}/L" for s in summary["snaps"])
+    snaps = ", ".join(f"{s['direction']} at t = {s['t_s']:.1f} s, alpha = {s['alpha']:+.3f}/L"
+                      for s in summary["snaps"])
     how = f"simulated in {summary['wall_s']:.1f} s" if simulated else f"in {summary['wall_s']:.1f} s of wall time"
     print(f"{summary['exit_status']}: {summary['message']}; {summary['ticks']} ticks, {summary['duration_s']:.1f} s "
           f"{how} ({summary['realtime_factor']}x real time)")

@@ -193,15 +193,15 @@ def limit_warnings(protocol: Protocol, curve) -> list[str]:
     lo, hi = curve.temp_range_c
     if t_max <= hi:
         return []
-    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range ({_range_c(lo, hi, t_max)} C): "
-            f"the loop knows no kbar(T) above {_temp_c(hi, t_max)} C; calibrate up to the cut-off (labctl calibrate kbar "
-            f"--kbar-t-max) or lower max_temp_c (the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C: "
-            f"kbar is ~0 above it)"]
+    return [f"limits.max_temp_c {t_max:g} C is above the kbar(T) curve's calibrated range "
+            f"({_range_c(lo, hi, t_max)} C): the loop knows no kbar(T) above {_temp_c(hi, t_max)} C; "
+            f"calibrate up to the cut-off (labctl calibrate kbar --kbar-t-max) or lower max_temp_c "
+            f"(the LCE's nematic-isotropic transition is ~{LCE_TRANSITION_C:g} C: kbar is ~0 above it)"]
 
 
 #: the dry run's one line when it has no kbar(T) curve (no calibration set)
-NO_CURVE_LINE = ("material: no kbar(T) curve (no calibration set accepted): the targets' temperatures, max_temp_c against "
-                 "the material and the programme's reachability cannot be checked")
+NO_CURVE_LINE = ("material: no kbar(T) curve (no calibration set accepted): the targets' temperatures, "
+                 "max_temp_c against the material and the programme's reachability cannot be checked")
 
 
 def limits_lines(protocol: Protocol, curve) -> list[str]:

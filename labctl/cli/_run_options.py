@@ -17,5 +17,6 @@ def add_run_options(p) -> None:
     p.add_argument("--operator", help="who ran it (stored in the session's /metadata; labctl info shows it)")
     p.add_argument("--sample", help="the sample's id (stored in /metadata)")
     p.add_argument("--note", help="a free-text note (stored in /metadata)")
-    p.add_argument("--live", metavar="[HOST:]PORT", help="serve the live view of the run on this address "
-                                                       "(127.0.0.1 unless HOST says; other hosts need the printed token)")
+    p.add_argument("--live", metavar="[HOST:]PORT",
+                   help="serve the live view of the run on this address "
+                        "(127.0.0.1 unless HOST says; other hosts need the printed token)")

@@ -131,7 +131,8 @@ def session_size_lines(out, estimate: dict[str, Any], full_estimate: dict[str, A
     frames (``full_estimate``), and the space where it goes."""
     how = "whole frames" if estimate["full_frames"] else "region-of-interest frames and keyframes"
     parts = ", ".join(f"{k} {_mb(estimate[k])}" for k in ("visible", "thermal", "mask", "ticks"))
-    lines = [f"session: expected size ~{_mb(estimate['total'])} for at most {_count(estimate['n_ticks'])} ticks ({how}: {parts})"]
+    lines = [f"session: expected size ~{_mb(estimate['total'])} for at most {_count(estimate['n_ticks'])} ticks "
+             f"({how}: {parts})"]
     if full_estimate is not None and not estimate["full_frames"]:
         lines.append(f"  with --full-frames: ~{_mb(full_estimate['total'])}")
     sp = session_space(out, estimate)

@@ -201,8 +201,8 @@ def _run_projector(targets, card, out: Path, progress) -> list[str]:
     proj = calibrate_projector(bench, vis.camera, card, progress=progress)
     proj.save(out)
     return [_row("visible", vis.header, {"rms_px": "rms px", "max_px": "max px"}),
-            _row("projector", proj.header, {"rms_px": "rms projector px", "max_px": "max", "rms_camera_px": "rms camera px",
-                                            "rms_mm": "rms mm"})]
+            _row("projector", proj.header, {"rms_px": "rms projector px", "max_px": "max",
+                                            "rms_camera_px": "rms camera px", "rms_mm": "rms mm"})]
 
 
 def _run_thermal(targets, card, out: Path, progress) -> list[str]:

@@ -46,7 +46,8 @@ def register(subparsers) -> None:
                    help="optimum (default): design one profile; map: write maps to --out DIR")
     p.add_argument("--objective", choices=OBJECTIVES, help="what to optimise (required for an optimum)")
     p.add_argument("--bc", choices=BC_CHOICES, default="clamped", help="boundary conditions (default clamped)")
-    p.add_argument("--eps", type=float, default=DEFAULT_EPS, help=f"end-shortening / L in (0, 1) (default {DEFAULT_EPS})")
+    p.add_argument("--eps", type=float, default=DEFAULT_EPS,
+                   help=f"end-shortening / L in (0, 1) (default {DEFAULT_EPS})")
     p.add_argument("--family", choices=FAMILIES, default=None,
                    help="design space (default binary; map: offset-rect, the only family it maps)")
     p.add_argument("--segments", type=int, default=None, metavar="N",
@@ -218,9 +219,11 @@ def format_design(data: dict) -> str:
     if "gamma" in des:
         lines.append(f"top-hat width gamma = {des['gamma']:.5f}, centre l = {des['l']:+.5f}")
     if "mode_coefficients" in des:
-        lines.append(f"offset {des['offset']:+.4f}, mode coefficients " + ", ".join(f"{c:+.4f}" for c in des["mode_coefficients"]))
+        lines.append(f"offset {des['offset']:+.4f}, mode coefficients "
+                     + ", ".join(f"{c:+.4f}" for c in des["mode_coefficients"]))
     lines += [
-        f"threshold alpha_c = {_f(th['alpha'], '.5g')}/L = {_f(th['alpha_per_sqrt_eps'], '.6g')} sqrt(eps), f = {_f(th['f'], '.6g')}",
+        f"threshold alpha_c = {_f(th['alpha'], '.5g')}/L = {_f(th['alpha_per_sqrt_eps'], '.6g')} sqrt(eps), "
+        f"f = {_f(th['f'], '.6g')}",
         f"transition {th['transition']} (mechanism {data.get('mechanism')}), opposes the {data.get('opposes')} state",
         f"energy release / alpha^2 = {_f(data['energy_release']['per_alpha2'], '.6g')} B L, / eps = "
         f"{_f(data['energy_release']['per_eps'], '.6g')} B/L  (method {data['method']})",

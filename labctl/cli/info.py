@@ -105,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
     if who or info["note"]:
         print(f"  who: {', '.join(who) or '-'}" + (f"; note: {info['note']}" if info["note"] else ""))
     print(f"  ended: {info['state']}" + (f" ({info['message']})" if info["message"] else ""))
-    events = ", ".join(f"{e['event']} at {e['t_s']:.1f} s, alpha {e['alpha_per_L']:+.3f}/L" for e in info["transitions"])
+    events = ", ".join(f"{e['event']} at {e['t_s']:.1f} s, alpha {e['alpha_per_L']:+.3f}/L"
+                       for e in info["transitions"])
     print(f"  transitions: {events or 'none'}")
     parts = []
     for name, st in info["streams"].items():

@@ -178,7 +178,8 @@ def _snapshot_yaml(reader, name: str, where: str) -> dict:
 
     snap = reader.snapshot(name)
     if not snap.intact:
-        raise ConfigError(where, "sha256", snap.sha256[:16], "the snapshot does not match its stored checksum (damaged)")
+        raise ConfigError(where, "sha256", snap.sha256[:16],
+                          "the snapshot does not match its stored checksum (damaged)")
     try:
         data = parse_yaml_text(snap.data.decode("utf-8"))
     except UnicodeDecodeError:

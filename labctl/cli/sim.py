@@ -86,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
     truth = X.truth_perception_for(scene, sim_rig)
     result = X.run_experiment(protocol, rig, calibration, scene.geometry, ambient_c=ambient, out=args.out,
                               snapshots=snapshots, metadata=metadata, overwrite=args.overwrite,
-                              status=not args.quiet, live=args.live, full_frames=args.full_frames, truth_perception=truth,
-                              arch=_arch(scene))
+                              status=not args.quiet, live=args.live, full_frames=args.full_frames,
+                              truth_perception=truth, arch=_arch(scene))
     summary = result.summary()
     summary["theory"] = _predictions.predictions(protocol, **_arch(scene))
     summary["world"] = _world_report(sim_rig)

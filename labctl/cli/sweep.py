@@ -28,7 +28,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="DIR", help="results directory (the table, one part per finished point)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on this Dask scheduler (tcp://HOST:PORT or a scheduler file) instead of a local cluster")
-    p.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default: the cores)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the local cluster (default: the cores)")
     p.add_argument("--resume", action="store_true", help="complete the sweep in --out: run only its unfinished points")
     p.set_defaults(handler=run)
 

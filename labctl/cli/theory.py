@@ -56,14 +56,17 @@ def register(subparsers) -> None:
                     "ratio eps_th/eps_fab.",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--profile", choices=PROFILE_CHOICES, help="a named profile (PHYSICS.md section 5); mode profiles are those of --bc")
+    src.add_argument("--profile", choices=PROFILE_CHOICES,
+                     help="a named profile (PHYSICS.md section 5); mode profiles are those of --bc")
     src.add_argument("--profile-file", metavar="FILE", help="samples of p(s): YAML {s: [...], p: [...]} or CSV s,p")
     p.add_argument("--width", type=float, help="top-hat width in (0, 1] (--profile rect)")
     p.add_argument("--offset", type=float, help="top-hat centre in [-0.5, 0.5] (--profile rect; default 0)")
     p.add_argument("--bc", choices=BC_CHOICES, default="clamped", help="boundary conditions (default clamped)")
-    p.add_argument("--eps", type=float, default=DEFAULT_EPS, help=f"end-shortening / L in (0, 1) (default {DEFAULT_EPS})")
+    p.add_argument("--eps", type=float, default=DEFAULT_EPS,
+                   help=f"end-shortening / L in (0, 1) (default {DEFAULT_EPS})")
     p.add_argument("--method", choices=sorted(METHODS), default="shallow", help="arch theory (default shallow)")
-    p.add_argument("--modes", type=int, metavar="N", help=f"number of buckling modes kept (shallow method; default {HELP_N_MODES})")
+    p.add_argument("--modes", type=int, metavar="N",
+                   help=f"number of buckling modes kept (shallow method; default {HELP_N_MODES})")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(handler=run)
 

@@ -4,8 +4,9 @@
 the hysteresis history and the transitions, and hands the page's controls on; the server
 (:mod:`labctl.live.server`) reads only it. ``labctl sim/run --live`` serve from a process
 of its own that reads the loop's ticks from shared memory (:mod:`labctl.live.process`);
-:class:`LiveBuffer` feeds one from the loop's own thread (tests, embedding). Either way nothing blocks on the viewer: a slow
-browser reads an older tick, a vanished one is never waited for.
+:class:`LiveBuffer` feeds one from the loop's own thread (tests, embedding). Either way
+nothing blocks on the viewer: a slow browser reads an older tick, a vanished one is never
+waited for.
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ class ViewSource:
         self._last_viewer = last_viewer
         self._lock = threading.Lock()
         self._latest: TickView | None = None
-        self._recent: dict[int, TickView] = {}  # the newest few views by tick (a page asks for a tick's frames after its arrays)
+        # the newest few views by tick (a page asks for a tick's frames after its arrays)
+        self._recent: dict[int, TickView] = {}
         self._history = np.full((HISTORY_TICKS, 4), np.nan)  # t_s, alpha, alpha measured, centre height
         self._n = 0
         self.transitions: list[dict] = []

@@ -153,7 +153,8 @@ class LiveProcess:
             self._proc.join(5)
             self._release()
             # the server's own UsageError names --live and the address; anything else is wrapped
-            raise UsageError(rest[0] if kind == "usage" else f"{self._where}: the live view could not start ({rest[0]})")
+            raise UsageError(rest[0] if kind == "usage"
+                             else f"{self._where}: the live view could not start ({rest[0]})")
         self.url, self.token = rest
         self._drain.start()
         return self

@@ -370,7 +370,8 @@ def view_parts(source, view) -> list[bytes]:
     frames = []
     for which in ("visible", "thermal"):
         img = frame_image(view, which)
-        ok, buf = (False, None) if img is None else cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, VIEW_JPEG_QUALITY])
+        ok, buf = ((False, None) if img is None
+                   else cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, VIEW_JPEG_QUALITY]))
         frames.append(buf.tobytes() if ok else b"")
     return [tick_json, *frames]
 

@@ -84,7 +84,8 @@ def from_output(k: int, out, timing, visible, thermal, with_frames: bool) -> Tic
         "kbar_per_L": np.array(out.kbar_per_L, dtype=np.float32), "kbar_valid": np.array(out.kbar_valid, dtype=bool),
         "target_kbar_per_L": np.array(out.target_kbar_per_L, dtype=np.float32),
         "target_temp_c": np.array(out.target_temp_c, dtype=np.float32), "lit": np.array(out.lit, dtype=bool),
-        "track_xy_px": np.array(out.track.xy_px, dtype=np.float32), "track_valid": np.array(out.track.valid, dtype=bool),
+        "track_xy_px": np.array(out.track.xy_px, dtype=np.float32),
+        "track_valid": np.array(out.track.valid, dtype=bool),
     }
     vis = th = None
     if with_frames:

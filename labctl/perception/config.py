@@ -160,8 +160,9 @@ class TrackingConfig:
         _integer(self, "refine_passes", 1, 10)
         _integer(self, "lines_per_profile", 1, 15)
         _integer(self, "acquire_columns", 16)
-        _positive(self, "converge_px", "converge_rad", "line_spacing_px", "search_px", "edge_window_px", "width_tolerance", "min_edge_snr",
-                  "max_edge_spread_px", "outlier_px", "outlier_mad", "acquire_step_mm", "acquire_max_height_L",
+        _positive(self, "converge_px", "converge_rad", "line_spacing_px", "search_px", "edge_window_px",
+                  "width_tolerance", "min_edge_snr", "max_edge_spread_px", "outlier_px", "outlier_mad",
+                  "acquire_step_mm", "acquire_max_height_L",
                   "acquire_max_slope", "acquire_min_snr", "acquire_search_px", "max_gap_L", "clamp_bridge_L")
         _non_negative(self, "clamp_margin_mm")
         _fraction(self, "min_valid_fraction")
@@ -222,9 +223,9 @@ class ThermalConfig:
         published; 0.5 px is the simulator's assumption and must be measured on the rig).
         Used for the integration margin and the reported coverage.
     step_px: sample spacing across the strip, thermal px; 0 (default): a quarter of the
-        band's apparent width, within 0.25 .. 1 px (0.5 px at 160 x 120, 1 px at 640 x 480). lines: parallel sample lines along the strip
-        per station, spread over +-along_half_px with triangular weights (the along-strip
-        footprint of one station's temperature).
+        band's apparent width, within 0.25 .. 1 px (0.5 px at 160 x 120, 1 px at 640 x 480).
+    lines: parallel sample lines along the strip per station, spread over +-along_half_px
+        with triangular weights (the along-strip footprint of one station's temperature).
     integrate_margin_px: the excess over the background is integrated over the band's width
         plus this margin each side (at least ~3 PSF sigmas plus one pixel, so the blurred
         strip's whole signal is collected: the partial-coverage correction).

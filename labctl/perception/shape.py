@@ -76,7 +76,8 @@ def _window_fraction(valid: np.ndarray, n: int, half: int, degree: int, ds: floa
 
 
 @functools.lru_cache(maxsize=16)
-def _centre_fit(n: int, s_first: float, s_last: float, half_window_L: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _centre_fit(n: int, s_first: float, s_last: float,
+                half_window_L: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For n uniform stations from s_first to s_last: (the stations s (n,), the indices
     (k,) of those within the centre window, the row (k,) of the pseudo-inverse of their
     quadratic Vandermonde matrix that gives the value at s = 0: the least-squares fit when
@@ -121,7 +122,8 @@ def _local_poly_operators(n: int, half: int, degree: int, ds: float) -> tuple[np
 
 
 @functools.lru_cache(maxsize=16)
-def _banded_operators(n: int, half: int, degree: int, ds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _banded_operators(n: int, half: int, degree: int,
+                      ds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The first and second derivative operators of :func:`_local_poly_operators` as bands,
     for n >= 2 half + 3 stations: (the interior's centred rows (size,) of d1 and d2, the
     rows (2 half, size) of d1 then d2 of the first half stations on the first size samples,

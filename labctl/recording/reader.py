@@ -462,7 +462,8 @@ class SessionReader:
             done = frames_done[name]
             if done < 0:
                 raise self._fail(f"/{S.STREAMS}/{name}/{S.FRAMES_COMPLETE} is {done}, not a number of frames")
-            have = min(g[k].shape[0] for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK)
+            have = min(g[k].shape[0]
+                       for k in (S.FRAMES, S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK)
                        + self._roi_keys(name))
             if have < done:
                 self._note(f"stream {name!r}: frames_complete is {done} but only {have} frames are stored")

@@ -364,7 +364,8 @@ def expand_blocks(blocks: np.ndarray, block_px: int, shape: tuple[int, int]) -> 
     b = int(block_px)
     blocks = np.asarray(blocks, dtype=bool)
     # nearest-neighbour scaling by a whole factor repeats each block b x b times, exactly
-    full = cv2.resize(blocks.view(np.uint8), (blocks.shape[1] * b, blocks.shape[0] * b), interpolation=cv2.INTER_NEAREST)
+    full = cv2.resize(blocks.view(np.uint8), (blocks.shape[1] * b, blocks.shape[0] * b),
+                      interpolation=cv2.INTER_NEAREST)
     return full[:shape[0], :shape[1]].view(bool)
 
 

@@ -951,7 +951,8 @@ class SessionWriter:
                 os.close(self._lock_fd)
                 self._lock_fd = None
         if error is not None:
-            raise RecordingError(f"{self.path}: recording failed: {type(error).__name__}: {_one_line(error)}") from error
+            raise RecordingError(f"{self.path}: recording failed: {type(error).__name__}: "
+                                 f"{_one_line(error)}") from error
 
     def _release_reserve(self) -> None:
         """Give back the blocks reserved past HDF5's end of file (see ``_H5Sink.check_space``):

@@ -232,7 +232,8 @@ def load_sweep(path: str | Path) -> Sweep:
     file = str(path)
     version = sec.integer("version", SWEEP_VERSION, min=1)
     if version > SWEEP_VERSION:
-        raise sec.error("version", version, f"written for a newer labctl (this one reads sweep version {SWEEP_VERSION})")
+        raise sec.error("version", version,
+                        f"written for a newer labctl (this one reads sweep version {SWEEP_VERSION})")
     sec.choice("kind", ("sweep",), default="sweep")
     name = sec.string("name", Path(file).stem)
 
