@@ -197,7 +197,8 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
         draw_mask(lit, xy, 0.5 * line_px + 1.0, to_proj.apply, mask) if found else mask.fill(0)
         track = Track(s, xy, np.zeros(n_stations), track_valid, float(line_px), 0.95 if found else 0.0, found)
         out = TickOutput(
-            t_s=t, alpha_per_L=alpha, alpha_measured_per_L=alpha_measured, weights=np.asarray(prog.weights), segment=seg_index, segment_kind="",
+            t_s=t, alpha_per_L=alpha, alpha_measured_per_L=alpha_measured, weights=np.asarray(prog.weights),
+            segment=seg_index, segment_kind="",
             events=np.uint8(events), track=track, centre_height_L=h, shape_state=state if found else 0,
             mode_amplitudes=a, curvature_per_L=np.zeros(n_stations), temp_c=measured, temp_valid=temp_valid,
             thermal_fresh=not frozen, registration_drift_px=0.1, kbar_per_L=kbar, kbar_valid=temp_valid,
@@ -241,7 +242,8 @@ def make_hysteresis_session(path: str | Path, *, n_stations: int = 41, n_modes: 
     rec.close(status, "programme finished" if status == "completed" else "synthetic abort")
     truth.n_ticks = k
     truth.t_s, truth.alpha, truth.h = (np.array(cols[c], float) for c in ("t", "alpha", "h"))
-    truth.temp_valid, truth.kbar_valid, truth.track_valid, truth.lit = (np.array(cols[c]) for c in ("tv", "kv", "trv", "lit"))
+    truth.temp_valid, truth.kbar_valid, truth.track_valid, truth.lit = (
+        np.array(cols[c]) for c in ("tv", "kv", "trv", "lit"))
     truth.late = np.array(cols["late"])
     truth.safety_bits = np.array(cols["bits"])
     truth.compute_ms = np.array(cols["comp"])

@@ -146,7 +146,8 @@ def _project_grid(grid: MarkedGrid, h: np.ndarray, marker_mass=3.0):
 
 def _blobs(xy, mass):
     n = xy.shape[0]
-    return Blobs(np.asarray(xy, float), np.asarray(mass) * 50, np.asarray(mass, float), np.ones(n), np.ones(n), np.ones(n))
+    return Blobs(np.asarray(xy, float), np.asarray(mass) * 50, np.asarray(mass, float), np.ones(n), np.ones(n),
+                 np.ones(n))
 
 
 @pytest.mark.parametrize("mirror", [False, True])

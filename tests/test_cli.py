@@ -210,7 +210,8 @@ def test_an_unreachable_programme_is_refused_unless_asked(tmp_path, capsys):
     from labctl.cli import main
 
     proto = tmp_path / "unreach.yaml"
-    proto.write_text("protocol: u\nprofiles: [{name: rect, width: 0.7}]\nprogram:\n  - {ramp_to: 1.0e+300, duration: 2}\n")
+    proto.write_text("protocol: u\nprofiles: [{name: rect, width: 0.7}]\n"
+                     "program:\n  - {ramp_to: 1.0e+300, duration: 2}\n")
     assert main(["sim", str(proto), "--dry-run"]) == 2
     assert "would refuse to start" in capsys.readouterr().out
     assert main(["sim", str(proto), "--quiet"]) == 2

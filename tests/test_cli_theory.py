@@ -157,7 +157,8 @@ def test_methods_dispatch_table(capsys, monkeypatch):
         return analyse(profile, bc, eps)
 
     monkeypatch.setitem(theory_cli.METHODS, "fake", fake)
-    code, out, _ = run(capsys, "--profile", "symmetric", "--bc", "pinned", "--eps", "0.03", "--method", "fake", "--json")
+    code, out, _ = run(capsys, "--profile", "symmetric", "--bc", "pinned", "--eps", "0.03", "--method", "fake",
+                       "--json")
     assert code == 0 and seen == {"profile": "symmetric", "bc": "pinned", "eps": 0.03}
     assert "shallow" in theory_cli.METHODS
 

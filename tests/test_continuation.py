@@ -163,7 +163,8 @@ HARD = [
 
 @pytest.fixture(scope="module")
 def hard_results():
-    return {i: nonlinear_threshold(prof, bc, eps, energy=False, passive=False) for i, (bc, prof, eps, _) in enumerate(HARD)}
+    return {i: nonlinear_threshold(prof, bc, eps, energy=False, passive=False)
+            for i, (bc, prof, eps, _) in enumerate(HARD)}
 
 
 @pytest.mark.parametrize("i", range(len(HARD)), ids=[f"{b}-{p.name}-{e}" for b, p, e, _ in HARD])
@@ -363,7 +364,8 @@ def test_sampled_profile_with_kinks_inside_elements():
     assert not set(np.round(s[1:-1], 12)) <= set(np.round(inside.up.s, 12))
     assert rel(inside.alpha, edges.alpha) < 1e-5
     # the sampling itself (h = 0.1) moves the threshold by O(h^2)
-    assert 1e-3 < rel(edges.alpha, nonlinear_threshold(smooth, "clamped", 0.012, energy=False, passive=False).alpha) < 5e-2
+    assert 1e-3 < rel(edges.alpha,
+                      nonlinear_threshold(smooth, "clamped", 0.012, energy=False, passive=False).alpha) < 5e-2
 
 
 def test_bad_eps_in_analyse():

@@ -166,9 +166,11 @@ def test_contains_and_map_between():
     cam = _camera()
     pts = np.array([[-0.5, -0.5], [-0.6, 10.0], [1919.5, 1079.5], [100.0, 1080.0]])
     assert cam.contains(pts).tolist() == [True, False, True, False]
-    other = PlaneCamera(Homography(np.diag([4.0, -4.0, 1.0]) @ np.array([[1, 0, 0], [0, 1, -30.0], [0, 0, 1]])), 160, 120)
+    other = PlaneCamera(Homography(np.diag([4.0, -4.0, 1.0]) @ np.array([[1, 0, 0], [0, 1, -30.0], [0, 0, 1]])),
+                        160, 120)
     world = np.array([[10.0, 1.0], [30.0, -2.0]])
-    np.testing.assert_allclose(map_between(cam, other, cam.world_to_pixel(world)), other.world_to_pixel(world), atol=1e-9)
+    np.testing.assert_allclose(map_between(cam, other, cam.world_to_pixel(world)), other.world_to_pixel(world),
+                               atol=1e-9)
 
 
 def test_radial_undistort_reaches_the_root_of_the_general_newton():

@@ -21,7 +21,8 @@ def _fin_dirichlet(model: HeatModel, absorbed: float, t_left: float, t_right: fl
     length = s.length_m
     x = model.cell_centres_mm * 1e-3
     t_inf = model.ambient_c + absorbed * s.band_width_m / s.loss_per_length_w_mk
-    return t_inf + ((t_left - t_inf) * np.sinh(m * (length - x)) + (t_right - t_inf) * np.sinh(m * x)) / np.sinh(m * length)
+    return t_inf + ((t_left - t_inf) * np.sinh(m * (length - x))
+                    + (t_right - t_inf) * np.sinh(m * x)) / np.sinh(m * length)
 
 
 def _fin_robin(model: HeatModel, absorbed: float, t_clamp: float, g_clamp: float) -> np.ndarray:
@@ -31,7 +32,8 @@ def _fin_robin(model: HeatModel, absorbed: float, t_clamp: float, g_clamp: float
     half = 0.5 * s.length_m
     x = model.cell_centres_mm * 1e-3
     t_inf = model.ambient_c + absorbed * s.band_width_m / s.loss_per_length_w_mk
-    amp = g_clamp * (t_clamp - t_inf) / (g_clamp * math.cosh(m * half) + s.axial_conductance_w_m_k * m * math.sinh(m * half))
+    amp = g_clamp * (t_clamp - t_inf) / (g_clamp * math.cosh(m * half)
+                                         + s.axial_conductance_w_m_k * m * math.sinh(m * half))
     return t_inf + amp * np.cosh(m * (x - half))
 
 

@@ -499,7 +499,8 @@ def test_block_sampler_is_bilinear_between_block_centres():
         fu, fv = np.interp(u, cx, np.arange(nbx)), np.interp(v, cy, np.arange(nby))
         i, j = min(int(fv), nby - 2), min(int(fu), nbx - 2)
         a, b = fu - j, fv - i
-        ref = (1 - a) * (1 - b) * g[i, j] + a * (1 - b) * g[i, j + 1] + (1 - a) * b * g[i + 1, j] + a * b * g[i + 1, j + 1]
+        ref = ((1 - a) * (1 - b) * g[i, j] + a * (1 - b) * g[i, j + 1]
+               + (1 - a) * b * g[i + 1, j] + a * b * g[i + 1, j + 1])
         assert val == pytest.approx(ref, rel=1e-12, abs=1e-9)
 
 

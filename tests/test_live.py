@@ -328,7 +328,8 @@ def test_view_of_a_recorded_session_serves_any_tick_and_refuses_controls(tmp_pat
     from labctl.live.session_source import SessionSource
 
     proto = tmp_path / "short.yaml"
-    proto.write_text("protocol: short\nprofiles: [{name: rect, width: 0.7}]\nprogram:\n  - {ramp_to: 1.0, duration: 3}\n")
+    proto.write_text("protocol: short\nprofiles: [{name: rect, width: 0.7}]\n"
+                     "program:\n  - {ramp_to: 1.0, duration: 3}\n")
     session = tmp_path / "s.h5"
     assert main(["sim", str(proto), "--quiet", "--out", str(session)]) == 0
     source = SessionSource(session, {"rect": 2.357})

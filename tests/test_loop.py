@@ -243,7 +243,8 @@ def test_a_run_held_dark_most_of_the_time_ends_failed_and_says_why():
 
 @pytest.mark.parametrize("device", ["thermal", "projector"])
 def test_a_device_error_leaves_a_final_dark_tick_in_the_record(device):
-    fault = Fault("error", device, at_s=1.5, error="timeout") if device == "thermal" else Fault("error", device, at_s=1.5)
+    fault = (Fault("error", device, at_s=1.5, error="timeout") if device == "thermal"
+             else Fault("error", device, at_s=1.5))
     result, rows, sim_rig = run(protocol(HEAT), faults=(fault,))
     assert result.exit_status == "failed"
     assert any(o.lit.any() for o, _ in rows[:-1])  # the run was lighting before the fault

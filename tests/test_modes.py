@@ -192,7 +192,8 @@ def test_boundary_conditions_and_derivatives(bc):
     h = 1e-5
     assert np.allclose((table.theta(s + h) - table.theta(s - h)) / (2 * h), table.kappa(s), rtol=0,
                        atol=1e-8 * table.k[-1] ** 3)
-    assert np.allclose((table.y(s + h) - table.y(s - h)) / (2 * h), table.theta(s), rtol=0, atol=1e-8 * table.k[-1] ** 2)
+    assert np.allclose((table.y(s + h) - table.y(s - h)) / (2 * h), table.theta(s), rtol=0,
+                       atol=1e-8 * table.k[-1] ** 2)
     lhs = (table.kappa(s + h) - table.kappa(s - h)) / (2 * h) + table.f[:, None] * table.theta(s)
     # truncation error of the differences ~ h^2 k^4 / 6 relative to the size f of each term
     assert np.all(np.std(lhs, axis=1) / table.f < h * h * table.f / 3 + 1e-9)

@@ -107,7 +107,8 @@ def test_round_trip_complete_file(tmp_path):
         w.start()
         for i in range(12):
             frames = {
-                "visible": VisibleFrame(_vis(i // 2), t_device_s=0.2 * (i // 2), counter=100 + i // 2, t_host_s=5.0 + i),
+                "visible": VisibleFrame(_vis(i // 2), t_device_s=0.2 * (i // 2), counter=100 + i // 2,
+                                        t_host_s=5.0 + i),
                 "thermal": ThermalFrame(np.full((6, 8), 30.0 + i, np.float32), t_device_s=0.11 * i, counter=i),
             }
             if i != 3:
@@ -459,7 +460,8 @@ def test_truncated_file_exposes_what_is_intact(tmp_path):
         w.declare_stream("vis", shape, "u1", compression="none")
         w.start()
         for i in range(20):
-            w.append_tick({"x": float(i)}, frames={"vis": StreamFrame(rng.integers(0, 255, shape, dtype=np.uint8), i, i)})
+            w.append_tick({"x": float(i)},
+                          frames={"vis": StreamFrame(rng.integers(0, 255, shape, dtype=np.uint8), i, i)})
     full = p.read_bytes()
     with SessionReader(p) as r:
         want = [r.frame("vis", i).image for i in range(20)]
@@ -472,7 +474,8 @@ def test_truncated_file_exposes_what_is_intact(tmp_path):
         assert f"stream 'vis' frame {rep.intact_frames['vis']} is unreadable" in rep.problems[-1]
         for i in range(rep.intact_frames["vis"]):
             np.testing.assert_array_equal(r.frame("vis", i).image, want[i])
-        with pytest.raises(SessionFileError, match=rf"trunc\.h5: stream 'vis' frame {rep.intact_frames['vis']} is unreadable"):
+        with pytest.raises(SessionFileError,
+                           match=rf"trunc\.h5: stream 'vis' frame {rep.intact_frames['vis']} is unreadable"):
             r.frame("vis", rep.intact_frames["vis"])
     assert time.monotonic() - t0 < 10  # SWMR read mode would retry for minutes here
 

@@ -93,7 +93,8 @@ def test_full_disk_ends_failed_with_the_reason_and_a_readable_file(tmp_path):
     resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 1, err
-    assert "Segmentation" not in err and "Fatal" not in err and "Exception ignored" not in err and "Traceback" not in err
+    assert ("Segmentation" not in err and "Fatal" not in err and "Exception ignored" not in err
+            and "Traceback" not in err)
     assert "left (the file-size limit (ulimit -f))" in err and err.count("\n") == 1, err
     assert out.stat().st_size <= limit
     with SessionReader(out) as r:

@@ -302,7 +302,8 @@ def test_motion_blur_averages_the_positions_over_the_exposure():
         ramp_rows = int(np.sum((rel > 0.02) & (rel < 0.98)))
         sweep_px = 12.0 * frac
         assert 2 * sweep_px - 2 <= ramp_rows <= 2 * sweep_px + 2
-        assert int(np.sum((static[:, 800] / static[:, 800].max() > 0.02) & (static[:, 800] / static[:, 800].max() < 0.98))) <= 2
+        assert int(np.sum((static[:, 800] / static[:, 800].max() > 0.02)
+                          & (static[:, 800] / static[:, 800].max() < 0.98))) <= 2
     lams = sub_exposure_fractions(12.0, 0.5, 0.25, 64)
     assert lams.size == 24 and np.isclose(lams.mean(), 0.75) and lams.min() > 0.5
 
@@ -413,7 +414,8 @@ def test_radiance_mixing_reads_above_the_mean_temperature():
     """Half a pixel at 58 C over 23 C: the mean radiance's temperature, 41.74 C in 8-14 um
     (Planck), not the mean temperature 40.5 C; a 3-5 um band weights the hot part more."""
     lw = float(temperature_from_radiance(0.5 * (band_radiance(23.0) + band_radiance(58.0))))
-    mw = float(temperature_from_radiance(0.5 * (band_radiance(23.0, (3.0, 5.0)) + band_radiance(58.0, (3.0, 5.0))), (3.0, 5.0)))
+    mw = float(temperature_from_radiance(0.5 * (band_radiance(23.0, (3.0, 5.0)) + band_radiance(58.0, (3.0, 5.0))),
+                                         (3.0, 5.0)))
     assert 41.6 < lw < 41.9 and mw > lw + 1.0
     # round trip and monotonicity of the table
     t = np.linspace(-50.0, 500.0, 1001)
@@ -434,7 +436,8 @@ def test_thermal_two_pixel_strip_on_the_default_camera():
     lb, ls = band_radiance(23.0), band_radiance(58.0)
     np.testing.assert_allclose(roi, temperature_from_radiance(lb + (ls - lb) * cov.cov), atol=1e-4)
     linear = ThermalRenderer(RIG.thermal, (), ThermalSettings(noise=False, psf_sigma_px=0.0, mixing="temperature"))
-    np.testing.assert_allclose(linear.render(st, np.full(200, 58.0), 23.0)[cov.rows, cov.cols], 23.0 + 35.0 * cov.cov, atol=2e-5)
+    np.testing.assert_allclose(linear.render(st, np.full(200, 58.0), 23.0)[cov.rows, cov.cols], 23.0 + 35.0 * cov.cov,
+                               atol=2e-5)
     widths = cov.cov.sum(axis=0)[10:-10]
     assert 1.9 < widths.min() and widths.max() < 2.4
     # coverage against the distortion-free polygon integral is within the (tiny) curvature

@@ -135,7 +135,8 @@ def test_sections_override_and_derive():
     ({"optics": {"visible": {"yaw_deg": 80}}}, "optics.visible.yaw_deg", 80),
     ({"optics": {"projector": {"width_px": 1280}}}, "optics.projector.width_px", 1280),
     ({"faults": [{"kind": "stale", "device": "projector"}]}, "faults[0].device", "projector"),
-    ({"faults": [{"kind": "occlude", "device": "visible", "rect_mm": [5, 1, 0, 2]}]}, "faults[0].rect_mm", [5, 1, 0, 2]),
+    ({"faults": [{"kind": "occlude", "device": "visible", "rect_mm": [5, 1, 0, 2]}]}, "faults[0].rect_mm",
+     [5, 1, 0, 2]),
     ({"kind": "protocol"}, "kind", "protocol"),
     ({"version": 9}, "version", 9),
 ])
@@ -181,4 +182,5 @@ def test_ffc_schedule_states():
     assert periodic.starts_until(500.0) == [0.0, 60.0, 240.0, 420.0]
     assert periodic.state_at(1.0) is FfcState.IN_PROGRESS and periodic.state_at(3.0) is FfcState.COMPLETE
     assert periodic.state_at(239.0) is FfcState.IMMINENT
-    assert FfcSchedule(period_s=None, startup=True, duration_s=1.0, imminent_s=0.0).state_at(0.5) is FfcState.IN_PROGRESS
+    assert (FfcSchedule(period_s=None, startup=True, duration_s=1.0, imminent_s=0.0).state_at(0.5)
+            is FfcState.IN_PROGRESS)

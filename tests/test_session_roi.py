@@ -54,7 +54,8 @@ def test_default_session_stores_regions_of_interest_and_replays_every_decision(t
             assert 0.0 < kept < (0.15 if stream == "visible" else 0.5)
             assert r.frame(stream, n - 1).image.shape == tuple(info.shape)  # rebuilt full size
         pipe = json.loads(r.snapshot("pipeline").data)
-        assert pipe["stations"]["unit"] == "L" and len(pipe["stations"]["s"]) == pipe["perception"]["tracking"]["n_stations"]
+        assert (pipe["stations"]["unit"] == "L"
+                and len(pipe["stations"]["s"]) == pipe["perception"]["tracking"]["n_stations"])
         assert pipe["stations"]["s"][0] == -0.5 and pipe["stations"]["s"][-1] == 0.5
     from labctl.cli.info import session_info
 

@@ -113,7 +113,8 @@ def test_reference_mode0_curvature():
     assert r.threshold.alpha_per_sqrt_eps == pytest.approx(8 * math.pi * (f1 - f0) / f0, rel=1e-13)
     assert r.threshold.transition is Transition.ASYMMETRIC_SNAP and r.threshold.f == pytest.approx(f1, rel=1e-15)
     # mode-0 amplitude at threshold alpha_0 = 1.05 sqrt(eps)
-    assert abs(r.extras["mode_amplitudes_per_alpha"][0]) * r.threshold.alpha_per_sqrt_eps == pytest.approx(1.05, abs=5e-3)
+    assert (abs(r.extras["mode_amplitudes_per_alpha"][0]) * r.threshold.alpha_per_sqrt_eps
+            == pytest.approx(1.05, abs=5e-3))
 
 
 def test_reference_top_hat_0p7():
@@ -138,7 +139,8 @@ def test_reference_mode1_curvature():
     assert r.threshold.alpha_per_sqrt_eps == pytest.approx(18.84, rel=1e-3)
     assert r.threshold.alpha_per_sqrt_eps == pytest.approx(ptp_kappa1 * (f1 - f0) / f1, rel=1e-12)
     assert r.threshold.transition is Transition.CONTINUOUS and r.extras["mechanism"] == "none"
-    assert abs(r.extras["mode_amplitudes_per_alpha"][1]) * r.threshold.alpha_per_sqrt_eps == pytest.approx(0.51, abs=5e-3)
+    assert (abs(r.extras["mode_amplitudes_per_alpha"][1]) * r.threshold.alpha_per_sqrt_eps
+            == pytest.approx(0.51, abs=5e-3))
     assert r.energy_release_per_alpha2 == 0.0
 
 
@@ -325,7 +327,8 @@ def test_stable_at_and_near_every_pole(bc):
                 j = int(np.flatnonzero(spec.index == i)[0])
                 for r in (1e-6, 1e-10, 1e-14):
                     # 1/g = |r| / (|a_i| f_i) (1 + O(r)) next to an excited pole
-                    assert spec.inv_g(j, r) == pytest.approx(r / abs(spec.a_poles[j] * spec.poles[j]), rel=10 * r + 1e-13)
+                    assert spec.inv_g(j, r) == pytest.approx(r / abs(spec.a_poles[j] * spec.poles[j]),
+                                                             rel=10 * r + 1e-13)
                 assert spec.inv_g(j, 0.0) == 0.0
 
 
@@ -437,7 +440,8 @@ def test_thresholds_against_direct_bvp(bc, name):
     else:
         assert th.mechanism == BRANCH_POINT and th.f == f1
         assert ref_f == pytest.approx(f1, abs=1e-2)  # g still falls at f_1
-        g = 0.5 * (direct_g(model.projection.profile, bc, f1 - 1e-4) + direct_g(model.projection.profile, bc, f1 + 1e-4))
+        g = 0.5 * (direct_g(model.projection.profile, bc, f1 - 1e-4)
+                   + direct_g(model.projection.profile, bc, f1 + 1e-4))
         assert th.alpha_per_sqrt_eps == pytest.approx(1 / g, rel=1e-7)
 
 
@@ -460,8 +464,8 @@ def test_convergence_in_number_of_modes(bc):
     ref = ShallowModel(prof, bc, n_modes=2048).threshold().alpha_per_sqrt_eps
     ns = (8, 16, 32, 64, 128, 256, 512)
     err = [abs(ShallowModel(prof, bc, n_modes=n).threshold().alpha_per_sqrt_eps - ref) / ref for n in ns]
-    err_plain = [abs(ShallowModel(prof, bc, n_modes=n, tail_correction=False).threshold().alpha_per_sqrt_eps - ref) / ref
-                 for n in ns]
+    err_plain = [abs(ShallowModel(prof, bc, n_modes=n, tail_correction=False).threshold().alpha_per_sqrt_eps - ref)
+                 / ref for n in ns]
     assert err[3] < 1e-7 and err[-1] < 1e-11
     assert err_plain[3] < 1e-4 and err_plain[-1] < 1e-7
     assert err[2] / err[3] > 12 and err_plain[2] / err_plain[3] > 4  # measured orders ~5 and ~3

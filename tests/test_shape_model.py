@@ -60,7 +60,8 @@ def test_left_root_is_the_smallest_root_of_the_convex_force_equation(kind):
         if abs(g_min) < 1e-6 * eps:
             continue  # a root at the fold itself: either answer is right to round-off
         r_safe = 0.5 * math.sqrt(A[0]) / math.sqrt(eps)
-        for guess in (None, rng.uniform(0.0, 2.0) * (want or r_safe), rng.uniform(0.0, limit if want is None else want)):
+        for guess in (None, rng.uniform(0.0, 2.0) * (want or r_safe),
+                      rng.uniform(0.0, limit if want is None else want)):
             got = left_root(A, d, sgn, eps, guess, r_safe, limit)
             if want is None:
                 assert got is None, (trial, guess, got)

@@ -544,7 +544,8 @@ def test_stations_from_measured_points_gaps_and_labellings():
     assert st.labelling == "normalised" and st.valid.all()
     assert st.length_mm == pytest.approx(geo.length_mm, abs=1e-4)
     assert err(st).max() <= 1e-3
-    assert np.array_equal(np.flatnonzero(st.flags & ST_CLAMP), [0, n - 1]) and not np.any(st.flags & ~np.uint16(ST_CLAMP))
+    assert (np.array_equal(np.flatnonzero(st.flags & ST_CLAMP), [0, n - 1])
+            and not np.any(st.flags & ~np.uint16(ST_CLAMP)))
     # a lone failed station: bridged between its neighbours, valid
     lone = everything.copy()
     lone[77] = False

@@ -108,4 +108,5 @@ def test_the_loop_lights_the_truth_scene_station_by_station_without_a_mask():
     assert any(o.lit.any() for o in outs) and sim_rig.projector.flip_count > 0
     assert sim_rig.projector.last_image is None and sim_rig.world.energy().absorbed_j > 0.0
     light = pipe.station_light(outs[-1])
-    assert np.array_equal(light.level > 0, outs[-1].lit) and np.all(light.level[outs[-1].lit] == pipe.levels[outs[-1].lit])
+    assert (np.array_equal(light.level > 0, outs[-1].lit)
+            and np.all(light.level[outs[-1].lit] == pipe.levels[outs[-1].lit]))

@@ -171,7 +171,8 @@ class FakeDrmCard:
                    GETRESOURCES: self._resources, GETCONNECTOR: self._connector, GETENCODER: self._encoder,
                    GETCRTC: self._getcrtc, SETCRTC: self._setcrtc, CREATE_DUMB: self._create, MAP_DUMB: self._map,
                    DESTROY_DUMB: self._destroy, ADDFB: self._addfb, RMFB: self._rmfb, PAGE_FLIP: self._flip,
-                   OBJ_GETPROPERTIES: self._obj_get, GETPROPERTY: self._getprop, OBJ_SETPROPERTY: self._obj_set}.get(request)
+                   OBJ_GETPROPERTIES: self._obj_get, GETPROPERTY: self._getprop,
+                   OBJ_SETPROPERTY: self._obj_set}.get(request)
         if handler is None:
             raise OSError(errno.ENOTTY, f"unknown ioctl 0x{request:08X}")
         with self.lock:

@@ -1,5 +1,6 @@
 """A fake FLIR Lepton 3.x on a PureThermal board, as its Y16 UVC frames look: 160 x 122,
-the image in TLinear counts (centikelvin at resolution code 1, decikelvin at 0), telemetry rows A-D at the footer (rows 120-121).
+the image in TLinear counts (centikelvin at resolution code 1, decikelvin at 0), telemetry
+rows A-D at the footer (rows 120-121).
 
 Encoded here independently of hardware.lepton (the words are placed from the datasheet's
 table): 32-bit fields least-significant word first; status bits 4-5 = FFC state.

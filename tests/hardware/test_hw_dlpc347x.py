@@ -128,8 +128,8 @@ def test_decode_identity_version_temperature():
 
 
 @pytest.mark.parametrize("call", [
-    lambda: d.write_led_current(0, 0, 65536), lambda: d.write_led_current(0, 0, 1024), lambda: d.write_led_current(-1, 0, 0),
-    lambda: d.write_led_max_current(2000, 0, 0),
+    lambda: d.write_led_current(0, 0, 65536), lambda: d.write_led_current(0, 0, 1024),
+    lambda: d.write_led_current(-1, 0, 0), lambda: d.write_led_max_current(2000, 0, 0),
     lambda: d.write_led_current(True, 0, 0), lambda: d.write_led_current(0.5, 0, 0),
     lambda: d.write_led_enable(1, 0, 0), lambda: d.write_caic(9.0, 0.0), lambda: d.write_caic(1.0, -0.1),
     lambda: d.write_labb(d.LabbControl.MANUAL, 16, 0), lambda: d.write_labb(d.LabbControl.MANUAL, 0, 256),

@@ -146,7 +146,8 @@ def test_event_parsing():
     assert events[0].t_s == pytest.approx(12.5)
     with pytest.raises(ValueError, match="claims length"):
         parse_drm_events(flip[:20])
-    assert connector_name(11, 1) == "HDMI-A-1" and connector_name(10, 2) == "DP-2" and connector_name(99, 1) == "Unknown-1"
+    assert (connector_name(11, 1) == "HDMI-A-1" and connector_name(10, 2) == "DP-2"
+            and connector_name(99, 1) == "Unknown-1")
 
 
 @pytest.mark.parametrize("bpp, shifts", [(32, (0, 0, 0)), (24, (0, 0, 0)), (16, (3, 2, 3))])

@@ -45,7 +45,8 @@ class FakeRig:
         self.dlpc = FakeDlpc347x()
         self.bus = FakeI2cSyscalls({0x1B: self.dlpc})
         self.cams = {"/dev/video0": self.visible, "/dev/video2": self.thermal}
-        self.transports = Transports(capture_factory=self.capture, syscalls=RoutedSyscalls(card=self.card, bus=self.bus),
+        self.transports = Transports(capture_factory=self.capture,
+                                     syscalls=RoutedSyscalls(card=self.card, bus=self.bus),
                                      exists=self.exists, sysfs_root=str(build_tree(tmp_path)))
 
     def capture(self, path, api):

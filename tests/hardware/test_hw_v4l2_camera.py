@@ -74,7 +74,8 @@ def test_properties_are_set_in_the_order_that_survives_the_stream_reset(dev):
     cam = open_cam(dev)
     cam.close()
     props = [p for p, _ in dev.captures[0].set_log]
-    assert props.index(6) < props.index(3) < props.index(4) < props.index(5) < props.index(16)  # FOURCC, W, H, FPS, CONVERT
+    # FOURCC, W, H, FPS, CONVERT
+    assert props.index(6) < props.index(3) < props.index(4) < props.index(5) < props.index(16)
 
 
 def test_the_fake_models_the_convert_rgb_ordering_pitfall(dev):
