@@ -103,7 +103,8 @@ def bench_heat(repeats: int) -> None:
           "over cells of |T - T_ref| with T_ref averaged over each coarse cell, in K; the peak rise "
           f"is {ref3.max() - 22.0:.1f} K at 3 s and {ref5.max() - 22.0:.1f} K at 5 s. CPU time per "
           "simulated second.\n")
-    print("| N | dt (s) | scheme | max err at 3 s (K) | max err at 5 s (K) | steps per sim second | CPU ms per sim second |")
+    print("| N | dt (s) | scheme | max err at 3 s (K) | max err at 5 s (K) | steps per sim second "
+          "| CPU ms per sim second |")
     print("|---|---|---|---|---|---|---|")
     for n in (50, 100, 200, 400):
         for dt in (0.0167, 0.111, 0.5):

@@ -495,7 +495,8 @@ def main() -> None:
                              f"{s['viewers_ms_per_draw']:.1f} ms viewers' CPU per drawn tick")
                 if "pages_viewing" in s:
                     extra += f", pages viewing >= {s['pages_viewing']}"
-                print(f"  {label} {mode} run {r} ({time.strftime('%H:%M:%S')}): median {s['tick_compute_ms']['median']:.3f} ms, "
+                print(f"  {label} {mode} run {r} ({time.strftime('%H:%M:%S')}): "
+                      f"median {s['tick_compute_ms']['median']:.3f} ms, "
                       f"late {s['late_ticks']}, loop CPU/period {s['cpu_per_tick_over_period']:.4f}{extra}, "
                       f"{os.getloadavg()[0]:.1f} load", file=sys.stderr, flush=True)
     print(f"# bench/live.py: {args.seconds:g} s paced runs, {args.repeats} each, alternating; browsers on "
@@ -515,7 +516,8 @@ def main() -> None:
               f"{share('server')} | {share('viewers')} | {runs[0]['ticks']} |")
     kinds = sorted({k for runs in rows.values() for s in runs for k in s["cpu_share"] if k.startswith("viewers:")})
     if kinds:
-        print(f"\nThe viewers' CPU (% of one core) per page ({args.viewers} pages), by process, and the server's per page:")
+        print(f"\nThe viewers' CPU (% of one core) per page ({args.viewers} pages), by process, "
+              "and the server's per page:")
         print("| labctl | mode | " + " | ".join(k.split(":", 1)[1] for k in kinds)
               + " | all, per page | server per page | ticks drawn per s per page | viewers' CPU ms per drawn tick |")
         print("|---|---|" + "---|" * (len(kinds) + 4))
@@ -554,7 +556,8 @@ def main() -> None:
             runs = rows[(label, mode)]
             m = statistics.median(s["tick_compute_ms"]["median"] for s in runs)
             c = statistics.median(s["cpu_per_tick_over_period"] for s in runs)
-            print(f"{label}: {mode} against {modes[0]}: tick compute {m0:.3f} -> {m:.3f} ms ({100 * (m / m0 - 1):+.1f} %), "
+            print(f"{label}: {mode} against {modes[0]}: tick compute {m0:.3f} -> {m:.3f} ms "
+                  f"({100 * (m / m0 - 1):+.1f} %), "
                   f"loop CPU per tick / period {c0:.4f} -> {c:.4f} ({100 * (c / c0 - 1):+.1f} %)")
             changes = paired_changes([s["tick_compute_ms"]["median"] for s in base],
                                      [s["tick_compute_ms"]["median"] for s in runs])

@@ -192,11 +192,13 @@ def main(argv=None) -> int:
         a_c = "n/a" if e["A_c"] is None else f"{e['A_c']:+.3f}"
         ptp_c = "n/a" if e["ptp_c"] is None else f"{e['ptp_c']:.3f}"
         print(f"{e['kind']}: t {e['t_s']:.1f} s, programme alpha {e['alpha']:+.3f}/L, pipeline measured "
-              f"{e['alpha_measured']:+.3f}/L; true pattern: A {e['A']:+.3f}/L (on the valid stations {e['A_valid']:+.3f}/L), ptp {e['ptp']:.3f}/L, "
+              f"{e['alpha_measured']:+.3f}/L; true pattern: A {e['A']:+.3f}/L "
+              f"(on the valid stations {e['A_valid']:+.3f}/L), ptp {e['ptp']:.3f}/L, "
               f"alpha0 {e['alpha0']:+.3f}, alpha1 {e['alpha1']:+.3f}; its threshold A_c {a_c}/L "
               f"(ptp {ptp_c}/L, {e['transition']}); lit {e['lit_fraction']:.2f}, "
               f"T max {e['max_temp_c']:.1f} C, ends {e['edge_temp_c'][0]:.1f}/{e['edge_temp_c'][1]:.1f} C; "
-              f"{e['n_valid']} valid stations, s in {e['valid_s_range']}; mode-0 amplitude / sqrt(eps) at its threshold "
+              f"{e['n_valid']} valid stations, s in {e['valid_s_range']}; "
+              f"mode-0 amplitude / sqrt(eps) at its threshold "
               + ("n/a" if e["jump"] is None else f"{e['jump'][0]:+.2f} -> {e['jump'][1]:+.2f}")
               + ("" if e["odd_A_c"] is None else f"; its odd part alone: A_c {e['odd_A_c']:+.3f}/L "
                  f"({e['odd_transition']}, ptp {e['odd_fraction']:.2f} of the whole)"))

@@ -119,9 +119,9 @@ def threshold(sign: float, q_cells, s_cells, curve, m, ambient_c, upper, bc, eps
     a = brentq(lambda x: margin(x)[0], lo, hi, xtol=1e-4)
     kb, temp, e = realised(sign * a, q_cells, s_cells, curve, m, ambient_c, upper, mode0_weight)
     th = margin(a)[1]
-    return {"alpha": sign * a, "transition": th.transition.value, "jump": state_jump(s_cells, kb, bc, eps), "max_temp_c": float(temp.max()),
-            "edge_temp_c": (float(temp[0]), float(temp[-1])), "level_edges": (float(e[0]), float(e[-1])),
-            "level_max": float(e.max())}
+    return {"alpha": sign * a, "transition": th.transition.value, "jump": state_jump(s_cells, kb, bc, eps),
+            "max_temp_c": float(temp.max()), "edge_temp_c": (float(temp[0]), float(temp[-1])),
+            "level_edges": (float(e[0]), float(e[-1])), "level_max": float(e.max())}
 
 
 def main(argv=None) -> int:
@@ -153,7 +153,8 @@ def main(argv=None) -> int:
     keep = np.abs(s_cells) <= 0.5 - args.keepout_mm / scene.geometry.length_mm
     upper = np.where(keep, args.max_level * full, 0.0)
     print(f"scene {scene.name}, profile {args.profile}, light <= {args.max_level:g} of full power, "
-          f"keep-out {args.keepout_mm:g} mm" + (f", mode 0 held (weight {args.hold_mode0:g})" if args.hold_mode0 else ""))
+          f"keep-out {args.keepout_mm:g} mm"
+          + (f", mode 0 held (weight {args.hold_mode0:g})" if args.hold_mode0 else ""))
     for sign in (1.0, -1.0):
         r = threshold(sign, q, s_cells, scene.kbar_curve, m, h.ambient_c, upper, scene.bc.value, scene.eps,
                       args.hold_mode0)

@@ -176,8 +176,8 @@ def bench_tracking(sc: Scene, repeats: int) -> str:
                      f"{cl:.4f}",
                      f"{errs[:, 0].mean():.4f}", f"{errs[:, 1].mean():.4f}"])
     return table("Tracking (follow from the previous tick's track; the arch rose by 3 % (~3 px) or 10 % (~11 px))",
-                 ["step", "stations", "max passes", "lines", "smooth", "passes", "median ms", "min ms", "cpu ms", "centreline px",
-                  "centre h px", "curvature 1/L"], rows)
+                 ["step", "stations", "max passes", "lines", "smooth", "passes", "median ms", "min ms", "cpu ms",
+                  "centreline px", "centre h px", "curvature 1/L"], rows)
 
 
 def bench_acquisition(sc: Scene, repeats: int) -> str:
@@ -218,12 +218,12 @@ def bench_thermal(sc: Scene, repeats: int) -> str:
                     recon.append(mr)
                 e = np.array(errs)
                 rows.append([f"{size[0]} x {size[1]}", str(n), label, f"{1e3 * np.median(med):.2f}",
-                             f"{1e3 * np.min(mins):.2f}", f"{1e3 * np.median(cpus):.2f}", f"{1e3 * np.median(recon):.3f}",
-                             f"{e[:, 0].mean():.3f}",
+                             f"{1e3 * np.min(mins):.2f}", f"{1e3 * np.median(cpus):.2f}",
+                             f"{1e3 * np.median(recon):.3f}", f"{e[:, 0].mean():.3f}",
                              f"{e[:, 1].max():.3f}", f"{e[:, 2].mean():.3f}"])
     return table("Thermal sampling + kbar reconstruction, default scene (bump 24 -> 48 C)",
-                 ["thermal", "stations", "setting", "sample median ms", "min ms", "cpu ms", "kbar ms", "T rms K", "T max K",
-                  "drift px"], rows)
+                 ["thermal", "stations", "setting", "sample median ms", "min ms", "cpu ms", "kbar ms", "T rms K",
+                  "T max K", "drift px"], rows)
 
 
 def bench_heated_background(sc: Scene, repeats: int) -> str:
@@ -236,7 +236,8 @@ def bench_heated_background(sc: Scene, repeats: int) -> str:
     trk = track(sc.frames[0], None, sc.geo, sc.cam)
     cal = sc.calib[(160, 120)]
     for margin, spread in ((0.25, 2.0), (0.25, 1.0), (0.5, 1.0), (0.1, 0.5), (1.0, 0.5)):
-        frame = ps.render_thermal(sc.eq, ps.bump_temperature, seed=500, background_c=heated_background(trk, margin, spread))
+        frame = ps.render_thermal(sc.eq, ps.bump_temperature, seed=500,
+                                  background_c=heated_background(trk, margin, spread))
         cells = [f"{margin:g}", f"{spread:g}"]
         for limit in (0.5, 1.0, 1e9):
             smp, _ = sample_temperature(frame, trk, cal, sc.geo, ThermalConfig(max_background_error_k=limit), None)

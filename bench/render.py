@@ -84,7 +84,8 @@ def shapes(span: float):
     s = np.linspace(0.0, 1.0, 20000)
     up = np.c_[s * span, 2.78 * (1.0 - np.cos(2.0 * np.pi * s)) / 2.0]
     # mid-snap: mode 0 nearly gone, antisymmetric mode 1 grown (steeper, S-shaped)
-    mid = np.c_[s * span, 0.6 * (1.0 - np.cos(2.0 * np.pi * s)) / 2.0 + 2.4 * np.sin(2.0 * np.pi * s) * np.sin(np.pi * s)]
+    mid = np.c_[s * span, 0.6 * (1.0 - np.cos(2.0 * np.pi * s)) / 2.0
+                + 2.4 * np.sin(2.0 * np.pi * s) * np.sin(np.pi * s)]
     return {"up": up, "mid-snap": mid}
 
 
@@ -225,10 +226,11 @@ def device_rows(quick: bool) -> list[str]:
     n_checked = len(vis_err)
     return [
         f"| visible 1920 x 1080 mono8 (noise, 1 px blur, stray light, motion blur) | {np.median(vc):.2f} | "
-        f"{np.percentile(vc, 90):.2f} | {np.median(vw):.2f} | max expected - full-frame reference {max(vis_err):.1e} DN, "
-        f"{vis_flips} quantised pixels differ ({n_checked} frames) |",
-        f"| thermal 160 x 120 float32 C (NETD 0.05 K, 0.5 px blur, heated background, 4 sub-columns) | {np.median(tc):.3f} | "
-        f"{np.percentile(tc, 90):.3f} | {np.median(tw):.3f} | vs 32 sub-columns, whole frame: strip pixels "
+        f"{np.percentile(vc, 90):.2f} | {np.median(vw):.2f} | max expected - full-frame reference "
+        f"{max(vis_err):.1e} DN, {vis_flips} quantised pixels differ ({n_checked} frames) |",
+        f"| thermal 160 x 120 float32 C (NETD 0.05 K, 0.5 px blur, heated background, 4 sub-columns) | "
+        f"{np.median(tc):.3f} | {np.percentile(tc, 90):.3f} | {np.median(tw):.3f} | "
+        f"vs 32 sub-columns, whole frame: strip pixels "
         f"{np.sqrt(np.mean(strip ** 2)):.4f} rms / {strip.max():.4f} max K, all pixels max {max(th_err_all):.4f} K |",
     ], ticks
 
@@ -288,7 +290,8 @@ def visible_table(quick: bool) -> list[str]:
                 norm = (img - r._static.base_dn) / delta
             e = centre_errors(norm, truth, cols)
             errs[name] = (float(np.sqrt(np.mean(e**2))), float(np.abs(e).max()))
-        rows.append(f"| {label} | {t_frame if isinstance(t_frame, str) else format(t_frame, '.2f')} | {t_cov:.2f} | {errs['up'][0]:.4f} / {errs['up'][1]:.4f} | "
+        rows.append(f"| {label} | {t_frame if isinstance(t_frame, str) else format(t_frame, '.2f')} | {t_cov:.2f} | "
+                    f"{errs['up'][0]:.4f} / {errs['up'][1]:.4f} | "
                     f"{errs['mid-snap'][0]:.4f} / {errs['mid-snap'][1]:.4f} |")
     # extras: motion blur and stray light on the default renderer
     r = renderers[base]
@@ -300,7 +303,8 @@ def visible_table(quick: bool) -> list[str]:
         rs.settings = VisibleSettings(max_motion_step_px=step)
         t = median_ms(lambda: rs.render(up, rng, previous_mm=prev), max(3, repeats // 4))
         n_sub = int(min(64, np.ceil(56.0 * rs.settings.exposure_fraction / step)))
-        rows.append(f"| motion blur, 56 px/frame, exposure 0.5, step {step} px ({n_sub} sub-exposures) | {t:.2f} | | | |")
+        rows.append(f"| motion blur, 56 px/frame, exposure 0.5, step {step} px ({n_sub} sub-exposures) | "
+                    f"{t:.2f} | | | |")
     proj = np.zeros((1080, 1920), np.uint8)
     pp = rig.projector.world_to_pixel(up[40:160])
     cv2.polylines(proj, [np.round(pp).astype(np.int32)], False, 255, 40)
@@ -330,7 +334,8 @@ def thermal_table(quick: bool) -> list[str]:
         rng = np.random.default_rng(0)
         for n_sub in (1, 2, 4, 8):
             r = ThermalRenderer(rig.thermal, rig.clamps, ThermalSettings(sub_columns=n_sub))
-            exact = ThermalRenderer(rig.thermal, rig.clamps, ThermalSettings(noise=False, psf_sigma_px=0.0, sub_columns=n_sub))
+            exact = ThermalRenderer(rig.thermal, rig.clamps,
+                                    ThermalSettings(noise=False, psf_sigma_px=0.0, sub_columns=n_sub))
             img = exact.render(st, temps, 23.0, clamp_temp_c=25.0)
             err = np.abs(img - ref)[mask]
             t_frame = median_ms(lambda: r.render(st, temps, 23.0, rng, clamp_temp_c=25.0), repeats)

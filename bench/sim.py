@@ -304,7 +304,8 @@ def _ramp_run(model: str, rate: float, t_max: float, tick: float = 1 / 9) -> dic
     r = w.report
     jumps = [e[3] for e in r.events if e[1] == "handback"]
     lost = [e[0] for e in r.events if e[1] == "lost"]
-    return {"model": model, "snap_t": snap_t, "snap_ptp": snap_ptp, "lost_t": lost[0] if lost else math.nan, "cpu": time.process_time() - c0,
+    return {"model": model, "snap_t": snap_t, "snap_ptp": snap_ptp, "lost_t": lost[0] if lost else math.nan,
+            "cpu": time.process_time() - c0,
             "wall": time.perf_counter() - t0, "sim": w.t_s, "dyn_s": r.dynamic_s, "dyn_cpu": dyn_cpu,
             "jump": jumps[0] if jumps else math.nan, "snaps": r.snaps, "before": before}
 

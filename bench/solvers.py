@@ -187,8 +187,8 @@ def main() -> None:
             rows.append(nonlinear_row(label, mesh, 1e-6, eps, alpha_ref, h_ref, repeats))
         for tol in NONLINEAR_TOLS:
             if tol != 1e-6:
-                rows.append(nonlinear_row("16 nodes/element, h 1/4 (default)", el.MeshSpec(), tol, eps, alpha_ref, h_ref,
-                                          repeats))
+                rows.append(nonlinear_row("16 nodes/element, h 1/4 (default)", el.MeshSpec(), tol, eps, alpha_ref,
+                                          h_ref, repeats))
         rows.extend(rod_rows(eps))
         print(table(rows))
         print()

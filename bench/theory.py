@@ -91,7 +91,8 @@ def whole_tables(repeats: int) -> str:
         t = median_time(fn, max(3, repeats // 4)).wall
         rows.append(f"| {label} | {len(items)} | {t * 1e3:.1f} | {t * 1e3 / len(items):.3f} |")
     # the mode profiles are built per call (their exact peak-to-peak is cheap); include that
-    build = lambda: [get_profile(n, bc=bc, **kw) for n, kw in library for bc in ("clamped", "pinned", "mixed")]  # noqa: E731
+    build = lambda: [get_profile(n, bc=bc, **kw)  # noqa: E731
+                     for n, kw in library for bc in ("clamped", "pinned", "mixed")]
     rows.append(f"| building the 24 library profiles | - | {median_time(build, repeats).wall * 1e3:.1f} | - |")
     return "\n".join(rows)
 
