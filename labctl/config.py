@@ -270,9 +270,30 @@ def load_yaml(path: str | Path, what: str = "file") -> "Section":
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(src, what, type(data).__name__, "the top level must be a mapping")
+    _refuse_other_kind(data, src, what)
     sec = Section(data, src, "")
     sec.text = text
     return sec
+
+
+#: the files a user may hand one command for another's, and the top-level field that names
+#: a file of each kind that has no ``kind:`` field (protocol and rig files)
+_FILE_KINDS = ("protocol", "rig", "scene", "sweep")
+_NAME_FIELDS = {"protocol": "protocol", "rig": "rig"}
+
+
+def _refuse_other_kind(data: dict, src: str, what: str) -> None:
+    """ConfigError when a protocol, rig, scene or sweep file was given where another of them
+    was expected (known by its ``kind:``, or by the ``protocol:`` / ``rig:`` field that names
+    a protocol or a rig): the file's kind said, not its first missing field."""
+    if what not in _FILE_KINDS:
+        return
+    kind = data.get("kind")
+    if isinstance(kind, str) and kind != what:
+        raise ConfigError(src, "kind", kind, f"this is a {kind} file, not a {what} file")
+    for other, key in _NAME_FIELDS.items():
+        if other != what and key in data and what not in data:
+            raise ConfigError(src, key, data[key], f"this is a {other} file, not a {what} file")
 
 
 class Section:
