@@ -330,8 +330,17 @@ class Section:
         if key in self.data:
             return self.data[key]
         if default is _MISSING:
-            raise ConfigError(self.file, self.field(key), None, "required field is missing")
+            raise self._missing(key)
         return default
+
+    def _missing(self, key: str) -> ConfigError:
+        """The error for a required ``key`` that is absent: a field not read yet whose name is
+        close to it is named as the misspelling it likely is (``widht`` for ``width``)."""
+        unread = [k for k in self.data if isinstance(k, str) and k not in self._used]
+        close = difflib.get_close_matches(key, unread, n=1)
+        if close:
+            return self.error(close[0], self.data[close[0]], f"unknown field (did you mean {key}?)")
+        return ConfigError(self.file, self.field(key), None, "required field is missing")
 
     def accept(self, *keys: str) -> None:
         """Count ``keys`` among this section's fields whether or not the file sets them (a

@@ -189,6 +189,10 @@ def _matches(until: str, event: str) -> bool:
 # -- parsing ------------------------------------------------------------------------------
 
 _KINDS = ("hold", "ramp_to", "step_to", "morph_to", "repeat")
+#: the fields a segment of each kind may have
+_FIELDS = {"hold": ("hold", "until"), "ramp_to": ("ramp_to", "rate", "duration", "until"),
+           "step_to": ("step_to", "until"), "morph_to": ("morph_to", "alpha", "duration", "until"),
+           "repeat": ("repeat", "segments")}
 MAX_SEGMENTS = 100_000
 
 
@@ -205,6 +209,10 @@ def _parse_into(items: list[Section], n_profiles: int, out: list[Segment]) -> No
         if len(kinds) != 1:
             raise sec.error("", dict(sec.data), f"each segment needs exactly one of {', '.join(_KINDS)}")
         kind = kinds[0]
+        # a misspelt field is named before any rule that it breaks (a ramp's 'rte' is not
+        # "a ramp needs a rate")
+        sec.accept(*_FIELDS[kind])
+        sec.reject_unknown()
         if kind == "repeat":
             count = sec.integer("repeat", min=1)
             inner = sec.sections("segments", min_length=1)

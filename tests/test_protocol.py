@@ -80,3 +80,27 @@ def test_describe_lists_every_segment(tmp_path):
 def test_example_protocols_validate(path):
     p = load_protocol(path)
     assert p.duration_s > 0
+
+
+@pytest.mark.parametrize("line, field, hint", [
+    ("{ramp_to: 3.0, rte: 0.1, until: snap-down}", "program[1].rte", "did you mean rate?"),
+    ("{ramp_to: 3.0, durations: 10}", "program[1].durations", "did you mean duration?"),
+    ("{ramp_to: 3.0, rate: 0.1, untill: snap-down}", "program[1].untill", "did you mean until?"),
+    ("{holt: 1}", "program[1]", "each segment needs exactly one of"),
+])
+def test_a_misspelt_segment_field_is_named(tmp_path, line, field, hint):
+    """A typo inside a programme step is named (with the field it likely meant) before any
+    rule it breaks: 'rte' is not reported as a ramp missing its rate."""
+    text = MINIMAL.replace("{ramp_to: 3.0, rate: 0.1, until: snap-down}", line)
+    with pytest.raises(ConfigError) as err:
+        load_protocol(write(tmp_path, text))
+    msg = str(err.value)
+    assert f": {field}:" in msg and hint in msg, msg
+
+
+def test_a_misspelt_required_profile_field_is_named(tmp_path):
+    """A required field that is absent while a field of a close name is present names the
+    misspelling, not the missing field."""
+    with pytest.raises(ConfigError) as err:
+        load_protocol(write(tmp_path, MINIMAL.replace("width: 0.7", "widht: 0.7")))
+    assert ": profiles[0].widht: unknown field (did you mean width?) (got 0.7)" in str(err.value)
