@@ -200,3 +200,12 @@ def test_bad_arguments_are_one_line_exit_2(argv, needle, capsys):
     assert main(["design", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and "\n" not in err
+
+
+def test_protocol_without_out_says_where_its_profile_went(tmp_path, capsys):
+    """--protocol alone writes the profile beside the protocol, and says so."""
+    proto = tmp_path / "proto3.yaml"
+    assert main(["design", "--objective", "max-energy", "--protocol", str(proto)]) == 0
+    out = capsys.readouterr().out
+    profile = tmp_path / "proto3_profile.yaml"
+    assert profile.exists() and f"wrote {profile}" in out and f"wrote {proto}" in out

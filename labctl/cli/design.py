@@ -141,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
         profile_path = Path(args.out) if args.out else _protocol_profile_path(args.protocol)
         if not args.out:
             write_profile_file(profile_path, d)
+            data["design"]["profile_file"] = str(profile_path)
         Path(args.protocol).write_text(protocol_text(d, data, profile_path, Path(args.protocol)))
         data["design"]["protocol_file"] = str(args.protocol)
     if args.json:

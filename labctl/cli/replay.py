@@ -245,7 +245,10 @@ def _print(report: dict) -> None:
         fm = report["first_mismatch"]
         print(f"  first at tick {fm['tick']} (t = {fm['t_s']} s): {fm['stations_differing']} stations, "
               f"{fm['mask_pixels_differing']} projector pixels")
-        print(f"  where: s in {report['where_s']}, when: t in {report['when_s']} s")
+        where = report["where_s"]
+        # (no station decision differs when only the mask's pixels do)
+        where_text = f"s in {where}" if where is not None else "no station decision differs"
+        print(f"  where: {where_text}, when: t in {report['when_s']} s")
         print(f"  total: {report['stations_differing_total']} station decisions, "
               f"{report['mask_pixels_differing_total']} projector pixels")
     print(f"  largest difference in T: {report['max_temp_difference_c']} C, in kbar: "
