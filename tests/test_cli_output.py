@@ -33,3 +33,12 @@ def test_replay_mismatch_details_stay_on_stdout_and_quiet_keeps_warnings(capsys)
     assert cap.out.startswith("replayed 12 ticks: 3 differ from the recording\n  first at tick 4")
     assert cap.err == "labctl: warning: replay stopped early: boom\n"
     configure_logging()
+
+
+def test_replay_mismatch_of_mask_pixels_only_says_no_station_differs(capsys):
+    configure_logging()
+    rep = _report(False, [])
+    rep["where_s"] = None  # only the projector's pixels differed
+    R._print(rep)
+    out = capsys.readouterr().out
+    assert "  where: no station decision differs, when: t in [0.4, 0.7] s\n" in out and "None" not in out
