@@ -276,14 +276,21 @@ def replayable_ticks(reader: SessionReader) -> tuple[int, list[str]]:
     read back and the frames they used lie inside the file. Returns (n, problems)."""
     report = reader.verify()
     n = report.intact_ticks
+    limits = []
     for stream in ("visible", "thermal", "mask"):
         if stream not in reader.streams or n == 0:
             continue
-        used = reader.frame_of_tick(stream)[:n]
-        beyond = np.flatnonzero(used >= report.intact_frames.get(stream, 0))
-        if beyond.size:
-            n = int(beyond[0])
-    return n, list(report.problems)
+        intact = report.intact_frames.get(stream, 0)
+        if intact == 0:
+            first_beyond = 0
+        else:
+            beyond = np.flatnonzero(reader.frame_of_tick(stream)[:n] >= intact)
+            first_beyond = int(beyond[0]) if beyond.size else n
+        if first_beyond < n:
+            limits.append(f"tick {first_beyond} is the first whose {stream} frame is not intact "
+                          f"({intact} of {reader.streams[stream].n_frames} {stream} frames are)")
+            n = first_beyond
+    return n, limits + list(report.problems)
 
 
 @dataclass

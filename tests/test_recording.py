@@ -480,6 +480,32 @@ def test_truncated_file_exposes_what_is_intact(tmp_path):
     assert time.monotonic() - t0 < 10  # SWMR read mode would retry for minutes here
 
 
+def test_a_truncated_file_keeps_the_frames_whose_metadata_chunks_are_whole(tmp_path):
+    """A truncation that takes the last chunk of a stream's per-frame metadata (its compressed
+    chunks move to the end of the file as they grow) loses only the frames of that chunk:
+    the 1024 frames of the first chunk stay intact and readable, not none of them."""
+    p = tmp_path / "trunc.h5"
+    rng = np.random.default_rng(0)
+    n = S.FRAME_META_CHUNK_ROWS + 276
+    images = rng.integers(0, 255, (n, 8, 8), dtype=np.uint8)
+    with SessionWriter(p) as w:
+        w.declare_field("x", (), "f8", "1")
+        w.declare_stream("vis", (8, 8), "u1", compression="none")
+        w.start()
+        for i in range(n):
+            w.append_tick({"x": float(i)}, frames={"vis": StreamFrame(images[i], i, i)})
+    full = p.read_bytes()
+    p.write_bytes(full[: int(len(full) * 0.85)])
+    with SessionReader(p) as r:
+        rep = r.verify()
+        assert rep.intact_ticks == n
+        assert S.FRAME_META_CHUNK_ROWS <= rep.intact_frames["vis"] < n
+        assert any(q.startswith(f"stream 'vis' per-frame ") and f"of frames {rep.intact_frames['vis']}:{n}" in q
+                   for q in rep.problems), rep.problems
+        for i in (0, rep.intact_frames["vis"] - 1):
+            np.testing.assert_array_equal(r.frame("vis", i).image, images[i])
+
+
 def test_a_torn_rewrite_of_a_growing_chunk_keeps_its_committed_rows(tmp_path):
     """A growing chunk is rewritten in place at each commit; a SIGKILL mid-write leaves its
     tail (rows beyond the marker) garbage. The committed rows of that chunk must still read

@@ -72,6 +72,9 @@ def _replay(args, path, reader) -> int:
     n_ticks = None
     if reader.state not in ("completed", "aborted", "failed") or reader.opened_as != "closed" or reader.problems:
         n_ticks, problems = replayable_ticks(reader)
+        if n_ticks == 0:
+            raise ReplayError(f"{path}: no tick can be replayed: "
+                              + "; ".join(problems[:2] or [f"the session is {reader.state} ({reader.opened_as})"]))
         notes.append(f"the session is {reader.state} ({reader.opened_as}): replaying its {n_ticks} intact "
                      f"ticks of {reader.n_ticks}")
         notes += list(dict.fromkeys([*reader.problems, *problems]))[:4]

@@ -233,13 +233,27 @@ class StoredFrame:
     index: int
 
 
+def _readable_rows(ds, n: int) -> tuple[int, int, Exception | None]:
+    """(a, b, error) of the first chunk of rows [a, b) of ``ds``'s first n that does not
+    read back (checksums are checked), or (n, n, None) when all of them do."""
+    step = ds.chunks[0] if ds.chunks else max(n, 1)
+    for a in range(0, n, step):
+        b = min(a + step, n)
+        try:
+            ds[a:b]
+        except (OSError, ValueError, RuntimeError) as exc:  # h5py raises RuntimeError past the EOA
+            return a, b, exc
+    return n, n, None
+
+
 @dataclass
 class VerifyReport:
     """What :meth:`SessionReader.verify` found.
 
     intact_ticks: leading ticks whose rows read back (checksums pass) in every field.
     intact_frames: per stream, leading frames whose data lies inside the file (and decodes,
-        when verify was asked to decode).
+        when verify was asked to decode); 0 for a stream whose frame_of_tick is unreadable
+        (its frames cannot be matched to the ticks).
     problems: one line per problem found.
     """
 
@@ -327,12 +341,15 @@ class SessionReader:
             self.opened_as = "closed"
         try:
             self._load_layout()
-        except SessionFileError:
+        except SessionFileError as exc:
             self.close()
+            if truncated:  # what is missing explains the rest
+                raise self._fail(f"{self.problems[0]}; {exc.problem}") from None
             raise
         except (KeyError, OSError, ValueError, TypeError, RuntimeError, IndexError, AttributeError) as exc:
             self.close()  # h5py's own errors on a damaged file: one line naming the file
-            raise self._fail(f"the session's structure is damaged ({' '.join(str(exc).split())})") from None
+            why = f"the session's structure is damaged ({' '.join(str(exc).split())})"
+            raise self._fail(f"{self.problems[0]}; {why}" if truncated else why) from None
         except BaseException:
             self.close()
             raise
@@ -704,32 +721,28 @@ class SessionReader:
         size = self.path.stat().st_size
         intact = self.n_ticks
         for name, ds in self._tick_ds.items():
-            step = ds.chunks[0]
-            for a in range(0, self.n_ticks, step):
-                b = min(a + step, self.n_ticks)
-                try:
-                    ds[a:b]
-                except OSError as exc:
-                    problems.append(f"/{S.TICKS}/{name} rows {a}:{b} are unreadable ({exc})")
-                    intact = min(intact, a)
-                    break
+            a, b, exc = _readable_rows(ds, self.n_ticks)
+            if exc is not None:
+                problems.append(f"/{S.TICKS}/{name} rows {a}:{b} are unreadable ({exc})")
+                intact = min(intact, a)
+        unplaced = set()  # streams whose frames cannot be placed on the ticks
         for name, g in self._streams.items():
             if S.FRAME_OF_TICK in g:
                 try:
                     g[S.FRAME_OF_TICK][:self.n_ticks]
                 except OSError as exc:
-                    problems.append(f"stream {name!r} frame_of_tick is unreadable ({exc})")
-                    intact = 0
+                    problems.append(f"stream {name!r} frame_of_tick is unreadable ({exc}): its frames cannot "
+                                    f"be matched to ticks")
+                    unplaced.add(name)
         frames_ok: dict[str, int] = {}
         for name, g in self._streams.items():
             n = self._n_frames[name]
-            ok = n
-            try:
-                for k in (S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK) + self._roi_keys(name):
-                    g[k][:n]
-            except (OSError, ValueError, RuntimeError) as exc:
-                problems.append(f"stream {name!r} per-frame metadata is unreadable ({exc})")
-                ok = 0
+            ok = 0 if name in unplaced else n
+            for k in (S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK) + self._roi_keys(name):
+                a, b, exc = _readable_rows(g[k], ok)
+                if exc is not None:
+                    problems.append(f"stream {name!r} per-frame {k} of frames {a}:{b} is unreadable ({exc})")
+                    ok = a
             d = g[S.FRAMES]
             zeros = (0,) * (d.ndim - 1)
             for i in range(ok):
