@@ -534,9 +534,12 @@ def nonlinear_threshold(profile: Profile, bc: BC | str, eps: float, *, tol: floa
     bc = BC.parse(bc)
     ptp = float(getattr(profile, "ptp", math.nan))
     notes: list[str] = []
-    if not (ptp > 0.0 and math.isfinite(ptp)):
+    # A constant profile (ptp 0) is used as it is, alpha its kbar, as the shallow theory does
+    # (labctl.profiles: normalised() leaves it unchanged): pinned and mixed ends feel it.
+    level = float(np.max(np.abs(profile(np.linspace(-0.5, 0.5, 101))))) if ptp == 0.0 else ptp
+    if not (ptp >= 0.0 and math.isfinite(ptp) and level > 0.0):
         return NonlinearThreshold(None, None, None, math.nan, math.nan, 1.0, profile,
-                                  ("profile has zero peak-to-peak amplitude: nothing to normalise",))
+                                  ("the profile is zero: nothing to stimulate with",))
     base_profile = profile.normalised()
     up0 = equilibrium_basic(bc, eps, up=True, mesh=mesh)
     sign = _opposing_sign(_on_system(system_for(Kbar(base_profile, 0.0), bc, mesh), up0), base_profile)

@@ -373,3 +373,19 @@ def test_bad_eps_in_analyse():
         analyse(P.top_hat(0.7), "clamped", 1.5)
     with pytest.raises(ValueError, match="boundary condition"):
         analyse(P.top_hat(0.7), "hinged", 0.01)
+
+
+@pytest.mark.parametrize("bc", ["pinned", "mixed"])
+def test_a_constant_profile_has_a_threshold_where_the_ends_feel_it(bc):
+    """kbar = alpha everywhere (the top hat of width 1) does nothing to a clamped arch but
+    snaps a pinned or mixed one: the elastica's threshold agrees with the shallow theory's at
+    small eps (to 3 eps relative: the shallow theory's own error is O(eps)), and for pinned
+    ends with the shallow theory's 4 pi sqrt(eps), to 1e-6."""
+    eps = 1e-4
+    prof = get_profile("rect", width=1.0)
+    res = nonlinear_threshold(prof, bc, eps, energy=False, passive=False)
+    ref = shallow.analyse(prof, bc, eps).threshold.alpha
+    assert res.critical is not None and res.alpha == pytest.approx(ref, rel=3 * eps)
+    if bc == "pinned":
+        assert ref / math.sqrt(eps) == pytest.approx(4 * math.pi, rel=1e-6)
+    assert nonlinear_threshold(prof, "clamped", eps, energy=False, passive=False).critical is None
