@@ -118,6 +118,17 @@ def test_sim_dry_run_on_a_large_eps_scene_gives_the_nonlinear_theory_for_the_sce
            in cap.err
 
 
+def test_dry_run_on_pinned_ends_says_the_thresholds_leave_out_the_uniform_curvature(tmp_path, capsys):
+    from labctl.cli._predictions import UNIFORM_KBAR_NOTE
+
+    scene = tmp_path / "pinned.yaml"
+    scene.write_text("version: 1\nkind: scene\nname: pinned\nstrip: {bc: pinned}\n")
+    assert main(["sim", "--scene", str(scene), "--dry-run"]) == 0
+    assert UNIFORM_KBAR_NOTE in capsys.readouterr().out.splitlines()
+    assert main(["sim", "--dry-run"]) == 0  # clamped ends do not feel it
+    assert "natural curvature" not in capsys.readouterr().out
+
+
 def test_summary_printer_names_the_model_and_arch_and_the_session(capsys):
     from labctl.cli import _experiment as X
     from labctl.cli import _predictions

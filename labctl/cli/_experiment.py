@@ -53,6 +53,10 @@ def print_summary(summary: dict[str, Any], out=None, *, simulated: bool = True) 
         if real:
             print("  as the rig applies it (heating only, clamp keep-out; shallow): "
                   + ", ".join(f"{v['alpha_per_L']:+.3f}/L" for v in real))
+    if any(row.get("bc", "clamped") != "clamped" for row in summary.get("theory", [])):
+        from labctl.cli._predictions import UNIFORM_KBAR_NOTE
+
+        print(UNIFORM_KBAR_NOTE)
     err = summary["tracking_error_kbar_rms"]
     print(f"kbar tracking error in holds: {err if err is None else f'{err:.3f}/L'} rms")
     if out:

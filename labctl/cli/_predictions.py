@@ -329,6 +329,12 @@ def unreached_threshold_notes(protocol: Protocol, preds: list[dict[str, Any]]) -
     return notes
 
 
+#: why a pinned or mixed arch need not follow these thresholds (PHYSICS.md section 2)
+UNIFORM_KBAR_NOTE = ("note: pinned and mixed ends feel every part of kbar, the strip's uniform natural curvature "
+                     "at ambient too (the kbar(T) curve's value there), which these thresholds leave out (they take "
+                     "kbar = alpha p): such an arch can have other states and thresholds than these")
+
+
 def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
     lines = []
     if preds:
@@ -356,5 +362,7 @@ def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
                  + (f"the {v['opposes']} state)" if v["opposes"] else "either state)") for v in real.values() if v]
         if parts:
             lines.append("  as the rig can apply it (heating only, clamp keep-out; shallow): " + ", ".join(parts))
+    if any(row.get("bc", protocol.bc) != "clamped" for row in preds):
+        lines.append(UNIFORM_KBAR_NOTE)
     lines += unreached_threshold_notes(protocol, preds)
     return lines
