@@ -221,9 +221,16 @@ def test_the_dry_run_notes_a_programme_that_never_reaches_the_predicted_threshol
     notes = [line for line in out if line.startswith("NOTE:")]
     assert notes == ["NOTE: rect(width=0.7,offset=0): the programme's amplitude stays within [-3.500, +3.500]/L, "
                      "short of the predicted threshold(s) for leaving the up state +8.261/L (nonlinear), "
-                     "+8.332/L (as the rig applies it, shallow): the theory predicts the arch stays up (fine for a "
-                     "sub-threshold protocol; otherwise ramp further)"], out
+                     "+8.332/L (as the rig applies it, shallow): the theory predicts the arch stays up (the "
+                     "material's contrast, up to 5.197/L, cannot reach any of them)"], out
     assert out.index(notes[0]) > max(i for i, line in enumerate(out) if line.startswith("theory"))
+    # a threshold the material can reach: ramping further is the advice
+    short_up = tmp_path / "short_up.yaml"
+    short_up.write_text(_default_protocol_text().replace("ramp_to: 3.5", "ramp_to: 2.0"))
+    assert main(["sim", str(short_up), "--dry-run"]) == 0
+    notes = [line for line in capsys.readouterr().out.splitlines() if line.startswith("NOTE")]
+    assert len(notes) == 1 and notes[0].endswith("the theory predicts the arch stays up (fine for a sub-threshold "
+                                                 "protocol; otherwise ramp further)"), notes
     # on the arch it was written for every example protocol reaches its thresholds, each way it goes
     for proto in sorted((ROOT / "examples/protocols").glob("*.yaml")):
         assert main(["sim", str(proto), "--dry-run"]) == 0

@@ -243,7 +243,7 @@ def dry_run_lines(protocol: Protocol, preds: list[dict[str, Any]], reach: dict[s
     lines += limits_lines(protocol, curve)
     if reach is not None:
         lines += _reach_lines(reach)
-    lines += _theory_lines(protocol, preds)
+    lines += _theory_lines(protocol, preds, None if reach is None else reach["span_per_L"])
     return lines
 
 
@@ -277,7 +277,8 @@ def single_profile_amplitude(protocol: Protocol) -> tuple[int, float, float] | N
     return k, min(lo * w[k], hi * w[k]), max(lo * w[k], hi * w[k])
 
 
-def unreached_threshold_notes(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
+def unreached_threshold_notes(protocol: Protocol, preds: list[dict[str, Any]],
+                              span_per_L: float | None = None) -> list[str]:
     """Notes on the predicted thresholds (:func:`predictions`) the programme's amplitude never
     reaches: the ideal profile's in the model that applies and the realisable ones, as the rig
     applies it. The arch starts up: a note when the programme stops short of a threshold for
@@ -285,7 +286,8 @@ def unreached_threshold_notes(protocol: Protocol, preds: list[dict[str, Any]]) -
     programme then turns to the other sign to come back, when it stops short of one for
     leaving the down state. Notes, not errors (a protocol may mean it: a hold below threshold,
     a one-way programme). Only for a programme on one profile at fixed weight
-    (:func:`single_profile_amplitude`)."""
+    (:func:`single_profile_amplitude`). ``span_per_L``: the material's largest kbar contrast
+    (:func:`reachability`), beyond which no ramp can go."""
     single = single_profile_amplitude(protocol)
     if single is None:
         return []
@@ -317,9 +319,12 @@ def unreached_threshold_notes(protocol: Protocol, preds: list[dict[str, Any]]) -
     where = f"NOTE: {row['profile']}: the programme's amplitude stays within [{lo:+.3f}, {hi:+.3f}]/L"
     up = short("up")
     if up:
+        nearest = min(abs(a) for alphas in leaves["up"].values() for a in alphas)
+        beyond = span_per_L is not None and nearest > span_per_L
+        advice = (f"the material's contrast, up to {span_per_L:.3f}/L, cannot reach any of them" if beyond
+                  else "fine for a sub-threshold protocol; otherwise ramp further")
         notes.append(f"{where}, short of the predicted threshold(s) for leaving the up state {', '.join(up)}: "
-                     "the theory predicts the arch stays up (fine for a sub-threshold protocol; otherwise ramp "
-                     "further)")
+                     f"the theory predicts the arch stays up ({advice})")
     away = [a for alphas in leaves["up"].values() for a in alphas if reached(a)]
     returns = any((a > 0 and lo < 0) or (a < 0 and hi > 0) for a in away)  # it turns to the other sign
     down = short("down")
@@ -335,7 +340,7 @@ UNIFORM_KBAR_NOTE = ("note: pinned and mixed ends feel every part of kbar, the s
                      "kbar = alpha p): such an arch can have other states and thresholds than these")
 
 
-def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
+def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]], span_per_L: float | None = None) -> list[str]:
     lines = []
     if preds:
         r0 = preds[0]
@@ -364,5 +369,5 @@ def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]]) -> list[str]:
             lines.append("  as the rig can apply it (heating only, clamp keep-out; shallow): " + ", ".join(parts))
     if any(row.get("bc", protocol.bc) != "clamped" for row in preds):
         lines.append(UNIFORM_KBAR_NOTE)
-    lines += unreached_threshold_notes(protocol, preds)
+    lines += unreached_threshold_notes(protocol, preds, span_per_L)
     return lines

@@ -56,6 +56,9 @@ def run(args: argparse.Namespace) -> int:
     X.check_run(protocol, scene.geometry, live=args.live, out=args.out, truth_perception=X.renders_no_frames(scene))
     # the calibration the run uses: its kbar(T) curve is the one reachability is judged on
     calibration = load_calibration_set(args.calibration) if args.calibration else ideal_calibration(scene)
+    if scene.bc.value != protocol.bc or abs(scene.eps - protocol.eps) > 1e-12:
+        log.warning("the protocol says bc %s, eps %g; the scene's arch (bc %s, eps %g) is what runs and what "
+                    "the theory printed is for", protocol.bc, protocol.eps, scene.bc.value, scene.eps)
     if args.dry_run:
         return _dry_run(protocol, scene, calibration, args)
     if not args.allow_unreachable:
@@ -134,9 +137,6 @@ def _dry_run(protocol, scene, calibration, args) -> int:
     profiles = _predictions.profiles_at(protocol, stations)
     reach = _predictions.reachability(protocol, curve, scene.heat.ambient_c, stations, profiles)
     print(f"scene {scene.name}: eps {scene.eps:g}, strip {scene.geometry.length_mm:g} mm, bc {scene.bc.value}")
-    if scene.bc.value != protocol.bc or abs(scene.eps - protocol.eps) > 1e-12:
-        log.warning("the protocol says bc %s, eps %g; the scene's arch (bc %s, eps %g) is what runs and what "
-                    "the theory below is for", protocol.bc, protocol.eps, scene.bc.value, scene.eps)
     print("\n".join(_predictions.dry_run_lines(protocol, preds, reach, curve)))
     print("\n".join(_session_lines(protocol, scene, calibration, args)))
     if reach["unreachable"] and not args.allow_unreachable:
