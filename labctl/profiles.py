@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import math
 import re
 from dataclasses import dataclass, field
@@ -37,6 +38,12 @@ from typing import Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from labctl.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: the part of the strip at either end a profile file may leave without samples before
+#: reading it warns (2 mm of a 40 mm strip): p is held at its end value there
+END_GAP_WARN_L = 0.05
 
 S_MIN, S_MAX = -0.5, 0.5
 
@@ -364,7 +371,7 @@ def from_file(path: str | Path) -> PiecewiseLinearProfile:
             raise ConfigError(src, "file", path.name, f"not valid YAML: {exc}") from None
         if not isinstance(data, dict) or "s" not in data or "p" not in data:
             raise ConfigError(src, "file", type(data).__name__, "expected a mapping with keys 's' and 'p'")
-        return from_samples(data["s"], data["p"], name=path.stem, source=src)
+        return _warn_on_end_gaps(from_samples(data["s"], data["p"], name=path.stem, source=src), data["s"], src)
     s_vals: list[float] = []
     p_vals: list[float] = []
     rows = csv.reader(io.StringIO(text))
@@ -384,7 +391,17 @@ def from_file(path: str | Path) -> PiecewiseLinearProfile:
         p_vals.append(p_val)
     if not s_vals:
         raise ConfigError(src, "file", "", "no numeric samples found")
-    return from_samples(s_vals, p_vals, name=path.stem, source=src)
+    return _warn_on_end_gaps(from_samples(s_vals, p_vals, name=path.stem, source=src), s_vals, src)
+
+
+def _warn_on_end_gaps(profile: PiecewiseLinearProfile, s: Sequence[float], src: str) -> PiecewiseLinearProfile:
+    """``profile``, with a warning when the samples ``s`` (already checked) leave more than
+    END_GAP_WARN_L of the strip at an end, where the profile holds its end value."""
+    lo, hi = float(min(s)), float(max(s))
+    if lo - S_MIN > END_GAP_WARN_L or S_MAX - hi > END_GAP_WARN_L:
+        log.warning("%s: the samples cover s in [%.3f, %.3f] of the strip's [-0.5, 0.5]; p is held at its end "
+                    "values over the rest", src, lo, hi)
+    return profile
 
 
 # -- the named profiles (PHYSICS.md section 5) ----------------------------------------

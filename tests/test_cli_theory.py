@@ -95,6 +95,17 @@ def test_profile_files_csv_and_yaml(capsys, tmp_path):
     assert res[0]["profile"] == "hat"
 
 
+def test_a_profile_file_that_leaves_part_of_the_strip_unsampled_warns(capsys, tmp_path):
+    """Samples on s in [0, 0.1] only: p is held at its end values over the rest of the strip,
+    which the run says (a file of the whole strip, as above, says nothing)."""
+    short = tmp_path / "short.csv"
+    short.write_text("s,p\n0,0\n0.05,1\n0.1,0\n")
+    code, out, err = run(capsys, "--profile-file", str(short), "--json")
+    assert code == 0 and json.loads(out)["profile"] == "short"
+    assert err == (f"labctl: warning: {short}: the samples cover s in [0.000, 0.100] of the strip's [-0.5, 0.5]; "
+                   "p is held at its end values over the rest\n")
+
+
 def _assert_one_line_error(code, out, err, *fragments):
     assert code == 2 and out == ""
     assert err.startswith("labctl: error:") and err.count("\n") == 1
