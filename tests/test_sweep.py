@@ -139,6 +139,9 @@ BAD_SWEEPS = [
      "figures: [threshold.alpha]\n", "parameters.theory.width (point 1)", "1.5"),
     ("base: {theory: {profile: rect, width: 0.7}}\nparameters:\n  grid:\n    theory.bc: [clamped, glued]\n"
      "figures: [threshold.alpha]\n", "parameters.theory.bc (point 1)", "'glued'"),
+    ("base: {theory: {profile: rect, width: 0.7}}\nparameters:\n  grid:\n    theory.width: [0.5]\n"
+     "figures: {alpha: threshold.alfa}\n", "figures.alpha: unknown figure: threshold has alpha, alpha_per_sqrt_eps",
+     "'threshold.alfa'"),
     ("base: {protocol: p.yaml, scene: ../scenes/theory_only.yaml}\nparameters:\n  grid:\n    scene.seed: [0]\n"
      "figures: [ticks]\n", "visible.render", "False"),
 ]

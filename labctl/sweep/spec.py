@@ -36,9 +36,9 @@ the sweep file, the field and the value (:class:`~labctl.errors.ConfigError`).
 
 from __future__ import annotations
 
-import dataclasses
-
 import copy
+import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -366,6 +366,17 @@ def _read_points(psec: Section, model: str) -> tuple[tuple[str, ...], list[dict]
     return paths, [{p: columns[p][i] for p in paths} for i in range(n)], seed
 
 
+@functools.lru_cache(maxsize=1)
+def _theory_fixed_shape() -> dict[str, Any]:
+    """The part of ``labctl theory --json`` every result has, whatever the method (its keys
+    and their nested keys; the values of a result with no threshold)."""
+    import math
+
+    from sim.theory_result import TheoryResult
+
+    return TheoryResult("clamped", 0.0, "", "", None, math.nan, math.nan, math.nan).to_json()
+
+
 def _read_figures(sec: Section, model: str) -> tuple[Figure, ...]:
     raw = sec.raw("figures")
     known = THEORY_KEYS if model == "theory" else SUMMARY_KEYS
@@ -401,6 +412,9 @@ def _read_figures(sec: Section, model: str) -> tuple[Figure, ...]:
             if steps[0] not in allowed:
                 raise ConfigError(sec.file, field, p, f"unknown figure: a {model} point's output has "
                                   + ", ".join(allowed))
+            inner = _theory_fixed_shape().get(steps[0]) if model == "theory" and len(steps) > 1 else None
+            if isinstance(inner, dict) and steps[1] not in inner:
+                raise ConfigError(sec.file, field, p, f"unknown figure: {steps[0]} has " + ", ".join(inner))
         if str(name) in RESERVED_COLUMNS or "." in str(name) and isinstance(raw, dict):
             raise ConfigError(sec.file, field, name, "a figure's name may not contain '.' nor be one of the "
                               "table's own columns (" + ", ".join(RESERVED_COLUMNS) + ")")
