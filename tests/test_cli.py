@@ -153,6 +153,24 @@ def test_summary_printer_names_the_model_and_arch_and_the_session(capsys):
     assert _predictions.predictions(protocol)[0]["eps"] == protocol.eps
 
 
+def test_summary_printer_explains_a_continuous_departure_followed_by_a_return(capsys):
+    """Mode 1 leaves the up state continuously and comes back to it: the one transition
+    listed is the departure (direction down), and the final state says it returned."""
+    from labctl.cli import _experiment as X
+
+    summary = {"exit_status": "completed", "message": "programme finished", "ticks": 10, "duration_s": 1.1,
+               "wall_s": 0.5, "realtime_factor": 2.2, "tick_compute_ms": {"median": 1.0, "p99": 2.0},
+               "late_ticks": 0, "snaps": [], "tracking_error_kbar_rms": 0.1, "final_state": "up",
+               "transitions": [{"t_s": 113.4, "alpha": 2.169, "direction": "down", "kind": "continuous"}]}
+    X.print_summary(summary, None)
+    out = capsys.readouterr().out.splitlines()
+    assert "final state: up (it returned to up after leaving it continuously at t = 113.4 s, without " \
+           "reaching down)" in out
+    summary["final_state"] = "down"  # the departure that did reach down needs no word
+    X.print_summary(summary, None)
+    assert "final state: down" in capsys.readouterr().out.splitlines()
+
+
 SHORT = """
 protocol: short
 profiles: [{name: rect, width: 0.7}]

@@ -39,7 +39,14 @@ def print_summary(summary: dict[str, Any], out=None, *, simulated: bool = True) 
         print("continuous transitions: " + ", ".join(f"{t['direction']} at t = {t['t_s']:.1f} s, "
                                                    f"alpha = {t['alpha']:+.3f}/L" for t in slow))
     if summary.get("final_state"):
-        print(f"final state: {summary['final_state']}")
+        last = (summary.get("transitions") or [{}])[-1]
+        # a continuous departure is listed when the arch leaves its state; a return to the
+        # same state, without reaching the other, is not a transition
+        back = (f" (it returned to {summary['final_state']} after leaving it continuously at "
+                f"t = {last['t_s']:.1f} s, without reaching {last['direction']})"
+                if last.get("kind") == "continuous" and last.get("direction") not in (None, summary["final_state"])
+                else "")
+        print(f"final state: {summary['final_state']}{back}")
     for row in summary.get("theory", []):
         model = row.get("model", "shallow")
         th = row.get(model)
