@@ -24,6 +24,7 @@ devices:
     led_current: [0, 0, 1000]  # 10-bit DAC codes R, G, B, 0..1023 (not mA); LEDs with code 0 stay off
 strip: {length_mm: 40.0, thickness_mm: 0.6, width_mm: 3.5, eps: 0.012}
 ambient_c: 22.0
-# examples/rigs/calibration/ (beside this file); `labctl calibrate all --rig examples/rigs/lab.yaml`
+# examples/rigs/calibration/ (beside this file); `labctl calibrate all --rig examples/rigs/lab.yaml
+# --card CARD.yaml` (the dot card's layout: docs/calibration.md)
 # writes it there (calibrate's --out defaults to this dir; an --out DIR is relative to the shell's folder)
 calibration: {dir: calibration/}

@@ -154,7 +154,8 @@ def open_rig(rig_file, scene=None):
                                                    "scene_used": _snapshots.scene_snapshot(scene)}
     if rig_file.calibration_dir is None or not rig_file.calibration_dir.is_dir():
         raise ConfigError(rig_file.source, "calibration.dir", str(rig_file.calibration_dir),
-                          "a real rig needs a calibration set: run `labctl calibrate all --rig ...` first")
+                          "a real rig needs a calibration set: run `labctl calibrate all --rig ... "
+                          "--card CARD.yaml` first (the dot card: docs/calibration.md)")
     cal = load_calibration_set(rig_file.calibration_dir)
     from hardware.rig import open_devices
 
