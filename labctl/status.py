@@ -47,7 +47,10 @@ class StatusLine:
         return f"{(len(w) - 1) / (w[-1] - w[0]):5.1f} ticks/s"
 
     def text(self, out: TickOutput) -> str:
-        t_max = f"{float(np.max(out.temp_c[out.temp_valid])):5.1f} C" if np.any(out.temp_valid) else "  -- C"
+        if np.any(out.temp_valid):
+            t_max = f"{float(np.max(out.temp_c[out.temp_valid])):5.1f} C"
+        else:  # e.g. the thermal camera's flat-field correction: its frames are frozen
+            t_max = "  -- C" if out.thermal_fresh else "  -- C (no fresh thermal frame)"
         safety = ",".join(reasons_from_bits(out.safety_bits)) or "ok"
         return (f"{self.rate_text()} | compute {np.median(self._compute):5.2f} ms | "
                 f"alpha {out.alpha_per_L:+6.3f}/L | h {out.centre_height_L:+.4f} L | Tmax {t_max} | {safety}")

@@ -13,11 +13,11 @@ from labctl.progress import Progress, StepLog
 from labctl.status import StatusLine
 
 
-def _out(t_s: float, temp_c=(30.0, 41.5)) -> SimpleNamespace:
+def _out(t_s: float, temp_c=(30.0, 41.5), thermal_fresh: bool = True) -> SimpleNamespace:
     """The TickOutput fields the status line reads."""
     temp = np.asarray(temp_c, float)
     return SimpleNamespace(t_s=t_s, compute_ms=5.0, temp_c=temp, temp_valid=np.isfinite(temp), safety_bits=0,
-                           alpha_per_L=1.25, centre_height_L=0.07)
+                           alpha_per_L=1.25, centre_height_L=0.07, thermal_fresh=thermal_fresh)
 
 
 def _tick(t_wall_s: float) -> SimpleNamespace:
@@ -63,6 +63,8 @@ def test_the_status_has_no_stray_comma_and_no_nan_rate():
     line.close()
     text = stream.getvalue()
     assert "] ," not in text and ", ," not in text and "nan" not in text
+    # a frozen thermal frame (the camera's flat-field correction) is said as such
+    assert "Tmax   -- C (no fresh thermal frame)" in line.text(_out(2.0, (np.nan, np.nan), thermal_fresh=False))
     # the status sits in tqdm's own brackets after the times: "[00:00<00:00, 10.0 ticks/s | ...]"
     assert "<00:00, " in _frames(stream)[-1]
 
