@@ -280,16 +280,17 @@ def replayable_ticks(reader: SessionReader) -> tuple[int, list[str]]:
     for stream in ("visible", "thermal", "mask"):
         if stream not in reader.streams or n == 0:
             continue
+        placed = report.placed_ticks.get(stream, n)
+        if placed < n:
+            limits.append(f"tick {placed} is the first whose {stream} frame cannot be matched to it "
+                          f"(the stream's frame_of_tick is damaged from there)")
+            n = placed
         intact = report.intact_frames.get(stream, 0)
-        if intact == 0:
-            first_beyond = 0
-        else:
-            beyond = np.flatnonzero(reader.frame_of_tick(stream)[:n] >= intact)
-            first_beyond = int(beyond[0]) if beyond.size else n
-        if first_beyond < n:
-            limits.append(f"tick {first_beyond} is the first whose {stream} frame is not intact "
+        beyond = np.flatnonzero(reader.frame_of_tick(stream)[:n] >= intact)  # (-1: no frame, never beyond)
+        if beyond.size:
+            limits.append(f"tick {int(beyond[0])} is the first whose {stream} frame is not intact "
                           f"({intact} of {reader.streams[stream].n_frames} {stream} frames are)")
-            n = first_beyond
+            n = int(beyond[0])
     return n, limits + list(report.problems)
 
 

@@ -506,6 +506,30 @@ def test_a_truncated_file_keeps_the_frames_whose_metadata_chunks_are_whole(tmp_p
             np.testing.assert_array_equal(r.frame("vis", i).image, images[i])
 
 
+def test_a_truncated_frame_index_keeps_the_ticks_it_still_places(tmp_path):
+    """A truncation that takes the last chunk of a stream's frame_of_tick leaves the ticks of
+    the chunks before it matched to their frames (-1 after, a problem noted), not none."""
+    p = tmp_path / "trunc.h5"
+    rng = np.random.default_rng(0)
+    n = S.TICK_CHUNK_MAX_ROWS + 276
+    with SessionWriter(p) as w:
+        w.declare_field("x", (), "f8", "1")
+        w.declare_stream("vis", (8, 8), "u1", compression="none")
+        w.start()
+        for i in range(n):
+            w.append_tick({"x": float(i)}, frames={"vis": StreamFrame(rng.integers(0, 255, (8, 8), np.uint8), i, i)})
+    full = p.read_bytes()
+    p.write_bytes(full[: int(len(full) * 0.5)])
+    with SessionReader(p) as r:
+        rep = r.verify()
+        assert rep.placed_ticks["vis"] == S.TICK_CHUNK_MAX_ROWS and rep.intact_frames["vis"] > 0
+        fot = r.frame_of_tick("vis")
+        placed = rep.placed_ticks["vis"]
+        assert fot.shape == (r.n_ticks,) and np.array_equal(fot[:placed], np.arange(placed))
+        assert np.all(fot[placed:] == -1)
+        assert any(f"frame_of_tick rows {placed}:" in q for q in r.problems), r.problems
+
+
 def test_a_torn_rewrite_of_a_growing_chunk_keeps_its_committed_rows(tmp_path):
     """A growing chunk is rewritten in place at each commit; a SIGKILL mid-write leaves its
     tail (rows beyond the marker) garbage. The committed rows of that chunk must still read

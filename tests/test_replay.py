@@ -96,6 +96,13 @@ def test_replay_of_a_truncated_file_replays_what_is_intact(session, tmp_path, ca
         assert report["decisions_match"] is False or report["ticks"] < summary["ticks"]
     else:  # nothing intact: a clear one-line error naming the file
         assert code in (1, 2) and str(cut) in captured.err and captured.err.count("\n") == 1
+    # cut inside the first ticks' chunks: no tick to replay, and the error says what stops it
+    short = tmp_path / "short.h5"
+    short.write_bytes(data[: int(len(data) * 0.05)])
+    code = main(["replay", str(short)])
+    err = capsys.readouterr().err
+    assert code in (1, 2) and err.startswith(f"labctl: error: {short}: no tick can be replayed: ") and \
+        err.count("\n") == 1 and "unreadable" in err, err
 
 
 def test_sigkill_mid_run_leaves_a_readable_file(tmp_path):
@@ -206,3 +213,22 @@ def test_a_session_ended_by_a_device_error_records_its_final_dark_and_replays(tm
     assert main(["replay", str(out), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["decisions_match"] and rep["ticks"] == n
+
+
+def test_a_stream_that_recorded_no_frame_does_not_stop_the_replayable_ticks(tmp_path):
+    """A stream declared but never given a frame (frame_of_tick all -1, e.g. a run that ended
+    before its first thermal frame) limits nothing: every tick whose rows read back counts."""
+    from labctl.recording.writer import SessionWriter, StreamFrame
+    from labctl.replay import replayable_ticks
+
+    p = tmp_path / "no_thermal.h5"
+    with SessionWriter(p) as w:
+        w.declare_field("x", (), "f8", "1")
+        w.declare_stream("thermal", (4, 4), "f4", compression="none")
+        w.declare_stream("mask", (4, 4), "u1", compression="none")
+        w.start()
+        for i in range(20):
+            w.append_tick({"x": float(i)}, frames={"mask": StreamFrame(np.zeros((4, 4), np.uint8), i, i)})
+    with SessionReader(p) as r:
+        assert r.streams["thermal"].n_frames == 0
+        assert replayable_ticks(r) == (20, [])

@@ -252,14 +252,16 @@ class VerifyReport:
 
     intact_ticks: leading ticks whose rows read back (checksums pass) in every field.
     intact_frames: per stream, leading frames whose data lies inside the file (and decodes,
-        when verify was asked to decode); 0 for a stream whose frame_of_tick is unreadable
-        (its frames cannot be matched to the ticks).
+        when verify was asked to decode).
     problems: one line per problem found.
+    placed_ticks: per stream kept per tick, the leading ticks whose frame index
+        (frame_of_tick) reads back: the frames of later ticks cannot be matched to them.
     """
 
     intact_ticks: int
     intact_frames: dict[str, int]
     problems: list[str] = field(default_factory=list)
+    placed_ticks: dict[str, int] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -343,13 +345,13 @@ class SessionReader:
             self._load_layout()
         except SessionFileError as exc:
             self.close()
-            if truncated:  # what is missing explains the rest
+            if self.opened_as == "truncated":  # what is missing explains the rest
                 raise self._fail(f"{self.problems[0]}; {exc.problem}") from None
             raise
         except (KeyError, OSError, ValueError, TypeError, RuntimeError, IndexError, AttributeError) as exc:
             self.close()  # h5py's own errors on a damaged file: one line naming the file
             why = f"the session's structure is damaged ({' '.join(str(exc).split())})"
-            raise self._fail(f"{self.problems[0]}; {why}" if truncated else why) from None
+            raise self._fail(f"{self.problems[0]}; {why}" if self.opened_as == "truncated" else why) from None
         except BaseException:
             self.close()
             raise
@@ -684,11 +686,21 @@ class SessionReader:
         return np.flatnonzero(keys == np.arange(n)).astype(np.int64)
 
     def frame_of_tick(self, stream: str) -> np.ndarray:
-        """(n_ticks,) int64: index into ``stream`` of the frame each whole tick used, -1 for none."""
+        """(n_ticks,) int64: index into ``stream`` of the frame each whole tick used, -1 for none
+        (and for the ticks past a damaged chunk of the index, a problem noted)."""
         g = self._stream(stream)
         if S.FRAME_OF_TICK not in g:
             raise KeyError(f"{self.path}: stream {stream!r} is free-running; its frames belong to no tick")
-        return self._read(g[S.FRAME_OF_TICK], np.s_[:self.n_ticks], f"stream {stream!r} frame_of_tick")
+        ds = g[S.FRAME_OF_TICK]
+        try:
+            return self._read(ds, np.s_[:self.n_ticks], f"stream {stream!r} frame_of_tick")
+        except SessionFileError:
+            a, b, exc = _readable_rows(ds, self.n_ticks)
+            self._note(f"stream {stream!r} frame_of_tick rows {a}:{b} are unreadable ({exc}): the frames of ticks "
+                       f"from {a} on cannot be matched to them")
+            out = np.full(self.n_ticks, -1, dtype=np.int64)
+            out[:a] = ds[:a]
+            return out
 
     def frame_at_tick(self, stream: str, tick: int) -> StoredFrame | None:
         """The frame of ``stream`` that tick ``tick`` used, None if it used none."""
@@ -725,19 +737,18 @@ class SessionReader:
             if exc is not None:
                 problems.append(f"/{S.TICKS}/{name} rows {a}:{b} are unreadable ({exc})")
                 intact = min(intact, a)
-        unplaced = set()  # streams whose frames cannot be placed on the ticks
+        placed: dict[str, int] = {}
         for name, g in self._streams.items():
             if S.FRAME_OF_TICK in g:
-                try:
-                    g[S.FRAME_OF_TICK][:self.n_ticks]
-                except OSError as exc:
-                    problems.append(f"stream {name!r} frame_of_tick is unreadable ({exc}): its frames cannot "
-                                    f"be matched to ticks")
-                    unplaced.add(name)
+                a, b, exc = _readable_rows(g[S.FRAME_OF_TICK], self.n_ticks)
+                placed[name] = a
+                if exc is not None:
+                    problems.append(f"stream {name!r} frame_of_tick rows {a}:{b} are unreadable ({exc}): the "
+                                    f"frames of ticks from {a} on cannot be matched to them")
         frames_ok: dict[str, int] = {}
         for name, g in self._streams.items():
             n = self._n_frames[name]
-            ok = 0 if name in unplaced else n
+            ok = n
             for k in (S.FRAME_T_DEVICE, S.FRAME_COUNTER, S.FRAME_T_HOST, S.FRAME_TICK) + self._roi_keys(name):
                 a, b, exc = _readable_rows(g[k], ok)
                 if exc is not None:
@@ -760,7 +771,7 @@ class SessionReader:
             frames_ok[name] = ok
         for p in problems:
             self._note(p)
-        return VerifyReport(intact, frames_ok, problems)
+        return VerifyReport(intact, frames_ok, problems, placed)
 
     # -- closing ---------------------------------------------------------------------------
     def close(self) -> None:
