@@ -252,7 +252,8 @@ def check_output_folder(path: str | Path, option: str) -> Path:
 
 def load_yaml(path: str | Path, what: str = "file") -> "Section":
     """Parse a YAML file whose top level is a mapping; ConfigError on any problem (see
-    :func:`read_config_text` and :func:`parse_yaml_text`). The returned section's ``text`` is
+    :func:`read_config_text` and :func:`parse_yaml_text`), and when ``what`` is a protocol,
+    rig, scene or sweep and the file is another of them. The returned section's ``text`` is
     the file's text as read."""
     import yaml
 
@@ -280,6 +281,8 @@ def load_yaml(path: str | Path, what: str = "file") -> "Section":
 #: a file of each kind that has no ``kind:`` field (protocol and rig files)
 _FILE_KINDS = ("protocol", "rig", "scene", "sweep")
 _NAME_FIELDS = {"protocol": "protocol", "rig": "rig"}
+#: the ``kind:`` values of the files that have one (labctl.kbar_curve.FILE_KIND too)
+_OTHER_KINDS = ("scene", "sweep", "kbar_curve")
 
 
 def _refuse_other_kind(data: dict, src: str, what: str) -> None:
@@ -289,7 +292,7 @@ def _refuse_other_kind(data: dict, src: str, what: str) -> None:
     if what not in _FILE_KINDS:
         return
     kind = data.get("kind")
-    if isinstance(kind, str) and kind != what:
+    if kind in _OTHER_KINDS and kind != what:  # (an unknown kind is the reader's to refuse)
         raise ConfigError(src, "kind", kind, f"this is a {kind} file, not a {what} file")
     for other, key in _NAME_FIELDS.items():
         if other != what and key in data and what not in data:
@@ -334,13 +337,13 @@ class Section:
         return default
 
     def _missing(self, key: str) -> ConfigError:
-        """The error for a required ``key`` that is absent: a field not read yet whose name is
-        close to it is named as the misspelling it likely is (``widht`` for ``width``)."""
+        """The error for a required ``key`` that is absent, naming a field not read yet whose
+        name is very close to it as a likely misspelling (``widht`` for ``width``; the cutoff
+        keeps out real fields of a similar name, such as ``y_mm`` for ``x_mm``)."""
         unread = [k for k in self.data if isinstance(k, str) and k not in self._used]
-        close = difflib.get_close_matches(key, unread, n=1)
-        if close:
-            return self.error(close[0], self.data[close[0]], f"unknown field (did you mean {key}?)")
-        return ConfigError(self.file, self.field(key), None, "required field is missing")
+        close = difflib.get_close_matches(key, unread, n=1, cutoff=0.8)
+        hint = f" (the file has {close[0]!r}: a misspelling?)" if close else ""
+        return ConfigError(self.file, self.field(key), None, f"required field is missing{hint}")
 
     def accept(self, *keys: str) -> None:
         """Count ``keys`` among this section's fields whether or not the file sets them (a

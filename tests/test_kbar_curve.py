@@ -195,8 +195,8 @@ def test_good_yaml_loads(tmp_path):
 def test_bad_yaml_names_file_field_value(tmp_path, old, new, field, value):
     assert old in GOOD_YAML
     err = _yaml_error(tmp_path, GOOD_YAML.replace(old, new))
-    if field == "kbar_per_L" and value is None:  # misspelt key: named, with the field it likely meant
-        assert err.field == "kbar_per_l" and "did you mean kbar_per_L?" in str(err)
+    if field == "kbar_per_L" and value is None:  # misspelt key: missing field (asked first), the misspelling named
+        assert err.field == "kbar_per_L" and "the file has 'kbar_per_l': a misspelling?" in str(err)
         return
     assert err.field == field
     if value is not None:

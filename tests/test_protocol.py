@@ -99,8 +99,9 @@ def test_a_misspelt_segment_field_is_named(tmp_path, line, field, hint):
 
 
 def test_a_misspelt_required_profile_field_is_named(tmp_path):
-    """A required field that is absent while a field of a close name is present names the
-    misspelling, not the missing field."""
+    """A required field that is absent while a field of a very close name is present names
+    that field as a likely misspelling."""
     with pytest.raises(ConfigError) as err:
         load_protocol(write(tmp_path, MINIMAL.replace("width: 0.7", "widht: 0.7")))
-    assert ": profiles[0].widht: unknown field (did you mean width?) (got 0.7)" in str(err.value)
+    assert ": profiles[0].width: required field is missing (the file has 'widht': a misspelling?) (got None)" \
+        in str(err.value)
