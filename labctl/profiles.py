@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 #: the part of the strip at either end a profile file may leave without samples before
 #: reading it warns (2 mm of a 40 mm strip): p is held at its end value there
 END_GAP_WARN_L = 0.05
+_WARNED_GAPS: set[str] = set()
 
 S_MIN, S_MAX = -0.5, 0.5
 
@@ -398,7 +399,8 @@ def _warn_on_end_gaps(profile: PiecewiseLinearProfile, s: Sequence[float], src: 
     """``profile``, with a warning when the samples ``s`` (already checked) leave more than
     END_GAP_WARN_L of the strip at an end, where the profile holds its end value."""
     lo, hi = float(min(s)), float(max(s))
-    if lo - S_MIN > END_GAP_WARN_L or S_MAX - hi > END_GAP_WARN_L:
+    if (lo - S_MIN > END_GAP_WARN_L or S_MAX - hi > END_GAP_WARN_L) and src not in _WARNED_GAPS:
+        _WARNED_GAPS.add(src)  # once per file: a sweep reads its protocol's profile file at every point
         log.warning("%s: the samples cover s in [%.3f, %.3f] of the strip's [-0.5, 0.5]; p is held at its end "
                     "values over the rest", src, lo, hi)
     return profile

@@ -536,8 +536,10 @@ def nonlinear_threshold(profile: Profile, bc: BC | str, eps: float, *, tol: floa
     notes: list[str] = []
     # A constant profile (ptp 0) is used as it is, alpha its kbar, as the shallow theory does
     # (labctl.profiles: normalised() leaves it unchanged): pinned and mixed ends feel it.
-    level = float(np.max(np.abs(profile(np.linspace(-0.5, 0.5, 101))))) if ptp == 0.0 else ptp
-    if not (ptp >= 0.0 and math.isfinite(ptp) and level > 0.0):
+    if not (ptp >= 0.0 and math.isfinite(ptp)):
+        return NonlinearThreshold(None, None, None, math.nan, math.nan, 1.0, profile,
+                                  (f"the profile's peak-to-peak amplitude is {ptp!r}: not a finite profile",))
+    if ptp == 0.0 and not float(np.max(np.abs(profile(np.linspace(-0.5, 0.5, 101))))) > 0.0:
         return NonlinearThreshold(None, None, None, math.nan, math.nan, 1.0, profile,
                                   ("the profile is zero: nothing to stimulate with",))
     base_profile = profile.normalised()

@@ -34,8 +34,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from labctl.geometry import PlaneCamera
 from labctl.arrays import interp_uniform
+from labctl.geometry import PlaneCamera
 from labctl.perception.thermal import band_radiance as perceived_band_radiance
 from labctl.perception.thermal import radiance_table
 from sim.centreline import (

@@ -171,6 +171,32 @@ def test_summary_printer_explains_a_continuous_departure_followed_by_a_return(ca
     assert "final state: down" in capsys.readouterr().out.splitlines()
 
 
+def test_summary_printer_notes_what_pinned_thresholds_leave_out(capsys):
+    from labctl.cli import _experiment as X
+    from labctl.cli._predictions import UNIFORM_KBAR_NOTE
+
+    summary = {"exit_status": "completed", "message": "programme finished", "ticks": 10, "duration_s": 1.1,
+               "wall_s": 0.5, "realtime_factor": 2.2, "tick_compute_ms": {"median": 1.0, "p99": 2.0},
+               "late_ticks": 0, "snaps": [], "tracking_error_kbar_rms": 0.1,
+               "theory": [{"profile": "rect(width=0.7,offset=0)", "eps": 0.012, "bc": "pinned", "model": "shallow",
+                           "shallow": {"alpha_per_L": 1.793, "transition": "asymmetric-snap"}}]}
+    X.print_summary(summary, None)
+    assert UNIFORM_KBAR_NOTE in capsys.readouterr().out.splitlines()
+    summary["theory"][0]["bc"] = "clamped"
+    X.print_summary(summary, None)
+    assert UNIFORM_KBAR_NOTE not in capsys.readouterr().out.splitlines()
+
+
+def test_a_run_warns_when_the_scene_overrides_the_protocols_arch(tmp_path, capsys):
+    proto = tmp_path / "short.yaml"
+    proto.write_text(SHORT)
+    scene = tmp_path / "eps02.yaml"
+    scene.write_text("version: 1\nkind: scene\nname: eps02\nstrip: {eps: 0.02}\n")
+    assert main(["sim", str(proto), "--scene", str(scene), "--quiet"]) == 0
+    assert ("labctl: warning: the protocol says bc clamped, eps 0.012; the scene's arch (bc clamped, eps 0.02) is "
+            "what runs and what the theory printed is for") in capsys.readouterr().err
+
+
 SHORT = """
 protocol: short
 profiles: [{name: rect, width: 0.7}]

@@ -390,3 +390,16 @@ figures: [final_state, world.model]
     rows = store.read_table(out).to_pylist()
     assert (outcome.total, outcome.failed) == (1, 0) and rows[0]["status"] == "ok"
     assert rows[0]["model"].startswith("sim-truth/") and rows[0]["final_state"] == "up"
+
+
+def test_the_theory_figure_keys_are_those_of_theory_json():
+    """The keys a theory sweep's figures are checked against are those every
+    ``labctl theory --json`` result has (a result with no threshold keeps them all)."""
+    import math
+
+    from labctl.sweep.spec import THEORY_KEYS, THEORY_NESTED_KEYS
+    from sim.theory_result import TheoryResult
+
+    out = TheoryResult("clamped", 0.012, "shallow", "p", None, math.nan, math.nan, math.nan).to_json()
+    nested = {k: tuple(v) for k, v in out.items() if isinstance(v, dict)}
+    assert nested == THEORY_NESTED_KEYS and set(out) <= set(THEORY_KEYS)

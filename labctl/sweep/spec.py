@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import hashlib
 import itertools
 import json
@@ -69,6 +68,10 @@ SUMMARY_KEYS = ("exit_status", "message", "ticks", "duration_s", "wall_s", "real
 THEORY_KEYS = ("bc", "eps", "method", "profile", "threshold", "energy_release", "passive", "mechanism", "opposes",
                "f_after_snap", "eps_fab_per_alpha2", "n_modes", "f_modes", "mode_amplitudes_per_alpha",
                "nonlinear")
+#: the keys inside those of THEORY_KEYS that every result has, whatever the method
+#: (sim.theory_result.TheoryResult.to_json; tests/test_sweep.py checks the two agree)
+THEORY_NESTED_KEYS = {"threshold": ("alpha", "alpha_per_sqrt_eps", "f", "transition"),
+                      "energy_release": ("per_alpha2", "per_eps"), "passive": ("eps_threshold_over_eps_fab",)}
 #: theory arguments that would name a file on the driver's machine (they cannot travel)
 THEORY_FILE_ARGS = ("profile_file",)
 
@@ -366,17 +369,6 @@ def _read_points(psec: Section, model: str) -> tuple[tuple[str, ...], list[dict]
     return paths, [{p: columns[p][i] for p in paths} for i in range(n)], seed
 
 
-@functools.lru_cache(maxsize=1)
-def _theory_fixed_shape() -> dict[str, Any]:
-    """The part of ``labctl theory --json`` every result has, whatever the method (its keys
-    and their nested keys; the values of a result with no threshold)."""
-    import math
-
-    from sim.theory_result import TheoryResult
-
-    return TheoryResult("clamped", 0.0, "", "", None, math.nan, math.nan, math.nan).to_json()
-
-
 def _read_figures(sec: Section, model: str) -> tuple[Figure, ...]:
     raw = sec.raw("figures")
     known = THEORY_KEYS if model == "theory" else SUMMARY_KEYS
@@ -412,8 +404,8 @@ def _read_figures(sec: Section, model: str) -> tuple[Figure, ...]:
             if steps[0] not in allowed:
                 raise ConfigError(sec.file, field, p, f"unknown figure: a {model} point's output has "
                                   + ", ".join(allowed))
-            inner = _theory_fixed_shape().get(steps[0]) if model == "theory" and len(steps) > 1 else None
-            if isinstance(inner, dict) and steps[1] not in inner:
+            inner = THEORY_NESTED_KEYS.get(steps[0]) if model == "theory" and len(steps) > 1 else None
+            if inner is not None and steps[1] not in inner:
                 raise ConfigError(sec.file, field, p, f"unknown figure: {steps[0]} has " + ", ".join(inner))
         if str(name) in RESERVED_COLUMNS or "." in str(name) and isinstance(raw, dict):
             raise ConfigError(sec.file, field, name, "a figure's name may not contain '.' nor be one of the "
