@@ -295,7 +295,7 @@ def _refuse_other_kind(data: dict, src: str, what: str) -> None:
     if kind in _OTHER_KINDS and kind != what:  # (an unknown kind is the reader's to refuse)
         raise ConfigError(src, "kind", kind, f"this is a {kind} file, not a {what} file")
     for other, key in _NAME_FIELDS.items():
-        if other != what and key in data and what not in data:
+        if other != what and key in data:
             raise ConfigError(src, key, data[key], f"this is a {other} file, not a {what} file")
 
 

@@ -36,6 +36,7 @@ def test_a_file_of_another_kind_is_named_as_such():
          "protocol: this is a protocol file, not a rig file"),
         (load_scene, ex / "protocols" / "mode1_continuous.yaml", "protocol: this is a protocol file, not a scene file"),
         (load_scene, ex / "sweeps" / "tophat_nonlinear_map.yaml", "kind: this is a sweep file, not a scene file"),
+        (load_scene, ex / "rigs" / "sim.yaml", "rig: this is a rig file, not a scene file"),
         (load_sweep, ex / "protocols" / "mode1_continuous.yaml", "protocol: this is a protocol file, not a sweep file"),
     ]
     for load, path, message in cases:
