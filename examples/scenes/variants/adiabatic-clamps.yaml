@@ -1,4 +1,5 @@
-# The lab's rig with insulated clamps (no heat sink at the clamps): docs/loop.md, "Why the simulated loop is wider than theory".
+# The lab's rig with insulated clamps (no heat sink at the clamps): docs/loop.md,
+# "Why the simulated loop is wider than theory".
 version: 1
 kind: scene
 name: adiabatic-clamps

@@ -1,4 +1,5 @@
-# The lab's rig with insulated clamps and 100x less conduction along the strip: docs/loop.md, "Why the simulated loop is wider than theory".
+# The lab's rig with insulated clamps and 100x less conduction along the strip: docs/loop.md,
+# "Why the simulated loop is wider than theory".
 version: 1
 kind: scene
 name: no-conduction-adiabatic
