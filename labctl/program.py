@@ -188,11 +188,11 @@ def _matches(until: str, event: str) -> bool:
 
 # -- parsing ------------------------------------------------------------------------------
 
-_KINDS = ("hold", "ramp_to", "step_to", "morph_to", "repeat")
-#: the fields a segment of each kind may have
+#: each segment kind (the field that names it) and the fields a segment of that kind may have
 _FIELDS = {"hold": ("hold", "until"), "ramp_to": ("ramp_to", "rate", "duration", "until"),
            "step_to": ("step_to", "until"), "morph_to": ("morph_to", "alpha", "duration", "until"),
            "repeat": ("repeat", "segments")}
+_KINDS = tuple(_FIELDS)
 MAX_SEGMENTS = 100_000
 
 
@@ -216,7 +216,6 @@ def _parse_into(items: list[Section], n_profiles: int, out: list[Segment]) -> No
         if kind == "repeat":
             count = sec.integer("repeat", min=1)
             inner = sec.sections("segments", min_length=1)
-            sec.reject_unknown()
             for _ in range(count):
                 _parse_into(inner, n_profiles, out)
                 if len(out) > MAX_SEGMENTS:
@@ -255,6 +254,5 @@ def _parse_into(items: list[Section], n_profiles: int, out: list[Segment]) -> No
             target_alpha = sec.number("alpha", default=None) if sec.has("alpha") else None
             seg = Segment("morph", sec.number("duration", min=0.0), target_alpha_per_L=target_alpha,
                           target_weights=weights, until=until, source=sec.path)
-        sec.reject_unknown()
         out.append(seg)
 
