@@ -52,7 +52,6 @@ from sim.render_visible import sub_exposure_fractions
 
 __all__ = ["ThermalSettings", "ThermalSpot", "ThermalRenderer", "band_radiance", "temperature_from_radiance"]
 
-_T_MIN_C, _T_MAX_C = -60.0, 600.0  # the range of the camera model (radiance_table)
 
 
 @functools.lru_cache(maxsize=4)
@@ -70,9 +69,12 @@ def _inverse_table(band_um: tuple[float, float]) -> tuple[float, float, np.ndarr
     return float(grid[0]), 1.0 / (grid[1] - grid[0]), t_of_l, steps
 
 
-def _check_temperature(t: np.ndarray) -> None:
-    if t.size and not (np.min(t) >= _T_MIN_C and np.max(t) <= _T_MAX_C):
-        raise ValueError(f"temperature outside {_T_MIN_C:.0f} .. {_T_MAX_C:.0f} C: {np.min(t):.2f} .. {np.max(t):.2f}")
+def _check_temperature(t: np.ndarray, band_um: tuple[float, float]) -> None:
+    """ValueError for temperatures outside the camera model's table (radiance_table)."""
+    temps, _ = radiance_table(band_um)
+    lo, hi = float(temps[0]), float(temps[-1])
+    if t.size and not (np.min(t) >= lo and np.max(t) <= hi):
+        raise ValueError(f"temperature outside {lo:.0f} .. {hi:.0f} C: {np.min(t):.2f} .. {np.max(t):.2f}")
 
 
 def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.0, 14.0),
@@ -83,8 +85,9 @@ def band_radiance(temp_c: np.ndarray | float, band_um: tuple[float, float] = (8.
     t = np.asarray(temp_c)
     if t.dtype.kind not in "fiu":
         t = t.astype(np.float64)
-    _check_temperature(t)
-    return perceived_band_radiance(t, tuple(band_um), dtype)
+    band = tuple(float(b) for b in band_um)
+    _check_temperature(t, band)
+    return perceived_band_radiance(t, band, dtype)
 
 
 def temperature_from_radiance(radiance: np.ndarray, band_um: tuple[float, float] = (8.0, 14.0),
