@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from labctl.cli._predictions import limit_warnings, predictions, profiles_at
+from labctl.cli._predictions import limit_warnings, predictions, profiles_at, uniform_kbar_lines
 from labctl.cli._session_space import check_session_space, expected_session_bytes
 from labctl.cli._snapshots import calibration_snapshot, pipeline_snapshot
 from labctl.protocol import Protocol
@@ -60,10 +60,8 @@ def print_summary(summary: dict[str, Any], out=None, *, simulated: bool = True) 
         if real:
             print("  as the rig applies it (heating only, clamp keep-out; shallow): "
                   + ", ".join(f"{v['alpha_per_L']:+.3f}/L" for v in real))
-    if any(row.get("bc", "clamped") != "clamped" for row in summary.get("theory", [])):
-        from labctl.cli._predictions import UNIFORM_KBAR_NOTE
-
-        print(UNIFORM_KBAR_NOTE)
+    for line in uniform_kbar_lines(summary.get("theory", [])):
+        print(line)
     err = summary["tracking_error_kbar_rms"]
     print(f"kbar tracking error in holds: {err if err is None else f'{err:.3f}/L'} rms")
     if out:

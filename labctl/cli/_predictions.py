@@ -340,6 +340,12 @@ UNIFORM_KBAR_NOTE = ("note: pinned and mixed ends feel every part of kbar, the s
                      "kbar = alpha p): such an arch can have other states and thresholds than these")
 
 
+def uniform_kbar_lines(rows: list[dict[str, Any]], bc: str = "clamped") -> list[str]:
+    """[UNIFORM_KBAR_NOTE] when any theory row (:func:`predictions`; ``bc`` for a row that
+    does not say) is for pinned or mixed ends, else []."""
+    return [UNIFORM_KBAR_NOTE] if any(row.get("bc", bc) != "clamped" for row in rows) else []
+
+
 def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]], span_per_L: float | None = None) -> list[str]:
     lines = []
     if preds:
@@ -367,7 +373,6 @@ def _theory_lines(protocol: Protocol, preds: list[dict[str, Any]], span_per_L: f
                  + (f"the {v['opposes']} state)" if v["opposes"] else "either state)") for v in real.values() if v]
         if parts:
             lines.append("  as the rig can apply it (heating only, clamp keep-out; shallow): " + ", ".join(parts))
-    if any(row.get("bc", protocol.bc) != "clamped" for row in preds):
-        lines.append(UNIFORM_KBAR_NOTE)
+    lines += uniform_kbar_lines(preds, protocol.bc)
     lines += unreached_threshold_notes(protocol, preds, span_per_L)
     return lines
