@@ -246,6 +246,12 @@ def _readable_rows(ds, n: int) -> tuple[int, int, Exception | None]:
     return n, n, None
 
 
+def _unplaced(stream: str, a: int, b: int, exc: Exception) -> str:
+    """The problem of a stream whose frame index (frame_of_tick) does not read back from row a."""
+    return (f"stream {stream!r} frame_of_tick rows {a}:{b} are unreadable ({exc}): the frames of ticks from {a} "
+            f"on cannot be matched to them")
+
+
 @dataclass
 class VerifyReport:
     """What :meth:`SessionReader.verify` found.
@@ -696,8 +702,7 @@ class SessionReader:
             return self._read(ds, np.s_[:self.n_ticks], f"stream {stream!r} frame_of_tick")
         except SessionFileError:
             a, b, exc = _readable_rows(ds, self.n_ticks)
-            self._note(f"stream {stream!r} frame_of_tick rows {a}:{b} are unreadable ({exc}): the frames of ticks "
-                       f"from {a} on cannot be matched to them")
+            self._note(_unplaced(stream, a, b, exc))
             out = np.full(self.n_ticks, -1, dtype=np.int64)
             out[:a] = ds[:a]
             return out
@@ -743,8 +748,7 @@ class SessionReader:
                 a, b, exc = _readable_rows(g[S.FRAME_OF_TICK], self.n_ticks)
                 placed[name] = a
                 if exc is not None:
-                    problems.append(f"stream {name!r} frame_of_tick rows {a}:{b} are unreadable ({exc}): the "
-                                    f"frames of ticks from {a} on cannot be matched to them")
+                    problems.append(_unplaced(name, a, b, exc))
         frames_ok: dict[str, int] = {}
         for name, g in self._streams.items():
             n = self._n_frames[name]
